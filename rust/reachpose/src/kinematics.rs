@@ -1,0 +1,121 @@
+//! Forward kinematics over the frame tree and end-effector Jacobians.
+//!
+//! One pass over the frames in topological order, `world[i] = world[parent[i]] * local[i]`,
+//! so a frame shared by several chains (the spine) is computed once per evaluation
+//! (paper eq. 3). All scratch lives in a [`Workspace`] sized from the model once, so the
+//! solve loop allocates nothing.
+
+use nalgebra::{IsometryMatrix3, Matrix3xX, Point3, Vector3};
+
+use crate::model::{Model, rotation_z};
+
+/// Scratch for kinematics of one model, owned by one thread.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    world: Vec<IsometryMatrix3<f64>>,
+    /// Per DOF: the world direction of its joint axis (z of `parent * fixed`).
+    joint_axes: Vec<Vector3<f64>>,
+    /// Per DOF: a world point on its joint axis.
+    joint_origins: Vec<Vector3<f64>>,
+    effector_positions: Vec<Vector3<f64>>,
+    /// Per effector: d(position)/dq, 3 x dof_count.
+    jacobians: Vec<Matrix3xX<f64>>,
+}
+
+impl Workspace {
+    /// A workspace sized for `model`.
+    pub fn new(model: &Model) -> Workspace {
+        let n = model.dof_count();
+        Workspace {
+            world: vec![IsometryMatrix3::identity(); model.frame_count()],
+            joint_axes: vec![Vector3::zeros(); n],
+            joint_origins: vec![Vector3::zeros(); n],
+            effector_positions: vec![Vector3::zeros(); model.effector_count()],
+            jacobians: vec![Matrix3xX::zeros(n); model.effector_count()],
+        }
+    }
+
+    /// World transforms of every frame, in model frame order (after [`forward_kinematics`]).
+    pub fn frame_transforms(&self) -> &[IsometryMatrix3<f64>] {
+        &self.world
+    }
+
+    /// World position of end-effector `effector` (after [`forward_kinematics`]).
+    pub fn effector_position(&self, effector: usize) -> &Vector3<f64> {
+        &self.effector_positions[effector]
+    }
+
+    /// World positions of all end-effectors, in model order.
+    pub fn effector_positions(&self) -> &[Vector3<f64>] {
+        &self.effector_positions
+    }
+
+    /// Jacobian of end-effector `effector`, 3 x dof_count (after [`effector_jacobians`]).
+    pub fn jacobian(&self, effector: usize) -> &Matrix3xX<f64> {
+        &self.jacobians[effector]
+    }
+
+    /// World direction of DOF `dof`'s joint axis (after [`forward_kinematics`]).
+    pub fn joint_axis(&self, dof: usize) -> &Vector3<f64> {
+        &self.joint_axes[dof]
+    }
+
+    /// A world point on DOF `dof`'s joint axis (after [`forward_kinematics`]).
+    pub fn joint_origin(&self, dof: usize) -> &Vector3<f64> {
+        &self.joint_origins[dof]
+    }
+}
+
+/// Computes every frame's world transform, every joint axis and every end-effector
+/// position for posture `q` (length `model.dof_count()`).
+pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
+    debug_assert_eq!(q.len(), model.dof_count());
+    for (i, frame) in model.frames().iter().enumerate() {
+        let base = match frame.parent {
+            Some(parent) => ws.world[parent] * frame.fixed,
+            None => frame.fixed,
+        };
+        let joint = match frame.dof {
+            Some(dof) => {
+                ws.joint_axes[dof] = base.rotation * Vector3::z();
+                ws.joint_origins[dof] = base.translation.vector;
+                q[dof]
+            }
+            None => 0.0,
+        };
+        ws.world[i] = base * rotation_z(frame.dh.theta + joint) * frame.dh_tail;
+    }
+    for (e, effector) in model.effectors().iter().enumerate() {
+        ws.effector_positions[e] = ws.world[effector.frame]
+            .transform_point(&Point3::from(effector.point))
+            .coords;
+    }
+}
+
+/// Fills every end-effector's Jacobian from the joint axes of the last
+/// [`forward_kinematics`]: column k is `axis_k x (p - origin_k)` for each DOF k that
+/// moves the effector, zero otherwise.
+pub fn effector_jacobians(model: &Model, ws: &mut Workspace) {
+    for (e, effector) in model.effectors().iter().enumerate() {
+        let p = ws.effector_positions[e];
+        let jac = &mut ws.jacobians[e];
+        for &k in &effector.support {
+            let column = ws.joint_axes[k].cross(&(p - ws.joint_origins[k]));
+            jac.set_column(k, &column);
+        }
+    }
+}
+
+/// End-effector positions for posture `q` (allocates a workspace: for one-off use).
+pub fn effector_positions(model: &Model, q: &[f64]) -> Vec<Vector3<f64>> {
+    let mut ws = Workspace::new(model);
+    forward_kinematics(model, &mut ws, q);
+    ws.effector_positions
+}
+
+/// World transforms of every frame for posture `q` (allocates: for one-off use).
+pub fn frame_transforms(model: &Model, q: &[f64]) -> Vec<IsometryMatrix3<f64>> {
+    let mut ws = Workspace::new(model);
+    forward_kinematics(model, &mut ws, q);
+    ws.world
+}

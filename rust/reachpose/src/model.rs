@@ -1,0 +1,646 @@
+//! The model file (`reachpose-model/1`), its validation, and the compiled [`Model`].
+//!
+//! A model is read once, validated once, and then shared read-only (across threads too).
+//! Units: metres and radians. Frame 0 (the global frame) has x to the body's left, y up,
+//! z forward, with its origin at the lowest spine joint.
+
+use nalgebra::{IsometryMatrix3, Matrix3, Matrix4, Rotation3, Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// The format tag every model file carries.
+pub const MODEL_FORMAT: &str = "reachpose-model/1";
+
+/// The identity transform as the file writes it.
+pub const IDENTITY_ROWS: [[f64; 4]; 4] = [
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
+
+/// How far from rigid a `fixed` transform may be (orthonormality of its rotation block).
+pub const RIGID_TOLERANCE: f64 = 1e-6;
+
+/// What is wrong with a model file. Every variant names the part of the file at fault.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ModelError {
+    #[error("model file is not valid reachpose-model/1 JSON: {0}")]
+    Parse(String),
+    #[error("model format is {found:?}; expected {MODEL_FORMAT:?}")]
+    Format { found: String },
+    #[error("{what} name {name:?} is not an identifier ([A-Za-z_][A-Za-z0-9_]*)")]
+    BadName { what: &'static str, name: String },
+    #[error("duplicate {what} name {name:?}")]
+    DuplicateName { what: &'static str, name: String },
+    #[error("{field} is not a finite number ({value})")]
+    NonFinite { field: String, value: f64 },
+    #[error("dof {dof:?}: lower limit {lower} is above upper limit {upper}")]
+    LimitsReversed { dof: String, lower: f64, upper: f64 },
+    #[error("dof {dof:?}: neutral {neutral} is outside its limits [{lower}, {upper}]")]
+    NeutralOutsideLimits {
+        dof: String,
+        neutral: f64,
+        lower: f64,
+        upper: f64,
+    },
+    #[error("dof {dof:?}: {field} is negative ({value}); weights must be >= 0")]
+    NegativeWeight {
+        dof: String,
+        field: &'static str,
+        value: f64,
+    },
+    #[error("frame {frame:?}: parent {parent:?} is not a frame of the model")]
+    UnknownParent { frame: String, parent: String },
+    #[error(
+        "frame {frame:?}: parent {parent:?} is listed after it (frames must be in topological order)"
+    )]
+    ParentAfterChild { frame: String, parent: String },
+    #[error("frame {frame:?}: dof index {dof} is out of range (the model has {dof_count} dofs)")]
+    DofOutOfRange {
+        frame: String,
+        dof: usize,
+        dof_count: usize,
+    },
+    #[error("dof {dof:?} is driven by two frames, {first:?} and {second:?}")]
+    DofDrivenTwice {
+        dof: String,
+        first: String,
+        second: String,
+    },
+    #[error("dof {dof:?} is driven by no frame")]
+    DofUnused { dof: String },
+    #[error("frame {frame:?}: fixed transform is not rigid: {reason}")]
+    FixedNotRigid { frame: String, reason: String },
+    #[error("end-effector {effector:?}: frame {frame:?} is not a frame of the model")]
+    UnknownEffectorFrame { effector: String, frame: String },
+    #[error("the model has no {what}")]
+    Empty { what: &'static str },
+    #[error("unknown built-in model {name:?}; built-in models are {known}")]
+    UnknownBuiltin { name: String, known: String },
+}
+
+// ---------------------------------------------------------------------------------------
+// The file schema
+// ---------------------------------------------------------------------------------------
+
+/// A `reachpose-model/1` file as written on disk. [`Model::compile`] validates it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    pub format: String,
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub dofs: Vec<DofSpec>,
+    pub frames: Vec<FrameSpec>,
+    pub end_effectors: Vec<EffectorSpec>,
+}
+
+/// One generalized coordinate: limits, neutral value and the sign-dependent weight of eq. 9.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DofSpec {
+    pub name: String,
+    /// Radians.
+    pub lower: f64,
+    /// Radians.
+    pub upper: f64,
+    /// Radians; the comfortable neutral posture.
+    pub neutral: f64,
+    /// Weight where q - neutral < 0.
+    pub weight_neg: f64,
+    /// Weight where q - neutral > 0.
+    pub weight_pos: f64,
+}
+
+/// One frame: `T_world = T_world(parent) * fixed * DH(theta + q[dof], d, a, alpha)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrameSpec {
+    pub name: String,
+    /// `None`: the global frame 0.
+    #[serde(default)]
+    pub parent: Option<String>,
+    /// Row-major rigid 4x4; identity when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fixed: Option<[[f64; 4]; 4]>,
+    /// Radians.
+    pub theta: f64,
+    /// Metres, along z of the previous frame.
+    pub d: f64,
+    /// Metres, along x of this frame.
+    pub a: f64,
+    /// Radians, about x of this frame.
+    pub alpha: f64,
+    /// Index of the DOF that adds to `theta`; `None` for a frame with no joint.
+    #[serde(default)]
+    pub dof: Option<usize>,
+}
+
+/// A point fixed in a frame whose world position can be given a target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EffectorSpec {
+    pub name: String,
+    pub frame: String,
+    /// Metres, in the frame's coordinates.
+    pub point: [f64; 3],
+}
+
+// ---------------------------------------------------------------------------------------
+// The compiled model
+// ---------------------------------------------------------------------------------------
+
+/// A generalized coordinate of a compiled model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dof {
+    pub name: String,
+    pub lower: f64,
+    pub upper: f64,
+    pub neutral: f64,
+    pub weight_neg: f64,
+    pub weight_pos: f64,
+    /// The frame whose joint this DOF is.
+    pub frame: usize,
+}
+
+/// The four Denavit-Hartenberg parameters of a frame (paper eq. 2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dh {
+    pub theta: f64,
+    pub d: f64,
+    pub a: f64,
+    pub alpha: f64,
+}
+
+impl Dh {
+    /// The DH matrix `Rz(theta) Tz(d) Tx(a) Rx(alpha)` with the joint value added to theta.
+    pub fn transform(&self, joint: f64) -> IsometryMatrix3<f64> {
+        rotation_z(self.theta + joint) * self.tail()
+    }
+
+    /// The part of the DH matrix that does not depend on the joint: `Tz(d) Tx(a) Rx(alpha)`.
+    pub fn tail(&self) -> IsometryMatrix3<f64> {
+        IsometryMatrix3::from_parts(
+            Translation3::new(self.a, 0.0, self.d),
+            Rotation3::from_axis_angle(&Vector3::x_axis(), self.alpha),
+        )
+    }
+}
+
+/// A frame of a compiled model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub name: String,
+    /// `None`: the global frame 0. Always a lower index than this frame.
+    pub parent: Option<usize>,
+    /// The fixed transform from the parent frame to this frame's joint (identity if absent).
+    pub fixed: IsometryMatrix3<f64>,
+    pub dh: Dh,
+    pub dof: Option<usize>,
+    /// The DH transform's constant part, precomputed for forward kinematics.
+    pub(crate) dh_tail: IsometryMatrix3<f64>,
+    /// Whether `fixed` was given in the file (so that writing the file back omits it).
+    fixed_given: bool,
+}
+
+/// An end-effector of a compiled model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Effector {
+    pub name: String,
+    pub frame: usize,
+    pub point: Vector3<f64>,
+    /// The DOFs that move this effector (those of the frame and its ancestors), in
+    /// increasing order: the effector's Jacobian is zero elsewhere.
+    pub support: Vec<usize>,
+}
+
+/// A validated kinematic model: immutable, cheap to share across threads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Model {
+    name: String,
+    description: String,
+    dofs: Vec<Dof>,
+    frames: Vec<Frame>,
+    effectors: Vec<Effector>,
+}
+
+/// The built-in models, by name, embedded in the binary.
+const BUILTIN: &[(&str, &str)] = &[
+    ("m50", include_str!("../models/m50.json")),
+    ("f05", include_str!("../models/f05.json")),
+    ("m95", include_str!("../models/m95.json")),
+];
+
+/// The name of the default built-in model.
+pub const DEFAULT_MODEL: &str = "m50";
+
+impl Model {
+    /// The default built-in model (`m50`, a 50th-percentile adult male).
+    pub fn default_model() -> Model {
+        Model::builtin(DEFAULT_MODEL).expect("the default built-in model is valid")
+    }
+
+    /// A built-in model by name (`m50`, `f05`, `m95`).
+    pub fn builtin(name: &str) -> Result<Model, ModelError> {
+        let text = BUILTIN
+            .iter()
+            .find(|(builtin, _)| *builtin == name)
+            .map(|(_, text)| *text)
+            .ok_or_else(|| ModelError::UnknownBuiltin {
+                name: name.to_string(),
+                known: Model::builtin_names().join(", "),
+            })?;
+        Model::from_json(text)
+    }
+
+    /// The names of the built-in models; the first is the default.
+    pub fn builtin_names() -> Vec<&'static str> {
+        BUILTIN.iter().map(|(name, _)| *name).collect()
+    }
+
+    /// Parses and validates a `reachpose-model/1` document.
+    pub fn from_json(text: &str) -> Result<Model, ModelError> {
+        let file: ModelFile =
+            serde_json::from_str(text).map_err(|e| ModelError::Parse(e.to_string()))?;
+        Model::compile(&file)
+    }
+
+    /// Validates a model file and compiles it.
+    pub fn compile(file: &ModelFile) -> Result<Model, ModelError> {
+        if file.format != MODEL_FORMAT {
+            return Err(ModelError::Format {
+                found: file.format.clone(),
+            });
+        }
+        if file.dofs.is_empty() {
+            return Err(ModelError::Empty { what: "dofs" });
+        }
+        if file.frames.is_empty() {
+            return Err(ModelError::Empty { what: "frames" });
+        }
+        if file.end_effectors.is_empty() {
+            return Err(ModelError::Empty {
+                what: "end_effectors",
+            });
+        }
+
+        let mut dofs = Vec::with_capacity(file.dofs.len());
+        for (i, spec) in file.dofs.iter().enumerate() {
+            check_identifier("dof", &spec.name)?;
+            if file.dofs[..i].iter().any(|d| d.name == spec.name) {
+                return Err(duplicate("dof", &spec.name));
+            }
+            for (field, value) in [
+                ("lower", spec.lower),
+                ("upper", spec.upper),
+                ("neutral", spec.neutral),
+                ("weight_neg", spec.weight_neg),
+                ("weight_pos", spec.weight_pos),
+            ] {
+                check_finite(|| format!("dof {:?} field {field}", spec.name), value)?;
+            }
+            if spec.lower > spec.upper {
+                return Err(ModelError::LimitsReversed {
+                    dof: spec.name.clone(),
+                    lower: spec.lower,
+                    upper: spec.upper,
+                });
+            }
+            if spec.neutral < spec.lower || spec.neutral > spec.upper {
+                return Err(ModelError::NeutralOutsideLimits {
+                    dof: spec.name.clone(),
+                    neutral: spec.neutral,
+                    lower: spec.lower,
+                    upper: spec.upper,
+                });
+            }
+            for (field, value) in [
+                ("weight_neg", spec.weight_neg),
+                ("weight_pos", spec.weight_pos),
+            ] {
+                if value < 0.0 {
+                    return Err(ModelError::NegativeWeight {
+                        dof: spec.name.clone(),
+                        field,
+                        value,
+                    });
+                }
+            }
+            dofs.push(Dof {
+                name: spec.name.clone(),
+                lower: spec.lower,
+                upper: spec.upper,
+                neutral: spec.neutral,
+                weight_neg: spec.weight_neg,
+                weight_pos: spec.weight_pos,
+                frame: usize::MAX,
+            });
+        }
+
+        let mut frames: Vec<Frame> = Vec::with_capacity(file.frames.len());
+        for (i, spec) in file.frames.iter().enumerate() {
+            check_identifier("frame", &spec.name)?;
+            if file.frames[..i].iter().any(|f| f.name == spec.name) {
+                return Err(duplicate("frame", &spec.name));
+            }
+            let parent = match &spec.parent {
+                None => None,
+                Some(parent) => match file.frames.iter().position(|f| &f.name == parent) {
+                    Some(p) if p < i => Some(p),
+                    Some(_) => {
+                        return Err(ModelError::ParentAfterChild {
+                            frame: spec.name.clone(),
+                            parent: parent.clone(),
+                        });
+                    }
+                    None => {
+                        return Err(ModelError::UnknownParent {
+                            frame: spec.name.clone(),
+                            parent: parent.clone(),
+                        });
+                    }
+                },
+            };
+            for (field, value) in [
+                ("theta", spec.theta),
+                ("d", spec.d),
+                ("a", spec.a),
+                ("alpha", spec.alpha),
+            ] {
+                check_finite(|| format!("frame {:?} field {field}", spec.name), value)?;
+            }
+            let fixed = match &spec.fixed {
+                None => IsometryMatrix3::identity(),
+                Some(rows) => rigid_from_rows(&spec.name, rows)?,
+            };
+            if let Some(dof) = spec.dof {
+                let Some(driven) = dofs.get_mut(dof) else {
+                    return Err(ModelError::DofOutOfRange {
+                        frame: spec.name.clone(),
+                        dof,
+                        dof_count: file.dofs.len(),
+                    });
+                };
+                if driven.frame != usize::MAX {
+                    return Err(ModelError::DofDrivenTwice {
+                        dof: driven.name.clone(),
+                        first: file.frames[driven.frame].name.clone(),
+                        second: spec.name.clone(),
+                    });
+                }
+                driven.frame = i;
+            }
+            let dh = Dh {
+                theta: spec.theta,
+                d: spec.d,
+                a: spec.a,
+                alpha: spec.alpha,
+            };
+            frames.push(Frame {
+                name: spec.name.clone(),
+                parent,
+                fixed,
+                dh,
+                dof: spec.dof,
+                dh_tail: dh.tail(),
+                fixed_given: spec.fixed.is_some(),
+            });
+        }
+        if let Some(unused) = dofs.iter().find(|d| d.frame == usize::MAX) {
+            return Err(ModelError::DofUnused {
+                dof: unused.name.clone(),
+            });
+        }
+
+        let mut effectors: Vec<Effector> = Vec::with_capacity(file.end_effectors.len());
+        for (i, spec) in file.end_effectors.iter().enumerate() {
+            check_identifier("end-effector", &spec.name)?;
+            if file.end_effectors[..i].iter().any(|e| e.name == spec.name) {
+                return Err(duplicate("end-effector", &spec.name));
+            }
+            for (axis, value) in ["x", "y", "z"].iter().zip(spec.point) {
+                check_finite(
+                    || format!("end-effector {:?} point {axis}", spec.name),
+                    value,
+                )?;
+            }
+            let frame = frames
+                .iter()
+                .position(|f| f.name == spec.frame)
+                .ok_or_else(|| ModelError::UnknownEffectorFrame {
+                    effector: spec.name.clone(),
+                    frame: spec.frame.clone(),
+                })?;
+            let mut support = Vec::new();
+            let mut cursor = Some(frame);
+            while let Some(f) = cursor {
+                if let Some(dof) = frames[f].dof {
+                    support.push(dof);
+                }
+                cursor = frames[f].parent;
+            }
+            support.sort_unstable();
+            effectors.push(Effector {
+                name: spec.name.clone(),
+                frame,
+                point: Vector3::from(spec.point),
+                support,
+            });
+        }
+
+        Ok(Model {
+            name: file.name.clone(),
+            description: file.description.clone(),
+            dofs,
+            frames,
+            effectors,
+        })
+    }
+
+    /// The model as a `reachpose-model/1` file.
+    pub fn to_file(&self) -> ModelFile {
+        ModelFile {
+            format: MODEL_FORMAT.to_string(),
+            name: self.name.clone(),
+            description: self.description.clone(),
+            dofs: self
+                .dofs
+                .iter()
+                .map(|d| DofSpec {
+                    name: d.name.clone(),
+                    lower: d.lower,
+                    upper: d.upper,
+                    neutral: d.neutral,
+                    weight_neg: d.weight_neg,
+                    weight_pos: d.weight_pos,
+                })
+                .collect(),
+            frames: self
+                .frames
+                .iter()
+                .map(|f| FrameSpec {
+                    name: f.name.clone(),
+                    parent: f.parent.map(|p| self.frames[p].name.clone()),
+                    fixed: f.fixed_given.then(|| rows_from_rigid(&f.fixed)),
+                    theta: f.dh.theta,
+                    d: f.dh.d,
+                    a: f.dh.a,
+                    alpha: f.dh.alpha,
+                    dof: f.dof,
+                })
+                .collect(),
+            end_effectors: self
+                .effectors
+                .iter()
+                .map(|e| EffectorSpec {
+                    name: e.name.clone(),
+                    frame: self.frames[e.frame].name.clone(),
+                    point: e.point.into(),
+                })
+                .collect(),
+        }
+    }
+
+    /// The model as pretty-printed `reachpose-model/1` JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(&self.to_file()).expect("a model file always serializes")
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    pub fn description(&self) -> &str {
+        &self.description
+    }
+    pub fn dofs(&self) -> &[Dof] {
+        &self.dofs
+    }
+    pub fn frames(&self) -> &[Frame] {
+        &self.frames
+    }
+    pub fn effectors(&self) -> &[Effector] {
+        &self.effectors
+    }
+    pub fn dof_count(&self) -> usize {
+        self.dofs.len()
+    }
+    pub fn frame_count(&self) -> usize {
+        self.frames.len()
+    }
+    pub fn effector_count(&self) -> usize {
+        self.effectors.len()
+    }
+
+    /// Index of the DOF with this name.
+    pub fn dof_index(&self, name: &str) -> Option<usize> {
+        self.dofs.iter().position(|d| d.name == name)
+    }
+    /// Index of the frame with this name.
+    pub fn frame_index(&self, name: &str) -> Option<usize> {
+        self.frames.iter().position(|f| f.name == name)
+    }
+    /// Index of the end-effector with this name.
+    pub fn effector_index(&self, name: &str) -> Option<usize> {
+        self.effectors.iter().position(|e| e.name == name)
+    }
+
+    /// The neutral posture.
+    pub fn neutral(&self) -> Vec<f64> {
+        self.dofs.iter().map(|d| d.neutral).collect()
+    }
+    /// Whether every coordinate of `q` lies within its limits (and `q` has the right length).
+    pub fn within_limits(&self, q: &[f64]) -> bool {
+        q.len() == self.dofs.len()
+            && q.iter()
+                .zip(&self.dofs)
+                .all(|(v, d)| *v >= d.lower && *v <= d.upper)
+    }
+}
+
+/// Rotation about z by `angle` as a rigid transform.
+pub(crate) fn rotation_z(angle: f64) -> IsometryMatrix3<f64> {
+    let (s, c) = angle.sin_cos();
+    IsometryMatrix3::from_parts(
+        Translation3::identity(),
+        Rotation3::from_matrix_unchecked(Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)),
+    )
+}
+
+/// Converts a rigid transform to row-major rows, as the file stores it.
+pub fn rows_from_rigid(t: &IsometryMatrix3<f64>) -> [[f64; 4]; 4] {
+    let m: Matrix4<f64> = t.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+fn rigid_from_rows(frame: &str, rows: &[[f64; 4]; 4]) -> Result<IsometryMatrix3<f64>, ModelError> {
+    for (r, row) in rows.iter().enumerate() {
+        for (c, value) in row.iter().enumerate() {
+            check_finite(|| format!("frame {frame:?} field fixed[{r}][{c}]"), *value)?;
+        }
+    }
+    let not_rigid = |reason: String| ModelError::FixedNotRigid {
+        frame: frame.to_string(),
+        reason,
+    };
+    if rows[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(not_rigid(format!(
+            "last row is {:?}, expected [0, 0, 0, 1]",
+            rows[3]
+        )));
+    }
+    let rotation = Matrix3::from_fn(|r, c| rows[r][c]);
+    let orthonormality = (rotation.transpose() * rotation - Matrix3::identity()).amax();
+    if orthonormality > RIGID_TOLERANCE {
+        return Err(not_rigid(format!(
+            "rotation block is not orthonormal (|R^T R - I| = {orthonormality:.3e})"
+        )));
+    }
+    if rotation.determinant() < 0.0 {
+        return Err(not_rigid(
+            "rotation block is a reflection (determinant -1)".into(),
+        ));
+    }
+    Ok(IsometryMatrix3::from_parts(
+        Translation3::new(rows[0][3], rows[1][3], rows[2][3]),
+        Rotation3::from_matrix_unchecked(rotation),
+    ))
+}
+
+fn check_finite(field: impl FnOnce() -> String, value: f64) -> Result<(), ModelError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(ModelError::NonFinite {
+            field: field(),
+            value,
+        })
+    }
+}
+
+fn duplicate(what: &'static str, name: &str) -> ModelError {
+    ModelError::DuplicateName {
+        what,
+        name: name.to_string(),
+    }
+}
+
+/// Whether `name` matches `[A-Za-z_][A-Za-z0-9_]*`.
+pub fn is_identifier(name: &str) -> bool {
+    let mut chars = name.chars();
+    matches!(chars.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+fn check_identifier(what: &'static str, name: &str) -> Result<(), ModelError> {
+    if is_identifier(name) {
+        Ok(())
+    } else {
+        Err(ModelError::BadName {
+            what,
+            name: name.to_string(),
+        })
+    }
+}

@@ -1,0 +1,46 @@
+//! The source paper's experiments as data (PAPER.md, "The experiments").
+//! Targets are in centimetres in frame 0, as printed in the paper.
+
+/// One of the paper's target sets.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetSet {
+    pub number: usize,
+    /// Right-hand target, centimetres.
+    pub right_cm: [f64; 3],
+    /// Left-hand target, centimetres.
+    pub left_cm: [f64; 3],
+}
+
+impl TargetSet {
+    /// Right-hand target in metres.
+    pub fn right(&self) -> [f64; 3] {
+        self.right_cm.map(|v| v / 100.0)
+    }
+    /// Left-hand target in metres.
+    pub fn left(&self) -> [f64; 3] {
+        self.left_cm.map(|v| v / 100.0)
+    }
+}
+
+/// The paper's three target sets.
+pub const TARGET_SETS: [TargetSet; 3] = [
+    TargetSet {
+        number: 1,
+        right_cm: [-41.7, -4.3, 38.7],
+        left_cm: [39.1, -4.4, 40.1],
+    },
+    TargetSet {
+        number: 2,
+        right_cm: [-65.3, 44.7, -41.0],
+        left_cm: [39.4, -5.2, 40.6],
+    },
+    TargetSet {
+        number: 3,
+        right_cm: [-41.3, 44.5, 60.9],
+        left_cm: [-36.4, 44.4, 63.8],
+    },
+];
+
+/// The paper's reported solve times (2.6 GHz Pentium 4), seconds.
+pub const PAPER_DUAL_ARM_SECONDS: f64 = 0.15;
+pub const PAPER_SINGLE_ARM_SECONDS: f64 = 0.10;
