@@ -25,7 +25,7 @@ fn main() {
                 .with_target(l, p[l].into()),
         );
     }
-    for form in [ConstraintForm::Components, ConstraintForm::SquaredDistance] {
+    for form in [ConstraintForm::Distance, ConstraintForm::SquaredDistance] {
         let opts = SolveOptions {
             constraint_form: form,
             ..Default::default()
@@ -41,6 +41,15 @@ fn main() {
             if s.status == Status::Converged {
                 conv += 1
             } else {
+                if conv < 1000 && other.values().sum::<i32>() < 4 {
+                    let mut sv = reachpose::Solver::new(&model);
+                    println!(
+                        "  {:?} {:?} evals {}",
+                        s.message,
+                        sv.kkt(pr, &s.q),
+                        s.evaluations
+                    );
+                }
                 *other
                     .entry(format!(
                         "{:?} {:?}",

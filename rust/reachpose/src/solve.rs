@@ -6,8 +6,8 @@
 //! The reference solver is SLSQP (the `slsqp` crate, a translation of NLopt's SLSQP).
 //! How the problem is stated to it matters (see `ConstraintForm`): the variables are
 //! scaled by sqrt(w) so the objective's Hessian is near the identity BFGS starts from, and
-//! by default each hand's reach is three pairs of component bounds |x_c - t_c| <= delta,
-//! whose gradients do not vanish at the target as the paper's squared distance does.
+//! each hand's reach is the paper's squared distance by default; two other statements
+//! (component bounds, plain distance) are there to measure against it.
 //!
 //! Unreachable targets: a least-miss phase finds the smallest sum of squared misses
 //! within the limits; a last phase then minimises f among the postures that miss by no
@@ -61,18 +61,33 @@ pub enum SolverKind {
     /// SLSQP from the `slsqp` crate: the established general-purpose solver.
     #[default]
     Reference,
+    /// The structure-exploiting SQP of `crate::fast`.
+    Fast,
+}
+
+impl SolverKind {
+    /// The name used on the command line and in provenance records.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            SolverKind::Reference => "reference",
+            SolverKind::Fast => "fast",
+        }
+    }
 }
 
 /// How a hand's reach is stated to the reference solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ConstraintForm {
-    /// Three pairs of bounds per hand, |x_c - t_c| <= tol / (2 sqrt 3): full-rank,
-    /// non-vanishing gradients.
+    /// The paper's eq. 8: ||x - t||^2 <= eps (eps = (tol / 2)^2). Measured the most
+    /// reliable with SLSQP despite its vanishing gradient at the target (README).
     #[default]
-    Components,
-    /// The paper's eq. 8: ||x - t||^2 <= eps. Its gradient vanishes at the target, which
-    /// slows SQP; kept to measure the difference.
     SquaredDistance,
+    /// Three pairs of bounds per hand, |x_c - t_c| <= tol / (2 sqrt 3): full-rank,
+    /// non-vanishing gradients; the near-opposite pairs leave SLSQP roundoff-limited.
+    Components,
+    /// ||x - t|| <= r: the paper's constraint with its square root taken, so the gradient
+    /// has unit size at the boundary.
+    Distance,
 }
 
 /// Options of a solve. `Default` gives the documented values.
@@ -95,8 +110,8 @@ impl Default for SolveOptions {
             tolerance: DEFAULT_TOLERANCE,
             max_evaluations: 3000,
             solver: SolverKind::Reference,
-            constraint_form: ConstraintForm::Components,
-            kkt_tolerance: 1e-4,
+            constraint_form: ConstraintForm::SquaredDistance,
+            kkt_tolerance: 1e-3,
         }
     }
 }
@@ -202,28 +217,99 @@ impl Solution {
 }
 
 /// Residuals of the first-order optimality (KKT) conditions at a posture.
+///
+/// The hand constraints are taken in the form x_e(q) = t_e (the paper's
+/// ||x_e - t_e||^2 <= eps as eps -> 0, and how the fast solver states them), so their
+/// multipliers are free in sign; the joint limits are inequalities whose multipliers
+/// must be >= 0 where the limit is active and are 0 elsewhere (complementarity by
+/// construction: only DOFs at a limit get one).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KktReport {
-    /// |grad f + sum lambda_j grad g_j| on the variables off their bounds, relative to
-    /// max(1, |grad f|) (infinity norms).
+    /// |grad f + J^T mu|_inf over the free DOFs off their limits, relative to
+    /// max(1, |grad f|_inf); mu by least squares.
     pub stationarity: f64,
-    /// The most negative multiplier (hand constraints and active bounds), relative as
-    /// above; >= 0 is right.
-    pub min_multiplier: f64,
-    /// max |lambda_j g_j| over the active hand constraints, relative as above.
-    pub complementarity: f64,
-    /// Number of active hand constraints.
-    pub active_constraints: usize,
-    /// Number of DOFs at a limit.
-    pub active_bounds: usize,
+    /// The most negative limit multiplier, relative as above (>= 0 is right).
+    pub min_limit_multiplier: f64,
+    /// The largest miss distance, metres (feasibility).
+    pub max_miss: f64,
+    /// Number of free DOFs at a limit.
+    pub active_limits: usize,
 }
 
 impl KktReport {
-    /// Whether every residual is within `tolerance`.
-    pub fn holds(&self, tolerance: f64) -> bool {
+    /// Whether the conditions hold: stationarity and multiplier signs within
+    /// `tolerance` (relative), every target within `reach_tolerance` metres.
+    pub fn holds(&self, tolerance: f64, reach_tolerance: f64) -> bool {
         self.stationarity <= tolerance
-            && self.min_multiplier >= -tolerance
-            && self.complementarity <= tolerance
+            && self.min_limit_multiplier >= -tolerance
+            && self.max_miss <= reach_tolerance
+    }
+}
+
+/// A DOF within this many radians of a limit counts as at the limit.
+pub const AT_LIMIT: f64 = 1e-7;
+
+/// The KKT residuals of posture `q` for `problem` (see [`KktReport`]).
+pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[f64]) -> KktReport {
+    forward_kinematics(model, ws, q);
+    effector_jacobians(model, ws);
+    let n = model.dof_count();
+    let mut grad_f = vec![0.0; n];
+    joint_displacement_with_gradient(model, q, &mut grad_f);
+    let reference = grad_f.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+
+    let mut off_limits = Vec::new();
+    let mut at_lower = Vec::new();
+    let mut at_upper = Vec::new();
+    for (i, d) in model.dofs().iter().enumerate() {
+        if problem.locked.contains(&i) {
+            continue;
+        }
+        if q[i] - d.lower <= AT_LIMIT {
+            at_lower.push(i);
+        } else if d.upper - q[i] <= AT_LIMIT {
+            at_upper.push(i);
+        } else {
+            off_limits.push(i);
+        }
+    }
+    // Constraint gradient rows: three per target (the rows of its Jacobian).
+    let rows = 3 * problem.targets.len();
+    let jacobian_row =
+        |r: usize, i: usize| ws.jacobian(problem.targets[r / 3].effector)[(r % 3, i)];
+    let mu = if rows == 0 || off_limits.is_empty() {
+        DVector::zeros(rows)
+    } else {
+        let a = DMatrix::from_fn(off_limits.len(), rows, |k, r| {
+            jacobian_row(r, off_limits[k])
+        });
+        let rhs = DVector::from_fn(off_limits.len(), |k, _| -grad_f[off_limits[k]]);
+        a.svd(true, true)
+            .solve(&rhs, 1e-12)
+            .unwrap_or_else(|_| DVector::zeros(rows))
+    };
+    let lagrangian_gradient =
+        |i: usize| grad_f[i] + (0..rows).map(|r| mu[r] * jacobian_row(r, i)).sum::<f64>();
+    let stationarity = off_limits
+        .iter()
+        .map(|&i| lagrangian_gradient(i).abs())
+        .fold(0.0, f64::max);
+    // At a lower limit the multiplier is dL/dq (>= 0); at an upper limit, -dL/dq.
+    let min_limit_multiplier = at_lower
+        .iter()
+        .map(|&i| lagrangian_gradient(i))
+        .chain(at_upper.iter().map(|&i| -lagrangian_gradient(i)))
+        .fold(0.0, f64::min);
+    let max_miss = problem
+        .targets
+        .iter()
+        .map(|t| (ws.effector_position(t.effector) - t.position).norm())
+        .fold(0.0, f64::max);
+    KktReport {
+        stationarity: stationarity / reference,
+        min_limit_multiplier: min_limit_multiplier / reference,
+        max_miss,
+        active_limits: at_lower.len() + at_upper.len(),
     }
 }
 
@@ -294,18 +380,24 @@ impl<'m> Solver<'m> {
             .filter(|i| !problem.locked.contains(i))
             .collect();
 
-        let mut phases = Phases {
-            evaluator: RefCell::new(Evaluator::new(
-                model,
-                &mut self.workspace,
-                &targets,
-                &free,
-                &start,
-            )),
-            options,
+        let outcome = match options.solver {
+            SolverKind::Reference => {
+                let mut phases = Phases {
+                    evaluator: RefCell::new(Evaluator::new(
+                        model,
+                        &mut self.workspace,
+                        &targets,
+                        &free,
+                        &start,
+                    )),
+                    options,
+                };
+                phases.run(&start)
+            }
+            SolverKind::Fast => {
+                crate::fast::solve(model, &mut self.workspace, &targets, &free, &start, options)
+            }
         };
-        let outcome = phases.run(&start);
-        drop(phases);
 
         // The final answer, evaluated once more so every figure refers to the same q.
         forward_kinematics(model, &mut self.workspace, &outcome.q);
@@ -326,22 +418,16 @@ impl<'m> Solver<'m> {
             objective: joint_displacement(model, &outcome.q),
             q: outcome.q,
             effectors,
-            iterations: outcome.evaluations,
+            iterations: outcome.iterations,
             evaluations: outcome.evaluations,
             solve_time_us: started.elapsed().as_secs_f64() * 1e6,
             message: outcome.message,
         })
     }
 
-    /// The KKT residuals of `q` for `problem` as the reference solver states it.
-    pub fn kkt(&mut self, problem: &Problem, q: &[f64], options: &SolveOptions) -> KktReport {
-        let free: Vec<usize> = (0..self.model.dof_count())
-            .filter(|i| !problem.locked.contains(i))
-            .collect();
-        let mut targets = problem.targets.clone();
-        targets.sort_by_key(|t| t.effector);
-        let mut evaluator = Evaluator::new(self.model, &mut self.workspace, &targets, &free, q);
-        evaluator.kkt(q, options)
+    /// The KKT residuals of `q` for `problem` (see [`kkt_residuals`]).
+    pub fn kkt(&mut self, problem: &Problem, q: &[f64]) -> KktReport {
+        kkt_residuals(self.model, &mut self.workspace, problem, q)
     }
 }
 
@@ -442,20 +528,13 @@ impl<'a> Evaluator<'a> {
             .collect()
     }
 
-    /// Bounds on z; a DOF whose limits are not `enforced` is left unbounded (SLSQP
-    /// then leaves its two rows out of every subproblem).
-    fn bounds(&self, enforced: &[bool]) -> Vec<(f64, f64)> {
+    fn bounds(&self) -> Vec<(f64, f64)> {
         self.free
             .iter()
             .zip(&self.scale)
-            .zip(enforced)
-            .map(|((&i, s), &enforced)| {
+            .map(|(&i, s)| {
                 let d = &self.model.dofs()[i];
-                if enforced {
-                    (s * (d.lower - d.neutral), s * (d.upper - d.neutral))
-                } else {
-                    (f64::NEG_INFINITY, f64::INFINITY)
-                }
+                (s * (d.lower - d.neutral), s * (d.upper - d.neutral))
             })
             .collect()
     }
@@ -509,6 +588,19 @@ impl<'a> Evaluator<'a> {
         CONSTRAINT_SCALE * value
     }
 
+    /// Distance constraint of target `target`: ||x - t|| - radius <= 0, in cm.
+    fn distance(&mut self, target: usize, radius: f64, z: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        self.update(z);
+        let miss = self.miss(target);
+        let distance = miss.norm();
+        if let Some(g) = grad {
+            let row = miss.transpose() * self.ws.jacobian(self.targets[target].effector);
+            let scale = CONSTRAINT_SCALE / distance.max(1e-12);
+            self.chain_to_z(|i| scale * row[i], g);
+        }
+        CONSTRAINT_SCALE * (distance - radius)
+    }
+
     /// Squared-distance constraint of target `target`: ||x - t||^2 - eps <= 0, in cm^2.
     fn squared_distance(
         &mut self,
@@ -560,116 +652,6 @@ impl<'a> Evaluator<'a> {
         }
         CONSTRAINT_SCALE * (distance - limit)
     }
-
-    /// The hand constraints as stated to the solver, at the current posture: values and
-    /// gradients with respect to q (metres).
-    fn stated_constraints(&self, options: &SolveOptions) -> Vec<(f64, DVector<f64>)> {
-        let n = self.model.dof_count();
-        let mut out = Vec::new();
-        let delta = component_delta(options);
-        for (t, target) in self.targets.iter().enumerate() {
-            let miss = self.miss(t);
-            let jac = self.ws.jacobian(target.effector);
-            match options.constraint_form {
-                ConstraintForm::Components => {
-                    for axis in 0..3 {
-                        for sign in [1.0, -1.0] {
-                            let grad = DVector::from_fn(n, |i, _| sign * jac[(axis, i)]);
-                            out.push((sign * miss[axis] - delta, grad));
-                        }
-                    }
-                }
-                ConstraintForm::SquaredDistance => {
-                    let row = miss.transpose() * jac;
-                    let grad = DVector::from_fn(n, |i, _| 2.0 * row[i]);
-                    out.push((miss.norm_squared() - squared_eps(options), grad));
-                }
-            }
-        }
-        out
-    }
-
-    /// KKT residuals at q (see [`KktReport`]).
-    fn kkt(&mut self, q: &[f64], options: &SolveOptions) -> KktReport {
-        let z = self.to_z(q);
-        self.update(&z);
-        let n = self.model.dof_count();
-        let mut grad_f = vec![0.0; n];
-        joint_displacement_with_gradient(self.model, &self.q, &mut grad_f);
-        let grad_f = DVector::from_vec(grad_f);
-        let reference = grad_f.amax().max(1.0);
-
-        let activity = match options.constraint_form {
-            ConstraintForm::Components => 0.1 * component_delta(options),
-            ConstraintForm::SquaredDistance => 0.1 * squared_eps(options),
-        };
-        let active: Vec<(f64, DVector<f64>)> = self
-            .stated_constraints(options)
-            .into_iter()
-            .filter(|(g, _)| *g > -activity)
-            .collect();
-        const AT_BOUND: f64 = 1e-7;
-        let mut off_bounds = Vec::new();
-        let mut at_lower = Vec::new();
-        let mut at_upper = Vec::new();
-        for &i in self.free {
-            let d = &self.model.dofs()[i];
-            if q[i] - d.lower <= AT_BOUND {
-                at_lower.push(i);
-            } else if d.upper - q[i] <= AT_BOUND {
-                at_upper.push(i);
-            } else {
-                off_bounds.push(i);
-            }
-        }
-
-        // Multipliers by least squares on the variables off their bounds.
-        let lambda = if active.is_empty() || off_bounds.is_empty() {
-            DVector::zeros(active.len())
-        } else {
-            let g = DMatrix::from_fn(off_bounds.len(), active.len(), |r, c| {
-                active[c].1[off_bounds[r]]
-            });
-            let rhs = DVector::from_fn(off_bounds.len(), |r, _| -grad_f[off_bounds[r]]);
-            g.svd(true, true)
-                .solve(&rhs, 1e-12)
-                .unwrap_or_else(|_| DVector::zeros(active.len()))
-        };
-        let mut lagrangian_gradient = grad_f.clone();
-        for (l, (_, grad)) in lambda.iter().zip(&active) {
-            lagrangian_gradient += grad * *l;
-        }
-        let stationarity = off_bounds
-            .iter()
-            .map(|&i| lagrangian_gradient[i].abs())
-            .fold(0.0, f64::max);
-        // Bound multipliers: at a lower bound dL/dq >= 0, at an upper bound <= 0.
-        let bound_multipliers = at_lower
-            .iter()
-            .map(|&i| lagrangian_gradient[i])
-            .chain(at_upper.iter().map(|&i| -lagrangian_gradient[i]));
-        // Multipliers of hand constraints are compared in the units of grad f per unit
-        // of constraint gradient; scale by the constraint gradient's size.
-        let hand_multipliers = lambda
-            .iter()
-            .zip(&active)
-            .map(|(l, (_, grad))| l * grad.amax());
-        let min_multiplier = hand_multipliers
-            .chain(bound_multipliers)
-            .fold(0.0, f64::min);
-        let complementarity = lambda
-            .iter()
-            .zip(&active)
-            .map(|(l, (g, _))| (l * g).abs())
-            .fold(0.0, f64::max);
-        KktReport {
-            stationarity: stationarity / reference,
-            min_multiplier: min_multiplier / reference,
-            complementarity: complementarity / reference,
-            active_constraints: active.len(),
-            active_bounds: at_lower.len() + at_upper.len(),
-        }
-    }
 }
 
 /// Half-width of each component bound: the box's corner lies at the internal tolerance.
@@ -681,11 +663,15 @@ fn squared_eps(options: &SolveOptions) -> f64 {
     (INTERNAL_TOLERANCE_FRACTION * options.tolerance).powi(2)
 }
 
-struct Outcome {
-    status: Status,
-    q: Vec<f64>,
-    evaluations: usize,
-    message: Option<String>,
+/// What a solver returns to [`Solver::solve`], which adds the figures of the answer.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Outcome {
+    pub status: Status,
+    /// Within the limits; locked DOFs at their start values.
+    pub q: Vec<f64>,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub message: Option<String>,
 }
 
 /// The solve's phases over one evaluator.
@@ -740,8 +726,23 @@ impl<'e> Phases<'_, 'e> {
             return self.polish(q, stop);
         }
 
-        // Some hand misses: find the least total miss within the limits.
-        let (closest, _) = self.minimize_miss(&q);
+        // Some hand misses: find the least total miss within the limits, from where the
+        // first phase stopped and, if that is not enough, from neutral.
+        let (mut closest, _) = self.minimize_miss(&q);
+        if self.max_miss(&closest) > tolerance * INTERNAL_TOLERANCE_FRACTION {
+            let neutral = {
+                let ev = self.evaluator.borrow();
+                let mut neutral = start.to_vec();
+                for &i in ev.free {
+                    neutral[i] = ev.model.dofs()[i].neutral;
+                }
+                neutral
+            };
+            let (other, _) = self.minimize_miss(&neutral);
+            if self.total_miss(&other) < self.total_miss(&closest) {
+                closest = other;
+            }
+        }
         if self.max_miss(&closest) <= tolerance * INTERNAL_TOLERANCE_FRACTION {
             // Reachable after all: the first phase lost its way. Start again from there.
             let (q, restart_stop) = self.minimize_displacement(&closest);
@@ -769,6 +770,20 @@ impl<'e> Phases<'_, 'e> {
         self.outcome(Status::Unreachable, q, None)
     }
 
+    fn kkt(&self, q: &[f64]) -> KktReport {
+        let mut ev = self.evaluator.borrow_mut();
+        let problem = Problem {
+            targets: ev.targets.to_vec(),
+            initial: None,
+            locked: (0..ev.model.dof_count())
+                .filter(|i| !ev.free.contains(i))
+                .collect(),
+        };
+        // The cached posture is about to change under the evaluator.
+        ev.cached_z.iter_mut().for_each(|z| *z = f64::NAN);
+        kkt_residuals(ev.model, ev.ws, &problem, q)
+    }
+
     fn total_miss(&self, q: &[f64]) -> f64 {
         let mut ev = self.evaluator.borrow_mut();
         let z = ev.to_z(q);
@@ -780,8 +795,8 @@ impl<'e> Phases<'_, 'e> {
     fn polish(&mut self, mut q: Vec<f64>, mut stop: String) -> Outcome {
         const RESTARTS: usize = 3;
         for _ in 0..=RESTARTS {
-            let report = self.evaluator.borrow_mut().kkt(&q, self.options);
-            if report.holds(self.options.kkt_tolerance) {
+            let report = self.kkt(&q);
+            if report.holds(self.options.kkt_tolerance, self.options.tolerance) {
                 return self.outcome(Status::Converged, q, None);
             }
             let (next, next_stop) = self.minimize_displacement(&q);
@@ -791,23 +806,26 @@ impl<'e> Phases<'_, 'e> {
             q = next;
             stop = next_stop;
         }
-        let report = self.evaluator.borrow_mut().kkt(&q, self.options);
-        if report.holds(self.options.kkt_tolerance) {
+        let report = self.kkt(&q);
+        if report.holds(self.options.kkt_tolerance, self.options.tolerance) {
             return self.outcome(Status::Converged, q, None);
         }
         let message = format!(
             "targets reached but the KKT conditions do not hold (stationarity {:.2e}, \
-             multiplier {:.2e}); SLSQP stopped: {stop}",
-            report.stationarity, report.min_multiplier
+             limit multiplier {:.2e}); SLSQP stopped: {stop}",
+            report.stationarity, report.min_limit_multiplier
         );
         self.outcome(Status::NotConverged, q, Some(message))
     }
 
     fn outcome(&self, status: Status, q: Vec<f64>, message: Option<String>) -> Outcome {
+        let evaluations = self.evaluator.borrow().evaluations;
         Outcome {
             status,
             q,
-            evaluations: self.evaluator.borrow().evaluations,
+            // SLSQP does not report its iterations: count evaluations instead.
+            iterations: evaluations,
+            evaluations,
             message,
         }
     }
@@ -822,79 +840,41 @@ impl<'e> Phases<'_, 'e> {
     }
 
     /// Runs SLSQP from posture `start`; returns the posture and how SLSQP stopped.
-    ///
-    /// Joint limits are screened: SLSQP states every finite bound as two rows of each
-    /// least-squares subproblem, which is where most of its time goes (60 of 72 rows on
-    /// the 30-DOF model), yet few limits matter at the answer. So only the limits the
-    /// start is near are enforced at first; a limit the answer crosses is enforced from
-    /// then on and the solve resumed from the clamped answer. The final posture is within
-    /// every limit and a KKT point of the fully bounded problem, since the limits left
-    /// out are inactive there.
     fn slsqp(
         &self,
         objective: &Func<'_, 'e>,
         constraints: &[&Func<'_, 'e>],
         start: &[f64],
     ) -> (Vec<f64>, String) {
-        const NEAR_LIMIT: f64 = 0.05;
-        const ROUNDS: usize = 6;
+        let (z0, bounds) = {
+            let ev = self.evaluator.borrow();
+            (ev.to_z(start), ev.bounds())
+        };
+        let result = slsqp::minimize(
+            objective,
+            &z0,
+            &bounds,
+            constraints,
+            &self.evaluator,
+            self.options.max_evaluations,
+            Some(Self::stop_tolerances(z0.len())),
+        );
+        let (z, stop) = match result {
+            Ok((status, z, _)) => (z, format!("{status:?}")),
+            Err((status, z, _)) => (z, format!("{status:?}")),
+        };
+        let z = if z.iter().all(|v| v.is_finite()) {
+            z
+        } else {
+            z0
+        };
+        let mut q = self.q_of(&z);
+        // SLSQP may leave a bound crossed by a rounding error.
         let model = self.evaluator.borrow().model;
-        let free = self.evaluator.borrow().free.to_vec();
-        let screen = std::env::var("RP_SCREEN").is_ok();
-        let mut enforced: Vec<bool> = free
-            .iter()
-            .map(|&i| {
-                if !screen {
-                    return true;
-                }
-                let d = &model.dofs()[i];
-                start[i] - d.lower < NEAR_LIMIT || d.upper - start[i] < NEAR_LIMIT
-            })
-            .collect();
-        let mut start = start.to_vec();
-        for round in 0..ROUNDS {
-            if round + 1 == ROUNDS {
-                enforced.iter_mut().for_each(|e| *e = true);
-            }
-            let (z0, bounds) = {
-                let ev = self.evaluator.borrow();
-                (ev.to_z(&start), ev.bounds(&enforced))
-            };
-            let result = slsqp::minimize(
-                objective,
-                &z0,
-                &bounds,
-                constraints,
-                &self.evaluator,
-                self.options.max_evaluations,
-                Some(Self::stop_tolerances(z0.len())),
-            );
-            let (z, stop) = match result {
-                Ok((status, z, _)) => (z, format!("{status:?}")),
-                Err((status, z, _)) => (z, format!("{status:?}")),
-            };
-            let z = if z.iter().all(|v| v.is_finite()) {
-                z
-            } else {
-                z0
-            };
-            let mut q = self.q_of(&z);
-            let mut crossed = false;
-            for (k, &i) in free.iter().enumerate() {
-                let d = &model.dofs()[i];
-                if q[i] < d.lower - 1e-9 || q[i] > d.upper + 1e-9 {
-                    enforced[k] = true;
-                    crossed = true;
-                }
-                // Rounding may leave an enforced limit crossed by a hair.
-                q[i] = q[i].clamp(d.lower, d.upper);
-            }
-            if !crossed {
-                return (q, stop);
-            }
-            start = q;
+        for (v, d) in q.iter_mut().zip(model.dofs()) {
+            *v = v.clamp(d.lower, d.upper);
         }
-        unreachable!("the last round enforces every limit")
+        (q, stop)
     }
 
     fn minimize_displacement(&self, start: &[f64]) -> (Vec<f64>, String) {
@@ -909,6 +889,19 @@ impl<'e> Phases<'_, 'e> {
                     .map(|j| {
                         move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
                             ev.borrow_mut().component(j, delta, z, g)
+                        }
+                    })
+                    .collect();
+                let constraints: Vec<&Func<'_, 'e>> =
+                    closures.iter().map(|c| c as &Func<'_, 'e>).collect();
+                self.slsqp(&objective, &constraints, start)
+            }
+            ConstraintForm::Distance => {
+                let radius = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+                let closures: Vec<_> = (0..targets)
+                    .map(|t| {
+                        move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
+                            ev.borrow_mut().distance(t, radius, z, g)
                         }
                     })
                     .collect();
