@@ -279,9 +279,14 @@ pub fn human_model(name: &str, description: &str, stature: f64, p: &Proportions)
     let elbow = [gh[0], gh[1] - p.upper_arm * h, gh[2]];
     let wrist = [gh[0], elbow[1] - p.forearm * h, gh[2]];
     let palm = [gh[0], wrist[1] - p.palm * h, gh[2]];
+    // The shoulder frame (no joint) sits at the glenohumeral centre: its parent's z runs
+    // along the clavicle, so the DH construction puts it there and not at the foot of
+    // the common normal of the clavicle and shoulder axes.
+    let clavicle = [gh[0] - sc[0], gh[1] - sc[1], gh[2] - sc[2]];
     let right_axes = [
         AxisLine::new(sc, [0.0, 1.0, 0.0]),     // clavicle protraction
         AxisLine::new(sc, [0.0, 0.0, -1.0]),    // clavicle elevation
+        AxisLine::new(sc, clavicle),            // the shoulder frame (no joint)
         AxisLine::new(gh, [-1.0, 0.0, 0.0]),    // shoulder flexion
         AxisLine::new(gh, [0.0, 0.0, -1.0]),    // shoulder abduction
         AxisLine::new(gh, [0.0, 1.0, 0.0]),     // shoulder internal rotation
@@ -293,48 +298,57 @@ pub fn human_model(name: &str, description: &str, stature: f64, p: &Proportions)
         AxisLine::new(wrist, [0.0, -1.0, 0.0]),
         AxisLine::new(palm, [0.0, -1.0, 0.0]),
     ];
+    // Which frames of the arm chain are driven by which DOF (an index into ARM_DOFS);
+    // the jointless ones are named here.
+    let arm_frames: [Result<usize, &str>; 11] = [
+        Ok(0),
+        Ok(1),
+        Err("shoulder"),
+        Ok(2),
+        Ok(3),
+        Ok(4),
+        Ok(5),
+        Ok(6),
+        Ok(7),
+        Ok(8),
+        Err("palm"),
+    ];
     let mut end_effectors = Vec::new();
     for (side, mirror) in [("right", false), ("left", true)] {
         let axes: Vec<AxisLine> = right_axes
             .iter()
             .map(|a| if mirror { a.mirrored() } else { *a })
             .collect();
-        let fixed = branch_start(&spine_top, &axes[0], &axes[2].point);
+        let fixed = branch_start(&spine_top, &axes[0], &axes[3].point);
         let start = spine_top * fixed;
         let chain = dh_chain(&start, &axes[1..]);
         let mut parent = Some(spine_top_name.clone());
-        for (k, step) in chain.iter().enumerate() {
+        for (k, (step, role)) in chain.iter().zip(arm_frames).enumerate() {
             let fixed = (k == 0).then_some(rows_from_rigid(&fixed));
-            if k < ARM_DOFS.len() {
-                let spec = &ARM_DOFS[k];
-                let dof_name = format!("{side}_{}", spec.name);
-                dofs.push(DofSpec {
-                    name: dof_name.clone(),
-                    lower: spec.lower,
-                    upper: spec.upper,
-                    neutral: 0.0,
-                    weight_neg: spec.weights.0,
-                    weight_pos: spec.weights.1,
-                });
-                let index = dofs.len() - 1;
-                frames.push(frame_spec(
-                    &dof_name,
-                    parent.take(),
-                    fixed,
-                    step,
-                    Some(index),
-                ));
-                parent = Some(dof_name);
-            } else {
-                let frame_name = format!("{side}_palm");
-                frames.push(frame_spec(&frame_name, parent.take(), fixed, step, None));
-                end_effectors.push(EffectorSpec {
-                    name: format!("{side}_hand"),
-                    frame: frame_name,
-                    point: [0.0, 0.0, 0.0],
-                });
-            }
+            let (frame_name, dof) = match role {
+                Ok(arm_dof) => {
+                    let spec = &ARM_DOFS[arm_dof];
+                    let dof_name = format!("{side}_{}", spec.name);
+                    dofs.push(DofSpec {
+                        name: dof_name.clone(),
+                        lower: spec.lower,
+                        upper: spec.upper,
+                        neutral: 0.0,
+                        weight_neg: spec.weights.0,
+                        weight_pos: spec.weights.1,
+                    });
+                    (dof_name, Some(dofs.len() - 1))
+                }
+                Err(jointless) => (format!("{side}_{jointless}"), None),
+            };
+            frames.push(frame_spec(&frame_name, parent.take(), fixed, step, dof));
+            parent = Some(frame_name);
         }
+        end_effectors.push(EffectorSpec {
+            name: format!("{side}_hand"),
+            frame: format!("{side}_palm"),
+            point: [0.0, 0.0, 0.0],
+        });
     }
 
     ModelFile {
