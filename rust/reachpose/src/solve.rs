@@ -726,21 +726,20 @@ impl<'e> Phases<'_, 'e> {
             return self.polish(q, stop);
         }
 
-        // Some hand misses: find the least total miss within the limits, from where the
-        // first phase stopped and, if that is not enough, from neutral.
-        let (mut closest, _) = self.minimize_miss(&q);
-        if self.max_miss(&closest) > tolerance * INTERNAL_TOLERANCE_FRACTION {
-            let neutral = {
-                let ev = self.evaluator.borrow();
-                let mut neutral = start.to_vec();
-                for &i in ev.free {
-                    neutral[i] = ev.model.dofs()[i].neutral;
-                }
-                neutral
-            };
-            let (other, _) = self.minimize_miss(&neutral);
-            if self.total_miss(&other) < self.total_miss(&closest) {
-                closest = other;
+        // Some hand misses: find the least total miss within the limits. The miss has
+        // local minima against the limits, so start from where the first phase stopped,
+        // from neutral, and from a few fixed spread-out postures, until one reaches.
+        let mut closest = q.clone();
+        let mut closest_miss = f64::INFINITY;
+        for start in self.least_miss_starts(&q, start) {
+            let (candidate, _) = self.minimize_miss(&start);
+            let miss = self.total_miss(&candidate);
+            if miss < closest_miss {
+                closest = candidate;
+                closest_miss = miss;
+            }
+            if self.max_miss(&closest) <= tolerance * INTERNAL_TOLERANCE_FRACTION {
+                break;
             }
         }
         if self.max_miss(&closest) <= tolerance * INTERNAL_TOLERANCE_FRACTION {
@@ -768,6 +767,33 @@ impl<'e> Phases<'_, 'e> {
             closest
         };
         self.outcome(Status::Unreachable, q, None)
+    }
+
+    /// Starting postures for the least-miss phase: `stopped` (where the first phase
+    /// ended), neutral, then fixed pseudo-random postures in the middle half of every
+    /// range (the same ones every time, so solves stay deterministic).
+    fn least_miss_starts(&self, stopped: &[f64], start: &[f64]) -> Vec<Vec<f64>> {
+        const SPREAD_STARTS: usize = 6;
+        let ev = self.evaluator.borrow();
+        let mut neutral = start.to_vec();
+        for &i in ev.free {
+            neutral[i] = ev.model.dofs()[i].neutral;
+        }
+        let mut starts = vec![stopped.to_vec(), neutral];
+        let mut seed = 0x5EED_u64;
+        for _ in 0..SPREAD_STARTS {
+            let mut q = start.to_vec();
+            for &i in ev.free {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                let d = &ev.model.dofs()[i];
+                q[i] = d.lower + (0.25 + 0.5 * u) * (d.upper - d.lower);
+            }
+            starts.push(q);
+        }
+        starts
     }
 
     fn kkt(&self, q: &[f64]) -> KktReport {

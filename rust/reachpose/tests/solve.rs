@@ -1,0 +1,406 @@
+//! The posture solve: the paper's experiments, random reachable targets, optimality,
+//! unreachable targets, warm starts, locks and bad input.
+
+use proptest::prelude::*;
+use reachpose::paper::TARGET_SETS;
+use reachpose::solve::{ConstraintForm, kkt_residuals};
+use reachpose::{
+    Model, Problem, SolveError, SolveOptions, Solver, Status, Workspace, kinematics, solve,
+};
+
+const VARIANT: &str = include_str!("data/variant.json");
+
+fn options() -> SolveOptions {
+    SolveOptions::default()
+}
+
+fn hands(model: &Model) -> (usize, usize) {
+    (
+        model.effector_index("right_hand").unwrap(),
+        model.effector_index("left_hand").unwrap(),
+    )
+}
+
+/// Every converged answer: targets within tolerance, limits held, KKT conditions hold.
+fn assert_converged_answer(model: &Model, problem: &Problem, solution: &reachpose::Solution) {
+    let options = options();
+    assert_eq!(solution.status, Status::Converged, "{:?}", solution.message);
+    assert!(model.within_limits(&solution.q), "limits broken");
+    for e in &solution.effectors {
+        assert!(e.error <= options.tolerance, "miss {}", e.error);
+        let fk = kinematics::effector_positions(model, &solution.q)[e.effector];
+        assert!((fk - e.reached).norm() < 1e-12, "reached is not FK of q");
+    }
+    let mut ws = Workspace::new(model);
+    let kkt = kkt_residuals(model, &mut ws, problem, &solution.q);
+    assert!(
+        kkt.holds(options.kkt_tolerance, options.tolerance),
+        "{kkt:?}"
+    );
+    let objective = reachpose::measure::joint_displacement(model, &solution.q);
+    assert!((objective - solution.objective).abs() < 1e-12);
+}
+
+#[test]
+fn the_papers_target_sets_are_reached_with_both_hands() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    for set in TARGET_SETS {
+        let problem = Problem::new()
+            .with_target(r, set.right())
+            .with_target(l, set.left());
+        let solution = solve(&model, &problem, &options()).unwrap();
+        assert_converged_answer(&model, &problem, &solution);
+        assert_eq!(solution.effectors.len(), 2);
+        // The dual-arm answer is displaced from neutral, but moderately.
+        assert!(solution.objective > 0.01 && solution.objective < 50.0);
+    }
+}
+
+#[test]
+fn single_arm_solves_leave_the_other_hand_free() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    for set in TARGET_SETS {
+        let problem = Problem::new().with_target(r, set.right());
+        let solution = solve(&model, &problem, &options()).unwrap();
+        assert_converged_answer(&model, &problem, &solution);
+        assert_eq!(solution.effectors.len(), 1);
+        // The free arm stays at neutral: nothing pulls it away.
+        for k in 21..30 {
+            assert!(solution.q[k].abs() < 1e-6, "left arm dof {k} moved");
+        }
+        let _ = l;
+    }
+}
+
+#[test]
+fn the_second_hand_shifts_the_shared_spine() {
+    // Paper fig. 6: with dual-arm coordination the spine DOFs differ from a single-arm
+    // solve for the same right-hand target.
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let set = TARGET_SETS[0];
+    let single = solve(
+        &model,
+        &Problem::new().with_target(r, set.right()),
+        &options(),
+    )
+    .unwrap();
+    let dual = solve(
+        &model,
+        &Problem::new()
+            .with_target(r, set.right())
+            .with_target(l, set.left()),
+        &options(),
+    )
+    .unwrap();
+    let shift = (0..12)
+        .map(|k| (dual.q[k] - single.q[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(shift > 0.01, "largest spine shift {shift} rad");
+    assert!(dual.objective > single.objective);
+}
+
+#[test]
+fn every_constraint_form_reaches_the_papers_sets() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    for form in [
+        ConstraintForm::SquaredDistance,
+        ConstraintForm::Distance,
+        ConstraintForm::Components,
+    ] {
+        let options = SolveOptions {
+            constraint_form: form,
+            ..options()
+        };
+        for set in TARGET_SETS {
+            let problem = Problem::new()
+                .with_target(r, set.right())
+                .with_target(l, set.left());
+            let solution = solve(&model, &problem, &options).unwrap();
+            assert_eq!(solution.status, Status::Converged, "{form:?}");
+            assert!(solution.max_error() <= options.tolerance);
+        }
+    }
+}
+
+fn uniform(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*seed >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn random_posture(model: &Model, seed: &mut u64) -> Vec<f64> {
+    model
+        .dofs()
+        .iter()
+        .map(|d| d.lower + uniform(seed) * (d.upper - d.lower))
+        .collect()
+}
+
+/// Targets that are reachable by construction: FK of a posture within the limits.
+fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Problem {
+    let positions = kinematics::effector_positions(model, q);
+    effectors.iter().fold(Problem::new(), |p, &e| {
+        p.with_target(e, positions[e].into())
+    })
+}
+
+#[test]
+fn random_reachable_targets_converge() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let mut solver = Solver::new(&model);
+    let mut seed = 2026u64;
+    let count = 120;
+    let mut converged = 0;
+    for _ in 0..count {
+        let q = random_posture(&model, &mut seed);
+        let problem = reachable_problem(&model, &q, &[r, l]);
+        let solution = solver.solve(&problem, &options()).unwrap();
+        assert_ne!(
+            solution.status,
+            Status::Unreachable,
+            "a reachable target was called unreachable"
+        );
+        assert!(model.within_limits(&solution.q));
+        if solution.status == Status::Converged {
+            assert_converged_answer(&model, &problem, &solution);
+            converged += 1;
+        }
+    }
+    assert!(converged * 100 >= 99 * count, "{converged}/{count}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// Any posture within the limits gives targets the solve reaches, one hand or two,
+    /// on the default model and on the variant model (29 DOFs, three effectors).
+    #[test]
+    fn fk_of_random_postures_is_solved(
+        fractions in prop::collection::vec(0.0f64..1.0, 30),
+        which in 0usize..4,
+    ) {
+        let (model, effectors): (Model, Vec<usize>) = match which {
+            0 => (Model::default_model(), vec![0, 1]),
+            1 => (Model::default_model(), vec![0]),
+            2 => (Model::default_model(), vec![1]),
+            _ => (Model::from_json(VARIANT).unwrap(), vec![0, 1, 2]),
+        };
+        let q: Vec<f64> = model
+            .dofs()
+            .iter()
+            .zip(&fractions)
+            .map(|(d, f)| d.lower + f * (d.upper - d.lower))
+            .collect();
+        let problem = reachable_problem(&model, &q, &effectors);
+        let solution = solve(&model, &problem, &options()).unwrap();
+        prop_assert_ne!(solution.status, Status::Unreachable);
+        prop_assert!(model.within_limits(&solution.q));
+        if solution.status == Status::Converged {
+            prop_assert!(solution.max_error() <= 1e-5);
+        }
+    }
+}
+
+#[test]
+fn the_kkt_check_can_fail() {
+    // A reached but needlessly displaced posture is feasible yet not optimal.
+    let model = Model::default_model();
+    let (r, _) = hands(&model);
+    let set = TARGET_SETS[0];
+    let problem = Problem::new().with_target(r, set.right());
+    let solution = solve(&model, &problem, &options()).unwrap();
+    let mut ws = Workspace::new(&model);
+    let mut q = solution.q.clone();
+    // Bend the left (free) elbow: the hand constraint still holds, the objective grows.
+    q[model.dof_index("left_elbow_flexion").unwrap()] = 0.5;
+    let kkt = kkt_residuals(&model, &mut ws, &problem, &q);
+    assert!(kkt.max_miss <= 1e-5);
+    assert!(!kkt.holds(1e-3, 1e-5), "{kkt:?}");
+    // And a posture at the neutral misses the target.
+    let kkt = kkt_residuals(&model, &mut ws, &problem, &model.neutral());
+    assert!(!kkt.holds(1e-3, 1e-5));
+}
+
+#[test]
+fn unreachable_targets_give_the_closest_posture() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    // Two metres to the right: beyond any arm.
+    let far = [-2.0, 0.4, 0.2];
+    let problem = Problem::new().with_target(r, far);
+    let solution = solve(&model, &problem, &options()).unwrap();
+    assert_eq!(solution.status, Status::Unreachable);
+    assert!(model.within_limits(&solution.q));
+    let miss = solution.effectors[0].error;
+    // The whole body leans toward it: the miss is the distance less the reach.
+    assert!(miss > 0.8 && miss < 1.6, "miss {miss}");
+    // No posture from a sample of random ones comes closer.
+    let mut seed = 99u64;
+    for _ in 0..2000 {
+        let q = random_posture(&model, &mut seed);
+        let hand = kinematics::effector_positions(&model, &q)[r];
+        let d = (hand - nalgebra::Vector3::from(far)).norm();
+        assert!(d >= miss - 1e-6, "a random posture misses by {d} < {miss}");
+    }
+    // One unreachable hand does not stop the other from reaching.
+    let problem = problem.with_target(l, TARGET_SETS[0].left());
+    let solution = solve(&model, &problem, &options()).unwrap();
+    assert_eq!(solution.status, Status::Unreachable);
+    let left = solution.effectors.iter().find(|e| e.effector == l).unwrap();
+    assert!(left.error < 1e-4, "left misses by {}", left.error);
+}
+
+#[test]
+fn warm_starts_converge_to_the_same_posture() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let set = TARGET_SETS[0];
+    let problem = Problem::new()
+        .with_target(r, set.right())
+        .with_target(l, set.left());
+    let cold = solve(&model, &problem, &options()).unwrap();
+    let mut moved = set.right();
+    moved[2] += 0.01;
+    let next = Problem::new()
+        .with_target(r, moved)
+        .with_target(l, set.left());
+    let cold_next = solve(&model, &next, &options()).unwrap();
+    let warm_next = solve(
+        &model,
+        &next.clone().with_initial(cold.q.clone()),
+        &options(),
+    )
+    .unwrap();
+    assert_converged_answer(&model, &next, &warm_next);
+    // SLSQP cannot be handed its quasi-Newton model, so a warm start saves it little
+    // (README); the fast solver is the one that profits.
+    assert!((warm_next.objective - cold_next.objective).abs() < 1e-6);
+    let largest_change = warm_next
+        .q
+        .iter()
+        .zip(&cold_next.q)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(largest_change < 1e-3, "{largest_change}");
+}
+
+#[test]
+fn locked_dofs_stay_at_their_start_values() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let set = TARGET_SETS[0];
+    let mut start = model.neutral();
+    start[model.dof_index("spine_1_flexion").unwrap()] = 0.1;
+    let spine: Vec<usize> = (0..12).collect();
+    let problem = Problem::new()
+        .with_target(r, set.right())
+        .with_target(l, set.left())
+        .with_initial(start.clone())
+        .with_locked(spine.clone());
+    let solution = solve(&model, &problem, &options()).unwrap();
+    assert_eq!(solution.status, Status::Converged, "{:?}", solution.message);
+    for k in spine {
+        assert_eq!(solution.q[k], start[k]);
+    }
+    assert!(solution.max_error() <= 1e-5);
+}
+
+#[test]
+fn solves_are_deterministic() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let set = TARGET_SETS[2];
+    let problem = Problem::new()
+        .with_target(r, set.right())
+        .with_target(l, set.left());
+    let a = solve(&model, &problem, &options()).unwrap();
+    let b = Solver::new(&model).solve(&problem, &options()).unwrap();
+    assert_eq!(a.q, b.q);
+}
+
+#[test]
+fn the_variant_model_solves_with_three_effectors() {
+    let model = Model::from_json(VARIANT).unwrap();
+    let grip = model.effector_index("r_grip").unwrap();
+    let fingertip = model.effector_index("r_fingertip").unwrap();
+    let left = model.effector_index("l_grip").unwrap();
+    // Grip with the palm and point with the fingertip 6 cm further: the hand's
+    // orientation is then constrained as well.
+    let mut q = model.neutral();
+    q[model.dof_index("r_shoulder_flexion").unwrap()] = 1.2;
+    q[model.dof_index("r_elbow_flexion").unwrap()] = 0.6;
+    let problem = reachable_problem(&model, &q, &[grip, fingertip, left]);
+    let solution = solve(&model, &problem, &options()).unwrap();
+    assert_converged_answer(&model, &problem, &solution);
+    // The posture the targets came from is feasible: the optimum is no worse.
+    let generating = reachpose::measure::joint_displacement(&model, &q);
+    assert!(solution.objective <= generating + 1e-9);
+}
+
+#[test]
+fn no_targets_is_the_neutral_posture() {
+    let model = Model::from_json(VARIANT).unwrap();
+    let solution = solve(&model, &Problem::new(), &options()).unwrap();
+    assert_eq!(solution.status, Status::Converged);
+    assert_eq!(solution.q, model.neutral());
+    assert_eq!(solution.objective, 0.0);
+}
+
+#[test]
+fn bad_input_is_an_error_naming_what_is_wrong() {
+    let model = Model::default_model();
+    let (r, _) = hands(&model);
+    let cases: Vec<(Problem, SolveOptions, &str)> = vec![
+        (
+            Problem::new().with_target(r, [f64::NAN, 0.0, 0.0]),
+            options(),
+            "right_hand",
+        ),
+        (
+            Problem::new().with_target(r, [0.0, f64::INFINITY, 0.0]),
+            options(),
+            "y",
+        ),
+        (
+            Problem::new().with_target(7, [0.0, 0.0, 0.0]),
+            options(),
+            "7",
+        ),
+        (
+            Problem::new()
+                .with_target(r, [0.0, 0.0, 0.0])
+                .with_target(r, [0.1, 0.0, 0.0]),
+            options(),
+            "two targets",
+        ),
+        (Problem::new().with_initial(vec![0.0; 29]), options(), "29"),
+        (
+            Problem::new().with_initial({
+                let mut q = vec![0.0; 30];
+                q[17] = f64::NAN;
+                q
+            }),
+            options(),
+            "right_elbow_flexion",
+        ),
+        (Problem::new().with_locked(vec![30]), options(), "30"),
+        (
+            Problem::new(),
+            SolveOptions {
+                tolerance: -1.0,
+                ..options()
+            },
+            "tolerance",
+        ),
+    ];
+    for (problem, options, needle) in cases {
+        let err: SolveError = solve(&model, &problem, &options).unwrap_err();
+        assert!(err.to_string().contains(needle), "{err} lacks {needle}");
+    }
+}
