@@ -1,1 +1,85 @@
-fn main() {}
+//! `reachpose`: posture prediction from the command line (INTERFACES.md section 3).
+//!
+//! Exit codes: 0 when every posture was answered (whatever its status), 2 for bad input
+//! (one line on stderr naming the field, file or CSV line), 1 for an internal failure.
+
+mod args;
+mod commands;
+mod csv_input;
+mod error;
+mod model_source;
+mod output;
+
+use std::panic::{self, AssertUnwindSafe};
+use std::process::ExitCode;
+
+use clap::Parser;
+use clap::error::ErrorKind;
+
+use args::{Cli, Command};
+use error::{CliResult, single_line};
+
+const BAD_INPUT: u8 = 2;
+const INTERNAL_FAILURE: u8 = 1;
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(error) => return clap_error(error),
+    };
+    // A panic is a bug, never the user's fault: say so on one line and exit 1.
+    panic::set_hook(Box::new(|info| {
+        let location = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        let payload = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".to_string());
+        eprintln!(
+            "error: internal failure (a bug in reachpose): {}{location}",
+            single_line(&payload)
+        );
+    }));
+    match panic::catch_unwind(AssertUnwindSafe(|| run(&cli))) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(error)) => {
+            eprintln!("{}", error.one_line());
+            ExitCode::from(error.exit_code())
+        }
+        // The hook has already printed the message.
+        Err(_) => ExitCode::from(INTERNAL_FAILURE),
+    }
+}
+
+fn run(cli: &Cli) -> CliResult<()> {
+    match &cli.command {
+        Command::Model(args) => commands::model::run(args),
+        Command::Solve(args) => commands::solve::run(args),
+        Command::SolveBatch(args) => commands::solve_batch::run(args),
+        Command::Paper(args) => commands::paper::run(args),
+    }
+}
+
+/// Help and version go to stdout (exit 0). A bad value is reported on one line naming
+/// the flag (exit 2); other usage errors keep clap's full text with its usage hint.
+fn clap_error(error: clap::Error) -> ExitCode {
+    match error.kind() {
+        ErrorKind::InvalidValue | ErrorKind::ValueValidation => {
+            let rendered = error.render().to_string();
+            // The first paragraph: the message and, for a choice, its possible values.
+            let first = rendered.split("\n\n").next().unwrap_or(&rendered);
+            eprintln!("{}", single_line(first));
+            ExitCode::from(BAD_INPUT)
+        }
+        _ => {
+            let code = if error.use_stderr() { BAD_INPUT } else { 0 };
+            // Printing can only fail when stderr/stdout is gone; nothing left to tell.
+            let _ = error.print();
+            ExitCode::from(code)
+        }
+    }
+}

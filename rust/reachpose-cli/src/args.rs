@@ -1,0 +1,304 @@
+//! The command line (INTERFACES.md section 3) and the parsers of its values.
+//!
+//! Values are parsed here, so a malformed one is reported by clap with the flag it was
+//! given to; what needs the model (effector names) is checked by the commands.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use reachpose::SolverKind;
+
+/// The model used when `--model` is not given.
+pub const DEFAULT_MODEL_SOURCE: &str = "builtin:m50";
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "reachpose",
+    version,
+    about = "Optimization-based posture prediction for a dual-arm digital human",
+    long_about = "Optimization-based posture prediction for a dual-arm digital human \
+                  (Farrell, Marler & Abdel-Malek, SAE 2005-01-2686).\n\n\
+                  Coordinates are in the model's frame 0: origin at the lumbosacral joint, \
+                  x to the body's left, y up, z forward. Outputs are in metres and radians."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print the kinematic model: a table, or reachpose-model/1 JSON with --json.
+    Model(ModelArgs),
+    /// Predict one posture.
+    Solve(SolveArgs),
+    /// Predict many postures from a CSV file (rx,ry,rz,lx,ly,lz), as JSON Lines.
+    SolveBatch(SolveBatchArgs),
+    /// Run the source paper's experiments (its three target sets, dual- and single-arm).
+    Paper(PaperArgs),
+}
+
+/// Where the model comes from.
+#[derive(Debug, Args)]
+pub struct ModelSourceArgs {
+    /// `builtin:NAME` (m50, f05, m95) or the path of a reachpose-model/1 file.
+    #[arg(long = "model", value_name = "M", default_value = DEFAULT_MODEL_SOURCE)]
+    pub source: String,
+}
+
+#[derive(Debug, Args)]
+pub struct ModelArgs {
+    #[command(flatten)]
+    pub model: ModelSourceArgs,
+    /// Print the model as reachpose-model/1 JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// How the solver is set up: shared by `solve` and `solve-batch`.
+#[derive(Debug, Args)]
+pub struct SolverArgs {
+    /// Unit of the input coordinates; outputs are always in metres.
+    #[arg(long, value_enum, default_value_t = Unit::M)]
+    pub unit: Unit,
+    /// Which solver answers.
+    #[arg(long, value_enum, default_value_t = SolverChoice::default())]
+    pub solver: SolverChoice,
+    /// Reach tolerance in metres (default 1e-5, 0.01 mm).
+    #[arg(long, value_name = "METRES", value_parser = parse_tolerance)]
+    pub tolerance: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    #[command(flatten)]
+    pub model: ModelSourceArgs,
+    /// Right-hand target (shorthand for --target right_hand=X,Y,Z).
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true, value_parser = parse_point)]
+    pub right: Option<[f64; 3]>,
+    /// Left-hand target (shorthand for --target left_hand=X,Y,Z).
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true, value_parser = parse_point)]
+    pub left: Option<[f64; 3]>,
+    /// A target for any end-effector of the model; may be repeated.
+    #[arg(long = "target", value_name = "NAME=X,Y,Z", value_parser = parse_named_target)]
+    pub targets: Vec<NamedTarget>,
+    /// Print the solution as reachpose-solution/1 JSON.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub solver: SolverArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct SolveBatchArgs {
+    #[command(flatten)]
+    pub model: ModelSourceArgs,
+    /// CSV file with the header rx,ry,rz,lx,ly,lz; a hand's three cells empty = that hand free.
+    #[arg(long, value_name = "FILE.csv")]
+    pub input: PathBuf,
+    /// Where to write the JSON Lines (overwritten); stdout when absent.
+    #[arg(long, value_name = "FILE")]
+    pub output: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+    #[command(flatten)]
+    pub solver: SolverArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct PaperArgs {
+    #[command(flatten)]
+    pub model: ModelSourceArgs,
+    /// Which solver answers.
+    #[arg(long, value_enum, default_value_t = SolverChoice::default())]
+    pub solver: SolverChoice,
+}
+
+/// Unit of input coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Unit {
+    /// Metres.
+    #[value(name = "m")]
+    M,
+    /// Centimetres.
+    #[value(name = "cm")]
+    Cm,
+}
+
+impl Unit {
+    /// The input value in metres.
+    pub fn to_metres(self, point: [f64; 3]) -> [f64; 3] {
+        match self {
+            Unit::M => point,
+            // Division, not multiplication by 0.01, so that centimetres convert exactly
+            // as `reachpose::paper::TargetSet::right` does.
+            Unit::Cm => point.map(|v| v / 100.0),
+        }
+    }
+}
+
+/// The solvers as command-line values; mirrors `reachpose::SolverKind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SolverChoice {
+    /// SLSQP: the established general-purpose solver.
+    Reference,
+    /// The structure-exploiting SQP.
+    Fast,
+}
+
+impl Default for SolverChoice {
+    fn default() -> Self {
+        SolverChoice::from(SolverKind::default())
+    }
+}
+
+impl From<SolverKind> for SolverChoice {
+    fn from(kind: SolverKind) -> Self {
+        match kind {
+            SolverKind::Fast => SolverChoice::Fast,
+            // `SolverKind` is non-exhaustive; a solver added to the core is not
+            // selectable here until it is named above.
+            _ => SolverChoice::Reference,
+        }
+    }
+}
+
+impl From<SolverChoice> for SolverKind {
+    fn from(choice: SolverChoice) -> Self {
+        match choice {
+            SolverChoice::Reference => SolverKind::Reference,
+            SolverChoice::Fast => SolverKind::Fast,
+        }
+    }
+}
+
+/// `--target NAME=X,Y,Z`, in the input unit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedTarget {
+    pub effector: String,
+    pub point: [f64; 3],
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// Parses `X,Y,Z`: three finite numbers separated by commas.
+pub fn parse_point(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!(
+            "expected three numbers X,Y,Z separated by commas, found {}",
+            parts.len()
+        ));
+    }
+    let mut point = [0.0; 3];
+    for ((value, part), axis) in point.iter_mut().zip(&parts).zip(AXES) {
+        *value = parse_finite(part).map_err(|reason| format!("{axis} {reason}"))?;
+    }
+    Ok(point)
+}
+
+/// Parses one finite number; the error completes a sentence naming the field.
+pub fn parse_finite(text: &str) -> Result<f64, String> {
+    let value: f64 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number"))?;
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(format!("is not a finite number ({text})"))
+    }
+}
+
+/// Parses `NAME=X,Y,Z`. Whether NAME is an end-effector of the model is checked later.
+pub fn parse_named_target(text: &str) -> Result<NamedTarget, String> {
+    let Some((name, point)) = text.split_once('=') else {
+        return Err("expected NAME=X,Y,Z".to_string());
+    };
+    let name = name.trim();
+    if !reachpose::model::is_identifier(name) {
+        return Err(format!(
+            "end-effector name {name:?} is not an identifier ([A-Za-z_][A-Za-z0-9_]*)"
+        ));
+    }
+    Ok(NamedTarget {
+        effector: name.to_string(),
+        point: parse_point(point).map_err(|reason| format!("{name}: {reason}"))?,
+    })
+}
+
+fn parse_tolerance(text: &str) -> Result<f64, String> {
+    let value = parse_finite(text.trim())?;
+    if value > 0.0 {
+        Ok(value)
+    } else {
+        Err(format!("must be a positive number of metres (got {value})"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn points_parse_with_signs_and_spaces() {
+        assert_eq!(parse_point("-0.4, 0.1 ,0.3"), Ok([-0.4, 0.1, 0.3]));
+        assert_eq!(parse_point("1e-1,+2,-3"), Ok([0.1, 2.0, -3.0]));
+    }
+
+    #[test]
+    fn malformed_points_say_what_is_wrong() {
+        assert!(parse_point("1,2").unwrap_err().contains("found 2"));
+        assert!(parse_point("1,2,3,4").unwrap_err().contains("found 4"));
+        assert!(
+            parse_point("1,NaN,3")
+                .unwrap_err()
+                .starts_with("y is not a finite")
+        );
+        assert!(
+            parse_point("1,2,inf")
+                .unwrap_err()
+                .starts_with("z is not a finite")
+        );
+        assert!(
+            parse_point("a,2,3")
+                .unwrap_err()
+                .contains("\"a\" is not a number")
+        );
+        assert!(parse_point("1,,3").is_err());
+    }
+
+    #[test]
+    fn named_targets_parse() {
+        let target = parse_named_target("right_hand=-1,2,3").unwrap();
+        assert_eq!(target.effector, "right_hand");
+        assert_eq!(target.point, [-1.0, 2.0, 3.0]);
+        assert!(parse_named_target("right_hand").is_err());
+        assert!(parse_named_target("9x=1,2,3").is_err());
+        assert!(
+            parse_named_target("hand=1,2")
+                .unwrap_err()
+                .contains("hand:")
+        );
+    }
+
+    #[test]
+    fn tolerance_must_be_positive() {
+        assert_eq!(parse_tolerance("1e-4"), Ok(1e-4));
+        assert!(parse_tolerance("0").is_err());
+        assert!(parse_tolerance("-1").is_err());
+        assert!(parse_tolerance("nan").is_err());
+    }
+
+    #[test]
+    fn centimetres_convert_like_the_paper_module() {
+        let set = reachpose::paper::TARGET_SETS[0];
+        assert_eq!(Unit::Cm.to_metres(set.right_cm), set.right());
+    }
+
+    #[test]
+    fn command_line_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

@@ -1,0 +1,164 @@
+//! `reachpose paper`: the source paper's experiments (PAPER.md, "The experiments").
+//!
+//! Each of the three target sets is solved dual-arm (both hands) and single-arm (the
+//! right hand only, the left arm free), as the paper does, and the shift of the shared
+//! spine DOFs between the two answers is tabulated (the paper's Fig. 6).
+
+use reachpose::paper::{PAPER_DUAL_ARM_SECONDS, PAPER_SINGLE_ARM_SECONDS, TARGET_SETS, TargetSet};
+use reachpose::{Model, Problem, Solution, SolveOptions, Solver, SolverKind};
+
+use crate::args::PaperArgs;
+use crate::commands::effector_index;
+use crate::error::{CliError, CliResult};
+use crate::model_source::load_model;
+use crate::output::{Table, format_point, print_stdout};
+
+/// The spine: q1..q12, the DOFs both arms share.
+const SPINE_DOFS: usize = 12;
+
+struct Experiment {
+    set: TargetSet,
+    dual: Solution,
+    single: Solution,
+}
+
+pub fn run(args: &PaperArgs) -> CliResult<()> {
+    let model = load_model(&args.model.source)?;
+    let right = effector_index(&model, "right_hand", "paper")?;
+    let left = effector_index(&model, "left_hand", "paper")?;
+    let options = SolveOptions {
+        solver: SolverKind::from(args.solver),
+        ..SolveOptions::default()
+    };
+    let mut solver = Solver::new(&model);
+    let mut solve = |problem: Problem| {
+        solver
+            .solve(&problem, &options)
+            .map_err(|e| CliError::internal(format!("a paper target set was rejected: {e}")))
+    };
+    let mut experiments = Vec::with_capacity(TARGET_SETS.len());
+    for set in TARGET_SETS {
+        let dual = solve(
+            Problem::new()
+                .with_target(right, set.right())
+                .with_target(left, set.left()),
+        )?;
+        let single = solve(Problem::new().with_target(right, set.right()))?;
+        experiments.push(Experiment { set, dual, single });
+    }
+    print_stdout(&report(&model, options.solver, &experiments))
+}
+
+fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> String {
+    let mut out = format!(
+        "Farrell, Marler & Abdel-Malek (SAE 2005-01-2686): the paper's target sets on \
+         model {} ({} dofs), solver {}\n\n",
+        model.name(),
+        model.dof_count(),
+        solver.as_str()
+    );
+    let mut table = Table::new(&[
+        ">set",
+        "mode",
+        "targets (cm)",
+        "errors (mm)",
+        ">objective",
+        ">iterations",
+        ">time (ms)",
+        ">paper (ms)",
+        "status",
+    ]);
+    for experiment in experiments {
+        let set = &experiment.set;
+        for (mode, solution, targets, paper_seconds) in [
+            (
+                "dual",
+                &experiment.dual,
+                format!(
+                    "R {} L {}",
+                    format_point(set.right_cm, 1),
+                    format_point(set.left_cm, 1)
+                ),
+                PAPER_DUAL_ARM_SECONDS,
+            ),
+            (
+                "single",
+                &experiment.single,
+                format!("R {}", format_point(set.right_cm, 1)),
+                PAPER_SINGLE_ARM_SECONDS,
+            ),
+        ] {
+            table.row(vec![
+                set.number.to_string(),
+                mode.to_string(),
+                targets,
+                errors_mm(model, solution),
+                format!("{:.4}", solution.objective),
+                solution.iterations.to_string(),
+                format!("{:.2}", solution.solve_time_us / 1000.0),
+                format!("{:.0}", paper_seconds * 1000.0),
+                status_text(solution),
+            ]);
+        }
+    }
+    out.push_str(&table.render());
+
+    let mean_ms = |pick: fn(&Experiment) -> &Solution| {
+        let total: f64 = experiments.iter().map(|e| pick(e).solve_time_us).sum();
+        total / 1000.0 / experiments.len().max(1) as f64
+    };
+    out.push_str(&format!(
+        "\nTime per solve: dual-arm {:.2} ms here vs {:.0} ms in the paper; single-arm \
+         {:.2} ms here vs {:.0} ms in the paper (2.6 GHz Pentium 4).\n",
+        mean_ms(|e| &e.dual),
+        PAPER_DUAL_ARM_SECONDS * 1000.0,
+        mean_ms(|e| &e.single),
+        PAPER_SINGLE_ARM_SECONDS * 1000.0,
+    ));
+
+    out.push_str(
+        "\nSpine DOF shift, dual-arm minus single-arm (degrees): the shared DOFs move when \
+         the second hand is added\n",
+    );
+    let set_columns: Vec<String> = experiments
+        .iter()
+        .map(|e| format!(">set {}", e.set.number))
+        .collect();
+    let mut header = vec![">#", "dof"];
+    header.extend(set_columns.iter().map(String::as_str));
+    let mut shifts = Table::new(&header);
+    for (i, dof) in model.dofs().iter().enumerate().take(SPINE_DOFS) {
+        let mut row = vec![format!("q{}", i + 1), dof.name.clone()];
+        row.extend(
+            experiments
+                .iter()
+                .map(|e| format!("{:+.3}", (e.dual.q[i] - e.single.q[i]).to_degrees())),
+        );
+        shifts.row(row);
+    }
+    out.push_str(&shifts.render());
+    out
+}
+
+fn errors_mm(model: &Model, solution: &Solution) -> String {
+    solution
+        .effectors
+        .iter()
+        .map(|result| {
+            let side = match model.effectors().get(result.effector) {
+                Some(e) if e.name == "right_hand" => "R",
+                Some(e) if e.name == "left_hand" => "L",
+                _ => "?",
+            };
+            format!("{side} {:.4}", result.error * 1000.0)
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn status_text(solution: &Solution) -> String {
+    match &solution.message {
+        Some(message) => format!("{} ({message})", solution.status),
+        None => solution.status.to_string(),
+    }
+}

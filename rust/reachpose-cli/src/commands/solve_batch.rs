@@ -1,0 +1,296 @@
+//! `reachpose solve-batch`: many postures from a CSV file, as JSON Lines.
+//!
+//! The whole input is validated before anything is solved or written. Every row is
+//! solved from the neutral posture, so an answer depends on its row only: the output is
+//! the same whatever the order, the chunking or the number of threads.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+use reachpose::{Model, Problem, Solution, SolveOptions, Solver, Status};
+
+use crate::args::SolveBatchArgs;
+use crate::commands::{effector_index, solve_options};
+use crate::csv_input::{BatchRow, parse_batch};
+use crate::error::{CliError, CliResult};
+use crate::model_source::load_model;
+use crate::output::SolutionDocument;
+
+/// Rows solved between writes: bounds the memory held for answers on a large input
+/// while giving every thread plenty of rows to balance.
+const CHUNK_ROWS: usize = 4096;
+
+pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
+    let input = args.input.display().to_string();
+    let text = std::fs::read_to_string(&args.input)
+        .map_err(|e| CliError::bad_input(format!("--input: cannot read {input}: {e}")))?;
+    let rows = parse_batch(&text, args.solver.unit)
+        .map_err(|e| CliError::bad_input(format!("{input} line {}: {}", e.line, e.reason)))?;
+    let model = load_model(&args.model.source)?;
+    let problems = problems_for_rows(&model, &rows, &input)?;
+    let options = solve_options(&args.solver);
+
+    let pool = rayon::ThreadPoolBuilder::new()
+        // 0 lets rayon use every core.
+        .num_threads(args.threads.map_or(0, usize::from))
+        .build()
+        .map_err(|e| CliError::internal(format!("cannot start worker threads: {e}")))?;
+
+    let mut sink = Sink::open(args.output.as_deref())?;
+    let mut stats = Stats::default();
+    for (chunk_rows, chunk_problems) in rows.chunks(CHUNK_ROWS).zip(problems.chunks(CHUNK_ROWS)) {
+        let started = Instant::now();
+        let solutions = pool.install(|| solve_chunk(&model, chunk_problems, &options));
+        stats.solve_time += started.elapsed();
+        for (row, solution) in chunk_rows.iter().zip(solutions) {
+            // Input was validated above, so the core has nothing left to reject; if it
+            // does, it is still the input's fault, and the line is known.
+            let solution = solution
+                .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
+            stats.record(&solution);
+            let line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
+            sink.write_line(&line)?;
+        }
+    }
+    sink.finish()?;
+    eprintln!("{}", stats.summary());
+    Ok(())
+}
+
+/// One problem per row; a hand the model lacks is an error on the first row using it.
+fn problems_for_rows(model: &Model, rows: &[BatchRow], input: &str) -> CliResult<Vec<Problem>> {
+    let mut right_index = None;
+    let mut left_index = None;
+    rows.iter()
+        .map(|row| {
+            let field = format!("{input} line {}", row.line);
+            let mut problem = Problem::new();
+            if let Some(point) = row.right {
+                let index = cached_index(&mut right_index, model, "right_hand", &field)?;
+                problem = problem.with_target(index, point);
+            }
+            if let Some(point) = row.left {
+                let index = cached_index(&mut left_index, model, "left_hand", &field)?;
+                problem = problem.with_target(index, point);
+            }
+            Ok(problem)
+        })
+        .collect()
+}
+
+fn cached_index(
+    cache: &mut Option<usize>,
+    model: &Model,
+    name: &str,
+    field: &str,
+) -> CliResult<usize> {
+    if let Some(index) = *cache {
+        return Ok(index);
+    }
+    let index = effector_index(model, name, field)?;
+    *cache = Some(index);
+    Ok(index)
+}
+
+/// Solves in parallel, answers in input order; a `Solver` (its scratch) per rayon job.
+fn solve_chunk(
+    model: &Model,
+    problems: &[Problem],
+    options: &SolveOptions,
+) -> Vec<Result<Solution, reachpose::SolveError>> {
+    problems
+        .par_iter()
+        .map_init(
+            || Solver::new(model),
+            |solver, problem| solver.solve(problem, options),
+        )
+        .collect()
+}
+
+/// Counts and per-solve times for the summary line.
+#[derive(Default)]
+struct Stats {
+    converged: usize,
+    unreachable: usize,
+    not_converged: usize,
+    solve_times_us: Vec<f64>,
+    /// Wall time of the solve phase only (not reading, writing or validating).
+    solve_time: Duration,
+}
+
+impl Stats {
+    fn record(&mut self, solution: &Solution) {
+        match solution.status {
+            Status::Converged => self.converged += 1,
+            Status::Unreachable => self.unreachable += 1,
+            Status::NotConverged => self.not_converged += 1,
+        }
+        self.solve_times_us.push(solution.solve_time_us);
+    }
+
+    fn summary(&mut self) -> String {
+        let count = self.solve_times_us.len();
+        self.solve_times_us.sort_by(f64::total_cmp);
+        let seconds = self.solve_time.as_secs_f64();
+        let throughput = if count > 0 && seconds > 0.0 {
+            count as f64 / seconds
+        } else {
+            0.0
+        };
+        format!(
+            "summary: count={count} converged={} unreachable={} not_converged={} \
+             median_us={:.1} p99_us={:.1} throughput_per_s={:.1}",
+            self.converged,
+            self.unreachable,
+            self.not_converged,
+            median(&self.solve_times_us),
+            nearest_rank(&self.solve_times_us, 0.99),
+            throughput
+        )
+    }
+}
+
+/// The median of sorted values (0 when there are none).
+fn median(sorted: &[f64]) -> f64 {
+    match sorted.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
+}
+
+/// The nearest-rank percentile of sorted values: the smallest value with at least a
+/// fraction `p` of the values at or below it (0 when there are none).
+fn nearest_rank(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (p * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// Where the JSON Lines go. A file output is written to a temporary file beside it and
+/// renamed over it at the end, so a failed run never leaves a half-written output and
+/// never destroys the previous one.
+enum Sink {
+    Stdout(BufWriter<std::io::Stdout>),
+    File(TempOutput),
+}
+
+impl Sink {
+    fn open(output: Option<&Path>) -> CliResult<Sink> {
+        match output {
+            None => Ok(Sink::Stdout(BufWriter::new(std::io::stdout()))),
+            Some(path) => Ok(Sink::File(TempOutput::create(path)?)),
+        }
+    }
+
+    fn write_line(&mut self, line: &str) -> CliResult<()> {
+        let (writer, what): (&mut dyn Write, String) = match self {
+            Sink::Stdout(w) => (w, "stdout".to_string()),
+            Sink::File(t) => (&mut t.writer, t.temp_path.display().to_string()),
+        };
+        writer
+            .write_all(line.as_bytes())
+            .and_then(|()| writer.write_all(b"\n"))
+            .map_err(|e| CliError::internal(format!("cannot write to {what}: {e}")))
+    }
+
+    fn finish(self) -> CliResult<()> {
+        match self {
+            Sink::Stdout(mut w) => w
+                .flush()
+                .map_err(|e| CliError::internal(format!("cannot write to stdout: {e}"))),
+            Sink::File(t) => t.persist(),
+        }
+    }
+}
+
+struct TempOutput {
+    target: PathBuf,
+    temp_path: PathBuf,
+    writer: BufWriter<File>,
+    persisted: bool,
+}
+
+impl TempOutput {
+    fn create(target: &Path) -> CliResult<TempOutput> {
+        let shown = target.display();
+        if target.is_dir() {
+            return Err(CliError::bad_input(format!(
+                "--output: {shown} is a directory"
+            )));
+        }
+        let Some(file_name) = target.file_name() else {
+            return Err(CliError::bad_input(format!(
+                "--output: {shown} does not name a file"
+            )));
+        };
+        let directory = match target.parent() {
+            Some(parent) if !parent.as_os_str().is_empty() => parent,
+            _ => Path::new("."),
+        };
+        let mut temp_name = std::ffi::OsString::from(".");
+        temp_name.push(file_name);
+        temp_name.push(format!(".{}.tmp", std::process::id()));
+        let temp_path = directory.join(temp_name);
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&temp_path)
+            .map_err(|e| {
+                CliError::bad_input(format!(
+                    "--output {shown}: cannot create {}: {e}",
+                    temp_path.display()
+                ))
+            })?;
+        Ok(TempOutput {
+            target: target.to_path_buf(),
+            temp_path,
+            writer: BufWriter::new(file),
+            persisted: false,
+        })
+    }
+
+    fn persist(mut self) -> CliResult<()> {
+        let failed = |e: std::io::Error| {
+            CliError::internal(format!(
+                "cannot write --output {}: {e}",
+                self.target.display()
+            ))
+        };
+        self.writer.flush().map_err(failed)?;
+        self.writer.get_ref().sync_all().map_err(failed)?;
+        std::fs::rename(&self.temp_path, &self.target).map_err(failed)?;
+        self.persisted = true;
+        Ok(())
+    }
+}
+
+impl Drop for TempOutput {
+    fn drop(&mut self) {
+        if !self.persisted {
+            // Best effort: the run has already failed and says why.
+            let _ = std::fs::remove_file(&self.temp_path);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles() {
+        assert_eq!(median(&[]), 0.0);
+        assert_eq!(median(&[1.0, 2.0, 9.0]), 2.0);
+        assert_eq!(median(&[1.0, 2.0, 4.0, 9.0]), 3.0);
+        let hundred: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(nearest_rank(&hundred, 0.99), 99.0);
+        assert_eq!(nearest_rank(&[5.0], 0.99), 5.0);
+        assert_eq!(nearest_rank(&[], 0.99), 0.0);
+    }
+}

@@ -1,0 +1,49 @@
+//! The CLI's failures and their exit codes (INTERFACES.md section 3).
+
+use thiserror::Error;
+
+/// Why a command did not answer. Every posture that was solved is an answer (exit 0),
+/// whatever its status; these are the other outcomes.
+#[derive(Debug, Error)]
+pub enum CliError {
+    /// The user's input is at fault: the message names the field, file or CSV line.
+    #[error("{0}")]
+    BadInput(String),
+    /// Something went wrong that the input does not explain.
+    #[error("internal failure: {0}")]
+    Internal(String),
+}
+
+impl CliError {
+    pub fn bad_input(message: impl Into<String>) -> CliError {
+        CliError::BadInput(message.into())
+    }
+
+    pub fn internal(message: impl Into<String>) -> CliError {
+        CliError::Internal(message.into())
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::BadInput(_) => 2,
+            CliError::Internal(_) => 1,
+        }
+    }
+
+    /// The one line printed on stderr: scripts read the first line only, so any line
+    /// breaks inside a wrapped message (a parser's, say) are folded into spaces.
+    pub fn one_line(&self) -> String {
+        format!("error: {}", single_line(&self.to_string()))
+    }
+}
+
+/// `text` with its line breaks (and the blanks around them) folded into single spaces.
+pub fn single_line(text: &str) -> String {
+    text.lines()
+        .map(str::trim)
+        .filter(|line| !line.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+pub type CliResult<T> = Result<T, CliError>;
