@@ -65,7 +65,12 @@ pub struct SolverArgs {
     #[arg(long, value_enum, default_value_t = SolverChoice::default())]
     pub solver: SolverChoice,
     /// Reach tolerance in metres (default 1e-5, 0.01 mm).
-    #[arg(long, value_name = "METRES", value_parser = parse_tolerance)]
+    #[arg(
+        long,
+        value_name = "METRES",
+        allow_negative_numbers = true,
+        value_parser = parse_tolerance
+    )]
     pub tolerance: Option<f64>,
 }
 
@@ -100,7 +105,12 @@ pub struct SolveBatchArgs {
     #[arg(long, value_name = "FILE")]
     pub output: Option<PathBuf>,
     /// Worker threads (default: all cores).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    #[arg(
+        long,
+        value_name = "N",
+        allow_negative_numbers = true,
+        value_parser = clap::value_parser!(u16).range(1..)
+    )]
     pub threads: Option<u16>,
     #[command(flatten)]
     pub solver: SolverArgs,

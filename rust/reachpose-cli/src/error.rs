@@ -12,6 +12,10 @@ pub enum CliError {
     /// Something went wrong that the input does not explain.
     #[error("internal failure: {0}")]
     Internal(String),
+    /// Whoever reads stdout stopped reading (`reachpose ... | head`): nothing to report
+    /// to them, and not every answer was delivered.
+    #[error("stdout was closed")]
+    OutputClosed,
 }
 
 impl CliError {
@@ -26,7 +30,16 @@ impl CliError {
     pub fn exit_code(&self) -> u8 {
         match self {
             CliError::BadInput(_) => 2,
-            CliError::Internal(_) => 1,
+            CliError::Internal(_) | CliError::OutputClosed => 1,
+        }
+    }
+
+    /// Writing to stdout failed.
+    pub fn stdout_write(error: &std::io::Error) -> CliError {
+        if error.kind() == std::io::ErrorKind::BrokenPipe {
+            CliError::OutputClosed
+        } else {
+            CliError::internal(format!("cannot write to stdout: {error}"))
         }
     }
 

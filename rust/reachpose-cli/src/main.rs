@@ -12,6 +12,7 @@ mod output;
 
 use std::panic::{self, AssertUnwindSafe};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
 use clap::error::ErrorKind;
@@ -27,8 +28,13 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(error) => return clap_error(error),
     };
-    // A panic is a bug, never the user's fault: say so on one line and exit 1.
+    // A panic is a bug, never the user's fault: say so on one line and exit 1. Several
+    // worker threads may panic; the first one's message is the one line.
+    static PANICKED: AtomicBool = AtomicBool::new(false);
     panic::set_hook(Box::new(|info| {
+        if PANICKED.swap(true, Ordering::SeqCst) {
+            return;
+        }
         let location = info
             .location()
             .map(|l| format!(" at {}:{}", l.file(), l.line()))
@@ -46,6 +52,7 @@ fn main() -> ExitCode {
     }));
     match panic::catch_unwind(AssertUnwindSafe(|| run(&cli))) {
         Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(error @ error::CliError::OutputClosed)) => ExitCode::from(error.exit_code()),
         Ok(Err(error)) => {
             eprintln!("{}", error.one_line());
             ExitCode::from(error.exit_code())

@@ -97,7 +97,7 @@ pub fn print_stdout(text: &str) -> CliResult<()> {
     stdout
         .write_all(text.as_bytes())
         .and_then(|()| stdout.flush())
-        .map_err(|e| CliError::internal(format!("cannot write to stdout: {e}")))
+        .map_err(|e| CliError::stdout_write(&e))
 }
 
 /// A plain-text table with columns padded to their widest cell.

@@ -189,21 +189,22 @@ impl Sink {
     }
 
     fn write_line(&mut self, line: &str) -> CliResult<()> {
-        let (writer, what): (&mut dyn Write, String) = match self {
-            Sink::Stdout(w) => (w, "stdout".to_string()),
-            Sink::File(t) => (&mut t.writer, t.temp_path.display().to_string()),
+        let write = |writer: &mut dyn Write| {
+            writer
+                .write_all(line.as_bytes())
+                .and_then(|()| writer.write_all(b"\n"))
         };
-        writer
-            .write_all(line.as_bytes())
-            .and_then(|()| writer.write_all(b"\n"))
-            .map_err(|e| CliError::internal(format!("cannot write to {what}: {e}")))
+        match self {
+            Sink::Stdout(w) => write(w).map_err(|e| CliError::stdout_write(&e)),
+            Sink::File(t) => write(&mut t.writer).map_err(|e| {
+                CliError::internal(format!("cannot write to {}: {e}", t.temp_path.display()))
+            }),
+        }
     }
 
     fn finish(self) -> CliResult<()> {
         match self {
-            Sink::Stdout(mut w) => w
-                .flush()
-                .map_err(|e| CliError::internal(format!("cannot write to stdout: {e}"))),
+            Sink::Stdout(mut w) => w.flush().map_err(|e| CliError::stdout_write(&e)),
             Sink::File(t) => t.persist(),
         }
     }

@@ -1,0 +1,632 @@
+//! The `reachpose` binary as a user runs it: arguments in, stdout/stderr/exit code out
+//! (INTERFACES.md sections 2 and 3).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use reachpose::Model;
+use reachpose::paper::TARGET_SETS;
+use serde_json::Value;
+
+/// The paper's reach tolerance default, 0.01 mm.
+const TOLERANCE: f64 = 1e-5;
+
+fn reachpose(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_reachpose"))
+        .args(args)
+        .output()
+        .expect("the reachpose binary runs")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8(output.stdout.clone()).expect("stdout is UTF-8")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8(output.stderr.clone()).expect("stderr is UTF-8")
+}
+
+/// Runs a command expected to answer (exit 0) and returns its stdout.
+fn answered(args: &[&str]) -> String {
+    let output = reachpose(args);
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "reachpose {args:?} failed: {}",
+        stderr(&output)
+    );
+    stdout(&output)
+}
+
+/// `solve --json` with these arguments, parsed.
+fn solve_json(args: &[&str]) -> Value {
+    let mut all = vec!["solve", "--json"];
+    all.extend_from_slice(args);
+    serde_json::from_str(&answered(&all)).expect("solve --json prints JSON")
+}
+
+/// Runs a command expected to be rejected as bad input: exit 2 and exactly one line on
+/// stderr, starting `error:`. Returns that line.
+fn rejected(args: &[&str]) -> String {
+    let output = reachpose(args);
+    let message = stderr(&output);
+    assert_eq!(
+        output.status.code(),
+        Some(2),
+        "reachpose {args:?} should exit 2; stderr: {message}"
+    );
+    assert_eq!(
+        message.lines().count(),
+        1,
+        "reachpose {args:?} should print one line: {message:?}"
+    );
+    assert!(message.starts_with("error: "), "{message:?}");
+    assert!(output.stdout.is_empty(), "nothing on stdout for bad input");
+    message.trim_end().to_string()
+}
+
+fn q_of(solution: &Value) -> Vec<f64> {
+    solution["q"]
+        .as_array()
+        .expect("q is an array")
+        .iter()
+        .map(|v| v.as_f64().expect("q holds numbers"))
+        .collect()
+}
+
+fn point_of(value: &Value) -> [f64; 3] {
+    let array = value.as_array().expect("a point is an array");
+    assert_eq!(array.len(), 3);
+    std::array::from_fn(|i| array[i].as_f64().expect("a coordinate is a number"))
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Checks a converged solution document: its fields, and that each listed hand reached
+/// `target` (metres) within the tolerance, and no other effector is listed.
+fn assert_converged(solution: &Value, targets: &[(&str, [f64; 3])]) {
+    assert_eq!(solution["format"], "reachpose-solution/1");
+    assert_eq!(solution["status"], "converged", "{solution}");
+    assert_eq!(q_of(solution).len(), 30);
+    assert!(solution["objective"].as_f64().is_some_and(|f| f >= 0.0));
+    assert!(solution["iterations"].as_u64().is_some());
+    assert!(solution["solve_time_us"].as_f64().is_some_and(|t| t > 0.0));
+    assert!(
+        solution.get("message").is_none(),
+        "no message unless there is one"
+    );
+    let effectors = solution["effectors"]
+        .as_object()
+        .expect("effectors is a map");
+    assert_eq!(effectors.len(), targets.len(), "{solution}");
+    for (name, target) in targets {
+        let entry = &effectors[*name];
+        let reported_target = point_of(&entry["target"]);
+        let reached = point_of(&entry["reached"]);
+        let error = entry["error"].as_f64().expect("error is a number");
+        assert!(distance(reported_target, *target) < 1e-12, "{name} target");
+        assert!(error <= TOLERANCE, "{name} misses by {error}");
+        assert!((distance(reached, *target) - error).abs() < 1e-12);
+    }
+}
+
+/// A file under the temp dir with a name no other test (or run) uses; removed on drop.
+struct TempPath(PathBuf);
+
+impl TempPath {
+    fn new(tag: &str) -> TempPath {
+        static COUNTER: AtomicUsize = AtomicUsize::new(0);
+        let unique = COUNTER.fetch_add(1, Ordering::Relaxed);
+        TempPath(std::env::temp_dir().join(format!(
+            "reachpose-cli-test-{}-{unique}-{tag}",
+            std::process::id()
+        )))
+    }
+
+    fn with_contents(tag: &str, contents: &str) -> TempPath {
+        let path = TempPath::new(tag);
+        std::fs::write(&path.0, contents).expect("temp file written");
+        path
+    }
+
+    fn path(&self) -> &Path {
+        &self.0
+    }
+
+    fn arg(&self) -> &str {
+        self.0.to_str().expect("temp paths are UTF-8")
+    }
+}
+
+impl Drop for TempPath {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+const RIGHT: [f64; 3] = [-0.3, 0.1, 0.35];
+const LEFT: [f64; 3] = [0.3, 0.1, 0.35];
+
+// --------------------------------------------------------------------------------------
+// model
+// --------------------------------------------------------------------------------------
+
+#[test]
+fn model_json_reads_back_as_the_builtin() {
+    let default = answered(&["model", "--json"]);
+    assert_eq!(Model::from_json(&default), Ok(Model::default_model()));
+    for name in Model::builtin_names() {
+        let source = format!("builtin:{name}");
+        let text = answered(&["model", "--model", &source, "--json"]);
+        assert_eq!(Model::from_json(&text), Model::builtin(name), "{name}");
+    }
+}
+
+#[test]
+fn model_file_written_by_model_json_is_accepted_by_model() {
+    let file = TempPath::with_contents("model.json", &answered(&["model", "--json"]));
+    let text = answered(&["model", "--model", file.arg(), "--json"]);
+    assert_eq!(Model::from_json(&text), Ok(Model::default_model()));
+}
+
+#[test]
+fn model_table_lists_dofs_frames_and_effectors() {
+    let text = answered(&["model"]);
+    let model = Model::default_model();
+    for dof in model.dofs() {
+        assert!(text.contains(&dof.name), "{} missing", dof.name);
+    }
+    // Limits in degrees: the elbow's 145-degree upper limit.
+    let elbow = text
+        .lines()
+        .find(|l| l.contains("right_elbow_flexion"))
+        .expect("elbow row");
+    assert!(elbow.contains("145.0"), "{elbow}");
+    assert!(text.contains("right_palm") && text.contains("left_hand"));
+}
+
+// --------------------------------------------------------------------------------------
+// solve
+// --------------------------------------------------------------------------------------
+
+#[test]
+fn solve_right_hand_only() {
+    let solution = solve_json(&["--right", "-0.3,0.1,0.35"]);
+    assert_converged(&solution, &[("right_hand", RIGHT)]);
+}
+
+#[test]
+fn solve_left_hand_only() {
+    let solution = solve_json(&["--left", "0.3,0.1,0.35"]);
+    assert_converged(&solution, &[("left_hand", LEFT)]);
+}
+
+#[test]
+fn solve_both_hands() {
+    let solution = solve_json(&["--right", "-0.3,0.1,0.35", "--left", "0.3,0.1,0.35"]);
+    assert_converged(&solution, &[("right_hand", RIGHT), ("left_hand", LEFT)]);
+}
+
+#[test]
+fn negative_values_work_with_and_without_equals() {
+    let separate = solve_json(&["--right", "-0.3,0.1,0.35", "--left", "0.3,-0.05,0.35"]);
+    let joined = solve_json(&["--right=-0.3,0.1,0.35", "--left=0.3,-0.05,0.35"]);
+    assert_eq!(q_of(&separate), q_of(&joined));
+    assert_converged(
+        &joined,
+        &[("right_hand", RIGHT), ("left_hand", [0.3, -0.05, 0.35])],
+    );
+}
+
+#[test]
+fn target_flag_equals_the_hand_shorthands() {
+    let shorthand = solve_json(&["--right", "-0.3,0.1,0.35", "--left", "0.3,0.1,0.35"]);
+    let named = solve_json(&[
+        "--target",
+        "right_hand=-0.3,0.1,0.35",
+        "--target=left_hand=0.3,0.1,0.35",
+    ]);
+    assert_eq!(q_of(&shorthand), q_of(&named));
+    assert_eq!(shorthand["effectors"], named["effectors"]);
+}
+
+#[test]
+fn centimetres_equal_metres() {
+    let set = TARGET_SETS[0];
+    let cm = |p: [f64; 3]| format!("{},{},{}", p[0], p[1], p[2]);
+    let in_cm = solve_json(&[
+        "--unit",
+        "cm",
+        "--right",
+        &cm(set.right_cm),
+        "--left",
+        &cm(set.left_cm),
+    ]);
+    assert_converged(
+        &in_cm,
+        &[("right_hand", set.right()), ("left_hand", set.left())],
+    );
+    // The same numbers in metres, as the paper module converts them: the same problem.
+    let exact = solve_json(&["--right", &cm(set.right()), "--left", &cm(set.left())]);
+    assert_eq!(q_of(&in_cm), q_of(&exact));
+    // As a person would type them in metres (-0.417 is one rounding away from -41.7/100).
+    let typed = solve_json(&[
+        "--right",
+        "-0.417,-0.043,0.387",
+        "--left",
+        "0.391,-0.044,0.401",
+    ]);
+    for (a, b) in q_of(&in_cm).iter().zip(q_of(&typed)) {
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn unreachable_target_is_an_answer() {
+    let solution = solve_json(&["--right", "1.5,0,0"]);
+    assert_eq!(solution["status"], "unreachable");
+    let error = solution["effectors"]["right_hand"]["error"]
+        .as_f64()
+        .expect("error is a number");
+    assert!(
+        error > 0.5,
+        "the hand cannot reach 1.5 m to the left: {error}"
+    );
+}
+
+#[test]
+fn solve_table_shows_status_errors_and_angles() {
+    let text = answered(&["solve", "--right", "-0.3,0.1,0.35"]);
+    assert!(text.contains("status      converged"), "{text}");
+    assert!(text.contains("error (mm)"));
+    let right = text
+        .lines()
+        .find(|l| l.starts_with("right_hand"))
+        .expect("effector row");
+    assert!(right.contains("(-0.3000, 0.1000, 0.3500)"), "{right}");
+    assert!(text.contains("q (deg)") && text.contains("q30"));
+}
+
+#[test]
+fn solve_without_a_target_is_bad_input() {
+    assert!(rejected(&["solve"]).contains("no target"));
+    assert!(rejected(&["solve", "--json", "--unit", "cm"]).contains("no target"));
+}
+
+#[test]
+fn non_finite_coordinates_are_bad_input() {
+    let message = rejected(&["solve", "--right", "NaN,0.1,0.3"]);
+    assert!(
+        message.contains("--right") && message.contains("finite"),
+        "{message}"
+    );
+    let message = rejected(&["solve", "--left", "0.1,inf,0.3"]);
+    assert!(
+        message.contains("--left") && message.contains("y is not a finite"),
+        "{message}"
+    );
+    let message = rejected(&["solve", "--target", "right_hand=0.1,0.2,-infinity"]);
+    assert!(message.contains("--target"), "{message}");
+}
+
+#[test]
+fn two_numbers_are_bad_input() {
+    let message = rejected(&["solve", "--right", "1,2"]);
+    assert!(
+        message.contains("--right") && message.contains("three numbers"),
+        "{message}"
+    );
+    let message = rejected(&["solve", "--right", "1,x,3"]);
+    assert!(message.contains("not a number"), "{message}");
+}
+
+#[test]
+fn unknown_effector_is_bad_input() {
+    let message = rejected(&["solve", "--target", "right_foot=0.1,0.2,0.3"]);
+    assert!(message.contains("\"right_foot\""), "{message}");
+    assert!(message.contains("right_hand, left_hand"), "{message}");
+}
+
+#[test]
+fn a_hand_targeted_twice_is_bad_input() {
+    let message = rejected(&[
+        "solve",
+        "--right",
+        "-0.3,0.1,0.35",
+        "--target",
+        "right_hand=-0.3,0.1,0.35",
+    ]);
+    assert!(message.contains("right_hand"), "{message}");
+}
+
+#[test]
+fn bad_unit_and_tolerance_are_bad_input() {
+    let message = rejected(&["solve", "--unit", "mm", "--right", "1,2,3"]);
+    assert!(message.contains("--unit"), "{message}");
+    let message = rejected(&["solve", "--tolerance", "-1", "--right", "1,2,3"]);
+    assert!(message.contains("--tolerance"), "{message}");
+}
+
+#[test]
+fn malformed_model_file_is_bad_input_naming_the_frame() {
+    let mut file: Value = serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    file["frames"][5]["parent"] = Value::from("no_such_frame");
+    let frame = file["frames"][5]["name"].as_str().unwrap().to_string();
+    let model = TempPath::with_contents("bad-parent.json", &file.to_string());
+    let message = rejected(&["solve", "--model", model.arg(), "--right", "-0.3,0.1,0.35"]);
+    assert!(message.contains(&format!("{frame:?}")), "{message}");
+    assert!(message.contains("no_such_frame"), "{message}");
+    assert!(message.contains(model.arg()), "{message}");
+
+    let truncated = TempPath::with_contents("truncated.json", "{\"format\": ");
+    let message = rejected(&["model", "--model", truncated.arg()]);
+    assert!(message.contains(truncated.arg()), "{message}");
+}
+
+#[test]
+fn inconsistent_model_limits_are_bad_input() {
+    let mut file: Value = serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    file["dofs"][17]["lower"] = Value::from(3.0);
+    let model = TempPath::with_contents("reversed-limits.json", &file.to_string());
+    let message = rejected(&["model", "--model", model.arg()]);
+    assert!(message.contains("right_elbow_flexion"), "{message}");
+}
+
+#[test]
+fn missing_model_file_is_bad_input() {
+    let missing = TempPath::new("missing.json");
+    let message = rejected(&["solve", "--model", missing.arg(), "--right", "1,2,3"]);
+    assert!(message.contains(missing.arg()), "{message}");
+    let message = rejected(&["model", "--model", "builtin:m99"]);
+    assert!(
+        message.contains("m99") && message.contains("m50"),
+        "{message}"
+    );
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let output = reachpose(&["solve", "--no-such-flag"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert_eq!(reachpose(&[]).status.code(), Some(2));
+    assert_eq!(reachpose(&["--help"]).status.code(), Some(0));
+}
+
+// --------------------------------------------------------------------------------------
+// solve-batch
+// --------------------------------------------------------------------------------------
+
+/// Rows of a small batch: both hands, each hand alone, another dual-arm reach.
+const BATCH_CSV: &str = "rx,ry,rz,lx,ly,lz
+-0.3,0.1,0.35,0.3,0.1,0.35
+-0.3,0.1,0.35,,,
+,,,0.3,0.1,0.35
+-0.25,0.2,0.3,0.25,0.0,0.4
+-0.35,0.0,0.3,,,
+";
+
+/// The `solve` arguments of each row of `BATCH_CSV`.
+const BATCH_ROWS: [&[&str]; 5] = [
+    &["--right=-0.3,0.1,0.35", "--left=0.3,0.1,0.35"],
+    &["--right=-0.3,0.1,0.35"],
+    &["--left=0.3,0.1,0.35"],
+    &["--right=-0.25,0.2,0.3", "--left=0.25,0.0,0.4"],
+    &["--right=-0.35,0.0,0.3"],
+];
+
+fn json_lines(text: &str) -> Vec<Value> {
+    text.lines()
+        .map(|line| serde_json::from_str(line).expect("each line is one JSON object"))
+        .collect()
+}
+
+/// Parses the summary line into (key, value) pairs, checking the exact key order.
+fn summary_fields(stderr: &str) -> Vec<(String, String)> {
+    let last = stderr.lines().last().expect("stderr has a summary line");
+    let rest = last
+        .strip_prefix("summary: ")
+        .unwrap_or_else(|| panic!("last stderr line is the summary: {last:?}"));
+    let fields: Vec<(String, String)> = rest
+        .split(' ')
+        .map(|field| {
+            let (key, value) = field.split_once('=').expect("key=value");
+            (key.to_string(), value.to_string())
+        })
+        .collect();
+    let keys: Vec<&str> = fields.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        keys,
+        [
+            "count",
+            "converged",
+            "unreachable",
+            "not_converged",
+            "median_us",
+            "p99_us",
+            "throughput_per_s"
+        ]
+    );
+    fields
+}
+
+#[test]
+fn batch_answers_every_row_in_order_like_single_solves() {
+    let input = TempPath::with_contents("batch.csv", BATCH_CSV);
+    let output = TempPath::new("batch.jsonl");
+    let run = reachpose(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        output.arg(),
+        "--threads",
+        "2",
+    ]);
+    assert_eq!(run.status.code(), Some(0), "{}", stderr(&run));
+    assert!(run.stdout.is_empty(), "with --output, nothing on stdout");
+    let lines = json_lines(&std::fs::read_to_string(output.path()).unwrap());
+    assert_eq!(lines.len(), BATCH_ROWS.len());
+
+    for (row, (line, args)) in lines.iter().zip(BATCH_ROWS).enumerate() {
+        let single = solve_json(args);
+        assert_eq!(q_of(line), q_of(&single), "row {row}");
+        assert_eq!(line["effectors"], single["effectors"], "row {row}");
+        assert_eq!(line["status"], "converged", "row {row}");
+    }
+    let effectors = |row: usize| lines[row]["effectors"].as_object().unwrap().clone();
+    assert!(effectors(1).contains_key("right_hand") && !effectors(1).contains_key("left_hand"));
+    assert!(effectors(2).contains_key("left_hand") && !effectors(2).contains_key("right_hand"));
+
+    let fields = summary_fields(&stderr(&run));
+    let value = |key: &str| {
+        fields
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.clone())
+            .unwrap()
+    };
+    assert_eq!(value("count"), "5");
+    assert_eq!(value("converged"), "5");
+    assert_eq!(value("unreachable"), "0");
+    assert_eq!(value("not_converged"), "0");
+    for key in ["median_us", "p99_us", "throughput_per_s"] {
+        let number: f64 = value(key).parse().expect("a number");
+        assert!(number > 0.0, "{key}={number}");
+        assert!(
+            value(key)
+                .split_once('.')
+                .is_some_and(|(_, d)| d.len() == 1)
+        );
+    }
+    let median: f64 = value("median_us").parse().unwrap();
+    let p99: f64 = value("p99_us").parse().unwrap();
+    assert!(median <= p99);
+}
+
+#[test]
+fn batch_result_does_not_depend_on_threads() {
+    let input = TempPath::with_contents("threads.csv", BATCH_CSV);
+    let solve = |threads: &str| {
+        let run = reachpose(&["solve-batch", "--input", input.arg(), "--threads", threads]);
+        assert_eq!(run.status.code(), Some(0), "{}", stderr(&run));
+        json_lines(&stdout(&run))
+            .iter()
+            .map(q_of)
+            .collect::<Vec<_>>()
+    };
+    let one = solve("1");
+    assert_eq!(one.len(), BATCH_ROWS.len());
+    assert_eq!(one, solve("2"));
+}
+
+#[test]
+fn batch_in_centimetres_with_whitespace_and_unreachable_rows() {
+    let csv =
+        " rx , ry , rz , lx , ly , lz \r\n-41.7,-4.3,38.7, 39.1 ,-4.4,40.1\r\n\r\n150,0,0,,,\r\n";
+    let input = TempPath::with_contents("cm.csv", csv);
+    let run = reachpose(&["solve-batch", "--input", input.arg(), "--unit", "cm"]);
+    assert_eq!(run.status.code(), Some(0), "{}", stderr(&run));
+    let lines = json_lines(&stdout(&run));
+    assert_eq!(lines.len(), 2);
+    let set = TARGET_SETS[0];
+    assert_converged(
+        &lines[0],
+        &[("right_hand", set.right()), ("left_hand", set.left())],
+    );
+    assert_eq!(lines[1]["status"], "unreachable");
+    let fields = summary_fields(&stderr(&run));
+    assert_eq!(fields[0], ("count".to_string(), "2".to_string()));
+    assert_eq!(fields[2], ("unreachable".to_string(), "1".to_string()));
+}
+
+#[test]
+fn bad_batch_line_is_reported_and_writes_nothing() {
+    let csv = "rx,ry,rz,lx,ly,lz\n-0.3,0.1,0.35,0.3,0.1,0.35\n-0.3,0.1,0.35,0.3,0.1\n";
+    let input = TempPath::with_contents("short-row.csv", csv);
+    let output = TempPath::new("never-written.jsonl");
+    let message = rejected(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        output.arg(),
+    ]);
+    assert!(message.contains("line 3"), "{message}");
+    assert!(message.contains(input.arg()), "{message}");
+    assert!(!output.path().exists(), "no output file for bad input");
+
+    // An existing output is left as it was.
+    std::fs::write(output.path(), "previous results\n").unwrap();
+    rejected(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        output.arg(),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(output.path()).unwrap(),
+        "previous results\n"
+    );
+}
+
+#[test]
+fn batch_input_problems_name_the_line() {
+    let cases = [
+        ("rx,ry,rz\n1,2,3\n", "line 1"),
+        ("rx,ry,rz,lx,ly,lz\n1,2,3,4,5,NaN\n", "line 2"),
+        ("rx,ry,rz,lx,ly,lz\n1,2,3,,,\n1,2,3,4,,6\n", "line 3"),
+        (
+            "rx,ry,rz,lx,ly,lz\n1,2,3,,,\n,,,4,5,6\n1,2,abc,,,\n",
+            "line 4",
+        ),
+        ("rx,ry,rz,lx,ly,lz\n,,,,,\n", "line 2"),
+    ];
+    for (csv, line) in cases {
+        let input = TempPath::with_contents("bad.csv", csv);
+        let message = rejected(&["solve-batch", "--input", input.arg()]);
+        assert!(message.contains(line), "{csv:?}: {message}");
+    }
+    let missing = TempPath::new("missing.csv");
+    let message = rejected(&["solve-batch", "--input", missing.arg()]);
+    assert!(message.contains(missing.arg()), "{message}");
+}
+
+// --------------------------------------------------------------------------------------
+// paper
+// --------------------------------------------------------------------------------------
+
+#[test]
+fn paper_runs_all_three_sets() {
+    let text = answered(&["paper"]);
+    for set in TARGET_SETS {
+        for mode in ["dual", "single"] {
+            let row = text
+                .lines()
+                .find(|l| {
+                    let mut cells = l.split_whitespace();
+                    cells.next() == Some(&set.number.to_string()) && cells.next() == Some(mode)
+                })
+                .unwrap_or_else(|| panic!("no row for set {} {mode}:\n{text}", set.number));
+            assert!(row.ends_with("converged"), "{row}");
+            let right = format!(
+                "({:.1}, {:.1}, {:.1})",
+                set.right_cm[0], set.right_cm[1], set.right_cm[2]
+            );
+            assert!(row.contains(&right), "{row}");
+        }
+    }
+    assert!(text.contains("150 ms in the paper") && text.contains("100 ms in the paper"));
+    let shifts = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with('q'))
+        .count();
+    assert_eq!(shifts, 12, "one shift row per spine DOF:\n{text}");
+}
