@@ -1,0 +1,69 @@
+//! Convergence and speed of the reference solver on random reachable targets (forward
+//! kinematics of uniform random postures within the limits), for each way of stating the
+//! reach constraint: `cargo run --release -p reachpose --example convergence [COUNT]`.
+
+use std::collections::BTreeMap;
+
+use reachpose::solve::ConstraintForm;
+use reachpose::{Model, Problem, SolveOptions, Solver, Status, kinematics};
+
+fn main() {
+    let count: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(300);
+    let model = Model::default_model();
+    let mut seed = 12345u64;
+    let mut uniform = move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let problems: Vec<Problem> = (0..count)
+        .map(|_| {
+            let q: Vec<f64> = model
+                .dofs()
+                .iter()
+                .map(|d| d.lower + uniform() * (d.upper - d.lower))
+                .collect();
+            let hands = kinematics::effector_positions(&model, &q);
+            Problem::new()
+                .with_target(0, hands[0].into())
+                .with_target(1, hands[1].into())
+        })
+        .collect();
+    let mut solver = Solver::new(&model);
+    for form in [
+        ConstraintForm::SquaredDistance,
+        ConstraintForm::Distance,
+        ConstraintForm::Components,
+    ] {
+        let options = SolveOptions {
+            constraint_form: form,
+            ..SolveOptions::default()
+        };
+        let mut times = Vec::new();
+        let mut evaluations = Vec::new();
+        let mut statuses: BTreeMap<&str, usize> = BTreeMap::new();
+        for problem in &problems {
+            let solution = solver.solve(problem, &options).expect("valid problem");
+            times.push(solution.solve_time_us);
+            evaluations.push(solution.evaluations);
+            *statuses.entry(solution.status.as_str()).or_default() += 1;
+        }
+        times.sort_by(f64::total_cmp);
+        evaluations.sort_unstable();
+        let converged = statuses
+            .get(Status::Converged.as_str())
+            .copied()
+            .unwrap_or(0);
+        println!(
+            "{form:?}: converged {converged}/{count}, statuses {statuses:?}, median {:.0} us, \
+             p90 {:.0} us, median evaluations {}",
+            times[count / 2],
+            times[count * 9 / 10],
+            evaluations[count / 2]
+        );
+    }
+}
