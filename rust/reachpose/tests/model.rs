@@ -95,10 +95,8 @@ fn the_left_arm_mirrors_the_right() {
             mirrored[3 * joint] = -q[3 * joint];
             mirrored[3 * joint + 2] = -q[3 * joint + 2];
         }
-        for k in 0..9 {
-            mirrored[12 + k] = q[21 + k];
-            mirrored[21 + k] = q[12 + k];
-        }
+        mirrored[12..21].copy_from_slice(&q[21..30]);
+        mirrored[21..30].copy_from_slice(&q[12..21]);
         let hands = kinematics::effector_positions(&model, &q);
         let mirror_hands = kinematics::effector_positions(&model, &mirrored);
         for (a, b) in [(0, 1), (1, 0)] {
@@ -302,7 +300,8 @@ fn limits_and_neutral_are_checked() {
 
 #[test]
 fn non_finite_numbers_name_the_field() {
-    let cases: Vec<(Box<dyn Fn(&mut ModelFile)>, &str)> = vec![
+    type Corruption = Box<dyn Fn(&mut ModelFile)>;
+    let cases: Vec<(Corruption, &str)> = vec![
         (Box::new(|f| f.dofs[2].lower = f64::NAN), "lower"),
         (Box::new(|f| f.dofs[2].upper = f64::INFINITY), "upper"),
         (Box::new(|f| f.dofs[2].weight_neg = f64::NAN), "weight_neg"),
