@@ -1,28 +1,862 @@
-//! The structure-exploiting SQP solver (issue 3). Not yet written: answers
-//! `not_converged` so that selecting it is never mistaken for an answer.
+//! The structure-exploiting SQP solver (issue 3).
+//!
+//! The problem (paper eqs. 7-9) with each hand's reach stated as three equations,
+//! x_e(q) = t_e: full-rank constraint gradients where the paper's squared distance has a
+//! vanishing one. A reached answer meets the paper's tolerance semantics (every hand
+//! within `options.tolerance`, KKT conditions checked by `crate::solve::kkt_residuals`).
+//!
+//! Each major iteration solves one dense QP over the free DOFs (`qp`): the exact
+//! Lagrangian Hessian — diag(2 w), sign-dependent, plus the multiplier-weighted second
+//! derivatives of forward kinematics (`kinematics::add_weighted_position_hessian`) — the
+//! linearised hand equations, and the joint limits by a warm-started active set. An l1
+//! exact-penalty merit function with backtracking and a second-order correction (against
+//! the Maratos effect) makes it converge from far away.
+//!
+//! If the SQP cannot reach the targets, a least-miss phase minimises
+//! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
+//! again): the least total miss and, among the postures achieving it, (nearly) the least
+//! displacement. If that reaches the targets after all, the SQP restarts from there;
+//! otherwise the answer is `unreachable`.
+//!
+//! No allocation inside a solve: all scratch lives in a thread-local [`Scratch`] sized to
+//! the model on first use (the returned posture and the final KKT check allocate).
 
-use nalgebra::Vector3;
+mod qp;
 
-use crate::kinematics::Workspace;
+use std::cell::RefCell;
+
+use nalgebra::{DMatrix, Vector3};
+
+use crate::kinematics::{
+    Workspace, add_weighted_position_hessian, effector_jacobians, forward_kinematics,
+};
+use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
-use crate::solve::{Outcome, SolveOptions, Status, Target};
+use crate::solve::{Outcome, Problem, SolveOptions, Status, Target, kkt_residuals};
+
+use qp::{Bound, Qp, QpData, QpStatus};
+
+/// Major-iteration budget of one SQP run.
+const MAX_SQP_ITERATIONS: usize = 150;
+/// Iteration budget of one least-miss run.
+const MAX_LEAST_MISS_ITERATIONS: usize = 300;
+/// The fraction of the tolerance the SQP aims inside (as the reference does), so that
+/// an accepted hand is within tolerance with room to spare.
+const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
+/// The SQP's own stationarity test, relative to `options.kkt_tolerance`: tighter than
+/// the final check so that the final check passes the first time.
+const STATIONARITY_FRACTION: f64 = 1e-2;
+/// Weight of the displacement in the least-miss phase (m^2 per unit of f): small enough
+/// that the miss is minimised first, large enough to pick the least-displacement posture
+/// among the equally close ones.
+const LEAST_MISS_DISPLACEMENT_WEIGHT: f64 = 1e-9;
+/// Trust-region radius (radians, per DOF) of the first SQP step, its bounds.
+const INITIAL_TRUST_RADIUS: f64 = 0.5;
+const MAX_TRUST_RADIUS: f64 = 4.0;
+const MIN_TRUST_RADIUS: f64 = 1e-3;
+/// A DOF this close to a limit (radians) is put on it: the rounding of q + d must not
+/// leave a DOF the QP put on its limit a hair off it.
+const SNAP: f64 = 1e-12;
+/// Armijo sufficient-decrease fraction.
+const ARMIJO: f64 = 1e-4;
+/// Smallest step fraction of a line search.
+const MIN_STEP: f64 = 1e-10;
 
 /// Solves the problem stated by `targets` (sorted by effector) over the DOFs `free`
 /// (the others held at `start`), from `start` (within the limits).
 pub(crate) fn solve(
-    _model: &Model,
-    _workspace: &mut Workspace,
-    _targets: &[Target],
-    _free: &[usize],
+    model: &Model,
+    workspace: &mut Workspace,
+    targets: &[Target],
+    free: &[usize],
     start: &[f64],
-    _options: &SolveOptions,
+    options: &SolveOptions,
 ) -> Outcome {
-    let _ = Vector3::<f64>::zeros();
-    Outcome {
-        status: Status::NotConverged,
-        q: start.to_vec(),
-        iterations: 0,
-        evaluations: 0,
-        message: Some("the fast solver is not implemented yet".into()),
+    SCRATCH.with(|cell| {
+        let mut scratch = cell.borrow_mut();
+        scratch.resize(model, free.len(), 3 * targets.len());
+        let mut context = Context {
+            model,
+            ws: workspace,
+            targets,
+            free,
+            options,
+            scratch: &mut scratch,
+            iterations: 0,
+            evaluations: 0,
+        };
+        context.run(start)
+    })
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// Every buffer of a solve, reused across solves on one thread.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    /// Full-length postures: the iterate, a trial point, a spare.
+    q: Vec<f64>,
+    trial: Vec<f64>,
+    spare: Vec<f64>,
+    full_gradient: Vec<f64>,
+    /// The Lagrangian Hessian over all DOFs (n x n).
+    full_hessian: DMatrix<f64>,
+    // Over the free DOFs (nf) and the hand rows (m = 3 per target), row-major.
+    hessian: Vec<f64>,
+    gradient: Vec<f64>,
+    constraints: Vec<f64>,
+    residual: Vec<f64>,
+    trial_residual: Vec<f64>,
+    rhs: Vec<f64>,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    /// The objective's Hessian diagonal, the QP's fallback.
+    diagonal: Vec<f64>,
+    step: Vec<f64>,
+    correction: Vec<f64>,
+    multipliers: Vec<f64>,
+    next_multipliers: Vec<f64>,
+    small: Vec<f64>,
+    qp: Qp,
+}
+
+impl Scratch {
+    fn resize(&mut self, model: &Model, nf: usize, m: usize) {
+        let n = model.dof_count();
+        for v in [
+            &mut self.q,
+            &mut self.trial,
+            &mut self.spare,
+            &mut self.full_gradient,
+        ] {
+            v.resize(n, 0.0);
+        }
+        if self.full_hessian.nrows() != n {
+            self.full_hessian = DMatrix::zeros(n, n);
+        }
+        self.hessian.resize(nf * nf, 0.0);
+        self.constraints.resize(m * nf, 0.0);
+        self.small.resize(m * m, 0.0);
+        for (v, len) in [
+            (&mut self.gradient, nf),
+            (&mut self.lower, nf),
+            (&mut self.upper, nf),
+            (&mut self.diagonal, nf),
+            (&mut self.step, nf),
+            (&mut self.correction, nf),
+            (&mut self.residual, m),
+            (&mut self.trial_residual, m),
+            (&mut self.rhs, m),
+            (&mut self.multipliers, m),
+            (&mut self.next_multipliers, m),
+        ] {
+            v.resize(len, 0.0);
+        }
+        self.qp.resize(nf, m);
+    }
+}
+
+/// How an SQP run ended.
+enum SqpEnd {
+    Converged,
+    Stopped(&'static str),
+}
+
+/// `value` within the DOF's limits, on a limit if within `SNAP` of it.
+fn snap_to_limits(dof: &crate::model::Dof, value: f64) -> f64 {
+    if value <= dof.lower + SNAP {
+        dof.lower
+    } else if value >= dof.upper - SNAP {
+        dof.upper
+    } else {
+        value
+    }
+}
+
+struct Context<'a> {
+    model: &'a Model,
+    ws: &'a mut Workspace,
+    targets: &'a [Target],
+    free: &'a [usize],
+    options: &'a SolveOptions,
+    scratch: &'a mut Scratch,
+    iterations: usize,
+    evaluations: usize,
+}
+
+impl Context<'_> {
+    fn run(&mut self, start: &[f64]) -> Outcome {
+        let n = self.model.dof_count();
+        let tolerance = self.options.tolerance;
+        if self.targets.is_empty() || self.free.is_empty() {
+            // Nothing to move toward (or nothing to move): neutral, or the start.
+            let mut q = start.to_vec();
+            if self.targets.is_empty() {
+                for &i in self.free {
+                    q[i] = self.model.dofs()[i].neutral;
+                }
+            }
+            self.evaluate(&q);
+            let status = if self.max_miss() <= tolerance {
+                Status::Converged
+            } else {
+                Status::Unreachable
+            };
+            return self.outcome(status, q, None);
+        }
+
+        let mut q = std::mem::take(&mut self.scratch.q);
+        q[..n].copy_from_slice(start);
+        let end = self.sqp(&mut q);
+        if let SqpEnd::Converged = end {
+            return self.finish(Status::Converged, q, None);
+        }
+        let SqpEnd::Stopped(first_stop) = end else {
+            unreachable!()
+        };
+
+        // The SQP did not reach the targets: find the least miss within the limits, from
+        // where it stopped and, if that still misses, from neutral.
+        let mut closest = std::mem::take(&mut self.scratch.spare);
+        closest[..n].copy_from_slice(&q);
+        let mut closest_miss = self.least_miss(&mut closest);
+        if self.largest_miss_at(&closest) > INTERNAL_TOLERANCE_FRACTION * tolerance {
+            q.copy_from_slice(start);
+            for &i in self.free {
+                q[i] = self.model.dofs()[i].neutral;
+            }
+            let other_miss = self.least_miss(&mut q);
+            if other_miss < closest_miss {
+                closest.copy_from_slice(&q);
+                closest_miss = other_miss;
+            }
+        }
+        let _ = closest_miss;
+        if self.largest_miss_at(&closest) <= INTERNAL_TOLERANCE_FRACTION * tolerance {
+            // Reachable after all: the first run lost its way. Start again from there.
+            q.copy_from_slice(&closest);
+            self.scratch.qp.reset_working_set();
+            let end = self.sqp(&mut q);
+            self.scratch.spare = closest;
+            return match end {
+                SqpEnd::Converged => self.finish(Status::Converged, q, None),
+                SqpEnd::Stopped(stop) => {
+                    let message = format!(
+                        "the targets are reachable but the solver did not reach them \
+                         (first run: {first_stop}; restart: {stop})"
+                    );
+                    self.finish(Status::NotConverged, q, Some(message))
+                }
+            };
+        }
+        q.copy_from_slice(&closest);
+        self.scratch.spare = closest;
+        self.finish(Status::Unreachable, q, None)
+    }
+
+    /// Builds the outcome from the scratch posture `q` (which goes back to the scratch).
+    fn finish(&mut self, status: Status, q: Vec<f64>, message: Option<String>) -> Outcome {
+        let answer = q.clone();
+        self.scratch.q = q;
+        self.outcome(status, answer, message)
+    }
+
+    fn outcome(&self, status: Status, q: Vec<f64>, message: Option<String>) -> Outcome {
+        Outcome {
+            status,
+            q,
+            iterations: self.iterations,
+            evaluations: self.evaluations,
+            message,
+        }
+    }
+
+    /// Forward kinematics at `q`, the hand residuals x_e - t_e into `scratch.residual`.
+    fn evaluate(&mut self, q: &[f64]) {
+        forward_kinematics(self.model, self.ws, q);
+        self.evaluations += 1;
+        for (t, target) in self.targets.iter().enumerate() {
+            let miss = self.ws.effector_position(target.effector) - target.position;
+            self.scratch.residual[3 * t..3 * t + 3].copy_from_slice(miss.as_slice());
+        }
+    }
+
+    /// As [`Self::evaluate`], into `scratch.trial_residual`.
+    fn evaluate_trial(&mut self, q: &[f64]) {
+        forward_kinematics(self.model, self.ws, q);
+        self.evaluations += 1;
+        for (t, target) in self.targets.iter().enumerate() {
+            let miss = self.ws.effector_position(target.effector) - target.position;
+            self.scratch.trial_residual[3 * t..3 * t + 3].copy_from_slice(miss.as_slice());
+        }
+    }
+
+    /// The largest hand miss of the last [`Self::evaluate`].
+    fn max_miss(&self) -> f64 {
+        self.scratch
+            .residual
+            .chunks_exact(3)
+            .map(|c| (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt())
+            .fold(0.0, f64::max)
+    }
+
+    fn largest_miss_at(&mut self, q: &[f64]) -> f64 {
+        self.evaluate(q);
+        self.max_miss()
+    }
+
+    /// The final KKT check of a reached posture (INTERFACES.md section 2).
+    fn kkt_holds(&mut self, q: &[f64]) -> bool {
+        let problem = Problem {
+            targets: self.targets.to_vec(),
+            initial: None,
+            locked: (0..self.model.dof_count())
+                .filter(|i| !self.free.contains(i))
+                .collect(),
+        };
+        let report = kkt_residuals(self.model, self.ws, &problem, q);
+        // kkt_residuals ran kinematics at q and left the Jacobians there.
+        report.holds(self.options.kkt_tolerance, self.options.tolerance)
+    }
+
+    /// Fills `scratch.full_hessian` with diag(2 w(q)) + sum_e weights_e . d^2 x_e / dq^2
+    /// (weights from `per_target(t)`), using the Jacobians at q.
+    fn lagrangian_hessian(&mut self, q: &[f64], weights: &[f64]) {
+        let hessian = &mut self.scratch.full_hessian;
+        hessian.fill(0.0);
+        for (i, dof) in self.model.dofs().iter().enumerate() {
+            hessian[(i, i)] = 2.0 * weight_at(dof, q[i]);
+        }
+        for (t, target) in self.targets.iter().enumerate() {
+            let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
+            if weight != Vector3::zeros() {
+                add_weighted_position_hessian(
+                    self.model,
+                    self.ws,
+                    target.effector,
+                    &weight,
+                    hessian,
+                );
+            }
+        }
+    }
+
+    /// Copies the free-DOF block of the full Hessian into the reduced row-major buffer.
+    fn gather_hessian(&mut self) {
+        let nf = self.free.len();
+        let s = &mut *self.scratch;
+        for (a, &i) in self.free.iter().enumerate() {
+            for (b, &j) in self.free.iter().enumerate() {
+                s.hessian[a * nf + b] = s.full_hessian[(i, j)];
+            }
+        }
+    }
+
+    /// Copies the hand Jacobians' free columns into the reduced constraint rows.
+    fn gather_jacobians(&mut self) {
+        let nf = self.free.len();
+        let s = &mut *self.scratch;
+        for (t, target) in self.targets.iter().enumerate() {
+            let jacobian = self.ws.jacobian(target.effector);
+            for axis in 0..3 {
+                let row = &mut s.constraints[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
+                for (a, &i) in self.free.iter().enumerate() {
+                    row[a] = jacobian[(axis, i)];
+                }
+            }
+        }
+    }
+
+    /// The SQP from posture `q` (updated in place). Returns with q the last iterate.
+    fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let tolerance = self.options.tolerance;
+        let budget = self.evaluations + self.options.max_evaluations;
+        // The working set starts from the limits the start posture sits on.
+        for (a, &i) in self.free.iter().enumerate() {
+            let dof = &self.model.dofs()[i];
+            self.scratch.qp.working[a] = if q[i] <= dof.lower {
+                Bound::Lower
+            } else if q[i] >= dof.upper {
+                Bound::Upper
+            } else {
+                self.scratch.qp.working[a]
+            };
+        }
+        self.evaluate(q);
+        effector_jacobians(self.model, self.ws);
+        let mut objective =
+            joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
+        let mut penalty: f64 = 0.0;
+        // A box trust region on the step (radians): far from the answer the linearised
+        // hand equations overshoot badly, and a bounded step keeps the QP meaningful.
+        let mut radius = INITIAL_TRUST_RADIUS;
+
+        // Whether the last QP met its linearised hand equations: only then are its
+        // multipliers those of the problem (an elastic step's are a penalty's, huge).
+        let mut qp_multipliers_valid = false;
+        let mut qp_optimal;
+        for _ in 0..MAX_SQP_ITERATIONS {
+            self.iterations += 1;
+            self.gather_jacobians();
+            if !qp_multipliers_valid {
+                self.estimate_multipliers();
+            }
+            let multipliers = std::mem::take(&mut self.scratch.multipliers);
+            self.lagrangian_hessian(q, &multipliers);
+            self.scratch.multipliers = multipliers;
+            self.gather_hessian();
+            {
+                let s = &mut *self.scratch;
+                for (a, &i) in self.free.iter().enumerate() {
+                    let dof = &self.model.dofs()[i];
+                    s.gradient[a] = s.full_gradient[i];
+                    s.diagonal[a] = 2.0 * weight_at(dof, q[i]).max(1e-6);
+                    s.lower[a] = (dof.lower - q[i]).max(-radius);
+                    s.upper[a] = (dof.upper - q[i]).min(radius);
+                }
+                for r in 0..m {
+                    s.rhs[r] = -s.residual[r];
+                }
+                let data = QpData {
+                    n: nf,
+                    m,
+                    hessian: &s.hessian,
+                    gradient: &s.gradient,
+                    constraints: &s.constraints,
+                    rhs: &s.rhs,
+                    lower: &s.lower,
+                    upper: &s.upper,
+                    fallback_diagonal: &s.diagonal,
+                };
+                let report = s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
+                qp_optimal = report.status == QpStatus::Optimal;
+            }
+
+            // Stationarity of the current point with the QP's multipliers is H d.
+            let s = &*self.scratch;
+            let scale = s.full_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
+            let mut stationarity: f64 = 0.0;
+            for a in 0..nf {
+                let row = &s.hessian[a * nf..(a + 1) * nf];
+                let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
+                stationarity = stationarity.max(hd.abs());
+            }
+            let step_size = s.step.iter().fold(0.0f64, |a, d| a.max(d.abs()));
+            let feasible = self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance;
+            if feasible
+                && (stationarity <= STATIONARITY_FRACTION * self.options.kkt_tolerance * scale
+                    || step_size <= 1e-13)
+                && self.kkt_holds(q)
+            {
+                return SqpEnd::Converged;
+            }
+            if self.evaluations >= budget {
+                return SqpEnd::Stopped("evaluation budget spent");
+            }
+
+            let s = &mut *self.scratch;
+            let violation: f64 = s.residual.iter().map(|c| c.abs()).sum();
+            let mut linearised_violation = 0.0;
+            for r in 0..m {
+                let row = &s.constraints[r * nf..(r + 1) * nf];
+                let change: f64 = row.iter().zip(&s.step).map(|(a, d)| a * d).sum();
+                linearised_violation += (s.residual[r] + change).abs();
+            }
+            qp_multipliers_valid = qp_optimal && linearised_violation <= 1e-3 * violation + 1e-12;
+            let mut needed: f64 = 1e-3;
+            if qp_multipliers_valid {
+                std::mem::swap(&mut s.multipliers, &mut s.next_multipliers);
+                let largest = s.multipliers.iter().fold(0.0f64, |a, l| a.max(l.abs()));
+                needed = needed.max(1.5 * largest);
+            }
+            // Also enough penalty that the step is a descent direction of the merit when
+            // it reduces the linearised violation (an elastic step's case).
+            let model_change: f64 = {
+                let mut value = 0.0;
+                for a in 0..nf {
+                    let row = &s.hessian[a * nf..(a + 1) * nf];
+                    let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
+                    value += s.step[a] * (s.gradient[a] + 0.5 * hd);
+                }
+                value
+            };
+            let reduction = violation - linearised_violation;
+            if model_change > 0.0 && reduction > 0.0 {
+                needed = needed.max(2.0 * model_change / reduction);
+            }
+            // The merit may also come down (halving at most per iteration) so that an
+            // early large penalty does not freeze the steps later.
+            penalty = needed.max(0.5 * penalty);
+            let slope: f64 = s
+                .gradient
+                .iter()
+                .zip(&s.step)
+                .map(|(g, d)| g * d)
+                .sum::<f64>()
+                + penalty * (linearised_violation - violation);
+            let merit = objective + penalty * violation;
+            if slope.is_nan() || slope >= 0.0 {
+                if step_size <= 1e-13 {
+                    return SqpEnd::Stopped("the step vanished away from a KKT point");
+                }
+                return SqpEnd::Stopped("the QP step is not a descent direction");
+            }
+
+            // Backtracking on the merit function, with a second-order correction of the
+            // full step (the l1 merit can reject a good full step near the solution).
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            let mut trial = std::mem::take(&mut self.scratch.trial);
+            while alpha >= MIN_STEP {
+                self.trial_point(q, alpha, &mut trial);
+                self.evaluate_trial(&trial);
+                let trial_objective = crate::measure::joint_displacement(self.model, &trial);
+                let trial_merit = trial_objective + penalty * self.trial_violation();
+                if trial_merit <= merit + ARMIJO * alpha * slope {
+                    accepted = true;
+                    break;
+                }
+                if alpha == 1.0 && self.second_order_correction(q, &mut trial) {
+                    self.evaluate_trial(&trial);
+                    let trial_objective = crate::measure::joint_displacement(self.model, &trial);
+                    let trial_merit = trial_objective + penalty * self.trial_violation();
+                    if trial_merit <= merit + ARMIJO * slope {
+                        accepted = true;
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                self.scratch.trial = trial;
+                self.evaluate(q);
+                effector_jacobians(self.model, self.ws);
+                return SqpEnd::Stopped("the line search failed");
+            }
+            radius = if alpha == 1.0 {
+                (2.0 * radius).min(MAX_TRUST_RADIUS)
+            } else {
+                (alpha * step_size).max(MIN_TRUST_RADIUS)
+            };
+            q.copy_from_slice(&trial);
+            self.scratch.trial = trial;
+            let s = &mut *self.scratch;
+            s.residual.copy_from_slice(&s.trial_residual);
+            effector_jacobians(self.model, self.ws);
+            objective = joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
+        }
+        SqpEnd::Stopped("the iteration budget ran out")
+    }
+
+    /// l1 norm of the trial residual.
+    fn trial_violation(&self) -> f64 {
+        self.scratch.trial_residual.iter().map(|c| c.abs()).sum()
+    }
+
+    /// q + alpha d on the free DOFs, within the limits; working-set DOFs land exactly on
+    /// their limit with the full step.
+    fn trial_point(&self, q: &[f64], alpha: f64, trial: &mut [f64]) {
+        trial.copy_from_slice(q);
+        let s = &*self.scratch;
+        for (a, &i) in self.free.iter().enumerate() {
+            trial[i] = snap_to_limits(&self.model.dofs()[i], q[i] + alpha * s.step[a]);
+        }
+    }
+
+    /// Replaces `trial` (= q + d, rejected) by q + d + c with c the least-norm correction
+    /// over the DOFs off their limits that cancels the linearised residual at the trial
+    /// point: c = -A_F' (A_F A_F')^-1 r(q + d). Returns false if that is not possible.
+    fn second_order_correction(&mut self, q: &[f64], trial: &mut [f64]) -> bool {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let s = &mut *self.scratch;
+        let off = |a: usize| s.qp.working[a] == Bound::Free;
+        let mut largest: f64 = 0.0;
+        for r in 0..m {
+            for p in 0..=r {
+                let mut value = 0.0;
+                for a in 0..nf {
+                    if off(a) {
+                        value += s.constraints[r * nf + a] * s.constraints[p * nf + a];
+                    }
+                }
+                s.small[r * m + p] = value;
+            }
+            largest = largest.max(s.small[r * m + r]);
+        }
+        if !qp::cholesky_in_place(&mut s.small[..m * m], m)
+            || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-12 * largest)
+        {
+            return false;
+        }
+        let mut y = [0.0; 48];
+        if m > y.len() {
+            return false;
+        }
+        y[..m].copy_from_slice(&s.trial_residual[..m]);
+        qp::forward_substitute(&s.small[..m * m], m, &mut y[..m], 0);
+        qp::backward_substitute(&s.small[..m * m], m, &mut y[..m]);
+        for a in 0..nf {
+            s.correction[a] = if off(a) {
+                -(0..m)
+                    .map(|r| s.constraints[r * nf + a] * y[r])
+                    .sum::<f64>()
+            } else {
+                0.0
+            };
+        }
+        for (a, &i) in self.free.iter().enumerate() {
+            let dof = &self.model.dofs()[i];
+            trial[i] = snap_to_limits(dof, trial[i] + s.correction[a]);
+        }
+        let _ = q;
+        true
+    }
+
+    /// Least-squares multipliers at the current point: min |g + A' lambda| over the DOFs
+    /// off their limits (zero when that is singular). Uses the gathered Jacobian rows.
+    fn estimate_multipliers(&mut self) {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let s = &mut *self.scratch;
+        s.multipliers.iter_mut().for_each(|l| *l = 0.0);
+        let mut largest: f64 = 0.0;
+        for r in 0..m {
+            for p in 0..=r {
+                let mut value = 0.0;
+                for a in 0..nf {
+                    value += s.constraints[r * nf + a] * s.constraints[p * nf + a];
+                }
+                s.small[r * m + p] = value;
+            }
+            largest = largest.max(s.small[r * m + r]);
+            let mut value = 0.0;
+            for (a, &i) in self.free.iter().enumerate() {
+                value -= s.constraints[r * nf + a] * s.full_gradient[i];
+            }
+            s.multipliers[r] = value;
+        }
+        if !qp::cholesky_in_place(&mut s.small[..m * m], m)
+            || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-10 * largest)
+        {
+            s.multipliers.iter_mut().for_each(|l| *l = 0.0);
+            return;
+        }
+        qp::forward_substitute(&s.small[..m * m], m, &mut s.multipliers[..m], 0);
+        qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers[..m]);
+    }
+
+    /// Projected Newton on sum_e |x_e - t_e|^2 + eps f(q) within the limits, from q
+    /// (updated in place). Returns the root of the total squared miss at the end.
+    fn least_miss(&mut self, q: &mut [f64]) -> f64 {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let eps = LEAST_MISS_DISPLACEMENT_WEIGHT;
+        let budget = self.evaluations + self.options.max_evaluations;
+        let mut damping = 0.0;
+        self.evaluate(q);
+        effector_jacobians(self.model, self.ws);
+        let mut value = self.least_miss_value(q);
+        let mut trial = std::mem::take(&mut self.scratch.trial);
+        for _ in 0..MAX_LEAST_MISS_ITERATIONS {
+            self.iterations += 1;
+            // Hessian: 2 J'J + sum_e 2 r_e . d^2 x_e + eps diag(2 w); gradient 2 J'r + eps g.
+            {
+                let mut weights = std::mem::take(&mut self.scratch.next_multipliers);
+                for (w, r) in weights.iter_mut().zip(&self.scratch.residual) {
+                    *w = 2.0 * r;
+                }
+                self.lagrangian_hessian(q, &weights);
+                self.scratch.next_multipliers = weights;
+            }
+            let s = &mut *self.scratch;
+            for (i, dof) in self.model.dofs().iter().enumerate() {
+                // lagrangian_hessian put 2 w on the diagonal; the objective's share is eps.
+                s.full_hessian[(i, i)] -= (1.0 - eps) * 2.0 * weight_at(dof, q[i]);
+            }
+            joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
+            // gather (inlined to borrow the workspace's Jacobians alongside the scratch).
+            for (a, &i) in self.free.iter().enumerate() {
+                for (b, &j) in self.free.iter().enumerate() {
+                    s.hessian[a * nf + b] = s.full_hessian[(i, j)];
+                }
+            }
+            for (t, target) in self.targets.iter().enumerate() {
+                let jacobian = self.ws.jacobian(target.effector);
+                for axis in 0..3 {
+                    let row = &mut s.constraints[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
+                    for (a, &i) in self.free.iter().enumerate() {
+                        row[a] = jacobian[(axis, i)];
+                    }
+                }
+            }
+            for a in 0..nf {
+                let mut g = eps * s.full_gradient[self.free[a]];
+                for r in 0..m {
+                    g += 2.0 * s.constraints[r * nf + a] * s.residual[r];
+                }
+                s.gradient[a] = g;
+                for b in 0..=a {
+                    let mut h = 0.0;
+                    for r in 0..m {
+                        h += s.constraints[r * nf + a] * s.constraints[r * nf + b];
+                    }
+                    s.hessian[a * nf + b] += 2.0 * h;
+                    if a != b {
+                        s.hessian[b * nf + a] += 2.0 * h;
+                    }
+                }
+            }
+            // DOFs at a limit with the gradient pushing outward stay there this iteration.
+            let mut projected_gradient: f64 = 0.0;
+            for (a, &i) in self.free.iter().enumerate() {
+                let dof = &self.model.dofs()[i];
+                let g = s.gradient[a];
+                let held = (q[i] <= dof.lower && g > 0.0) || (q[i] >= dof.upper && g < 0.0);
+                s.qp.working[a] = if held { Bound::Lower } else { Bound::Free };
+                if !held {
+                    projected_gradient = projected_gradient.max(g.abs());
+                }
+            }
+            if projected_gradient <= 1e-15 {
+                break;
+            }
+            // Newton step on the unheld DOFs, Levenberg-damped until positive definite.
+            let mut factored = false;
+            for _ in 0..30 {
+                factored = self.factor_unheld(damping);
+                if factored {
+                    break;
+                }
+                damping = if damping == 0.0 {
+                    1e-12
+                } else {
+                    damping * 10.0
+                };
+            }
+            if !factored {
+                break;
+            }
+            let s = &mut *self.scratch;
+            let mut decrement = 0.0;
+            for a in 0..nf {
+                decrement -= s.gradient[a] * s.step[a];
+            }
+            if decrement.is_nan() || decrement <= 1e-22 {
+                break;
+            }
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            while alpha >= MIN_STEP {
+                trial.copy_from_slice(q);
+                let mut predicted = 0.0;
+                for (a, &i) in self.free.iter().enumerate() {
+                    let dof = &self.model.dofs()[i];
+                    let moved = (q[i] + alpha * self.scratch.step[a]).clamp(dof.lower, dof.upper);
+                    predicted += self.scratch.gradient[a] * (moved - q[i]);
+                    trial[i] = moved;
+                }
+                self.evaluate(&trial);
+                let trial_value = self.least_miss_value(&trial);
+                if trial_value <= value + ARMIJO * predicted.min(0.0) {
+                    accepted = true;
+                    value = trial_value;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                self.evaluate(q);
+                effector_jacobians(self.model, self.ws);
+                break;
+            }
+            damping *= 0.1;
+            if damping < 1e-14 {
+                damping = 0.0;
+            }
+            q.copy_from_slice(&trial);
+            effector_jacobians(self.model, self.ws);
+            if self.evaluations >= budget {
+                break;
+            }
+        }
+        self.scratch.trial = trial;
+        self.evaluate(q);
+        self.scratch
+            .residual
+            .iter()
+            .map(|r| r * r)
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// sum |r|^2 + eps f at q (the residual of the last evaluation).
+    fn least_miss_value(&self, q: &[f64]) -> f64 {
+        let miss: f64 = self.scratch.residual.iter().map(|r| r * r).sum();
+        miss + LEAST_MISS_DISPLACEMENT_WEIGHT * crate::measure::joint_displacement(self.model, q)
+    }
+
+    /// Solves (H_UU + damping I) d_U = -g_U over the unheld DOFs U (working = Free) into
+    /// `scratch.step` (zero on the held ones). Returns false if not positive definite.
+    fn factor_unheld(&mut self, damping: f64) -> bool {
+        let nf = self.free.len();
+        let s = &mut *self.scratch;
+        // The full Hessian (n x n >= nf x nf) has been gathered and is no longer
+        // needed this iteration: its storage holds the packed factor.
+        let unheld: usize = s.qp.working.iter().filter(|b| **b == Bound::Free).count();
+        let buffer = s.full_hessian.as_mut_slice();
+        let mut k = 0;
+        for a in 0..nf {
+            if s.qp.working[a] != Bound::Free {
+                continue;
+            }
+            let mut l = 0;
+            for b in 0..nf {
+                if s.qp.working[b] != Bound::Free {
+                    continue;
+                }
+                if l <= k {
+                    buffer[k * unheld + l] = s.hessian[a * nf + b];
+                }
+                l += 1;
+            }
+            buffer[k * unheld + k] += damping * s.hessian[a * nf + a].abs().max(1e-12) + damping;
+            k += 1;
+        }
+        if !qp::cholesky_in_place(&mut buffer[..unheld * unheld], unheld) {
+            return false;
+        }
+        let mut k = 0;
+        for a in 0..nf {
+            if s.qp.working[a] == Bound::Free {
+                s.correction[k] = -s.gradient[a];
+                k += 1;
+            }
+        }
+        qp::forward_substitute(
+            &buffer[..unheld * unheld],
+            unheld,
+            &mut s.correction[..unheld],
+            0,
+        );
+        qp::backward_substitute(
+            &buffer[..unheld * unheld],
+            unheld,
+            &mut s.correction[..unheld],
+        );
+        let mut k = 0;
+        for a in 0..nf {
+            if s.qp.working[a] == Bound::Free {
+                s.step[a] = s.correction[k];
+                k += 1;
+            } else {
+                s.step[a] = 0.0;
+            }
+        }
+        true
     }
 }

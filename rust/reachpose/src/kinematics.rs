@@ -119,3 +119,41 @@ pub fn frame_transforms(model: &Model, q: &[f64]) -> Vec<IsometryMatrix3<f64>> {
     forward_kinematics(model, &mut ws, q);
     ws.world
 }
+
+/// Adds `sum_k weight_k * d^2 x_k / (dq dq)` — the second derivatives of end-effector
+/// `effector`'s position contracted with `weight` — into `hessian` (dof_count x
+/// dof_count), using the joint axes and Jacobian of the last [`forward_kinematics`] and
+/// [`effector_jacobians`].
+///
+/// For revolute joints i and j on the effector's chain, i the ancestor (or i = j),
+/// d^2 x / (dq_i dq_j) = axis_i x (axis_j x (x - origin_j)) = axis_i x J_j: turning joint
+/// i rotates both joint j's axis and its lever arm. So the contracted entry is
+/// weight . (axis_i x J_j) = J_j . (weight x axis_i), one dot product per pair.
+pub fn add_weighted_position_hessian(
+    model: &Model,
+    ws: &Workspace,
+    effector: usize,
+    weight: &Vector3<f64>,
+    hessian: &mut nalgebra::DMatrix<f64>,
+) {
+    let support = &model.effectors()[effector].support;
+    let jacobian = &ws.jacobians[effector];
+    let dofs = model.dofs();
+    for (a, &i) in support.iter().enumerate() {
+        for &j in &support[a..] {
+            // The ancestor is the DOF whose frame comes first (frames are topological and
+            // the support is one chain).
+            let (ancestor, descendant) = if dofs[i].frame <= dofs[j].frame {
+                (i, j)
+            } else {
+                (j, i)
+            };
+            let lever = weight.cross(&ws.joint_axes[ancestor]);
+            let entry = lever.dot(&jacobian.column(descendant));
+            hessian[(i, j)] += entry;
+            if i != j {
+                hessian[(j, i)] += entry;
+            }
+        }
+    }
+}

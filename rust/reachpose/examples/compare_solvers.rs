@@ -1,0 +1,195 @@
+//! Compares the fast solver with the reference (SLSQP) on the paper's target sets and on
+//! random reachable targets (forward kinematics of uniformly random postures within the
+//! limits), and prints the issue-3 figures.
+//!
+//! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`
+
+use rayon::prelude::*;
+use reachpose::{
+    Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, kinematics, paper,
+};
+
+/// A small deterministic generator (64-bit LCG, high bits).
+struct Lcg(u64);
+impl Lcg {
+    fn next_unit(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+struct Row {
+    reference: Solution,
+    fast: Solution,
+    kkt_ok: bool,
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let rows: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(1000);
+    let seed: u64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(12345);
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+
+    let mut problems: Vec<(String, Problem)> = paper::TARGET_SETS
+        .iter()
+        .map(|set| {
+            (
+                format!("paper set {}", set.number),
+                Problem::new()
+                    .with_target(right, set.right())
+                    .with_target(left, set.left()),
+            )
+        })
+        .collect();
+    let mut rng = Lcg(seed);
+    for i in 0..rows {
+        let q: Vec<f64> = model
+            .dofs()
+            .iter()
+            .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
+            .collect();
+        let hands = kinematics::effector_positions(&model, &q);
+        problems.push((
+            format!("random {i}"),
+            Problem::new()
+                .with_target(right, hands[right].into())
+                .with_target(left, hands[left].into()),
+        ));
+    }
+
+    let reference_options = SolveOptions {
+        solver: SolverKind::Reference,
+        ..Default::default()
+    };
+    let fast_options = SolveOptions {
+        solver: SolverKind::Fast,
+        ..Default::default()
+    };
+    let results: Vec<Row> = problems
+        .par_iter()
+        .map_init(
+            || Solver::new(&model),
+            |solver, (_, problem)| {
+                let reference = solver.solve(problem, &reference_options).unwrap();
+                let fast = solver.solve(problem, &fast_options).unwrap();
+                let kkt_ok = fast.status != Status::Converged
+                    || solver
+                        .kkt(problem, &fast.q)
+                        .holds(fast_options.kkt_tolerance, fast_options.tolerance);
+                Row {
+                    reference,
+                    fast,
+                    kkt_ok,
+                }
+            },
+        )
+        .collect();
+
+    for ((name, _), row) in problems.iter().zip(&results).take(3) {
+        println!(
+            "{name}: reference {} f={:.6} ({} evals, {:.0} us); fast {} f={:.6} ({} iterations, \
+             {} evals, {:.0} us)",
+            row.reference.status,
+            row.reference.objective,
+            row.reference.evaluations,
+            row.reference.solve_time_us,
+            row.fast.status,
+            row.fast.objective,
+            row.fast.iterations,
+            row.fast.evaluations,
+            row.fast.solve_time_us
+        );
+    }
+
+    let random = &results[3..];
+    let count = random.len() as f64;
+    let converged = |s: &Solution| s.status == Status::Converged;
+    let fast_converged = random.iter().filter(|r| converged(&r.fast)).count();
+    let reference_converged = random.iter().filter(|r| converged(&r.reference)).count();
+    let both: Vec<&Row> = random
+        .iter()
+        .filter(|r| converged(&r.fast) && converged(&r.reference))
+        .collect();
+    let relative = |r: &Row| {
+        (r.fast.objective - r.reference.objective) / r.reference.objective.abs().max(1e-12)
+    };
+    let within = both.iter().filter(|r| relative(r) <= 1e-4).count();
+    let better = both.iter().filter(|r| relative(r) < -1e-4).count();
+    let worse_1pc: Vec<f64> = both
+        .iter()
+        .map(|r| relative(r))
+        .filter(|d| *d > 1e-2)
+        .collect();
+    let worse_any = both.iter().filter(|r| relative(r) > 1e-4).count();
+    let kkt_failures = results.iter().filter(|r| !r.kkt_ok).count();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v[v.len() / 2]
+        }
+    };
+    println!("random reachable rows: {}", random.len());
+    println!(
+        "converged: fast {:.2}% ({fast_converged}), reference {:.2}% ({reference_converged})",
+        100.0 * fast_converged as f64 / count,
+        100.0 * reference_converged as f64 / count
+    );
+    println!(
+        "both converged: {}; fast objective within 1e-4 relative or lower: {:.2}%; lower by \
+         > 1e-4: {better}; higher by > 1e-4: {worse_any}; higher by > 1%: {} ({:.2}%), \
+         median excess of those {:.3}, worst {:.3}",
+        both.len(),
+        100.0 * within as f64 / both.len() as f64,
+        worse_1pc.len(),
+        100.0 * worse_1pc.len() as f64 / both.len() as f64,
+        median(worse_1pc.clone()),
+        worse_1pc.iter().cloned().fold(0.0, f64::max)
+    );
+    println!("KKT check fails at a converged fast answer: {kkt_failures}");
+    let statuses = |pick: fn(&Row) -> Status| {
+        let mut counts = [0usize; 3];
+        for r in random {
+            counts[match pick(r) {
+                Status::Converged => 0,
+                Status::Unreachable => 1,
+                Status::NotConverged => 2,
+            }] += 1;
+        }
+        counts
+    };
+    println!(
+        "statuses [converged, unreachable, not_converged]: fast {:?}, reference {:?}",
+        statuses(|r| r.fast.status),
+        statuses(|r| r.reference.status)
+    );
+    let fast_iterations: Vec<f64> = random.iter().map(|r| r.fast.iterations as f64).collect();
+    let fast_evaluations: Vec<f64> = random.iter().map(|r| r.fast.evaluations as f64).collect();
+    println!(
+        "fast iterations median {} max {}; evaluations median {}; time median {:.1} us \
+         (reference {:.0} us)",
+        median(fast_iterations.clone()),
+        fast_iterations.iter().cloned().fold(0.0, f64::max),
+        median(fast_evaluations),
+        median(random.iter().map(|r| r.fast.solve_time_us).collect()),
+        median(random.iter().map(|r| r.reference.solve_time_us).collect())
+    );
+    for (i, r) in random.iter().enumerate() {
+        if !converged(&r.fast) && std::env::var_os("SHOW_FAILURES").is_some() {
+            println!(
+                "row {i}: fast {} ({:?}) err {:.2e}, reference {} err {:.2e}",
+                r.fast.status,
+                r.fast.message,
+                r.fast.max_error(),
+                r.reference.status,
+                r.reference.max_error()
+            );
+        }
+    }
+}

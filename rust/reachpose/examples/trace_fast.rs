@@ -1,0 +1,73 @@
+//! Traces one fast solve (FAST_TRACE=1): `trace_fast paper <k>` or `trace_fast random <row> [seed]`.
+use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, kinematics, paper};
+struct Lcg(u64);
+impl Lcg {
+    fn next_unit(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+fn main() {
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let index: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(0);
+    let problem = if args.first().map(|s| s.as_str()) == Some("random") {
+        let mut rng = Lcg(args.get(2).and_then(|a| a.parse().ok()).unwrap_or(12345));
+        let mut q = Vec::new();
+        for _ in 0..=index {
+            q = model
+                .dofs()
+                .iter()
+                .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
+                .collect();
+        }
+        let hands = kinematics::effector_positions(&model, &q);
+        Problem::new()
+            .with_target(right, hands[right].into())
+            .with_target(left, hands[left].into())
+    } else {
+        let set = paper::TARGET_SETS[index];
+        Problem::new()
+            .with_target(right, set.right())
+            .with_target(left, set.left())
+    };
+    let mut solver = Solver::new(&model);
+    let kinds = if std::env::var_os("FAST_ONLY").is_some() {
+        vec![SolverKind::Fast]
+    } else {
+        vec![SolverKind::Fast, SolverKind::Reference]
+    };
+    for kind in kinds {
+        let options = SolveOptions {
+            solver: kind,
+            ..Default::default()
+        };
+        let s = solver.solve(&problem, &options).unwrap();
+        let started = std::time::Instant::now();
+        let reps = 2000;
+        for _ in 0..reps {
+            solver.solve(&problem, &options).unwrap();
+        }
+        println!(
+            "{:.1} us per solve",
+            started.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+        println!(
+            "{:?} {} f {} it {} ev {} err {:.2e} {:?}",
+            kind,
+            s.status,
+            s.objective,
+            s.iterations,
+            s.evaluations,
+            s.max_error(),
+            s.message
+        );
+    }
+}
+#[allow(dead_code)]
+fn unused() {}

@@ -1,0 +1,580 @@
+//! The dense QP of one SQP iteration:
+//!
+//! ```text
+//! minimise  1/2 d' H d + g' d   subject to   A d = b,   lower <= d <= upper
+//! ```
+//!
+//! with n variables (the free DOFs, about 30) and m equality rows (three per hand, about
+//! 6). The bounds are handled by a primal active set warm-started from the previous
+//! call's working set.
+//!
+//! Schur-complement method: K = H + sigma A'A (+ a shift if needed) is factorised once
+//! per solve, K = L L'. A working set adds rows e_i' d = bound_i to the equality rows
+//! C = [A; E_W]; with Y = L^-1 C' every working set's equality-constrained QP is solved
+//! through the small matrix S = Y'Y (m + |W| square). A working-set change adds or
+//! removes one column of Y and one row and column of S: O(n^2) work, never another
+//! n x n factorisation.
+//!
+//! All scratch is sized once; matrices are flat row-major slices. nalgebra's
+//! factorisations own (and resize) their storage and S changes size with the working
+//! set, so the small factorisations here are written out in place.
+
+/// Where a variable sits in the working set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Bound {
+    Free,
+    Lower,
+    Upper,
+}
+
+/// How a QP solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum QpStatus {
+    /// The working set's multipliers have the right signs: the QP's solution.
+    Optimal,
+    /// Working-set changes ran out; the step is bound-feasible but not optimal.
+    IterationLimit,
+}
+
+/// Outcome of one QP solve beyond the step and multipliers written by [`Qp::solve`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct QpReport {
+    pub status: QpStatus,
+}
+
+impl Default for QpReport {
+    fn default() -> Self {
+        QpReport {
+            status: QpStatus::Optimal,
+        }
+    }
+}
+
+/// The problem data of one QP (all slices of the sizes given).
+pub(crate) struct QpData<'a> {
+    pub n: usize,
+    pub m: usize,
+    /// n x n, symmetric, row-major.
+    pub hessian: &'a [f64],
+    pub gradient: &'a [f64],
+    /// m x n, row-major.
+    pub constraints: &'a [f64],
+    pub rhs: &'a [f64],
+    pub lower: &'a [f64],
+    pub upper: &'a [f64],
+    /// A positive diagonal that replaces H when H is too indefinite (the objective's own
+    /// Hessian): the step is then a first-order one.
+    pub fallback_diagonal: &'a [f64],
+}
+
+/// Scratch and the warm-started working set.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Qp {
+    /// Per variable; kept between solves as the next solve's starting working set.
+    pub working: Vec<Bound>,
+    /// The last solve's report.
+    pub last: QpReport,
+    /// Capacity: variables and equality rows.
+    n: usize,
+    m: usize,
+    /// L with L L' = H + sigma A'A + shift I, n x n row-major (lower triangle).
+    factor: Vec<f64>,
+    /// A'A (lower triangle), n x n.
+    augmentation: Vec<f64>,
+    sigma: f64,
+    shift: f64,
+    /// Whether K was built from the fallback diagonal instead of H.
+    fallback_used: bool,
+    /// Regularisation of the equality rows' block of S (see `solve`).
+    delta: f64,
+    /// The variables of the working set, in the order of their rows of C (after A's).
+    fixed: Vec<usize>,
+    /// Columns of Y = L^-1 C', n each: column c at [c n, (c + 1) n).
+    lever: Vec<f64>,
+    /// S = Y'Y (+ delta on A's block), (m + n) square with stride m + n.
+    schur: Vec<f64>,
+    /// Cholesky factor of S, stride = current size.
+    schur_factor: Vec<f64>,
+    /// z = L^-1 (g - sigma A'b).
+    z: Vec<f64>,
+    /// Multipliers of C's rows.
+    mu: Vec<f64>,
+    work: Vec<f64>,
+    candidate: Vec<f64>,
+    current: Vec<f64>,
+}
+
+/// Relative regularisation of the equality rows in S: the QP's hand equations become a
+/// stiff quadratic penalty (A d - b = delta lambda), so the QP stays solvable when they
+/// cannot be met within the bounds (rank-deficient A_F, or a target out of reach);
+/// otherwise the relative change in d is of order delta.
+const SCHUR_REGULARISATION: f64 = 1e-10;
+
+impl Qp {
+    /// Sizes the scratch for n variables and m rows (allocates only when they change).
+    pub fn resize(&mut self, n: usize, m: usize) {
+        if self.working.len() != n {
+            self.working.clear();
+            self.working.resize(n, Bound::Free);
+        }
+        if self.n == n && self.m == m {
+            return;
+        }
+        self.n = n;
+        self.m = m;
+        let k = m + n;
+        self.factor.resize(n * n, 0.0);
+        self.augmentation.resize(n * n, 0.0);
+        self.fixed.reserve(n);
+        self.lever.resize(k * n, 0.0);
+        self.schur.resize(k * k, 0.0);
+        self.schur_factor.resize(k * k, 0.0);
+        self.z.resize(n, 0.0);
+        self.mu.resize(k, 0.0);
+        self.work.resize(k.max(n), 0.0);
+        self.candidate.resize(n, 0.0);
+        self.current.resize(n, 0.0);
+    }
+
+    /// Forgets the working set (a cold start).
+    pub fn reset_working_set(&mut self) {
+        self.working.iter_mut().for_each(|b| *b = Bound::Free);
+    }
+
+    /// Solves the QP, writing the step into `step` (n) and the equality multipliers into
+    /// `multipliers` (m), with the convention `H d + g + A' multipliers - nu_lower +
+    /// nu_upper = 0`. Bounds must satisfy lower <= 0 <= upper (d = 0 is bound-feasible).
+    pub fn solve(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpReport {
+        let (n, m) = (data.n, data.m);
+        self.resize(n, m);
+        self.factorise(data);
+        // z = L^-1 (g - sigma A'b): the sigma A'A term of K comes with this linear term,
+        // so K's QP has H's solution and multipliers on {A d = b}.
+        for i in 0..n {
+            let mut value = data.gradient[i];
+            for r in 0..m {
+                value -= self.sigma * data.constraints[r * n + i] * data.rhs[r];
+            }
+            self.z[i] = value;
+        }
+        forward_substitute(&self.factor, n, &mut self.z, 0);
+        // Y's columns for A's rows, and S's A block.
+        for r in 0..m {
+            let column = &mut self.lever[r * n..(r + 1) * n];
+            column.copy_from_slice(&data.constraints[r * n..(r + 1) * n]);
+            forward_substitute(&self.factor, n, column, 0);
+        }
+        let stride = m + n;
+        let mut largest: f64 = 0.0;
+        for r in 0..m {
+            for s in 0..=r {
+                let value = dot(
+                    &self.lever[r * n..(r + 1) * n],
+                    &self.lever[s * n..(s + 1) * n],
+                );
+                self.schur[r * stride + s] = value;
+                self.schur[s * stride + r] = value;
+            }
+            largest = largest.max(self.schur[r * stride + r]);
+        }
+        self.delta = SCHUR_REGULARISATION * largest + f64::MIN_POSITIVE;
+        for r in 0..m {
+            self.schur[r * stride + r] += self.delta;
+        }
+        // The warm working set's rows; d starts at 0 with those variables on their bounds
+        // (a bound-feasible point, and every step below keeps bound feasibility).
+        self.fixed.clear();
+        for i in 0..n {
+            self.current[i] = match self.working[i] {
+                Bound::Free => 0.0,
+                Bound::Lower => data.lower[i],
+                Bound::Upper => data.upper[i],
+            };
+            if self.working[i] != Bound::Free {
+                self.add_fixed(i, m);
+            }
+        }
+
+        let scale = data.gradient.iter().fold(1.0f64, |s, g| s.max(g.abs()));
+        let multiplier_tolerance = 1e-12 * scale;
+        let max_changes = 4 * n + 10;
+        let mut changes = 0;
+        let mut status = QpStatus::IterationLimit;
+        while changes <= max_changes {
+            self.solve_working_set(data);
+            // Walk from the current point toward the candidate until a bound blocks.
+            let mut alpha = 1.0;
+            let mut blocking = None;
+            for i in 0..n {
+                if self.working[i] != Bound::Free {
+                    continue;
+                }
+                let p = self.candidate[i] - self.current[i];
+                if self.candidate[i] < data.lower[i] && p < 0.0 {
+                    let a = (data.lower[i] - self.current[i]) / p;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((i, Bound::Lower));
+                    }
+                } else if self.candidate[i] > data.upper[i] && p > 0.0 {
+                    let a = (data.upper[i] - self.current[i]) / p;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((i, Bound::Upper));
+                    }
+                }
+            }
+            let alpha = alpha.max(0.0);
+            for i in 0..n {
+                if self.working[i] == Bound::Free {
+                    self.current[i] += alpha * (self.candidate[i] - self.current[i]);
+                }
+            }
+            if let Some((i, side)) = blocking {
+                self.working[i] = side;
+                self.current[i] = if side == Bound::Lower {
+                    data.lower[i]
+                } else {
+                    data.upper[i]
+                };
+                self.add_fixed(i, m);
+                changes += 1;
+                continue;
+            }
+            // At the working set's minimiser: the bound multipliers must be >= 0. With
+            // K d + g~ + A' lambda + E' nu = 0, a variable on its lower bound has
+            // multiplier -nu_i, one on its upper bound nu_i.
+            let mut worst: Option<(usize, f64)> = None;
+            for (k, &i) in self.fixed.iter().enumerate() {
+                let nu = self.mu[m + k];
+                let multiplier = if self.working[i] == Bound::Lower {
+                    -nu
+                } else {
+                    nu
+                };
+                if multiplier < -multiplier_tolerance && worst.is_none_or(|(_, w)| multiplier < w) {
+                    worst = Some((k, multiplier));
+                }
+            }
+            if let Some((k, _)) = worst {
+                let i = self.fixed[k];
+                self.working[i] = Bound::Free;
+                self.remove_fixed(k, m);
+                changes += 1;
+                continue;
+            }
+            status = QpStatus::Optimal;
+            break;
+        }
+        step[..n].copy_from_slice(&self.current[..n]);
+        multipliers[..m].copy_from_slice(&self.mu[..m]);
+        let report = QpReport { status };
+        self.last = report;
+        report
+    }
+
+    /// Factorises K = H + sigma A'A + shift I. A growing sigma first: exact (the QP's
+    /// solution does not change) and enough whenever the reduced Hessian is positive
+    /// definite and A well conditioned; then a diagonal shift (a modified Hessian: the
+    /// reduced one is indefinite, as it may be far from a minimum), starting near the
+    /// last solve's.
+    fn factorise(&mut self, data: &QpData) {
+        let (n, m) = (data.n, data.m);
+        let max_diagonal = (0..n).fold(1.0f64, |a, i| a.max(data.hessian[i * n + i].abs()));
+        let max_row = (0..m).fold(0.0f64, |a, r| {
+            a.max(dot(
+                &data.constraints[r * n..(r + 1) * n],
+                &data.constraints[r * n..(r + 1) * n],
+            ))
+        });
+        let base_sigma = if max_row > 0.0 {
+            max_diagonal / max_row
+        } else {
+            0.0
+        };
+        // A'A's lower triangle, once.
+        for i in 0..n {
+            self.augmentation[i * n..i * n + i + 1]
+                .iter_mut()
+                .for_each(|v| *v = 0.0);
+        }
+        for r in 0..m {
+            let row = &data.constraints[r * n..(r + 1) * n];
+            for i in 0..n {
+                let scaled = row[i];
+                for (v, a) in self.augmentation[i * n..i * n + i + 1].iter_mut().zip(row) {
+                    *v += scaled * a;
+                }
+            }
+        }
+        // sigma, then 1e4 sigma; if K is still not positive definite the reduced Hessian
+        // is indefinite (far from a minimum): drop to the fallback diagonal (the
+        // objective's own Hessian, positive definite), shifted only if that is singular.
+        let mut sigma = base_sigma;
+        let mut shift = 0.0;
+        let mut attempt = 0;
+        let mut use_fallback = false;
+        loop {
+            for i in 0..n {
+                let row = &mut self.factor[i * n..i * n + i + 1];
+                if use_fallback {
+                    for (v, a) in row.iter_mut().zip(&self.augmentation[i * n..i * n + i + 1]) {
+                        *v = sigma * a;
+                    }
+                    row[i] += data.fallback_diagonal[i];
+                } else {
+                    for ((v, h), a) in row
+                        .iter_mut()
+                        .zip(&data.hessian[i * n..i * n + i + 1])
+                        .zip(&self.augmentation[i * n..i * n + i + 1])
+                    {
+                        *v = h + sigma * a;
+                    }
+                }
+                row[i] += shift;
+            }
+            if cholesky_in_place(&mut self.factor[..n * n], n) {
+                break;
+            }
+            attempt += 1;
+            if attempt == 1 && base_sigma > 0.0 {
+                sigma *= 1e4;
+                continue;
+            }
+            if !use_fallback {
+                use_fallback = true;
+                sigma = base_sigma;
+                continue;
+            }
+            shift = if shift == 0.0 {
+                1e-8 * max_diagonal
+            } else {
+                shift * 10.0
+            };
+        }
+        self.fallback_used = use_fallback;
+        self.sigma = sigma;
+        self.shift = shift;
+    }
+
+    /// Appends the row e_i' d = bound_i to C: a column of Y and a row of S.
+    fn add_fixed(&mut self, i: usize, m: usize) {
+        let n = self.n;
+        let stride = m + n;
+        let c = m + self.fixed.len();
+        self.fixed.push(i);
+        let (before, column) = self.lever.split_at_mut(c * n);
+        let column = &mut column[..n];
+        column.iter_mut().for_each(|v| *v = 0.0);
+        column[i] = 1.0;
+        // L^-1 e_i is zero above i.
+        forward_substitute(&self.factor, n, column, i);
+        for other in 0..c {
+            let value = dot(&before[other * n + i..(other + 1) * n], &column[i..]);
+            self.schur[c * stride + other] = value;
+            self.schur[other * stride + c] = value;
+        }
+        self.schur[c * stride + c] = dot(&column[i..], &column[i..]);
+    }
+
+    /// Removes the k-th working-set row (moving the last one into its place).
+    fn remove_fixed(&mut self, k: usize, m: usize) {
+        let n = self.n;
+        let stride = m + n;
+        let last = self.fixed.len() - 1;
+        let (c, l) = (m + k, m + last);
+        if k != last {
+            self.fixed[k] = self.fixed[last];
+            self.lever.copy_within(l * n..(l + 1) * n, c * n);
+            for other in 0..=l {
+                let value = self.schur[l * stride + other];
+                self.schur[c * stride + other] = value;
+                self.schur[other * stride + c] = value;
+            }
+            self.schur[c * stride + c] = self.schur[l * stride + l];
+        }
+        self.fixed.pop();
+    }
+
+    /// The minimiser of the QP with the working-set variables fixed at their bounds and
+    /// the others free of bounds, into `self.candidate`; multipliers into `self.mu`.
+    fn solve_working_set(&mut self, data: &QpData) {
+        let (n, m) = (data.n, data.m);
+        let stride = m + n;
+        let k = m + self.fixed.len();
+        // S mu = -c - Y'z with c the rows' right-hand sides.
+        for r in 0..k {
+            let target = if r < m {
+                data.rhs[r]
+            } else {
+                let i = self.fixed[r - m];
+                if self.working[i] == Bound::Lower {
+                    data.lower[i]
+                } else {
+                    data.upper[i]
+                }
+            };
+            self.mu[r] = -target - dot(&self.lever[r * n..(r + 1) * n], &self.z);
+        }
+        for r in 0..k {
+            self.schur_factor[r * k..r * k + r + 1]
+                .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
+        }
+        if !cholesky_in_place(&mut self.schur_factor[..k * k], k) {
+            // Rounding made S indefinite: regularise every row and refactor.
+            for r in 0..k {
+                self.schur_factor[r * k..r * k + r + 1]
+                    .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
+                self.schur_factor[r * k + r] += self.delta.max(1e-12);
+            }
+            let _ = cholesky_in_place(&mut self.schur_factor[..k * k], k);
+        }
+        forward_substitute(&self.schur_factor, k, &mut self.mu[..k], 0);
+        backward_substitute(&self.schur_factor, k, &mut self.mu[..k]);
+        // d = -L^-T (z + Y mu).
+        self.work[..n].copy_from_slice(&self.z);
+        for r in 0..k {
+            let mu = self.mu[r];
+            for (w, y) in self.work[..n]
+                .iter_mut()
+                .zip(&self.lever[r * n..(r + 1) * n])
+            {
+                *w += y * mu;
+            }
+        }
+        backward_substitute(&self.factor, n, &mut self.work[..n]);
+        for i in 0..n {
+            self.candidate[i] = -self.work[i];
+        }
+        // Exactly on the bounds (rounding aside) for the working set.
+        for &i in &self.fixed {
+            self.candidate[i] = if self.working[i] == Bound::Lower {
+                data.lower[i]
+            } else {
+                data.upper[i]
+            };
+        }
+    }
+}
+
+/// Dot product with four independent partial sums: a plain `sum()` is one serial chain
+/// of dependent additions (the compiler may not reassociate floating point), which made
+/// the factorisations latency-bound.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let mut partial = [0.0; 4];
+    let mut chunks_a = a.chunks_exact(4);
+    let mut chunks_b = b.chunks_exact(4);
+    for (x, y) in (&mut chunks_a).zip(&mut chunks_b) {
+        partial[0] += x[0] * y[0];
+        partial[1] += x[1] * y[1];
+        partial[2] += x[2] * y[2];
+        partial[3] += x[3] * y[3];
+    }
+    let mut tail = 0.0;
+    for (x, y) in chunks_a.remainder().iter().zip(chunks_b.remainder()) {
+        tail += x * y;
+    }
+    (partial[0] + partial[1]) + (partial[2] + partial[3]) + tail
+}
+
+/// In-place Cholesky of the lower triangle of the k x k row-major `matrix` (L L').
+/// Returns false when a pivot is not positive.
+pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize) -> bool {
+    for j in 0..k {
+        let (done, rest) = matrix.split_at_mut(j * k);
+        let _ = done;
+        let row_j = &rest[..k];
+        let diagonal = row_j[j] - dot(&row_j[..j], &row_j[..j]);
+        if diagonal.is_nan() || diagonal <= 0.0 || diagonal.is_infinite() {
+            return false;
+        }
+        let pivot = diagonal.sqrt();
+        let inverse = 1.0 / pivot;
+        rest[j] = pivot;
+        let (row_j, below) = rest.split_at_mut(k);
+        for i in 0..k - j - 1 {
+            let row_i = &mut below[i * k..(i + 1) * k];
+            let value = row_i[j] - dot(&row_i[..j], &row_j[..j]);
+            row_i[j] = value * inverse;
+        }
+    }
+    true
+}
+
+/// Solves L y = x in place (L lower triangular, row-major k x k), given that x is zero
+/// before index `first`.
+pub(crate) fn forward_substitute(factor: &[f64], k: usize, x: &mut [f64], first: usize) {
+    for i in first..k {
+        let row = &factor[i * k..i * k + i];
+        let value = x[i] - dot(&row[first..], &x[first..i]);
+        x[i] = value / factor[i * k + i];
+    }
+}
+
+/// Solves L' y = x in place.
+pub(crate) fn backward_substitute(factor: &[f64], k: usize, x: &mut [f64]) {
+    // Column-oriented: once x_i is known, remove its share from the rows above.
+    for i in (0..k).rev() {
+        x[i] /= factor[i * k + i];
+        let value = x[i];
+        let row = &factor[i * k..i * k + i];
+        for (x, l) in x[..i].iter_mut().zip(row) {
+            *x -= l * value;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equality_and_bounds() {
+        // min 1/2 |d|^2 - d.(1, 1, 1) s.t. d0 + d1 + d2 = 1, d <= (0.1, 1, 1).
+        let n = 3;
+        let hessian = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let gradient = [-1.0, -1.0, -1.0];
+        let constraints = [1.0, 1.0, 1.0];
+        let rhs = [1.0];
+        let lower = [-10.0; 3];
+        let upper = [0.1, 1.0, 1.0];
+        let data = QpData {
+            n,
+            m: 1,
+            hessian: &hessian,
+            gradient: &gradient,
+            constraints: &constraints,
+            rhs: &rhs,
+            lower: &lower,
+            upper: &upper,
+            fallback_diagonal: &[1.0; 3],
+        };
+        let mut qp = Qp::default();
+        qp.resize(3, 1);
+        let mut step = [0.0; 3];
+        let mut lambda = [0.0];
+        let report = qp.solve(&data, &mut step, &mut lambda);
+        assert_eq!(report.status, QpStatus::Optimal);
+        // Without the bound: d = 1/3 each. With d0 <= 0.1: d1 = d2 = 0.45.
+        assert!((step[0] - 0.1).abs() < 1e-9, "{step:?}");
+        assert!((step[1] - 0.45).abs() < 1e-9, "{step:?}");
+        assert!((step[2] - 0.45).abs() < 1e-9, "{step:?}");
+        assert_eq!(qp.working[0], Bound::Upper);
+        // Stationarity of the free variables: d - 1 + lambda = 0.
+        assert!((step[1] - 1.0 + lambda[0]).abs() < 1e-9, "{lambda:?}");
+
+        // Warm start from that working set with the bound relaxed: it is released.
+        let upper = [1.0, 1.0, 1.0];
+        let data = QpData {
+            upper: &upper,
+            ..data
+        };
+        let report = qp.solve(&data, &mut step, &mut lambda);
+        assert_eq!(report.status, QpStatus::Optimal);
+        for v in step {
+            assert!((v - 1.0 / 3.0).abs() < 1e-9, "{step:?}");
+        }
+    }
+}
