@@ -39,7 +39,7 @@ use qp::{Bound, Qp, QpData, QpStatus};
 /// Major-iteration budget of one SQP run.
 const MAX_SQP_ITERATIONS: usize = 150;
 /// Iteration budget of one least-miss run.
-const MAX_LEAST_MISS_ITERATIONS: usize = 300;
+const MAX_LEAST_MISS_ITERATIONS: usize = 1000;
 /// The fraction of the tolerance the SQP aims inside (as the reference does), so that
 /// an accepted hand is within tolerance with room to spare.
 const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
@@ -650,136 +650,120 @@ impl Context<'_> {
         qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers[..m]);
     }
 
-    /// Projected Newton on sum_e |x_e - t_e|^2 + eps f(q) within the limits, from q
-    /// (updated in place). Returns the root of the total squared miss at the end.
+    /// Minimises sum_e |x_e - t_e|^2 + eps f(q) within the limits from q (updated in
+    /// place): Levenberg-Marquardt steps with the exact Hessian (2 J'J + 2 sum_e r_e .
+    /// d^2 x_e + eps diag(2 w)) plus mu I, each a bound-constrained QP solved by the same
+    /// active-set QP as the SQP (no equality rows). Returns the root of the total squared
+    /// miss at the end.
     fn least_miss(&mut self, q: &mut [f64]) -> f64 {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let eps = LEAST_MISS_DISPLACEMENT_WEIGHT;
         let budget = self.evaluations + self.options.max_evaluations;
-        let mut damping = 0.0;
+        self.scratch.qp.reset_working_set();
         self.evaluate(q);
         effector_jacobians(self.model, self.ws);
         let mut value = self.least_miss_value(q);
         let mut trial = std::mem::take(&mut self.scratch.trial);
+        let mut damping = -1.0;
+        let mut fresh = true;
         for _ in 0..MAX_LEAST_MISS_ITERATIONS {
             self.iterations += 1;
-            // Hessian: 2 J'J + sum_e 2 r_e . d^2 x_e + eps diag(2 w); gradient 2 J'r + eps g.
-            {
+            if fresh {
                 let mut weights = std::mem::take(&mut self.scratch.next_multipliers);
                 for (w, r) in weights.iter_mut().zip(&self.scratch.residual) {
                     *w = 2.0 * r;
                 }
                 self.lagrangian_hessian(q, &weights);
                 self.scratch.next_multipliers = weights;
+                self.gather_jacobians();
+                self.gather_hessian();
+                let s = &mut *self.scratch;
+                joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
+                for (a, &i) in self.free.iter().enumerate() {
+                    // lagrangian_hessian put 2 w on the diagonal; the objective's share is eps.
+                    let w2 = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
+                    s.hessian[a * nf + a] -= (1.0 - eps) * w2;
+                    let mut g = eps * s.full_gradient[i];
+                    for r in 0..m {
+                        g += 2.0 * s.constraints[r * nf + a] * s.residual[r];
+                    }
+                    s.gradient[a] = g;
+                }
+                for a in 0..nf {
+                    for b in 0..=a {
+                        let h: f64 = (0..m)
+                            .map(|r| s.constraints[r * nf + a] * s.constraints[r * nf + b])
+                            .sum();
+                        s.hessian[a * nf + b] += 2.0 * h;
+                        if a != b {
+                            s.hessian[b * nf + a] += 2.0 * h;
+                        }
+                    }
+                }
+                if damping < 0.0 {
+                    let largest = (0..nf).fold(0.0f64, |x, a| x.max(s.hessian[a * nf + a]));
+                    damping = 1e-6 * largest;
+                }
             }
             let s = &mut *self.scratch;
-            for (i, dof) in self.model.dofs().iter().enumerate() {
-                // lagrangian_hessian put 2 w on the diagonal; the objective's share is eps.
-                s.full_hessian[(i, i)] -= (1.0 - eps) * 2.0 * weight_at(dof, q[i]);
-            }
-            joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
-            // gather (inlined to borrow the workspace's Jacobians alongside the scratch).
-            for (a, &i) in self.free.iter().enumerate() {
-                for (b, &j) in self.free.iter().enumerate() {
-                    s.hessian[a * nf + b] = s.full_hessian[(i, j)];
-                }
-            }
-            for (t, target) in self.targets.iter().enumerate() {
-                let jacobian = self.ws.jacobian(target.effector);
-                for axis in 0..3 {
-                    let row = &mut s.constraints[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
-                    for (a, &i) in self.free.iter().enumerate() {
-                        row[a] = jacobian[(axis, i)];
-                    }
-                }
-            }
-            for a in 0..nf {
-                let mut g = eps * s.full_gradient[self.free[a]];
-                for r in 0..m {
-                    g += 2.0 * s.constraints[r * nf + a] * s.residual[r];
-                }
-                s.gradient[a] = g;
-                for b in 0..=a {
-                    let mut h = 0.0;
-                    for r in 0..m {
-                        h += s.constraints[r * nf + a] * s.constraints[r * nf + b];
-                    }
-                    s.hessian[a * nf + b] += 2.0 * h;
-                    if a != b {
-                        s.hessian[b * nf + a] += 2.0 * h;
-                    }
-                }
-            }
-            // DOFs at a limit with the gradient pushing outward stay there this iteration.
-            let mut projected_gradient: f64 = 0.0;
             for (a, &i) in self.free.iter().enumerate() {
                 let dof = &self.model.dofs()[i];
-                let g = s.gradient[a];
-                let held = (q[i] <= dof.lower && g > 0.0) || (q[i] >= dof.upper && g < 0.0);
-                s.qp.working[a] = if held { Bound::Lower } else { Bound::Free };
-                if !held {
-                    projected_gradient = projected_gradient.max(g.abs());
+                s.lower[a] = dof.lower - q[i];
+                s.upper[a] = dof.upper - q[i];
+                s.hessian[a * nf + a] += damping;
+                s.diagonal[a] = s.hessian[a * nf + a].abs().max(damping).max(1e-12);
+            }
+            let data = QpData {
+                n: nf,
+                m: 0,
+                hessian: &s.hessian,
+                gradient: &s.gradient,
+                constraints: &s.constraints[..0],
+                rhs: &s.rhs[..0],
+                lower: &s.lower,
+                upper: &s.upper,
+                fallback_diagonal: &s.diagonal,
+            };
+            s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
+            if s.qp.used_fallback() {
+                // The damped Hessian is indefinite: more damping, same model.
+                for a in 0..nf {
+                    s.hessian[a * nf + a] -= damping;
                 }
+                damping = (damping * 8.0).max(1e-12);
+                fresh = false;
+                continue;
             }
-            if projected_gradient <= 1e-15 {
-                break;
-            }
-            // Newton step on the unheld DOFs, Levenberg-damped until positive definite.
-            let mut factored = false;
-            for _ in 0..30 {
-                factored = self.factor_unheld(damping);
-                if factored {
-                    break;
-                }
-                damping = if damping == 0.0 {
-                    1e-12
-                } else {
-                    damping * 10.0
-                };
-            }
-            if !factored {
-                break;
-            }
-            let s = &mut *self.scratch;
-            let mut decrement = 0.0;
+            let mut predicted = 0.0;
             for a in 0..nf {
-                decrement -= s.gradient[a] * s.step[a];
+                let row = &s.hessian[a * nf..(a + 1) * nf];
+                let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
+                predicted -= s.step[a] * (s.gradient[a] + 0.5 * hd);
             }
-            if decrement.is_nan() || decrement <= 1e-22 {
+            // Undo the damping on the diagonal (the next attempt adds its own).
+            for a in 0..nf {
+                s.hessian[a * nf + a] -= damping;
+            }
+            let step_size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
+            if predicted.is_nan() || predicted <= 1e-22 + 1e-16 * value || step_size <= 1e-13 {
                 break;
             }
-            let mut alpha = 1.0;
-            let mut accepted = false;
-            while alpha >= MIN_STEP {
-                trial.copy_from_slice(q);
-                let mut predicted = 0.0;
-                for (a, &i) in self.free.iter().enumerate() {
-                    let dof = &self.model.dofs()[i];
-                    let moved = (q[i] + alpha * self.scratch.step[a]).clamp(dof.lower, dof.upper);
-                    predicted += self.scratch.gradient[a] * (moved - q[i]);
-                    trial[i] = moved;
-                }
-                self.evaluate(&trial);
-                let trial_value = self.least_miss_value(&trial);
-                if trial_value <= value + ARMIJO * predicted.min(0.0) {
-                    accepted = true;
-                    value = trial_value;
-                    break;
-                }
-                alpha *= 0.5;
-            }
-            if !accepted {
-                self.evaluate(q);
+            self.trial_point(q, 1.0, &mut trial);
+            self.evaluate(&trial);
+            let trial_value = self.least_miss_value(&trial);
+            let ratio = (value - trial_value) / predicted;
+            if ratio > 1e-2 {
+                q.copy_from_slice(&trial);
+                value = trial_value;
                 effector_jacobians(self.model, self.ws);
-                break;
+                damping *= if ratio > 0.75 { 0.2 } else { 0.5 };
+                fresh = true;
+            } else {
+                damping = (damping * 8.0).max(1e-12);
+                fresh = false;
+                self.evaluate(q);
             }
-            damping *= 0.1;
-            if damping < 1e-14 {
-                damping = 0.0;
-            }
-            q.copy_from_slice(&trial);
-            effector_jacobians(self.model, self.ws);
             if self.evaluations >= budget {
                 break;
             }
@@ -798,65 +782,5 @@ impl Context<'_> {
     fn least_miss_value(&self, q: &[f64]) -> f64 {
         let miss: f64 = self.scratch.residual.iter().map(|r| r * r).sum();
         miss + LEAST_MISS_DISPLACEMENT_WEIGHT * crate::measure::joint_displacement(self.model, q)
-    }
-
-    /// Solves (H_UU + damping I) d_U = -g_U over the unheld DOFs U (working = Free) into
-    /// `scratch.step` (zero on the held ones). Returns false if not positive definite.
-    fn factor_unheld(&mut self, damping: f64) -> bool {
-        let nf = self.free.len();
-        let s = &mut *self.scratch;
-        // The full Hessian (n x n >= nf x nf) has been gathered and is no longer
-        // needed this iteration: its storage holds the packed factor.
-        let unheld: usize = s.qp.working.iter().filter(|b| **b == Bound::Free).count();
-        let buffer = s.full_hessian.as_mut_slice();
-        let mut k = 0;
-        for a in 0..nf {
-            if s.qp.working[a] != Bound::Free {
-                continue;
-            }
-            let mut l = 0;
-            for b in 0..nf {
-                if s.qp.working[b] != Bound::Free {
-                    continue;
-                }
-                if l <= k {
-                    buffer[k * unheld + l] = s.hessian[a * nf + b];
-                }
-                l += 1;
-            }
-            buffer[k * unheld + k] += damping * s.hessian[a * nf + a].abs().max(1e-12) + damping;
-            k += 1;
-        }
-        if !qp::cholesky_in_place(&mut buffer[..unheld * unheld], unheld) {
-            return false;
-        }
-        let mut k = 0;
-        for a in 0..nf {
-            if s.qp.working[a] == Bound::Free {
-                s.correction[k] = -s.gradient[a];
-                k += 1;
-            }
-        }
-        qp::forward_substitute(
-            &buffer[..unheld * unheld],
-            unheld,
-            &mut s.correction[..unheld],
-            0,
-        );
-        qp::backward_substitute(
-            &buffer[..unheld * unheld],
-            unheld,
-            &mut s.correction[..unheld],
-        );
-        let mut k = 0;
-        for a in 0..nf {
-            if s.qp.working[a] == Bound::Free {
-                s.step[a] = s.correction[k];
-                k += 1;
-            } else {
-                s.step[a] = 0.0;
-            }
-        }
-        true
     }
 }

@@ -136,6 +136,12 @@ impl Qp {
         self.current.resize(n, 0.0);
     }
 
+    /// Whether the last solve replaced H by the fallback diagonal (H + sigma A'A was not
+    /// positive definite).
+    pub fn used_fallback(&self) -> bool {
+        self.fallback_used
+    }
+
     /// Forgets the working set (a cold start).
     pub fn reset_working_set(&mut self) {
         self.working.iter_mut().for_each(|b| *b = Bound::Free);

@@ -1,0 +1,75 @@
+//! Fast-solver timings (issue 3): cold dual-arm solve, warm solve after a 1 cm move,
+//! and batch throughput on two threads.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rayon::prelude::*;
+use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, paper};
+
+fn options() -> SolveOptions {
+    SolveOptions {
+        solver: SolverKind::Fast,
+        ..Default::default()
+    }
+}
+
+fn benches(c: &mut Criterion) {
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let set = paper::TARGET_SETS[0];
+    let problem = Problem::new()
+        .with_target(right, set.right())
+        .with_target(left, set.left());
+    let mut solver = Solver::new(&model);
+    let options = options();
+    c.bench_function("fast cold dual-arm (paper set 1)", |b| {
+        b.iter(|| solver.solve(&problem, &options).unwrap())
+    });
+    let first = solver.solve(&problem, &options).unwrap();
+    let mut moved = set.right();
+    moved[2] += 0.01;
+    let warm = Problem::new()
+        .with_target(right, moved)
+        .with_target(left, set.left())
+        .with_initial(first.q.clone());
+    c.bench_function("fast warm dual-arm (1 cm move)", |b| {
+        b.iter(|| solver.solve(&warm, &options).unwrap())
+    });
+    // A batch of 256 frames along a path, two threads, warm-started frame to frame.
+    let frames: Vec<[f64; 3]> = (0..256)
+        .map(|k| {
+            let mut p = set.right();
+            p[2] += 0.001 * k as f64;
+            p
+        })
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    c.bench_function("fast batch 256 frames, 2 threads", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                frames
+                    .par_chunks(128)
+                    .map(|chunk| {
+                        let mut solver = Solver::new(&model);
+                        let mut previous: Option<Vec<f64>> = None;
+                        for p in chunk {
+                            let mut problem = Problem::new()
+                                .with_target(right, *p)
+                                .with_target(left, set.left());
+                            if let Some(q) = previous.take() {
+                                problem = problem.with_initial(q);
+                            }
+                            previous = Some(solver.solve(&problem, &options).unwrap().q);
+                        }
+                    })
+                    .count()
+            })
+        })
+    });
+}
+
+criterion_group!(fast, benches);
+criterion_main!(fast);
