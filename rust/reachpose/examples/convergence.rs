@@ -1,6 +1,6 @@
 //! Convergence and speed of the reference solver on random reachable targets (forward
 //! kinematics of uniform random postures within the limits), for each way of stating the
-//! reach constraint: `cargo run --release -p reachpose --example convergence [COUNT]`.
+//! reach constraint: `cargo run --release -p reachpose --example convergence [COUNT] [all]`.
 
 use std::collections::BTreeMap;
 
@@ -34,11 +34,17 @@ fn main() {
         })
         .collect();
     let mut solver = Solver::new(&model);
-    for form in [
-        ConstraintForm::SquaredDistance,
-        ConstraintForm::Distance,
-        ConstraintForm::Components,
-    ] {
+    // `all` as the second argument measures every statement; else the default only.
+    let forms = if std::env::args().nth(2).as_deref() == Some("all") {
+        vec![
+            ConstraintForm::SquaredDistance,
+            ConstraintForm::Distance,
+            ConstraintForm::Components,
+        ]
+    } else {
+        vec![ConstraintForm::default()]
+    };
+    for form in forms {
         let options = SolveOptions {
             constraint_form: form,
             ..SolveOptions::default()

@@ -390,9 +390,9 @@ impl<'m> Solver<'m> {
                         &free,
                         &start,
                     )),
-                    options,
+                    options: options.clone(),
                 };
-                phases.run(&start)
+                phases.run_with_fallback(&start)
             }
             SolverKind::Fast => {
                 crate::fast::solve(model, &mut self.workspace, &targets, &free, &start, options)
@@ -675,14 +675,48 @@ pub(crate) struct Outcome {
 }
 
 /// The solve's phases over one evaluator.
-struct Phases<'a, 'e> {
+struct Phases<'e> {
     evaluator: RefCell<Evaluator<'e>>,
-    options: &'a SolveOptions,
+    options: SolveOptions,
 }
 
 type Func<'f, 'e> = dyn Fn(&[f64], Option<&mut [f64]>, &mut &RefCell<Evaluator<'e>>) -> f64 + 'f;
 
-impl<'e> Phases<'_, 'e> {
+impl<'e> Phases<'e> {
+    /// Runs the phases with the chosen reach statement; if that ends `not_converged`,
+    /// tries the other statements, whose failures are largely different ones (measured:
+    /// README), from the same start.
+    fn run_with_fallback(&mut self, start: &[f64]) -> Outcome {
+        let chosen = self.options.constraint_form;
+        let first = self.run(start);
+        if first.status != Status::NotConverged {
+            return first;
+        }
+        for form in [
+            ConstraintForm::Distance,
+            ConstraintForm::SquaredDistance,
+            ConstraintForm::Components,
+        ] {
+            if form == chosen {
+                continue;
+            }
+            self.options.constraint_form = form;
+            let outcome = self.run(start);
+            if outcome.status != Status::NotConverged {
+                self.options.constraint_form = chosen;
+                return outcome;
+            }
+        }
+        self.options.constraint_form = chosen;
+        // Report the last figures but the first answer: the chosen statement's.
+        let evaluations = self.evaluator.borrow().evaluations;
+        Outcome {
+            iterations: evaluations,
+            evaluations,
+            ..first
+        }
+    }
+
     fn q_of(&self, z: &[f64]) -> Vec<f64> {
         let mut ev = self.evaluator.borrow_mut();
         ev.update(z);
@@ -910,7 +944,7 @@ impl<'e> Phases<'_, 'e> {
         let targets = self.evaluator.borrow().targets.len();
         match self.options.constraint_form {
             ConstraintForm::Components => {
-                let delta = component_delta(self.options);
+                let delta = component_delta(&self.options);
                 let closures: Vec<_> = (0..6 * targets)
                     .map(|j| {
                         move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
@@ -936,7 +970,7 @@ impl<'e> Phases<'_, 'e> {
                 self.slsqp(&objective, &constraints, start)
             }
             ConstraintForm::SquaredDistance => {
-                let eps = squared_eps(self.options);
+                let eps = squared_eps(&self.options);
                 let closures: Vec<_> = (0..targets)
                     .map(|t| {
                         move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
