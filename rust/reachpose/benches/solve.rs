@@ -64,9 +64,11 @@ fn solve_bench(c: &mut Criterion) {
         let dual = Problem::new()
             .with_target(0, set.right())
             .with_target(1, set.left());
-        group.bench_with_input(BenchmarkId::new("cold_dual_paper_set", set.number), &dual, |b, p| {
-            b.iter(|| solver.solve(p, &options(solver_kind)).unwrap())
-        });
+        group.bench_with_input(
+            BenchmarkId::new("cold_dual_paper_set", set.number),
+            &dual,
+            |b, p| b.iter(|| solver.solve(p, &options(solver_kind)).unwrap()),
+        );
         let single = Problem::new().with_target(0, set.right());
         group.bench_with_input(
             BenchmarkId::new("cold_single_paper_set", set.number),
