@@ -6,31 +6,16 @@ use std::hint::black_box;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use rayon::prelude::*;
 use reachpose::paper::TARGET_SETS;
+use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::{
     Model, Problem, SolveOptions, Solver, SolverKind, Workspace, effector_jacobians,
-    forward_kinematics, kinematics,
+    forward_kinematics,
 };
 
 fn random_problems(model: &Model, count: usize) -> Vec<Problem> {
-    let mut seed = 42u64;
-    let mut uniform = move || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = Lcg(42);
     (0..count)
-        .map(|_| {
-            let q: Vec<f64> = model
-                .dofs()
-                .iter()
-                .map(|d| d.lower + uniform() * (d.upper - d.lower))
-                .collect();
-            let hands = kinematics::effector_positions(model, &q);
-            Problem::new()
-                .with_target(0, hands[0].into())
-                .with_target(1, hands[1].into())
-        })
+        .map(|_| reachable_problem(model, &rng.posture(model), &[0, 1]))
         .collect()
 }
 

@@ -5,21 +5,10 @@
 //! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`
 
 use rayon::prelude::*;
+use reachpose::sampling::Lcg;
 use reachpose::{
     Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, kinematics, paper,
 };
-
-/// A small deterministic generator (64-bit LCG, high bits).
-struct Lcg(u64);
-impl Lcg {
-    fn next_unit(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
 
 struct Row {
     reference: Solution,

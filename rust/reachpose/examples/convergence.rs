@@ -4,8 +4,9 @@
 
 use std::collections::BTreeMap;
 
+use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::solve::ConstraintForm;
-use reachpose::{Model, Problem, SolveOptions, Solver, Status, kinematics};
+use reachpose::{Model, Problem, SolveOptions, Solver, Status};
 
 fn main() {
     let count: usize = std::env::args()
@@ -13,25 +14,9 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(300);
     let model = Model::default_model();
-    let mut seed = 12345u64;
-    let mut uniform = move || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = Lcg(12345);
     let problems: Vec<Problem> = (0..count)
-        .map(|_| {
-            let q: Vec<f64> = model
-                .dofs()
-                .iter()
-                .map(|d| d.lower + uniform() * (d.upper - d.lower))
-                .collect();
-            let hands = kinematics::effector_positions(&model, &q);
-            Problem::new()
-                .with_target(0, hands[0].into())
-                .with_target(1, hands[1].into())
-        })
+        .map(|_| reachable_problem(&model, &rng.posture(&model), &[0, 1]))
         .collect();
     let mut solver = Solver::new(&model);
     // `all` as the second argument measures every statement; else the default only.

@@ -1,15 +1,6 @@
 //! Traces one fast solve (FAST_TRACE=1): `trace_fast paper <k>` or `trace_fast random <row> [seed]`.
+use reachpose::sampling::Lcg;
 use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, kinematics, paper};
-struct Lcg(u64);
-impl Lcg {
-    fn next_unit(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
 fn main() {
     let model = Model::default_model();
     let right = model.effector_index("right_hand").unwrap();

@@ -26,6 +26,7 @@ pub mod kinematics;
 pub mod measure;
 pub mod model;
 pub mod paper;
+pub mod sampling;
 pub mod solve;
 
 pub use kinematics::{Workspace, effector_jacobians, forward_kinematics};

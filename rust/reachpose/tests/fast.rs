@@ -5,6 +5,7 @@ use nalgebra::{DMatrix, Vector3};
 use reachpose::kinematics::{
     Workspace, add_weighted_position_hessian, effector_jacobians, forward_kinematics,
 };
+use reachpose::sampling::Lcg;
 use reachpose::{
     Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, kinematics, paper,
 };
@@ -20,25 +21,6 @@ fn reference() -> SolveOptions {
     SolveOptions {
         solver: SolverKind::Reference,
         ..Default::default()
-    }
-}
-
-/// A small deterministic generator (64-bit LCG, high bits).
-struct Lcg(u64);
-impl Lcg {
-    fn unit(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn posture(&mut self, model: &Model) -> Vec<f64> {
-        model
-            .dofs()
-            .iter()
-            .map(|d| d.lower + (d.upper - d.lower) * self.unit())
-            .collect()
     }
 }
 
@@ -78,7 +60,11 @@ fn position_hessian_matches_finite_differences() {
     let mut ws = Workspace::new(&model);
     for _ in 0..5 {
         let q = rng.posture(&model);
-        let weight = Vector3::new(rng.unit() - 0.5, rng.unit() - 0.5, rng.unit() - 0.5);
+        let weight = Vector3::new(
+            rng.next_unit() - 0.5,
+            rng.next_unit() - 0.5,
+            rng.next_unit() - 0.5,
+        );
         for effector in 0..model.effector_count() {
             forward_kinematics(&model, &mut ws, &q);
             effector_jacobians(&model, &mut ws);
@@ -283,7 +269,13 @@ fn limit_bound_targets_give_the_reference_status() {
         let q: Vec<f64> = model
             .dofs()
             .iter()
-            .map(|d| if rng.unit() < 0.5 { d.lower } else { d.upper })
+            .map(|d| {
+                if rng.next_unit() < 0.5 {
+                    d.lower
+                } else {
+                    d.upper
+                }
+            })
             .collect();
         let problem = reachable_problem(&model, &q);
         let oracle = solver.solve(&problem, &reference()).unwrap();

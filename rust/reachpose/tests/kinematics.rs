@@ -6,6 +6,7 @@ use nalgebra::Vector3;
 use reachpose::Model;
 use reachpose::kinematics::{self, Workspace, effector_jacobians, forward_kinematics};
 use reachpose::model::{DofSpec, EffectorSpec, FrameSpec, MODEL_FORMAT, ModelFile};
+use reachpose::sampling::Lcg;
 
 const VARIANT: &str = include_str!("data/variant.json");
 
@@ -124,7 +125,7 @@ fn check_jacobians(model: &Model, q: &[f64]) {
 
 #[test]
 fn jacobians_match_finite_differences() {
-    let mut seed = 11u64;
+    let mut rng = Lcg(11);
     check_jacobians(&tiny_chain(), &[0.4, -0.9]);
     for model in [
         Model::default_model(),
@@ -133,7 +134,7 @@ fn jacobians_match_finite_differences() {
     ] {
         check_jacobians(&model, &model.neutral());
         for _ in 0..10 {
-            let q = random_posture(&model, &mut seed);
+            let q = rng.posture(&model);
             check_jacobians(&model, &q);
         }
     }
@@ -143,8 +144,8 @@ fn jacobians_match_finite_differences() {
 fn jacobian_columns_outside_an_effectors_chain_are_zero() {
     let model = Model::default_model();
     let mut ws = Workspace::new(&model);
-    let mut seed = 3u64;
-    let q = random_posture(&model, &mut seed);
+    let mut rng = Lcg(3);
+    let q = rng.posture(&model);
     forward_kinematics(&model, &mut ws, &q);
     effector_jacobians(&model, &mut ws);
     let right = model.effector_index("right_hand").unwrap();
@@ -242,25 +243,11 @@ fn joint_signs_are_the_anatomical_ones() {
 #[test]
 fn frame_transforms_are_rigid() {
     let model = Model::from_json(VARIANT).unwrap();
-    let mut seed = 5u64;
-    let q = random_posture(&model, &mut seed);
+    let mut rng = Lcg(5);
+    let q = rng.posture(&model);
     for t in kinematics::frame_transforms(&model, &q) {
         let r = t.rotation.matrix();
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).amax() < 1e-9);
         assert!((r.determinant() - 1.0).abs() < 1e-9);
     }
-}
-
-fn random_posture(model: &Model, seed: &mut u64) -> Vec<f64> {
-    model
-        .dofs()
-        .iter()
-        .map(|d| {
-            *seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let u = (*seed >> 11) as f64 / (1u64 << 53) as f64;
-            d.lower + u * (d.upper - d.lower)
-        })
-        .collect()
 }

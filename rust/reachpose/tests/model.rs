@@ -2,6 +2,7 @@
 
 use reachpose::anthropometry::{BUILTINS, builtin_model_file};
 use reachpose::model::{ModelError, ModelFile};
+use reachpose::sampling::Lcg;
 use reachpose::{Model, kinematics};
 
 const VARIANT: &str = include_str!("data/variant.json");
@@ -87,9 +88,9 @@ fn the_left_arm_mirrors_the_right() {
     // Mirrored targets give q_left = q_right, with the spine's lateral bend and twist
     // negated: so mirroring a posture that way mirrors both hands.
     let model = Model::default_model();
-    let mut seed = 7u64;
+    let mut rng = Lcg(7);
     for _ in 0..20 {
-        let q = random_posture(&model, &mut seed);
+        let q = rng.posture(&model);
         let mut mirrored = q.clone();
         for joint in 0..4 {
             mirrored[3 * joint] = -q[3 * joint];
@@ -372,19 +373,4 @@ fn empty_models_are_rejected() {
     let mut file = default_file();
     file.end_effectors.clear();
     assert!(matches!(compile_err(&file), ModelError::Empty { .. }));
-}
-
-pub fn random_posture(model: &Model, seed: &mut u64) -> Vec<f64> {
-    model
-        .dofs()
-        .iter()
-        .map(|d| d.lower + uniform(seed) * (d.upper - d.lower))
-        .collect()
-}
-
-fn uniform(seed: &mut u64) -> f64 {
-    *seed = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (*seed >> 11) as f64 / (1u64 << 53) as f64
 }

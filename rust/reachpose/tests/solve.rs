@@ -3,6 +3,7 @@
 
 use proptest::prelude::*;
 use reachpose::paper::TARGET_SETS;
+use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::solve::{ConstraintForm, kkt_residuals};
 use reachpose::{
     Model, Problem, SolveError, SolveOptions, Solver, Status, Workspace, kinematics, solve,
@@ -126,39 +127,16 @@ fn every_constraint_form_reaches_the_papers_sets() {
     }
 }
 
-fn uniform(seed: &mut u64) -> f64 {
-    *seed = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (*seed >> 11) as f64 / (1u64 << 53) as f64
-}
-
-fn random_posture(model: &Model, seed: &mut u64) -> Vec<f64> {
-    model
-        .dofs()
-        .iter()
-        .map(|d| d.lower + uniform(seed) * (d.upper - d.lower))
-        .collect()
-}
-
-/// Targets that are reachable by construction: FK of a posture within the limits.
-fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Problem {
-    let positions = kinematics::effector_positions(model, q);
-    effectors.iter().fold(Problem::new(), |p, &e| {
-        p.with_target(e, positions[e].into())
-    })
-}
-
 #[test]
 fn random_reachable_targets_converge() {
     let model = Model::default_model();
     let (r, l) = hands(&model);
     let mut solver = Solver::new(&model);
-    let mut seed = 2026u64;
+    let mut rng = Lcg(2026);
     let count = 120;
     let mut converged = 0;
     for _ in 0..count {
-        let q = random_posture(&model, &mut seed);
+        let q = rng.posture(&model);
         let problem = reachable_problem(&model, &q, &[r, l]);
         let solution = solver.solve(&problem, &options()).unwrap();
         assert_ne!(
@@ -241,9 +219,9 @@ fn unreachable_targets_give_the_closest_posture() {
     // The whole body leans toward it: the miss is the distance less the reach.
     assert!(miss > 0.8 && miss < 1.6, "miss {miss}");
     // No posture from a sample of random ones comes closer.
-    let mut seed = 99u64;
+    let mut rng = Lcg(99);
     for _ in 0..2000 {
-        let q = random_posture(&model, &mut seed);
+        let q = rng.posture(&model);
         let hand = kinematics::effector_positions(&model, &q)[r];
         let d = (hand - nalgebra::Vector3::from(far)).norm();
         assert!(d >= miss - 1e-6, "a random posture misses by {d} < {miss}");

@@ -1,0 +1,39 @@
+//! Deterministic sampling of postures and of reachable targets, for tests, benchmarks
+//! and population studies: the same seed gives the same postures on every machine.
+
+use crate::kinematics;
+use crate::model::Model;
+use crate::solve::Problem;
+
+/// A 64-bit linear congruential generator (Knuth's MMIX constants), read from its high
+/// bits: tiny, fast and reproducible; not for cryptography.
+#[derive(Debug, Clone)]
+pub struct Lcg(pub u64);
+
+impl Lcg {
+    /// A uniform number in [0, 1).
+    pub fn next_unit(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A posture drawn uniformly within every DOF's limits.
+    pub fn posture(&mut self, model: &Model) -> Vec<f64> {
+        model
+            .dofs()
+            .iter()
+            .map(|d| d.lower + self.next_unit() * (d.upper - d.lower))
+            .collect()
+    }
+}
+
+/// Targets reachable by construction: the positions `effectors` have in posture `q`.
+pub fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Problem {
+    let positions = kinematics::effector_positions(model, q);
+    effectors.iter().fold(Problem::new(), |p, &e| {
+        p.with_target(e, positions[e].into())
+    })
+}
