@@ -1,4 +1,4 @@
-//! Traces one fast solve (FAST_TRACE=1): `trace_fast paper <k>` or `trace_fast random <row> [seed]`.
+//! Solves one case with the fast solver and prints what it did: `trace_fast paper <k>` or `trace_fast random <row> [seed]`.
 use reachpose::sampling::Lcg;
 use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, kinematics, paper};
 fn main() {
