@@ -942,47 +942,28 @@ impl<'e> Phases<'e> {
             ev.borrow_mut().objective(z, g)
         };
         let targets = self.evaluator.borrow().targets.len();
-        match self.options.constraint_form {
-            ConstraintForm::Components => {
-                let delta = component_delta(&self.options);
-                let closures: Vec<_> = (0..6 * targets)
-                    .map(|j| {
-                        move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
-                            ev.borrow_mut().component(j, delta, z, g)
-                        }
-                    })
-                    .collect();
-                let constraints: Vec<&Func<'_, 'e>> =
-                    closures.iter().map(|c| c as &Func<'_, 'e>).collect();
-                self.slsqp(&objective, &constraints, start)
-            }
-            ConstraintForm::Distance => {
-                let radius = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
-                let closures: Vec<_> = (0..targets)
-                    .map(|t| {
-                        move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
-                            ev.borrow_mut().distance(t, radius, z, g)
-                        }
-                    })
-                    .collect();
-                let constraints: Vec<&Func<'_, 'e>> =
-                    closures.iter().map(|c| c as &Func<'_, 'e>).collect();
-                self.slsqp(&objective, &constraints, start)
-            }
-            ConstraintForm::SquaredDistance => {
-                let eps = squared_eps(&self.options);
-                let closures: Vec<_> = (0..targets)
-                    .map(|t| {
-                        move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
-                            ev.borrow_mut().squared_distance(t, eps, z, g)
-                        }
-                    })
-                    .collect();
-                let constraints: Vec<&Func<'_, 'e>> =
-                    closures.iter().map(|c| c as &Func<'_, 'e>).collect();
-                self.slsqp(&objective, &constraints, start)
-            }
-        }
+        let form = self.options.constraint_form;
+        let delta = component_delta(&self.options);
+        let radius = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+        let eps = squared_eps(&self.options);
+        let count = match form {
+            ConstraintForm::Components => 6 * targets,
+            ConstraintForm::Distance | ConstraintForm::SquaredDistance => targets,
+        };
+        let closures: Vec<_> = (0..count)
+            .map(|j| {
+                move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
+                    let mut ev = ev.borrow_mut();
+                    match form {
+                        ConstraintForm::Components => ev.component(j, delta, z, g),
+                        ConstraintForm::Distance => ev.distance(j, radius, z, g),
+                        ConstraintForm::SquaredDistance => ev.squared_distance(j, eps, z, g),
+                    }
+                }
+            })
+            .collect();
+        let constraints: Vec<&Func<'_, 'e>> = closures.iter().map(|c| c as &Func<'_, 'e>).collect();
+        self.slsqp(&objective, &constraints, start)
     }
 
     fn minimize_miss(&self, start: &[f64]) -> (Vec<f64>, String) {
