@@ -21,6 +21,7 @@
 //! [`kinematics::Workspace`] (or a [`Solver`]) owned by one thread.
 
 pub mod anthropometry;
+pub mod body;
 mod fast;
 pub mod kinematics;
 pub mod measure;

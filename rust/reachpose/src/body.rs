@@ -1,0 +1,283 @@
+//! The simple body mesh shared by the Blender rig and the glTF and USD exports: a capsule
+//! per body segment, rigidly skinned to the frame it moves with, plus an unposed pelvis,
+//! legs (standing or seated) and a neck and head that follow the top of the trunk.
+//!
+//! It is built from the compiled model alone, so any valid model gets a body: segments
+//! run between consecutive frame origins in the neutral posture (the bind pose); the
+//! frames every end-effector depends on are the trunk; the sizes of the parts the model
+//! does not describe (head, legs) scale with the trunk's height.
+
+use std::ops::Range;
+
+use nalgebra::{Point3, Vector3};
+
+use crate::kinematics;
+use crate::model::Model;
+
+/// How the unposed legs stand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BodyPosture {
+    #[default]
+    Standing,
+    /// Thighs forward, shanks down: a driver's or an office chair's posture.
+    Seated,
+}
+
+impl BodyPosture {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            BodyPosture::Standing => "standing",
+            BodyPosture::Seated => "seated",
+        }
+    }
+
+    /// Parses `standing` or `seated`.
+    pub fn from_name(name: &str) -> Option<BodyPosture> {
+        match name {
+            "standing" => Some(BodyPosture::Standing),
+            "seated" => Some(BodyPosture::Seated),
+            _ => None,
+        }
+    }
+}
+
+/// One named piece of the mesh and the frame it moves with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BodyPart {
+    pub name: String,
+    /// The frame this part is skinned to; `None`: frame 0, which never moves.
+    pub frame: Option<usize>,
+    pub vertices: Range<u32>,
+}
+
+/// A triangle mesh in frame 0 coordinates (metres) in the neutral posture, each vertex
+/// skinned with weight 1 to one frame.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BodyMesh {
+    pub positions: Vec<[f64; 3]>,
+    pub normals: Vec<[f64; 3]>,
+    /// Counter-clockwise seen from outside.
+    pub triangles: Vec<[u32; 3]>,
+    /// Per vertex: the frame it moves with; `None` for frame 0 (pelvis and legs).
+    pub vertex_frames: Vec<Option<usize>>,
+    pub parts: Vec<BodyPart>,
+}
+
+/// The stature the body proportions below are written for (the built-in m50), metres.
+const REFERENCE_STATURE: f64 = 1.756;
+/// The trunk's height (frame 0 to the top trunk frame) as a fraction of stature.
+const TRUNK_FRACTION: f64 = 0.29;
+/// Segments shorter than this are joints with no length of their own (DH artefacts).
+const MIN_SEGMENT: f64 = 1e-3;
+const TRUNK_RADIUS: f64 = 0.11;
+const AROUND: usize = 12;
+const CAP_RINGS: usize = 4;
+
+impl BodyMesh {
+    /// Vertex positions in posture `q`: each vertex carried by its frame from the
+    /// neutral posture to `q` (linear blend skinning with one influence).
+    pub fn posed_positions(&self, model: &Model, q: &[f64]) -> Vec<[f64; 3]> {
+        let rest = kinematics::frame_transforms(model, &model.neutral());
+        let posed = kinematics::frame_transforms(model, q);
+        let carry: Vec<_> = rest
+            .iter()
+            .zip(&posed)
+            .map(|(r, p)| p * r.inverse())
+            .collect();
+        self.positions
+            .iter()
+            .zip(&self.vertex_frames)
+            .map(|(p, frame)| match frame {
+                Some(f) => carry[*f].transform_point(&Point3::from(*p)).coords.into(),
+                None => *p,
+            })
+            .collect()
+    }
+
+    fn add_capsule(
+        &mut self,
+        name: String,
+        frame: Option<usize>,
+        a: Vector3<f64>,
+        b: Vector3<f64>,
+        radius: f64,
+    ) {
+        let first = self.positions.len() as u32;
+        let axis = b - a;
+        let length = axis.norm();
+        let up = if length > 1e-9 {
+            axis / length
+        } else {
+            Vector3::y()
+        };
+        let helper = if up.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::z()
+        };
+        let side = up.cross(&helper).normalize();
+        let front = up.cross(&side);
+        let push = |mesh: &mut BodyMesh, position: Vector3<f64>, normal: Vector3<f64>| {
+            mesh.positions.push(position.into());
+            mesh.normals.push(normal.into());
+            mesh.vertex_frames.push(frame);
+        };
+        // A pole vertex at each end and rings in between (no degenerate triangles): the
+        // cap at `a` from just above its pole to the equator, then the cap at `b`.
+        push(self, a - up * radius, -up);
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let mut rings = 0u32;
+        let step = quarter / CAP_RINGS as f64;
+        let below: Vec<f64> = (1..=CAP_RINGS)
+            .map(|i| -quarter + step * i as f64)
+            .collect();
+        let above: Vec<f64> = (0..CAP_RINGS).map(|i| step * i as f64).collect();
+        for (centre, angles) in [(a, below), (b, above)] {
+            for angle in angles {
+                for k in 0..AROUND {
+                    let phi = std::f64::consts::TAU * k as f64 / AROUND as f64;
+                    let normal =
+                        (side * phi.cos() + front * phi.sin()) * angle.cos() + up * angle.sin();
+                    push(self, centre + normal * radius, normal);
+                }
+                rings += 1;
+            }
+        }
+        push(self, b + up * radius, up);
+        let around = AROUND as u32;
+        let ring = |r: u32, k: u32| first + 1 + r * around + k % around;
+        let top = first + 1 + rings * around;
+        for k in 0..around {
+            self.triangles.push([first, ring(0, k + 1), ring(0, k)]);
+            for r in 0..rings - 1 {
+                let (p, q) = (ring(r, k), ring(r, k + 1));
+                let (s, t) = (ring(r + 1, k), ring(r + 1, k + 1));
+                self.triangles.push([p, q, t]);
+                self.triangles.push([p, t, s]);
+            }
+            self.triangles
+                .push([top, ring(rings - 1, k), ring(rings - 1, k + 1)]);
+        }
+        self.parts.push(BodyPart {
+            name,
+            frame,
+            vertices: first..self.positions.len() as u32,
+        });
+    }
+}
+
+/// The body mesh of `model` in the neutral posture, legs in `posture`.
+pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
+    let rest = kinematics::frame_transforms(model, &model.neutral());
+    let origin = |f: Option<usize>| match f {
+        Some(f) => rest[f].translation.vector,
+        None => Vector3::zeros(),
+    };
+    // The trunk: frames every end-effector depends on (their supports' common frames).
+    let shared = |frame: usize| {
+        model.effectors().iter().all(|e| {
+            let mut cursor = Some(e.frame);
+            while let Some(c) = cursor {
+                if c == frame {
+                    return true;
+                }
+                cursor = model.frames()[c].parent;
+            }
+            false
+        })
+    };
+    let trunk_top = (0..model.frame_count()).rev().find(|&f| shared(f));
+    let trunk_height = trunk_top.map(|f| origin(Some(f)).y).unwrap_or(0.0);
+    let stature = (trunk_height / TRUNK_FRACTION).clamp(1.2, 2.2);
+    let scale = stature / REFERENCE_STATURE;
+    let is_trunk = |frame: Option<usize>| frame.is_none_or(shared);
+    let limb_radius = |length: f64| (0.15 * length).clamp(0.03, 0.055) * scale.sqrt();
+
+    let mut mesh = BodyMesh::default();
+    for (i, frame) in model.frames().iter().enumerate() {
+        let start = origin(frame.parent);
+        let joint = match frame.parent {
+            Some(p) => (rest[p] * frame.fixed).translation.vector,
+            None => frame.fixed.translation.vector,
+        };
+        let end = origin(Some(i));
+        // Parent origin to this frame's joint: rigid with the parent (a fixed offset).
+        if (joint - start).norm() > MIN_SEGMENT {
+            let radius = if is_trunk(frame.parent) {
+                TRUNK_RADIUS * scale
+            } else {
+                limb_radius((joint - start).norm())
+            };
+            let name = format!("{}_offset", frame.name);
+            mesh.add_capsule(name, frame.parent, start, joint, radius);
+        }
+        // The joint to this frame's origin moves with this frame: the joint point lies on
+        // its axis, so it is fixed in this frame too.
+        if (end - joint).norm() > MIN_SEGMENT {
+            let radius = if is_trunk(Some(i)) {
+                TRUNK_RADIUS * scale
+            } else {
+                limb_radius((end - joint).norm())
+            };
+            mesh.add_capsule(frame.name.clone(), Some(i), joint, end, radius);
+        }
+    }
+    // Hands: a short capsule past each end-effector frame, along its last segment (the
+    // fingers beyond the palm centre).
+    for effector in model.effectors() {
+        let f = effector.frame;
+        if model.frames().iter().any(|other| other.parent == Some(f)) {
+            continue;
+        }
+        let end = origin(Some(f));
+        let direction = end - origin(model.frames()[f].parent);
+        if direction.norm() > MIN_SEGMENT {
+            let tip = end + direction.normalize() * 0.06 * scale;
+            let name = format!("{}_fingers", effector.name);
+            mesh.add_capsule(name, Some(f), end, tip, 0.025 * scale.sqrt());
+        }
+    }
+    // Neck and head follow the top of the trunk; they have no joints of their own.
+    if let Some(top) = trunk_top {
+        let base = origin(Some(top));
+        let neck_top = base + Vector3::y() * 0.08 * scale;
+        mesh.add_capsule("neck".into(), Some(top), base, neck_top, 0.05 * scale);
+        let head = neck_top + Vector3::y() * 0.11 * scale;
+        mesh.add_capsule(
+            "head".into(),
+            Some(top),
+            head,
+            head + Vector3::new(0.0, 0.02, 0.01) * scale,
+            0.1 * scale,
+        );
+    }
+    // Pelvis and legs: unposed, with frame 0. Proportions of stature (Winter 2009):
+    // hip joints 0.04 H below and 0.05 H either side of the lumbosacral joint, thigh
+    // 0.245 H, shank 0.246 H, foot 0.152 H.
+    let h = stature;
+    mesh.add_capsule(
+        "pelvis".into(),
+        None,
+        Vector3::new(-0.05 * h, -0.02 * h, 0.0),
+        Vector3::new(0.05 * h, -0.02 * h, 0.0),
+        TRUNK_RADIUS * scale,
+    );
+    for (side, x) in [("right", -0.05 * h), ("left", 0.05 * h)] {
+        let hip = Vector3::new(x, -0.04 * h, 0.0);
+        let (knee, ankle) = match posture {
+            BodyPosture::Standing => {
+                let knee = hip - Vector3::y() * 0.245 * h;
+                (knee, knee - Vector3::y() * 0.246 * h)
+            }
+            BodyPosture::Seated => {
+                let knee = hip + Vector3::new(0.0, 0.02 * h, 0.245 * h);
+                (knee, knee - Vector3::y() * 0.246 * h)
+            }
+        };
+        let toe = ankle + Vector3::new(0.0, -0.02 * h, 0.12 * h);
+        mesh.add_capsule(format!("{side}_thigh"), None, hip, knee, 0.075 * scale);
+        mesh.add_capsule(format!("{side}_shank"), None, knee, ankle, 0.055 * scale);
+        mesh.add_capsule(format!("{side}_foot"), None, ankle, toe, 0.04 * scale);
+    }
+    mesh
+}

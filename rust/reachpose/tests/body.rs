@@ -1,0 +1,133 @@
+//! The body mesh: well-formed, closed, skinned to real frames, following the posture.
+
+use std::collections::HashMap;
+
+use reachpose::body::{BodyPosture, body_mesh};
+use reachpose::sampling::Lcg;
+use reachpose::{Model, kinematics};
+
+const VARIANT: &str = include_str!("data/variant.json");
+
+fn models() -> Vec<Model> {
+    vec![
+        Model::default_model(),
+        Model::builtin("f05").unwrap(),
+        Model::from_json(VARIANT).unwrap(),
+    ]
+}
+
+#[test]
+fn meshes_are_well_formed_and_closed() {
+    for model in models() {
+        for posture in [BodyPosture::Standing, BodyPosture::Seated] {
+            let mesh = body_mesh(&model, posture);
+            let n = mesh.positions.len();
+            assert!(n > 1000);
+            assert_eq!(mesh.normals.len(), n);
+            assert_eq!(mesh.vertex_frames.len(), n);
+            for frame in mesh.vertex_frames.iter().flatten() {
+                assert!(*frame < model.frame_count());
+            }
+            for normal in &mesh.normals {
+                let length = normal.iter().map(|c| c * c).sum::<f64>().sqrt();
+                assert!((length - 1.0).abs() < 1e-9);
+            }
+            // Every edge of every triangle is shared with exactly one other triangle
+            // traversing it the other way: closed, consistently wound surfaces.
+            let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+            for t in &mesh.triangles {
+                assert!(t.iter().all(|&v| (v as usize) < n));
+                let area = triangle_area(&mesh.positions, t);
+                assert!(area > 1e-10, "degenerate triangle {t:?}");
+                for (a, b) in [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])] {
+                    *edges.entry((a, b)).or_default() += 1;
+                    *edges.entry((b, a)).or_default() -= 1;
+                }
+            }
+            assert!(edges.values().all(|&c| c == 0), "open or inconsistent mesh");
+            // Parts cover the vertices in order, each with one frame.
+            let mut next = 0;
+            for part in &mesh.parts {
+                assert_eq!(part.vertices.start, next);
+                next = part.vertices.end;
+                for v in part.vertices.clone() {
+                    assert_eq!(mesh.vertex_frames[v as usize], part.frame);
+                }
+            }
+            assert_eq!(next as usize, n);
+        }
+    }
+}
+
+#[test]
+fn normals_point_outward() {
+    let model = Model::default_model();
+    let mesh = body_mesh(&model, BodyPosture::Standing);
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|v| nalgebra::Vector3::from(mesh.positions[v as usize]));
+        let face = (b - a).cross(&(c - a));
+        let normal = nalgebra::Vector3::from(mesh.normals[t[0] as usize]);
+        assert!(face.dot(&normal) > 0.0, "triangle {t:?} winds inward");
+    }
+}
+
+#[test]
+fn the_body_follows_the_posture() {
+    let model = Model::default_model();
+    let mesh = body_mesh(&model, BodyPosture::Standing);
+    // At neutral nothing moves.
+    let at_rest = mesh.posed_positions(&model, &model.neutral());
+    let largest = at_rest
+        .iter()
+        .zip(&mesh.positions)
+        .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs()))
+        .fold(0.0, f64::max);
+    assert!(largest < 1e-12, "{largest}");
+    let mut rng = Lcg(17);
+    let q = rng.posture(&model);
+    let posed = mesh.posed_positions(&model, &q);
+    let hands = kinematics::effector_positions(&model, &q);
+    for (e, effector) in model.effectors().iter().enumerate() {
+        // The hand's capsule ends at the palm centre: some vertex of it lies within its
+        // radius of the effector in any posture.
+        let nearest = mesh
+            .parts
+            .iter()
+            .filter(|p| p.frame == Some(effector.frame))
+            .flat_map(|p| p.vertices.clone())
+            .map(|v| (nalgebra::Vector3::from(posed[v as usize]) - hands[e]).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(nearest < 0.06, "{}: {nearest}", effector.name);
+    }
+    // Legs and pelvis never move.
+    for (v, frame) in mesh.vertex_frames.iter().enumerate() {
+        if frame.is_none() {
+            assert_eq!(posed[v], mesh.positions[v]);
+        }
+    }
+}
+
+#[test]
+fn a_standing_body_reaches_the_floor_and_a_seated_one_does_not() {
+    let model = Model::default_model();
+    let lowest = |posture| {
+        body_mesh(&model, posture)
+            .positions
+            .iter()
+            .map(|p| p[1])
+            .fold(f64::INFINITY, f64::min)
+    };
+    // m50's lumbosacral joint is about 0.57 of 1.756 m above the floor.
+    let standing = lowest(BodyPosture::Standing);
+    assert!((-1.08..-0.92).contains(&standing), "{standing}");
+    assert!(lowest(BodyPosture::Seated) > standing + 0.3);
+    // And the head is the highest part, about 0.43 of stature above frame 0.
+    let mesh = body_mesh(&model, BodyPosture::Standing);
+    let highest = mesh.positions.iter().map(|p| p[1]).fold(f64::MIN, f64::max);
+    assert!((0.65..0.85).contains(&highest), "{highest}");
+}
+
+fn triangle_area(positions: &[[f64; 3]], t: &[u32; 3]) -> f64 {
+    let [a, b, c] = t.map(|v| nalgebra::Vector3::from(positions[v as usize]));
+    0.5 * (b - a).cross(&(c - a)).norm()
+}
