@@ -1,0 +1,171 @@
+"""Type stubs of the native module (rust/reachpose-py/src). Import from ``reachpose``."""
+
+from collections.abc import Iterable, Mapping
+from os import PathLike
+from typing import Final, Literal, TypedDict, final
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: Final[str]
+DEFAULT_TOLERANCE: Final[float]
+"""Default reach tolerance in metres (1e-5, 0.01 mm)."""
+
+# Anything numpy.asarray(x, dtype=float64) accepts: tuples, lists, arrays of any real dtype.
+ArrayLike = npt.ArrayLike
+Unit = Literal["m", "cm", "mm"]
+SolverName = Literal["reference", "fast"]
+Status = Literal["converged", "unreachable", "not_converged"]
+
+class ReachposeError(ValueError):
+    """Bad input to reachpose: the message names what is at fault."""
+
+class ModelError(ReachposeError):
+    """A model file or built-in model name the engine rejects."""
+
+class SolveError(ReachposeError):
+    """A solve request the engine rejects (targets, initial posture, locked dofs, tolerance)."""
+
+@final
+class Model:
+    """A validated kinematic model (immutable; safe to share between threads)."""
+
+    @staticmethod
+    def default() -> Model:
+        """The default built-in model (``m50``, a 50th-percentile adult male)."""
+    @staticmethod
+    def builtin(name: str) -> Model:
+        """A built-in model by name; raises ``ModelError`` for an unknown name."""
+    @staticmethod
+    def builtin_names() -> list[str]:
+        """The names of the built-in models; the first is the default."""
+    @staticmethod
+    def from_file(path: str | PathLike[str]) -> Model:
+        """Reads a ``reachpose-model/1`` file; ``ModelError`` (with the path and the
+        engine's message) if it is malformed, ``OSError`` if it cannot be read."""
+    @staticmethod
+    def from_json(text: str) -> Model:
+        """Parses a ``reachpose-model/1`` document."""
+    def to_json(self) -> str:
+        """The model as pretty-printed ``reachpose-model/1`` JSON."""
+    @property
+    def name(self) -> str: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def dof_count(self) -> int: ...
+    @property
+    def dof_names(self) -> list[str]: ...
+    @property
+    def dof_limits(self) -> npt.NDArray[np.float64]:
+        """Joint limits in radians, shape (dof_count, 2): lower, upper."""
+    @property
+    def neutral(self) -> npt.NDArray[np.float64]:
+        """The neutral posture in radians, shape (dof_count,)."""
+    @property
+    def effector_names(self) -> list[str]: ...
+    @property
+    def effector_frames(self) -> list[str]:
+        """The frame each end-effector is fixed in (names from ``frame_names``)."""
+    @property
+    def effector_points(self) -> npt.NDArray[np.float64]:
+        """Each end-effector's point in its frame, metres, shape (n_effectors, 3)."""
+    @property
+    def frame_names(self) -> list[str]: ...
+    @property
+    def frame_parents(self) -> list[int | None]:
+        """Each frame's parent (index into ``frame_names``; None for the global frame).
+        A parent always comes before its children."""
+    @property
+    def frame_dofs(self) -> list[int | None]:
+        """The dof (index into ``dof_names``) each frame's joint is, or None."""
+    def forward(self, q: ArrayLike) -> dict[str, npt.NDArray[np.float64]]:
+        """End-effector positions (metres, frame 0, shape (3,)) of posture ``q``
+        (radians, shape (dof_count,)), by effector name."""
+    def frame_transforms(self, q: ArrayLike) -> npt.NDArray[np.float64]:
+        """World transforms of every frame for posture ``q``: shape (n_frames, 4, 4),
+        in ``frame_names`` order, translations in metres."""
+    def solve(
+        self,
+        right: ArrayLike | None = None,
+        left: ArrayLike | None = None,
+        targets: Mapping[str, ArrayLike] | None = None,
+        initial: ArrayLike | None = None,
+        unit: Unit = "m",
+        locked: Iterable[str | int] | None = None,
+        tolerance: float | None = None,
+        solver: SolverName | None = None,
+    ) -> Solution:
+        """Predicts the posture that reaches the targets.
+
+        right, left: (x, y, z) targets of the ``right_hand`` / ``left_hand``
+            end-effectors, in ``unit``; None leaves the hand free.
+        targets: more targets by end-effector name, in ``unit``. An end-effector may
+            be given only one target.
+        initial: start posture (radians, shape (dof_count,)); neutral when None.
+        unit: the unit of the targets ("m", "cm" or "mm"); results are metres.
+        locked: dofs (names or indices) held at their start value.
+        tolerance: reach tolerance in metres (default ``DEFAULT_TOLERANCE``).
+        solver: "reference" (SLSQP, the default) or "fast".
+        """
+
+@final
+class Solution:
+    """A predicted posture. Distances are metres, angles radians."""
+
+    @property
+    def status(self) -> Status: ...
+    @property
+    def q(self) -> npt.NDArray[np.float64]:
+        """Joint angles in radians, shape (dof_count,)."""
+    @property
+    def objective(self) -> float:
+        """Joint displacement (the paper's eq. 9) at ``q``."""
+    @property
+    def errors(self) -> dict[str, float]:
+        """Miss distance in metres, per targeted end-effector."""
+    @property
+    def reached(self) -> dict[str, npt.NDArray[np.float64]]:
+        """Where each targeted end-effector is at ``q``, metres, shape (3,)."""
+    @property
+    def targets(self) -> dict[str, npt.NDArray[np.float64]]:
+        """Each targeted end-effector's target, metres, shape (3,)."""
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def evaluations(self) -> int:
+        """Forward-kinematics evaluations."""
+    @property
+    def solve_time_us(self) -> float: ...
+    @property
+    def message(self) -> str | None:
+        """Why the solver stopped early, or None."""
+
+class BatchResult(TypedDict):
+    q: npt.NDArray[np.float64]
+    """Shape (N, dof_count), radians."""
+    status: npt.NDArray[np.object_]
+    """Shape (N,), each a ``Status`` string."""
+    objective: npt.NDArray[np.float64]
+    """Shape (N,)."""
+    errors: npt.NDArray[np.float64]
+    """Shape (N, n_effectors) in ``effector_names`` order, metres; NaN where free."""
+    iterations: npt.NDArray[np.int64]
+    """Shape (N,)."""
+
+def solve_batch(
+    model: Model,
+    right: ArrayLike | None = None,
+    left: ArrayLike | None = None,
+    threads: int | None = None,
+    unit: Unit = "m",
+    solver: SolverName | None = None,
+    tolerance: float | None = None,
+) -> BatchResult:
+    """Solves one target set per row, in parallel, with the GIL released.
+
+    right, left: shape (N, 3) targets in ``unit`` (at least one of them); a row of all
+        NaN leaves that hand free in that row; any other non-finite value is an error.
+    threads: worker threads (None: every core). Each row is solved from neutral, so the
+        answers do not depend on the thread count.
+    """

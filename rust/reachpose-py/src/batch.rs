@@ -1,0 +1,172 @@
+//! `reachpose.solve_batch`: many target sets, solved in parallel without the GIL.
+
+use numpy::ndarray::Array2;
+use numpy::{PyArray1, PyArray2};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyString};
+use rayon::prelude::*;
+use reachpose::{Model, Problem, Solution, SolveError, SolveOptions, Solver};
+
+use crate::convert::{effector_index, point_rows, solve_options, units_per_metre};
+use crate::error::{Error, Result, input_error};
+use crate::model::{LEFT_HAND, PyModel, RIGHT_HAND};
+
+/// One hand's column of targets: its effector and, per row, its target (None: free).
+struct HandTargets {
+    effector: usize,
+    rows: Vec<Option<[f64; 3]>>,
+}
+
+/// Reads `right=` / `left=`: shape (N, 3); a row of all NaN frees the hand in that row,
+/// any other non-finite value is an error naming the row.
+fn hand_targets(
+    model: &Model,
+    hand: &str,
+    argument: &str,
+    value: &Bound<'_, PyAny>,
+    per_metre: f64,
+) -> Result<HandTargets> {
+    let effector = effector_index(model, hand, argument)?;
+    let rows = point_rows(value, argument, per_metre)?
+        .into_iter()
+        .enumerate()
+        .map(|(row, target)| {
+            if target.iter().all(|v| v.is_nan()) {
+                Ok(None)
+            } else if target.iter().all(|v| v.is_finite()) {
+                Ok(Some(target))
+            } else {
+                Err(input_error(format!(
+                    "{argument}[{row}] = {target:?} has a non-finite value; a row must be all \
+                     finite, or all NaN to leave the {argument} hand free"
+                )))
+            }
+        })
+        .collect::<Result<_>>()?;
+    Ok(HandTargets { effector, rows })
+}
+
+/// The problems, one per row, each solved from the neutral posture.
+fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
+    (0..row_count)
+        .map(|row| {
+            hands
+                .iter()
+                .fold(Problem::new(), |problem, hand| match hand.rows[row] {
+                    Some(target) => problem.with_target(hand.effector, target),
+                    None => problem,
+                })
+        })
+        .collect()
+}
+
+/// Solves every problem on rayon's workers, each with its own solver (scratch).
+fn solve_rows(
+    model: &Model,
+    problems: &[Problem],
+    options: &SolveOptions,
+) -> Vec<std::result::Result<Solution, SolveError>> {
+    problems
+        .par_iter()
+        .map_init(
+            || Solver::new(model),
+            |solver, problem| solver.solve(problem, options),
+        )
+        .collect()
+}
+
+/// Solves one target set per row, in parallel; see the stubs for the arguments.
+#[pyfunction]
+#[pyo3(signature = (model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None))]
+#[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
+pub fn solve_batch<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, PyModel>,
+    right: Option<&Bound<'py, PyAny>>,
+    left: Option<&Bound<'py, PyAny>>,
+    threads: Option<i64>,
+    unit: &str,
+    solver: Option<&str>,
+    tolerance: Option<f64>,
+) -> Result<Bound<'py, PyDict>> {
+    let model: &Model = &model.get().model;
+    let per_metre = units_per_metre(unit)?;
+    let options = solve_options(tolerance, solver)?;
+    let threads = match threads {
+        None => None,
+        Some(count) if count >= 1 => Some(count as usize),
+        Some(count) => {
+            return Err(input_error(format!(
+                "threads must be at least 1 (got {count}); None uses every core"
+            )));
+        }
+    };
+
+    let mut hands = Vec::new();
+    for (hand, argument, value) in [(RIGHT_HAND, "right", right), (LEFT_HAND, "left", left)] {
+        if let Some(value) = value {
+            hands.push((
+                argument,
+                hand_targets(model, hand, argument, value, per_metre)?,
+            ));
+        }
+    }
+    let Some(row_count) = hands.first().map(|(_, hand)| hand.rows.len()) else {
+        return Err(input_error(
+            "solve_batch needs right=, left= or both (arrays of shape (N, 3))",
+        ));
+    };
+    if let Some((argument, hand)) = hands.iter().find(|(_, h)| h.rows.len() != row_count) {
+        return Err(input_error(format!(
+            "right and left must have the same number of rows; right has {row_count}, \
+             {argument} has {}",
+            hand.rows.len()
+        )));
+    }
+    let hands: Vec<HandTargets> = hands.into_iter().map(|(_, hand)| hand).collect();
+    let problems = row_problems(&hands, row_count);
+
+    // The GIL is released for the whole batch: other Python threads run meanwhile.
+    let results = py.detach(|| match threads {
+        None => Ok(solve_rows(model, &problems, &options)),
+        Some(count) => rayon::ThreadPoolBuilder::new()
+            .num_threads(count)
+            .build()
+            .map(|pool| pool.install(|| solve_rows(model, &problems, &options)))
+            .map_err(|error| Error::Threads(format!("cannot start {count} threads: {error}"))),
+    })?;
+
+    let dof_count = model.dof_count();
+    let effector_count = model.effector_count();
+    let mut q = Array2::<f64>::zeros((row_count, dof_count));
+    let mut errors = Array2::<f64>::from_elem((row_count, effector_count), f64::NAN);
+    let mut objective = Vec::with_capacity(row_count);
+    let mut iterations = Vec::with_capacity(row_count);
+    let mut status = Vec::with_capacity(row_count);
+    for (row, result) in results.into_iter().enumerate() {
+        // The inputs were checked above, so an engine error here is unexpected: say
+        // which row it came from.
+        let solution = result.map_err(|error| input_error(format!("row {row}: {error}")))?;
+        for (column, value) in solution.q.iter().enumerate() {
+            q[(row, column)] = *value;
+        }
+        for effector in &solution.effectors {
+            errors[(row, effector.effector)] = effector.error;
+        }
+        objective.push(solution.objective);
+        iterations.push(solution.iterations as i64);
+        status.push(
+            PyString::intern(py, solution.status.as_str())
+                .into_any()
+                .unbind(),
+        );
+    }
+
+    let output = PyDict::new(py);
+    output.set_item("q", PyArray2::from_owned_array(py, q))?;
+    output.set_item("status", PyArray1::from_vec(py, status))?;
+    output.set_item("objective", PyArray1::from_vec(py, objective))?;
+    output.set_item("errors", PyArray2::from_owned_array(py, errors))?;
+    output.set_item("iterations", PyArray1::from_vec(py, iterations))?;
+    Ok(output)
+}

@@ -1,0 +1,180 @@
+//! Python values in, Rust values out (and back): array-likes to checked shapes, units,
+//! solver names. Every rejection says which argument is wrong and why.
+
+use numpy::ndarray::ArrayD;
+use numpy::{PyArray1, PyArrayDyn, PyArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use reachpose::{Model, SolveOptions, SolverKind};
+
+use crate::error::{Result, input_error};
+
+/// `value` as a float64 array, converted as `numpy.asarray(value, dtype=numpy.float64)`
+/// does, so lists, tuples and arrays of any real dtype are all accepted.
+pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f64>> {
+    let py = value.py();
+    let numpy = py.import("numpy")?;
+    let keywords = PyDict::new(py);
+    keywords.set_item("dtype", numpy.getattr("float64")?)?;
+    let converted = numpy
+        .getattr("asarray")?
+        .call((value,), Some(&keywords))
+        .map_err(|error| {
+            input_error(format!(
+                "{argument} must be an array of real numbers ({error})"
+            ))
+        })?;
+    let array = converted.cast_into::<PyArrayDyn<f64>>().map_err(|_| {
+        input_error(format!(
+            "{argument} must be an array of real numbers (numpy did not give float64)"
+        ))
+    })?;
+    Ok(array.readonly().as_array().to_owned())
+}
+
+fn shape_text(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// One point `(x, y, z)` in metres, given in a unit with `per_metre` units to the metre.
+pub fn point(value: &Bound<'_, PyAny>, argument: &str, per_metre: f64) -> Result<[f64; 3]> {
+    let array = float_array(value, argument)?;
+    match array.as_slice() {
+        Some(&[x, y, z]) if array.ndim() == 1 => Ok([x / per_metre, y / per_metre, z / per_metre]),
+        _ => Err(input_error(format!(
+            "{argument} must be one point (x, y, z) of shape (3,); got shape {}",
+            shape_text(array.shape())
+        ))),
+    }
+}
+
+/// A one-dimensional array of numbers (any length; the caller or the engine checks it).
+pub fn vector(value: &Bound<'_, PyAny>, argument: &str) -> Result<Vec<f64>> {
+    let array = float_array(value, argument)?;
+    if array.ndim() != 1 {
+        return Err(input_error(format!(
+            "{argument} must be one-dimensional; got shape {}",
+            shape_text(array.shape())
+        )));
+    }
+    Ok(array.iter().copied().collect())
+}
+
+/// A posture: one finite angle (radians) per dof of `model`.
+pub fn posture(model: &Model, value: &Bound<'_, PyAny>, argument: &str) -> Result<Vec<f64>> {
+    let q = vector(value, argument)?;
+    if q.len() != model.dof_count() {
+        return Err(input_error(format!(
+            "{argument} has {} values; model {:?} has {} dofs",
+            q.len(),
+            model.name(),
+            model.dof_count()
+        )));
+    }
+    if let Some((index, value)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(input_error(format!(
+            "{argument}[{index}] (dof {:?}) is not a finite number ({value})",
+            model.dofs()[index].name
+        )));
+    }
+    Ok(q)
+}
+
+/// Rows of points, shape `(N, 3)`, in metres (see [`point`]); non-finite values are kept for the
+/// caller to interpret (a row of NaN is a free hand in `solve_batch`).
+pub fn point_rows(
+    value: &Bound<'_, PyAny>,
+    argument: &str,
+    per_metre: f64,
+) -> Result<Vec<[f64; 3]>> {
+    let array = float_array(value, argument)?;
+    let shape = array.shape();
+    if shape.len() != 2 || shape[1] != 3 {
+        return Err(input_error(format!(
+            "{argument} must have shape (N, 3), one target (x, y, z) per row; got shape {}",
+            shape_text(shape)
+        )));
+    }
+    Ok(array
+        .rows()
+        .into_iter()
+        .map(|row| [row[0] / per_metre, row[1] / per_metre, row[2] / per_metre])
+        .collect())
+}
+
+/// How many of `unit` make a metre. Inputs are divided by it (not multiplied by its
+/// inverse) so that 41.7 cm becomes exactly the double nearest 0.417 m, as in the core's
+/// `paper` module.
+pub fn units_per_metre(unit: &str) -> Result<f64> {
+    match unit {
+        "m" => Ok(1.0),
+        "cm" => Ok(100.0),
+        "mm" => Ok(1000.0),
+        _ => Err(input_error(format!(
+            "unit must be \"m\", \"cm\" or \"mm\"; got {unit:?}"
+        ))),
+    }
+}
+
+/// The solver named `name` (`None`: the default, the reference solver).
+pub fn solver_kind(name: Option<&str>) -> Result<SolverKind> {
+    const KNOWN: [SolverKind; 2] = [SolverKind::Reference, SolverKind::Fast];
+    let Some(name) = name else {
+        return Ok(SolverKind::default());
+    };
+    KNOWN
+        .into_iter()
+        .find(|kind| kind.as_str() == name)
+        .ok_or_else(|| {
+            let known: Vec<_> = KNOWN.iter().map(|k| format!("{:?}", k.as_str())).collect();
+            input_error(format!(
+                "unknown solver {name:?}; solvers are {}",
+                known.join(", ")
+            ))
+        })
+}
+
+/// Solve options from the Python keywords; the engine validates the tolerance.
+pub fn solve_options(tolerance: Option<f64>, solver: Option<&str>) -> Result<SolveOptions> {
+    let defaults = SolveOptions::default();
+    Ok(SolveOptions {
+        tolerance: tolerance.unwrap_or(defaults.tolerance),
+        solver: solver_kind(solver)?,
+        ..defaults
+    })
+}
+
+/// The index of end-effector `name`, or an error listing the model's end-effectors.
+/// `argument` is how the caller named it (`right=`, `targets[...]`).
+pub fn effector_index(model: &Model, name: &str, argument: &str) -> Result<usize> {
+    model.effector_index(name).ok_or_else(|| {
+        let known: Vec<_> = model
+            .effectors()
+            .iter()
+            .map(|e| format!("{:?}", e.name))
+            .collect();
+        input_error(format!(
+            "{argument}: model {:?} has no end-effector {name:?}; its end-effectors are {}",
+            model.name(),
+            known.join(", ")
+        ))
+    })
+}
+
+/// A 3-vector as a new numpy array of shape (3,).
+pub fn vector3_array<'py>(
+    py: Python<'py>,
+    v: &nalgebra::Vector3<f64>,
+) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_vec(py, vec![v.x, v.y, v.z])
+}

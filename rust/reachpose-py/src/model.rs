@@ -1,0 +1,316 @@
+//! `reachpose.Model`: a compiled model, its kinematics and single solves.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use numpy::ndarray::{Array2, Array3};
+use numpy::{PyArray1, PyArray2, PyArray3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyMapping};
+use reachpose::{Model, Problem, Solver, kinematics};
+
+use crate::body::body_mesh_dict;
+use crate::convert::{
+    effector_index, point, posture, solve_options, units_per_metre, vector, vector3_array,
+};
+use crate::error::{Error, Result, input_error};
+use crate::solution::PySolution;
+
+/// The effectors the `right=` and `left=` shorthands name.
+pub const RIGHT_HAND: &str = "right_hand";
+pub const LEFT_HAND: &str = "left_hand";
+
+/// A validated kinematic model (immutable; safe to share between threads).
+#[pyclass(name = "Model", module = "reachpose", frozen)]
+pub struct PyModel {
+    /// Shared so that a batch can borrow it while the GIL is released.
+    pub model: Arc<Model>,
+}
+
+impl PyModel {
+    fn new(model: Model) -> PyModel {
+        PyModel {
+            model: Arc::new(model),
+        }
+    }
+}
+
+#[pymethods]
+impl PyModel {
+    /// The default built-in model (`m50`, a 50th-percentile adult male).
+    #[staticmethod]
+    #[pyo3(name = "default")]
+    fn default_model() -> PyModel {
+        PyModel::new(Model::default_model())
+    }
+
+    /// A built-in model by name (see `Model.builtin_names()`).
+    #[staticmethod]
+    fn builtin(name: &str) -> Result<PyModel> {
+        Ok(PyModel::new(Model::builtin(name)?))
+    }
+
+    /// The names of the built-in models; the first is the default.
+    #[staticmethod]
+    fn builtin_names() -> Vec<&'static str> {
+        Model::builtin_names()
+    }
+
+    /// Reads and validates a `reachpose-model/1` file.
+    #[staticmethod]
+    fn from_file(path: PathBuf) -> Result<PyModel> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let model =
+            Model::from_json(&text).map_err(|error| Error::ModelFile { path: shown, error })?;
+        Ok(PyModel::new(model))
+    }
+
+    /// Parses and validates a `reachpose-model/1` document.
+    #[staticmethod]
+    fn from_json(text: &str) -> Result<PyModel> {
+        Ok(PyModel::new(Model::from_json(text)?))
+    }
+
+    /// The model as pretty-printed `reachpose-model/1` JSON.
+    fn to_json(&self) -> String {
+        self.model.to_json()
+    }
+
+    #[getter]
+    fn name(&self) -> &str {
+        self.model.name()
+    }
+
+    #[getter]
+    fn description(&self) -> &str {
+        self.model.description()
+    }
+
+    #[getter]
+    fn dof_count(&self) -> usize {
+        self.model.dof_count()
+    }
+
+    #[getter]
+    fn dof_names(&self) -> Vec<String> {
+        self.model.dofs().iter().map(|d| d.name.clone()).collect()
+    }
+
+    /// Joint limits, radians, shape (dof_count, 2): lower, upper.
+    #[getter]
+    fn dof_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let dofs = self.model.dofs();
+        let limits = Array2::from_shape_fn((dofs.len(), 2), |(i, end)| {
+            if end == 0 {
+                dofs[i].lower
+            } else {
+                dofs[i].upper
+            }
+        });
+        PyArray2::from_owned_array(py, limits)
+    }
+
+    /// The neutral posture, radians, shape (dof_count,).
+    #[getter]
+    fn neutral<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.model.neutral())
+    }
+
+    #[getter]
+    fn effector_names(&self) -> Vec<String> {
+        self.model
+            .effectors()
+            .iter()
+            .map(|e| e.name.clone())
+            .collect()
+    }
+
+    /// The name of the frame each end-effector is fixed in.
+    #[getter]
+    fn effector_frames(&self) -> Vec<String> {
+        let frames = self.model.frames();
+        self.model
+            .effectors()
+            .iter()
+            .map(|e| frames[e.frame].name.clone())
+            .collect()
+    }
+
+    /// Each end-effector's point in its frame's coordinates, metres, shape (n_effectors, 3).
+    #[getter]
+    fn effector_points<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let effectors = self.model.effectors();
+        let points =
+            Array2::from_shape_fn((effectors.len(), 3), |(e, axis)| effectors[e].point[axis]);
+        PyArray2::from_owned_array(py, points)
+    }
+
+    #[getter]
+    fn frame_names(&self) -> Vec<String> {
+        self.model.frames().iter().map(|f| f.name.clone()).collect()
+    }
+
+    /// Each frame's parent as an index into `frame_names` (None for the global frame);
+    /// a parent always comes before its children.
+    #[getter]
+    fn frame_parents(&self) -> Vec<Option<usize>> {
+        self.model.frames().iter().map(|f| f.parent).collect()
+    }
+
+    /// The dof (index into `dof_names`) whose joint each frame is, or None.
+    #[getter]
+    fn frame_dofs(&self) -> Vec<Option<usize>> {
+        self.model.frames().iter().map(|f| f.dof).collect()
+    }
+
+    /// End-effector positions (metres, frame 0) of posture `q`, by effector name.
+    fn forward<'py>(&self, py: Python<'py>, q: &Bound<'py, PyAny>) -> Result<Bound<'py, PyDict>> {
+        let q = posture(&self.model, q, "q")?;
+        let positions = kinematics::effector_positions(&self.model, &q);
+        let result = PyDict::new(py);
+        for (effector, position) in self.model.effectors().iter().zip(&positions) {
+            result.set_item(&effector.name, vector3_array(py, position))?;
+        }
+        Ok(result)
+    }
+
+    /// World transforms (4x4, metres) of every frame for posture `q`, in `frame_names`
+    /// order: shape (n_frames, 4, 4).
+    fn frame_transforms<'py>(
+        &self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+    ) -> Result<Bound<'py, PyArray3<f64>>> {
+        let q = posture(&self.model, q, "q")?;
+        let transforms = kinematics::frame_transforms(&self.model, &q);
+        let matrices = Array3::from_shape_fn((transforms.len(), 4, 4), |(f, row, column)| {
+            transforms[f].to_homogeneous()[(row, column)]
+        });
+        Ok(PyArray3::from_owned_array(py, matrices))
+    }
+
+    /// Predicts the posture that reaches the targets (see the stubs for the arguments).
+    #[pyo3(signature = (
+        right=None, left=None, targets=None, initial=None, unit="m", locked=None,
+        tolerance=None, solver=None
+    ))]
+    #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
+    fn solve(
+        &self,
+        py: Python<'_>,
+        right: Option<&Bound<'_, PyAny>>,
+        left: Option<&Bound<'_, PyAny>>,
+        targets: Option<&Bound<'_, PyAny>>,
+        initial: Option<&Bound<'_, PyAny>>,
+        unit: &str,
+        locked: Option<&Bound<'_, PyAny>>,
+        tolerance: Option<f64>,
+        solver: Option<&str>,
+    ) -> Result<PySolution> {
+        let model = &self.model;
+        let per_metre = units_per_metre(unit)?;
+        let options = solve_options(tolerance, solver)?;
+
+        let mut problem = Problem::new();
+        let mut named: Vec<(usize, String)> = Vec::new();
+        let mut add_target = |effector: usize, position: [f64; 3], argument: String| {
+            if let Some((_, first)) = named.iter().find(|(e, _)| *e == effector) {
+                return Err(input_error(format!(
+                    "end-effector {:?} is given two targets ({first} and {argument})",
+                    model.effectors()[effector].name
+                )));
+            }
+            named.push((effector, argument));
+            problem.targets.push(reachpose::solve::Target {
+                effector,
+                position: position.into(),
+            });
+            Ok(())
+        };
+        for (hand, argument, value) in [(RIGHT_HAND, "right", right), (LEFT_HAND, "left", left)] {
+            if let Some(value) = value {
+                let effector = effector_index(model, hand, argument)?;
+                add_target(
+                    effector,
+                    point(value, argument, per_metre)?,
+                    format!("{argument}="),
+                )?;
+            }
+        }
+        if let Some(targets) = targets {
+            let mapping = targets.cast::<PyMapping>().map_err(|_| {
+                input_error("targets must be a dict of end-effector name -> (x, y, z)")
+            })?;
+            for item in mapping.items()?.iter() {
+                let (name, value): (String, Bound<'_, PyAny>) = item.extract().map_err(|_| {
+                    input_error("targets must be a dict of end-effector name (str) -> (x, y, z)")
+                })?;
+                let argument = format!("targets[{name:?}]");
+                let effector = effector_index(model, &name, &argument)?;
+                add_target(effector, point(&value, &argument, per_metre)?, argument)?;
+            }
+        }
+        if let Some(initial) = initial {
+            // The engine checks the length and the values, with its own messages.
+            problem.initial = Some(vector(initial, "initial")?);
+        }
+        if let Some(locked) = locked {
+            problem.locked = locked_dofs(model, locked)?;
+        }
+
+        // A solve takes milliseconds: let other Python threads run meanwhile.
+        let solution = py.detach(|| Solver::new(model).solve(&problem, &options))?;
+        PySolution::new(py, model, &solution)
+    }
+
+    /// The engine's simple body mesh (neutral posture, legs `posture`); see the stubs.
+    #[pyo3(signature = (posture="standing", q=None))]
+    fn body_mesh<'py>(
+        &self,
+        py: Python<'py>,
+        posture: &str,
+        q: Option<&Bound<'py, PyAny>>,
+    ) -> Result<Bound<'py, PyDict>> {
+        body_mesh_dict(py, &self.model, posture, q)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Model(name={:?}, dofs={}, frames={}, effectors={:?})",
+            self.model.name(),
+            self.model.dof_count(),
+            self.model.frame_count(),
+            self.effector_names()
+        )
+    }
+}
+
+/// `locked=`: dof names or indices.
+fn locked_dofs(model: &Model, locked: &Bound<'_, PyAny>) -> Result<Vec<usize>> {
+    let not_a_list = || input_error("locked must be a list of dof names (str) or indices (int)");
+    if locked.is_instance_of::<pyo3::types::PyString>() {
+        return Err(not_a_list());
+    }
+    let mut dofs = Vec::new();
+    for item in locked.try_iter().map_err(|_| not_a_list())? {
+        let item = item?;
+        if let Ok(name) = item.extract::<String>() {
+            let index = model
+                .dof_index(&name)
+                .ok_or_else(|| input_error(format!("locked: the model has no dof {name:?}")))?;
+            dofs.push(index);
+        } else if let Ok(index) = item.extract::<i64>() {
+            // The engine checks the upper end of the range.
+            let index = usize::try_from(index)
+                .map_err(|_| input_error(format!("locked: dof index {index} is negative")))?;
+            dofs.push(index);
+        } else {
+            return Err(not_a_list());
+        }
+    }
+    Ok(dofs)
+}

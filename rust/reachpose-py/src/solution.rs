@@ -1,0 +1,98 @@
+//! `reachpose.Solution`: one predicted posture, as Python values.
+
+use numpy::PyArray1;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use reachpose::{Model, Solution};
+
+use crate::convert::vector3_array;
+use crate::error::Result;
+
+/// A predicted posture. Distances are metres, angles radians, whatever unit the targets
+/// were given in.
+#[pyclass(name = "Solution", module = "reachpose", frozen)]
+pub struct PySolution {
+    /// "converged", "unreachable" or "not_converged".
+    #[pyo3(get)]
+    status: &'static str,
+    /// Joint angles, radians, shape (dof_count,).
+    #[pyo3(get)]
+    q: Py<PyArray1<f64>>,
+    /// Joint displacement (the paper's eq. 9) at `q`.
+    #[pyo3(get)]
+    objective: f64,
+    /// Miss distance, metres, per targeted end-effector.
+    #[pyo3(get)]
+    errors: Py<PyDict>,
+    /// Where each targeted end-effector is at `q`, metres, shape (3,).
+    #[pyo3(get)]
+    reached: Py<PyDict>,
+    /// Each targeted end-effector's target, metres, shape (3,).
+    #[pyo3(get)]
+    targets: Py<PyDict>,
+    #[pyo3(get)]
+    iterations: usize,
+    /// Forward-kinematics evaluations.
+    #[pyo3(get)]
+    evaluations: usize,
+    #[pyo3(get)]
+    solve_time_us: f64,
+    /// Why the solver stopped early, or None.
+    #[pyo3(get)]
+    message: Option<String>,
+    /// (effector name, miss) for `__repr__`, without going back through Python.
+    error_summary: Vec<(String, f64)>,
+}
+
+impl PySolution {
+    pub fn new(py: Python<'_>, model: &Model, solution: &Solution) -> Result<PySolution> {
+        let errors = PyDict::new(py);
+        let reached = PyDict::new(py);
+        let targets = PyDict::new(py);
+        let mut error_summary = Vec::with_capacity(solution.effectors.len());
+        for result in &solution.effectors {
+            let name = &model.effectors()[result.effector].name;
+            errors.set_item(name, result.error)?;
+            reached.set_item(name, vector3_array(py, &result.reached))?;
+            targets.set_item(name, vector3_array(py, &result.target))?;
+            error_summary.push((name.clone(), result.error));
+        }
+        Ok(PySolution {
+            status: solution.status.as_str(),
+            q: PyArray1::from_vec(py, solution.q.clone()).unbind(),
+            objective: solution.objective,
+            errors: errors.unbind(),
+            reached: reached.unbind(),
+            targets: targets.unbind(),
+            iterations: solution.iterations,
+            evaluations: solution.evaluations,
+            solve_time_us: solution.solve_time_us,
+            message: solution.message.clone(),
+            error_summary,
+        })
+    }
+}
+
+#[pymethods]
+impl PySolution {
+    fn __repr__(&self) -> String {
+        let errors: Vec<String> = self
+            .error_summary
+            .iter()
+            .map(|(name, error)| format!("'{name}': {error:.3e}"))
+            .collect();
+        let message = match &self.message {
+            Some(message) => format!(", message={message:?}"),
+            None => String::new(),
+        };
+        format!(
+            "Solution(status='{}', objective={:.6}, errors_m={{{}}}, iterations={}, \
+             solve_time_us={:.0}{message})",
+            self.status,
+            self.objective,
+            errors.join(", "),
+            self.iterations,
+            self.solve_time_us,
+        )
+    }
+}
