@@ -1,0 +1,600 @@
+"""Tests of the `reachpose` Python bindings (rust/reachpose-py), against the built wheel.
+
+Set up with tests/python/setup_env.sh, then run `.venv/bin/python -m pytest tests/python`.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+import reachpose
+
+# The paper's three target sets (rust/reachpose/src/paper.rs), centimetres, frame 0.
+PAPER_TARGETS_CM: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = [
+    ((-41.7, -4.3, 38.7), (39.1, -4.4, 40.1)),
+    ((-65.3, 44.7, -41.0), (39.4, -5.2, 40.6)),
+    ((-41.3, 44.5, 60.9), (-36.4, 44.4, 63.8)),
+]
+REACH_TOLERANCE_M = 1e-5
+RIGHT_CM, LEFT_CM = PAPER_TARGETS_CM[0]
+RIGHT_M = tuple(v / 100 for v in RIGHT_CM)
+LEFT_M = tuple(v / 100 for v in LEFT_CM)
+
+
+@pytest.fixture(scope="module")
+def model() -> reachpose.Model:
+    return reachpose.Model.default()
+
+
+@pytest.fixture(scope="module")
+def paper_solution(model: reachpose.Model) -> reachpose.Solution:
+    return model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm")
+
+
+def default_model_file() -> dict[str, Any]:
+    return json.loads(reachpose.Model.default().to_json())
+
+
+def within_limits(model: reachpose.Model, q: npt.NDArray[np.float64]) -> bool:
+    limits = model.dof_limits
+    return bool(np.all(q >= limits[:, 0]) and np.all(q <= limits[:, 1]))
+
+
+# ---------------------------------------------------------------------------------------
+# The package and its models
+# ---------------------------------------------------------------------------------------
+
+
+def test_package_exports_and_error_hierarchy() -> None:
+    assert isinstance(reachpose.__version__, str) and reachpose.__version__
+    assert reachpose.DEFAULT_TOLERANCE == pytest.approx(1e-5)
+    assert issubclass(reachpose.ReachposeError, ValueError)
+    assert issubclass(reachpose.ModelError, reachpose.ReachposeError)
+    assert issubclass(reachpose.SolveError, reachpose.ReachposeError)
+
+
+def test_native_module_is_the_stable_abi_build() -> None:
+    native_file = Path(reachpose._native.__file__)
+    assert native_file.name.endswith(".abi3.so"), native_file.name
+
+
+def test_default_model_properties(model: reachpose.Model) -> None:
+    assert model.name == "santos30_m50"
+    assert model.dof_count == 30 == len(model.dof_names)
+    assert len(set(model.dof_names)) == model.dof_count
+    assert model.effector_names == ["right_hand", "left_hand"]
+    limits = model.dof_limits
+    assert limits.shape == (model.dof_count, 2) and limits.dtype == np.float64
+    assert np.all(limits[:, 0] <= limits[:, 1])
+    neutral = model.neutral
+    assert neutral.shape == (model.dof_count,) and neutral.dtype == np.float64
+    assert within_limits(model, neutral)
+    parents = model.frame_parents
+    assert len(parents) == len(model.frame_names) == len(model.frame_dofs)
+    assert parents[0] is None
+    assert all(p is not None and p < i for i, p in enumerate(parents) if i > 0)
+    driven = sorted(d for d in model.frame_dofs if d is not None)
+    assert driven == list(range(model.dof_count))
+    assert all(f in model.frame_names for f in model.effector_frames)
+    assert model.effector_points.shape == (2, 3)
+    assert "santos30_m50" in repr(model) and "30" in repr(model)
+
+
+def test_builtin_models(model: reachpose.Model) -> None:
+    names = reachpose.Model.builtin_names()
+    assert names[0] == "m50" and set(names) >= {"m50", "f05", "m95"}
+    assert reachpose.Model.builtin("m50").to_json() == model.to_json()
+    for name in names:
+        other = reachpose.Model.builtin(name)
+        assert other.dof_count == 30
+        assert other.effector_names == model.effector_names
+
+
+def test_unknown_builtin_raises_with_the_engine_message() -> None:
+    with pytest.raises(reachpose.ModelError) as raised:
+        reachpose.Model.builtin("m51")
+    assert str(raised.value) == 'unknown built-in model "m51"; built-in models are m50, f05, m95'
+
+
+def test_model_file_round_trip(tmp_path: Path, model: reachpose.Model) -> None:
+    path = tmp_path / "model.json"
+    path.write_text(model.to_json())
+    from_path = reachpose.Model.from_file(path)
+    from_str = reachpose.Model.from_file(str(path))
+    from_text = reachpose.Model.from_json(model.to_json())
+    for loaded in (from_path, from_str, from_text):
+        assert loaded.to_json() == model.to_json()
+        assert loaded.dof_names == model.dof_names
+
+
+def test_malformed_model_file_raises_with_path_and_engine_message(tmp_path: Path) -> None:
+    path = tmp_path / "broken.json"
+    path.write_text('{"format": "reachpose-model/1", "name": ')
+    with pytest.raises(ValueError) as raised:
+        reachpose.Model.from_file(path)
+    message = str(raised.value)
+    assert isinstance(raised.value, reachpose.ModelError)
+    assert message.startswith(f"{path}: model file is not valid reachpose-model/1 JSON:")
+
+
+def test_invalid_model_raises_the_engine_validation_message(tmp_path: Path) -> None:
+    document = default_model_file()
+    first_dof = document["dofs"][0]
+    first_dof["lower"], first_dof["upper"] = 1.0, -1.0
+    path = tmp_path / "reversed.json"
+    path.write_text(json.dumps(document))
+    expected = f'dof "{first_dof["name"]}": lower limit 1 is above upper limit -1'
+    with pytest.raises(reachpose.ModelError) as from_file:
+        reachpose.Model.from_file(path)
+    assert str(from_file.value) == f"{path}: {expected}"
+    with pytest.raises(reachpose.ModelError) as from_json:
+        reachpose.Model.from_json(json.dumps(document))
+    assert str(from_json.value) == expected
+
+
+def test_wrong_model_format_raises() -> None:
+    document = default_model_file()
+    document["format"] = "reachpose-model/0"
+    with pytest.raises(ValueError, match=r'model format is "reachpose-model/0"'):
+        reachpose.Model.from_json(json.dumps(document))
+
+
+def test_missing_model_file_is_file_not_found(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="cannot read model file"):
+        reachpose.Model.from_file(tmp_path / "absent.json")
+
+
+# ---------------------------------------------------------------------------------------
+# Solving one target set
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("target_set", range(3), ids=["set1", "set2", "set3"])
+def test_paper_target_sets_are_reached_within_limits(
+    model: reachpose.Model, target_set: int
+) -> None:
+    right_cm, left_cm = PAPER_TARGETS_CM[target_set]
+    solution = model.solve(right=right_cm, left=left_cm, unit="cm")
+    assert solution.status == "converged", solution
+    assert solution.message is None
+    assert set(solution.errors) == {"right_hand", "left_hand"}
+    for name, target_cm in (("right_hand", right_cm), ("left_hand", left_cm)):
+        target = np.array(target_cm) / 100
+        np.testing.assert_array_equal(solution.targets[name], target)
+        miss = np.linalg.norm(solution.reached[name] - target)
+        assert miss <= REACH_TOLERANCE_M
+        assert solution.errors[name] == pytest.approx(miss, abs=1e-12)
+    assert solution.q.shape == (model.dof_count,) and solution.q.dtype == np.float64
+    assert within_limits(model, solution.q)
+    assert solution.objective > 0
+    assert solution.iterations > 0 and solution.evaluations > 0
+    assert solution.solve_time_us > 0
+
+
+def test_solution_repr_is_readable(paper_solution: reachpose.Solution) -> None:
+    text = repr(paper_solution)
+    assert text.startswith("Solution(status='converged', objective=")
+    assert "'right_hand': " in text and "'left_hand': " in text
+
+
+def test_forward_of_solution_equals_reached(
+    model: reachpose.Model, paper_solution: reachpose.Solution
+) -> None:
+    positions = model.forward(paper_solution.q)
+    assert set(positions) == set(model.effector_names)
+    for name, reached in paper_solution.reached.items():
+        assert positions[name].shape == (3,)
+        np.testing.assert_allclose(positions[name], reached, rtol=0, atol=1e-12)
+
+
+def test_unit_cm_and_mm_equal_metres(model: reachpose.Model) -> None:
+    in_metres = model.solve(right=RIGHT_M, left=LEFT_M)
+    # Centimetres are divided by 100, exactly as RIGHT_M was made: the same solve.
+    in_cm = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm")
+    np.testing.assert_array_equal(in_cm.q, in_metres.q)
+    assert in_cm.errors == in_metres.errors and in_cm.status == in_metres.status
+    # Millimetres may differ from metres in the last bit of a target, so the solver's
+    # path (not its answer) may differ.
+    in_mm = model.solve(
+        right=tuple(v * 10 for v in RIGHT_CM), left=tuple(v * 10 for v in LEFT_CM), unit="mm"
+    )
+    for name in in_metres.targets:
+        np.testing.assert_allclose(in_mm.targets[name], in_metres.targets[name], atol=1e-15)
+    assert in_mm.status == "converged"
+    np.testing.assert_allclose(in_mm.q, in_metres.q, atol=1e-6)
+    assert in_mm.objective == pytest.approx(in_metres.objective, rel=1e-6)
+    # The errors are metres whatever the input unit.
+    assert max(in_mm.errors.values()) <= REACH_TOLERANCE_M
+
+
+def test_unknown_unit_raises(model: reachpose.Model) -> None:
+    with pytest.raises(ValueError, match=r'unit must be "m", "cm" or "mm"; got "inch"'):
+        model.solve(right=RIGHT_M, unit="inch")
+
+
+def test_one_hand_leaves_the_other_free(model: reachpose.Model) -> None:
+    solution = model.solve(right=RIGHT_M)
+    assert solution.status == "converged"
+    assert set(solution.errors) == {"right_hand"}
+    assert set(solution.reached) == {"right_hand"} == set(solution.targets)
+
+
+def test_no_targets_gives_the_neutral_posture(model: reachpose.Model) -> None:
+    solution = model.solve()
+    assert solution.status == "converged"
+    np.testing.assert_array_equal(solution.q, model.neutral)
+    assert solution.errors == {} and solution.objective == pytest.approx(0.0, abs=1e-12)
+
+
+def test_targets_dict_is_the_same_as_the_shorthands(model: reachpose.Model) -> None:
+    shorthand = model.solve(right=RIGHT_M, left=LEFT_M)
+    by_name = model.solve(targets={"right_hand": RIGHT_M, "left_hand": LEFT_M})
+    mixed = model.solve(right=RIGHT_M, targets={"left_hand": LEFT_M})
+    for other in (by_name, mixed):
+        np.testing.assert_array_equal(other.q, shorthand.q)
+        assert other.errors == shorthand.errors
+
+
+def test_array_likes_of_any_real_dtype_are_accepted(model: reachpose.Model) -> None:
+    reference = model.solve(right=RIGHT_M)
+    for right in (list(RIGHT_M), np.array(RIGHT_M), np.array(RIGHT_M, dtype=np.float32)):
+        solution = model.solve(right=right)
+        assert solution.status == "converged"
+        np.testing.assert_allclose(solution.targets["right_hand"], reference.targets["right_hand"], atol=1e-7)
+    integer_cm = model.solve(right=np.array([-40, 0, 40], dtype=np.int32), unit="cm")
+    np.testing.assert_array_equal(integer_cm.targets["right_hand"], [-0.4, 0.0, 0.4])
+
+
+def test_same_effector_twice_raises(model: reachpose.Model) -> None:
+    with pytest.raises(ValueError, match=r'end-effector "right_hand" is given two targets'):
+        model.solve(right=RIGHT_M, targets={"right_hand": RIGHT_M})
+
+
+def test_unknown_target_effector_raises(model: reachpose.Model) -> None:
+    with pytest.raises(ValueError, match=r'has no end-effector "head"; its end-effectors are "right_hand", "left_hand"'):
+        model.solve(targets={"head": (0.0, 0.5, 0.2)})
+
+
+def test_shorthand_on_a_model_without_that_hand_raises() -> None:
+    document = default_model_file()
+    for effector in document["end_effectors"]:
+        effector["name"] = {"right_hand": "r_grip", "left_hand": "l_grip"}[effector["name"]]
+    renamed = reachpose.Model.from_json(json.dumps(document))
+    with pytest.raises(ValueError, match=r'right: model "santos30_m50" has no end-effector "right_hand"'):
+        renamed.solve(right=RIGHT_M)
+    with pytest.raises(ValueError, match=r'left: .* has no end-effector "left_hand"'):
+        reachpose.solve_batch(renamed, left=np.array([LEFT_M]))
+    solution = renamed.solve(targets={"r_grip": RIGHT_M})
+    assert solution.status == "converged" and set(solution.errors) == {"r_grip"}
+
+
+def test_nan_target_raises_the_engine_message(model: reachpose.Model) -> None:
+    with pytest.raises(reachpose.SolveError) as raised:
+        model.solve(right=(np.nan, 0.0, 0.3))
+    assert str(raised.value) == 'target for "right_hand": x is not a finite number (NaN)'
+    with pytest.raises(ValueError, match=r'"left_hand": z is not a finite number \(inf\)'):
+        model.solve(left=(0.3, 0.0, np.inf))
+
+
+@pytest.mark.parametrize(
+    ("right", "expected"),
+    [
+        ((0.1, 0.2), r"right must be one point \(x, y, z\) of shape \(3,\); got shape \(2,\)"),
+        ([[0.1, 0.2, 0.3]], r"of shape \(3,\); got shape \(1, 3\)"),
+        (0.3, r"of shape \(3,\); got shape \(\)"),
+        ("abc", r"right must be an array of real numbers"),
+        (("a", "b", "c"), r"right must be an array of real numbers"),
+        ({"x": 1}, r"right must be an array of real numbers"),
+        ([0.1, [0.2], 0.3], r"right must be an array of real numbers"),
+    ],
+)
+def test_malformed_point_raises(model: reachpose.Model, right: Any, expected: str) -> None:
+    with pytest.raises(ValueError, match=expected):
+        model.solve(right=right)
+
+
+def test_malformed_targets_argument_raises(model: reachpose.Model) -> None:
+    with pytest.raises(ValueError, match="targets must be a dict"):
+        model.solve(targets=[("right_hand", RIGHT_M)])  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="targets must be a dict of end-effector name"):
+        model.solve(targets={1: RIGHT_M})  # type: ignore[dict-item]
+    with pytest.raises(ValueError, match=r'targets\["left_hand"\] must be one point'):
+        model.solve(targets={"left_hand": (1.0, 2.0)})
+
+
+def test_initial_posture_warm_start_and_wrong_length(
+    model: reachpose.Model, paper_solution: reachpose.Solution
+) -> None:
+    warm = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm", initial=paper_solution.q)
+    assert warm.status == "converged"
+    assert warm.objective == pytest.approx(paper_solution.objective, rel=1e-3)
+    with pytest.raises(reachpose.SolveError) as raised:
+        model.solve(right=RIGHT_M, initial=np.zeros(5))
+    assert str(raised.value) == "initial posture has 5 values; the model has 30 dofs"
+    bad = model.neutral.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match=r"initial posture: dof .* is not a finite number"):
+        model.solve(right=RIGHT_M, initial=bad)
+    with pytest.raises(ValueError, match=r"initial must be one-dimensional; got shape \(2, 30\)"):
+        model.solve(right=RIGHT_M, initial=np.zeros((2, 30)))
+
+
+def test_locked_dofs_stay_at_their_start(model: reachpose.Model) -> None:
+    free = model.solve(right=RIGHT_M)
+    # Lock the dofs that moved most when free: the answer must change and hold them.
+    moved = np.argsort(-np.abs(free.q - model.neutral))[:2]
+    names = [model.dof_names[i] for i in moved]
+    by_name = model.solve(right=RIGHT_M, locked=names)
+    by_index = model.solve(right=RIGHT_M, locked=[int(i) for i in moved])
+    for solution in (by_name, by_index):
+        np.testing.assert_array_equal(solution.q[moved], model.neutral[moved])
+        assert solution.objective >= free.objective - 1e-9
+    np.testing.assert_array_equal(by_name.q, by_index.q)
+
+
+@pytest.mark.parametrize(
+    ("locked", "expected"),
+    [
+        ([99], r"locked dof index 99 is out of range \(the model has 30 dofs\)"),
+        ([-1], r"locked: dof index -1 is negative"),
+        (["no_such_dof"], r'locked: the model has no dof "no_such_dof"'),
+        ("spine_1", r"locked must be a list of dof names"),
+        ([1.5], r"locked must be a list of dof names"),
+    ],
+)
+def test_bad_locked_raises(model: reachpose.Model, locked: Any, expected: str) -> None:
+    with pytest.raises(ValueError, match=expected):
+        model.solve(right=RIGHT_M, locked=locked)
+
+
+def test_tolerance(model: reachpose.Model) -> None:
+    loose = model.solve(right=RIGHT_M, left=LEFT_M, tolerance=1e-3)
+    assert loose.status == "converged" and max(loose.errors.values()) <= 1e-3
+    with pytest.raises(reachpose.SolveError, match=r"tolerance must be a positive finite number of metres \(got -1\)"):
+        model.solve(right=RIGHT_M, tolerance=-1.0)
+
+
+def test_fast_solver_agrees_with_the_reference(
+    model: reachpose.Model, paper_solution: reachpose.Solution
+) -> None:
+    fast = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm", solver="fast")
+    assert fast.status == "converged"
+    assert max(fast.errors.values()) <= REACH_TOLERANCE_M
+    assert fast.objective == pytest.approx(paper_solution.objective, rel=1e-4)
+    with pytest.raises(ValueError, match=r'unknown solver "slow"; solvers are "reference", "fast"'):
+        model.solve(right=RIGHT_M, solver="slow")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------
+# Kinematics
+# ---------------------------------------------------------------------------------------
+
+
+def test_forward_rejects_bad_postures(model: reachpose.Model) -> None:
+    with pytest.raises(ValueError, match=r'q has 29 values; model "santos30_m50" has 30 dofs'):
+        model.forward(np.zeros(29))
+    with pytest.raises(ValueError, match=r"q must be one-dimensional; got shape \(1, 30\)"):
+        model.forward(np.zeros((1, 30)))
+    q = model.neutral.copy()
+    q[7] = np.inf
+    with pytest.raises(ValueError, match=rf'q\[7\] \(dof "{model.dof_names[7]}"\) is not a finite number \(inf\)'):
+        model.forward(q)
+    with pytest.raises(ValueError, match=r"q has 3 values"):
+        model.frame_transforms([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="q must be an array of real numbers"):
+        model.forward(["a"] * 30)
+
+
+def test_forward_accepts_lists(model: reachpose.Model) -> None:
+    from_list = model.forward(list(model.neutral))
+    from_array = model.forward(model.neutral)
+    for name in model.effector_names:
+        np.testing.assert_array_equal(from_list[name], from_array[name])
+
+
+def test_frame_transforms_are_rigid_and_carry_the_effectors(
+    model: reachpose.Model, paper_solution: reachpose.Solution
+) -> None:
+    q = paper_solution.q
+    transforms = model.frame_transforms(q)
+    assert transforms.shape == (len(model.frame_names), 4, 4)
+    assert transforms.dtype == np.float64
+    rotations = transforms[:, :3, :3]
+    identity = np.broadcast_to(np.eye(3), rotations.shape)
+    np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), identity, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(transforms[:, 3, :], np.tile([0.0, 0.0, 0.0, 1.0], (len(transforms), 1)))
+    # Each end-effector is a point fixed in its frame; the hands' frames are the last
+    # ones of their chains.
+    positions = model.forward(q)
+    for name, frame, point in zip(model.effector_names, model.effector_frames, model.effector_points):
+        index = model.frame_names.index(frame)
+        assert index not in model.frame_parents, f"{frame} should end its chain"
+        carried = transforms[index] @ np.append(point, 1.0)
+        np.testing.assert_allclose(carried[:3], positions[name], rtol=0, atol=1e-12)
+    # A parent's transform times the child's local transform is the child's: rebuilt
+    # from the neutral posture, a frame whose joint did not move keeps its local offset.
+    neutral = model.frame_transforms(model.neutral)
+    for child, parent in enumerate(model.frame_parents):
+        if parent is not None and model.frame_dofs[child] is None:
+            local_neutral = np.linalg.inv(neutral[parent]) @ neutral[child]
+            local_now = np.linalg.inv(transforms[parent]) @ transforms[child]
+            np.testing.assert_allclose(local_now, local_neutral, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# Batches
+# ---------------------------------------------------------------------------------------
+
+
+def paper_batch_m() -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The paper's sets plus rows with a free hand (all NaN) each way."""
+    right = np.array([r for r, _ in PAPER_TARGETS_CM] + [RIGHT_CM, [np.nan] * 3]) / 100
+    left = np.array([l for _, l in PAPER_TARGETS_CM] + [[np.nan] * 3, LEFT_CM]) / 100
+    return right, left
+
+
+def test_solve_batch_equals_individual_solves(model: reachpose.Model) -> None:
+    right, left = paper_batch_m()
+    batch = reachpose.solve_batch(model, right=right, left=left)
+    rows = len(right)
+    assert set(batch) == {"q", "status", "objective", "errors", "iterations"}
+    assert batch["q"].shape == (rows, model.dof_count) and batch["q"].dtype == np.float64
+    assert batch["status"].shape == (rows,)
+    assert batch["objective"].shape == (rows,)
+    assert batch["errors"].shape == (rows, len(model.effector_names))
+    assert batch["iterations"].shape == (rows,)
+    right_column = model.effector_names.index("right_hand")
+    left_column = model.effector_names.index("left_hand")
+    for row in range(rows):
+        free_right = bool(np.isnan(right[row]).all())
+        free_left = bool(np.isnan(left[row]).all())
+        single = model.solve(
+            right=None if free_right else right[row], left=None if free_left else left[row]
+        )
+        status = batch["status"][row]
+        assert isinstance(status, str) and status == single.status == "converged"
+        np.testing.assert_array_equal(batch["q"][row], single.q)
+        assert batch["objective"][row] == single.objective
+        assert batch["iterations"][row] == single.iterations
+        for column, free, name in ((right_column, free_right, "right_hand"), (left_column, free_left, "left_hand")):
+            if free:
+                assert np.isnan(batch["errors"][row, column])
+            else:
+                assert batch["errors"][row, column] == single.errors[name]
+                assert batch["errors"][row, column] <= REACH_TOLERANCE_M
+        assert within_limits(model, batch["q"][row])
+    assert (batch["status"] == "converged").all()
+
+
+def test_solve_batch_thread_count_does_not_change_answers(model: reachpose.Model) -> None:
+    right, left = paper_batch_m()
+    one = reachpose.solve_batch(model, right=right, left=left, threads=1)
+    two = reachpose.solve_batch(model, right=right, left=left, threads=2)
+    every_core = reachpose.solve_batch(model, right=right, left=left)
+    for other in (two, every_core):
+        for key in ("q", "objective", "errors", "iterations"):
+            np.testing.assert_array_equal(other[key], one[key])
+        assert list(other["status"]) == list(one["status"])
+
+
+def test_solve_batch_units_and_one_hand(model: reachpose.Model) -> None:
+    right, left = paper_batch_m()
+    in_metres = reachpose.solve_batch(model, right=right[:3], left=left[:3])
+    in_cm = reachpose.solve_batch(model, right=right[:3] * 100, left=(left[:3] * 100).tolist(), unit="cm")
+    np.testing.assert_allclose(in_cm["q"], in_metres["q"], atol=1e-9)
+    right_only = reachpose.solve_batch(model, right=right[:3], solver="fast")
+    assert (right_only["status"] == "converged").all()
+    assert np.isnan(right_only["errors"][:, model.effector_names.index("left_hand")]).all()
+
+
+def test_solve_batch_of_no_rows(model: reachpose.Model) -> None:
+    empty = reachpose.solve_batch(model, right=np.zeros((0, 3)))
+    assert empty["q"].shape == (0, model.dof_count)
+    assert empty["status"].shape == (0,) and empty["errors"].shape == (0, 2)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "expected"),
+    [
+        ({}, r"solve_batch needs right=, left= or both"),
+        ({"right": np.zeros((4, 2))}, r"right must have shape \(N, 3\), one target \(x, y, z\) per row; got shape \(4, 2\)"),
+        ({"left": np.zeros(3)}, r"left must have shape \(N, 3\).*got shape \(3,\)"),
+        ({"right": np.zeros((2, 3)), "left": np.zeros((3, 3))}, r"right and left must have the same number of rows; right has 2, left has 3"),
+        ({"right": [[0.1, np.nan, 0.3]]}, r"right\[0\] = \[0.1, NaN, 0.3\] has a non-finite value; a row must be all finite, or all NaN"),
+        ({"right": np.zeros((2, 3)), "left": [[0, 0, 0], [np.inf, 0, 0]]}, r"left\[1\] = \[inf, 0.0, 0.0\] has a non-finite value"),
+        ({"right": [["a", "b", "c"]]}, r"right must be an array of real numbers"),
+        ({"right": np.zeros((1, 3)), "threads": 0}, r"threads must be at least 1 \(got 0\)"),
+        ({"right": np.zeros((1, 3)), "unit": "km"}, r"unit must be"),
+        ({"right": np.zeros((1, 3)), "solver": "nope"}, r"unknown solver"),
+        ({"right": np.zeros((1, 3)), "tolerance": 0.0}, r"tolerance must be a positive finite number"),
+    ],
+)
+def test_solve_batch_bad_input_raises(
+    model: reachpose.Model, arguments: dict[str, Any], expected: str
+) -> None:
+    with pytest.raises(ValueError, match=expected):
+        reachpose.solve_batch(model, **arguments)
+
+
+def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
+    """A Python thread keeps running while a single-threaded batch solves."""
+    rows = np.tile(np.array(PAPER_TARGETS_CM[2][0]) / 100, (150, 1))
+    ticks: list[float] = []
+    stop = threading.Event()
+
+    def count_ticks() -> None:
+        while not stop.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(0.001)
+
+    counter = threading.Thread(target=count_ticks)
+    counter.start()
+    try:
+        started = time.perf_counter()
+        batch = reachpose.solve_batch(model, right=rows, threads=1)
+        finished = time.perf_counter()
+    finally:
+        stop.set()
+        counter.join()
+    assert (batch["status"] == "converged").all()
+    duration = finished - started
+    # Ticks in the middle half of the call: impossible if the call held the GIL (the
+    # interpreter could switch threads only before the call began or after it ended).
+    middle = [t for t in ticks if started + duration / 4 < t < finished - duration / 4]
+    assert duration > 0.05, "the batch was too quick to tell"
+    assert len(middle) >= 5, f"{len(middle)} ticks in the middle of a {duration:.3f} s batch"
+
+
+# ---------------------------------------------------------------------------------------
+# Body mesh
+# ---------------------------------------------------------------------------------------
+
+
+def test_body_mesh_is_consistent(model: reachpose.Model) -> None:
+    mesh = model.body_mesh()
+    positions, normals, triangles = mesh["positions"], mesh["normals"], mesh["triangles"]
+    vertex_count = len(positions)
+    assert vertex_count > 0 and positions.shape == (vertex_count, 3) == normals.shape
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-9)
+    assert triangles.ndim == 2 and triangles.shape[1] == 3
+    assert triangles.min() >= 0 and triangles.max() < vertex_count
+    frames = mesh["vertex_frames"]
+    assert frames.shape == (vertex_count,)
+    assert frames.min() >= -1 and frames.max() < len(model.frame_names)
+    covered = np.zeros(vertex_count, dtype=int)
+    for part in mesh["parts"]:
+        start, stop = part["vertex_start"], part["vertex_stop"]
+        covered[start:stop] += 1
+        assert (frames[start:stop] == part["frame"]).all(), part["name"]
+    assert (covered == 1).all(), "every vertex belongs to exactly one part"
+    seated = model.body_mesh("seated")
+    assert not np.array_equal(seated["positions"], positions)
+    with pytest.raises(ValueError, match=r'posture must be "standing" or "seated"; got "lying"'):
+        model.body_mesh("lying")
+
+
+def test_body_mesh_follows_the_frames(
+    model: reachpose.Model, paper_solution: reachpose.Solution
+) -> None:
+    at_neutral = model.body_mesh(q=model.neutral)
+    np.testing.assert_allclose(at_neutral["posed_positions"], at_neutral["positions"], atol=1e-12)
+    mesh = model.body_mesh(q=paper_solution.q)
+    rest = model.frame_transforms(model.neutral)
+    posed = model.frame_transforms(paper_solution.q)
+    homogeneous = np.hstack([mesh["positions"], np.ones((len(mesh["positions"]), 1))])
+    for vertex in range(0, len(homogeneous), 7):
+        frame = mesh["vertex_frames"][vertex]
+        carry = np.eye(4) if frame < 0 else posed[frame] @ np.linalg.inv(rest[frame])
+        expected = (carry @ homogeneous[vertex])[:3]
+        np.testing.assert_allclose(mesh["posed_positions"][vertex], expected, atol=1e-9)
+    with pytest.raises(ValueError, match="q has 2 values"):
+        model.body_mesh(q=[0.0, 0.0])
