@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use reachpose::SolverKind;
 
+use crate::export::ExportArgs;
+
 /// The model used when `--model` is not given.
 pub const DEFAULT_MODEL_SOURCE: &str = "builtin:m50";
 
@@ -36,6 +38,8 @@ pub enum Command {
     SolveBatch(SolveBatchArgs),
     /// Run the source paper's experiments (its three target sets, dual- and single-arm).
     Paper(PaperArgs),
+    /// Pose a seated human into a glTF scene: frame 0 at a seat node, hands at target nodes.
+    PoseScene(PoseSceneArgs),
 }
 
 /// Where the model comes from.
@@ -92,6 +96,8 @@ pub struct SolveArgs {
     pub json: bool,
     #[command(flatten)]
     pub solver: SolverArgs,
+    #[command(flatten)]
+    pub export: ExportArgs,
 }
 
 #[derive(Debug, Args)]
@@ -114,6 +120,8 @@ pub struct SolveBatchArgs {
     pub threads: Option<u16>,
     #[command(flatten)]
     pub solver: SolverArgs,
+    #[command(flatten)]
+    pub export: ExportArgs,
 }
 
 #[derive(Debug, Args)]
@@ -123,6 +131,71 @@ pub struct PaperArgs {
     /// Which solver answers.
     #[arg(long, value_enum, default_value_t = SolverChoice::default())]
     pub solver: SolverChoice,
+    /// Write set{1,2,3}_{dual,single}.{glb,usda} into this directory (created if absent).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Replace files in --out that already exist.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct PoseSceneArgs {
+    #[command(flatten)]
+    pub model: ModelSourceArgs,
+    /// The glTF binary scene to pose a human into (a vehicle interior).
+    #[arg(long, value_name = "IN.glb")]
+    pub scene: PathBuf,
+    /// Where to write the scene with the posed human added.
+    #[arg(long, value_name = "OUT.glb")]
+    pub out: PathBuf,
+    /// The node whose world transform frame 0 (the lumbosacral joint) takes.
+    #[arg(
+        long,
+        value_name = "NODE",
+        default_value = "seat",
+        conflicts_with = "seat_transform"
+    )]
+    pub seat: String,
+    /// Frame 0's placement instead of a seat node: X,Y,Z[,QX,QY,QZ,QW] in the scene.
+    #[arg(long, value_name = "X,Y,Z[,QX,QY,QZ,QW]", allow_hyphen_values = true, value_parser = parse_placement)]
+    pub seat_transform: Option<[f64; 7]>,
+    /// The node the right hand reaches for.
+    #[arg(long, value_name = "NODE", default_value = "target_right_hand")]
+    pub right: String,
+    /// The node the left hand reaches for.
+    #[arg(long, value_name = "NODE", default_value = "target_left_hand")]
+    pub left: String,
+    /// Print the solution as reachpose-solution/1 JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    pub force: bool,
+    /// Which solver answers.
+    #[arg(long, value_enum, default_value_t = SolverChoice::default())]
+    pub solver: SolverChoice,
+}
+
+/// Parses `X,Y,Z` or `X,Y,Z,QX,QY,QZ,QW` (a unit quaternion; normalised).
+pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 && parts.len() != 7 {
+        return Err(format!(
+            "expected X,Y,Z or X,Y,Z,QX,QY,QZ,QW, found {} numbers",
+            parts.len()
+        ));
+    }
+    let names = ["x", "y", "z", "qx", "qy", "qz", "qw"];
+    let mut out = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+    for (i, part) in parts.iter().enumerate() {
+        out[i] = parse_finite(part).map_err(|reason| format!("{} {reason}", names[i]))?;
+    }
+    let norm = out[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+    if norm < 1e-9 {
+        return Err("the quaternion QX,QY,QZ,QW is zero".into());
+    }
+    Ok(out)
 }
 
 /// Unit of input coordinates.

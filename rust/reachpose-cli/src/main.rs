@@ -7,6 +7,7 @@ mod args;
 mod commands;
 mod csv_input;
 mod error;
+mod export;
 mod model_source;
 mod output;
 
@@ -68,6 +69,7 @@ fn run(cli: &Cli) -> CliResult<()> {
         Command::Solve(args) => commands::solve::run(args),
         Command::SolveBatch(args) => commands::solve_batch::run(args),
         Command::Paper(args) => commands::paper::run(args),
+        Command::PoseScene(args) => commands::pose_scene::run(args),
     }
 }
 

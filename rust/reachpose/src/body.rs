@@ -166,6 +166,20 @@ impl BodyMesh {
     }
 }
 
+/// A closed capsule from `a` to `b` (a sphere when they coincide), skinned to frame 0:
+/// for markers and props that share the body's mesh format.
+pub fn capsule_mesh(a: [f64; 3], b: [f64; 3], radius: f64) -> BodyMesh {
+    let mut mesh = BodyMesh::default();
+    mesh.add_capsule(
+        "capsule".into(),
+        None,
+        Vector3::from(a),
+        Vector3::from(b),
+        radius,
+    );
+    mesh
+}
+
 /// The body mesh of `model` in the neutral posture, legs in `posture`.
 pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
     let rest = kinematics::frame_transforms(model, &model.neutral());

@@ -2,6 +2,7 @@
 
 pub mod model;
 pub mod paper;
+pub mod pose_scene;
 pub mod solve;
 pub mod solve_batch;
 

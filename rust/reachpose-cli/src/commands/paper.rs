@@ -5,11 +5,15 @@
 //! spine DOFs between the two answers is tabulated (the paper's Fig. 6).
 
 use reachpose::paper::{PAPER_DUAL_ARM_SECONDS, PAPER_SINGLE_ARM_SECONDS, TARGET_SETS, TargetSet};
+use std::path::{Path, PathBuf};
+
 use reachpose::{Model, Problem, Solution, SolveOptions, Solver, SolverKind};
+use reachpose_export::HumanExport;
 
 use crate::args::PaperArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
+use crate::export::{check_writable, provenance, write_atomically};
 use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
 
@@ -24,6 +28,11 @@ struct Experiment {
 
 pub fn run(args: &PaperArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
+    if let Some(directory) = &args.out {
+        for path in output_paths(directory) {
+            check_writable("--out", &path, args.force)?;
+        }
+    }
     let right = effector_index(&model, "right_hand", "paper")?;
     let left = effector_index(&model, "left_hand", "paper")?;
     let options = SolveOptions {
@@ -46,7 +55,11 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
         let single = solve(Problem::new().with_target(right, set.right()))?;
         experiments.push(Experiment { set, dual, single });
     }
-    print_stdout(&report(&model, options.solver, &experiments))
+    print_stdout(&report(&model, options.solver, &experiments))?;
+    if let Some(directory) = &args.out {
+        write_files(&model, options.solver, &experiments, directory, args.force)?;
+    }
+    Ok(())
 }
 
 fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> String {
@@ -161,4 +174,57 @@ fn status_text(solution: &Solution) -> String {
         Some(message) => format!("{} ({message})", solution.status),
         None => solution.status.to_string(),
     }
+}
+
+/// The files `paper --out DIR` writes, in the order [`write_files`] writes them.
+fn output_paths(directory: &Path) -> Vec<PathBuf> {
+    let mut paths = Vec::new();
+    for set in TARGET_SETS {
+        for mode in ["dual", "single"] {
+            for extension in ["glb", "usda"] {
+                paths.push(directory.join(format!("set{}_{mode}.{extension}", set.number)));
+            }
+        }
+    }
+    paths
+}
+
+fn write_files(
+    model: &Model,
+    solver: SolverKind,
+    experiments: &[Experiment],
+    directory: &Path,
+    force: bool,
+) -> CliResult<()> {
+    std::fs::create_dir_all(directory).map_err(|e| {
+        CliError::bad_input(format!("--out: cannot create {}: {e}", directory.display()))
+    })?;
+    let mut paths = output_paths(directory).into_iter();
+    for experiment in experiments {
+        for solution in [&experiment.dual, &experiment.single] {
+            let postures = [solution.q.clone()];
+            let targets = vec![
+                solution
+                    .effectors
+                    .iter()
+                    .map(|e| (e.effector, e.target.into()))
+                    .collect(),
+            ];
+            let export = HumanExport {
+                targets: &targets,
+                provenance: provenance(model, solver, &[solution]),
+                ..HumanExport::new(model, &postures)
+            };
+            let glb = reachpose_export::glb(&export)
+                .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
+            let usda = reachpose_export::usd(&export)
+                .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
+            for bytes in [glb, usda.into_bytes()] {
+                let path = paths.next().expect("one path per file");
+                check_writable("--out", &path, force)?;
+                write_atomically(&path, &bytes)?;
+            }
+        }
+    }
+    Ok(())
 }

@@ -1,10 +1,12 @@
 //! `reachpose solve`: one posture.
 
 use reachpose::{Model, Problem, Solver};
+use reachpose_export::HumanExport;
 
 use crate::args::{NamedTarget, SolveArgs};
 use crate::commands::{effector_index, solve_options};
 use crate::error::{CliError, CliResult};
+use crate::export::{marked_targets, provenance};
 use crate::model_source::load_model;
 use crate::output::{SolutionDocument, print_stdout, solution_report};
 
@@ -12,9 +14,18 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     let problem = problem_from_args(&model, args)?;
     let options = solve_options(&args.solver);
+    args.export.check()?;
     let solution = Solver::new(&model)
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
+    let postures = [solution.q.clone()];
+    let targets = marked_targets(&[&problem]);
+    args.export.write(&HumanExport {
+        targets: &targets,
+        body_posture: args.export.legs.into(),
+        provenance: provenance(&model, options.solver, &[&solution]),
+        ..HumanExport::new(&model, &postures)
+    })?;
     if args.json {
         let mut line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
         line.push('\n');

@@ -11,11 +11,13 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 use reachpose::{Model, Problem, Solution, SolveOptions, Solver, Status};
+use reachpose_export::HumanExport;
 
 use crate::args::SolveBatchArgs;
 use crate::commands::{effector_index, solve_options};
 use crate::csv_input::{BatchRow, parse_batch};
 use crate::error::{CliError, CliResult};
+use crate::export::{marked_targets, provenance};
 use crate::model_source::load_model;
 use crate::output::SolutionDocument;
 
@@ -32,6 +34,9 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
+    args.export.check()?;
+    let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
+    let mut exported: Vec<Solution> = Vec::new();
 
     let pool = rayon::ThreadPoolBuilder::new()
         // 0 lets rayon use every core.
@@ -53,9 +58,25 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
             stats.record(&solution);
             let line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
             sink.write_line(&line)?;
+            if exporting {
+                exported.push(solution);
+            }
         }
     }
     sink.finish()?;
+    if exporting {
+        // One keyframe per row, row k at k/24 s.
+        let postures: Vec<Vec<f64>> = exported.iter().map(|s| s.q.clone()).collect();
+        let problem_refs: Vec<&Problem> = problems.iter().collect();
+        let targets = marked_targets(&problem_refs);
+        let solution_refs: Vec<&Solution> = exported.iter().collect();
+        args.export.write(&HumanExport {
+            targets: &targets,
+            body_posture: args.export.legs.into(),
+            provenance: provenance(&model, options.solver, &solution_refs),
+            ..HumanExport::new(&model, &postures)
+        })?;
+    }
     eprintln!("{}", stats.summary());
     Ok(())
 }

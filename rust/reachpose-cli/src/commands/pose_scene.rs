@@ -1,0 +1,82 @@
+//! `reachpose pose-scene`: a seated human posed into a glTF scene. Frame 0 goes to the
+//! seat node's world transform (or `--seat-transform`); the hand targets are the world
+//! positions of named nodes, expressed in frame 0 for the solve; the scene is written
+//! back with the human added and everything it had kept.
+
+use nalgebra::{IsometryMatrix3, Point3, Quaternion, Translation3, UnitQuaternion};
+use reachpose::body::BodyPosture;
+use reachpose::{Problem, SolveOptions, Solver, SolverKind};
+use reachpose_export::{HumanExport, Scene};
+
+use crate::args::PoseSceneArgs;
+use crate::commands::effector_index;
+use crate::error::{CliError, CliResult};
+use crate::export::{check_writable, provenance, write_atomically};
+use crate::model_source::load_model;
+use crate::output::{SolutionDocument, print_stdout, solution_report};
+
+pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
+    let model = load_model(&args.model.source)?;
+    check_writable("--out", &args.out, args.force)?;
+    let bytes = std::fs::read(&args.scene).map_err(|e| {
+        CliError::bad_input(format!(
+            "--scene: cannot read {}: {e}",
+            args.scene.display()
+        ))
+    })?;
+    let scene_error = |e: reachpose_export::ExportError| {
+        CliError::bad_input(format!("--scene {}: {e}", args.scene.display()))
+    };
+    let scene = Scene::from_glb(&bytes).map_err(scene_error)?;
+    let seat = match args.seat_transform {
+        Some(p) => IsometryMatrix3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(p[6], p[3], p[4], p[5]))
+                .to_rotation_matrix(),
+        ),
+        None => scene.node_world(&args.seat).map_err(scene_error)?,
+    };
+    let to_frame0 = seat.inverse();
+    let mut problem = Problem::new();
+    for (effector, node, flag) in [
+        ("right_hand", &args.right, "--right"),
+        ("left_hand", &args.left, "--left"),
+    ] {
+        let index = effector_index(&model, effector, flag)?;
+        let world = scene.node_world(node).map_err(scene_error)?;
+        let target = to_frame0 * Point3::from(world.translation.vector);
+        problem = problem.with_target(index, target.coords.into());
+    }
+    let options = SolveOptions {
+        solver: SolverKind::from(args.solver),
+        ..SolveOptions::default()
+    };
+    let solution = Solver::new(&model)
+        .solve(&problem, &options)
+        .map_err(|e| CliError::bad_input(e.to_string()))?;
+    let postures = [solution.q.clone()];
+    let targets = vec![
+        problem
+            .targets
+            .iter()
+            .map(|t| (t.effector, t.position.into()))
+            .collect(),
+    ];
+    let out = scene
+        .with_human(&HumanExport {
+            targets: &targets,
+            body_posture: BodyPosture::Seated,
+            placement: seat,
+            provenance: provenance(&model, options.solver, &[&solution]),
+            ..HumanExport::new(&model, &postures)
+        })
+        .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
+    write_atomically(&args.out, &out)?;
+    if args.json {
+        let mut line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
+        line.push('\n');
+        print_stdout(&line)
+    } else {
+        print_stdout(&solution_report(&model, options.solver, &solution))
+    }
+}

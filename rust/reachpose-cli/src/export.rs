@@ -1,0 +1,152 @@
+//! `--gltf`, `--usd`, `paper --out` and `pose-scene`: files written by the engine through
+//! `reachpose-export`. No existing file is replaced unless `--force` says so; every file
+//! is written to a temporary name beside it and renamed, so a failure leaves nothing
+//! half-written.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use reachpose::body::BodyPosture;
+use reachpose::{Model, Problem, Solution, SolverKind};
+use reachpose_export::{HumanExport, MarkedTargets};
+
+use crate::error::{CliError, CliResult};
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Also write the posture(s) as glTF 2.0 binary (a batch becomes an animation).
+    #[arg(long, value_name = "OUT.glb")]
+    pub gltf: Option<PathBuf>,
+    /// Also write the posture(s) as USD text with UsdSkel.
+    #[arg(long, value_name = "OUT.usda")]
+    pub usd: Option<PathBuf>,
+    /// Replace output files that already exist.
+    #[arg(long)]
+    pub force: bool,
+    /// How the unposed legs of the exported body stand.
+    #[arg(long, value_enum, default_value_t = Legs::Standing)]
+    pub legs: Legs,
+}
+
+/// The legs of the exported body.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Legs {
+    Standing,
+    Seated,
+}
+
+impl From<Legs> for BodyPosture {
+    fn from(legs: Legs) -> BodyPosture {
+        match legs {
+            Legs::Standing => BodyPosture::Standing,
+            Legs::Seated => BodyPosture::Seated,
+        }
+    }
+}
+
+impl ExportArgs {
+    /// Refuses outputs that exist (without `--force`): checked before any solve.
+    pub fn check(&self) -> CliResult<()> {
+        for (flag, path) in [("--gltf", &self.gltf), ("--usd", &self.usd)] {
+            if let Some(path) = path {
+                check_writable(flag, path, self.force)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the requested files for `postures` (one row each) and their targets.
+    pub fn write(&self, export: &HumanExport) -> CliResult<()> {
+        if let Some(path) = &self.gltf {
+            let bytes = reachpose_export::glb(export).map_err(export_failed)?;
+            write_atomically(path, &bytes)?;
+        }
+        if let Some(path) = &self.usd {
+            let text = reachpose_export::usd(export).map_err(export_failed)?;
+            write_atomically(path, text.as_bytes())?;
+        }
+        Ok(())
+    }
+}
+
+/// Bad input if `path` exists and `force` is not set, or names a directory.
+pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
+    if path.is_dir() {
+        return Err(CliError::bad_input(format!(
+            "{flag}: {} is a directory",
+            path.display()
+        )));
+    }
+    if path.exists() && !force {
+        return Err(CliError::bad_input(format!(
+            "{flag}: {} exists; add --force to replace it",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// The targets of each problem, as the exporters mark them.
+pub fn marked_targets(problems: &[&Problem]) -> Vec<MarkedTargets> {
+    problems
+        .iter()
+        .map(|p| {
+            p.targets
+                .iter()
+                .map(|t| (t.effector, t.position.into()))
+                .collect()
+        })
+        .collect()
+}
+
+/// What the files record about how they were made.
+pub fn provenance(model: &Model, solver: SolverKind, solutions: &[&Solution]) -> serde_json::Value {
+    let rows: Vec<serde_json::Value> = solutions
+        .iter()
+        .map(|s| {
+            let targets: serde_json::Map<String, serde_json::Value> = s
+                .effectors
+                .iter()
+                .map(|e| {
+                    let target: [f64; 3] = e.target.into();
+                    (
+                        model.effectors()[e.effector].name.clone(),
+                        serde_json::json!(target),
+                    )
+                })
+                .collect();
+            serde_json::json!({"status": s.status.as_str(), "targets": targets})
+        })
+        .collect();
+    serde_json::json!({
+        "generator": format!("reachpose {}", env!("CARGO_PKG_VERSION")),
+        "model": model.name(),
+        "solver": solver.as_str(),
+        "units": "metres, radians; frame 0: x left, y up, z forward",
+        "postures": rows,
+    })
+}
+
+fn export_failed(error: reachpose_export::ExportError) -> CliError {
+    CliError::internal(format!("cannot export: {error}"))
+}
+
+/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> CliResult<()> {
+    let directory = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| CliError::bad_input(format!("{} does not name a file", path.display())))?;
+    let mut temp_name = std::ffi::OsString::from(".");
+    temp_name.push(name);
+    temp_name.push(format!(".{}.tmp", std::process::id()));
+    let temp = directory.join(temp_name);
+    let result = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&temp);
+        CliError::bad_input(format!("cannot write {}: {e}", path.display()))
+    })
+}

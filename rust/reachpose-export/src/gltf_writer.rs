@@ -1,0 +1,495 @@
+//! glTF 2.0 binary (.glb) of a posed, skinned human, written with `gltf-json`.
+//!
+//! Layout: a human root node (placed where frame 0 sits in the world) carrying the joint
+//! hierarchy; the skinned body mesh node at the scene root (the validator warns when a
+//! skinned mesh has a transformed parent); small sphere markers at the targets. One
+//! posture is held in the joint nodes' own transforms; several become an animation,
+//! posture k at k/24 s.
+
+use gltf_json as json;
+use json::validation::Checked::Valid;
+use json::validation::USize64;
+use nalgebra::IsometryMatrix3;
+use reachpose::body::{BodyMesh, body_mesh};
+
+use crate::skeleton::{Skeleton, translation_rotation};
+use crate::{ExportError, HumanExport};
+
+/// Frames per second of exported animations.
+pub const FPS: f32 = 24.0;
+
+/// The binary buffer being assembled and the root it belongs to.
+pub(crate) struct Builder {
+    pub root: json::Root,
+    pub bin: Vec<u8>,
+    /// The buffer all new views go to.
+    pub buffer: json::Index<json::Buffer>,
+}
+
+impl Builder {
+    pub fn new() -> Builder {
+        let mut root = json::Root::default();
+        let buffer = root.push(json::Buffer {
+            byte_length: USize64(0),
+            name: None,
+            uri: None,
+            extensions: None,
+            extras: None,
+        });
+        Builder {
+            root,
+            bin: Vec::new(),
+            buffer,
+        }
+    }
+
+    /// Continues an existing document whose buffer 0 is the GLB binary chunk `bin`.
+    pub fn extend(root: json::Root, bin: Vec<u8>) -> Builder {
+        let mut builder = Builder {
+            root,
+            bin,
+            buffer: json::Index::new(0),
+        };
+        if builder.root.buffers.is_empty() {
+            builder.buffer = builder.root.push(json::Buffer {
+                byte_length: USize64(0),
+                name: None,
+                uri: None,
+                extensions: None,
+                extras: None,
+            });
+        }
+        builder
+    }
+
+    fn view(
+        &mut self,
+        bytes: &[u8],
+        target: Option<json::buffer::Target>,
+    ) -> json::Index<json::buffer::View> {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        let offset = self.bin.len();
+        self.bin.extend_from_slice(bytes);
+        self.root.push(json::buffer::View {
+            buffer: self.buffer,
+            byte_length: USize64(bytes.len() as u64),
+            byte_offset: Some(USize64(offset as u64)),
+            byte_stride: None,
+            name: None,
+            target: target.map(Valid),
+            extensions: None,
+            extras: None,
+        })
+    }
+
+    /// An accessor over f32 elements of `width` components (VEC3, VEC4, MAT4, SCALAR).
+    pub fn floats(
+        &mut self,
+        values: &[f32],
+        width: usize,
+        target: Option<json::buffer::Target>,
+        with_bounds: bool,
+    ) -> json::Index<json::Accessor> {
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let view = self.view(&bytes, target);
+        let (min, max) = if with_bounds {
+            let mut min = vec![f32::INFINITY; width];
+            let mut max = vec![f32::NEG_INFINITY; width];
+            for chunk in values.chunks(width) {
+                for c in 0..width {
+                    min[c] = min[c].min(chunk[c]);
+                    max[c] = max[c].max(chunk[c]);
+                }
+            }
+            (Some(serde_json::json!(min)), Some(serde_json::json!(max)))
+        } else {
+            (None, None)
+        };
+        self.root.push(json::Accessor {
+            buffer_view: Some(view),
+            byte_offset: None,
+            count: USize64((values.len() / width) as u64),
+            component_type: Valid(json::accessor::GenericComponentType(
+                json::accessor::ComponentType::F32,
+            )),
+            extensions: None,
+            extras: None,
+            type_: Valid(accessor_type(width)),
+            min,
+            max,
+            name: None,
+            normalized: false,
+            sparse: None,
+        })
+    }
+
+    fn integers(
+        &mut self,
+        bytes: Vec<u8>,
+        count: usize,
+        component: json::accessor::ComponentType,
+        type_: json::accessor::Type,
+        target: Option<json::buffer::Target>,
+    ) -> json::Index<json::Accessor> {
+        let view = self.view(&bytes, target);
+        self.root.push(json::Accessor {
+            buffer_view: Some(view),
+            byte_offset: None,
+            count: USize64(count as u64),
+            component_type: Valid(json::accessor::GenericComponentType(component)),
+            extensions: None,
+            extras: None,
+            type_: Valid(type_),
+            min: None,
+            max: None,
+            name: None,
+            normalized: false,
+            sparse: None,
+        })
+    }
+
+    fn material(&mut self, name: &str, color: [f32; 4]) -> json::Index<json::Material> {
+        self.root.push(json::Material {
+            name: Some(name.into()),
+            pbr_metallic_roughness: json::material::PbrMetallicRoughness {
+                base_color_factor: json::material::PbrBaseColorFactor(color),
+                metallic_factor: json::material::StrengthFactor(0.0),
+                roughness_factor: json::material::StrengthFactor(0.7),
+                ..Default::default()
+            },
+            ..Default::default()
+        })
+    }
+
+    /// A mesh of one primitive from positions, normals, triangles and optional skinning.
+    fn mesh(
+        &mut self,
+        name: &str,
+        mesh: &BodyMesh,
+        skin_joints: Option<&[usize]>,
+        material: json::Index<json::Material>,
+    ) -> json::Index<json::Mesh> {
+        let positions: Vec<f32> = mesh.positions.iter().flatten().map(|&v| v as f32).collect();
+        let normals: Vec<f32> = mesh.normals.iter().flatten().map(|&v| v as f32).collect();
+        let array = Some(json::buffer::Target::ArrayBuffer);
+        let mut attributes = std::collections::BTreeMap::new();
+        let p = self.floats(&positions, 3, array, true);
+        attributes.insert(Valid(json::mesh::Semantic::Positions), p);
+        let n = self.floats(&normals, 3, array, false);
+        attributes.insert(Valid(json::mesh::Semantic::Normals), n);
+        if let Some(joints) = skin_joints {
+            let bytes: Vec<u8> = joints
+                .iter()
+                .flat_map(|&j| [j as u16, 0, 0, 0])
+                .flat_map(|v| v.to_le_bytes())
+                .collect();
+            let j = self.integers(
+                bytes,
+                joints.len(),
+                json::accessor::ComponentType::U16,
+                json::accessor::Type::Vec4,
+                array,
+            );
+            attributes.insert(Valid(json::mesh::Semantic::Joints(0)), j);
+            let weights: Vec<f32> = joints.iter().flat_map(|_| [1.0, 0.0, 0.0, 0.0]).collect();
+            let w = self.floats(&weights, 4, array, false);
+            attributes.insert(Valid(json::mesh::Semantic::Weights(0)), w);
+        }
+        let indices: Vec<u8> = mesh
+            .triangles
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let i = self.integers(
+            indices,
+            mesh.triangles.len() * 3,
+            json::accessor::ComponentType::U32,
+            json::accessor::Type::Scalar,
+            Some(json::buffer::Target::ElementArrayBuffer),
+        );
+        self.root.push(json::Mesh {
+            extensions: None,
+            extras: None,
+            name: Some(name.into()),
+            primitives: vec![json::mesh::Primitive {
+                attributes,
+                extensions: None,
+                extras: None,
+                indices: Some(i),
+                material: Some(material),
+                mode: Valid(json::mesh::Mode::Triangles),
+                targets: None,
+            }],
+            weights: None,
+        })
+    }
+
+    fn node(
+        &mut self,
+        name: &str,
+        transform: Option<&IsometryMatrix3<f64>>,
+    ) -> json::Index<json::Node> {
+        let (translation, rotation) = match transform {
+            Some(t) => {
+                let (t, r) = translation_rotation(t);
+                (Some(t), Some(json::scene::UnitQuaternion(r)))
+            }
+            None => (None, None),
+        };
+        self.root.push(json::Node {
+            name: Some(name.into()),
+            translation,
+            rotation,
+            ..Default::default()
+        })
+    }
+
+    fn add_child(&mut self, parent: json::Index<json::Node>, child: json::Index<json::Node>) {
+        let node = &mut self.root.nodes[parent.value()];
+        node.children.get_or_insert_with(Vec::new).push(child);
+    }
+
+    /// The GLB file.
+    pub fn finish(mut self) -> Result<Vec<u8>, ExportError> {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        self.root.buffers[self.buffer.value()].byte_length = USize64(self.bin.len() as u64);
+        let json = self
+            .root
+            .to_vec()
+            .map_err(|e| ExportError::Internal(e.to_string()))?;
+        let glb = gltf::binary::Glb {
+            header: gltf::binary::Header {
+                magic: *b"glTF",
+                version: 2,
+                length: 0, // to_vec computes it
+            },
+            json: std::borrow::Cow::Owned(json),
+            bin: Some(std::borrow::Cow::Owned(self.bin)),
+        };
+        glb.to_vec()
+            .map_err(|e| ExportError::Internal(e.to_string()))
+    }
+}
+
+fn accessor_type(width: usize) -> json::accessor::Type {
+    match width {
+        1 => json::accessor::Type::Scalar,
+        2 => json::accessor::Type::Vec2,
+        3 => json::accessor::Type::Vec3,
+        4 => json::accessor::Type::Vec4,
+        16 => json::accessor::Type::Mat4,
+        _ => unreachable!("no accessor type of width {width}"),
+    }
+}
+
+/// The nodes a human added to a document: the scene-root nodes to list in a scene.
+pub(crate) struct AddedHuman {
+    pub scene_nodes: Vec<json::Index<json::Node>>,
+}
+
+/// Adds the human of `export` to the document: skeleton nodes under a root placed at
+/// `export.placement`, the skinned body mesh, target markers and, for several postures,
+/// an animation.
+pub(crate) fn add_human(
+    builder: &mut Builder,
+    export: &HumanExport,
+) -> Result<AddedHuman, ExportError> {
+    let model = export.model;
+    let skeleton = Skeleton::new(model, export.postures);
+    let first = &skeleton.local[0];
+
+    // Joint nodes, parents before children (the skeleton is in that order).
+    let mut nodes = Vec::with_capacity(skeleton.joints.len());
+    for (j, joint) in skeleton.joints.iter().enumerate() {
+        let transform = match joint.parent {
+            Some(_) => first[j],
+            None => export.placement,
+        };
+        let node = builder.node(&joint.name, Some(&transform));
+        if let Some(p) = joint.parent {
+            builder.add_child(nodes[p], node);
+        }
+        nodes.push(node);
+    }
+
+    // Skin: inverse bind matrices of the neutral posture in the model frame (the mesh's
+    // space); the root's placement applies to mesh and joints alike.
+    let mut inverse_bind = Vec::with_capacity(16 * nodes.len());
+    for bind in &skeleton.bind {
+        let m = bind.inverse().to_homogeneous();
+        inverse_bind.extend(m.as_slice().iter().map(|&v| v as f32)); // column-major
+    }
+    let ibm = builder.floats(&inverse_bind, 16, None, false);
+    let skin = builder.root.push(json::Skin {
+        extensions: None,
+        extras: None,
+        inverse_bind_matrices: Some(ibm),
+        joints: nodes.clone(),
+        name: Some(format!("{}_skin", model.name())),
+        skeleton: Some(nodes[0]),
+    });
+
+    let body = body_mesh(model, export.body_posture);
+    let vertex_joints: Vec<usize> = body
+        .vertex_frames
+        .iter()
+        .map(|f| Skeleton::vertex_joint(*f))
+        .collect();
+    let skin_material = builder.material("skin", [0.80, 0.62, 0.50, 1.0]);
+    let body_mesh_index = builder.mesh("body", &body, Some(&vertex_joints), skin_material);
+    let body_node = builder.root.push(json::Node {
+        name: Some(format!("{}_body", model.name())),
+        mesh: Some(body_mesh_index),
+        skin: Some(skin),
+        ..Default::default()
+    });
+    let scene_nodes = vec![nodes[0], body_node];
+
+    // Target markers: small spheres, children of the human root so they share frame 0.
+    let mut marker_nodes = Vec::new();
+    if !export.targets.is_empty() {
+        let marker_material = builder.material("target", [0.9, 0.15, 0.1, 1.0]);
+        let sphere = crate::marker_sphere(0.015);
+        let sphere_mesh = builder.mesh("target_marker", &sphere, None, marker_material);
+        let effectors: Vec<usize> = {
+            let mut all: Vec<usize> = export.targets.iter().flatten().map(|(e, _)| *e).collect();
+            all.sort_unstable();
+            all.dedup();
+            all
+        };
+        for &e in &effectors {
+            let position = marker_position(export, &skeleton, 0, e);
+            let node = builder.root.push(json::Node {
+                name: Some(format!("target_{}", model.effectors()[e].name)),
+                mesh: Some(sphere_mesh),
+                translation: Some(position.map(|v| v as f32)),
+                ..Default::default()
+            });
+            builder.add_child(nodes[0], node);
+            marker_nodes.push((e, node));
+        }
+    }
+
+    if export.postures.len() > 1 {
+        add_animation(builder, export, &skeleton, &nodes, &marker_nodes);
+    }
+    Ok(AddedHuman { scene_nodes })
+}
+
+fn add_animation(
+    builder: &mut Builder,
+    export: &HumanExport,
+    skeleton: &Skeleton,
+    nodes: &[json::Index<json::Node>],
+    markers: &[(usize, json::Index<json::Node>)],
+) {
+    let count = export.postures.len();
+    let times: Vec<f32> = (0..count).map(|k| k as f32 / FPS).collect();
+    let input = builder.floats(&times, 1, None, true);
+    let mut channels = Vec::new();
+    let mut samplers = Vec::new();
+    let mut push_channel = |builder: &mut Builder,
+                            node: json::Index<json::Node>,
+                            path: json::animation::Property,
+                            values: Vec<f32>,
+                            width: usize| {
+        let output = builder.floats(&values, width, None, false);
+        samplers.push(json::animation::Sampler {
+            extensions: None,
+            extras: None,
+            input,
+            interpolation: Valid(json::animation::Interpolation::Linear),
+            output,
+        });
+        channels.push(json::animation::Channel {
+            sampler: json::Index::new(samplers.len() as u32 - 1),
+            target: json::animation::Target {
+                extensions: None,
+                extras: None,
+                node,
+                path: Valid(path),
+            },
+            extensions: None,
+            extras: None,
+        });
+    };
+    for (j, joint) in skeleton.joints.iter().enumerate() {
+        if joint.parent.is_none() {
+            continue; // the root stays where it is placed
+        }
+        let mut translations = Vec::with_capacity(3 * count);
+        let mut rotations = Vec::with_capacity(4 * count);
+        let mut previous: Option<[f32; 4]> = None;
+        for local in &skeleton.local {
+            let (t, mut r) = translation_rotation(&local[j]);
+            // Keep consecutive quaternions in one hemisphere so interpolation takes the
+            // short way.
+            if let Some(p) = previous {
+                if p.iter().zip(&r).map(|(a, b)| a * b).sum::<f32>() < 0.0 {
+                    r = r.map(|v| -v);
+                }
+            }
+            previous = Some(r);
+            translations.extend(t);
+            rotations.extend(r);
+        }
+        push_channel(
+            builder,
+            nodes[j],
+            json::animation::Property::Translation,
+            translations,
+            3,
+        );
+        push_channel(
+            builder,
+            nodes[j],
+            json::animation::Property::Rotation,
+            rotations,
+            4,
+        );
+    }
+    for (e, node) in markers {
+        let mut translations = Vec::with_capacity(3 * count);
+        for k in 0..count {
+            let position = marker_position(export, skeleton, k, *e);
+            translations.extend(position.map(|v| v as f32));
+        }
+        push_channel(
+            builder,
+            *node,
+            json::animation::Property::Translation,
+            translations,
+            3,
+        );
+    }
+    builder.root.push(json::Animation {
+        extensions: None,
+        extras: None,
+        channels,
+        name: Some("postures".into()),
+        samplers,
+    });
+}
+
+/// Where effector `e`'s marker is in posture `k`: its target, or on the hand when that
+/// hand is free in this posture.
+pub(crate) fn marker_position(
+    export: &HumanExport,
+    skeleton: &Skeleton,
+    k: usize,
+    e: usize,
+) -> [f64; 3] {
+    export.targets[k]
+        .iter()
+        .find(|(effector, _)| *effector == e)
+        .map(|(_, p)| *p)
+        .unwrap_or_else(|| {
+            let joint = skeleton.joints.len() - export.model.effector_count() + e;
+            skeleton.world[k][joint].translation.vector.into()
+        })
+}

@@ -1,0 +1,164 @@
+//! glTF 2.0 (.glb) and USD (.usda) of postures predicted by reachpose, and posing a
+//! human into an existing glTF scene (a vehicle interior).
+//!
+//! Every file holds one joint per model frame named after it, plus `<effector>_end`
+//! joints at the end-effector points, under a root joint for frame 0; each joint's world
+//! transform is the engine's frame transform for the posture. The body is the engine's
+//! body mesh (`reachpose::body`), skinned with the neutral posture as the bind pose. One
+//! posture is held in the joints' own transforms; several become an animation, posture k
+//! at k/24 s (glTF) and time code k at 24 per second (USD).
+
+mod gltf_writer;
+mod scene;
+mod skeleton;
+mod usd_writer;
+
+use nalgebra::IsometryMatrix3;
+use reachpose::Model;
+use reachpose::body::{BodyMesh, BodyPosture, capsule_mesh};
+use thiserror::Error;
+
+pub use gltf_writer::FPS;
+pub use scene::Scene;
+pub use skeleton::{Joint, ROOT_JOINT, Skeleton};
+pub use usd_writer::usda;
+
+/// What cannot be exported, and why.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ExportError {
+    #[error("nothing to export: no postures")]
+    NoPostures,
+    #[error("posture {index} has {found} values; the model has {expected} dofs")]
+    PostureLength {
+        index: usize,
+        expected: usize,
+        found: usize,
+    },
+    #[error("posture {index}: dof {dof:?} is not a finite number")]
+    NonFinite { index: usize, dof: String },
+    #[error("{targets} target rows for {postures} postures")]
+    TargetRows { targets: usize, postures: usize },
+    #[error("the scene is not a readable glTF binary: {0}")]
+    Scene(String),
+    #[error("the scene has no node named {0:?}")]
+    MissingNode(String),
+    #[error("node {node:?} is scaled or sheared; a seat or target must be a rigid placement")]
+    NotRigid { node: String },
+    #[error("internal export error: {0}")]
+    Internal(String),
+}
+
+/// The targets marked in one posture: (effector index, target in frame 0) pairs.
+pub type MarkedTargets = Vec<(usize, [f64; 3])>;
+
+/// A human to export: the model, its postures, the targets shown as markers.
+#[derive(Debug, Clone)]
+pub struct HumanExport<'a> {
+    pub model: &'a Model,
+    /// One posture (held still) or several (an animation at 24 per second).
+    pub postures: &'a [Vec<f64>],
+    /// Per posture, the (effector index, target in frame 0) pairs to mark; empty for no
+    /// markers.
+    pub targets: &'a [MarkedTargets],
+    pub body_posture: BodyPosture,
+    /// Where frame 0 sits in the file's world (identity: the file's frame is frame 0).
+    pub placement: IsometryMatrix3<f64>,
+    /// Recorded in glTF `asset.extras` and USD `customLayerData`.
+    pub provenance: serde_json::Value,
+}
+
+impl<'a> HumanExport<'a> {
+    /// A human standing at the origin of the file, without markers or provenance.
+    pub fn new(model: &'a Model, postures: &'a [Vec<f64>]) -> HumanExport<'a> {
+        HumanExport {
+            model,
+            postures,
+            targets: &[],
+            body_posture: BodyPosture::Standing,
+            placement: IsometryMatrix3::identity(),
+            provenance: serde_json::Value::Null,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ExportError> {
+        if self.postures.is_empty() {
+            return Err(ExportError::NoPostures);
+        }
+        for (index, q) in self.postures.iter().enumerate() {
+            if q.len() != self.model.dof_count() {
+                return Err(ExportError::PostureLength {
+                    index,
+                    expected: self.model.dof_count(),
+                    found: q.len(),
+                });
+            }
+            if let Some((dof, _)) = self
+                .model
+                .dofs()
+                .iter()
+                .zip(q)
+                .find(|(_, v)| !v.is_finite())
+            {
+                return Err(ExportError::NonFinite {
+                    index,
+                    dof: dof.name.clone(),
+                });
+            }
+        }
+        if !self.targets.is_empty() && self.targets.len() != self.postures.len() {
+            return Err(ExportError::TargetRows {
+                targets: self.targets.len(),
+                postures: self.postures.len(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The .glb file of a human alone.
+pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
+    export.validate()?;
+    let mut builder = gltf_writer::Builder::new();
+    builder.root.asset = asset(export);
+    let added = gltf_writer::add_human(&mut builder, export)?;
+    let scene = builder.root.push(gltf_json::Scene {
+        extensions: None,
+        extras: None,
+        name: Some("reachpose".into()),
+        nodes: added.scene_nodes,
+    });
+    builder.root.scene = Some(scene);
+    builder.finish()
+}
+
+/// The .usda text of a human alone (validated like [`glb`]).
+pub fn usd(export: &HumanExport) -> Result<String, ExportError> {
+    export.validate()?;
+    usda(export)
+}
+
+fn asset(export: &HumanExport) -> gltf_json::Asset {
+    gltf_json::Asset {
+        copyright: None,
+        extensions: None,
+        extras: provenance_extras(export),
+        generator: Some(format!("reachpose {}", env!("CARGO_PKG_VERSION"))),
+        min_version: None,
+        version: "2.0".into(),
+    }
+}
+
+fn provenance_extras(export: &HumanExport) -> gltf_json::Extras {
+    if export.provenance.is_null() {
+        return None;
+    }
+    serde_json::value::to_raw_value(&export.provenance).ok()
+}
+
+/// A marker sphere of `radius` at the origin.
+pub(crate) fn marker_sphere(radius: f64) -> BodyMesh {
+    capsule_mesh([0.0; 3], [0.0; 3], radius)
+}
+
+pub(crate) use gltf_writer::marker_position;

@@ -1,0 +1,135 @@
+//! Posing a human into an existing glTF binary scene: read the scene with the `gltf`
+//! crate, find named nodes' world transforms, and write the scene back with the human
+//! added. Everything in the input (nodes, meshes, materials, textures, the binary chunk)
+//! is kept as it was; the human's data is appended.
+
+use gltf_json as json;
+use nalgebra::{
+    IsometryMatrix3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion,
+};
+
+use crate::gltf_writer::{Builder, add_human};
+use crate::{ExportError, HumanExport};
+
+/// A glTF binary scene read into memory.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    root: json::Root,
+    bin: Vec<u8>,
+    /// Per node: its parent node, if any.
+    parents: Vec<Option<usize>>,
+}
+
+impl Scene {
+    /// Reads a .glb (self-contained: buffer 0 is its binary chunk).
+    pub fn from_glb(bytes: &[u8]) -> Result<Scene, ExportError> {
+        let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| ExportError::Scene(e.to_string()))?;
+        let blob = gltf.blob.clone().unwrap_or_default();
+        let root = gltf.document.into_json();
+        if root.buffers.first().is_some_and(|b| b.uri.is_some()) {
+            return Err(ExportError::Scene(
+                "buffer 0 refers to an external file; only self-contained .glb scenes can be \
+                 extended"
+                    .into(),
+            ));
+        }
+        let mut parents = vec![None; root.nodes.len()];
+        for (i, node) in root.nodes.iter().enumerate() {
+            for child in node.children.iter().flatten() {
+                parents[child.value()] = Some(i);
+            }
+        }
+        Ok(Scene {
+            root,
+            bin: blob,
+            parents,
+        })
+    }
+
+    /// The names of the scene's nodes, in node order (unnamed nodes are skipped).
+    pub fn node_names(&self) -> Vec<&str> {
+        self.root
+            .nodes
+            .iter()
+            .filter_map(|n| n.name.as_deref())
+            .collect()
+    }
+
+    /// The world transform of the first node named `name`; it must be rigid.
+    pub fn node_world(&self, name: &str) -> Result<IsometryMatrix3<f64>, ExportError> {
+        let index = self
+            .root
+            .nodes
+            .iter()
+            .position(|n| n.name.as_deref() == Some(name))
+            .ok_or_else(|| ExportError::MissingNode(name.to_string()))?;
+        let mut world = Matrix4::identity();
+        let mut cursor = Some(index);
+        while let Some(i) = cursor {
+            world = local_matrix(&self.root.nodes[i]) * world;
+            cursor = self.parents[i];
+        }
+        rigid(&world).ok_or_else(|| ExportError::NotRigid {
+            node: name.to_string(),
+        })
+    }
+
+    /// The scene with `export`'s human added to its default scene, as a .glb.
+    pub fn with_human(self, export: &HumanExport) -> Result<Vec<u8>, ExportError> {
+        export.validate()?;
+        let mut builder = Builder::extend(self.root, self.bin);
+        let added = add_human(&mut builder, export)?;
+        let scene = match builder.root.scene {
+            Some(scene) => scene.value(),
+            None if !builder.root.scenes.is_empty() => 0,
+            None => {
+                let index = builder.root.push(json::Scene {
+                    extensions: None,
+                    extras: None,
+                    name: None,
+                    nodes: Vec::new(),
+                });
+                builder.root.scene = Some(index);
+                index.value()
+            }
+        };
+        builder.root.scenes[scene].nodes.extend(added.scene_nodes);
+        builder.finish()
+    }
+}
+
+fn local_matrix(node: &json::Node) -> Matrix4<f64> {
+    if let Some(m) = node.matrix {
+        return Matrix4::from_column_slice(&m.map(f64::from));
+    }
+    let t = node.translation.unwrap_or([0.0; 3]).map(f64::from);
+    let r = node
+        .rotation
+        .map(|r| r.0)
+        .unwrap_or([0.0, 0.0, 0.0, 1.0])
+        .map(f64::from);
+    let s = node.scale.unwrap_or([1.0; 3]).map(f64::from);
+    let rotation = UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2]));
+    let mut m = rotation.to_homogeneous();
+    for c in 0..3 {
+        for row in 0..3 {
+            m[(row, c)] *= s[c];
+        }
+    }
+    m[(0, 3)] = t[0];
+    m[(1, 3)] = t[1];
+    m[(2, 3)] = t[2];
+    m
+}
+
+fn rigid(m: &Matrix4<f64>) -> Option<IsometryMatrix3<f64>> {
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let orthonormal = (r.transpose() * r - Matrix3::identity()).amax() < 1e-4;
+    if !orthonormal || r.determinant() <= 0.0 {
+        return None;
+    }
+    Some(IsometryMatrix3::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        Rotation3::from_matrix_unchecked(r),
+    ))
+}

@@ -1,0 +1,209 @@
+//! USD (.usda, UsdSkel) of a posed, skinned human.
+//!
+//! Written as text: no maintained Rust USD library writes UsdSkel, and .usda is a
+//! documented, stable text format that pxr (usd-core) reads back in the tests.
+//! SkelRoot > Skeleton (joints as paths of frame names, bind and rest transforms) >
+//! SkelAnimation (one time sample per posture, 24 per second) and the body mesh bound with
+//! SkelBindingAPI. USD matrices use row vectors: a transform is written transposed.
+
+use std::fmt::Write;
+
+use nalgebra::{IsometryMatrix3, UnitQuaternion};
+use reachpose::body::body_mesh;
+
+use crate::skeleton::Skeleton;
+use crate::{ExportError, HumanExport};
+
+const ROOT_PRIM: &str = "Human";
+
+/// The .usda text of `export`.
+pub fn usda(export: &HumanExport) -> Result<String, ExportError> {
+    let model = export.model;
+    let skeleton = Skeleton::new(model, export.postures);
+    let count = export.postures.len();
+    let mut out = String::new();
+    let provenance = escape(&export.provenance.to_string());
+    writeln!(
+        out,
+        "#usda 1.0\n(\n    customLayerData = {{\n        string generator = \"reachpose {}\"\n        \
+         string model = \"{}\"\n        string provenance = \"{provenance}\"\n    }}\n    \
+         defaultPrim = \"{ROOT_PRIM}\"\n    metersPerUnit = 1\n    upAxis = \"Y\"\n    \
+         startTimeCode = 0\n    endTimeCode = {}\n    timeCodesPerSecond = 24\n    \
+         framesPerSecond = 24\n)\n",
+        env!("CARGO_PKG_VERSION"),
+        escape(model.name()),
+        count - 1
+    )
+    .expect("writing to a String");
+
+    // Joint paths: each joint's name under its parent's path.
+    let mut paths: Vec<String> = Vec::with_capacity(skeleton.joints.len());
+    for joint in &skeleton.joints {
+        let path = match joint.parent {
+            Some(p) => format!("{}/{}", paths[p], joint.name),
+            None => joint.name.clone(),
+        };
+        paths.push(path);
+    }
+    let joints = token_array(&paths);
+
+    writeln!(
+        out,
+        "def SkelRoot \"{ROOT_PRIM}\"\n{{\n    \
+         matrix4d xformOp:transform = {}\n    uniform token[] xformOpOrder = [\"xformOp:transform\"]\n",
+        matrix(&export.placement)
+    )
+    .expect("writing to a String");
+
+    // Skeleton: bind transforms in skeleton space (frame 0), rest transforms local.
+    let bind = matrix_array(&skeleton.bind);
+    let rest: Vec<IsometryMatrix3<f64>> = skeleton
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(j, joint)| match joint.parent {
+            Some(p) => skeleton.bind[p].inverse() * skeleton.bind[j],
+            None => skeleton.bind[j],
+        })
+        .collect();
+    writeln!(
+        out,
+        "    def Skeleton \"Skeleton\" (\n        prepend apiSchemas = [\"SkelBindingAPI\"]\n    )\n    {{\n        \
+         uniform token[] joints = {joints}\n        uniform matrix4d[] bindTransforms = {bind}\n        \
+         uniform matrix4d[] restTransforms = {}\n        rel skel:animationSource = </{ROOT_PRIM}/Skeleton/Postures>\n",
+        matrix_array(&rest)
+    )
+    .expect("writing to a String");
+
+    // The animation: local transforms per time sample.
+    let mut translations = String::new();
+    let mut rotations = String::new();
+    for (k, local) in skeleton.local.iter().enumerate() {
+        let t: Vec<String> = local
+            .iter()
+            .map(|m| {
+                let v = m.translation.vector;
+                format!("({}, {}, {})", v.x, v.y, v.z)
+            })
+            .collect();
+        let r: Vec<String> = local
+            .iter()
+            .map(|m| {
+                let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
+                // USD writes quaternions real part first.
+                format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
+            })
+            .collect();
+        writeln!(translations, "                {k}: [{}],", t.join(", ")).expect("string");
+        writeln!(rotations, "                {k}: [{}],", r.join(", ")).expect("string");
+    }
+    let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
+    writeln!(
+        out,
+        "        def SkelAnimation \"Postures\"\n        {{\n            uniform token[] joints = {joints}\n            \
+         float3[] translations.timeSamples = {{\n{translations}            }}\n            \
+         quatf[] rotations.timeSamples = {{\n{rotations}            }}\n            \
+         half3[] scales = [{scales}]\n        }}\n    }}\n"
+    )
+    .expect("writing to a String");
+
+    // The body, bound rigidly (one influence per vertex).
+    let body = body_mesh(model, export.body_posture);
+    let points: Vec<String> = body
+        .positions
+        .iter()
+        .map(|p| format!("({}, {}, {})", p[0], p[1], p[2]))
+        .collect();
+    let normals: Vec<String> = body
+        .normals
+        .iter()
+        .map(|p| format!("({}, {}, {})", p[0], p[1], p[2]))
+        .collect();
+    let indices: Vec<String> = body
+        .triangles
+        .iter()
+        .flatten()
+        .map(|i| i.to_string())
+        .collect();
+    let joint_indices: Vec<String> = body
+        .vertex_frames
+        .iter()
+        .map(|f| Skeleton::vertex_joint(*f).to_string())
+        .collect();
+    writeln!(
+        out,
+        "    def Mesh \"Body\" (\n        prepend apiSchemas = [\"SkelBindingAPI\"]\n    )\n    {{\n        \
+         uniform token subdivisionScheme = \"none\"\n        point3f[] points = [{}]\n        \
+         normal3f[] normals = [{}] (\n            interpolation = \"vertex\"\n        )\n        \
+         int[] faceVertexCounts = [{}]\n        int[] faceVertexIndices = [{}]\n        \
+         color3f[] primvars:displayColor = [(0.8, 0.62, 0.5)]\n        \
+         int[] primvars:skel:jointIndices = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
+         float[] primvars:skel:jointWeights = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
+         matrix4d primvars:skel:geomBindTransform = {}\n        rel skel:skeleton = </{ROOT_PRIM}/Skeleton>\n    }}\n",
+        points.join(", "),
+        normals.join(", "),
+        vec!["3"; body.triangles.len()].join(", "),
+        indices.join(", "),
+        joint_indices.join(", "),
+        vec!["1"; body.positions.len()].join(", "),
+        matrix(&IsometryMatrix3::identity()),
+    )
+    .expect("writing to a String");
+
+    // Target markers.
+    let mut effectors: Vec<usize> = export.targets.iter().flatten().map(|(e, _)| *e).collect();
+    effectors.sort_unstable();
+    effectors.dedup();
+    for e in effectors {
+        let mut samples = String::new();
+        for k in 0..count {
+            let p = crate::marker_position(export, &skeleton, k, e);
+            write!(samples, "{k}: ({}, {}, {}), ", p[0], p[1], p[2]).expect("string");
+        }
+        writeln!(
+            out,
+            "    def Sphere \"target_{}\"\n    {{\n        double radius = 0.015\n        \
+             color3f[] primvars:displayColor = [(0.9, 0.15, 0.1)]\n        \
+             double3 xformOp:translate.timeSamples = {{ {samples}}}\n        \
+             uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n",
+            model.effectors()[e].name
+        )
+        .expect("string");
+    }
+    out.push_str("}\n");
+    Ok(out)
+}
+
+/// A rigid transform as a USD matrix4d literal (row-vector convention: transposed).
+fn matrix(t: &IsometryMatrix3<f64>) -> String {
+    let m = t.to_homogeneous();
+    let rows: Vec<String> = (0..4)
+        .map(|r| {
+            // USD row r is our column r.
+            format!(
+                "({}, {}, {}, {})",
+                m[(0, r)],
+                m[(1, r)],
+                m[(2, r)],
+                m[(3, r)]
+            )
+        })
+        .collect();
+    format!("( {} )", rows.join(", "))
+}
+
+fn matrix_array(ts: &[IsometryMatrix3<f64>]) -> String {
+    let items: Vec<String> = ts.iter().map(matrix).collect();
+    format!("[{}]", items.join(", "))
+}
+
+fn token_array(tokens: &[String]) -> String {
+    let items: Vec<String> = tokens.iter().map(|t| format!("\"{t}\"")).collect();
+    format!("[{}]", items.join(", "))
+}
+
+fn escape(text: &str) -> String {
+    text.replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
+}

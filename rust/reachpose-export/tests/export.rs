@@ -1,0 +1,272 @@
+//! Every written file read back with an independent reader (the `gltf` crate for glTF)
+//! and compared with the engine's forward kinematics.
+
+use nalgebra::{IsometryMatrix3, Matrix4, Quaternion, Translation3, UnitQuaternion, Vector3};
+use reachpose::body::BodyPosture;
+use reachpose::paper::TARGET_SETS;
+use reachpose::{Model, Problem, SolveOptions, kinematics, solve};
+use reachpose_export::{HumanExport, MarkedTargets, Scene, glb, usd};
+
+/// Per animated node: its keyed translations and rotations.
+type Keys = std::collections::HashMap<usize, (Vec<[f32; 3]>, Vec<[f32; 4]>)>;
+
+const VARIANT: &str = include_str!("../../reachpose/tests/data/variant.json");
+
+fn paper_postures(model: &Model) -> (Vec<Vec<f64>>, Vec<MarkedTargets>) {
+    let mut postures = Vec::new();
+    let mut targets = Vec::new();
+    for set in TARGET_SETS {
+        let problem = Problem::new()
+            .with_target(0, set.right())
+            .with_target(1, set.left());
+        let solution = solve(model, &problem, &SolveOptions::default()).unwrap();
+        postures.push(solution.q);
+        targets.push(vec![(0, set.right()), (1, set.left())]);
+    }
+    (postures, targets)
+}
+
+fn local(node: &gltf::Node) -> Matrix4<f64> {
+    Matrix4::from_fn(|r, c| node.transform().matrix()[c][r] as f64)
+}
+
+/// World matrices of every node of the default scene, by name.
+fn node_worlds(document: &gltf::Document) -> std::collections::HashMap<String, Matrix4<f64>> {
+    fn walk(
+        node: gltf::Node,
+        parent: Matrix4<f64>,
+        out: &mut std::collections::HashMap<String, Matrix4<f64>>,
+    ) {
+        let world = parent * local(&node);
+        if let Some(name) = node.name() {
+            out.insert(name.to_string(), world);
+        }
+        for child in node.children() {
+            walk(child, world, out);
+        }
+    }
+    let mut out = std::collections::HashMap::new();
+    let scene = document.default_scene().unwrap();
+    for node in scene.nodes() {
+        walk(node, Matrix4::identity(), &mut out);
+    }
+    out
+}
+
+fn assert_close(a: &Matrix4<f64>, b: &Matrix4<f64>, tolerance: f64, what: &str) {
+    let difference = (a - b).amax();
+    assert!(difference < tolerance, "{what}: differs by {difference}");
+}
+
+#[test]
+fn a_single_posture_is_held_in_the_joint_nodes() {
+    let model = Model::default_model();
+    let (postures, targets) = paper_postures(&model);
+    let placement = IsometryMatrix3::from_parts(
+        Translation3::new(1.0, 0.5, -2.0),
+        nalgebra::Rotation3::from_euler_angles(0.1, 0.7, -0.2),
+    );
+    let export = HumanExport {
+        targets: &targets[..1],
+        placement,
+        provenance: serde_json::json!({"model": model.name(), "solver": "reference"}),
+        ..HumanExport::new(&model, &postures[..1])
+    };
+    let bytes = glb(&export).unwrap();
+    let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
+    let worlds = node_worlds(&gltf.document);
+    let fk = kinematics::frame_transforms(&model, &postures[0]);
+    for (frame, transform) in model.frames().iter().zip(&fk) {
+        let expected = (placement * transform).to_homogeneous();
+        assert_close(&worlds[&frame.name], &expected, 1e-5, &frame.name);
+    }
+    // The end nodes sit on the targets.
+    for (e, target) in &targets[0] {
+        let name = format!("{}_end", model.effectors()[*e].name);
+        let at = worlds[&name].column(3).xyz();
+        let expected = placement * nalgebra::Point3::from(*target);
+        assert!((at - expected.coords).norm() < 1e-4, "{name}");
+        let marker = format!("target_{}", model.effectors()[*e].name);
+        assert!((worlds[&marker].column(3).xyz() - expected.coords).norm() < 1e-6);
+    }
+    // One skin over every joint, inverse bind matrices of the neutral posture.
+    let skin = gltf.document.skins().next().unwrap();
+    assert_eq!(
+        skin.joints().count(),
+        1 + model.frame_count() + model.effector_count()
+    );
+    let blob = gltf.blob.as_deref().unwrap();
+    let reader = skin.reader(|_| Some(blob));
+    let ibms: Vec<[[f32; 4]; 4]> = reader.read_inverse_bind_matrices().unwrap().collect();
+    let neutral = kinematics::frame_transforms(&model, &model.neutral());
+    for (f, transform) in neutral.iter().enumerate() {
+        let ibm = Matrix4::from_fn(|r, c| ibms[f + 1][c][r] as f64);
+        assert_close(
+            &(ibm * transform.to_homogeneous()),
+            &Matrix4::identity(),
+            1e-5,
+            "ibm",
+        );
+    }
+    // The body mesh: skinned, at the scene root, untransformed.
+    let body = gltf
+        .document
+        .nodes()
+        .find(|n| n.mesh().is_some() && n.skin().is_some())
+        .unwrap();
+    assert!(
+        gltf.document
+            .default_scene()
+            .unwrap()
+            .nodes()
+            .any(|n| n.index() == body.index())
+    );
+    assert_eq!(local(&body), Matrix4::identity());
+    let primitive = body.mesh().unwrap().primitives().next().unwrap();
+    let reader = primitive.reader(|_| Some(blob));
+    let joints: Vec<[u16; 4]> = reader.read_joints(0).unwrap().into_u16().collect();
+    assert!(
+        joints
+            .iter()
+            .all(|j| (j[0] as usize) < skin.joints().count())
+    );
+    // Provenance.
+    let extras = gltf.document.as_json().asset.extras.as_ref().unwrap().get();
+    assert!(extras.contains("reference"));
+}
+
+#[test]
+fn several_postures_become_an_animation_at_24_per_second() {
+    let model = Model::default_model();
+    let (postures, targets) = paper_postures(&model);
+    let export = HumanExport {
+        targets: &targets,
+        ..HumanExport::new(&model, &postures)
+    };
+    let bytes = glb(&export).unwrap();
+    let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = gltf.blob.as_deref().unwrap();
+    let animation = gltf.document.animations().next().unwrap();
+    // Rebuild every node's local transform at each key from the channels.
+    let mut keyed = Keys::new();
+    for channel in animation.channels() {
+        let reader = channel.reader(|_| Some(blob));
+        let times: Vec<f32> = reader.read_inputs().unwrap().collect();
+        assert_eq!(times, vec![0.0, 1.0 / 24.0, 2.0 / 24.0]);
+        let entry = keyed.entry(channel.target().node().index()).or_default();
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Translations(t) => entry.0 = t.collect(),
+            gltf::animation::util::ReadOutputs::Rotations(r) => entry.1 = r.into_f32().collect(),
+            _ => panic!("unexpected channel"),
+        }
+    }
+    let nodes: Vec<gltf::Node> = gltf.document.nodes().collect();
+    let mut parents = vec![None; nodes.len()];
+    for node in &nodes {
+        for child in node.children() {
+            parents[child.index()] = Some(node.index());
+        }
+    }
+    for (k, q) in postures.iter().enumerate() {
+        let local_at = |i: usize| match keyed.get(&i) {
+            Some((t, r)) if !r.is_empty() => {
+                let r = r[k];
+                let rotation = UnitQuaternion::from_quaternion(Quaternion::new(
+                    r[3] as f64,
+                    r[0] as f64,
+                    r[1] as f64,
+                    r[2] as f64,
+                ));
+                let t = Vector3::new(t[k][0] as f64, t[k][1] as f64, t[k][2] as f64);
+                nalgebra::Isometry3::from_parts(t.into(), rotation).to_homogeneous()
+            }
+            _ => local(&nodes[i]),
+        };
+        let world = |mut i: usize| {
+            let mut m = local_at(i);
+            while let Some(p) = parents[i] {
+                m = local_at(p) * m;
+                i = p;
+            }
+            m
+        };
+        let fk = kinematics::frame_transforms(&model, q);
+        for (frame, transform) in model.frames().iter().zip(&fk) {
+            let index = nodes
+                .iter()
+                .position(|n| n.name() == Some(&frame.name))
+                .unwrap();
+            assert_close(
+                &world(index),
+                &transform.to_homogeneous(),
+                1e-5,
+                &frame.name,
+            );
+        }
+    }
+}
+
+#[test]
+fn any_model_exports_and_seated_legs_change_the_mesh() {
+    let model = Model::from_json(VARIANT).unwrap();
+    let postures = vec![model.neutral()];
+    let standing = glb(&HumanExport::new(&model, &postures)).unwrap();
+    let seated = glb(&HumanExport {
+        body_posture: BodyPosture::Seated,
+        ..HumanExport::new(&model, &postures)
+    })
+    .unwrap();
+    assert_ne!(standing, seated);
+    let gltf = gltf::Gltf::from_slice(&standing).unwrap();
+    let names: Vec<&str> = gltf.document.nodes().filter_map(|n| n.name()).collect();
+    for frame in model.frames() {
+        assert!(names.contains(&frame.name.as_str()));
+    }
+    assert!(names.contains(&"r_fingertip_end"));
+    let text = usd(&HumanExport::new(&model, &postures)).unwrap();
+    assert!(text.contains("r_fingertip_end"));
+}
+
+#[test]
+fn bad_exports_are_errors() {
+    let model = Model::default_model();
+    let short = vec![vec![0.0; 29]];
+    assert!(glb(&HumanExport::new(&model, &short)).is_err());
+    let nan = vec![vec![f64::NAN; 30]];
+    let err = usd(&HumanExport::new(&model, &nan)).unwrap_err();
+    assert!(err.to_string().contains("spine_1_lateral"), "{err}");
+    assert!(glb(&HumanExport::new(&model, &[])).is_err());
+}
+
+#[test]
+fn a_human_posed_into_a_scene_keeps_everything_in_it() {
+    // A scene of our own: a posed human file stands in for a cabin.
+    let model = Model::default_model();
+    let postures = vec![model.neutral()];
+    let cabin = glb(&HumanExport::new(&model, &postures)).unwrap();
+    let before = gltf::Gltf::from_slice(&cabin).unwrap();
+    let scene = Scene::from_glb(&cabin).unwrap();
+    let seat = scene.node_world("right_palm").unwrap();
+    let (posed, _) = paper_postures(&model);
+    let out = scene
+        .with_human(&HumanExport {
+            placement: seat,
+            ..HumanExport::new(&model, &posed[..1])
+        })
+        .unwrap();
+    let after = gltf::Gltf::from_slice(&out).unwrap();
+    assert_eq!(
+        after.document.nodes().count(),
+        2 * before.document.nodes().count()
+    );
+    for (a, b) in before.document.nodes().zip(after.document.nodes()) {
+        assert_eq!(a.name(), b.name());
+        assert_eq!(a.transform().matrix(), b.transform().matrix());
+    }
+    assert_eq!(
+        after.document.meshes().count(),
+        2 * before.document.meshes().count()
+    );
+    assert!(Scene::from_glb(b"not a glb").is_err());
+    assert!(Scene::from_glb(&cabin).unwrap().node_world("seat").is_err());
+}
