@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pytest
-
 import reachpose
 
 # The paper's three target sets (rust/reachpose/src/paper.rs), centimetres, frame 0.
@@ -40,7 +39,8 @@ def paper_solution(model: reachpose.Model) -> reachpose.Solution:
 
 
 def default_model_file() -> dict[str, Any]:
-    return json.loads(reachpose.Model.default().to_json())
+    document: dict[str, Any] = json.loads(reachpose.Model.default().to_json())
+    return document
 
 
 def within_limits(model: reachpose.Model, q: npt.NDArray[np.float64]) -> bool:
@@ -217,7 +217,7 @@ def test_unit_cm_and_mm_equal_metres(model: reachpose.Model) -> None:
 
 def test_unknown_unit_raises(model: reachpose.Model) -> None:
     with pytest.raises(ValueError, match=r'unit must be "m", "cm" or "mm"; got "inch"'):
-        model.solve(right=RIGHT_M, unit="inch")
+        model.solve(right=RIGHT_M, unit="inch")  # type: ignore[arg-type]
 
 
 def test_one_hand_leaves_the_other_free(model: reachpose.Model) -> None:
@@ -248,7 +248,9 @@ def test_array_likes_of_any_real_dtype_are_accepted(model: reachpose.Model) -> N
     for right in (list(RIGHT_M), np.array(RIGHT_M), np.array(RIGHT_M, dtype=np.float32)):
         solution = model.solve(right=right)
         assert solution.status == "converged"
-        np.testing.assert_allclose(solution.targets["right_hand"], reference.targets["right_hand"], atol=1e-7)
+        np.testing.assert_allclose(
+            solution.targets["right_hand"], reference.targets["right_hand"], atol=1e-7
+        )
     integer_cm = model.solve(right=np.array([-40, 0, 40], dtype=np.int32), unit="cm")
     np.testing.assert_array_equal(integer_cm.targets["right_hand"], [-0.4, 0.0, 0.4])
 
@@ -259,7 +261,10 @@ def test_same_effector_twice_raises(model: reachpose.Model) -> None:
 
 
 def test_unknown_target_effector_raises(model: reachpose.Model) -> None:
-    with pytest.raises(ValueError, match=r'has no end-effector "head"; its end-effectors are "right_hand", "left_hand"'):
+    with pytest.raises(
+        ValueError,
+        match=r'has no end-effector "head"; its end-effectors are "right_hand", "left_hand"',
+    ):
         model.solve(targets={"head": (0.0, 0.5, 0.2)})
 
 
@@ -268,7 +273,9 @@ def test_shorthand_on_a_model_without_that_hand_raises() -> None:
     for effector in document["end_effectors"]:
         effector["name"] = {"right_hand": "r_grip", "left_hand": "l_grip"}[effector["name"]]
     renamed = reachpose.Model.from_json(json.dumps(document))
-    with pytest.raises(ValueError, match=r'right: model "santos30_m50" has no end-effector "right_hand"'):
+    with pytest.raises(
+        ValueError, match=r'right: model "santos30_m50" has no end-effector "right_hand"'
+    ):
         renamed.solve(right=RIGHT_M)
     with pytest.raises(ValueError, match=r'left: .* has no end-effector "left_hand"'):
         reachpose.solve_batch(renamed, left=np.array([LEFT_M]))
@@ -358,7 +365,10 @@ def test_bad_locked_raises(model: reachpose.Model, locked: Any, expected: str) -
 def test_tolerance(model: reachpose.Model) -> None:
     loose = model.solve(right=RIGHT_M, left=LEFT_M, tolerance=1e-3)
     assert loose.status == "converged" and max(loose.errors.values()) <= 1e-3
-    with pytest.raises(reachpose.SolveError, match=r"tolerance must be a positive finite number of metres \(got -1\)"):
+    with pytest.raises(
+        reachpose.SolveError,
+        match=r"tolerance must be a positive finite number of metres \(got -1\)",
+    ):
         model.solve(right=RIGHT_M, tolerance=-1.0)
 
 
@@ -385,7 +395,9 @@ def test_forward_rejects_bad_postures(model: reachpose.Model) -> None:
         model.forward(np.zeros((1, 30)))
     q = model.neutral.copy()
     q[7] = np.inf
-    with pytest.raises(ValueError, match=rf'q\[7\] \(dof "{model.dof_names[7]}"\) is not a finite number \(inf\)'):
+    with pytest.raises(
+        ValueError, match=rf'q\[7\] \(dof "{model.dof_names[7]}"\) is not a finite number \(inf\)'
+    ):
         model.forward(q)
     with pytest.raises(ValueError, match=r"q has 3 values"):
         model.frame_transforms([0.0, 0.0, 0.0])
@@ -411,11 +423,15 @@ def test_frame_transforms_are_rigid_and_carry_the_effectors(
     identity = np.broadcast_to(np.eye(3), rotations.shape)
     np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), identity, atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-12)
-    np.testing.assert_array_equal(transforms[:, 3, :], np.tile([0.0, 0.0, 0.0, 1.0], (len(transforms), 1)))
+    np.testing.assert_array_equal(
+        transforms[:, 3, :], np.tile([0.0, 0.0, 0.0, 1.0], (len(transforms), 1))
+    )
     # Each end-effector is a point fixed in its frame; the hands' frames are the last
     # ones of their chains.
     positions = model.forward(q)
-    for name, frame, point in zip(model.effector_names, model.effector_frames, model.effector_points):
+    for name, frame, point in zip(
+        model.effector_names, model.effector_frames, model.effector_points
+    ):
         index = model.frame_names.index(frame)
         assert index not in model.frame_parents, f"{frame} should end its chain"
         carried = transforms[index] @ np.append(point, 1.0)
@@ -465,7 +481,10 @@ def test_solve_batch_equals_individual_solves(model: reachpose.Model) -> None:
         np.testing.assert_array_equal(batch["q"][row], single.q)
         assert batch["objective"][row] == single.objective
         assert batch["iterations"][row] == single.iterations
-        for column, free, name in ((right_column, free_right, "right_hand"), (left_column, free_left, "left_hand")):
+        for column, free, name in (
+            (right_column, free_right, "right_hand"),
+            (left_column, free_left, "left_hand"),
+        ):
             if free:
                 assert np.isnan(batch["errors"][row, column])
             else:
@@ -489,7 +508,9 @@ def test_solve_batch_thread_count_does_not_change_answers(model: reachpose.Model
 def test_solve_batch_units_and_one_hand(model: reachpose.Model) -> None:
     right, left = paper_batch_m()
     in_metres = reachpose.solve_batch(model, right=right[:3], left=left[:3])
-    in_cm = reachpose.solve_batch(model, right=right[:3] * 100, left=(left[:3] * 100).tolist(), unit="cm")
+    in_cm = reachpose.solve_batch(
+        model, right=right[:3] * 100, left=(left[:3] * 100).tolist(), unit="cm"
+    )
     np.testing.assert_allclose(in_cm["q"], in_metres["q"], atol=1e-9)
     right_only = reachpose.solve_batch(model, right=right[:3], solver="fast")
     assert (right_only["status"] == "converged").all()
@@ -506,16 +527,31 @@ def test_solve_batch_of_no_rows(model: reachpose.Model) -> None:
     ("arguments", "expected"),
     [
         ({}, r"solve_batch needs right=, left= or both"),
-        ({"right": np.zeros((4, 2))}, r"right must have shape \(N, 3\), one target \(x, y, z\) per row; got shape \(4, 2\)"),
+        (
+            {"right": np.zeros((4, 2))},
+            r"right must have shape \(N, 3\), one target \(x, y, z\) per row; got shape \(4, 2\)",
+        ),
         ({"left": np.zeros(3)}, r"left must have shape \(N, 3\).*got shape \(3,\)"),
-        ({"right": np.zeros((2, 3)), "left": np.zeros((3, 3))}, r"right and left must have the same number of rows; right has 2, left has 3"),
-        ({"right": [[0.1, np.nan, 0.3]]}, r"right\[0\] = \[0.1, NaN, 0.3\] has a non-finite value; a row must be all finite, or all NaN"),
-        ({"right": np.zeros((2, 3)), "left": [[0, 0, 0], [np.inf, 0, 0]]}, r"left\[1\] = \[inf, 0.0, 0.0\] has a non-finite value"),
+        (
+            {"right": np.zeros((2, 3)), "left": np.zeros((3, 3))},
+            r"right and left must have the same number of rows; right has 2, left has 3",
+        ),
+        (
+            {"right": [[0.1, np.nan, 0.3]]},
+            r"right\[0\] = \[0.1, NaN, 0.3\] has a non-finite value; a row must be all finite, or all NaN",
+        ),
+        (
+            {"right": np.zeros((2, 3)), "left": [[0, 0, 0], [np.inf, 0, 0]]},
+            r"left\[1\] = \[inf, 0.0, 0.0\] has a non-finite value",
+        ),
         ({"right": [["a", "b", "c"]]}, r"right must be an array of real numbers"),
         ({"right": np.zeros((1, 3)), "threads": 0}, r"threads must be at least 1 \(got 0\)"),
         ({"right": np.zeros((1, 3)), "unit": "km"}, r"unit must be"),
         ({"right": np.zeros((1, 3)), "solver": "nope"}, r"unknown solver"),
-        ({"right": np.zeros((1, 3)), "tolerance": 0.0}, r"tolerance must be a positive finite number"),
+        (
+            {"right": np.zeros((1, 3)), "tolerance": 0.0},
+            r"tolerance must be a positive finite number",
+        ),
     ],
 )
 def test_solve_batch_bad_input_raises(
@@ -579,7 +615,7 @@ def test_body_mesh_is_consistent(model: reachpose.Model) -> None:
     seated = model.body_mesh("seated")
     assert not np.array_equal(seated["positions"], positions)
     with pytest.raises(ValueError, match=r'posture must be "standing" or "seated"; got "lying"'):
-        model.body_mesh("lying")
+        model.body_mesh("lying")  # type: ignore[arg-type]
 
 
 def test_body_mesh_follows_the_frames(

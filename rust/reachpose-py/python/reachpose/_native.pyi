@@ -2,7 +2,7 @@
 
 from collections.abc import Iterable, Mapping
 from os import PathLike
-from typing import Final, Literal, TypedDict, final
+from typing import Any, Final, Literal, TypeAlias, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -11,11 +11,24 @@ __version__: Final[str]
 DEFAULT_TOLERANCE: Final[float]
 """Default reach tolerance in metres (1e-5, 0.01 mm)."""
 
+__all__ = [
+    "DEFAULT_TOLERANCE",
+    "Model",
+    "ModelError",
+    "ReachposeError",
+    "Solution",
+    "SolveError",
+    "__version__",
+    "solve_batch",
+]
+
+# Names with a leading underscore exist for type checkers only, not at run time.
 # Anything numpy.asarray(x, dtype=float64) accepts: tuples, lists, arrays of any real dtype.
-ArrayLike = npt.ArrayLike
-Unit = Literal["m", "cm", "mm"]
-SolverName = Literal["reference", "fast"]
-Status = Literal["converged", "unreachable", "not_converged"]
+_ArrayLike: TypeAlias = npt.ArrayLike
+_Unit: TypeAlias = Literal["m", "cm", "mm"]
+_SolverName: TypeAlias = Literal["reference", "fast"]
+_Status: TypeAlias = Literal["converged", "unreachable", "not_converged"]
+_BodyPosture: TypeAlias = Literal["standing", "seated"]
 
 class ReachposeError(ValueError):
     """Bad input to reachpose: the message names what is at fault."""
@@ -79,22 +92,22 @@ class Model:
     @property
     def frame_dofs(self) -> list[int | None]:
         """The dof (index into ``dof_names``) each frame's joint is, or None."""
-    def forward(self, q: ArrayLike) -> dict[str, npt.NDArray[np.float64]]:
+    def forward(self, q: _ArrayLike) -> dict[str, npt.NDArray[np.float64]]:
         """End-effector positions (metres, frame 0, shape (3,)) of posture ``q``
         (radians, shape (dof_count,)), by effector name."""
-    def frame_transforms(self, q: ArrayLike) -> npt.NDArray[np.float64]:
+    def frame_transforms(self, q: _ArrayLike) -> npt.NDArray[np.float64]:
         """World transforms of every frame for posture ``q``: shape (n_frames, 4, 4),
         in ``frame_names`` order, translations in metres."""
     def solve(
         self,
-        right: ArrayLike | None = None,
-        left: ArrayLike | None = None,
-        targets: Mapping[str, ArrayLike] | None = None,
-        initial: ArrayLike | None = None,
-        unit: Unit = "m",
+        right: _ArrayLike | None = None,
+        left: _ArrayLike | None = None,
+        targets: Mapping[str, _ArrayLike] | None = None,
+        initial: _ArrayLike | None = None,
+        unit: _Unit = "m",
         locked: Iterable[str | int] | None = None,
         tolerance: float | None = None,
-        solver: SolverName | None = None,
+        solver: _SolverName | None = None,
     ) -> Solution:
         """Predicts the posture that reaches the targets.
 
@@ -108,13 +121,29 @@ class Model:
         tolerance: reach tolerance in metres (default ``DEFAULT_TOLERANCE``).
         solver: "reference" (SLSQP, the default) or "fast".
         """
+    def body_mesh(
+        self, posture: _BodyPosture = "standing", q: _ArrayLike | None = None
+    ) -> dict[str, Any]:
+        """The engine's simple body mesh, built from this model in its neutral posture
+        (the bind pose), legs standing or seated. Keys:
+
+        positions: (V, 3) float64 vertex positions, metres, frame 0.
+        normals: (V, 3) float64 unit outward normals.
+        triangles: (T, 3) uint32 vertex indices, counter-clockwise seen from outside.
+        vertex_frames: (V,) int64: the frame (index into ``frame_names``) each vertex
+            moves with, weight 1; -1 for frame 0's parts (pelvis, legs), which never move.
+        parts: list of dicts ``name``, ``frame`` (-1 as above), ``vertex_start``,
+            ``vertex_stop``: the named pieces, each a contiguous vertex range.
+        posed_positions: (V, 3), only when ``q`` is given: the vertices carried by their
+            frames from the neutral posture to ``q``.
+        """
 
 @final
 class Solution:
     """A predicted posture. Distances are metres, angles radians."""
 
     @property
-    def status(self) -> Status: ...
+    def status(self) -> _Status: ...
     @property
     def q(self) -> npt.NDArray[np.float64]:
         """Joint angles in radians, shape (dof_count,)."""
@@ -141,11 +170,11 @@ class Solution:
     def message(self) -> str | None:
         """Why the solver stopped early, or None."""
 
-class BatchResult(TypedDict):
+class _BatchResult(TypedDict):
     q: npt.NDArray[np.float64]
     """Shape (N, dof_count), radians."""
     status: npt.NDArray[np.object_]
-    """Shape (N,), each a ``Status`` string."""
+    """Shape (N,), each a status string (see ``Solution.status``)."""
     objective: npt.NDArray[np.float64]
     """Shape (N,)."""
     errors: npt.NDArray[np.float64]
@@ -155,13 +184,13 @@ class BatchResult(TypedDict):
 
 def solve_batch(
     model: Model,
-    right: ArrayLike | None = None,
-    left: ArrayLike | None = None,
+    right: _ArrayLike | None = None,
+    left: _ArrayLike | None = None,
     threads: int | None = None,
-    unit: Unit = "m",
-    solver: SolverName | None = None,
+    unit: _Unit = "m",
+    solver: _SolverName | None = None,
     tolerance: float | None = None,
-) -> BatchResult:
+) -> _BatchResult:
     """Solves one target set per row, in parallel, with the GIL released.
 
     right, left: shape (N, 3) targets in ``unit`` (at least one of them); a row of all
