@@ -62,7 +62,7 @@ impl Builder {
         builder
     }
 
-    fn view(
+    pub(crate) fn view(
         &mut self,
         bytes: &[u8],
         target: Option<json::buffer::Target>,
@@ -150,7 +150,7 @@ impl Builder {
         })
     }
 
-    fn material(&mut self, name: &str, color: [f32; 4]) -> json::Index<json::Material> {
+    pub(crate) fn material(&mut self, name: &str, color: [f32; 4]) -> json::Index<json::Material> {
         self.root.push(json::Material {
             name: Some(name.into()),
             pbr_metallic_roughness: json::material::PbrMetallicRoughness {
@@ -164,7 +164,7 @@ impl Builder {
     }
 
     /// A mesh of one primitive from positions, normals, triangles and optional skinning.
-    fn mesh(
+    pub(crate) fn mesh(
         &mut self,
         name: &str,
         mesh: &BodyMesh,

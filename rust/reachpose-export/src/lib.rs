@@ -8,6 +8,7 @@
 //! posture is held in the joints' own transforms; several become an animation, posture k
 //! at k/24 s (glTF) and time code k at 24 per second (USD).
 
+pub mod cabin;
 mod gltf_writer;
 mod scene;
 mod skeleton;
