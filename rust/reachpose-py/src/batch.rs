@@ -75,7 +75,17 @@ fn solve_rows(
         .collect()
 }
 
-/// Solves one target set per row, in parallel; see the stubs for the arguments.
+/// Solves one target set per row, in parallel, with the GIL released.
+///
+/// right, left: shape (N, 3) targets in `unit` (at least one of them); a row of all NaN
+///     leaves that hand free in that row; any other non-finite value is an error.
+/// threads: worker threads (None: every core). Each row is solved from the neutral
+///     posture, so the answers do not depend on the thread count.
+/// unit, solver, tolerance: as for Model.solve.
+///
+/// Returns a dict of numpy arrays: q (N, dof_count), status (N,) of str, objective
+/// (N,), errors (N, n_effectors) in effector order, metres, NaN for a free hand, and
+/// iterations (N,).
 #[pyfunction]
 #[pyo3(signature = (model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None))]
 #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option

@@ -193,7 +193,19 @@ impl PyModel {
         Ok(PyArray3::from_owned_array(py, matrices))
     }
 
-    /// Predicts the posture that reaches the targets (see the stubs for the arguments).
+    /// Predicts the posture that reaches the targets.
+    ///
+    /// right, left: (x, y, z) targets of the `right_hand` / `left_hand` end-effectors,
+    ///     in `unit`; None leaves the hand free.
+    /// targets: more targets by end-effector name, in `unit`; an end-effector may be
+    ///     given only one target.
+    /// initial: start posture (radians, shape (dof_count,)); neutral when None.
+    /// unit: the unit of the targets ("m", "cm" or "mm"); results are always metres.
+    /// locked: dofs (names or indices) held at their start value.
+    /// tolerance: reach tolerance in metres (default DEFAULT_TOLERANCE, 1e-5).
+    /// solver: "reference" (SLSQP, the default) or "fast".
+    ///
+    /// Returns a Solution; raises ValueError (SolveError, ReachposeError) on bad input.
     #[pyo3(signature = (
         right=None, left=None, targets=None, initial=None, unit="m", locked=None,
         tolerance=None, solver=None
@@ -267,7 +279,11 @@ impl PyModel {
         PySolution::new(py, model, &solution)
     }
 
-    /// The engine's simple body mesh (neutral posture, legs `posture`); see the stubs.
+    /// The engine's simple body mesh in the neutral posture (the bind pose), legs
+    /// "standing" or "seated": a dict of numpy arrays `positions` (V, 3), `normals`
+    /// (V, 3), `triangles` (T, 3), `vertex_frames` (V,) (the frame each vertex moves
+    /// with, weight 1; -1 for frame 0) and a list `parts`; with `q`, also
+    /// `posed_positions` (V, 3), the vertices carried to posture `q`.
     #[pyo3(signature = (posture="standing", q=None))]
     fn body_mesh<'py>(
         &self,
