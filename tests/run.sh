@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Runs every test of the project from a fresh clone: formatting, lints, and the Rust
-# test suites (core library, doc examples, CLI integration tests against the built
-# binary). Python and Blender suites join here when their crates land.
+# Runs every test of the project from a fresh clone: formatting, lints, the Rust test
+# suites (core, exporters, CLI against the built binary), then the Python suites in a
+# virtualenv it makes itself (the abi3 wheel, bpy, usd-core, the Khronos glTF validator
+# from npm), all installed from the package registries.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -13,5 +14,21 @@ cargo clippy --workspace --all-targets -- -D warnings
 
 echo "== cargo test"
 cargo test --workspace
+
+echo "== cargo build --release (the CLI the export tests run)"
+cargo build --release -p reachpose-cli
+
+echo "== Python environment (.venv, the reachpose wheel)"
+tests/python/setup_env.sh
+# bpy 5.0.1 (Blender's Python module, CPython 3.11) pins numpy < 2, as Blender does; the
+# reachpose wheel is abi3 and runs on both.
+.venv/bin/python -m pip install --quiet --disable-pip-version-check \
+    "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0"
+
+echo "== the Khronos glTF validator (npm)"
+npm ci --silent --prefix tests/exports
+
+echo "== pytest"
+.venv/bin/python -m pytest -q tests/python tests/exports
 
 echo "== all tests passed"

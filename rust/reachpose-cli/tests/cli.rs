@@ -630,3 +630,65 @@ fn paper_runs_all_three_sets() {
         .count();
     assert_eq!(shifts, 12, "one shift row per spine DOF:\n{text}");
 }
+
+#[test]
+fn exports_refuse_existing_files_without_force() {
+    let glb = TempPath::with_contents("keep.glb", "precious");
+    let usd = TempPath::new("out.usda");
+    let args = [
+        "solve",
+        "--right",
+        "-0.3,0.1,0.35",
+        "--gltf",
+        glb.arg(),
+        "--usd",
+        usd.arg(),
+    ];
+    let message = rejected(&args);
+    assert!(message.contains("--force"), "{message}");
+    assert_eq!(std::fs::read_to_string(glb.path()).unwrap(), "precious");
+    assert!(
+        !usd.path().exists(),
+        "nothing written when the command is refused"
+    );
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    answered(&forced);
+    let written = std::fs::read(glb.path()).unwrap();
+    assert_eq!(&written[..4], b"glTF");
+    assert!(
+        std::fs::read_to_string(usd.path())
+            .unwrap()
+            .starts_with("#usda 1.0")
+    );
+}
+
+#[test]
+fn pose_scene_names_a_missing_node() {
+    let cabin = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/vehicle_interior/cabin.glb"
+    );
+    let out = TempPath::new("posed.glb");
+    let message = rejected(&[
+        "pose-scene",
+        "--scene",
+        cabin,
+        "--out",
+        out.arg(),
+        "--right",
+        "no_such_node",
+    ]);
+    assert!(message.contains("no_such_node"), "{message}");
+    assert!(!out.path().exists());
+    answered(&[
+        "pose-scene",
+        "--scene",
+        cabin,
+        "--out",
+        out.arg(),
+        "--left",
+        "",
+    ]);
+    assert!(out.path().exists());
+}

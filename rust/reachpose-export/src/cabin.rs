@@ -36,10 +36,10 @@ const GRIP_OFFSET_OUTWARD: f64 = 0.018;
 /// A small dark checker texture for the dashboard (8x8 PNG), so that scenes with
 /// textures are exercised.
 const DASHBOARD_PNG: [u8; 88] = [
-    137, 80, 78, 71, 13, 10, 26, 10, 0, 0, 0, 13, 73, 72, 68, 82, 0, 0, 0, 8, 0, 0, 0, 8, 8, 2,
-    0, 0, 0, 75, 109, 41, 220, 0, 0, 0, 31, 73, 68, 65, 84, 120, 218, 99, 208, 208, 208, 3, 34,
-    55, 55, 63, 32, 66, 102, 51, 224, 148, 192, 20, 130, 176, 113, 75, 208, 193, 14, 0, 203,
-    248, 43, 1, 246, 197, 220, 1, 0, 0, 0, 0, 73, 69, 78, 68, 174, 66, 96, 130,
+    137, 80, 78, 71, 13, 10, 26, 10, 0, 0, 0, 13, 73, 72, 68, 82, 0, 0, 0, 8, 0, 0, 0, 8, 8, 2, 0,
+    0, 0, 75, 109, 41, 220, 0, 0, 0, 31, 73, 68, 65, 84, 120, 218, 99, 208, 208, 208, 3, 34, 55,
+    55, 63, 32, 66, 102, 51, 224, 148, 192, 20, 130, 176, 113, 75, 208, 193, 14, 0, 203, 248, 43,
+    1, 246, 197, 220, 1, 0, 0, 0, 0, 73, 69, 78, 68, 174, 66, 96, 130,
 ];
 
 /// The named grip points: where the palm centre is when the hand holds each control.
@@ -65,8 +65,7 @@ fn wheel_grip(angle: f64) -> [f64; 3] {
     let (axis_toward_driver, radial) = wheel_frame(angle);
     let centre = Vector3::from(WHEEL_CENTRE);
     let on_rim = centre + radial * WHEEL_RADIUS;
-    (on_rim + radial * GRIP_OFFSET_OUTWARD + axis_toward_driver * GRIP_OFFSET_TOWARD_DRIVER)
-        .into()
+    (on_rim + radial * GRIP_OFFSET_OUTWARD + axis_toward_driver * GRIP_OFFSET_TOWARD_DRIVER).into()
 }
 
 /// The wheel's axis pointing at the driver and the radial direction at `angle`.
@@ -113,8 +112,20 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
         scene_nodes.push(node);
     };
     let [hx, hy, hz] = H_POINT;
-    part(&mut b, "floor", cuboid([0.0, -0.01, 0.3], [1.6, 0.02, 2.2]), trim, false);
-    part(&mut b, "roof", cuboid([0.0, 1.30, 0.2], [1.6, 0.03, 1.9]), glass, false);
+    part(
+        &mut b,
+        "floor",
+        cuboid([0.0, -0.01, 0.3], [1.6, 0.02, 2.2]),
+        trim,
+        false,
+    );
+    part(
+        &mut b,
+        "roof",
+        cuboid([0.0, 1.30, 0.2], [1.6, 0.03, 1.9]),
+        glass,
+        false,
+    );
     part(
         &mut b,
         "seat_cushion",
@@ -178,14 +189,22 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
     part(
         &mut b,
         "gear_stick",
-        capsule_mesh([knob[0], 0.44, knob[2] - 0.02], [knob[0], knob[1] - 0.03, knob[2]], 0.012),
+        capsule_mesh(
+            [knob[0], 0.44, knob[2] - 0.02],
+            [knob[0], knob[1] - 0.03, knob[2]],
+            0.012,
+        ),
         black,
         false,
     );
     part(
         &mut b,
         "gear_knob",
-        capsule_mesh([knob[0], knob[1] - 0.02, knob[2]], [knob[0], knob[1] - 0.02, knob[2]], 0.028),
+        capsule_mesh(
+            [knob[0], knob[1] - 0.02, knob[2]],
+            [knob[0], knob[1] - 0.02, knob[2]],
+            0.028,
+        ),
         black,
         false,
     );

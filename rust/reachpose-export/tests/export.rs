@@ -270,3 +270,26 @@ fn a_human_posed_into_a_scene_keeps_everything_in_it() {
     assert!(Scene::from_glb(b"not a glb").is_err());
     assert!(Scene::from_glb(&cabin).unwrap().node_world("seat").is_err());
 }
+
+#[test]
+fn the_shipped_cabin_is_the_generators_output() {
+    let shipped = include_bytes!("../../../scenes/vehicle_interior/cabin.glb");
+    let generated = reachpose_export::cabin::cabin_glb().unwrap();
+    assert!(
+        shipped[..] == generated[..],
+        "scenes/vehicle_interior/cabin.glb is stale: run \
+         `cargo run -p reachpose-export --example vehicle_interior`"
+    );
+    // The named nodes a driver needs, and the hands reach every grip from the seat.
+    let scene = Scene::from_glb(shipped).unwrap();
+    let seat = scene.node_world("seat").unwrap();
+    let model = Model::default_model();
+    for (name, _) in reachpose_export::cabin::grip_points() {
+        let grip = scene.node_world(name).unwrap().translation.vector;
+        let target = seat.inverse() * nalgebra::Point3::from(grip);
+        let hand = if target.x < 0.0 { 0 } else { 1 };
+        let problem = Problem::new().with_target(hand, target.coords.into());
+        let solution = solve(&model, &problem, &SolveOptions::default()).unwrap();
+        assert_eq!(solution.status, reachpose::Status::Converged, "{name}");
+    }
+}

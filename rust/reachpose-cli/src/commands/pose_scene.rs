@@ -36,12 +36,20 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         ),
         None => scene.node_world(&args.seat).map_err(scene_error)?,
     };
+    if args.right.is_empty() && args.left.is_empty() {
+        return Err(CliError::bad_input(
+            "--right and --left are both empty: at least one hand needs a target node",
+        ));
+    }
     let to_frame0 = seat.inverse();
     let mut problem = Problem::new();
     for (effector, node, flag) in [
         ("right_hand", &args.right, "--right"),
         ("left_hand", &args.left, "--left"),
     ] {
+        if node.is_empty() {
+            continue; // this hand is free
+        }
         let index = effector_index(&model, effector, flag)?;
         let world = scene.node_world(node).map_err(scene_error)?;
         let target = to_frame0 * Point3::from(world.translation.vector);
