@@ -273,3 +273,43 @@ def test_renders_of_the_posed_cabin_are_not_blank(posed_tasks, out):
         pictures[name] = pixels
     # Different tasks, different pictures.
     assert np.abs(pictures["grip_9_and_3"] - pictures["tune_radio"]).mean() > 1.0
+
+
+def test_python_exports_match_fk(out):
+    model = MODEL
+    right, left = (np.array(p) / 100.0 for p in PAPER_SETS_CM[2])
+    first = model.solve(right=right, left=left)
+    second = model.solve(right=right + (0.0, 0.0, -0.1), left=left, initial=first.q)
+    qs = np.stack([first.q, second.q])
+    glb, usda = out / "python.glb", out / "python.usda"
+    reachpose.export_gltf(model, first.q, glb, targets={"right_hand": right, "left_hand": left})
+    reachpose.export_usd(model, qs, usda, legs="seated")
+    (report,) = validate([glb])
+    assert report["errors"] == 0 and report["warnings"] == 0, report
+    worlds = node_worlds(glb)
+    for name, transform in zip(model.frame_names, model.frame_transforms(first.q)):
+        assert np.abs(worlds[name] - transform).max() < 1e-5, name
+    stage = Usd.Stage.Open(str(usda))
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetPrimAtPath("/Human"))
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath("/Human/Skeleton")))
+    names = [str(j).split("/")[-1] for j in query.GetJointOrder()]
+    for k, q in enumerate(qs):
+        transforms = query.ComputeJointSkelTransforms(Usd.TimeCode(k))
+        hand = names.index("right_hand_end")
+        expected = model.forward(q)["right_hand"]
+        assert np.linalg.norm(np.array(transforms[hand].ExtractTranslation()) - expected) < 1e-5
+    # Existing files are kept unless overwrite=True; bad postures are ValueErrors.
+    with pytest.raises(FileExistsError):
+        reachpose.export_gltf(model, first.q, glb)
+    with pytest.raises(ValueError, match="30 dofs"):
+        reachpose.export_usd(model, first.q[:5], out / "short.usda")
+    bad = first.q.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="spine_2_lateral"):
+        reachpose.export_usd(model, bad, out / "nan.usda")
+    with pytest.raises(ValueError, match="legs"):
+        reachpose.export_gltf(model, first.q, out / "legs.glb", legs="kneeling")
+    reachpose.export_gltf(model, second.q, glb, overwrite=True)
+    assert np.abs(node_worlds(glb)["right_palm"][:3, 3] - model.forward(second.q)["right_hand"]).max() < 1e-5

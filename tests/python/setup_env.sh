@@ -7,9 +7,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
-# Versions known to work here with CPython 3.11 (numpy 2.5 needs 3.12).
+# Versions known to work here with CPython 3.11. numpy 1.26 is what Blender 4.2-5.0 ship
+# and what bpy 5.0.1 requires; the abi3 wheel also runs on numpy 2.
 readonly MATURIN_VERSION=1.16.0
-readonly NUMPY_VERSION=2.4.6
+readonly NUMPY_VERSION=1.26.4
 readonly PYTEST_VERSION=9.2.0
 
 python=${PYTHON:-}

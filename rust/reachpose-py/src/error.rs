@@ -16,7 +16,8 @@
 //! for any other Python file API.
 
 use pyo3::exceptions::{
-    PyFileNotFoundError, PyOSError, PyPermissionError, PyRuntimeError, PyValueError,
+    PyFileExistsError, PyFileNotFoundError, PyOSError, PyPermissionError, PyRuntimeError,
+    PyValueError,
 };
 use pyo3::{PyErr, create_exception};
 
@@ -59,6 +60,10 @@ pub enum Error {
         path: String,
         source: std::io::Error,
     },
+    /// An output file exists and the caller did not ask to overwrite it.
+    Exists(String),
+    /// An output file could not be written, or an export failed.
+    Write { path: String, message: String },
     /// A worker thread pool could not be started.
     Threads(String),
     /// An exception raised by Python code the bindings called (numpy, an `__index__`...).
@@ -104,6 +109,12 @@ impl From<Error> for PyErr {
                     std::io::ErrorKind::PermissionDenied => PyPermissionError::new_err(message),
                     _ => PyOSError::new_err(message),
                 }
+            }
+            Error::Exists(path) => PyFileExistsError::new_err(format!(
+                "{path} exists; pass overwrite=True to replace it"
+            )),
+            Error::Write { path, message } => {
+                PyOSError::new_err(format!("cannot write {path}: {message}"))
             }
             Error::Threads(message) => PyRuntimeError::new_err(message),
             Error::Python(error) => error,

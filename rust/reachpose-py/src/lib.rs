@@ -8,6 +8,7 @@ mod batch;
 mod body;
 mod convert;
 mod error;
+mod export;
 mod model;
 mod solution;
 
@@ -21,6 +22,8 @@ fn _native(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<model::PyModel>()?;
     module.add_class::<solution::PySolution>()?;
     module.add_function(wrap_pyfunction!(batch::solve_batch, module)?)?;
+    module.add_function(wrap_pyfunction!(export::export_gltf, module)?)?;
+    module.add_function(wrap_pyfunction!(export::export_usd, module)?)?;
     module.add("ReachposeError", py.get_type::<error::ReachposeError>())?;
     module.add("ModelError", py.get_type::<error::ModelError>())?;
     module.add("SolveError", py.get_type::<error::SolveError>())?;

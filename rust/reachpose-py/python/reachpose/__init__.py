@@ -25,6 +25,8 @@ from reachpose._native import (
     Solution,
     SolveError,
     __version__,
+    export_gltf,
+    export_usd,
     solve_batch,
 )
 
@@ -36,5 +38,7 @@ __all__ = [
     "Solution",
     "SolveError",
     "__version__",
+    "export_gltf",
+    "export_usd",
     "solve_batch",
 ]

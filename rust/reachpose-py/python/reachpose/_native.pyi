@@ -19,6 +19,8 @@ __all__ = [
     "Solution",
     "SolveError",
     "__version__",
+    "export_gltf",
+    "export_usd",
     "solve_batch",
 ]
 
@@ -198,3 +200,32 @@ def solve_batch(
     threads: worker threads (None: every core). Each row is solved from neutral, so the
         answers do not depend on the thread count.
     """
+
+_Legs: TypeAlias = Literal["standing", "seated"]
+
+def export_gltf(
+    model: Model,
+    q: _ArrayLike,
+    path: str | PathLike[str],
+    *,
+    targets: Mapping[str, _ArrayLike] | None = None,
+    legs: _Legs = "standing",
+    overwrite: bool = False,
+) -> None:
+    """Writes posture q (n,) -- or postures (N, n), an animation at 24 per second -- as a
+    glTF binary: one joint node per model frame, ``<effector>_end`` nodes, the body mesh
+    skinned with the neutral posture as bind pose, ``targets`` ({effector: (3,) or (N, 3)},
+    metres) as markers. An existing ``path`` raises FileExistsError unless ``overwrite``.
+    """
+
+def export_usd(
+    model: Model,
+    q: _ArrayLike,
+    path: str | PathLike[str],
+    *,
+    targets: Mapping[str, _ArrayLike] | None = None,
+    legs: _Legs = "standing",
+    overwrite: bool = False,
+) -> None:
+    """Writes posture q (n,) -- or postures (N, n), time samples at 24 per second -- as USD
+    text with UsdSkel (Skeleton, SkelAnimation, the bound body mesh); as ``export_gltf``."""

@@ -1,0 +1,163 @@
+//! `reachpose.export_gltf` / `reachpose.export_usd`: postures written by the engine's
+//! exporters (`reachpose-export`), the same files the CLI's `--gltf` / `--usd` write.
+
+use std::path::PathBuf;
+
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use reachpose::Model;
+use reachpose::body::BodyPosture;
+use reachpose_export::{HumanExport, MarkedTargets};
+
+use crate::convert::{effector_index, float_array, posture};
+use crate::error::{Error, Result, input_error};
+use crate::model::PyModel;
+
+/// One posture `(n,)` or a sequence `(N, n)` of them.
+fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
+    let array = float_array(value, "q")?;
+    match array.ndim() {
+        1 => Ok(vec![posture(model, value, "q")?]),
+        2 => {
+            let rows: Vec<Vec<f64>> = array.rows().into_iter().map(|r| r.to_vec()).collect();
+            for (k, row) in rows.iter().enumerate() {
+                if row.len() != model.dof_count() {
+                    return Err(input_error(format!(
+                        "q must have shape (N, {}); row {k} has {} values",
+                        model.dof_count(),
+                        row.len()
+                    )));
+                }
+                if let Some(i) = row.iter().position(|v| !v.is_finite()) {
+                    return Err(input_error(format!(
+                        "q[{k}, {i}] (dof {:?}) is not a finite number",
+                        model.dofs()[i].name
+                    )));
+                }
+            }
+            if rows.is_empty() {
+                return Err(input_error("q has no postures"));
+            }
+            Ok(rows)
+        }
+        _ => Err(input_error(format!(
+            "q must be one posture (n,) or postures (N, n); got {} dimensions",
+            array.ndim()
+        ))),
+    }
+}
+
+/// `targets={name: (3,) or (N, 3)}` as the markers of each posture (NaN rows: none).
+fn marked(
+    model: &Model,
+    targets: Option<&Bound<'_, PyDict>>,
+    count: usize,
+) -> Result<Vec<MarkedTargets>> {
+    let mut rows: Vec<MarkedTargets> = vec![Vec::new(); count];
+    let Some(targets) = targets else {
+        return Ok(Vec::new());
+    };
+    for (name, value) in targets.iter() {
+        let name: String = name.extract()?;
+        let argument = format!("targets[{name:?}]");
+        let effector = effector_index(model, &name, &argument)?;
+        let array = float_array(&value, &argument)?;
+        let points: Vec<[f64; 3]> = match array.shape() {
+            [3] => vec![[array[[0]], array[[1]], array[[2]]]; count],
+            [n, 3] if *n == count => array
+                .rows()
+                .into_iter()
+                .map(|r| [r[0], r[1], r[2]])
+                .collect(),
+            shape => {
+                return Err(input_error(format!(
+                    "{argument} must have shape (3,) or ({count}, 3); got {shape:?}"
+                )));
+            }
+        };
+        for (row, point) in rows.iter_mut().zip(points) {
+            if point.iter().all(|v| v.is_finite()) {
+                row.push((effector, point));
+            } else if !point.iter().all(|v| v.is_nan()) {
+                return Err(input_error(format!("{argument} has a non-finite value")));
+            }
+        }
+    }
+    Ok(rows)
+}
+
+fn legs(name: &str) -> Result<BodyPosture> {
+    BodyPosture::from_name(name).ok_or_else(|| {
+        input_error(format!(
+            "legs must be \"standing\" or \"seated\"; got {name:?}"
+        ))
+    })
+}
+
+fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
+    let shown = path.display().to_string();
+    if path.exists() && !overwrite {
+        return Err(Error::Exists(shown));
+    }
+    std::fs::write(path, bytes).map_err(|e| Error::Write {
+        path: shown,
+        message: e.to_string(),
+    })
+}
+
+fn export(
+    model: &PyModel,
+    q: &Bound<'_, PyAny>,
+    targets: Option<&Bound<'_, PyDict>>,
+    legs_name: &str,
+) -> Result<(Vec<Vec<f64>>, Vec<MarkedTargets>, BodyPosture)> {
+    let postures = postures(&model.model, q)?;
+    let marks = marked(&model.model, targets, postures.len())?;
+    Ok((postures, marks, legs(legs_name)?))
+}
+
+/// Writes posture `q` (n,) — or postures (N, n), an animation at 24 per second — as glTF
+/// binary at `path`; `targets` ({effector: (3,) or (N, 3)}) are shown as markers.
+#[pyfunction]
+#[pyo3(signature = (model, q, path, *, targets=None, legs="standing", overwrite=false))]
+pub fn export_gltf(
+    model: &PyModel,
+    q: &Bound<'_, PyAny>,
+    path: PathBuf,
+    targets: Option<&Bound<'_, PyDict>>,
+    legs: &str,
+    overwrite: bool,
+) -> Result<()> {
+    let (postures, marks, body) = export(model, q, targets, legs)?;
+    let bytes = reachpose_export::glb(&HumanExport {
+        targets: &marks,
+        body_posture: body,
+        provenance: serde_json::json!({"generator": "reachpose (Python)", "model": model.model.name()}),
+        ..HumanExport::new(&model.model, &postures)
+    })
+    .map_err(|e| input_error(e.to_string()))?;
+    write(&path, &bytes, overwrite)
+}
+
+/// Writes posture `q` (n,) — or postures (N, n), one time sample each at 24 per second —
+/// as USD text with UsdSkel at `path`; `targets` as in `export_gltf`.
+#[pyfunction]
+#[pyo3(signature = (model, q, path, *, targets=None, legs="standing", overwrite=false))]
+pub fn export_usd(
+    model: &PyModel,
+    q: &Bound<'_, PyAny>,
+    path: PathBuf,
+    targets: Option<&Bound<'_, PyDict>>,
+    legs: &str,
+    overwrite: bool,
+) -> Result<()> {
+    let (postures, marks, body) = export(model, q, targets, legs)?;
+    let text = reachpose_export::usd(&HumanExport {
+        targets: &marks,
+        body_posture: body,
+        provenance: serde_json::json!({"generator": "reachpose (Python)", "model": model.model.name()}),
+        ..HumanExport::new(&model.model, &postures)
+    })
+    .map_err(|e| input_error(e.to_string()))?;
+    write(&path, text.as_bytes(), overwrite)
+}
