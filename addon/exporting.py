@@ -1,0 +1,74 @@
+"""glTF and USD through Blender's own exporters, with the settings that keep the
+armature, the skin and the keyed animation, and the rest pose (the model's neutral
+posture) as the bind pose."""
+
+from __future__ import annotations
+
+import bpy
+
+
+def _objects_to_export(rig) -> list:
+    objects = [rig]
+    objects.extend(rig.children_recursive)
+    return objects
+
+
+class _Selection:
+    """Selects exactly the given objects for an exporter, then restores the user's selection."""
+
+    def __init__(self, context, objects) -> None:
+        self.context, self.objects = context, objects
+
+    def __enter__(self):
+        view_layer = self.context.view_layer
+        self.saved = [obj for obj in view_layer.objects if obj.select_get()]
+        self.active = view_layer.objects.active
+        for obj in self.saved:
+            obj.select_set(False)
+        for obj in self.objects:
+            obj.select_set(True)
+        view_layer.objects.active = self.objects[0]
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        view_layer = self.context.view_layer
+        for obj in view_layer.objects:
+            obj.select_set(obj in self.saved)
+        view_layer.objects.active = self.active
+
+
+def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
+    fmt = 'GLTF_SEPARATE' if filepath.lower().endswith(".gltf") else 'GLB'
+    with _Selection(context, _objects_to_export(rig)):
+        return bpy.ops.export_scene.gltf(
+            filepath=filepath,
+            export_format=fmt,
+            use_selection=not whole_scene,
+            export_yup=True,
+            export_apply=False,  # applying the armature modifier would bake the pose into the mesh
+            export_skins=True,
+            export_animations=True,
+            export_animation_mode='ACTIONS',
+            export_force_sampling=True,
+            export_rest_position_armature=True,  # the neutral posture is the bind pose
+            export_reset_pose_bones=True,
+            export_def_bones=False,
+            export_leaf_bone=False,
+            export_optimize_animation_size=False,  # keep every keyed frame
+            export_cameras=whole_scene,
+            export_lights=whole_scene,
+        )
+
+
+def export_usd(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
+    with _Selection(context, _objects_to_export(rig)):
+        return bpy.ops.wm.usd_export(
+            filepath=filepath,
+            selected_objects_only=not whole_scene,
+            export_animation=True,
+            export_armatures=True,
+            only_deform_bones=False,
+            export_materials=True,
+            export_custom_properties=True,
+            evaluation_mode='RENDER',
+        )

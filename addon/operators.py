@@ -1,0 +1,301 @@
+"""Operators: properties -> one call -> self.report. All work headless."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+
+from . import exporting, solving
+from . import rig as rigmod
+
+MODEL_ITEMS = [
+    ('m50', "m50", "50th-percentile adult male"),
+    ('f05', "f05", "5th-percentile adult female"),
+    ('m95', "m95", "95th-percentile adult male"),
+]
+
+
+def _rig_or_report(op, context):
+    rig = rigmod.active_rig(context)
+    if rig is None:
+        op.report({'ERROR'}, "no active reachpose rig (select the armature made by Add Human)")
+    return rig
+
+
+def _report_outcome(op, outcome: solving.Outcome, prefix: str = "") -> None:
+    if outcome.reached:
+        op.report({'INFO'}, f"{prefix}{outcome.describe()}")
+    else:
+        op.report({'WARNING'}, f"{prefix}target out of reach, closest posture applied: {outcome.describe()}")
+
+
+class REACHPOSE_OT_add_human(bpy.types.Operator):
+    """Add a digital human rig with its body mesh and two hand target empties"""
+
+    bl_idname = "reachpose.add_human"
+    bl_label = "Add Human"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    model: EnumProperty(name="Model", items=MODEL_ITEMS, default='m50')
+
+    def execute(self, context):
+        try:
+            rig = rigmod.add_human(context, self.model)
+        except ValueError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"added '{rig.name}' ({self.model})")
+        return {'FINISHED'}
+
+
+class REACHPOSE_OT_solve(bpy.types.Operator):
+    """Solve the posture reaching the target empties and key it on the current frame"""
+
+    bl_idname = "reachpose.solve"
+    bl_label = "Solve"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    warm_start: BoolProperty(name="Warm start", default=True, description="Start from the last posture")
+    key: BoolProperty(name="Key", default=True, description="Key the posed bones on the current frame")
+
+    def execute(self, context):
+        rig = _rig_or_report(self, context)
+        if rig is None:
+            return {'CANCELLED'}
+        context.view_layer.update()  # targets moved by script need their world matrices
+        try:
+            outcome = solving.solve_rig(rig, warm_start=self.warm_start)
+        except (rigmod.RigError, ValueError) as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        if self.key:
+            rigmod.key_pose(rig, rigmod.compiled(rig).specs, context.scene.frame_current)
+        context.view_layer.update()
+        _report_outcome(self, outcome)
+        return {'FINISHED'}
+
+
+class REACHPOSE_OT_bake(bpy.types.Operator):
+    """Solve and key every frame of a range, each warm-started from the previous one"""
+
+    bl_idname = "reachpose.bake"
+    bl_label = "Bake Reach"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    frame_start: IntProperty(name="Start", default=1)
+    frame_end: IntProperty(name="End", default=250)
+
+    def _begin(self, context) -> bool:
+        scene = context.scene
+        if not self.properties.is_property_set("frame_start"):
+            self.frame_start = scene.frame_start
+        if not self.properties.is_property_set("frame_end"):
+            self.frame_end = scene.frame_end
+        if self.frame_end < self.frame_start:
+            self.report({'ERROR'}, f"bake range {self.frame_start}..{self.frame_end} is empty")
+            return False
+        self.rig = _rig_or_report(self, context)
+        if self.rig is None:
+            return False
+        try:
+            solving.prepare(self.rig)
+        except (rigmod.RigError, ValueError) as err:
+            self.report({'ERROR'}, str(err))
+            return False
+        self.original_frame = scene.frame_current
+        self.frames = list(range(self.frame_start, self.frame_end + 1))
+        self.done = 0
+        self.q = None
+        self.unreached: list[tuple[int, float]] = []
+        return True
+
+    def _step(self, context) -> None:
+        frame = self.frames[self.done]
+        context.scene.frame_set(frame)
+        outcome = solving.solve_rig(self.rig, warm_start=True, initial=self.q)
+        rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, frame)
+        self.q = outcome.q
+        if not outcome.reached:
+            self.unreached.append((frame, outcome.miss))
+        self.done += 1
+
+    def _finish(self, context, cancelled: bool = False) -> set[str]:
+        context.scene.frame_set(self.original_frame)
+        summary = f"baked frames {self.frame_start}..{self.frames[self.done - 1] if self.done else self.frame_start - 1}"
+        if cancelled:
+            self.report({'WARNING'}, f"bake cancelled after {self.done} of {len(self.frames)} frames; {summary}")
+            return {'CANCELLED'}
+        if self.unreached:
+            worst = max(miss for _f, miss in self.unreached)
+            self.report(
+                {'WARNING'},
+                f"{summary}; {len(self.unreached)} frames out of reach (worst miss {1000 * worst:.1f} mm), closest postures keyed",
+            )
+        else:
+            self.report({'INFO'}, summary)
+        return {'FINISHED'}
+
+    def execute(self, context):
+        if not self._begin(context):
+            return {'CANCELLED'}
+        try:
+            while self.done < len(self.frames):
+                self._step(context)
+                print(f"reachpose bake: frame {self.frames[self.done - 1]} ({self.done}/{len(self.frames)})", flush=True)
+        except (rigmod.RigError, ValueError) as err:
+            self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
+            context.scene.frame_set(self.original_frame)
+            return {'CANCELLED'}
+        return self._finish(context)
+
+    def invoke(self, context, event):
+        if context.window is None:
+            return self.execute(context)
+        if not self._begin(context):
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.001, window=context.window)
+        wm.progress_begin(0, len(self.frames))
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == 'ESC':
+            return self._end_modal(context, cancelled=True)
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        try:
+            self._step(context)
+        except (rigmod.RigError, ValueError) as err:
+            self.report({'ERROR'}, str(err))
+            return self._end_modal(context, cancelled=True)
+        wm.progress_update(self.done)
+        if context.area is not None:
+            context.area.header_text_set(f"Baking reach: {self.done}/{len(self.frames)} (Esc to cancel)")
+        if self.done >= len(self.frames):
+            return self._end_modal(context)
+        return {'RUNNING_MODAL'}
+
+    def _end_modal(self, context, cancelled: bool = False):
+        wm = context.window_manager
+        wm.event_timer_remove(self.timer)
+        wm.progress_end()
+        if context.area is not None:
+            context.area.header_text_set(None)
+        return self._finish(context, cancelled)
+
+
+class REACHPOSE_OT_reset_pose(bpy.types.Operator):
+    """Put the rig back in the model's neutral posture"""
+
+    bl_idname = "reachpose.reset_pose"
+    bl_label = "Reset to Neutral"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    key: BoolProperty(name="Key", default=False)
+
+    def execute(self, context):
+        rig = _rig_or_report(self, context)
+        if rig is None:
+            return {'CANCELLED'}
+        try:
+            rig_data = rigmod.compiled(rig)
+            rigmod.apply_pose(rig, rig_data, rig_data.model.neutral)
+        except rigmod.RigError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        if self.key:
+            rigmod.key_pose(rig, rig_data.specs, context.scene.frame_current)
+        solving.record(rig, solving.Outcome("neutral", rig_data.model.neutral))
+        return {'FINISHED'}
+
+
+class REACHPOSE_OT_lock_dofs(bpy.types.Operator):
+    """Lock or unlock a group of joints at their current angles"""
+
+    bl_idname = "reachpose.lock_dofs"
+    bl_label = "Lock Joints"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    group: EnumProperty(
+        name="Group",
+        items=[
+            ('SPINE', "Spine", "The spine joints"),
+            ('RIGHT', "Right Arm", "Right clavicle, shoulder, elbow and wrist"),
+            ('LEFT', "Left Arm", "Left clavicle, shoulder, elbow and wrist"),
+            ('ALL', "All", "Every joint"),
+        ],
+        default='SPINE',
+    )
+    lock: BoolProperty(name="Lock", default=True)
+
+    def execute(self, context):
+        rig = _rig_or_report(self, context)
+        if rig is None:
+            return {'CANCELLED'}
+        prefix = {'SPINE': "spine_", 'RIGHT': "right_", 'LEFT': "left_", 'ALL': ""}[self.group]
+        for dof in rig.reachpose.dofs:
+            if dof.name.startswith(prefix):
+                dof.locked = self.lock
+        return {'FINISHED'}
+
+
+class _ExportBase:
+    bl_options = {'REGISTER'}
+
+    filepath: StringProperty(name="File Path", subtype='FILE_PATH')
+    whole_scene: BoolProperty(name="Whole Scene", default=False, description="Export every object, not just the rig and its children")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        rig = _rig_or_report(self, context)
+        if rig is None:
+            return {'CANCELLED'}
+        if not self.filepath:
+            self.report({'ERROR'}, "no file path given")
+            return {'CANCELLED'}
+        result = self.export(context, rig, bpy.path.abspath(self.filepath), self.whole_scene)
+        if 'FINISHED' not in result:
+            self.report({'ERROR'}, f"export to {self.filepath} failed")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"exported {self.filepath}")
+        return {'FINISHED'}
+
+
+class REACHPOSE_OT_export_gltf(_ExportBase, bpy.types.Operator):
+    """Export the rig, its skinned mesh and keyed animation as glTF (.glb or .gltf)"""
+
+    bl_idname = "reachpose.export_gltf"
+    bl_label = "Export glTF"
+    filter_glob: StringProperty(default="*.glb;*.gltf", options={'HIDDEN'})
+
+    @staticmethod
+    def export(context, rig, filepath, whole_scene):
+        return exporting.export_gltf(context, rig, filepath, whole_scene)
+
+
+class REACHPOSE_OT_export_usd(_ExportBase, bpy.types.Operator):
+    """Export the rig, its skinned mesh and keyed animation as USD (UsdSkel)"""
+
+    bl_idname = "reachpose.export_usd"
+    bl_label = "Export USD"
+    filter_glob: StringProperty(default="*.usd;*.usda;*.usdc", options={'HIDDEN'})
+
+    @staticmethod
+    def export(context, rig, filepath, whole_scene):
+        return exporting.export_usd(context, rig, filepath, whole_scene)
+
+
+CLASSES = (
+    REACHPOSE_OT_add_human,
+    REACHPOSE_OT_solve,
+    REACHPOSE_OT_bake,
+    REACHPOSE_OT_reset_pose,
+    REACHPOSE_OT_lock_dofs,
+    REACHPOSE_OT_export_gltf,
+    REACHPOSE_OT_export_usd,
+)

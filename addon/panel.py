@@ -1,0 +1,74 @@
+"""3D View > Sidebar > Posture."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import rig as rigmod
+
+
+class REACHPOSE_UL_dofs(bpy.types.UIList):
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "locked", text="", icon='LOCKED' if item.locked else 'UNLOCKED', emboss=False)
+        row.label(text=item.name)
+
+
+class REACHPOSE_PT_posture(bpy.types.Panel):
+    bl_label = "Posture"
+    bl_idname = "REACHPOSE_PT_posture"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "Posture"
+
+    def draw(self, context):
+        layout = self.layout
+        row = layout.row(align=True)
+        row.prop(context.scene.reachpose, "model", text="")
+        row.operator("reachpose.add_human", icon='ARMATURE_DATA').model = context.scene.reachpose.model
+
+        rig = rigmod.active_rig(context)
+        if rig is None:
+            layout.label(text="Select a reachpose rig", icon='INFO')
+            return
+        settings = rig.reachpose
+        box = layout.box()
+        box.label(text=f"{rig.name} ({settings.model_name})", icon='ARMATURE_DATA')
+        box.prop(settings, "target_right", text="Right")
+        box.prop(settings, "target_left", text="Left")
+        box.prop(settings, "hands", expand=True)
+
+        row = layout.row(align=True)
+        row.operator("reachpose.solve", icon='KEYINGSET')
+        row.prop(settings, "live", toggle=True, icon='PLAY')
+        layout.operator("reachpose.reset_pose", icon='LOOP_BACK')
+
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.prop(context.scene, "frame_start", text="Start")
+        row.prop(context.scene, "frame_end", text="End")
+        bake = col.operator("reachpose.bake", icon='RENDER_ANIMATION')
+        bake.frame_start, bake.frame_end = context.scene.frame_start, context.scene.frame_end
+
+        box = layout.box()
+        box.label(text="Locked joints")
+        row = box.row(align=True)
+        for group, label in (('SPINE', "Spine"), ('RIGHT', "Right"), ('LEFT', "Left")):
+            op = row.operator("reachpose.lock_dofs", text=label, icon='LOCKED')
+            op.group, op.lock = group, True
+        op = row.operator("reachpose.lock_dofs", text="", icon='UNLOCKED')
+        op.group, op.lock = 'ALL', False
+        box.template_list("REACHPOSE_UL_dofs", "", settings, "dofs", settings, "dof_index", rows=4)
+
+        box = layout.box()
+        box.label(text=f"Status: {settings.status or '-'}")
+        row = box.row()
+        row.label(text=f"Right miss {1000 * settings.miss_right:.1f} mm")
+        row.label(text=f"Left miss {1000 * settings.miss_left:.1f} mm")
+
+        row = layout.row(align=True)
+        row.operator("reachpose.export_gltf", icon='EXPORT')
+        row.operator("reachpose.export_usd", icon='EXPORT')
+
+
+CLASSES = (REACHPOSE_UL_dofs, REACHPOSE_PT_posture)

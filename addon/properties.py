@@ -1,0 +1,97 @@
+"""Data the add-on keeps on a rig object (``obj.reachpose``) and on the scene."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+# Effector name -> the pointer property holding its target empty.
+TARGET_PROPERTIES = {"right_hand": "target_right", "left_hand": "target_left"}
+
+MODEL_PROPERTY = "reachpose_model"
+"""Custom property on the rig object: the model as reachpose-model/1 JSON."""
+Q_PROPERTY = "reachpose_q"
+"""Custom property on the rig object: the last posture applied (radians)."""
+EFFECTOR_PROPERTY = "reachpose_effector"
+"""Custom property on a bone that ends at an end-effector: the effector's name."""
+FRAME_PROPERTY = "reachpose_frame"
+"""Custom property on every bone that follows a model frame: the frame's name."""
+
+
+def _is_empty(_self, obj) -> bool:
+    return obj.type == 'EMPTY'
+
+
+def _live_changed(self, context) -> None:
+    from . import live
+
+    live.sync_handler()
+
+
+class ReachposeDof(bpy.types.PropertyGroup):
+    # name (inherited): the model's dof name.
+    locked: BoolProperty(name="Locked", description="Hold this joint at its current angle while solving")
+
+
+class ReachposeRig(bpy.types.PropertyGroup):
+    is_rig: BoolProperty(name="reachpose rig", default=False)
+    model_name: StringProperty(name="Model")
+    target_right: PointerProperty(name="Right hand target", type=bpy.types.Object, poll=_is_empty)
+    target_left: PointerProperty(name="Left hand target", type=bpy.types.Object, poll=_is_empty)
+    hands: EnumProperty(
+        name="Hands",
+        items=[
+            ('BOTH', "Both", "Both hands reach their targets"),
+            ('RIGHT', "Right", "Only the right hand reaches; the left is free"),
+            ('LEFT', "Left", "Only the left hand reaches; the right is free"),
+        ],
+        default='BOTH',
+    )
+    live: BoolProperty(
+        name="Live",
+        description="Re-solve (without keying) whenever a target empty moves",
+        default=False,
+        update=_live_changed,
+    )
+    dofs: CollectionProperty(type=ReachposeDof)
+    dof_index: IntProperty()
+    status: StringProperty(name="Last status", default="")
+    miss_right: FloatProperty(name="Right miss", unit='LENGTH', default=0.0)
+    miss_left: FloatProperty(name="Left miss", unit='LENGTH', default=0.0)
+
+
+class ReachposeScene(bpy.types.PropertyGroup):
+    model: EnumProperty(
+        name="Model",
+        items=[
+            ('m50', "m50", "50th-percentile adult male"),
+            ('f05', "f05", "5th-percentile adult female"),
+            ('m95', "m95", "95th-percentile adult male"),
+        ],
+        default='m50',
+    )
+
+
+CLASSES = (ReachposeDof, ReachposeRig, ReachposeScene)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.reachpose = PointerProperty(type=ReachposeRig)
+    bpy.types.Scene.reachpose = PointerProperty(type=ReachposeScene)
+
+
+def unregister() -> None:
+    del bpy.types.Scene.reachpose
+    del bpy.types.Object.reachpose
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,227 @@
+"""The rig in Blender: building it from a model, finding its parts, posing and keying.
+
+Everything here works headless (no UI context): objects are found through the
+context's view layer, and edit mode is entered only to make the bones.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
+
+import reachpose
+
+from . import frames, naming, skeleton
+from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
+
+TARGET_SIZE = 0.03
+
+
+class RigError(Exception):
+    """Something the rig needs is missing; the message names it."""
+
+
+@dataclass(frozen=True)
+class CompiledRig:
+    model: reachpose.Model
+    specs: tuple[skeleton.BoneSpec, ...]
+
+
+@lru_cache(maxsize=16)
+def _compile(model_json: str) -> CompiledRig:
+    model = reachpose.Model.from_json(model_json)
+    return CompiledRig(model, tuple(skeleton.bone_specs(model)))
+
+
+def is_rig(obj) -> bool:
+    return obj is not None and obj.type == 'ARMATURE' and obj.reachpose.is_rig and MODEL_PROPERTY in obj
+
+
+def compiled(rig) -> CompiledRig:
+    """The rig's model (as stored on the rig, so a saved .blend keeps its body) and bones."""
+    if MODEL_PROPERTY not in rig:
+        raise RigError(f"'{rig.name}' is not a reachpose rig (no '{MODEL_PROPERTY}' property)")
+    try:
+        return _compile(rig[MODEL_PROPERTY])
+    except ValueError as err:
+        raise RigError(f"rig '{rig.name}': stored model is invalid: {err}") from err
+
+
+def active_rig(context):
+    """The active object if it is a reachpose rig, or the rig a selected target/mesh belongs to."""
+    obj = context.view_layer.objects.active
+    if is_rig(obj):
+        return obj
+    if obj is not None and is_rig(obj.parent):
+        return obj.parent
+    return None
+
+
+# --- building ---------------------------------------------------------------------------
+
+def add_human(context, model_name: str, name: str = "Human"):
+    model = reachpose.Model.builtin(model_name)
+    specs = skeleton.bone_specs(model)
+    body = model.body_mesh()
+    collection = context.collection or context.scene.collection
+
+    if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != 'OBJECT':
+        bpy.ops.object.mode_set(mode='OBJECT')
+
+    armature = bpy.data.armatures.new(name)
+    rig = bpy.data.objects.new(name, armature)
+    collection.objects.link(rig)
+    rig.show_in_front = True
+    # The feet stand on the 3D cursor; frame 0 (the lumbosacral joint) is the origin.
+    vertices = frames.point_model_to_rig(body["positions"])
+    rig.location = Vector(context.scene.cursor.location) - Vector((0.0, 0.0, float(vertices[:, 2].min())))
+
+    for obj in context.view_layer.objects.selected:
+        obj.select_set(False)
+    rig.select_set(True)
+    context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode='EDIT')
+    for spec in specs:
+        edit_bone = armature.edit_bones.new(spec.name)
+        edit_bone.head = spec.head
+        edit_bone.tail = spec.tail
+        edit_bone.align_roll(Vector(spec.roll_axis))
+        if spec.parent is not None:
+            edit_bone.parent = armature.edit_bones[spec.parent]
+    bpy.ops.object.mode_set(mode='OBJECT')
+
+    for spec in specs:
+        bone, pose_bone = armature.bones[spec.name], rig.pose.bones[spec.name]
+        pose_bone.rotation_mode = 'QUATERNION'
+        if spec.frame is not None:
+            bone[FRAME_PROPERTY] = model.frame_names[spec.frame]
+        if spec.effector is not None:
+            bone[EFFECTOR_PROPERTY] = spec.effector
+            pose_bone[EFFECTOR_PROPERTY] = spec.effector
+
+    settings = rig.reachpose
+    settings.is_rig = True
+    settings.model_name = model_name
+    rig[MODEL_PROPERTY] = model.to_json()
+    rig[Q_PROPERTY] = [float(v) for v in model.neutral]
+    for dof in model.dof_names:
+        settings.dofs.add().name = dof
+
+    _add_body(rig, collection, model, specs, body, vertices)
+    hands = model.forward(model.neutral)
+    matrix_world = np.array(rig.matrix_world)
+    for effector, prop in TARGET_PROPERTIES.items():
+        if effector not in hands:
+            continue
+        empty = bpy.data.objects.new(naming.target_name(rig.name, effector), None)
+        empty.empty_display_type = 'SPHERE'
+        empty.empty_display_size = TARGET_SIZE
+        empty.location = frames.model_point_to_world(matrix_world, hands[effector])
+        collection.objects.link(empty)
+        setattr(settings, prop, empty)
+    context.view_layer.update()
+    return rig
+
+
+def _add_body(rig, collection, model, specs, body, vertices) -> None:
+    mesh = bpy.data.meshes.new(naming.mesh_name(rig.name))
+    mesh.from_pydata(vertices.tolist(), [], body["triangles"].tolist())
+    mesh.shade_smooth()
+    mesh.update()
+    obj = bpy.data.objects.new(naming.mesh_name(rig.name), mesh)
+    collection.objects.link(obj)
+    obj.parent = rig
+    obj.matrix_parent_inverse = Matrix.Identity(4)
+    modifier = obj.modifiers.new("Armature", 'ARMATURE')
+    modifier.object = rig
+    group_of_frame = skeleton.frame_of_vertex_group(model, specs)
+    vertex_frames = body["vertex_frames"]
+    for frame in np.unique(vertex_frames):
+        group = obj.vertex_groups.get(group_of_frame[int(frame)]) or obj.vertex_groups.new(name=group_of_frame[int(frame)])
+        group.add(np.flatnonzero(vertex_frames == frame).tolist(), 1.0, 'REPLACE')
+
+
+# --- finding the parts ----------------------------------------------------------------
+
+def target_object(rig, effector: str):
+    """The target empty of an effector: by pointer first, by name as fallback."""
+    prop = TARGET_PROPERTIES.get(effector)
+    obj = getattr(rig.reachpose, prop) if prop else None
+    if obj is not None and obj.name in bpy.data.objects:
+        return obj
+    return bpy.data.objects.get(naming.target_name(rig.name, effector))
+
+
+def wanted_effectors(rig, model) -> list[str]:
+    hands = rig.reachpose.hands
+    wanted = {'BOTH': ["right_hand", "left_hand"], 'RIGHT': ["right_hand"], 'LEFT': ["left_hand"]}[hands]
+    return [e for e in wanted if e in model.effector_names]
+
+
+def read_targets(rig, model) -> dict[str, np.ndarray]:
+    """Each wanted effector's target in the model frame (world -> rig object -> model)."""
+    matrix_world = np.array(rig.matrix_world)
+    targets = {}
+    for effector in wanted_effectors(rig, model):
+        obj = target_object(rig, effector)
+        if obj is None:
+            raise RigError(
+                f"rig '{rig.name}': target empty of {effector} is missing "
+                f"(no pointer and no object named '{naming.target_name(rig.name, effector)}')"
+            )
+        targets[effector] = frames.world_point_to_model(matrix_world, obj.matrix_world.translation)
+    return targets
+
+
+def check_bones(rig, specs) -> None:
+    for spec in specs:
+        if spec.name not in rig.pose.bones:
+            raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'")
+
+
+def stored_q(rig, model) -> np.ndarray:
+    q = np.asarray(rig.get(Q_PROPERTY, []), dtype=np.float64)
+    return q if q.shape == (model.dof_count,) else np.array(model.neutral)
+
+
+# --- posing ---------------------------------------------------------------------------
+
+def posed_bones(rig, specs):
+    return [rig.pose.bones[s.name] for s in specs if s.frame is not None]
+
+
+def apply_pose(rig, rig_data: CompiledRig, q) -> None:
+    """Poses the bones to posture q from the engine's frame transforms; does not key."""
+    specs = rig_data.specs
+    check_bones(rig, specs)
+    bones = []
+    for spec in specs:
+        parent = rig.data.bones[spec.name].parent
+        bones.append((spec.name, spec.frame, parent.name if parent else None))
+    rest = {spec.name: np.array(rig.data.bones[spec.name].matrix_local) for spec in specs}
+    bases = skeleton.pose_bases(rig_data.model, q, bones, rest)
+    for spec in specs:
+        if spec.frame is None:
+            continue
+        location, rotation, _scale = Matrix(bases[spec.name].tolist()).decompose()
+        pose_bone = rig.pose.bones[spec.name]
+        pose_bone.rotation_mode = 'QUATERNION'
+        pose_bone.location = location
+        pose_bone.rotation_quaternion = rotation
+        pose_bone.scale = (1.0, 1.0, 1.0)
+    rig[Q_PROPERTY] = [float(v) for v in q]
+
+
+def key_pose(rig, specs, frame: int) -> None:
+    for pose_bone in posed_bones(rig, specs):
+        pose_bone.keyframe_insert("location", frame=frame, group=pose_bone.name)
+        pose_bone.keyframe_insert("rotation_quaternion", frame=frame, group=pose_bone.name)
+
+
+def model_json_of(rig) -> dict:
+    return json.loads(rig[MODEL_PROPERTY])

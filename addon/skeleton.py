@@ -1,0 +1,125 @@
+"""The rig's skeleton derived from a reachpose model, and its poses: numpy only, no bpy.
+
+One bone per body segment. A segment is the link from a frame's parent origin to the
+frame's own origin; in Denavit-Hartenberg chains it is rigid in that frame, so the bone
+moves exactly as the frame does. Frames whose link has zero length (the extra axes of
+a multi-axis joint) get no bone of their own: their motion reaches the next segment's
+frame through forward kinematics. All positions come from ``frame_transforms(neutral)``:
+the model is the one source of the body.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from . import frames, naming
+
+# Links shorter than this (metres) are joint axes sharing a centre, not segments.
+_MIN_SEGMENT = 1e-6
+# Length of a bone that must exist for a zero-length frame (skin or effector on it).
+_STUB_LENGTH = 0.03
+# The root bone hangs below frame 0 so the first spine bone starts at its tail.
+_ROOT_LENGTH = 0.1
+
+
+@dataclass(frozen=True)
+class BoneSpec:
+    name: str
+    frame: int | None
+    """Model frame the bone moves with; None for the root bone (model frame 0)."""
+    parent: str | None
+    head: npt.NDArray[np.float64]
+    """Armature space, rest (neutral) posture."""
+    tail: npt.NDArray[np.float64]
+    roll_axis: npt.NDArray[np.float64]
+    """Armature-space direction the bone's z axis is turned towards."""
+    effector: str | None
+
+
+def bone_specs(model) -> list[BoneSpec]:
+    """The bones of a model's rig, parents first."""
+    world = model.frame_transforms(model.neutral)
+    parents = model.frame_parents
+    origins = world[:, :3, 3]
+    effector_of_frame = {}
+    for name, frame, point in zip(model.effector_names, model.effector_frames, model.effector_points):
+        effector_of_frame[model.frame_names.index(frame)] = (name, world[model.frame_names.index(frame)] @ np.append(point, 1.0))
+    skinned = {int(f) for f in np.unique(model.body_mesh()["vertex_frames"]) if f >= 0}
+
+    root_head = frames.point_model_to_rig([0.0, -_ROOT_LENGTH, 0.0])
+    specs = [BoneSpec(naming.ROOT_BONE, None, None, root_head, np.zeros(3), np.array([0.0, -1.0, 0.0]), None)]
+    bone_of_frame: dict[int, str] = {}
+    for i, name in enumerate(model.frame_names):
+        parent = parents[i]
+        head = origins[parent] if parent is not None else np.zeros(3)
+        effector = effector_of_frame.get(i)
+        tail = effector[1][:3] if effector else origins[i]
+        has_segment = np.linalg.norm(tail - head) > _MIN_SEGMENT
+        if not has_segment and i not in skinned and effector is None:
+            continue
+        if not has_segment:
+            tail = head + _STUB_LENGTH * world[i, :3, 1]
+        parent_bone = naming.ROOT_BONE
+        ancestor = parent
+        while ancestor is not None:
+            if ancestor in bone_of_frame:
+                parent_bone = bone_of_frame[ancestor]
+                break
+            ancestor = parents[ancestor]
+        bone = naming.bone_name(name)
+        bone_of_frame[i] = bone
+        specs.append(
+            BoneSpec(
+                name=bone,
+                frame=i,
+                parent=parent_bone,
+                head=frames.point_model_to_rig(head),
+                tail=frames.point_model_to_rig(tail),
+                roll_axis=frames.point_model_to_rig(world[i, :3, 0]),
+                effector=effector[0] if effector else None,
+            )
+        )
+    return specs
+
+
+def frame_of_vertex_group(model, specs: list[BoneSpec]) -> dict[int, str]:
+    """Body-mesh vertex frame (-1 = frame 0) -> the bone that skins it."""
+    out = {-1: naming.ROOT_BONE}
+    for spec in specs:
+        if spec.frame is not None:
+            out[spec.frame] = spec.name
+    return out
+
+
+def pose_bases(
+    model,
+    q: npt.ArrayLike,
+    bones: list[tuple[str, int | None, str | None]],
+    rest: dict[str, npt.NDArray[np.float64]],
+) -> dict[str, npt.NDArray[np.float64]]:
+    """Each bone's local pose matrix (Blender's ``matrix_basis``) for posture ``q``.
+
+    bones: (name, frame, parent bone) parents first; rest: each bone's armature-space
+    rest matrix (``bone.matrix_local``). The bone's posed armature-space matrix is its
+    rest matrix carried by its frame's motion from neutral to q, computed by the
+    engine's FK, so any valid model poses right whatever its joint axes.
+    """
+    neutral = model.frame_transforms(model.neutral)
+    posed = model.frame_transforms(np.asarray(q, dtype=np.float64))
+    motion = frames.transform_model_to_rig(posed @ np.linalg.inv(neutral))
+    armature_pose: dict[str, npt.NDArray[np.float64]] = {}
+    bases: dict[str, npt.NDArray[np.float64]] = {}
+    for name, frame, parent in bones:
+        rest_b = rest[name]
+        pose_b = motion[frame] @ rest_b if frame is not None else rest_b
+        armature_pose[name] = pose_b
+        if parent is None:
+            local = np.linalg.inv(rest_b) @ pose_b
+        else:
+            # Blender: pose_b = pose_parent @ (rest_parent^-1 @ rest_b) @ basis.
+            local = np.linalg.inv(rest_b) @ rest[parent] @ np.linalg.inv(armature_pose[parent]) @ pose_b
+        bases[name] = local
+    return bases

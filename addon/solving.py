@@ -1,0 +1,69 @@
+"""One solve of a rig: targets from the scene -> engine -> pose. Shared by the solve and
+bake operators and live mode, so they cannot drift apart."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import rig as rigmod
+
+
+@dataclass
+class Outcome:
+    status: str
+    q: np.ndarray
+    errors: dict[str, float] = field(default_factory=dict)
+    message: str | None = None
+
+    @property
+    def miss(self) -> float:
+        """The largest miss distance, metres in the model (rig-space) frame."""
+        return max(self.errors.values(), default=0.0)
+
+    @property
+    def reached(self) -> bool:
+        return self.status == "converged"
+
+    def describe(self) -> str:
+        per_hand = ", ".join(f"{name} {1000.0 * err:.1f} mm" for name, err in self.errors.items())
+        text = f"{self.status}; miss {per_hand}" if per_hand else self.status
+        return f"{text} ({self.message})" if self.message else text
+
+
+def locked_dofs(rig) -> list[str]:
+    return [dof.name for dof in rig.reachpose.dofs if dof.locked]
+
+
+def prepare(rig):
+    """Everything a solve needs from the scene, checked before anything changes."""
+    rig_data = rigmod.compiled(rig)
+    rigmod.check_bones(rig, rig_data.specs)
+    targets = rigmod.read_targets(rig, rig_data.model)
+    return rig_data, targets
+
+
+def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+    """Solves the rig for its target empties and poses it (no keys).
+
+    Raises RigError (missing empty or bone; nothing changed) or ValueError from the engine.
+    """
+    rig_data, targets = prepare(rig)
+    model = rig_data.model
+    locked = locked_dofs(rig)
+    if initial is None and (warm_start or locked):
+        # Locked joints are held at their current angle, so they need the current posture.
+        initial = rigmod.stored_q(rig, model)
+    solution = model.solve(targets=targets, initial=initial, locked=locked or None)
+    rigmod.apply_pose(rig, rig_data, solution.q)
+    outcome = Outcome(solution.status, np.array(solution.q), dict(solution.errors), solution.message)
+    record(rig, outcome)
+    return outcome
+
+
+def record(rig, outcome: Outcome) -> None:
+    settings = rig.reachpose
+    settings.status = outcome.status
+    settings.miss_right = outcome.errors.get("right_hand", 0.0)
+    settings.miss_left = outcome.errors.get("left_hand", 0.0)
