@@ -1,0 +1,142 @@
+"""Helpers imported inside a bpy subprocess (see conftest.run_blender)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+
+# The paper's three target sets, centimetres in model frame 0 (PAPER.md).
+PAPER_SETS = {
+    1: {"right_hand": (-41.7, -4.3, 38.7), "left_hand": (39.1, -4.4, 40.1)},
+    2: {"right_hand": (-65.3, 44.7, -41.0), "left_hand": (39.4, -5.2, 40.6)},
+    3: {"right_hand": (-41.3, 44.5, 60.9), "left_hand": (-36.4, 44.4, 63.8)},
+}
+TOLERANCE = 1e-3  # metres: every bpy-level check is "within 1 mm"
+
+
+def start_from_source():
+    """A factory-fresh Blender with the add-on registered from the source tree."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sys.path.insert(0, str(REPO))
+    import addon
+
+    addon.register()
+    return bpy, addon
+
+
+def add_human(model: str = "m50"):
+    import bpy
+
+    assert bpy.ops.reachpose.add_human(model=model) == {'FINISHED'}
+    return bpy.context.view_layer.objects.active
+
+
+def model_of(rig):
+    import reachpose
+
+    return reachpose.Model.from_json(rig["reachpose_model"])
+
+
+def target(rig, effector: str):
+    import bpy
+
+    return bpy.data.objects[f"{rig.name}.target.{effector}"]
+
+
+def model_to_world(rig, p_model_m) -> tuple[float, float, float]:
+    """Model frame -> armature space (x, -z, y) -> world, written out independently of the add-on."""
+    from mathutils import Vector
+
+    x, y, z = p_model_m
+    return tuple(rig.matrix_world @ Vector((x, -z, y)))
+
+
+def place_paper_set(rig, number: int) -> None:
+    """Puts the target empties (world location; they must be unparented) at a paper set."""
+    for effector, p_cm in PAPER_SETS[number].items():
+        target(rig, effector).location = model_to_world(rig, np.array(p_cm) / 100.0)
+
+
+def update() -> None:
+    import bpy
+
+    bpy.context.view_layer.update()
+
+
+def effector_tail_misses(rig) -> dict[str, float]:
+    """World distance of each reachpose_effector bone's tail from its target empty."""
+    update()
+    misses = {}
+    for pose_bone in rig.pose.bones:
+        effector = pose_bone.bone.get("reachpose_effector")
+        if effector is None:
+            continue
+        tail = rig.matrix_world @ pose_bone.tail
+        misses[effector] = (tail - target(rig, effector).matrix_world.translation).length
+    assert set(misses) == {"right_hand", "left_hand"}, misses
+    return misses
+
+
+def assert_reached(rig, scale: float = 1.0) -> None:
+    misses = effector_tail_misses(rig)
+    assert all(m < TOLERANCE * scale for m in misses.values()), misses
+
+
+def assert_limits_held(rig) -> None:
+    model = model_of(rig)
+    q = np.array(rig["reachpose_q"])
+    limits = model.dof_limits
+    assert np.all(q >= limits[:, 0] - 1e-9) and np.all(q <= limits[:, 1] + 1e-9), q
+
+
+def channelbag(rig):
+    from bpy_extras import anim_utils
+
+    anim = rig.animation_data
+    if anim is None or anim.action is None:
+        return None
+    return anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+
+
+def keys(rig) -> dict[str, dict[float, float]]:
+    """data_path[index] -> {frame: value} of every F-curve of the rig's action."""
+    bag = channelbag(rig)
+    if bag is None:
+        return {}
+    return {
+        f"{fc.data_path}[{fc.array_index}]": {kp.co[0]: kp.co[1] for kp in fc.keyframe_points}
+        for fc in bag.fcurves
+    }
+
+
+def posed_bone_names(rig) -> list[str]:
+    return [b.name for b in rig.data.bones if "reachpose_frame" in b]
+
+
+def assert_keyed_on(rig, frame: int) -> None:
+    all_keys = keys(rig)
+    for bone in posed_bone_names(rig):
+        for prop, n in (("location", 3), ("rotation_quaternion", 4)):
+            for i in range(n):
+                path = f'pose.bones["{bone}"].{prop}[{i}]'
+                assert frame in all_keys.get(path, {}), f"no key for {path} on frame {frame}"
+
+
+def pose_snapshot(rig) -> list[list[float]]:
+    update()
+    return [list(np.array(pb.matrix).ravel()) for pb in rig.pose.bones]
+
+
+def emit(result) -> None:
+    print("RESULT " + json.dumps(result), flush=True)
+
+
+__all__ = ["math"]

@@ -1,0 +1,176 @@
+"""add_human and solve from the source tree: the rig is the model, the hands reach."""
+
+from __future__ import annotations
+
+import pytest
+
+
+def test_add_human_builds_the_rig_from_the_model(run_blender):
+    result, _ = run_blender(
+        """
+        import numpy as np
+        from mathutils import Vector
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human("m50")
+        model = session.model_of(rig)
+        neutral = model.frame_transforms(model.neutral)
+        origins = {name: neutral[i, :3, 3] for i, name in enumerate(model.frame_names)}
+        assert rig.type == 'ARMATURE' and rig.reachpose.is_rig
+        # Rest pose = neutral: every frame-following bone ends at its frame's neutral origin.
+        for bone in rig.data.bones:
+            frame = bone.get("reachpose_frame")
+            if frame is None:
+                continue
+            x, y, z = origins[frame]
+            assert (bone.tail_local - Vector((x, -z, y))).length < 1e-6, bone.name
+        # Effector bones end exactly at the effector point; names follow .L/.R.
+        hands = model.forward(model.neutral)
+        effector_bones = {b.name: b["reachpose_effector"] for b in rig.data.bones if "reachpose_effector" in b}
+        assert effector_bones == {"palm.R": "right_hand", "palm.L": "left_hand"}, effector_bones
+        session.assert_reached(rig)  # the empties sit at the neutral hand positions
+        for effector in ("right_hand", "left_hand"):
+            empty = session.target(rig, effector)
+            assert empty.empty_display_type == 'SPHERE'
+            assert getattr(rig.reachpose, {"right_hand": "target_right", "left_hand": "target_left"}[effector]) == empty
+            x, y, z = hands[effector]
+            assert (empty.location - rig.matrix_world @ Vector((x, -z, y))).length < 1e-6
+        # The body is skinned: every vertex in exactly one group, named after a bone.
+        body = [c for c in rig.children if c.type == 'MESH'][0]
+        assert body.modifiers["Armature"].object == rig
+        groups = {g.index: g.name for g in body.vertex_groups}
+        assert set(groups.values()) <= {b.name for b in rig.data.bones}
+        assert all(len(v.groups) == 1 for v in body.data.vertices)
+        assert len(body.data.vertices) == len(model.body_mesh()["positions"])
+        assert model.to_json() == rig["reachpose_model"]
+        # Zero-length DH links are merged: fewer bones than frames, no zero-length bone.
+        assert len(rig.data.bones) < len(model.frame_names)
+        assert all(b.length > 1e-3 for b in rig.data.bones)
+        session.emit({"bones": [b.name for b in rig.data.bones]})
+        """
+    )
+    assert "shoulder_rotation.R" in result["bones"] and "root" in result["bones"]
+
+
+def test_paper_sets_are_reached_and_keyed(run_blender):
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        for number, frame in ((1, 1), (2, 5), (3, 9)):
+            bpy.context.scene.frame_set(frame)
+            session.place_paper_set(rig, number)
+            assert bpy.ops.reachpose.solve() == {'FINISHED'}
+            assert rig.reachpose.status == "converged", rig.reachpose.status
+            session.assert_reached(rig)
+            session.assert_keyed_on(rig, frame)
+            session.assert_limits_held(rig)
+        # Only the keyed frames carry keys, and the root bone is never keyed.
+        frames = {f for k in session.keys(rig).values() for f in k}
+        assert frames == {1.0, 5.0, 9.0}, frames
+        assert not any('"root"' in path for path in session.keys(rig))
+        """
+    )
+
+
+@pytest.mark.parametrize("set_number", [1, 2, 3])
+def test_moved_rotated_scaled_rig_and_parented_empty(run_blender, set_number):
+    run_blender(
+        f"""
+        import math
+        from mathutils import Matrix, Vector
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        rig.location = (1.0, -2.0, 0.3)
+        rig.rotation_euler = (0.0, 0.0, math.radians(90.0))
+        rig.scale = (1.5, 1.5, 1.5)
+        session.update()
+        session.place_paper_set(rig, {set_number})
+        # The left target hangs under a carrier that is itself moved and turned.
+        carrier = bpy.data.objects.new("carrier", None)
+        bpy.context.scene.collection.objects.link(carrier)
+        carrier.location = (-3.0, 0.5, 1.0)
+        carrier.rotation_euler = (0.3, 0.0, 1.1)
+        session.update()
+        left = session.target(rig, "left_hand")
+        world = left.matrix_world.copy()
+        left.parent = carrier
+        left.matrix_world = world
+        carrier.location.x += 0.0  # unchanged world position of the target, new parenting
+        session.update()
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        session.assert_reached(rig)
+        session.assert_limits_held(rig)
+        # Move the carrier: the target follows it, and a new solve follows the target.
+        carrier.location = (-3.0, 0.45, 1.02)
+        session.update()
+        bpy.context.scene.frame_set(2)
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        session.assert_reached(rig)
+        session.assert_keyed_on(rig, 2)
+        """
+    )
+
+
+def test_out_of_reach_warns_and_applies_the_closest_posture(run_blender):
+    _, output = run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        far = (-200.0, 40.0, 30.0)  # 2 m to the right: no arm reaches
+        session.target(rig, "right_hand").location = session.model_to_world(rig, np.array(far) / 100)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "unreachable"
+        model = session.model_of(rig)
+        expected = model.solve(right=far, left=model.forward(model.neutral)["left_hand"] * 100, unit="cm")
+        miss = session.effector_tail_misses(rig)["right_hand"]
+        assert abs(miss - expected.errors["right_hand"]) < 1e-3, (miss, expected.errors)
+        assert abs(rig.reachpose.miss_right - expected.errors["right_hand"]) < 1e-6
+        session.assert_keyed_on(rig, 1)
+        session.assert_limits_held(rig)
+        """
+    )
+    assert "Warning" in output and "out of reach" in output and " mm" in output
+
+
+def test_missing_empty_or_bone_is_an_error_naming_it_and_changes_nothing(run_blender):
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        before = session.pose_snapshot(rig)
+        # Found by name when the pointer is cleared.
+        rig.reachpose.target_left = None
+        assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
+        bpy.ops.reachpose.reset_pose()
+        before = session.pose_snapshot(rig)
+        q_before = list(rig["reachpose_q"])
+        bpy.data.objects.remove(session.target(rig, "left_hand"))
+        try:
+            bpy.ops.reachpose.solve()
+        except RuntimeError as err:
+            assert "Human.target.left_hand" in str(err) and "missing" in str(err), err
+        else:
+            raise AssertionError("solve without a left target did not fail")
+        assert session.pose_snapshot(rig) == before
+        assert list(rig["reachpose_q"]) == q_before
+        assert session.keys(rig) == {}
+        # A missing bone is named too.
+        bpy.ops.object.mode_set(mode='EDIT')
+        rig.data.edit_bones["palm.R"].name = "renamed"
+        bpy.ops.object.mode_set(mode='OBJECT')
+        try:
+            bpy.ops.reachpose.solve()
+        except RuntimeError as err:
+            assert "palm.R" in str(err), err
+        else:
+            raise AssertionError("solve without palm.R did not fail")
+        assert session.keys(rig) == {}
+        """
+    )
