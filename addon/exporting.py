@@ -69,6 +69,6 @@ def export_usd(context, rig, filepath: str, whole_scene: bool = False) -> set[st
             export_armatures=True,
             only_deform_bones=False,
             export_materials=True,
-            export_custom_properties=True,
+            export_custom_properties=False,  # the model JSON is for Blender, not for USD viewers
             evaluation_mode='RENDER',
         )

@@ -1,0 +1,157 @@
+"""glTF and USD written by Blender's exporters, read back by pygltflib and pxr."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pygltflib
+import pytest
+
+KEYED_FRAME = 10
+FPS = 24
+
+SCENE = """
+import json
+import numpy as np
+import session
+bpy, addon = session.start_from_source()
+scene = bpy.context.scene
+rig = session.add_human()
+rig.location = (0.4, -0.2, rig.location.z)
+rig.rotation_euler = (0.0, 0.0, 0.5)
+session.update()
+scene.frame_set(1)
+assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+scene.frame_set({frame})
+session.place_paper_set(rig, 3)
+assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+session.update()
+posed = {{pb.name: list(rig.matrix_world @ pb.head) for pb in rig.pose.bones}}
+rest = {{b.name: list(rig.matrix_world @ b.head_local) for b in rig.data.bones}}
+model = session.model_of(rig)
+neutral = model.frame_transforms(model.neutral)
+# The rest heads are the model's neutral frame origins (a parent frame's origin heads each bone).
+from mathutils import Vector
+for b in rig.data.bones:
+    frame = b.get("reachpose_frame")
+    if frame:
+        parent = model.frame_parents[model.frame_names.index(frame)]
+        x, y, z = neutral[parent, :3, 3] if parent is not None else (0.0, 0.0, 0.0)
+        assert (b.head_local - Vector((x, -z, y))).length < 1e-6, b.name
+selected = [o.name for o in bpy.context.view_layer.objects if o.select_get()]
+result = bpy.ops.reachpose.{op}(filepath={path!r})
+assert result == {{'FINISHED'}}, result
+assert [o.name for o in bpy.context.view_layer.objects if o.select_get()] == selected
+session.emit({{"posed": posed, "rest": rest}})
+"""
+
+
+def blender_to_gltf(p) -> np.ndarray:
+    x, y, z = p
+    return np.array([x, z, -y])
+
+
+def _accessor(gltf: pygltflib.GLTF2, blob: bytes, index: int) -> np.ndarray:
+    accessor = gltf.accessors[index]
+    view = gltf.bufferViews[accessor.bufferView]
+    width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[accessor.type]
+    assert accessor.componentType == pygltflib.FLOAT
+    start = (view.byteOffset or 0) + (accessor.byteOffset or 0)
+    data = np.frombuffer(blob, dtype="<f4", count=accessor.count * width, offset=start)
+    return data.reshape(accessor.count, width).astype(np.float64)
+
+
+def _quat_matrix(x, y, z, w) -> np.ndarray:
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _world_positions(gltf: pygltflib.GLTF2, blob: bytes, time: float | None) -> dict[str, np.ndarray]:
+    """Every node's world position, with the animation sampled at a key time (None: rest TRS)."""
+    trs = {}
+    for i, node in enumerate(gltf.nodes):
+        trs[i] = {
+            "translation": np.array(node.translation or [0, 0, 0], dtype=float),
+            "rotation": np.array(node.rotation or [0, 0, 0, 1], dtype=float),
+            "scale": np.array(node.scale or [1, 1, 1], dtype=float),
+        }
+    if time is not None:
+        for animation in gltf.animations:
+            for channel in animation.channels:
+                sampler = animation.samplers[channel.sampler]
+                times = _accessor(gltf, blob, sampler.input)[:, 0]
+                key = int(np.argmin(np.abs(times - time)))
+                assert abs(times[key] - time) < 1e-4, (times, time)
+                trs[channel.target.node][channel.target.path] = _accessor(gltf, blob, sampler.output)[key]
+    local = {}
+    for i, t in trs.items():
+        m = np.eye(4)
+        m[:3, :3] = _quat_matrix(*t["rotation"]) * t["scale"]
+        m[:3, 3] = t["translation"]
+        local[i] = m
+    parent = {c: i for i, n in enumerate(gltf.nodes) for c in (n.children or [])}
+    world = {}
+
+    def resolve(i: int) -> np.ndarray:
+        if i not in world:
+            world[i] = (resolve(parent[i]) @ local[i]) if i in parent else local[i]
+        return world[i]
+
+    return {gltf.nodes[i].name: resolve(i)[:3, 3] for i in range(len(gltf.nodes))}
+
+
+def test_gltf_keeps_skin_animation_and_the_neutral_bind_pose(run_blender, out_dir):
+    path = out_dir / "human.glb"
+    result, _ = run_blender(SCENE.format(frame=KEYED_FRAME, op="export_gltf", path=str(path)))
+    gltf = pygltflib.GLTF2().load(str(path))
+    blob = gltf.binary_blob()
+    joints = {gltf.nodes[j].name for j in gltf.skins[0].joints}
+    assert joints == set(result["posed"])
+    assert any(m.primitives[0].attributes.JOINTS_0 is not None for m in gltf.meshes)
+    posed = _world_positions(gltf, blob, KEYED_FRAME / FPS)
+    rest = _world_positions(gltf, blob, None)
+    for name in joints:
+        assert np.linalg.norm(posed[name] - blender_to_gltf(result["posed"][name])) < 1e-3, name
+        assert np.linalg.norm(rest[name] - blender_to_gltf(result["rest"][name])) < 1e-3, name
+    # The inverse bind matrices are the rest (neutral) pose too.
+    ibm = _accessor(gltf, blob, gltf.skins[0].inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)
+    for k, j in enumerate(gltf.skins[0].joints):
+        name = gltf.nodes[j].name
+        bind = np.linalg.inv(ibm[k])[:3, 3]
+        assert np.linalg.norm(bind - blender_to_gltf(result["rest"][name])) < 1e-3, name
+
+
+def test_usd_keeps_skel_animation_and_the_neutral_bind_pose(run_blender, out_dir):
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    path = out_dir / "human.usda"
+    result, _ = run_blender(SCENE.format(frame=KEYED_FRAME, op="export_usd", path=str(path)))
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    skeletons = [p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton)]
+    assert len(skeletons) == 1
+    skeleton = UsdSkel.Skeleton(skeletons[0])
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(skeletons[0].GetParent()), Usd.TraverseInstanceProxies())
+    query = cache.GetSkelQuery(skeleton)
+    names = [str(j).split("/")[-1] for j in query.GetJointOrder()]
+    by_usd_name = {name.replace(".", "_"): name for name in result["posed"]}
+    assert sorted(names) == sorted(by_usd_name)
+    skel_to_world = np.array(UsdGeom.Xformable(skeletons[0]).ComputeLocalToWorldTransform(KEYED_FRAME)).T
+    posed = query.ComputeJointSkelTransforms(KEYED_FRAME)
+    binds = skeleton.GetBindTransformsAttr().Get()
+    rest_world = np.array(UsdGeom.Xformable(skeletons[0]).ComputeLocalToWorldTransform(1)).T  # the rig object does not move
+    assert len(binds) == len(names)
+    for k, usd_name in enumerate(names):
+        name = by_usd_name[usd_name]
+        head = (skel_to_world @ np.array(posed[k]).T)[:3, 3]
+        assert np.linalg.norm(head - np.array(result["posed"][name])) < 1e-3, name
+        bind_head = (rest_world @ np.array(binds[k]).T)[:3, 3]
+        assert np.linalg.norm(bind_head - np.array(result["rest"][name])) < 1e-3, name
