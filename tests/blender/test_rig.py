@@ -46,6 +46,7 @@ def test_add_human_builds_the_rig_from_the_model(run_blender):
         # Zero-length DH links are merged: fewer bones than frames, no zero-length bone.
         assert len(rig.data.bones) < len(model.frame_names)
         assert all(b.length > 1e-3 for b in rig.data.bones)
+        assert bpy.types.REACHPOSE_PT_posture.bl_category == "Posture"
         session.emit({"bones": [b.name for b in rig.data.bones]})
         """
     )
