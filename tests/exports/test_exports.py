@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,8 @@ import reachpose
 from pxr import Usd, UsdGeom, UsdSkel
 
 ROOT = Path(__file__).resolve().parents[2]
-CLI = ROOT / "target" / "release" / "reachpose"
+# Where cargo put the release binary (CARGO_TARGET_DIR, as cargo reads it, else target/).
+CLI = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")).resolve() / "release" / "reachpose"
 CABIN = ROOT / "scenes" / "vehicle_interior" / "cabin.glb"
 TASKS = ROOT / "scenes" / "vehicle_interior" / "tasks.csv"
 RENDER = ROOT / "scenes" / "vehicle_interior" / "render.py"
