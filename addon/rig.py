@@ -6,7 +6,6 @@ context's view layer, and edit mode is entered only to make the bones.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -53,12 +52,16 @@ def compiled(rig) -> CompiledRig:
 
 
 def active_rig(context):
-    """The active object if it is a reachpose rig, or the rig a selected target/mesh belongs to."""
+    """The active object if it is a reachpose rig, else the rig whose body mesh or target
+    empty is active (so dragging a target keeps the panel and operators on its rig)."""
     obj = context.view_layer.objects.active
-    if is_rig(obj):
+    if obj is None or is_rig(obj):
         return obj
-    if obj is not None and is_rig(obj.parent):
+    if is_rig(obj.parent):
         return obj.parent
+    for candidate in context.view_layer.objects:
+        if is_rig(candidate) and any(target_object(candidate, e) == obj for e in TARGET_PROPERTIES):
+            return candidate
     return None
 
 
@@ -221,7 +224,3 @@ def key_pose(rig, specs, frame: int) -> None:
     for pose_bone in posed_bones(rig, specs):
         pose_bone.keyframe_insert("location", frame=frame, group=pose_bone.name)
         pose_bone.keyframe_insert("rotation_quaternion", frame=frame, group=pose_bone.name)
-
-
-def model_json_of(rig) -> dict:
-    return json.loads(rig[MODEL_PROPERTY])

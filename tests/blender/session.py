@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -138,5 +137,3 @@ def pose_snapshot(rig) -> list[list[float]]:
 def emit(result) -> None:
     print("RESULT " + json.dumps(result), flush=True)
 
-
-__all__ = ["math"]

@@ -175,3 +175,21 @@ def test_missing_empty_or_bone_is_an_error_naming_it_and_changes_nothing(run_ble
         assert session.keys(rig) == {}
         """
     )
+
+
+def test_a_second_human_has_its_own_targets_and_a_selected_target_finds_its_rig(run_blender):
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        first = session.add_human("m50")
+        second = session.add_human("f05")
+        assert second.name == "Human.001" and second.reachpose.model_name == "f05"
+        assert second.reachpose.target_right.name == "Human.001.target.right_hand"
+        session.place_paper_set(first, 1)
+        bpy.context.view_layer.objects.active = session.target(first, "right_hand")
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        session.assert_reached(first)
+        assert session.keys(second) == {}
+        """
+    )
