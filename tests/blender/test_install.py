@@ -5,8 +5,9 @@ from __future__ import annotations
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
-from conftest import REPO
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_build_makes_a_zip_with_the_manifest_at_its_root(tmp_path):

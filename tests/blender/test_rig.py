@@ -53,23 +53,24 @@ def test_add_human_builds_the_rig_from_the_model(run_blender):
     assert "shoulder_rotation.R" in result["bones"] and "root" in result["bones"]
 
 
-def test_paper_sets_are_reached_and_keyed(run_blender):
+@pytest.mark.parametrize("model", ["m50", "f05", "m95"])
+def test_paper_sets_are_reached_and_keyed(run_blender, model):
     run_blender(
-        """
+        f"""
         import session
         bpy, addon = session.start_from_source()
-        rig = session.add_human()
+        rig = session.add_human({model!r})
         for number, frame in ((1, 1), (2, 5), (3, 9)):
             bpy.context.scene.frame_set(frame)
             session.place_paper_set(rig, number)
-            assert bpy.ops.reachpose.solve() == {'FINISHED'}
+            assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
             assert rig.reachpose.status == "converged", rig.reachpose.status
             session.assert_reached(rig)
             session.assert_keyed_on(rig, frame)
             session.assert_limits_held(rig)
         # Only the keyed frames carry keys, and the root bone is never keyed.
-        frames = {f for k in session.keys(rig).values() for f in k}
-        assert frames == {1.0, 5.0, 9.0}, frames
+        frames = {{f for k in session.keys(rig).values() for f in k}}
+        assert frames == {{1.0, 5.0, 9.0}}, frames
         assert not any('"root"' in path for path in session.keys(rig))
         """
     )
@@ -193,3 +194,39 @@ def test_a_second_human_has_its_own_targets_and_a_selected_target_finds_its_rig(
         assert session.keys(second) == {}
         """
     )
+
+
+def test_posture_panel_draws_against_a_recording_layout(run_blender):
+    """Headless Blender has no UI to draw into; a stand-in layout checks that every
+    property and operator the panel names exists."""
+    result, _ = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        seen = {"props": [], "operators": []}
+
+        class Layout:
+            def __getattr__(self, name):
+                return lambda *args, **kwargs: Layout()
+            def prop(self, data, name, **kwargs):
+                assert name in data.bl_rna.properties, name
+                seen["props"].append(name)
+            def operator(self, idname, **kwargs):
+                category, op = idname.split(".")
+                assert hasattr(getattr(bpy.ops, category), op), idname
+                seen["operators"].append(idname)
+                return Layout()
+            def __setattr__(self, name, value):
+                pass
+
+        class Panel:
+            layout = Layout()
+
+        addon.panel.REACHPOSE_PT_posture.draw(Panel(), bpy.context)  # no rig yet
+        session.add_human()
+        addon.panel.REACHPOSE_PT_posture.draw(Panel(), bpy.context)
+        session.emit(seen)
+        """
+    )
+    assert {"reachpose.solve", "reachpose.bake", "reachpose.export_gltf", "reachpose.export_usd"} <= set(result["operators"])
+    assert {"live", "target_right", "target_left", "hands"} <= set(result["props"])
