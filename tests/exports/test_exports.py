@@ -248,6 +248,8 @@ def test_every_task_is_posed_into_the_cabin(posed_tasks):
             before, after = cabin[kind], posed[kind]
             assert after[: len(before)] == before, kind
         assert posed_binary[: len(cabin_binary)] == cabin_binary
+        (human,) = [n for n in posed["nodes"] if n.get("name") == "reachpose_root"]
+        assert human["extras"]["model"] == MODEL.name and human["extras"]["solver"]
         worlds = node_worlds(path)
         for hand, node in (("right_hand", task["right_target"]), ("left_hand", task["left_target"])):
             if not node:

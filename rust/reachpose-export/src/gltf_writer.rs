@@ -316,6 +316,8 @@ pub(crate) fn add_human(
         }
         nodes.push(node);
     }
+    // Provenance on the human's root too: in a scene posed into, the asset is the scene's.
+    builder.root.nodes[nodes[0].value()].extras = crate::provenance_extras(export);
 
     // Skin: inverse bind matrices of the neutral posture in the model frame (the mesh's
     // space); the root's placement applies to mesh and joints alike.

@@ -150,7 +150,7 @@ fn asset(export: &HumanExport) -> gltf_json::Asset {
     }
 }
 
-fn provenance_extras(export: &HumanExport) -> gltf_json::Extras {
+pub(crate) fn provenance_extras(export: &HumanExport) -> gltf_json::Extras {
     if export.provenance.is_null() {
         return None;
     }
