@@ -25,10 +25,13 @@ tests/python/setup_env.sh
 .venv/bin/python -m pip install --quiet --disable-pip-version-check \
     "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0"
 
+echo "== the Blender extension zip (dist/reachpose-<version>.zip)"
+.venv/bin/python addon/build.py
+
 echo "== the Khronos glTF validator (npm)"
 npm ci --silent --prefix tests/exports
 
 echo "== pytest"
-.venv/bin/python -m pytest -q tests/python tests/exports
+.venv/bin/python -m pytest -q tests/python tests/exports tests/blender
 
 echo "== all tests passed"
