@@ -37,10 +37,15 @@ class REACHPOSE_OT_add_human(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default='m50')
+    posture: EnumProperty(
+        name="Legs",
+        items=[('standing', "Standing", "Standing legs"), ('seated', "Seated", "Seated legs (the thighs forward)")],
+        default='standing',
+    )
 
     def execute(self, context):
         try:
-            rig = rigmod.add_human(context, self.model)
+            rig = rigmod.add_human(context, self.model, posture=self.posture)
         except ValueError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

@@ -67,10 +67,11 @@ def active_rig(context):
 
 # --- building ---------------------------------------------------------------------------
 
-def add_human(context, model_name: str, name: str = "Human"):
+def add_human(context, model_name: str, name: str = "Human", posture: str = "standing"):
+    """posture: the legs of the body mesh, "standing" or "seated" (frame 0 is the origin either way)."""
     model = reachpose.Model.builtin(model_name)
     specs = skeleton.bone_specs(model)
-    body = model.body_mesh()
+    body = model.body_mesh(posture=posture)
     collection = context.collection or context.scene.collection
 
     if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != 'OBJECT':
