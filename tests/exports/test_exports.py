@@ -180,8 +180,20 @@ def test_gltf_joints_are_the_engines_frame_transforms(single, out):
         assert np.linalg.norm(worlds[f"target_{name}"][:3, 3] - effector["target"]) < 1e-6
 
 
-def test_usd_joints_equal_fk_at_every_time_sample(single, batch, out):
-    for path, rows in [(out / "single.usda", [single]), (out / "batch.usda", batch)]:
+def paper_solutions() -> dict[str, dict]:
+    """The engine's answers for the files `paper --out` writes, by file stem."""
+    solutions = {}
+    for n, (right, left) in enumerate(PAPER_SETS_CM, start=1):
+        for mode, hands in (("dual", {"right": right, "left": left}), ("single", {"right": right})):
+            solution = MODEL.solve(**hands, unit="cm")
+            solutions[f"set{n}_{mode}"] = {"q": list(solution.q)}
+    return solutions
+
+
+def test_usd_joints_equal_fk_at_every_time_sample(single, batch, paper, out):
+    files = [(out / "single.usda", [single]), (out / "batch.usda", batch)]
+    files += [(paper / f"{stem}.usda", [row]) for stem, row in paper_solutions().items()]
+    for path, rows in files:
         stage = Usd.Stage.Open(str(path))
         assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
         assert UsdGeom.GetStageUpAxis(stage) == "Y"
