@@ -9,6 +9,11 @@ import numpy as np
 
 from . import rig as rigmod
 
+OBJECTIVE_PROPERTY = "reachpose_objective"
+"""Custom property on the rig object: the last solve's objective (NaN after a reset)."""
+ERRORS_PROPERTY = "reachpose_errors"
+"""Custom property on the rig object: the last solve's miss distance per effector (metres, double)."""
+
 
 @dataclass
 class Outcome:
@@ -16,6 +21,7 @@ class Outcome:
     q: np.ndarray
     errors: dict[str, float] = field(default_factory=dict)
     message: str | None = None
+    objective: float = float("nan")
 
     @property
     def miss(self) -> float:
@@ -57,7 +63,9 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     rigmod.apply_pose(rig, rig_data, solution.q)
-    outcome = Outcome(solution.status, np.array(solution.q), dict(solution.errors), solution.message)
+    outcome = Outcome(
+        solution.status, np.array(solution.q), dict(solution.errors), solution.message, float(solution.objective)
+    )
     record(rig, outcome)
     return outcome
 
@@ -67,3 +75,6 @@ def record(rig, outcome: Outcome) -> None:
     settings.status = outcome.status
     settings.miss_right = outcome.errors.get("right_hand", 0.0)
     settings.miss_left = outcome.errors.get("left_hand", 0.0)
+    # Full precision for scripts (the FloatProperties above are single precision).
+    rig[OBJECTIVE_PROPERTY] = outcome.objective
+    rig[ERRORS_PROPERTY] = {name: float(err) for name, err in outcome.errors.items()}
