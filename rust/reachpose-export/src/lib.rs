@@ -22,7 +22,6 @@ use thiserror::Error;
 pub use gltf_writer::FPS;
 pub use scene::Scene;
 pub use skeleton::{Joint, ROOT_JOINT, Skeleton};
-pub use usd_writer::usda;
 
 /// What cannot be exported, and why.
 #[non_exhaustive]
@@ -136,7 +135,7 @@ pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
 /// The .usda text of a human alone (validated like [`glb`]).
 pub fn usd(export: &HumanExport) -> Result<String, ExportError> {
     export.validate()?;
-    usda(export)
+    usd_writer::usda(export)
 }
 
 fn asset(export: &HumanExport) -> gltf_json::Asset {

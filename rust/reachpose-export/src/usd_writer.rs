@@ -17,7 +17,7 @@ use crate::{ExportError, HumanExport};
 const ROOT_PRIM: &str = "Human";
 
 /// The .usda text of `export`.
-pub fn usda(export: &HumanExport) -> Result<String, ExportError> {
+pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     let model = export.model;
     let skeleton = Skeleton::new(model, export.postures);
     let count = export.postures.len();
