@@ -1,0 +1,385 @@
+#!/usr/bin/env python3
+"""Headless batch: poses the digital human for every row of a task table, renders it,
+optionally exports glTF/USD, and writes summary.csv and a contact sheet.
+
+    python addon/batch.py --tasks TASKS.csv --out DIR [--scene SCENE]
+        [--render workbench|cycles] [--resolution WxH] [--camera NAME] [--gltf] [--usd]
+        [--workers N] [--resume | --overwrite] [--model m50|f05|m95]
+
+Needs a Python with the `bpy` module (PyPI bpy 5.0.x) and the `reachpose` wheel, e.g.
+the repository's .venv. Every posture comes from the extension's own operators
+(reachpose.add_human, reachpose.solve, reachpose.export_gltf / export_usd), loaded from
+this folder; this file only drives them. Each task is a cold solve (from neutral), so
+results depend neither on the order of the rows nor on the number of workers.
+
+Exit code: 0 when every task was answered (``unreachable`` is an answer), 1 when any
+task failed, 2 for bad arguments (nothing is touched).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+import batch_tasks as bt
+
+RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
+SCENE_SUFFIXES = {".blend", ".glb", ".gltf", ".py"}
+SUMMARY = "summary.csv"
+CONTACT_SHEET = "contact_sheet.png"
+TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
+
+
+# --- arguments --------------------------------------------------------------------------
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="batch.py", description=__doc__.split("\n\n")[0].replace("\n", " "),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--tasks", type=Path, required=True, help="task table (CSV)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--scene", type=Path, help="a .blend, a .glb/.gltf (imported) or a .py scene script")
+    parser.add_argument("--render", choices=sorted(RENDER_ENGINES), default="workbench")
+    parser.add_argument("--resolution", default="640x480", help="WxH in pixels (default 640x480)")
+    parser.add_argument("--camera", help="name of the camera object to render from")
+    parser.add_argument("--gltf", action="store_true", help="export a .glb per task")
+    parser.add_argument("--usd", action="store_true", help="export a .usdc per task")
+    parser.add_argument("--workers", type=int, default=1, help="bpy processes (default 1)")
+    parser.add_argument("--model", choices=("m50", "f05", "m95"), default="m50",
+                        help="body model of the added human (default m50)")
+    again = parser.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true", help="skip tasks whose outputs are complete")
+    again.add_argument("--overwrite", action="store_true", help="redo every task in a non-empty DIR")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        return args
+    try:
+        w, h = (int(v) for v in args.resolution.lower().split("x"))
+        if w < 1 or h < 1:
+            raise ValueError
+        args.size = (w, h)
+    except ValueError:
+        parser.error(f"--resolution must be WxH with positive integers, got {args.resolution!r}")
+    if args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
+    if not args.tasks.is_file():
+        parser.error(f"no such tasks file: {args.tasks}")
+    if args.scene is not None:
+        if not args.scene.is_file():
+            parser.error(f"no such scene file: {args.scene}")
+        if args.scene.suffix.lower() not in SCENE_SUFFIXES:
+            parser.error(f"--scene must be a .blend, .glb, .gltf or .py file, got {args.scene}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} exists and is not a folder")
+    if args.out.is_dir() and any(args.out.iterdir()) and not (args.resume or args.overwrite):
+        parser.error(f"--out {args.out} is not empty: pass --resume to finish it or --overwrite to redo it")
+    return args
+
+
+# --- the driving process ------------------------------------------------------------------
+
+def fingerprint(args) -> dict:
+    """What a finished task's outputs depend on besides its own row."""
+    scene = None
+    if args.scene is not None:
+        data = args.scene.read_bytes()
+        scene = {"path": str(args.scene.resolve()), "sha256": hashlib.sha256(data).hexdigest()}
+    return {"scene": scene, "model": args.model, "render": args.render, "size": list(args.size),
+            "camera": args.camera, "gltf": args.gltf, "usd": args.usd}
+
+
+class Pool:
+    """N worker processes (``batch.py --worker``), fed one task at a time over stdin,
+    answering over a pipe; Blender's own output goes to a log file."""
+
+    def __init__(self, args, config_path: Path, log_dir: Path):
+        self.args, self.config_path, self.log_dir = args, config_path, log_dir
+        self.events: queue.Queue = queue.Queue()
+        self.workers: dict[int, dict] = {}
+        self.spawned = 0
+
+    def spawn(self) -> int:
+        wid = self.spawned
+        self.spawned += 1
+        read_fd, write_fd = os.pipe()
+        log = open(self.log_dir / f"worker-{wid}.log", "ab")  # noqa: SIM115 (the child keeps it)
+        env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+        proc = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--tasks", "-", "--out", "-",
+             "--worker", f"{self.config_path}:{write_fd}"],
+            stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, pass_fds=(write_fd,), env=env,
+            start_new_session=False,
+        )
+        os.close(write_fd)
+        log.close()
+        worker = {"proc": proc, "task": None, "ready": False}
+        self.workers[wid] = worker
+        threading.Thread(target=self._read, args=(wid, read_fd), daemon=True).start()
+        return wid
+
+    def _read(self, wid: int, fd: int) -> None:
+        with os.fdopen(fd, "r", encoding="utf-8") as pipe:
+            for line in pipe:
+                try:
+                    self.events.put((wid, json.loads(line)))
+                except ValueError:
+                    pass
+        self.workers[wid]["proc"].wait()
+        self.events.put((wid, {"event": "exit", "code": self.workers[wid]["proc"].returncode}))
+
+    def send(self, wid: int, task: bt.Task | None) -> None:
+        worker = self.workers[wid]
+        worker["task"] = task
+        try:
+            worker["proc"].stdin.write((json.dumps(task.to_json() if task else None) + "\n").encode())
+            worker["proc"].stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # its exit event follows
+
+    def stop(self) -> None:
+        for worker in self.workers.values():
+            proc = worker["proc"]
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for worker in self.workers.values():
+            try:
+                worker["proc"].wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                worker["proc"].kill()
+
+
+def _clear(folder: Path) -> None:
+    for stale in folder.iterdir():
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale)
+        else:
+            stale.unlink()
+
+
+def failed_record(task: bt.Task, reason: str, fp: dict) -> dict:
+    return {"task": task.name, "index": task.index, "status": bt.FAILED, "message": reason,
+            "fingerprint": fp, "row": task.row, "files": {}}
+
+
+def run(args) -> int:
+    try:
+        tasks = bt.read_tasks(args.tasks)
+    except bt.TableError as err:
+        print(f"batch.py: error: {err}", file=sys.stderr)
+        return 2
+    fp = fingerprint(args)
+    for task in tasks:
+        task_fp = dict(fp, row=task.row)
+        task.fingerprint = task_fp
+    out: Path = args.out
+    state = out / bt.STATE_DIR
+    tmp = state / "tmp"
+    if args.overwrite and state.is_dir():
+        shutil.rmtree(state)
+    tmp.mkdir(parents=True, exist_ok=True)
+    _clear(tmp)  # whatever an interrupted run left half-written
+
+    records: dict[int, dict] = {}
+    pending: list[bt.Task] = []
+    for task in tasks:
+        record = bt.load_record(out, task) if args.resume else None
+        if bt.is_complete(record, out, task.fingerprint) and record.get("index") == task.index:
+            records[task.index] = record
+        else:
+            pending.append(task)
+    skipped = len(records)
+
+    config = {"scene": str(args.scene.resolve()) if args.scene else None, "model": args.model,
+              "render": args.render, "size": list(args.size), "camera": args.camera,
+              "gltf": args.gltf, "usd": args.usd, "out": str(out.resolve()), "tmp": str(tmp.resolve()),
+              "fingerprint": fp}
+    config_path = state / "config.json"
+    bt.write_atomic(config_path, json.dumps(config, indent=1))
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), initial=skipped, unit="task", desc="reachpose batch", dynamic_ncols=True,
+               file=sys.stderr)
+    if skipped:
+        bar.write(f"resume: {skipped} of {len(tasks)} tasks already complete, skipped")
+    pool = Pool(args, config_path, state)
+    interrupted = False
+    try:
+        queue_ = list(pending)
+        deaths = 0
+        for _ in range(min(args.workers, len(queue_))):
+            pool.spawn()
+
+        def fail(task: bt.Task, reason: str) -> None:
+            record = failed_record(task, reason, task.fingerprint)
+            bt.write_atomic(bt.record_path(out, task), json.dumps(record))
+            records[task.index] = record
+            bar.update(1)
+
+        while any(not w.get("done") for w in pool.workers.values()):
+            wid, event = pool.events.get()
+            worker = pool.workers[wid]
+            kind = event.get("event")
+            if kind in ("ready", "result"):
+                if kind == "result":
+                    task, record = worker["task"], event["record"]
+                    records[task.index] = record
+                    bar.set_postfix_str(f"{task.name}: {record['status']}", refresh=False)
+                    bar.update(1)
+                worker["ready"] = True
+                pool.send(wid, queue_.pop(0) if queue_ else None)
+            elif kind == "fatal":
+                worker["fatal"] = event["message"]
+            elif kind == "exit":
+                worker["done"] = True
+                task, worker["task"] = worker["task"], None
+                if worker.get("fatal"):
+                    # The scene does not load (or the add-on does not): no task can run.
+                    for t in ([task] if task else []) + queue_:
+                        fail(t, worker["fatal"])
+                    queue_.clear()
+                    continue
+                if task is not None:
+                    fail(task, f"worker process ended (exit code {event['code']}) during this task")
+                if event["code"] != 0:
+                    deaths += 1
+                    if queue_ and deaths <= max(3, args.workers):
+                        pool.spawn()
+                    elif queue_ and not any(not w.get("done") for w in pool.workers.values()):
+                        for t in queue_:
+                            fail(t, "not attempted: the worker processes keep dying")
+                        queue_.clear()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        pool.stop()
+        bar.close()
+        _clear(tmp)
+
+    write_summary(out, tasks, records)
+    sheet = contact_sheet(out, tasks, records, args.size)
+    answered = sum(1 for r in records.values() if r["status"] in bt.ANSWERED)
+    failed = [t for t in tasks if records.get(t.index, {}).get("status") not in bt.ANSWERED]
+    print(f"{answered} of {len(tasks)} tasks answered ({skipped} resumed); summary {out / SUMMARY}; "
+          f"contact sheet {sheet}", file=sys.stderr)
+    for task in failed:
+        record = records.get(task.index)
+        status = record["status"] if record else "not run (interrupted)"
+        print(f"  {task.name}: {status}: {record.get('message') if record else ''}", file=sys.stderr)
+    if interrupted:
+        return 130
+    return 0 if not failed else 1
+
+
+# --- summary and contact sheet --------------------------------------------------------------
+
+def summary_columns(dof_names: list[str]) -> list[str]:
+    return (["task", "status", "miss_right_m", "miss_left_m", "objective"]
+            + [f"target_{h}_{a}_m" for h in ("right", "left") for a in "xyz"]
+            + [f"q_{d}_rad" for d in dof_names] + [f"q_{d}_deg" for d in dof_names]
+            + list(TIMING_COLUMNS) + ["png", "gltf", "usd", "message"])
+
+
+def _num(value) -> str:
+    if value is None:
+        return ""
+    value = float(value)
+    return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else repr(value))
+
+
+def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> Path:
+    dof_names = next((r["dof_names"] for r in records.values() if r.get("dof_names")), [])
+    columns = summary_columns(dof_names)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for task in tasks:
+        r = records.get(task.index) or {"status": "not_run", "message": "interrupted before this task"}
+        q = r.get("q") or []
+        errors = r.get("errors") or {}
+        targets = r.get("targets") or {}
+        row = [task.name, r["status"], _num(errors.get("right_hand")), _num(errors.get("left_hand")),
+               _num(r.get("objective"))]
+        for hand in ("right_hand", "left_hand"):
+            t = targets.get(hand)
+            row += [_num(v) for v in t] if t else ["", "", ""]
+        row += [_num(v) for v in q] or [""] * len(dof_names)
+        row += [_num(math.degrees(v)) for v in q] or [""] * len(dof_names)
+        row += [_num(r.get(c)) for c in TIMING_COLUMNS]
+        files = r.get("files") or {}
+        row += [files.get("png", ""), files.get("gltf", ""), files.get("usd", ""), r.get("message") or ""]
+        writer.writerow(row)
+    path = out / SUMMARY
+    bt.write_atomic(path, buffer.getvalue())
+    return path
+
+
+def contact_sheet(out: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]) -> Path:
+    from PIL import Image, ImageDraw, ImageFont
+
+    n = max(len(tasks), 1)
+    cols = max(1, min(n, math.ceil(math.sqrt(n * 4 / 3))))
+    rows = math.ceil(n / cols)
+    w, h = size
+    font_size = max(10, min(24, w // 16))
+    label_h = font_size * 2 + 6
+    try:
+        font = ImageFont.load_default(size=font_size)
+    except (TypeError, OSError):
+        font = ImageFont.load_default()
+    sheet = Image.new("RGB", (cols * w, rows * (h + label_h)), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    colours = {"converged": (20, 110, 40), "unreachable": (190, 110, 0)}
+    for i, task in enumerate(tasks):
+        x, y = (i % cols) * w, (i // cols) * (h + label_h)
+        record = records.get(task.index) or {"status": "not_run"}
+        png = (record.get("files") or {}).get("png")
+        if png and (out / png).is_file():
+            with Image.open(out / png) as tile:
+                sheet.paste(tile.convert("RGB").resize((w, h)), (x, y))
+        else:
+            draw.rectangle([x, y, x + w - 1, y + h - 1], fill=(225, 225, 225))
+            draw.line([x, y, x + w - 1, y + h - 1], fill=(190, 60, 60), width=2)
+            draw.line([x, y + h - 1, x + w - 1, y], fill=(190, 60, 60), width=2)
+        draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
+        status = record["status"]
+        draw.text((x + 4, y + h + 2), task.name, fill=(0, 0, 0), font=font)
+        draw.text((x + 4, y + h + 4 + font_size), status, fill=colours.get(status, (200, 0, 0)), font=font)
+    path = out / CONTACT_SHEET
+    buffer = io.BytesIO()
+    sheet.save(buffer, format="PNG")
+    bt.write_atomic(path, buffer.getvalue())
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.worker:
+        import batch_worker
+
+        config_path, fd = args.worker.rsplit(":", 1)
+        return batch_worker.main(Path(config_path), int(fd))
+    args.out.mkdir(parents=True, exist_ok=True)
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""The batch command's task table and per-task records: plain Python, no bpy.
+
+A task table is a CSV with a ``name`` column and, for each hand, either three model-frame
+coordinates (``rx,ry,rz`` / ``lx,ly,lz``, metres) or the name of a target object in the
+scene (``right_target`` / ``left_target``). A hand with nothing given is free.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+HANDS = {"right_hand": ("rx", "ry", "rz", "right_target"), "left_hand": ("lx", "ly", "lz", "left_target")}
+KNOWN_COLUMNS = {"name"} | {c for cols in HANDS.values() for c in cols}
+ANSWERED = {"converged", "unreachable"}
+"""Statuses that answer a task; anything else (``not_converged``, ``failed``) does not."""
+FAILED = "failed"
+
+RESERVED_STEMS = {"summary", "contact_sheet"}
+"""File names of the batch's own outputs, which a task's files must not take."""
+STATE_DIR = ".reachpose-batch"
+"""Per-task records and temporary files, inside the output folder."""
+
+
+class TableError(ValueError):
+    """The task table as a whole is unusable (a bad argument, exit code 2)."""
+
+
+@dataclass
+class Task:
+    index: int
+    name: str
+    stem: str
+    """File-name-safe name of the task's outputs."""
+    row: dict[str, str]
+    coords: dict[str, list[float]] = field(default_factory=dict)
+    """Hand -> model-frame target (metres), for hands given by coordinates."""
+    objects: dict[str, str] = field(default_factory=dict)
+    """Hand -> name of a scene object, for hands given by a target name."""
+    error: str | None = None
+    """Why the row is bad, or None."""
+
+    def to_json(self) -> dict:
+        return {"index": self.index, "name": self.name, "stem": self.stem, "row": self.row,
+                "coords": self.coords, "objects": self.objects, "error": self.error}
+
+
+def _stem(name: str) -> str:
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "task"
+    return f"{stem}_task" if stem.lower() in RESERVED_STEMS else stem
+
+
+def read_tasks(path: Path) -> list[Task]:
+    """Parses the table. A bad header raises TableError; a bad row is a Task with .error."""
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as err:
+        raise TableError(f"cannot read tasks file {path}: {err.strerror}") from err
+    reader = csv.reader(text.splitlines())
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise TableError(f"tasks file {path} is empty") from None
+    unknown = [h for h in header if h not in KNOWN_COLUMNS]
+    if unknown:
+        raise TableError(f"tasks file {path}: unknown column(s) {', '.join(unknown)} "
+                         f"(expected name,rx,ry,rz,lx,ly,lz and/or name,right_target,left_target)")
+    if "name" not in header:
+        raise TableError(f"tasks file {path}: no 'name' column")
+    if len(set(header)) != len(header):
+        raise TableError(f"tasks file {path}: a column appears twice")
+    for hand, (x, y, z, _t) in HANDS.items():
+        present = [c for c in (x, y, z) if c in header]
+        if present and len(present) != 3:
+            raise TableError(f"tasks file {path}: {hand} needs all of {x},{y},{z} (got {','.join(present)})")
+
+    tasks: list[Task] = []
+    seen_stems: dict[str, str] = {}
+    for line_no, cells in enumerate(reader, start=2):
+        if not any(c.strip() for c in cells):
+            continue  # blank line
+        index = len(tasks)
+        row = {h: (cells[i].strip() if i < len(cells) else "") for i, h in enumerate(header)}
+        name = row.get("name", "")
+        task = Task(index, name or f"row_{line_no}", _stem(name or f"row_{line_no}"), row)
+        tasks.append(task)
+        if len(cells) > len(header):
+            task.error = f"line {line_no}: {len(cells)} cells for {len(header)} columns"
+            continue
+        if not name:
+            task.error = f"line {line_no}: no task name"
+            continue
+        if task.stem in seen_stems:
+            task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
+            task.stem = f"{task.stem}__line{line_no}"
+            continue
+        seen_stems[task.stem] = name
+        task.error = _parse_hands(task, line_no)
+    return tasks
+
+
+def _parse_hands(task: Task, line_no: int) -> str | None:
+    row = task.row
+    for hand, (x, y, z, target) in HANDS.items():
+        cells = [row.get(c, "") for c in (x, y, z)]
+        obj = row.get(target, "")
+        if any(cells) and obj:
+            return f"line {line_no}: {hand} has both coordinates and a target name ({obj!r})"
+        if any(cells):
+            if not all(cells):
+                return f"line {line_no}: {hand} needs all three of {x},{y},{z}"
+            try:
+                values = [float(c) for c in cells]
+            except ValueError:
+                bad = next(c for c in cells if not _is_float(c))
+                return f"line {line_no}: {hand} coordinate {bad!r} is not a number"
+            if not all(math.isfinite(v) for v in values):
+                return f"line {line_no}: {hand} coordinates must be finite"
+            task.coords[hand] = values
+        elif obj:
+            task.objects[hand] = obj
+    if not task.coords and not task.objects:
+        return f"line {line_no}: no target for either hand"
+    return None
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+# --- files ----------------------------------------------------------------------------
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Writes a file under a temporary name in the same folder, then renames it."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data.encode("utf-8") if isinstance(data, str) else data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def record_path(out: Path, task: Task) -> Path:
+    return out / STATE_DIR / f"{task.stem}.json"
+
+
+def load_record(out: Path, task: Task) -> dict | None:
+    try:
+        return json.loads(record_path(out, task).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def is_complete(record: dict | None, out: Path, fingerprint: dict) -> bool:
+    """A finished task: answered (or an honest not_converged), same inputs and settings,
+    and every output file it lists present."""
+    if record is None or record.get("status") == FAILED or record.get("fingerprint") != fingerprint:
+        return False
+    return all((out / f).is_file() for f in record.get("files", {}).values() if f)

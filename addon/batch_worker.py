@@ -1,0 +1,322 @@
+"""One bpy process of the batch command (started by batch.py as ``--worker``).
+
+It enables the extension from this folder, loads the scene once, adds the human if the
+scene has none, then takes tasks one by one from stdin (JSON lines; ``null`` ends it)
+and answers each over the result pipe after its files are in place. Every posture is
+the extension's own: ``reachpose.solve(warm_start=False)`` on the rig's target empties,
+``reachpose.export_gltf`` / ``export_usd`` for the files.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import runpy
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import batch_tasks as bt
+
+HERE = Path(__file__).resolve().parent
+ADDON_MODULE = "reachpose_batch_addon"
+"""The name the add-on is imported under here (not ``reachpose``: that is the engine)."""
+SPHERE_RADIUS = 0.035
+SPHERE_COLOURS = {"right_hand": (0.85, 0.08, 0.08, 1.0), "left_hand": (0.08, 0.25, 0.9, 1.0)}
+SKIN = (0.82, 0.62, 0.5, 1.0)
+
+# Default cameras in the human's model frame (x left, y up, z forward; metres from frame 0).
+# Seated: scenes/vehicle_interior/render.py's "side" view (from the passenger seat, a
+# little ahead) taken relative to the cabin's seat node. Standing: a three-quarter view
+# from the front right that holds the whole figure and raised hands.
+CAMERAS = {
+    "seated": {"eye": (-1.35, 0.68, 0.85), "look": (0.0, 0.25, 0.22), "lens": 24.0},
+    "standing": {"eye": (-2.0, 0.25, 2.0), "look": (-0.05, -0.12, 0.15), "lens": 35.0},
+}
+
+
+class TaskError(Exception):
+    """This task cannot run (the message says why); the batch goes on."""
+
+
+def load_addon():
+    """The extension package from this folder, registered in a fresh Blender."""
+    if ADDON_MODULE in sys.modules:
+        return sys.modules[ADDON_MODULE]
+    spec = importlib.util.spec_from_file_location(
+        ADDON_MODULE, HERE / "__init__.py", submodule_search_locations=[str(HERE)]
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[ADDON_MODULE] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+class Session:
+    def __init__(self, config: dict):
+        import bpy
+
+        self.bpy, self.config = bpy, config
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.addon = load_addon()
+        self.addon.register()
+        self.rigmod = importlib.import_module(f"{ADDON_MODULE}.rig")
+        self.frames = importlib.import_module(f"{ADDON_MODULE}.frames")
+        self.solving = importlib.import_module(f"{ADDON_MODULE}.solving")
+        self._load_scene(config["scene"])
+        self.scene = bpy.context.scene
+        self.rig, self.posture = self._find_or_add_human()
+        self._body_material()
+        self._camera(config["camera"])
+        self._render_settings()
+        self.spheres = {hand: self._sphere(hand) for hand in SPHERE_COLOURS}
+        bpy.context.view_layer.update()
+
+    # --- setup ---------------------------------------------------------------------------
+
+    def _load_scene(self, scene: str | None) -> None:
+        bpy = self.bpy
+        if scene is None:
+            return
+        suffix = Path(scene).suffix.lower()
+        if suffix == ".blend":
+            bpy.ops.wm.open_mainfile(filepath=scene, load_ui=False)
+        elif suffix in (".glb", ".gltf"):
+            bpy.ops.import_scene.gltf(filepath=scene)
+        elif suffix == ".py":
+            runpy.run_path(scene, run_name="__reachpose_scene__")
+        else:
+            raise ValueError(f"unknown scene type {suffix}")
+
+    def _find_or_add_human(self):
+        bpy, rigmod = self.bpy, self.rigmod
+        view_layer = bpy.context.view_layer
+        rigs = sorted((o for o in view_layer.objects if rigmod.is_rig(o)), key=lambda o: o.name)
+        if rigs:
+            return rigs[0], "standing"
+        seat = bpy.data.objects.get("seat")
+        posture = "seated" if seat is not None else "standing"
+        if view_layer.objects.active is not None and view_layer.objects.active.mode != 'OBJECT':
+            bpy.ops.object.mode_set(mode='OBJECT')
+        result = bpy.ops.reachpose.add_human(model=self.config["model"], posture=posture)
+        if result != {'FINISHED'}:
+            raise RuntimeError(f"reachpose.add_human: {result}")
+        rig = view_layer.objects.active
+        if seat is not None:
+            # The rig's origin is the model's frame 0, which the seat node marks.
+            view_layer.update()
+            rig.matrix_world = seat.matrix_world.copy()
+        view_layer.update()
+        return rig, posture
+
+    def _material(self, name: str, colour) -> object:
+        bpy = self.bpy
+        mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+        mat.diffuse_color = colour
+        if getattr(mat, "use_nodes", False) and mat.node_tree is not None:
+            bsdf = mat.node_tree.nodes.get("Principled BSDF")
+            if bsdf is not None:
+                bsdf.inputs["Base Color"].default_value = colour
+        return mat
+
+    def _body_material(self) -> None:
+        for child in self.rig.children:
+            if child.type == 'MESH' and not child.data.materials:
+                child.data.materials.append(self._material("reachpose_skin", SKIN))
+
+    def _sphere(self, hand: str):
+        import bmesh
+
+        bpy = self.bpy
+        mesh = bpy.data.meshes.new(f"reachpose_batch.target.{hand}")
+        bm = bmesh.new()
+        bmesh.ops.create_uvsphere(bm, u_segments=16, v_segments=8, radius=SPHERE_RADIUS)
+        bm.to_mesh(mesh)
+        bm.free()
+        mesh.shade_smooth()
+        mesh.materials.append(self._material(f"reachpose_batch.{hand}", SPHERE_COLOURS[hand]))
+        obj = bpy.data.objects.new(f"reachpose_batch.target.{hand}", mesh)
+        self.scene.collection.objects.link(obj)
+        obj.hide_render = True
+        return obj
+
+    def _camera(self, name: str | None) -> None:
+        bpy, scene = self.bpy, self.scene
+        if name:
+            obj = bpy.data.objects.get(name)
+            if obj is None or obj.type != 'CAMERA':
+                cameras = sorted(o.name for o in bpy.data.objects if o.type == 'CAMERA')
+                raise ValueError(f"--camera {name!r}: no camera object of that name (cameras: {cameras or 'none'})")
+            scene.camera = obj
+            return
+        if scene.camera is not None:
+            return
+        import numpy as np
+        from mathutils import Vector
+
+        view = CAMERAS[self.posture]
+        m = np.array(self.rig.matrix_world)
+        eye = Vector(self.frames.model_point_to_world(m, view["eye"]))
+        look = Vector(self.frames.model_point_to_world(m, view["look"]))
+        data = bpy.data.cameras.new("reachpose_batch.camera")
+        data.lens = view["lens"]
+        camera = bpy.data.objects.new("reachpose_batch.camera", data)
+        scene.collection.objects.link(camera)
+        camera.location = eye
+        camera.rotation_euler = (look - eye).to_track_quat('-Z', 'Y').to_euler()
+        scene.camera = camera
+
+    def _render_settings(self) -> None:
+        bpy, scene = self.bpy, self.scene
+        engine = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}[self.config["render"]]
+        scene.render.engine = engine
+        if scene.world is None:
+            scene.world = bpy.data.worlds.new("reachpose_batch.world")
+            scene.world.color = (0.6, 0.62, 0.66)
+        if engine == "BLENDER_WORKBENCH":
+            shading = scene.display.shading
+            shading.light = 'STUDIO'
+            shading.color_type = 'MATERIAL'
+            shading.show_shadows = True
+        else:
+            scene.cycles.samples = 32
+            scene.cycles.device = 'CPU'
+            if not any(o.type == 'LIGHT' for o in scene.objects):
+                sun = bpy.data.objects.new("reachpose_batch.sun", bpy.data.lights.new("reachpose_batch.sun", 'SUN'))
+                sun.data.energy = 3.0
+                sun.rotation_euler = (0.7, 0.2, -0.6)
+                scene.collection.objects.link(sun)
+            world = scene.world
+            world.use_nodes = True
+            background = world.node_tree.nodes.get("Background")
+            if background is not None:
+                background.inputs["Color"].default_value = (0.6, 0.62, 0.66, 1.0)
+                background.inputs["Strength"].default_value = 1.0
+        scene.render.resolution_x, scene.render.resolution_y = self.config["size"]
+        scene.render.resolution_percentage = 100
+        scene.render.film_transparent = False
+        scene.render.image_settings.file_format = 'PNG'
+
+    # --- one task ---------------------------------------------------------------------------
+
+    def run(self, task: dict) -> dict:
+        record = {"task": task["name"], "index": task["index"], "row": task["row"],
+                  "fingerprint": dict(self.config["fingerprint"], row=task["row"]), "files": {}}
+        try:
+            if task["error"]:
+                raise TaskError(task["error"])
+            self._task(task, record)
+        except TaskError as err:
+            record.update(status=bt.FAILED, message=str(err))
+        except Exception as err:  # noqa: BLE001 (anything else is this task's failure too, not the batch's)
+            record.update(status=bt.FAILED, message=f"{type(err).__name__}: {err}")
+            traceback.print_exc()
+        return record
+
+    def _task(self, task: dict, record: dict) -> None:
+        bpy, rig, rigmod = self.bpy, self.rig, self.rigmod
+        view_layer = bpy.context.view_layer
+        hands = set(task["coords"]) | set(task["objects"])
+        world = {}
+        matrix = __import__("numpy").array(rig.matrix_world)
+        for hand, p in task["coords"].items():
+            world[hand] = tuple(self.frames.model_point_to_world(matrix, p))
+        for hand, name in task["objects"].items():
+            obj = bpy.data.objects.get(name)
+            if obj is None:
+                raise TaskError(f"{hand}: no object named {name!r} in the scene")
+            world[hand] = tuple(obj.matrix_world.translation)
+        for hand, location in world.items():
+            empty = rigmod.target_object(rig, hand)
+            if empty is None:
+                raise TaskError(f"the rig has no target empty for {hand}")
+            empty.matrix_world.translation = location
+        rig.reachpose.hands = 'BOTH' if len(hands) == 2 else ('RIGHT' if "right_hand" in hands else 'LEFT')
+        # One key per task: the previous task's action goes.
+        anim = rig.animation_data
+        if anim is not None and anim.action is not None:
+            action = anim.action
+            anim.action = None
+            bpy.data.actions.remove(action)
+        for obj in view_layer.objects.selected:
+            obj.select_set(False)
+        rig.select_set(True)
+        view_layer.objects.active = rig
+        view_layer.update()
+
+        start = time.perf_counter()
+        try:
+            bpy.ops.reachpose.solve(warm_start=False)
+        except RuntimeError as err:
+            raise TaskError(f"reachpose.solve: {str(err).strip()}") from err
+        record["solve_time_s"] = time.perf_counter() - start
+        model = rigmod.compiled(rig).model
+        targets = rigmod.read_targets(rig, model)  # what the solve saw, through the add-on's own path
+        record.update(
+            status=rig.reachpose.status,
+            message="",
+            objective=float(rig[self.solving.OBJECTIVE_PROPERTY]),
+            errors={k: float(v) for k, v in rig[self.solving.ERRORS_PROPERTY].items()},
+            targets={k: [float(x) for x in v] for k, v in targets.items()},
+            q=[float(v) for v in rig["reachpose_q"]],
+            dof_names=list(model.dof_names),
+        )
+
+        for hand, sphere in self.spheres.items():
+            sphere.hide_render = hand not in world
+            if hand in world:
+                sphere.location = world[hand]
+        view_layer.update()
+        out, tmp, stem = Path(self.config["out"]), Path(self.config["tmp"]), task["stem"]
+        start = time.perf_counter()
+        bpy.ops.render.render()
+        tmp_png = tmp / f"{stem}.{os.getpid()}.png"
+        bpy.data.images["Render Result"].save_render(str(tmp_png))
+        os.replace(tmp_png, out / f"{stem}.png")
+        record["render_time_s"] = time.perf_counter() - start
+        record["files"]["png"] = f"{stem}.png"
+
+        start = time.perf_counter()
+        for kind, op, suffix in (("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
+                                 ("usd", bpy.ops.reachpose.export_usd, ".usdc")):
+            if not self.config[kind]:
+                continue
+            view_layer.objects.active = rig
+            tmp_file = tmp / f"{stem}.{os.getpid()}{suffix}"
+            try:
+                op(filepath=str(tmp_file))
+            except RuntimeError as err:
+                raise TaskError(f"reachpose.export_{kind}: {str(err).strip()}") from err
+            os.replace(tmp_file, out / f"{stem}{suffix}")
+            record["files"][kind] = f"{stem}{suffix}"
+        if self.config["gltf"] or self.config["usd"]:
+            record["export_time_s"] = time.perf_counter() - start
+
+
+def main(config_path: Path, fd: int) -> int:
+    pipe = os.fdopen(fd, "w", encoding="utf-8")
+
+    def send(message: dict) -> None:
+        pipe.write(json.dumps(message) + "\n")
+        pipe.flush()
+
+    config = json.loads(config_path.read_text(encoding="utf-8"))
+    try:
+        session = Session(config)
+    except Exception as err:  # noqa: BLE001 (any setup failure is reported to the driver)
+        traceback.print_exc()
+        send({"event": "fatal", "message": f"scene setup failed: {type(err).__name__}: {err}"})
+        return 3
+    send({"event": "ready"})
+    out = Path(config["out"])
+    for line in sys.stdin:
+        task = json.loads(line)
+        if task is None:
+            break
+        record = session.run(task)
+        path = out / bt.STATE_DIR / f"{task['stem']}.json"
+        bt.write_atomic(path, json.dumps(record))
+        send({"event": "result", "record": record})
+    return 0
