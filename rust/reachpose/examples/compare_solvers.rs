@@ -10,9 +10,66 @@ use reachpose::{
     Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, kinematics, paper,
 };
 
+/// What the comparison needs of one answer.
+#[derive(Debug, Clone)]
+struct Summary {
+    status: Status,
+    objective: f64,
+    max_error: f64,
+    iterations: usize,
+    evaluations: usize,
+    solve_time_us: f64,
+    message: Option<String>,
+}
+
+impl Summary {
+    fn of(s: &Solution) -> Summary {
+        Summary {
+            status: s.status,
+            objective: s.objective,
+            max_error: s.max_error(),
+            iterations: s.iterations,
+            evaluations: s.evaluations,
+            solve_time_us: s.solve_time_us,
+            message: s.message.clone(),
+        }
+    }
+    fn max_error(&self) -> f64 {
+        self.max_error
+    }
+    fn to_line(&self) -> String {
+        format!(
+            "{} {:e} {:e} {} {} {:e}",
+            self.status.as_str(),
+            self.objective,
+            self.max_error,
+            self.iterations,
+            self.evaluations,
+            self.solve_time_us
+        )
+    }
+    fn from_line(line: &str) -> Option<Summary> {
+        let mut f = line.split_whitespace();
+        let status = match f.next()? {
+            "converged" => Status::Converged,
+            "unreachable" => Status::Unreachable,
+            _ => Status::NotConverged,
+        };
+        Some(Summary {
+            status,
+            objective: f.next()?.parse().ok()?,
+            max_error: f.next()?.parse().ok()?,
+            iterations: f.next()?.parse().ok()?,
+            evaluations: f.next()?.parse().ok()?,
+            solve_time_us: f.next()?.parse().ok()?,
+            message: None,
+        })
+    }
+}
+
 struct Row {
-    reference: Solution,
-    fast: Solution,
+    reference: Summary,
+    fast: Summary,
     kkt_ok: bool,
 }
 
@@ -59,12 +116,40 @@ fn main() {
         solver: SolverKind::Fast,
         ..Default::default()
     };
+    // The reference's answers do not change while the fast solver is worked on: with
+    // REFERENCE_CACHE=path they are read from (or written to) that file.
+    let cache_path = std::env::var_os("REFERENCE_CACHE")
+        .map(|p| format!("{}.{rows}.{seed}", p.to_string_lossy()));
+    let cached: Option<Vec<Summary>> = cache_path
+        .as_ref()
+        .and_then(|p| std::fs::read_to_string(p).ok())
+        .map(|text| text.lines().filter_map(Summary::from_line).collect())
+        .filter(|v: &Vec<Summary>| v.len() == problems.len());
+    let references: Vec<Summary> = match cached {
+        Some(v) => v,
+        None => {
+            let v: Vec<Summary> = problems
+                .par_iter()
+                .map_init(
+                    || Solver::new(&model),
+                    |solver, (_, problem)| {
+                        Summary::of(&solver.solve(problem, &reference_options).unwrap())
+                    },
+                )
+                .collect();
+            if let Some(p) = &cache_path {
+                let text: Vec<String> = v.iter().map(Summary::to_line).collect();
+                std::fs::write(p, text.join("\n") + "\n").unwrap();
+            }
+            v
+        }
+    };
     let results: Vec<Row> = problems
         .par_iter()
+        .zip(references)
         .map_init(
             || Solver::new(&model),
-            |solver, (_, problem)| {
-                let reference = solver.solve(problem, &reference_options).unwrap();
+            |solver, ((_, problem), reference)| {
                 let fast = solver.solve(problem, &fast_options).unwrap();
                 let kkt_ok = fast.status != Status::Converged
                     || solver
@@ -72,7 +157,7 @@ fn main() {
                         .holds(fast_options.kkt_tolerance, fast_options.tolerance);
                 Row {
                     reference,
-                    fast,
+                    fast: Summary::of(&fast),
                     kkt_ok,
                 }
             },
@@ -97,7 +182,7 @@ fn main() {
 
     let random = &results[3..];
     let count = random.len() as f64;
-    let converged = |s: &Solution| s.status == Status::Converged;
+    let converged = |s: &Summary| s.status == Status::Converged;
     let fast_converged = random.iter().filter(|r| converged(&r.fast)).count();
     let reference_converged = random.iter().filter(|r| converged(&r.reference)).count();
     let both: Vec<&Row> = random

@@ -28,6 +28,19 @@ fn main() {
             .with_target(left, set.left())
     };
     let mut solver = Solver::new(&model);
+    if std::env::var_os("WARM").is_some() {
+        let options = SolveOptions {
+            solver: SolverKind::Fast,
+            ..Default::default()
+        };
+        let first = solver.solve(&problem, &options).unwrap();
+        let mut moved = problem.clone();
+        moved.targets[0].position.z += 0.01;
+        let moved = moved.with_initial(first.q.clone());
+        let s = solver.solve(&moved, &options).unwrap();
+        println!("warm {} it {} f {}", s.status, s.iterations, s.objective);
+        return;
+    }
     let kinds = if std::env::var_os("FAST_ONLY").is_some() {
         vec![SolverKind::Fast]
     } else {

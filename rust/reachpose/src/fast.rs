@@ -12,14 +12,29 @@
 //! exact-penalty merit function with backtracking and a second-order correction (against
 //! the Maratos effect) makes it converge from far away.
 //!
+//! At a converged point each hand is moved onto its tolerance ball (radius half the
+//! tolerance, as the reference aims) at the point that lowers the objective most, by one
+//! more QP step with the same factorisation: the answer then solves the paper's
+//! ||x - t||^2 <= eps form, so objectives compare with the reference's at the same
+//! tolerance.
+//!
+//! Several starts. A cold start (every free DOF at neutral) runs the SQP from neutral and
+//! from `COLD_STARTS` fixed spread postures and keeps the lowest objective among the
+//! converged runs: the problem has many local optima and the SQP is cheap enough. A warm
+//! start (any other start posture) runs once from it, to follow the local optimum
+//! nearest the previous frame; more starts only if that run fails.
+//!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
-//! again): the least total miss and, among the postures achieving it, (nearly) the least
-//! displacement. If that reaches the targets after all, the SQP restarts from there;
-//! otherwise the answer is `unreachable`.
+//! again), from where the SQP stopped, neutral and fixed spread postures: the least total
+//! miss and, among the postures achieving it, (nearly) the least displacement. If that
+//! reaches the targets after all, the SQP restarts from there; otherwise the answer is
+//! `unreachable`.
 //!
 //! No allocation inside a solve: all scratch lives in a thread-local [`Scratch`] sized to
-//! the model on first use (the returned posture and the final KKT check allocate).
+//! the model on first use; the final KKT check is computed here on that scratch (the same
+//! test as `solve::kkt_residuals`, which it calls only when the normal equations are
+//! singular). The returned posture and any message allocate.
 
 mod qp;
 
@@ -32,7 +47,7 @@ use crate::kinematics::{
 };
 use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
-use crate::solve::{Outcome, Problem, SolveOptions, Status, Target, kkt_residuals};
+use crate::solve::{AT_LIMIT, Outcome, Problem, SolveOptions, Status, Target, kkt_residuals};
 
 use qp::{Bound, Qp, QpData, QpStatus};
 
@@ -57,6 +72,19 @@ const MIN_TRUST_RADIUS: f64 = 1e-3;
 /// A DOF this close to a limit (radians) is put on it: the rounding of q + d must not
 /// leave a DOF the QP put on its limit a hair off it.
 const SNAP: f64 = 1e-12;
+/// Extra SQP starts (fixed spread postures) a cold start tries for a lower optimum
+/// (measured on 10,000 random reachable targets: 4 starts put 98.55% of the answers
+/// within 1e-4 of the reference's objective or lower, 8 starts 99.02%, 16 starts 99.45%).
+const COLD_STARTS: usize = 8;
+/// How far the cold starts spread from neutral: a fraction of the way to a uniform
+/// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
+const COLD_SPREAD: f64 = 0.5;
+/// Further spread postures (uniform within the limits: these converge more often) tried
+/// when no run has converged.
+const SPREAD_STARTS: usize = 8;
+/// Starts of the least-miss phase beyond where the SQP stopped (neutral, then spread).
+const LEAST_MISS_STARTS: usize = 6;
+
 /// Armijo sufficient-decrease fraction.
 const ARMIJO: f64 = 1e-4;
 /// Smallest step fraction of a line search.
@@ -100,6 +128,15 @@ struct Scratch {
     q: Vec<f64>,
     trial: Vec<f64>,
     spare: Vec<f64>,
+    /// The final KKT check's gradient (n), limit sides and multipliers (over the free
+    /// DOFs and the hand rows).
+    kkt_gradient: Vec<f64>,
+    kkt_side: Vec<i8>,
+    multipliers_kkt: Vec<f64>,
+    /// The lowest-objective converged posture so far.
+    best: Vec<f64>,
+    /// Per target: where the SQP aims (the target, or a point on its tolerance ball).
+    goals: Vec<Vector3<f64>>,
     full_gradient: Vec<f64>,
     /// The Lagrangian Hessian over all DOFs (n x n).
     full_hessian: DMatrix<f64>,
@@ -129,10 +166,15 @@ impl Scratch {
             &mut self.q,
             &mut self.trial,
             &mut self.spare,
+            &mut self.best,
+            &mut self.kkt_gradient,
             &mut self.full_gradient,
         ] {
             v.resize(n, 0.0);
         }
+        self.goals.resize(m / 3, Vector3::zeros());
+        self.kkt_side.resize(nf, 0);
+        self.multipliers_kkt.resize(m, 0.0);
         if self.full_hessian.nrows() != n {
             self.full_hessian = DMatrix::zeros(n, n);
         }
@@ -190,6 +232,9 @@ impl Context<'_> {
     fn run(&mut self, start: &[f64]) -> Outcome {
         let n = self.model.dof_count();
         let tolerance = self.options.tolerance;
+        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+            *goal = target.position;
+        }
         if self.targets.is_empty() || self.free.is_empty() {
             // Nothing to move toward (or nothing to move): neutral, or the start.
             let mut q = start.to_vec();
@@ -206,54 +251,111 @@ impl Context<'_> {
             };
             return self.outcome(status, q, None);
         }
+        // A cold start (from neutral) tries more starts for a lower local optimum; a warm
+        // start follows the local optimum nearest the given posture.
+        let cold = self
+            .free
+            .iter()
+            .all(|&i| start[i] == self.model.dofs()[i].neutral);
 
         let mut q = std::mem::take(&mut self.scratch.q);
+        let mut best = std::mem::take(&mut self.scratch.best);
+        let mut closest = std::mem::take(&mut self.scratch.spare);
         q[..n].copy_from_slice(start);
-        let end = self.sqp(&mut q);
-        if let SqpEnd::Converged = end {
+        let mut best_objective = f64::INFINITY;
+        let mut first_stop = "";
+        match self.sqp(&mut q) {
+            SqpEnd::Converged => {
+                best_objective = crate::measure::joint_displacement(self.model, &q);
+                best.copy_from_slice(&q);
+            }
+            SqpEnd::Stopped(stop) => first_stop = stop,
+        }
+        let mut reached = best_objective.is_finite();
+        if !reached {
+            // The SQP did not reach the targets: find the least miss within the limits,
+            // from where it stopped, from neutral and from fixed spread postures, until
+            // one start reaches.
+            closest.copy_from_slice(&q);
+            let mut closest_miss = self.least_miss(&mut closest);
+            let goal = INTERNAL_TOLERANCE_FRACTION * tolerance;
+            let mut k = 0;
+            while self.largest_miss_at(&closest) > goal && k <= LEAST_MISS_STARTS {
+                self.start_posture(k, start, &mut q);
+                k += 1;
+                let miss = self.least_miss(&mut q);
+                if miss < closest_miss {
+                    closest.copy_from_slice(&q);
+                    closest_miss = miss;
+                }
+            }
+            if self.largest_miss_at(&closest) <= goal {
+                // Reachable after all: the first run lost its way. Start again from there.
+                reached = true;
+                q.copy_from_slice(&closest);
+                if let SqpEnd::Converged = self.sqp(&mut q) {
+                    best_objective = crate::measure::joint_displacement(self.model, &q);
+                    best.copy_from_slice(&q);
+                }
+            } else {
+                q.copy_from_slice(&closest);
+                self.scratch.best = best;
+                self.scratch.spare = closest;
+                return self.finish(Status::Unreachable, q, None);
+            }
+        }
+        // More starts: on a cold start for a lower optimum, on any start while no run has
+        // converged.
+        // (Stopping once a few runs agree on the best objective was measured: it loses a
+        // third of the gain, as several starts often share a poor optimum.)
+        let extra = if cold { COLD_STARTS } else { 0 };
+        for k in 0..extra + SPREAD_STARTS {
+            if best_objective.is_finite() && k >= extra {
+                break;
+            }
+            self.start_posture(k + 1, start, &mut q);
+            if let SqpEnd::Converged = self.sqp(&mut q) {
+                let objective = crate::measure::joint_displacement(self.model, &q);
+                if objective < best_objective {
+                    best_objective = objective;
+                    best.copy_from_slice(&q);
+                }
+            }
+        }
+        self.scratch.spare = closest;
+        if best_objective.is_finite() {
+            q.copy_from_slice(&best);
+            self.scratch.best = best;
             return self.finish(Status::Converged, q, None);
         }
-        let SqpEnd::Stopped(first_stop) = end else {
-            unreachable!()
-        };
+        self.scratch.best = best;
+        debug_assert!(reached);
+        q.copy_from_slice(&self.scratch.spare);
+        let message = format!(
+            "the targets are reachable but the solver did not reach them (first run: {first_stop})"
+        );
+        self.finish(Status::NotConverged, q, Some(message))
+    }
 
-        // The SQP did not reach the targets: find the least miss within the limits, from
-        // where it stopped and, if that still misses, from neutral.
-        let mut closest = std::mem::take(&mut self.scratch.spare);
-        closest[..n].copy_from_slice(&q);
-        let mut closest_miss = self.least_miss(&mut closest);
-        if self.largest_miss_at(&closest) > INTERNAL_TOLERANCE_FRACTION * tolerance {
-            q.copy_from_slice(start);
-            for &i in self.free {
-                q[i] = self.model.dofs()[i].neutral;
+    /// Start posture `k` into `q`: 0 is neutral, k >= 1 fixed pseudo-random postures
+    /// (the same every time, so solves stay deterministic); locked DOFs as in `start`.
+    fn start_posture(&self, k: usize, start: &[f64], q: &mut [f64]) {
+        q.copy_from_slice(start);
+        let mut seed = 0x5EED_u64 ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        for &i in self.free {
+            let d = &self.model.dofs()[i];
+            if k == 0 {
+                q[i] = d.neutral;
+                continue;
             }
-            let other_miss = self.least_miss(&mut q);
-            if other_miss < closest_miss {
-                closest.copy_from_slice(&q);
-                closest_miss = other_miss;
-            }
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let spread = if k <= COLD_STARTS { COLD_SPREAD } else { 1.0 };
+            let value = d.lower + u * (d.upper - d.lower);
+            q[i] = (d.neutral + spread * (value - d.neutral)).clamp(d.lower, d.upper);
         }
-        let _ = closest_miss;
-        if self.largest_miss_at(&closest) <= INTERNAL_TOLERANCE_FRACTION * tolerance {
-            // Reachable after all: the first run lost its way. Start again from there.
-            q.copy_from_slice(&closest);
-            self.scratch.qp.reset_working_set();
-            let end = self.sqp(&mut q);
-            self.scratch.spare = closest;
-            return match end {
-                SqpEnd::Converged => self.finish(Status::Converged, q, None),
-                SqpEnd::Stopped(stop) => {
-                    let message = format!(
-                        "the targets are reachable but the solver did not reach them \
-                         (first run: {first_stop}; restart: {stop})"
-                    );
-                    self.finish(Status::NotConverged, q, Some(message))
-                }
-            };
-        }
-        q.copy_from_slice(&closest);
-        self.scratch.spare = closest;
-        self.finish(Status::Unreachable, q, None)
     }
 
     /// Builds the outcome from the scratch posture `q` (which goes back to the scratch).
@@ -278,7 +380,7 @@ impl Context<'_> {
         forward_kinematics(self.model, self.ws, q);
         self.evaluations += 1;
         for (t, target) in self.targets.iter().enumerate() {
-            let miss = self.ws.effector_position(target.effector) - target.position;
+            let miss = self.ws.effector_position(target.effector) - self.scratch.goals[t];
             self.scratch.residual[3 * t..3 * t + 3].copy_from_slice(miss.as_slice());
         }
     }
@@ -288,7 +390,7 @@ impl Context<'_> {
         forward_kinematics(self.model, self.ws, q);
         self.evaluations += 1;
         for (t, target) in self.targets.iter().enumerate() {
-            let miss = self.ws.effector_position(target.effector) - target.position;
+            let miss = self.ws.effector_position(target.effector) - self.scratch.goals[t];
             self.scratch.trial_residual[3 * t..3 * t + 3].copy_from_slice(miss.as_slice());
         }
     }
@@ -307,8 +409,94 @@ impl Context<'_> {
         self.max_miss()
     }
 
-    /// The final KKT check of a reached posture (INTERFACES.md section 2).
+    /// The final KKT check of a reached posture (INTERFACES.md section 2): the same
+    /// test as `solve::kkt_residuals` (the oracle in tests/fast.rs), without allocating.
+    /// Least-squares hand multipliers over the DOFs off their limits by the normal
+    /// equations; when those are singular, `kkt_residuals` itself (its SVD) decides.
+    /// Leaves kinematics and Jacobians at q.
     fn kkt_holds(&mut self, q: &[f64]) -> bool {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        forward_kinematics(self.model, self.ws, q);
+        effector_jacobians(self.model, self.ws);
+        let tolerance = self.options.kkt_tolerance;
+        let s = &mut *self.scratch;
+        joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
+        let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
+        let max_miss = self
+            .targets
+            .iter()
+            .map(|t| (self.ws.effector_position(t.effector) - t.position).norm())
+            .fold(0.0, f64::max);
+        if max_miss > self.options.tolerance {
+            return false;
+        }
+        // Limit state of each free DOF: 0 off its limits, -1 at the lower, 1 at the upper.
+        let mut off_count = 0;
+        for (a, &i) in self.free.iter().enumerate() {
+            let d = &self.model.dofs()[i];
+            s.kkt_side[a] = if q[i] - d.lower <= AT_LIMIT {
+                -1
+            } else if d.upper - q[i] <= AT_LIMIT {
+                1
+            } else {
+                off_count += 1;
+                0
+            };
+        }
+        let row = |ws: &Workspace, r: usize, i: usize| {
+            ws.jacobian(self.targets[r / 3].effector)[(r % 3, i)]
+        };
+        s.multipliers_kkt.iter_mut().for_each(|v| *v = 0.0);
+        if off_count > 0 {
+            let mut largest: f64 = 0.0;
+            for r in 0..m {
+                for p in 0..=r {
+                    let mut value = 0.0;
+                    for (a, &i) in self.free.iter().enumerate() {
+                        if s.kkt_side[a] == 0 {
+                            value += row(self.ws, r, i) * row(self.ws, p, i);
+                        }
+                    }
+                    s.small[r * m + p] = value;
+                }
+                largest = largest.max(s.small[r * m + r]);
+                let mut value = 0.0;
+                for (a, &i) in self.free.iter().enumerate() {
+                    if s.kkt_side[a] == 0 {
+                        value -= row(self.ws, r, i) * s.kkt_gradient[i];
+                    }
+                }
+                s.multipliers_kkt[r] = value;
+            }
+            if off_count < m
+                || !qp::cholesky_in_place(&mut s.small[..m * m], m)
+                || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-14 * largest)
+            {
+                return self.kkt_holds_by_oracle(q);
+            }
+            qp::forward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m], 0);
+            qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m]);
+        }
+        let mut stationarity: f64 = 0.0;
+        let mut min_multiplier: f64 = 0.0;
+        for (a, &i) in self.free.iter().enumerate() {
+            let mut value = s.kkt_gradient[i];
+            for r in 0..m {
+                value += s.multipliers_kkt[r] * row(self.ws, r, i);
+            }
+            match s.kkt_side[a] {
+                0 => stationarity = stationarity.max(value.abs()),
+                -1 => min_multiplier = min_multiplier.min(value),
+                _ => min_multiplier = min_multiplier.min(-value),
+            }
+        }
+        let _ = nf;
+        stationarity / reference <= tolerance && min_multiplier / reference >= -tolerance
+    }
+
+    /// `solve::kkt_residuals` (allocates): for the rare rank-deficient case.
+    fn kkt_holds_by_oracle(&mut self, q: &[f64]) -> bool {
         let problem = Problem {
             targets: self.targets.to_vec(),
             initial: None,
@@ -317,8 +505,63 @@ impl Context<'_> {
                 .collect(),
         };
         let report = kkt_residuals(self.model, self.ws, &problem, q);
-        // kkt_residuals ran kinematics at q and left the Jacobians there.
         report.holds(self.options.kkt_tolerance, self.options.tolerance)
+    }
+
+    /// At a converged q (kinematics there, the QP of the last iteration still factorised
+    /// with its multipliers in `scratch.next_multipliers`): aims each hand at the point of
+    /// its tolerance ball (radius INTERNAL_TOLERANCE_FRACTION * tolerance, as the
+    /// reference's) that lowers the objective most to first order — along its multiplier —
+    /// by one more QP step with the same matrices. Keeps the step if it still passes the
+    /// KKT check and lowers the objective; the goals go back to the targets either way.
+    fn settle_into_ball(&mut self, q: &mut [f64]) {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let radius = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+        let objective = crate::measure::joint_displacement(self.model, q);
+        {
+            let s = &mut *self.scratch;
+            for (t, target) in self.targets.iter().enumerate() {
+                let mu = Vector3::new(
+                    s.next_multipliers[3 * t],
+                    s.next_multipliers[3 * t + 1],
+                    s.next_multipliers[3 * t + 2],
+                );
+                let size = mu.norm();
+                s.goals[t] = if size > 1e-12 && size.is_finite() {
+                    target.position + mu * (radius / size)
+                } else {
+                    target.position
+                };
+                let miss = self.ws.effector_position(target.effector) - s.goals[t];
+                for axis in 0..3 {
+                    s.rhs[3 * t + axis] = -miss[axis];
+                }
+            }
+            let data = QpData {
+                n: nf,
+                m,
+                hessian: &s.hessian,
+                gradient: &s.gradient,
+                constraints: &s.constraints,
+                rhs: &s.rhs,
+                lower: &s.lower,
+                upper: &s.upper,
+                fallback_diagonal: &s.diagonal,
+            };
+            s.qp.resolve(&data, &mut s.step, &mut s.correction);
+        }
+        let mut trial = std::mem::take(&mut self.scratch.trial);
+        self.trial_point(q, 1.0, &mut trial);
+        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+            *goal = target.position;
+        }
+        if crate::measure::joint_displacement(self.model, &trial) < objective
+            && self.kkt_holds(&trial)
+        {
+            q.copy_from_slice(&trial);
+        }
+        self.scratch.trial = trial;
     }
 
     /// Fills `scratch.full_hessian` with diag(2 w(q)) + sum_e weights_e . d^2 x_e / dq^2
@@ -383,7 +626,7 @@ impl Context<'_> {
             } else if q[i] >= dof.upper {
                 Bound::Upper
             } else {
-                self.scratch.qp.working[a]
+                Bound::Free
             };
         }
         self.evaluate(q);
@@ -452,6 +695,7 @@ impl Context<'_> {
                     || step_size <= 1e-13)
                 && self.kkt_holds(q)
             {
+                self.settle_into_ball(q);
                 return SqpEnd::Converged;
             }
             if self.evaluations >= budget {

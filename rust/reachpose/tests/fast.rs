@@ -120,8 +120,10 @@ fn paper_sets_match_the_reference() {
             answer.objective,
             oracle.objective
         );
+        // A cold solve runs the SQP from neutral and from 8 fixed spread postures (the
+        // lowest objective wins): iterations count all nine runs.
         assert!(
-            answer.iterations <= 30,
+            answer.iterations <= 9 * 30,
             "set {}: {}",
             set.number,
             answer.iterations
@@ -149,7 +151,7 @@ fn random_reachable_targets_converge_with_kkt() {
     }
     // The release-build comparison over 10,000 rows is in examples/compare_solvers.rs.
     assert!(
-        converged as f64 >= 0.93 * rows as f64,
+        converged as f64 >= 0.995 * rows as f64,
         "{converged} of {rows} converged"
     );
 }
@@ -259,7 +261,6 @@ fn degenerate_cases_give_the_reference_status() {
 }
 
 #[test]
-#[ignore = "known failure (issue 3 open): some all-limits targets end unreachable where the reference converges"]
 fn limit_bound_targets_give_the_reference_status() {
     let model = Model::default_model();
     let mut solver = Solver::new(&model);
@@ -311,7 +312,6 @@ fn locked_dofs_keep_their_start_values() {
 }
 
 #[test]
-#[ignore = "known failure (issue 3 open): paper set 2 takes 7 warm iterations against 8 cold"]
 fn warm_start_after_a_small_move_is_cheap() {
     let model = Model::default_model();
     let (right, left) = hands(&model);

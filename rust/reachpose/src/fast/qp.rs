@@ -102,6 +102,8 @@ pub(crate) struct Qp {
     work: Vec<f64>,
     candidate: Vec<f64>,
     current: Vec<f64>,
+    /// Extra curvature of the variables pinned at a zero bound (see `factorise`).
+    pin: Vec<f64>,
 }
 
 /// Relative regularisation of the equality rows in S: the QP's hand equations become a
@@ -134,6 +136,7 @@ impl Qp {
         self.work.resize(k.max(n), 0.0);
         self.candidate.resize(n, 0.0);
         self.current.resize(n, 0.0);
+        self.pin.resize(n, 0.0);
     }
 
     /// Whether the last solve replaced H by the fallback diagonal (H + sigma A'A was not
@@ -154,16 +157,24 @@ impl Qp {
         let (n, m) = (data.n, data.m);
         self.resize(n, m);
         self.factorise(data);
-        // z = L^-1 (g - sigma A'b): the sigma A'A term of K comes with this linear term,
-        // so K's QP has H's solution and multipliers on {A d = b}.
-        for i in 0..n {
-            let mut value = data.gradient[i];
-            for r in 0..m {
-                value -= self.sigma * data.constraints[r * n + i] * data.rhs[r];
-            }
-            self.z[i] = value;
-        }
-        forward_substitute(&self.factor, n, &mut self.z, 0);
+        self.prepare_rows(data);
+        self.active_set(data, step, multipliers)
+    }
+
+    /// As [`Self::solve`] for the same H, A and bounds as the last solve but new g and b
+    /// (the factorisations are reused; the active set starts from the last one).
+    pub fn resolve(
+        &mut self,
+        data: &QpData,
+        step: &mut [f64],
+        multipliers: &mut [f64],
+    ) -> QpReport {
+        self.active_set(data, step, multipliers)
+    }
+
+    /// Y's columns for A's rows and S's A block, after [`Self::factorise`].
+    fn prepare_rows(&mut self, data: &QpData) {
+        let (n, m) = (data.n, data.m);
         // Y's columns for A's rows, and S's A block.
         for r in 0..m {
             let column = &mut self.lever[r * n..(r + 1) * n];
@@ -187,6 +198,21 @@ impl Qp {
         for r in 0..m {
             self.schur[r * stride + r] += self.delta;
         }
+    }
+
+    /// The primal active-set iterations from the stored working set.
+    fn active_set(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpReport {
+        let (n, m) = (data.n, data.m);
+        // z = L^-1 (g - sigma A'b): the sigma A'A term of K comes with this linear term,
+        // so K's QP has H's solution and multipliers on {A d = b}.
+        for i in 0..n {
+            let mut value = data.gradient[i];
+            for r in 0..m {
+                value -= self.sigma * data.constraints[r * n + i] * data.rhs[r];
+            }
+            self.z[i] = value;
+        }
+        forward_substitute(&self.factor, n, &mut self.z, 0);
         // The warm working set's rows; d starts at 0 with those variables on their bounds
         // (a bound-feasible point, and every step below keeps bound feasibility).
         self.fixed.clear();
@@ -313,13 +339,39 @@ impl Qp {
                 }
             }
         }
-        // sigma, then 1e4 sigma; if K is still not positive definite the reduced Hessian
-        // is indefinite (far from a minimum): drop to the fallback diagonal (the
-        // objective's own Hessian, positive definite), shifted only if that is singular.
+        // sigma, then 1e4 sigma, then the pinned variables; if K is still not positive
+        // definite the reduced Hessian is indefinite (far from a minimum): drop to the
+        // fallback diagonal (the objective's own Hessian, positive definite), shifted
+        // only if that is singular.
+        // If K is not positive definite with sigma and 1e4 sigma, variables of the warm
+        // working set whose bound is d_i = 0 (a DOF on its limit) get a large extra
+        // curvature before the fallback is used: exact while they stay fixed (it adds only
+        // rho d_i^2 / 2 = 0 to the objective and, with d_i = 0, nothing to their
+        // multipliers), and it keeps the curvature of DOFs pressed against their limits
+        // out of K, which then stays positive definite whenever the reduced Hessian over
+        // the other DOFs is. A pinned variable the active set releases keeps the extra
+        // curvature for this step: a proximal term, a modified Hessian like the fallback.
+        for i in 0..n {
+            let on_zero_bound = match self.working[i] {
+                Bound::Free => false,
+                Bound::Lower => data.lower[i] == 0.0,
+                Bound::Upper => data.upper[i] == 0.0,
+            };
+            self.pin[i] = if on_zero_bound {
+                let row: f64 = data.hessian[i * n..(i + 1) * n]
+                    .iter()
+                    .map(|h| h.abs())
+                    .sum();
+                10.0 * row + max_diagonal
+            } else {
+                0.0
+            };
+        }
         let mut sigma = base_sigma;
         let mut shift = 0.0;
         let mut attempt = 0;
         let mut use_fallback = false;
+        let mut pinned = false;
         loop {
             for i in 0..n {
                 let row = &mut self.factor[i * n..i * n + i + 1];
@@ -336,6 +388,9 @@ impl Qp {
                     {
                         *v = h + sigma * a;
                     }
+                    if pinned {
+                        row[i] += self.pin[i];
+                    }
                 }
                 row[i] += shift;
             }
@@ -345,6 +400,10 @@ impl Qp {
             attempt += 1;
             if attempt == 1 && base_sigma > 0.0 {
                 sigma *= 1e4;
+                continue;
+            }
+            if !pinned && !use_fallback && self.pin.iter().any(|&p| p > 0.0) {
+                pinned = true;
                 continue;
             }
             if !use_fallback {
