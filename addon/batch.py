@@ -219,7 +219,7 @@ def run(args) -> int:
     bar = tqdm(total=len(tasks), initial=skipped, unit="task", desc="reachpose batch", dynamic_ncols=True,
                file=sys.stderr)
     if skipped:
-        bar.write(f"resume: {skipped} of {len(tasks)} tasks already complete, skipped")
+        bar.write(f"resume: {skipped} of {len(tasks)} tasks already complete, skipped", file=sys.stderr)
     pool = Pool(args, config_path, state)
     interrupted = False
     try:

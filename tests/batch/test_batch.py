@@ -1,0 +1,370 @@
+"""addon/batch.py end to end: each batch runs as the user runs it (a subprocess of the
+.venv Python, its bpy workers in their own processes), with a temporary Blender user
+folder. Renders are small (160x120, Workbench) to keep the suite quick; the contact
+sheets are copied to tests/out/batch for a look."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import reachpose
+from PIL import Image
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+BATCH = REPO / "addon" / "batch.py"
+CABIN = REPO / "scenes" / "vehicle_interior" / "cabin.glb"
+CABIN_TASKS = REPO / "scenes" / "vehicle_interior" / "tasks.csv"
+PAPER = HERE / "paper_sets.csv"
+MIXED = HERE / "cabin_mixed.csv"
+OUT = REPO / "tests" / "out" / "batch"
+SIZE = "160x120"
+TIMING = {"solve_time_s", "render_time_s", "export_time_s"}
+ANSWERED = {"converged", "unreachable"}
+FLOAT32_TARGET = 1e-6  # metres: Blender keeps object locations in single precision
+
+
+def _env(tmp: Path) -> dict:
+    user = tmp / "blender_user"
+    user.mkdir(parents=True, exist_ok=True)
+    return dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONDONTWRITEBYTECODE="1")
+
+
+def batch(tmp: Path, *args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    # Run from an unrelated folder: batch.py must find its add-on by itself.
+    return subprocess.run(
+        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=timeout,
+        env=_env(tmp), cwd=tmp,
+    )
+
+
+def summary(out: Path) -> list[dict[str, str]]:
+    with open(out / "summary.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def keep(out: Path, name: str) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    shutil.copy(out / "contact_sheet.png", OUT / f"{name}_contact_sheet.png")
+
+
+def q_of(row: dict[str, str], model, unit: str = "rad") -> np.ndarray:
+    return np.array([float(row[f"q_{d}_{unit}"]) for d in model.dof_names])
+
+
+def target_of(row: dict[str, str], hand: str):
+    cells = [row[f"target_{hand}_{a}_m"] for a in "xyz"]
+    return np.array([float(c) for c in cells]) if all(cells) else None
+
+
+def image(path: Path) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("RGB"), dtype=np.float64)
+
+
+def assert_not_blank(path: Path) -> None:
+    pixels = image(path)
+    assert pixels.shape == (120, 160, 3), pixels.shape
+    grey = pixels.mean(axis=2)
+    assert grey.std() > 8.0, f"{path.name} looks blank"
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("paper")
+    out = tmp / "out"
+    proc = batch(tmp, "--tasks", str(PAPER), "--out", str(out), "--resolution", SIZE, "--gltf", "--usd")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    keep(out, "paper")
+    return out, proc
+
+
+@pytest.fixture(scope="module")
+def cabin_runs(tmp_path_factory):
+    """The mixed cabin table (good rows, bad rows, one unreachable) with 2 workers and with 1."""
+    runs = {}
+    for workers in (2, 1):
+        tmp = tmp_path_factory.mktemp(f"cabin{workers}")
+        out = tmp / "out"
+        proc = batch(tmp, "--tasks", str(MIXED), "--scene", str(CABIN), "--out", str(out),
+                     "--resolution", SIZE, "--workers", str(workers))
+        runs[workers] = (out, proc)
+    keep(runs[2][0], "cabin_mixed")
+    return runs
+
+
+# --- the paper's three sets, standing alone -------------------------------------------------
+
+def test_paper_sets_render_and_export(paper_run):
+    out, proc = paper_run
+    rows = summary(out)
+    assert [r["task"] for r in rows] == ["paper_set_1", "paper_set_2", "paper_set_3"]
+    assert all(r["status"] == "converged" for r in rows), [r["status"] for r in rows]
+    images = []
+    for r in rows:
+        assert (r["png"], r["gltf"], r["usd"]) == (f"{r['task']}.png", f"{r['task']}.glb", f"{r['task']}.usdc")
+        assert_not_blank(out / r["png"])
+        images.append(image(out / r["png"]))
+        assert (out / r["gltf"]).stat().st_size > 1000 and (out / r["usd"]).stat().st_size > 1000
+        assert float(r["miss_right_m"]) < 1e-4 and float(r["miss_left_m"]) < 1e-4
+    for i in range(len(images)):
+        for j in range(i + 1, len(images)):
+            assert np.abs(images[i] - images[j]).mean() > 0.5, f"renders {i} and {j} are the same"
+    assert "%" in proc.stderr and "task" in proc.stderr  # the tqdm bar
+
+
+def test_paper_sets_exports_read_back(paper_run):
+    import pygltflib
+    from pxr import Usd, UsdSkel
+
+    out, _ = paper_run
+    gltf = pygltflib.GLTF2().load(str(out / "paper_set_1.glb"))
+    assert gltf.skins and gltf.animations
+    stage = Usd.Stage.Open(str(out / "paper_set_1.usdc"))
+    assert any(prim.IsA(UsdSkel.Skeleton) for prim in stage.Traverse())
+
+
+def test_paper_sets_q_is_the_engines_own_solve(paper_run):
+    out, _ = paper_run
+    model = reachpose.Model.default()
+    with open(PAPER, newline="") as f:
+        inputs = {r["name"]: r for r in csv.DictReader(f)}
+    for r in summary(out):
+        given = inputs[r["task"]]
+        right, left = target_of(r, "right"), target_of(r, "left")
+        # The targets the add-on solved for are the table's, to Blender's float32 precision...
+        assert np.abs(right - [float(given[k]) for k in ("rx", "ry", "rz")]).max() < FLOAT32_TARGET
+        assert np.abs(left - [float(given[k]) for k in ("lx", "ly", "lz")]).max() < FLOAT32_TARGET
+        # ...and for those targets q is the engine's own cold solve.
+        sol = model.solve(right=right, left=left)
+        q = q_of(r, model)
+        assert np.abs(q - sol.q).max() < 1e-9
+        assert np.abs(q_of(r, model, "deg") - np.degrees(sol.q)).max() < 1e-7
+        assert abs(float(r["objective"]) - sol.objective) < 1e-9
+        assert abs(float(r["miss_right_m"]) - sol.errors["right_hand"]) < 1e-12
+        # From the table's decimals directly, q moves by the float32 rounding only.
+        exact = model.solve(right=[float(given[k]) for k in ("rx", "ry", "rz")],
+                            left=[float(given[k]) for k in ("lx", "ly", "lz")])
+        assert np.abs(q - exact.q).max() < 1e-5
+
+
+# --- the cabin: named targets, bad rows, unreachable, workers ---------------------------------
+
+def _cabin_points_in_model_frame() -> dict[str, np.ndarray]:
+    """Grip points from the glTF file itself: the seat node is frame 0 (no rotation), and
+    the cabin's glTF axes are the model's (x left, y up, z forward)."""
+    import pygltflib
+
+    gltf = pygltflib.GLTF2().load(str(CABIN))
+    nodes = {n.name: np.array(n.translation or [0.0, 0.0, 0.0]) for n in gltf.nodes}
+    assert all(n.rotation is None for n in gltf.nodes if n.name == "seat")
+    return {name: p - nodes["seat"] for name, p in nodes.items()}
+
+
+def test_cabin_rows_answered_bad_rows_reported(cabin_runs):
+    out, proc = cabin_runs[2]
+    assert proc.returncode == 1, proc.stderr[-4000:]  # some rows failed
+    rows = {r["task"]: r for r in summary(out)}
+    assert list(rows) == ["grip_9_and_3", "shift_gear", "bad_number", "unknown_target", "both_for_one_hand",
+                          "out_of_reach", "tune_radio", "open_door_one_hand"]
+    assert "not a number" in rows["bad_number"]["message"]
+    assert "glovebox" in rows["unknown_target"]["message"]
+    assert "both coordinates and a target name" in rows["both_for_one_hand"]["message"]
+    for name in ("bad_number", "unknown_target", "both_for_one_hand"):
+        assert rows[name]["status"] == "failed" and rows[name]["png"] == ""
+        assert name in proc.stderr
+    # Rows after the bad ones ran; the unreachable one is answered with its closest posture.
+    assert rows["out_of_reach"]["status"] == "unreachable"
+    assert float(rows["out_of_reach"]["miss_right_m"]) > 0.2
+    for name in ("grip_9_and_3", "shift_gear", "tune_radio", "open_door_one_hand", "out_of_reach"):
+        assert_not_blank(out / rows[name]["png"])
+    assert rows["open_door_one_hand"]["miss_right_m"] == ""  # the free hand
+    grips = [image(out / rows[n]["png"]) for n in ("grip_9_and_3", "shift_gear", "tune_radio", "open_door_one_hand")]
+    for i in range(len(grips)):
+        for j in range(i + 1, len(grips)):
+            assert np.abs(grips[i] - grips[j]).mean() > 0.2
+
+
+def test_cabin_q_is_the_engines_own_solve(cabin_runs):
+    out, _ = cabin_runs[2]
+    model = reachpose.Model.default()
+    points = _cabin_points_in_model_frame()
+    with open(MIXED, newline="") as f:
+        inputs = {r["name"]: r for r in csv.DictReader(f)}
+    checked = 0
+    for r in summary(out):
+        if r["status"] not in ANSWERED:
+            continue
+        right, left = target_of(r, "right"), target_of(r, "left")
+        given = inputs[r["task"]]
+        for hand, target, col in (("right", right, "right_target"), ("left", left, "left_target")):
+            if given[col]:
+                assert np.abs(target - points[given[col]]).max() < FLOAT32_TARGET, (r["task"], hand)
+        sol = model.solve(right=right, left=left)
+        assert sol.status == r["status"]
+        assert np.abs(q_of(r, model) - sol.q).max() < 1e-9, r["task"]
+        checked += 1
+    assert checked == 5
+
+
+def test_two_workers_give_one_workers_summary(cabin_runs):
+    (out2, _), (out1, proc1) = cabin_runs[2], cabin_runs[1]
+    assert proc1.returncode == 1
+    rows2, rows1 = summary(out2), summary(out1)
+    assert rows2 and len(rows2) == len(rows1)
+    assert list(rows2[0]) == list(rows1[0])
+    for a, b in zip(rows2, rows1):
+        assert {k: v for k, v in a.items() if k not in TIMING} == {k: v for k, v in b.items() if k not in TIMING}
+
+
+def test_contact_sheet_tiles_every_task(cabin_runs, paper_run):
+    for out, n in ((cabin_runs[2][0], 8), (paper_run[0], 3)):
+        sheet = Image.open(out / "contact_sheet.png")
+        w, h = sheet.size
+        assert w >= 160 and h >= 120
+        assert w * h >= n * 160 * 120  # every tile, with its label
+
+
+def test_cabin_tasks_csv_as_shipped(tmp_path):
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(CABIN_TASKS), "--scene", str(CABIN), "--out", str(out),
+                 "--resolution", SIZE, "--workers", "2")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    rows = summary(out)
+    assert len(rows) == 7 and all(r["status"] == "converged" for r in rows), [(r["task"], r["status"]) for r in rows]
+    keep(out, "cabin")
+
+
+# --- arguments and the output folder ------------------------------------------------------
+
+def test_non_empty_out_is_refused_and_untouched(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    proc = batch(tmp_path, "--tasks", str(PAPER), "--out", str(out))
+    assert proc.returncode == 2
+    assert "--resume" in proc.stderr and "--overwrite" in proc.stderr
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--resolution", "big"], "--resolution"),
+        (["--workers", "0"], "--workers"),
+        (["--resume", "--overwrite"], "not allowed with"),
+        (["--scene", "nowhere.glb"], "no such scene"),
+        (["--render", "eevee"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_exit_2(tmp_path, extra, message):
+    proc = batch(tmp_path, "--tasks", str(PAPER), "--out", str(tmp_path / "out"), *extra)
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_header_exit_2(tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("name,rx,ry,rz,elbow\na,0,0,0,1\n")
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2 and "elbow" in proc.stderr
+
+
+# --- interruption and --resume ----------------------------------------------------------------
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def _records(out: Path) -> list[Path]:
+    return sorted((out / ".reachpose-batch").glob("*.json")) if (out / ".reachpose-batch").is_dir() else []
+
+
+def _wait_for_records(out: Path, n: int, proc, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len([p for p in _records(out) if p.name != "config.json"]) < n:
+        assert proc.poll() is None, "the batch ended before it could be interrupted"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+
+
+def test_resume_after_killed_worker_and_killed_batch(tmp_path):
+    # 12 reachable tasks: the paper's sets, shifted a little.
+    tasks = tmp_path / "tasks.csv"
+    with open(PAPER, newline="") as f:
+        base = list(csv.DictReader(f))
+    lines = ["name,rx,ry,rz,lx,ly,lz"]
+    for k in range(4):
+        for r in base:
+            values = [float(r[c]) + 0.01 * k for c in ("rx", "ry", "rz", "lx", "ly", "lz")]
+            lines.append(",".join([f"{r['name']}_{k}"] + [f"{v:.4f}" for v in values]))
+    tasks.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    args = [sys.executable, str(BATCH), "--tasks", str(tasks), "--out", str(out), "--resolution", SIZE,
+            "--workers", "2", "--gltf"]
+    proc = subprocess.Popen(args, env=_env(tmp_path), cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        # 1. A worker dies mid-batch: its task fails, a new worker takes over the rest.
+        _wait_for_records(out, 2, proc)
+        workers = _children(proc.pid)
+        assert workers, "no worker processes"
+        os.kill(workers[0], signal.SIGKILL)
+        # 2. Then the whole batch is killed, workers and all.
+        _wait_for_records(out, 5, proc)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert not (out / "summary.csv").exists() or len(summary(out)) == 12
+
+    import json
+
+    done = {}
+    for path in _records(out):
+        if path.name == "config.json":
+            continue
+        record = json.loads(path.read_text())
+        if record["status"] in ANSWERED:
+            done[record["task"]] = {f: (out / f).stat().st_mtime_ns for f in record["files"].values()}
+    assert 2 <= len(done) < 12, done
+    # Finished outputs are whole files (each was written under a temporary name, then renamed).
+    for files in done.values():
+        for name in files:
+            if name.endswith(".png"):
+                Image.open(out / name).load()
+
+    resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=240,
+                             env=_env(tmp_path), cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-4000:]
+    assert f"{len(done)} of 12 tasks already complete" in resumed.stderr
+    rows = summary(out)
+    assert [r["task"] for r in rows] == [line.split(",")[0] for line in lines[1:]]
+    assert all(r["status"] == "converged" for r in rows)
+    for task, files in done.items():  # not redone
+        assert {f: (out / f).stat().st_mtime_ns for f in files} == files, task
+    for r in rows:
+        Image.open(out / r["png"]).load()
+        assert (out / r["gltf"]).stat().st_size > 1000
+    leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or (p.parent.name == "tmp" and p.is_file())]
+    assert leftovers == []
+
+    # A second --resume has nothing left to do.
+    again = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=120,
+                           env=_env(tmp_path), cwd=tmp_path)
+    assert again.returncode == 0 and "12 of 12 tasks already complete" in again.stderr
