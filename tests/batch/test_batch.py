@@ -368,3 +368,45 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
     again = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=120,
                            env=_env(tmp_path), cwd=tmp_path)
     assert again.returncode == 0 and "12 of 12 tasks already complete" in again.stderr
+
+
+# --- other scenes: a scene script with its cameras, a .blend with its own human ----------------
+
+def test_scene_script_and_camera(tmp_path):
+    out = tmp_path / "out"
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("name,right_target,left_target\ngrip,wheel_2,wheel_10\nradio,radio,\n")
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(HERE / "cabin_scene.py"), "--camera", "side",
+                 "--out", str(out), "--resolution", SIZE)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert [r["status"] for r in summary(out)] == ["converged", "converged"]
+    bad = batch(tmp_path, "--tasks", str(tasks), "--scene", str(HERE / "cabin_scene.py"), "--camera", "nope",
+                "--out", str(tmp_path / "out2"), "--resolution", SIZE)
+    assert bad.returncode == 1 and "nope" in bad.stderr
+    assert all("no camera object" in r["message"] for r in summary(tmp_path / "out2"))
+
+
+def test_blend_with_its_own_moved_human(tmp_path):
+    blend = tmp_path / "scene.blend"
+    script = tmp_path / "make.py"
+    script.write_text(
+        "import math, sys, bpy\n"
+        f"sys.path.insert(0, {str(REPO)!r})\n"
+        "bpy.ops.wm.read_factory_settings(use_empty=True)\n"
+        "import addon\naddon.register()\n"
+        "bpy.ops.reachpose.add_human(model='f05')\n"
+        "rig = bpy.context.view_layer.objects.active\n"
+        "rig.location = (1.0, 2.0, 1.0)\nrig.rotation_euler = (0.0, 0.0, math.radians(30))\n"
+        f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n"
+    )
+    made = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=_env(tmp_path),
+                          cwd=tmp_path, timeout=120)
+    assert made.returncode == 0, made.stderr[-3000:]
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(PAPER), "--scene", str(blend), "--out", str(out), "--resolution", SIZE)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    model = reachpose.Model.builtin("f05")  # the .blend's human, not a new m50
+    for r in summary(out):
+        sol = model.solve(right=target_of(r, "right"), left=target_of(r, "left"))
+        assert np.abs(q_of(r, model) - sol.q).max() < 1e-9
+        assert_not_blank(out / r["png"])
