@@ -59,9 +59,9 @@ impl std::fmt::Display for Status {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SolverKind {
     /// SLSQP from the `slsqp` crate: the established general-purpose solver.
-    #[default]
     Reference,
     /// The structure-exploiting SQP of `crate::fast`.
+    #[default]
     Fast,
 }
 
@@ -109,7 +109,7 @@ impl Default for SolveOptions {
         SolveOptions {
             tolerance: DEFAULT_TOLERANCE,
             max_evaluations: 3000,
-            solver: SolverKind::Reference,
+            solver: SolverKind::default(),
             constraint_form: ConstraintForm::SquaredDistance,
             kkt_tolerance: 1e-3,
         }
