@@ -48,25 +48,43 @@ TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
 
 # --- arguments --------------------------------------------------------------------------
 
+
 def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="batch.py", description=__doc__.split("\n\n")[0].replace("\n", " "),
+        prog="batch.py",
+        description=__doc__.split("\n\n")[0].replace("\n", " "),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--tasks", type=Path, required=True, help="task table (CSV)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--scene", type=Path, help="a .blend, a .glb/.gltf (imported) or a .py scene script")
+    parser.add_argument(
+        "--scene",
+        type=Path,
+        help="a .blend, a .glb/.gltf (imported) or a .py scene script",
+    )
     parser.add_argument("--render", choices=sorted(RENDER_ENGINES), default="workbench")
-    parser.add_argument("--resolution", default="640x480", help="WxH in pixels (default 640x480)")
+    parser.add_argument(
+        "--resolution", default="640x480", help="WxH in pixels (default 640x480)"
+    )
     parser.add_argument("--camera", help="name of the camera object to render from")
     parser.add_argument("--gltf", action="store_true", help="export a .glb per task")
     parser.add_argument("--usd", action="store_true", help="export a .usdc per task")
-    parser.add_argument("--workers", type=int, default=1, help="bpy processes (default 1)")
-    parser.add_argument("--model", choices=("m50", "f05", "m95"), default="m50",
-                        help="body model of the added human (default m50)")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="bpy processes (default 1)"
+    )
+    parser.add_argument(
+        "--model",
+        choices=("m50", "f05", "m95"),
+        default="m50",
+        help="body model of the added human (default m50)",
+    )
     again = parser.add_mutually_exclusive_group()
-    again.add_argument("--resume", action="store_true", help="skip tasks whose outputs are complete")
-    again.add_argument("--overwrite", action="store_true", help="redo every task in a non-empty DIR")
+    again.add_argument(
+        "--resume", action="store_true", help="skip tasks whose outputs are complete"
+    )
+    again.add_argument(
+        "--overwrite", action="store_true", help="redo every task in a non-empty DIR"
+    )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -77,7 +95,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             raise ValueError
         args.size = (w, h)
     except ValueError:
-        parser.error(f"--resolution must be WxH with positive integers, got {args.resolution!r}")
+        parser.error(
+            f"--resolution must be WxH with positive integers, got {args.resolution!r}"
+        )
     if args.workers < 1:
         parser.error(f"--workers must be at least 1, got {args.workers}")
     if not args.tasks.is_file():
@@ -86,24 +106,43 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         if not args.scene.is_file():
             parser.error(f"no such scene file: {args.scene}")
         if args.scene.suffix.lower() not in SCENE_SUFFIXES:
-            parser.error(f"--scene must be a .blend, .glb, .gltf or .py file, got {args.scene}")
+            parser.error(
+                f"--scene must be a .blend, .glb, .gltf or .py file, got {args.scene}"
+            )
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} exists and is not a folder")
-    if args.out.is_dir() and any(args.out.iterdir()) and not (args.resume or args.overwrite):
-        parser.error(f"--out {args.out} is not empty: pass --resume to finish it or --overwrite to redo it")
+    if (
+        args.out.is_dir()
+        and any(args.out.iterdir())
+        and not (args.resume or args.overwrite)
+    ):
+        parser.error(
+            f"--out {args.out} is not empty: pass --resume to finish it or --overwrite to redo it"
+        )
     return args
 
 
 # --- the driving process ------------------------------------------------------------------
+
 
 def fingerprint(args) -> dict:
     """What a finished task's outputs depend on besides its own row."""
     scene = None
     if args.scene is not None:
         data = args.scene.read_bytes()
-        scene = {"path": str(args.scene.resolve()), "sha256": hashlib.sha256(data).hexdigest()}
-    return {"scene": scene, "model": args.model, "render": args.render, "size": list(args.size),
-            "camera": args.camera, "gltf": args.gltf, "usd": args.usd}
+        scene = {
+            "path": str(args.scene.resolve()),
+            "sha256": hashlib.sha256(data).hexdigest(),
+        }
+    return {
+        "scene": scene,
+        "model": args.model,
+        "render": args.render,
+        "size": list(args.size),
+        "camera": args.camera,
+        "gltf": args.gltf,
+        "usd": args.usd,
+    }
 
 
 class Pool:
@@ -123,9 +162,21 @@ class Pool:
         log = open(self.log_dir / f"worker-{wid}.log", "ab")  # noqa: SIM115 (the child keeps it)
         env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
         proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--tasks", "-", "--out", "-",
-             "--worker", f"{self.config_path}:{write_fd}"],
-            stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, pass_fds=(write_fd,), env=env,
+            [
+                sys.executable,
+                str(Path(__file__).resolve()),
+                "--tasks",
+                "-",
+                "--out",
+                "-",
+                "--worker",
+                f"{self.config_path}:{write_fd}",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            pass_fds=(write_fd,),
+            env=env,
             start_new_session=False,
         )
         os.close(write_fd)
@@ -143,13 +194,17 @@ class Pool:
                 except ValueError:
                     pass
         self.workers[wid]["proc"].wait()
-        self.events.put((wid, {"event": "exit", "code": self.workers[wid]["proc"].returncode}))
+        self.events.put(
+            (wid, {"event": "exit", "code": self.workers[wid]["proc"].returncode})
+        )
 
     def send(self, wid: int, task: bt.Task | None) -> None:
         worker = self.workers[wid]
         worker["task"] = task
         try:
-            worker["proc"].stdin.write((json.dumps(task.to_json() if task else None) + "\n").encode())
+            worker["proc"].stdin.write(
+                (json.dumps(task.to_json() if task else None) + "\n").encode()
+            )
             worker["proc"].stdin.flush()
         except (BrokenPipeError, OSError):
             pass  # its exit event follows
@@ -175,8 +230,15 @@ def _clear(folder: Path) -> None:
 
 
 def failed_record(task: bt.Task, reason: str, fp: dict) -> dict:
-    return {"task": task.name, "index": task.index, "status": bt.FAILED, "message": reason,
-            "fingerprint": fp, "row": task.row, "files": {}}
+    return {
+        "task": task.name,
+        "index": task.index,
+        "status": bt.FAILED,
+        "message": reason,
+        "fingerprint": fp,
+        "row": task.row,
+        "files": {},
+    }
 
 
 def run(args) -> int:
@@ -201,25 +263,45 @@ def run(args) -> int:
     pending: list[bt.Task] = []
     for task in tasks:
         record = bt.load_record(out, task) if args.resume else None
-        if bt.is_complete(record, out, task.fingerprint) and record.get("index") == task.index:
+        if (
+            bt.is_complete(record, out, task.fingerprint)
+            and record.get("index") == task.index
+        ):
             records[task.index] = record
         else:
             pending.append(task)
     skipped = len(records)
 
-    config = {"scene": str(args.scene.resolve()) if args.scene else None, "model": args.model,
-              "render": args.render, "size": list(args.size), "camera": args.camera,
-              "gltf": args.gltf, "usd": args.usd, "out": str(out.resolve()), "tmp": str(tmp.resolve()),
-              "fingerprint": fp}
+    config = {
+        "scene": str(args.scene.resolve()) if args.scene else None,
+        "model": args.model,
+        "render": args.render,
+        "size": list(args.size),
+        "camera": args.camera,
+        "gltf": args.gltf,
+        "usd": args.usd,
+        "out": str(out.resolve()),
+        "tmp": str(tmp.resolve()),
+        "fingerprint": fp,
+    }
     config_path = state / "config.json"
     bt.write_atomic(config_path, json.dumps(config, indent=1))
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(tasks), initial=skipped, unit="task", desc="reachpose batch", dynamic_ncols=True,
-               file=sys.stderr)
+    bar = tqdm(
+        total=len(tasks),
+        initial=skipped,
+        unit="task",
+        desc="reachpose batch",
+        dynamic_ncols=True,
+        file=sys.stderr,
+    )
     if skipped:
-        bar.write(f"resume: {skipped} of {len(tasks)} tasks already complete, skipped", file=sys.stderr)
+        bar.write(
+            f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
+            file=sys.stderr,
+        )
     pool = Pool(args, config_path, state)
     interrupted = False
     try:
@@ -242,7 +324,9 @@ def run(args) -> int:
                 if kind == "result":
                     task, record = worker["task"], event["record"]
                     records[task.index] = record
-                    bar.set_postfix_str(f"{task.name}: {record['status']}", refresh=False)
+                    bar.set_postfix_str(
+                        f"{task.name}: {record['status']}", refresh=False
+                    )
                     bar.update(1)
                 worker["ready"] = True
                 pool.send(wid, queue_.pop(0) if queue_ else None)
@@ -258,12 +342,17 @@ def run(args) -> int:
                     queue_.clear()
                     continue
                 if task is not None:
-                    fail(task, f"worker process ended (exit code {event['code']}) during this task")
+                    fail(
+                        task,
+                        f"worker process ended (exit code {event['code']}) during this task",
+                    )
                 if event["code"] != 0:
                     deaths += 1
                     if queue_ and deaths <= max(3, args.workers):
                         pool.spawn()
-                    elif queue_ and not any(not w.get("done") for w in pool.workers.values()):
+                    elif queue_ and not any(
+                        not w.get("done") for w in pool.workers.values()
+                    ):
                         for t in queue_:
                             fail(t, "not attempted: the worker processes keep dying")
                         queue_.clear()
@@ -277,13 +366,21 @@ def run(args) -> int:
     write_summary(out, tasks, records)
     sheet = contact_sheet(out, tasks, records, args.size)
     answered = sum(1 for r in records.values() if r["status"] in bt.ANSWERED)
-    failed = [t for t in tasks if records.get(t.index, {}).get("status") not in bt.ANSWERED]
-    print(f"{answered} of {len(tasks)} tasks answered ({skipped} resumed); summary {out / SUMMARY}; "
-          f"contact sheet {sheet}", file=sys.stderr)
+    failed = [
+        t for t in tasks if records.get(t.index, {}).get("status") not in bt.ANSWERED
+    ]
+    print(
+        f"{answered} of {len(tasks)} tasks answered ({skipped} resumed); summary {out / SUMMARY}; "
+        f"contact sheet {sheet}",
+        file=sys.stderr,
+    )
     for task in failed:
         record = records.get(task.index)
         status = record["status"] if record else "not run (interrupted)"
-        print(f"  {task.name}: {status}: {record.get('message') if record else ''}", file=sys.stderr)
+        print(
+            f"  {task.name}: {status}: {record.get('message') if record else ''}",
+            file=sys.stderr,
+        )
     if interrupted:
         return 130
     return 0 if not failed else 1
@@ -291,33 +388,52 @@ def run(args) -> int:
 
 # --- summary and contact sheet --------------------------------------------------------------
 
+
 def summary_columns(dof_names: list[str]) -> list[str]:
-    return (["task", "status", "miss_right_m", "miss_left_m", "objective"]
-            + [f"target_{h}_{a}_m" for h in ("right", "left") for a in "xyz"]
-            + [f"q_{d}_rad" for d in dof_names] + [f"q_{d}_deg" for d in dof_names]
-            + list(TIMING_COLUMNS) + ["png", "gltf", "usd", "message"])
+    return (
+        ["task", "status", "miss_right_m", "miss_left_m", "objective"]
+        + [f"target_{h}_{a}_m" for h in ("right", "left") for a in "xyz"]
+        + [f"q_{d}_rad" for d in dof_names]
+        + [f"q_{d}_deg" for d in dof_names]
+        + list(TIMING_COLUMNS)
+        + ["png", "gltf", "usd", "message"]
+    )
 
 
 def _num(value) -> str:
     if value is None:
         return ""
     value = float(value)
-    return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else repr(value))
+    return (
+        repr(value)
+        if math.isfinite(value)
+        else ("nan" if math.isnan(value) else repr(value))
+    )
 
 
 def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> Path:
-    dof_names = next((r["dof_names"] for r in records.values() if r.get("dof_names")), [])
+    dof_names = next(
+        (r["dof_names"] for r in records.values() if r.get("dof_names")), []
+    )
     columns = summary_columns(dof_names)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
     for task in tasks:
-        r = records.get(task.index) or {"status": "not_run", "message": "interrupted before this task"}
+        r = records.get(task.index) or {
+            "status": "not_run",
+            "message": "interrupted before this task",
+        }
         q = r.get("q") or []
         errors = r.get("errors") or {}
         targets = r.get("targets") or {}
-        row = [task.name, r["status"], _num(errors.get("right_hand")), _num(errors.get("left_hand")),
-               _num(r.get("objective"))]
+        row = [
+            task.name,
+            r["status"],
+            _num(errors.get("right_hand")),
+            _num(errors.get("left_hand")),
+            _num(r.get("objective")),
+        ]
         for hand in ("right_hand", "left_hand"):
             t = targets.get(hand)
             row += [_num(v) for v in t] if t else ["", "", ""]
@@ -325,14 +441,21 @@ def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> 
         row += [_num(math.degrees(v)) for v in q] or [""] * len(dof_names)
         row += [_num(r.get(c)) for c in TIMING_COLUMNS]
         files = r.get("files") or {}
-        row += [files.get("png", ""), files.get("gltf", ""), files.get("usd", ""), r.get("message") or ""]
+        row += [
+            files.get("png", ""),
+            files.get("gltf", ""),
+            files.get("usd", ""),
+            r.get("message") or "",
+        ]
         writer.writerow(row)
     path = out / SUMMARY
     bt.write_atomic(path, buffer.getvalue())
     return path
 
 
-def contact_sheet(out: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]) -> Path:
+def contact_sheet(
+    out: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]
+) -> Path:
     from PIL import Image, ImageDraw, ImageFont
 
     n = max(len(tasks), 1)
@@ -362,7 +485,12 @@ def contact_sheet(out: Path, tasks: list[bt.Task], records: dict[int, dict], siz
         draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
         status = record["status"]
         draw.text((x + 4, y + h + 2), task.name, fill=(0, 0, 0), font=font)
-        draw.text((x + 4, y + h + 4 + font_size), status, fill=colours.get(status, (200, 0, 0)), font=font)
+        draw.text(
+            (x + 4, y + h + 4 + font_size),
+            status,
+            fill=colours.get(status, (200, 0, 0)),
+            font=font,
+        )
     path = out / CONTACT_SHEET
     buffer = io.BytesIO()
     sheet.save(buffer, format="PNG")

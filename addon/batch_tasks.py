@@ -15,7 +15,10 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-HANDS = {"right_hand": ("rx", "ry", "rz", "right_target"), "left_hand": ("lx", "ly", "lz", "left_target")}
+HANDS = {
+    "right_hand": ("rx", "ry", "rz", "right_target"),
+    "left_hand": ("lx", "ly", "lz", "left_target"),
+}
 KNOWN_COLUMNS = {"name"} | {c for cols in HANDS.values() for c in cols}
 ANSWERED = {"converged", "unreachable"}
 """Statuses that answer a task; anything else (``not_converged``, ``failed``) does not."""
@@ -46,8 +49,15 @@ class Task:
     """Why the row is bad, or None."""
 
     def to_json(self) -> dict:
-        return {"index": self.index, "name": self.name, "stem": self.stem, "row": self.row,
-                "coords": self.coords, "objects": self.objects, "error": self.error}
+        return {
+            "index": self.index,
+            "name": self.name,
+            "stem": self.stem,
+            "row": self.row,
+            "coords": self.coords,
+            "objects": self.objects,
+            "error": self.error,
+        }
 
 
 def _stem(name: str) -> str:
@@ -68,8 +78,10 @@ def read_tasks(path: Path) -> list[Task]:
         raise TableError(f"tasks file {path} is empty") from None
     unknown = [h for h in header if h not in KNOWN_COLUMNS]
     if unknown:
-        raise TableError(f"tasks file {path}: unknown column(s) {', '.join(unknown)} "
-                         f"(expected name,rx,ry,rz,lx,ly,lz and/or name,right_target,left_target)")
+        raise TableError(
+            f"tasks file {path}: unknown column(s) {', '.join(unknown)} "
+            f"(expected name,rx,ry,rz,lx,ly,lz and/or name,right_target,left_target)"
+        )
     if "name" not in header:
         raise TableError(f"tasks file {path}: no 'name' column")
     if len(set(header)) != len(header):
@@ -77,7 +89,9 @@ def read_tasks(path: Path) -> list[Task]:
     for hand, (x, y, z, _t) in HANDS.items():
         present = [c for c in (x, y, z) if c in header]
         if present and len(present) != 3:
-            raise TableError(f"tasks file {path}: {hand} needs all of {x},{y},{z} (got {','.join(present)})")
+            raise TableError(
+                f"tasks file {path}: {hand} needs all of {x},{y},{z} (got {','.join(present)})"
+            )
 
     tasks: list[Task] = []
     seen_stems: dict[str, str] = {}
@@ -85,9 +99,14 @@ def read_tasks(path: Path) -> list[Task]:
         if not any(c.strip() for c in cells):
             continue  # blank line
         index = len(tasks)
-        row = {h: (cells[i].strip() if i < len(cells) else "") for i, h in enumerate(header)}
+        row = {
+            h: (cells[i].strip() if i < len(cells) else "")
+            for i, h in enumerate(header)
+        }
         name = row.get("name", "")
-        task = Task(index, name or f"row_{line_no}", _stem(name or f"row_{line_no}"), row)
+        task = Task(
+            index, name or f"row_{line_no}", _stem(name or f"row_{line_no}"), row
+        )
         tasks.append(task)
         if len(cells) > len(header):
             task.error = f"line {line_no}: {len(cells)} cells for {len(header)} columns"
@@ -139,6 +158,7 @@ def _is_float(text: str) -> bool:
 
 # --- files ----------------------------------------------------------------------------
 
+
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Writes a file under a temporary name in the same folder, then renames it."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -163,6 +183,10 @@ def load_record(out: Path, task: Task) -> dict | None:
 def is_complete(record: dict | None, out: Path, fingerprint: dict) -> bool:
     """A finished task: answered (or an honest not_converged), same inputs and settings,
     and every output file it lists present."""
-    if record is None or record.get("status") == FAILED or record.get("fingerprint") != fingerprint:
+    if (
+        record is None
+        or record.get("status") == FAILED
+        or record.get("fingerprint") != fingerprint
+    ):
         return False
     return all((out / f).is_file() for f in record.get("files", {}).values() if f)

@@ -24,7 +24,10 @@ HERE = Path(__file__).resolve().parent
 ADDON_MODULE = "reachpose_batch_addon"
 """The name the add-on is imported under here (not ``reachpose``: that is the engine)."""
 SPHERE_RADIUS = 0.035
-SPHERE_COLOURS = {"right_hand": (0.85, 0.08, 0.08, 1.0), "left_hand": (0.08, 0.25, 0.9, 1.0)}
+SPHERE_COLOURS = {
+    "right_hand": (0.85, 0.08, 0.08, 1.0),
+    "left_hand": (0.08, 0.25, 0.9, 1.0),
+}
 SKIN = (0.82, 0.62, 0.5, 1.0)
 
 # Default cameras in the human's model frame (x left, y up, z forward; metres from frame 0).
@@ -93,15 +96,22 @@ class Session:
     def _find_or_add_human(self):
         bpy, rigmod = self.bpy, self.rigmod
         view_layer = bpy.context.view_layer
-        rigs = sorted((o for o in view_layer.objects if rigmod.is_rig(o)), key=lambda o: o.name)
+        rigs = sorted(
+            (o for o in view_layer.objects if rigmod.is_rig(o)), key=lambda o: o.name
+        )
         if rigs:
             return rigs[0], "standing"
         seat = bpy.data.objects.get("seat")
         posture = "seated" if seat is not None else "standing"
-        if view_layer.objects.active is not None and view_layer.objects.active.mode != 'OBJECT':
-            bpy.ops.object.mode_set(mode='OBJECT')
-        result = bpy.ops.reachpose.add_human(model=self.config["model"], posture=posture)
-        if result != {'FINISHED'}:
+        if (
+            view_layer.objects.active is not None
+            and view_layer.objects.active.mode != "OBJECT"
+        ):
+            bpy.ops.object.mode_set(mode="OBJECT")
+        result = bpy.ops.reachpose.add_human(
+            model=self.config["model"], posture=posture
+        )
+        if result != {"FINISHED"}:
             raise RuntimeError(f"reachpose.add_human: {result}")
         rig = view_layer.objects.active
         if seat is not None:
@@ -123,7 +133,7 @@ class Session:
 
     def _body_material(self) -> None:
         for child in self.rig.children:
-            if child.type == 'MESH' and not child.data.materials:
+            if child.type == "MESH" and not child.data.materials:
                 child.data.materials.append(self._material("reachpose_skin", SKIN))
 
     def _sphere(self, hand: str):
@@ -136,7 +146,9 @@ class Session:
         bm.to_mesh(mesh)
         bm.free()
         mesh.shade_smooth()
-        mesh.materials.append(self._material(f"reachpose_batch.{hand}", SPHERE_COLOURS[hand]))
+        mesh.materials.append(
+            self._material(f"reachpose_batch.{hand}", SPHERE_COLOURS[hand])
+        )
         obj = bpy.data.objects.new(f"reachpose_batch.target.{hand}", mesh)
         self.scene.collection.objects.link(obj)
         obj.hide_render = True
@@ -146,9 +158,11 @@ class Session:
         bpy, scene = self.bpy, self.scene
         if name:
             obj = bpy.data.objects.get(name)
-            if obj is None or obj.type != 'CAMERA':
-                cameras = sorted(o.name for o in bpy.data.objects if o.type == 'CAMERA')
-                raise ValueError(f"--camera {name!r}: no camera object of that name (cameras: {cameras or 'none'})")
+            if obj is None or obj.type != "CAMERA":
+                cameras = sorted(o.name for o in bpy.data.objects if o.type == "CAMERA")
+                raise ValueError(
+                    f"--camera {name!r}: no camera object of that name (cameras: {cameras or 'none'})"
+                )
             scene.camera = obj
             return
         if scene.camera is not None:
@@ -165,26 +179,31 @@ class Session:
         camera = bpy.data.objects.new("reachpose_batch.camera", data)
         scene.collection.objects.link(camera)
         camera.location = eye
-        camera.rotation_euler = (look - eye).to_track_quat('-Z', 'Y').to_euler()
+        camera.rotation_euler = (look - eye).to_track_quat("-Z", "Y").to_euler()
         scene.camera = camera
 
     def _render_settings(self) -> None:
         bpy, scene = self.bpy, self.scene
-        engine = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}[self.config["render"]]
+        engine = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}[
+            self.config["render"]
+        ]
         scene.render.engine = engine
         if scene.world is None:
             scene.world = bpy.data.worlds.new("reachpose_batch.world")
             scene.world.color = (0.6, 0.62, 0.66)
         if engine == "BLENDER_WORKBENCH":
             shading = scene.display.shading
-            shading.light = 'STUDIO'
-            shading.color_type = 'MATERIAL'
+            shading.light = "STUDIO"
+            shading.color_type = "MATERIAL"
             shading.show_shadows = True
         else:
             scene.cycles.samples = 32
-            scene.cycles.device = 'CPU'
-            if not any(o.type == 'LIGHT' for o in scene.objects):
-                sun = bpy.data.objects.new("reachpose_batch.sun", bpy.data.lights.new("reachpose_batch.sun", 'SUN'))
+            scene.cycles.device = "CPU"
+            if not any(o.type == "LIGHT" for o in scene.objects):
+                sun = bpy.data.objects.new(
+                    "reachpose_batch.sun",
+                    bpy.data.lights.new("reachpose_batch.sun", "SUN"),
+                )
                 sun.data.energy = 3.0
                 sun.rotation_euler = (0.7, 0.2, -0.6)
                 scene.collection.objects.link(sun)
@@ -197,13 +216,18 @@ class Session:
         scene.render.resolution_x, scene.render.resolution_y = self.config["size"]
         scene.render.resolution_percentage = 100
         scene.render.film_transparent = False
-        scene.render.image_settings.file_format = 'PNG'
+        scene.render.image_settings.file_format = "PNG"
 
     # --- one task ---------------------------------------------------------------------------
 
     def run(self, task: dict) -> dict:
-        record = {"task": task["name"], "index": task["index"], "row": task["row"],
-                  "fingerprint": dict(self.config["fingerprint"], row=task["row"]), "files": {}}
+        record = {
+            "task": task["name"],
+            "index": task["index"],
+            "row": task["row"],
+            "fingerprint": dict(self.config["fingerprint"], row=task["row"]),
+            "files": {},
+        }
         try:
             if task["error"]:
                 raise TaskError(task["error"])
@@ -233,7 +257,11 @@ class Session:
             if empty is None:
                 raise TaskError(f"the rig has no target empty for {hand}")
             empty.matrix_world.translation = location
-        rig.reachpose.hands = 'BOTH' if len(hands) == 2 else ('RIGHT' if "right_hand" in hands else 'LEFT')
+        rig.reachpose.hands = (
+            "BOTH"
+            if len(hands) == 2
+            else ("RIGHT" if "right_hand" in hands else "LEFT")
+        )
         # One key per task: the previous task's action goes.
         anim = rig.animation_data
         if anim is not None and anim.action is not None:
@@ -253,7 +281,9 @@ class Session:
             raise TaskError(f"reachpose.solve: {str(err).strip()}") from err
         record["solve_time_s"] = time.perf_counter() - start
         model = rigmod.compiled(rig).model
-        targets = rigmod.read_targets(rig, model)  # what the solve saw, through the add-on's own path
+        targets = rigmod.read_targets(
+            rig, model
+        )  # what the solve saw, through the add-on's own path
         record.update(
             status=rig.reachpose.status,
             message="",
@@ -269,7 +299,11 @@ class Session:
             if hand in world:
                 sphere.location = world[hand]
         view_layer.update()
-        out, tmp, stem = Path(self.config["out"]), Path(self.config["tmp"]), task["stem"]
+        out, tmp, stem = (
+            Path(self.config["out"]),
+            Path(self.config["tmp"]),
+            task["stem"],
+        )
         start = time.perf_counter()
         bpy.ops.render.render()
         tmp_png = tmp / f"{stem}.{os.getpid()}.png"
@@ -279,8 +313,10 @@ class Session:
         record["files"]["png"] = f"{stem}.png"
 
         start = time.perf_counter()
-        for kind, op, suffix in (("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
-                                 ("usd", bpy.ops.reachpose.export_usd, ".usdc")):
+        for kind, op, suffix in (
+            ("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
+            ("usd", bpy.ops.reachpose.export_usd, ".usdc"),
+        ):
             if not self.config[kind]:
                 continue
             view_layer.objects.active = rig
@@ -307,7 +343,12 @@ def main(config_path: Path, fd: int) -> int:
         session = Session(config)
     except Exception as err:  # noqa: BLE001 (any setup failure is reported to the driver)
         traceback.print_exc()
-        send({"event": "fatal", "message": f"scene setup failed: {type(err).__name__}: {err}"})
+        send(
+            {
+                "event": "fatal",
+                "message": f"scene setup failed: {type(err).__name__}: {err}",
+            }
+        )
         return 3
     send({"event": "ready"})
     out = Path(config["out"])

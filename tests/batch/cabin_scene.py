@@ -9,7 +9,9 @@ from pathlib import Path
 import bpy
 
 CABIN = Path(__file__).resolve().parents[2] / "scenes" / "vehicle_interior"
-render = runpy.run_path(str(CABIN / "render.py"), run_name="cabin_render")  # its VIEWS, not its main()
+render = runpy.run_path(
+    str(CABIN / "render.py"), run_name="cabin_render"
+)  # its VIEWS, not its main()
 
 bpy.ops.import_scene.gltf(filepath=str(CABIN / "cabin.glb"))
 scene = bpy.context.scene

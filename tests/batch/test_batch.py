@@ -36,14 +36,21 @@ FLOAT32_TARGET = 1e-6  # metres: Blender keeps object locations in single precis
 def _env(tmp: Path) -> dict:
     user = tmp / "blender_user"
     user.mkdir(parents=True, exist_ok=True)
-    return dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONDONTWRITEBYTECODE="1")
+    return dict(
+        os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONDONTWRITEBYTECODE="1"
+    )
 
 
 def batch(tmp: Path, *args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
     # Run from an unrelated folder: batch.py must find its add-on by itself.
     return subprocess.run(
-        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=timeout,
-        env=_env(tmp), cwd=tmp,
+        [sys.executable, str(BATCH), *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=_env(tmp),
+        cwd=tmp,
     )
 
 
@@ -81,7 +88,17 @@ def assert_not_blank(path: Path) -> None:
 def paper_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("paper")
     out = tmp / "out"
-    proc = batch(tmp, "--tasks", str(PAPER), "--out", str(out), "--resolution", SIZE, "--gltf", "--usd")
+    proc = batch(
+        tmp,
+        "--tasks",
+        str(PAPER),
+        "--out",
+        str(out),
+        "--resolution",
+        SIZE,
+        "--gltf",
+        "--usd",
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     keep(out, "paper")
     return out, proc
@@ -94,14 +111,26 @@ def cabin_runs(tmp_path_factory):
     for workers in (2, 1):
         tmp = tmp_path_factory.mktemp(f"cabin{workers}")
         out = tmp / "out"
-        proc = batch(tmp, "--tasks", str(MIXED), "--scene", str(CABIN), "--out", str(out),
-                     "--resolution", SIZE, "--workers", str(workers))
+        proc = batch(
+            tmp,
+            "--tasks",
+            str(MIXED),
+            "--scene",
+            str(CABIN),
+            "--out",
+            str(out),
+            "--resolution",
+            SIZE,
+            "--workers",
+            str(workers),
+        )
         runs[workers] = (out, proc)
     keep(runs[2][0], "cabin_mixed")
     return runs
 
 
 # --- the paper's three sets, standing alone -------------------------------------------------
+
 
 def test_paper_sets_render_and_export(paper_run):
     out, proc = paper_run
@@ -110,14 +139,22 @@ def test_paper_sets_render_and_export(paper_run):
     assert all(r["status"] == "converged" for r in rows), [r["status"] for r in rows]
     images = []
     for r in rows:
-        assert (r["png"], r["gltf"], r["usd"]) == (f"{r['task']}.png", f"{r['task']}.glb", f"{r['task']}.usdc")
+        assert (r["png"], r["gltf"], r["usd"]) == (
+            f"{r['task']}.png",
+            f"{r['task']}.glb",
+            f"{r['task']}.usdc",
+        )
         assert_not_blank(out / r["png"])
         images.append(image(out / r["png"]))
-        assert (out / r["gltf"]).stat().st_size > 1000 and (out / r["usd"]).stat().st_size > 1000
+        assert (out / r["gltf"]).stat().st_size > 1000 and (
+            out / r["usd"]
+        ).stat().st_size > 1000
         assert float(r["miss_right_m"]) < 1e-4 and float(r["miss_left_m"]) < 1e-4
     for i in range(len(images)):
         for j in range(i + 1, len(images)):
-            assert np.abs(images[i] - images[j]).mean() > 0.5, f"renders {i} and {j} are the same"
+            assert np.abs(images[i] - images[j]).mean() > 0.5, (
+                f"renders {i} and {j} are the same"
+            )
     assert "%" in proc.stderr and "task" in proc.stderr  # the tqdm bar
 
 
@@ -141,8 +178,14 @@ def test_paper_sets_q_is_the_engines_own_solve(paper_run):
         given = inputs[r["task"]]
         right, left = target_of(r, "right"), target_of(r, "left")
         # The targets the add-on solved for are the table's, to Blender's float32 precision...
-        assert np.abs(right - [float(given[k]) for k in ("rx", "ry", "rz")]).max() < FLOAT32_TARGET
-        assert np.abs(left - [float(given[k]) for k in ("lx", "ly", "lz")]).max() < FLOAT32_TARGET
+        assert (
+            np.abs(right - [float(given[k]) for k in ("rx", "ry", "rz")]).max()
+            < FLOAT32_TARGET
+        )
+        assert (
+            np.abs(left - [float(given[k]) for k in ("lx", "ly", "lz")]).max()
+            < FLOAT32_TARGET
+        )
         # ...and for those targets q is the engine's own cold solve.
         sol = model.solve(right=right, left=left)
         q = q_of(r, model)
@@ -151,12 +194,15 @@ def test_paper_sets_q_is_the_engines_own_solve(paper_run):
         assert abs(float(r["objective"]) - sol.objective) < 1e-9
         assert abs(float(r["miss_right_m"]) - sol.errors["right_hand"]) < 1e-12
         # From the table's decimals directly, q moves by the float32 rounding only.
-        exact = model.solve(right=[float(given[k]) for k in ("rx", "ry", "rz")],
-                            left=[float(given[k]) for k in ("lx", "ly", "lz")])
+        exact = model.solve(
+            right=[float(given[k]) for k in ("rx", "ry", "rz")],
+            left=[float(given[k]) for k in ("lx", "ly", "lz")],
+        )
         assert np.abs(q - exact.q).max() < 1e-5
 
 
 # --- the cabin: named targets, bad rows, unreachable, workers ---------------------------------
+
 
 def _cabin_points_in_model_frame() -> dict[str, np.ndarray]:
     """Grip points from the glTF file itself: the seat node is frame 0 (no rotation), and
@@ -173,8 +219,16 @@ def test_cabin_rows_answered_bad_rows_reported(cabin_runs):
     out, proc = cabin_runs[2]
     assert proc.returncode == 1, proc.stderr[-4000:]  # some rows failed
     rows = {r["task"]: r for r in summary(out)}
-    assert list(rows) == ["grip_9_and_3", "shift_gear", "bad_number", "unknown_target", "both_for_one_hand",
-                          "out_of_reach", "tune_radio", "open_door_one_hand"]
+    assert list(rows) == [
+        "grip_9_and_3",
+        "shift_gear",
+        "bad_number",
+        "unknown_target",
+        "both_for_one_hand",
+        "out_of_reach",
+        "tune_radio",
+        "open_door_one_hand",
+    ]
     assert "not a number" in rows["bad_number"]["message"]
     assert "glovebox" in rows["unknown_target"]["message"]
     assert "both coordinates and a target name" in rows["both_for_one_hand"]["message"]
@@ -184,10 +238,19 @@ def test_cabin_rows_answered_bad_rows_reported(cabin_runs):
     # Rows after the bad ones ran; the unreachable one is answered with its closest posture.
     assert rows["out_of_reach"]["status"] == "unreachable"
     assert float(rows["out_of_reach"]["miss_right_m"]) > 0.2
-    for name in ("grip_9_and_3", "shift_gear", "tune_radio", "open_door_one_hand", "out_of_reach"):
+    for name in (
+        "grip_9_and_3",
+        "shift_gear",
+        "tune_radio",
+        "open_door_one_hand",
+        "out_of_reach",
+    ):
         assert_not_blank(out / rows[name]["png"])
     assert rows["open_door_one_hand"]["miss_right_m"] == ""  # the free hand
-    grips = [image(out / rows[n]["png"]) for n in ("grip_9_and_3", "shift_gear", "tune_radio", "open_door_one_hand")]
+    grips = [
+        image(out / rows[n]["png"])
+        for n in ("grip_9_and_3", "shift_gear", "tune_radio", "open_door_one_hand")
+    ]
     for i in range(len(grips)):
         for j in range(i + 1, len(grips)):
             assert np.abs(grips[i] - grips[j]).mean() > 0.2
@@ -205,9 +268,15 @@ def test_cabin_q_is_the_engines_own_solve(cabin_runs):
             continue
         right, left = target_of(r, "right"), target_of(r, "left")
         given = inputs[r["task"]]
-        for hand, target, col in (("right", right, "right_target"), ("left", left, "left_target")):
+        for hand, target, col in (
+            ("right", right, "right_target"),
+            ("left", left, "left_target"),
+        ):
             if given[col]:
-                assert np.abs(target - points[given[col]]).max() < FLOAT32_TARGET, (r["task"], hand)
+                assert np.abs(target - points[given[col]]).max() < FLOAT32_TARGET, (
+                    r["task"],
+                    hand,
+                )
         sol = model.solve(right=right, left=left)
         assert sol.status == r["status"]
         assert np.abs(q_of(r, model) - sol.q).max() < 1e-9, r["task"]
@@ -222,7 +291,9 @@ def test_two_workers_give_one_workers_summary(cabin_runs):
     assert rows2 and len(rows2) == len(rows1)
     assert list(rows2[0]) == list(rows1[0])
     for a, b in zip(rows2, rows1):
-        assert {k: v for k, v in a.items() if k not in TIMING} == {k: v for k, v in b.items() if k not in TIMING}
+        assert {k: v for k, v in a.items() if k not in TIMING} == {
+            k: v for k, v in b.items() if k not in TIMING
+        }
 
 
 def test_contact_sheet_tiles_every_task(cabin_runs, paper_run):
@@ -235,15 +306,29 @@ def test_contact_sheet_tiles_every_task(cabin_runs, paper_run):
 
 def test_cabin_tasks_csv_as_shipped(tmp_path):
     out = tmp_path / "out"
-    proc = batch(tmp_path, "--tasks", str(CABIN_TASKS), "--scene", str(CABIN), "--out", str(out),
-                 "--resolution", SIZE, "--workers", "2")
+    proc = batch(
+        tmp_path,
+        "--tasks",
+        str(CABIN_TASKS),
+        "--scene",
+        str(CABIN),
+        "--out",
+        str(out),
+        "--resolution",
+        SIZE,
+        "--workers",
+        "2",
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     rows = summary(out)
-    assert len(rows) == 7 and all(r["status"] == "converged" for r in rows), [(r["task"], r["status"]) for r in rows]
+    assert len(rows) == 7 and all(r["status"] == "converged" for r in rows), [
+        (r["task"], r["status"]) for r in rows
+    ]
     keep(out, "cabin")
 
 
 # --- arguments and the output folder ------------------------------------------------------
+
 
 def test_non_empty_out_is_refused_and_untouched(tmp_path):
     out = tmp_path / "out"
@@ -267,7 +352,9 @@ def test_non_empty_out_is_refused_and_untouched(tmp_path):
     ],
 )
 def test_bad_arguments_exit_2(tmp_path, extra, message):
-    proc = batch(tmp_path, "--tasks", str(PAPER), "--out", str(tmp_path / "out"), *extra)
+    proc = batch(
+        tmp_path, "--tasks", str(PAPER), "--out", str(tmp_path / "out"), *extra
+    )
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
 
@@ -281,6 +368,7 @@ def test_bad_header_exit_2(tmp_path):
 
 # --- interruption and --resume ----------------------------------------------------------------
 
+
 def _children(pid: int) -> list[int]:
     try:
         text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
@@ -290,7 +378,11 @@ def _children(pid: int) -> list[int]:
 
 
 def _records(out: Path) -> list[Path]:
-    return sorted((out / ".reachpose-batch").glob("*.json")) if (out / ".reachpose-batch").is_dir() else []
+    return (
+        sorted((out / ".reachpose-batch").glob("*.json"))
+        if (out / ".reachpose-batch").is_dir()
+        else []
+    )
 
 
 def _wait_for_records(out: Path, n: int, proc, timeout: float = 120.0) -> None:
@@ -309,14 +401,34 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
     lines = ["name,rx,ry,rz,lx,ly,lz"]
     for k in range(4):
         for r in base:
-            values = [float(r[c]) + 0.01 * k for c in ("rx", "ry", "rz", "lx", "ly", "lz")]
+            values = [
+                float(r[c]) + 0.01 * k for c in ("rx", "ry", "rz", "lx", "ly", "lz")
+            ]
             lines.append(",".join([f"{r['name']}_{k}"] + [f"{v:.4f}" for v in values]))
     tasks.write_text("\n".join(lines) + "\n")
     out = tmp_path / "out"
-    args = [sys.executable, str(BATCH), "--tasks", str(tasks), "--out", str(out), "--resolution", SIZE,
-            "--workers", "2", "--gltf"]
-    proc = subprocess.Popen(args, env=_env(tmp_path), cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    args = [
+        sys.executable,
+        str(BATCH),
+        "--tasks",
+        str(tasks),
+        "--out",
+        str(out),
+        "--resolution",
+        SIZE,
+        "--workers",
+        "2",
+        "--gltf",
+    ]
+    proc = subprocess.Popen(
+        args,
+        env=_env(tmp_path),
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         # 1. A worker dies mid-batch: its task fails, a new worker takes over the rest.
         _wait_for_records(out, 2, proc)
@@ -341,7 +453,9 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
             continue
         record = json.loads(path.read_text())
         if record["status"] in ANSWERED:
-            done[record["task"]] = {f: (out / f).stat().st_mtime_ns for f in record["files"].values()}
+            done[record["task"]] = {
+                f: (out / f).stat().st_mtime_ns for f in record["files"].values()
+            }
     assert 2 <= len(done) < 12, done
     # Finished outputs are whole files (each was written under a temporary name, then renamed).
     for files in done.values():
@@ -349,8 +463,15 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
             if name.endswith(".png"):
                 Image.open(out / name).load()
 
-    resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=240,
-                             env=_env(tmp_path), cwd=tmp_path)
+    resumed = subprocess.run(
+        args + ["--resume"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=_env(tmp_path),
+        cwd=tmp_path,
+    )
     assert resumed.returncode == 0, resumed.stderr[-4000:]
     assert f"{len(done)} of 12 tasks already complete" in resumed.stderr
     rows = summary(out)
@@ -361,27 +482,63 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
     for r in rows:
         Image.open(out / r["png"]).load()
         assert (out / r["gltf"]).stat().st_size > 1000
-    leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or (p.parent.name == "tmp" and p.is_file())]
+    leftovers = [
+        p
+        for p in out.rglob("*")
+        if ".tmp" in p.name or (p.parent.name == "tmp" and p.is_file())
+    ]
     assert leftovers == []
 
     # A second --resume has nothing left to do.
-    again = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=120,
-                           env=_env(tmp_path), cwd=tmp_path)
+    again = subprocess.run(
+        args + ["--resume"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_env(tmp_path),
+        cwd=tmp_path,
+    )
     assert again.returncode == 0 and "12 of 12 tasks already complete" in again.stderr
 
 
 # --- other scenes: a scene script with its cameras, a .blend with its own human ----------------
 
+
 def test_scene_script_and_camera(tmp_path):
     out = tmp_path / "out"
     tasks = tmp_path / "t.csv"
-    tasks.write_text("name,right_target,left_target\ngrip,wheel_2,wheel_10\nradio,radio,\n")
-    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(HERE / "cabin_scene.py"), "--camera", "side",
-                 "--out", str(out), "--resolution", SIZE)
+    tasks.write_text(
+        "name,right_target,left_target\ngrip,wheel_2,wheel_10\nradio,radio,\n"
+    )
+    proc = batch(
+        tmp_path,
+        "--tasks",
+        str(tasks),
+        "--scene",
+        str(HERE / "cabin_scene.py"),
+        "--camera",
+        "side",
+        "--out",
+        str(out),
+        "--resolution",
+        SIZE,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert [r["status"] for r in summary(out)] == ["converged", "converged"]
-    bad = batch(tmp_path, "--tasks", str(tasks), "--scene", str(HERE / "cabin_scene.py"), "--camera", "nope",
-                "--out", str(tmp_path / "out2"), "--resolution", SIZE)
+    bad = batch(
+        tmp_path,
+        "--tasks",
+        str(tasks),
+        "--scene",
+        str(HERE / "cabin_scene.py"),
+        "--camera",
+        "nope",
+        "--out",
+        str(tmp_path / "out2"),
+        "--resolution",
+        SIZE,
+    )
     assert bad.returncode == 1 and "nope" in bad.stderr
     assert all("no camera object" in r["message"] for r in summary(tmp_path / "out2"))
 
@@ -399,11 +556,28 @@ def test_blend_with_its_own_moved_human(tmp_path):
         "rig.location = (1.0, 2.0, 1.0)\nrig.rotation_euler = (0.0, 0.0, math.radians(30))\n"
         f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n"
     )
-    made = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=_env(tmp_path),
-                          cwd=tmp_path, timeout=120)
+    made = subprocess.run(
+        [sys.executable, str(script)],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=_env(tmp_path),
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert made.returncode == 0, made.stderr[-3000:]
     out = tmp_path / "out"
-    proc = batch(tmp_path, "--tasks", str(PAPER), "--scene", str(blend), "--out", str(out), "--resolution", SIZE)
+    proc = batch(
+        tmp_path,
+        "--tasks",
+        str(PAPER),
+        "--scene",
+        str(blend),
+        "--out",
+        str(out),
+        "--resolution",
+        SIZE,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     model = reachpose.Model.builtin("f05")  # the .blend's human, not a new m50
     for r in summary(out):
