@@ -505,6 +505,15 @@ def main(argv: list[str] | None = None) -> int:
 
         config_path, fd = args.worker.rsplit(":", 1)
         return batch_worker.main(Path(config_path), int(fd))
+    try:
+        import PIL  # noqa: F401  (the contact sheet)
+        import tqdm  # noqa: F401  (the progress bar)
+    except ImportError as err:
+        print(
+            f"batch.py: error: {err.name} is not installed (pip install tqdm pillow)",
+            file=sys.stderr,
+        )
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     return run(args)
 
