@@ -23,7 +23,7 @@ tests/python/setup_env.sh
 # bpy 5.0.1 (Blender's Python module, CPython 3.11) pins numpy < 2, as Blender does; the
 # reachpose wheel is abi3 and runs on both.
 .venv/bin/python -m pip install --quiet --disable-pip-version-check \
-    "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0"
+    "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0" "tqdm==4.70.1"
 
 echo "== the Blender extension zip (dist/reachpose-<version>.zip)"
 .venv/bin/python addon/build.py
@@ -32,6 +32,6 @@ echo "== the Khronos glTF validator (npm)"
 npm ci --silent --prefix tests/exports
 
 echo "== pytest"
-.venv/bin/python -m pytest -q tests/python tests/exports tests/blender
+.venv/bin/python -m pytest -q tests/python tests/exports tests/blender tests/batch
 
 echo "== all tests passed"
