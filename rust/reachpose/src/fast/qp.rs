@@ -93,8 +93,9 @@ pub(crate) struct Qp {
     lever: Vec<f64>,
     /// S = Y'Y (+ delta on A's block), (m + n) square with stride m + n.
     schur: Vec<f64>,
-    /// Cholesky factor of S, stride = current size.
+    /// Cholesky factor of S, stride m + n; its first `factored` rows are valid.
     schur_factor: Vec<f64>,
+    factored: usize,
     /// z = L^-1 (g - sigma A'b).
     z: Vec<f64>,
     /// Multipliers of C's rows.
@@ -198,6 +199,7 @@ impl Qp {
         for r in 0..m {
             self.schur[r * stride + r] += self.delta;
         }
+        self.factored = 0;
     }
 
     /// The primal active-set iterations from the stored working set.
@@ -216,6 +218,7 @@ impl Qp {
         // The warm working set's rows; d starts at 0 with those variables on their bounds
         // (a bound-feasible point, and every step below keeps bound feasibility).
         self.fixed.clear();
+        self.factored = self.factored.min(m);
         for i in 0..n {
             self.current[i] = match self.working[i] {
                 Bound::Free => 0.0,
@@ -448,6 +451,7 @@ impl Qp {
         let stride = m + n;
         let last = self.fixed.len() - 1;
         let (c, l) = (m + k, m + last);
+        self.factored = self.factored.min(c);
         if k != last {
             self.fixed[k] = self.fixed[last];
             self.lever.copy_within(l * n..(l + 1) * n, c * n);
@@ -481,21 +485,27 @@ impl Qp {
             };
             self.mu[r] = -target - dot(&self.lever[r * n..(r + 1) * n], &self.z);
         }
-        for r in 0..k {
-            self.schur_factor[r * k..r * k + r + 1]
-                .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
-        }
-        if !cholesky_in_place(&mut self.schur_factor[..k * k], k) {
-            // Rounding made S indefinite: regularise every row and refactor.
-            for r in 0..k {
-                self.schur_factor[r * k..r * k + r + 1]
+        // S's factor is kept row by row: rows before `factored` are valid (S's rows
+        // only change at or after a removed row, and appended rows extend it), so a
+        // working-set change costs one new factor row, not a refactorisation.
+        if self.factored < k {
+            for r in self.factored..k {
+                self.schur_factor[r * stride..r * stride + r + 1]
                     .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
-                self.schur_factor[r * k + r] += self.delta.max(1e-12);
             }
-            let _ = cholesky_in_place(&mut self.schur_factor[..k * k], k);
+            if !cholesky_rows(&mut self.schur_factor, stride, self.factored, k) {
+                // Rounding made S indefinite: regularise every row and refactor.
+                for r in 0..k {
+                    self.schur_factor[r * stride..r * stride + r + 1]
+                        .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
+                    self.schur_factor[r * stride + r] += self.delta.max(1e-12);
+                }
+                let _ = cholesky_rows(&mut self.schur_factor, stride, 0, k);
+            }
+            self.factored = k;
         }
-        forward_substitute(&self.schur_factor, k, &mut self.mu[..k], 0);
-        backward_substitute(&self.schur_factor, k, &mut self.mu[..k]);
+        forward_substitute_strided(&self.schur_factor, stride, k, &mut self.mu[..k], 0);
+        backward_substitute_strided(&self.schur_factor, stride, k, &mut self.mu[..k]);
         // d = -L^-T (z + Y mu).
         self.work[..n].copy_from_slice(&self.z);
         for r in 0..k {
@@ -571,24 +581,61 @@ pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize) -> bool {
 /// Solves L y = x in place (L lower triangular, row-major k x k), given that x is zero
 /// before index `first`.
 pub(crate) fn forward_substitute(factor: &[f64], k: usize, x: &mut [f64], first: usize) {
+    forward_substitute_strided(factor, k, k, x, first);
+}
+
+/// As [`forward_substitute`] with rows `stride` apart.
+fn forward_substitute_strided(
+    factor: &[f64],
+    stride: usize,
+    k: usize,
+    x: &mut [f64],
+    first: usize,
+) {
     for i in first..k {
-        let row = &factor[i * k..i * k + i];
+        let row = &factor[i * stride..i * stride + i];
         let value = x[i] - dot(&row[first..], &x[first..i]);
-        x[i] = value / factor[i * k + i];
+        x[i] = value / factor[i * stride + i];
     }
 }
 
 /// Solves L' y = x in place.
 pub(crate) fn backward_substitute(factor: &[f64], k: usize, x: &mut [f64]) {
+    backward_substitute_strided(factor, k, k, x);
+}
+
+/// As [`backward_substitute`] with rows `stride` apart.
+fn backward_substitute_strided(factor: &[f64], stride: usize, k: usize, x: &mut [f64]) {
     // Column-oriented: once x_i is known, remove its share from the rows above.
     for i in (0..k).rev() {
-        x[i] /= factor[i * k + i];
+        x[i] /= factor[i * stride + i];
         let value = x[i];
-        let row = &factor[i * k..i * k + i];
+        let row = &factor[i * stride..i * stride + i];
         for (x, l) in x[..i].iter_mut().zip(row) {
             *x -= l * value;
         }
     }
+}
+
+/// Rows `from..to` of the Cholesky factor (lower triangle, rows `stride` apart) of the
+/// matrix whose lower triangle those rows hold, given rows `0..from` already factored.
+/// Returns false when a pivot is not positive.
+fn cholesky_rows(matrix: &mut [f64], stride: usize, from: usize, to: usize) -> bool {
+    for j in from..to {
+        let (done, rest) = matrix.split_at_mut(j * stride);
+        let row_j = &mut rest[..j + 1];
+        for p in 0..j {
+            let row_p = &done[p * stride..p * stride + p + 1];
+            let value = row_j[p] - dot(&row_j[..p], &row_p[..p]);
+            row_j[p] = value / row_p[p];
+        }
+        let diagonal = row_j[j] - dot(&row_j[..j], &row_j[..j]);
+        if diagonal.is_nan() || diagonal <= 0.0 || diagonal.is_infinite() {
+            return false;
+        }
+        row_j[j] = diagonal.sqrt();
+    }
+    true
 }
 
 #[cfg(test)]
