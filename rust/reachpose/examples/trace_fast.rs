@@ -41,6 +41,15 @@ fn main() {
         println!("warm {} it {} f {}", s.status, s.iterations, s.objective);
         return;
     }
+    // NUDGE=1: start from neutral with one DOF moved by 1e-6 rad, which the fast solver
+    // treats as a warm start (one SQP run): the cost of its first start alone.
+    let problem = if std::env::var_os("NUDGE").is_some() {
+        let mut q = model.neutral();
+        q[0] += 1e-6;
+        problem.with_initial(q)
+    } else {
+        problem
+    };
     let kinds = if std::env::var_os("FAST_ONLY").is_some() {
         vec![SolverKind::Fast]
     } else {
