@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
-from . import exporting, solving
+from . import exporting, retarget, solving
 from . import rig as rigmod
 
 MODEL_ITEMS = [
@@ -62,6 +62,8 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
 
     warm_start: BoolProperty(name="Warm start", default=True, description="Start from the last posture")
     key: BoolProperty(name="Key", default=True, description="Key the posed bones on the current frame")
+    target_rig: StringProperty(name="Pose rig", description="Pose this armature through the preset instead of the rig (default: the rig's setting)")
+    preset: StringProperty(name="Preset", description="Retarget preset name (default: the rig's setting)")
 
     def execute(self, context):
         rig = _rig_or_report(self, context)
@@ -69,11 +71,18 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
             return {'CANCELLED'}
         context.view_layer.update()  # targets moved by script need their world matrices
         try:
-            outcome = solving.solve_rig(rig, warm_start=self.warm_start)
-        except (rigmod.RigError, ValueError) as err:
+            job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
+            if job is not None:
+                outcome = solving.solve_retarget(job, warm_start=self.warm_start)
+            else:
+                outcome = solving.solve_rig(rig, warm_start=self.warm_start)
+        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        if self.key:
+        if job is not None:
+            if self.key:
+                retarget.key_pose(job.target, job.preset, context.scene.frame_current)
+        elif self.key:
             rigmod.key_pose(rig, rigmod.compiled(rig).specs, context.scene.frame_current)
         context.view_layer.update()
         _report_outcome(self, outcome)
@@ -89,6 +98,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
 
     frame_start: IntProperty(name="Start", default=1)
     frame_end: IntProperty(name="End", default=250)
+    target_rig: StringProperty(name="Pose rig", description="Pose this armature through the preset instead of the rig (default: the rig's setting)")
+    preset: StringProperty(name="Preset", description="Retarget preset name (default: the rig's setting)")
 
     def _begin(self, context) -> bool:
         scene = context.scene
@@ -104,7 +115,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             return False
         try:
             solving.prepare(self.rig)
-        except (rigmod.RigError, ValueError) as err:
+            self.job = solving.prepare_retarget(context, self.rig, self.target_rig, self.preset)
+        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return False
         self.original_frame = scene.frame_current
@@ -117,8 +129,12 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
     def _step(self, context) -> None:
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
-        outcome = solving.solve_rig(self.rig, warm_start=True, initial=self.q)
-        rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, frame)
+        if self.job is not None:
+            outcome = solving.solve_retarget(self.job, warm_start=True, initial=self.q)
+            retarget.key_pose(self.job.target, self.job.preset, frame)
+        else:
+            outcome = solving.solve_rig(self.rig, warm_start=True, initial=self.q)
+            rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, frame)
         self.q = outcome.q
         if not outcome.reached:
             self.unreached.append((frame, outcome.miss))
@@ -246,6 +262,40 @@ class REACHPOSE_OT_lock_dofs(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
+    """Fit the model's link lengths to another armature's bones (through a retarget preset) and store it there"""
+
+    bl_idname = "reachpose.fit_to_rig"
+    bl_label = "Fit to Rig"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    rig: StringProperty(name="Rig", description="The armature to fit to (default: the active rig's 'Pose rig')")
+    preset: StringProperty(name="Preset", description="Retarget preset (default: the active rig's preset)")
+
+    def execute(self, context):
+        human = rigmod.active_rig(context)
+        settings = human.reachpose if human is not None else None
+        target = bpy.data.objects.get(self.rig) if self.rig else (settings.retarget_rig if settings else None)
+        if target is None:
+            self.report({'ERROR'}, f"no armature '{self.rig}' to fit to" if self.rig else "no rig to fit to (set 'Pose rig')")
+            return {'CANCELLED'}
+        try:
+            preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or "rigify_fk")
+            model = rigmod.compiled(human).model if human is not None else reachpose_builtin(context)
+            retarget.fit(context, target, preset, model)
+        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"fitted {model.name} to '{target.name}' through {preset.name}")
+        return {'FINISHED'}
+
+
+def reachpose_builtin(context):
+    import reachpose
+
+    return reachpose.Model.builtin(context.scene.reachpose.model)
+
+
 class _ExportBase:
     bl_options = {'REGISTER'}
 
@@ -301,6 +351,7 @@ CLASSES = (
     REACHPOSE_OT_bake,
     REACHPOSE_OT_reset_pose,
     REACHPOSE_OT_lock_dofs,
+    REACHPOSE_OT_fit_to_rig,
     REACHPOSE_OT_export_gltf,
     REACHPOSE_OT_export_usd,
 )

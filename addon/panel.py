@@ -51,6 +51,16 @@ class REACHPOSE_PT_posture(bpy.types.Panel):
         bake.frame_start, bake.frame_end = context.scene.frame_start, context.scene.frame_end
 
         box = layout.box()
+        box.label(text="Pose another rig", icon='OUTLINER_OB_ARMATURE')
+        box.prop(settings, "retarget_rig", text="Rig")
+        box.prop(settings, "retarget_preset", text="Preset")
+        row = box.row()
+        row.enabled = settings.retarget_rig is not None
+        row.operator("reachpose.fit_to_rig", icon='CON_SIZELIKE')
+        if settings.retarget_rig is not None:
+            box.label(text="Solve and Bake pose this rig", icon='INFO')
+
+        box = layout.box()
         box.label(text="Locked joints")
         row = box.row(align=True)
         for group, label in (('SPINE', "Spine"), ('RIGHT', "Right"), ('LEFT', "Left")):

@@ -36,6 +36,16 @@ def _live_changed(self, context) -> None:
     live.sync_handler()
 
 
+def _is_armature(_self, obj) -> bool:
+    return obj.type == 'ARMATURE' and not obj.reachpose.is_rig
+
+
+def _preset_items(_self, _context):
+    from . import retarget
+
+    return [(name, name, f"retarget preset presets/{name}.json") for name in retarget.preset_names()]
+
+
 class ReachposeDof(bpy.types.PropertyGroup):
     # name (inherited): the model's dof name.
     locked: BoolProperty(name="Locked", description="Hold this joint at its current angle while solving")
@@ -61,6 +71,13 @@ class ReachposeRig(bpy.types.PropertyGroup):
         default=False,
         update=_live_changed,
     )
+    retarget_rig: PointerProperty(
+        name="Pose rig",
+        type=bpy.types.Object,
+        poll=_is_armature,
+        description="Another armature (Rigify) that solve and bake pose through the preset instead of this rig",
+    )
+    retarget_preset: EnumProperty(name="Preset", items=_preset_items, description="The mapping preset of the other armature")
     dofs: CollectionProperty(type=ReachposeDof)
     dof_index: IntProperty()
     status: StringProperty(name="Last status", default="")

@@ -78,3 +78,65 @@ def record(rig, outcome: Outcome) -> None:
     # Full precision for scripts (the FloatProperties above are single precision).
     rig[OBJECTIVE_PROPERTY] = outcome.objective
     rig[ERRORS_PROPERTY] = {name: float(err) for name, err in outcome.errors.items()}
+
+
+# --- posing another armature through a retarget preset ---------------------------------
+
+@dataclass
+class RetargetJob:
+    """A solve for another armature: checked (bones, preset, fitted model) before anything changes."""
+
+    rig: object  # the reachpose rig whose target empties are read
+    target: object
+    preset: object
+    model: object
+
+
+def prepare_retarget(context, rig, target_name: str | None = None, preset_name: str | None = None) -> RetargetJob | None:
+    """The retarget job of a solve or bake: from the operator's names, else the rig's
+    'Pose another rig' setting; None when neither asks for one. Fits (and stores) the
+    model on the target when it has no fit for this preset yet."""
+    import bpy
+
+    from . import retarget
+
+    settings = rig.reachpose
+    if target_name:
+        target = bpy.data.objects.get(target_name)
+        if target is None:
+            raise rigmod.RigError(f"no object named '{target_name}' to pose")
+    else:
+        target = settings.retarget_rig
+        if target is None:
+            return None
+    preset = retarget.load_preset(preset_name or settings.retarget_preset or "rigify_fk")
+    retarget.check_bones(preset, target)
+    model = retarget.fitted_model(target, preset)
+    if model is None:
+        retarget.fit(context, target, preset, rigmod.compiled(rig).model)
+        model = retarget.fitted_model(target, preset)
+    retarget.check_model(preset, model)
+    rigmod.read_targets(rig, rigmod.compiled(rig).model)  # the empties exist
+    return RetargetJob(rig, target, preset, model)
+
+
+def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+    """Solves the fitted model for the rig's empties (in the target's frame), poses the target."""
+    from . import retarget
+
+    model = job.model
+    targets = {}
+    for effector in rigmod.wanted_effectors(job.rig, model):
+        empty = rigmod.target_object(job.rig, effector)
+        if empty is None:
+            raise rigmod.RigError(f"rig '{job.rig.name}': target empty of {effector} is missing")
+        targets[effector] = retarget.world_to_target_model(job.target, job.preset, empty.matrix_world.translation)
+    locked = locked_dofs(job.rig)
+    if initial is None and (warm_start or locked):
+        stored = np.asarray(job.target.get(retarget.TARGET_Q_PROPERTY, []), dtype=np.float64)
+        initial = stored if stored.shape == (model.dof_count,) else None
+    solution = model.solve(targets=targets, initial=initial, locked=locked or None)
+    retarget.apply_pose(job.target, job.preset, model, solution.q)
+    outcome = Outcome(solution.status, np.array(solution.q), dict(solution.errors), solution.message)
+    record(job.rig, outcome)
+    return outcome

@@ -1,0 +1,508 @@
+"""Posing another armature (Rigify's meta-rig, the rig Rigify generates) through a
+mapping preset, and fitting the model's link lengths to that armature's bones.
+
+A preset (``presets/*.json``, format ``reachpose-retarget/1``, see addon/README.md) maps
+every model DOF to a bone of the target, a rotation axis (X, Y or Z of the target's
+*armature* space, as carried by the bone's mapped parents), a sign and a neutral offset
+(degrees), and each end-effector to a bone whose tail it is. Several DOFs may drive one
+bone: they compose in the model's DOF order (a product of exponentials, as the model's
+own DH chain does), after the bone's neutral offsets:
+
+    basis_b = Rest_b^-1 . C_b^-1 . R_motion_b(q) . R_offset_b . C_b . Rest_b
+
+(rotations only; ``Rest_b`` the bone's rest matrix, ``R_offset_b`` the product over the
+bone's DOFs of ``rot(axis, offset)``, ``C_b = R_offset_parent ... R_offset_root`` its
+mapped ancestors' offsets, ``R_motion_b`` the product of ``rot(axis, sign * q)``). So the
+offsets build the model's neutral posture root to tip, each turning its bone about the
+armature axes once its parents are in their neutral; the DOFs then turn it about the
+armature axes as the parents' motion carries them. The model's joint
+axes at q = 0 are the body's lateral, vertical and forward axes, so the mapping is exact
+when the target's joints sit where the fitted model's do; what is left is stated and
+measured in README.md.
+
+The math is numpy on plain matrices; the few bpy touches (reading rest matrices,
+writing rotations, keying) are at the end.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import frames
+
+FORMAT = "reachpose-retarget/1"
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+FITTED_PROPERTY = "reachpose_fitted_model"
+"""Custom property on a target armature: the model fitted to its bones (JSON)."""
+FITTED_PRESET_PROPERTY = "reachpose_fitted_preset"
+"""Custom property on a target armature: the preset the fitted model was made with."""
+TARGET_Q_PROPERTY = "reachpose_q"
+AXES = {"X": 0, "Y": 1, "Z": 2}
+ROTATION_MODES = {"QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}
+
+
+class RetargetError(Exception):
+    """A preset or target armature that cannot be used; the message names the field or bone."""
+
+
+# --- presets --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DofMap:
+    dof: str
+    bone: str
+    axis: int
+    sign: float
+    offset: float  # radians
+    rotation_mode: str
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    model: str
+    origin_bone: str
+    dofs: tuple[DofMap, ...]
+    effectors: dict[str, str]  # effector -> bone (its tail)
+    description: str = ""
+
+    def bones(self) -> list[str]:
+        """Every bone the preset names, in first-use order."""
+        seen: dict[str, None] = {self.origin_bone: None}
+        for m in self.dofs:
+            seen.setdefault(m.bone, None)
+        for bone in self.effectors.values():
+            seen.setdefault(bone, None)
+        return list(seen)
+
+    def posed_bones(self) -> list[str]:
+        return list(dict.fromkeys(m.bone for m in self.dofs))
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.json"))
+
+
+def load_preset(name_or_path: str) -> Preset:
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = PRESET_DIR / f"{name_or_path}.json"
+    if not path.is_file():
+        raise RetargetError(f"no retarget preset '{name_or_path}' (known: {', '.join(preset_names())})")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise RetargetError(f"preset {path.name}: not JSON: {err}") from err
+    return parse_preset(data, path.stem)
+
+
+def parse_preset(data: dict, name: str = "preset") -> Preset:
+    def need(obj, key, where, kind=None):
+        if not isinstance(obj, dict) or key not in obj:
+            raise RetargetError(f"preset {name}: {where} has no '{key}'")
+        value = obj[key]
+        if kind is not None and not isinstance(value, kind):
+            raise RetargetError(f"preset {name}: {where}.{key} must be {getattr(kind, '__name__', kind)}")
+        return value
+
+    if data.get("format") != FORMAT:
+        raise RetargetError(f"preset {name}: 'format' must be '{FORMAT}', not {data.get('format')!r}")
+    model = need(data, "model", "the preset", str)
+    origin = need(need(data, "origin", "the preset", dict), "bone", "origin", str)
+    dofs = []
+    for dof, entry in need(data, "dofs", "the preset", dict).items():
+        where = f"dofs.{dof}"
+        axis = need(entry, "axis", where, str)
+        if axis not in AXES:
+            raise RetargetError(f"preset {name}: {where}.axis must be X, Y or Z, not {axis!r}")
+        sign = need(entry, "sign", where, (int, float))
+        if sign not in (1, -1):
+            raise RetargetError(f"preset {name}: {where}.sign must be 1 or -1")
+        mode = need(entry, "rotation_mode", where, str)
+        if mode not in ROTATION_MODES:
+            raise RetargetError(f"preset {name}: {where}.rotation_mode {mode!r} is not a Blender rotation mode")
+        dofs.append(
+            DofMap(dof, need(entry, "bone", where, str), AXES[axis], float(sign),
+                   np.radians(float(need(entry, "offset", where, (int, float)))), mode)
+        )
+    modes: dict[str, str] = {}
+    for m in dofs:
+        if modes.setdefault(m.bone, m.rotation_mode) != m.rotation_mode:
+            raise RetargetError(f"preset {name}: dofs on bone '{m.bone}' disagree on its rotation_mode")
+    effectors = {}
+    for effector, entry in need(data, "effectors", "the preset", dict).items():
+        if need(entry, "tail", f"effectors.{effector}") is not True:
+            raise RetargetError(f"preset {name}: effectors.{effector}.tail must be true (the effector is the bone's tail)")
+        effectors[effector] = need(entry, "bone", f"effectors.{effector}", str)
+    return Preset(name, model, origin, tuple(dofs), effectors, data.get("description", ""))
+
+
+def check_model(preset: Preset, model) -> None:
+    """Every DOF and effector of the model is mapped, in the model's DOF order."""
+    mapped = [m.dof for m in preset.dofs]
+    missing = [d for d in model.dof_names if d not in mapped]
+    if missing:
+        raise RetargetError(f"preset {preset.name}: no mapping for dof '{missing[0]}' of model {model.name}")
+    extra = [d for d in mapped if d not in model.dof_names]
+    if extra:
+        raise RetargetError(f"preset {preset.name}: dof '{extra[0]}' is not a dof of model {model.name}")
+    for effector in model.effector_names:
+        if effector not in preset.effectors:
+            raise RetargetError(f"preset {preset.name}: no bone for end-effector '{effector}'")
+
+
+def check_bones(preset: Preset, target) -> None:
+    if target is None or target.type != 'ARMATURE':
+        raise RetargetError(f"retarget: {getattr(target, 'name', None)!r} is not an armature")
+    for bone in preset.bones():
+        if bone not in target.data.bones:
+            raise RetargetError(f"target rig '{target.name}' has no bone '{bone}' (named by preset {preset.name})")
+
+
+# --- the mapping (numpy) ----------------------------------------------------------------
+
+def axis_rotation(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def _ordered(preset: Preset, model) -> list[DofMap]:
+    order = {d: i for i, d in enumerate(model.dof_names)}
+    return sorted(preset.dofs, key=lambda m: order[m.dof])
+
+
+def bone_chain(preset: Preset, model) -> dict[str, list[str]]:
+    """Each posed bone's mapped ancestors (root first), from the model's frame tree: bone
+    a is an ancestor of b when a dof on a is a model ancestor of a dof on b."""
+    frame_of_dof = {model.dof_names[d]: i for i, d in enumerate(model.frame_dofs) if d is not None}
+    parents = model.frame_parents
+    bone_of = {m.dof: m.bone for m in preset.dofs}
+    chain: dict[str, list[str]] = {}
+    for m in _ordered(preset, model):
+        if m.bone in chain:
+            continue
+        ancestors: list[str] = []
+        f = parents[frame_of_dof[m.dof]]
+        while f is not None:
+            d = model.frame_dofs[f]
+            if d is not None:
+                b = bone_of[model.dof_names[d]]
+                if b != m.bone and b not in ancestors:
+                    ancestors.append(b)
+            f = parents[f]
+        chain[m.bone] = ancestors[::-1]
+    return chain
+
+
+def bone_bases(preset: Preset, model, rest: dict[str, np.ndarray], q) -> dict[str, np.ndarray]:
+    """Each posed bone's local rotation (3x3, Blender's matrix_basis) for posture q.
+    rest: each bone's armature-space rest rotation (bone.matrix_local 3x3)."""
+    q = np.asarray(q, dtype=np.float64)
+    index = {d: i for i, d in enumerate(model.dof_names)}
+    motion: dict[str, np.ndarray] = {}
+    offset: dict[str, np.ndarray] = {}
+    for m in _ordered(preset, model):
+        motion[m.bone] = motion.get(m.bone, np.eye(3)) @ axis_rotation(m.axis, m.sign * q[index[m.dof]])
+        offset[m.bone] = offset.get(m.bone, np.eye(3)) @ axis_rotation(m.axis, m.offset)
+    bases = {}
+    for bone, ancestors in bone_chain(preset, model).items():
+        carried = np.eye(3)  # the parents' neutral turn: offsets, root first, in armature axes
+        for a in ancestors:
+            carried = offset[a] @ carried
+        r = np.asarray(rest[bone], dtype=np.float64)[:3, :3]
+        bases[bone] = r.T @ carried.T @ motion[bone] @ offset[bone] @ carried @ r
+    return bases
+
+
+# --- fitting (numpy): the model's links to the target's bones ---------------------------
+
+def _link_points(preset: Preset, model) -> dict[int, tuple[str, str]]:
+    """For every frame whose origin differs from its parent's: the target point that frame's
+    origin corresponds to, as (bone, 'head' | 'tail')."""
+    names, parents, dofs = model.frame_names, model.frame_parents, model.frame_dofs
+    world = model.frame_transforms(model.neutral)
+    bone_of = {m.dof: m.bone for m in preset.dofs}
+    effector_bone = {f: preset.effectors[e] for e, f in zip(model.effector_names, model.effector_frames)}
+    children: dict[int, list[int]] = {}
+    for i, p in enumerate(parents):
+        if p is not None:
+            children.setdefault(p, []).append(i)
+    points = {}
+    for i in range(len(names)):
+        here = world[i, :3, 3]
+        base = world[parents[i], :3, 3] if parents[i] is not None else np.zeros(3)
+        if np.linalg.norm(here - base) < 1e-9:
+            continue  # no link: the frame shares its parent's point
+        # The first dof frame at the same point, walking down single-link descendants.
+        point = None
+        stack = list(children.get(i, []))
+        while stack:
+            j = stack.pop(0)
+            if np.linalg.norm(world[j, :3, 3] - here) > 1e-9:
+                continue
+            if dofs[j] is not None:
+                point = (bone_of[model.dof_names[dofs[j]]], "head")
+                break
+            stack.extend(children.get(j, []))
+        if point is None and names[i] in effector_bone:
+            point = (effector_bone[names[i]], "tail")
+        if point is None and dofs[i] is not None:
+            point = (bone_of[model.dof_names[dofs[i]]], "tail")
+        if point is not None:
+            points[i] = point
+    return points
+
+
+def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], np.ndarray]) -> str:
+    """The model with its links fitted to the target's bones.
+
+    neutral_points: (bone, 'head'|'tail') -> the point in the target's model frame (metres,
+    x left, y up, z forward, origin at the preset's origin bone head), the target posed at
+    the model's neutral through the preset.
+
+    A link that follows a joint's rotation (DH d and a of a dof frame: the spine, upper
+    arm, forearm segments) is scaled to the target's length; a link of a frame without a
+    dof (the clavicle, wrist to palm) and the fixed attachment of a frame (clavicle on the
+    spine) is set to the target's vector, expressed in the parent frame. Effector points
+    scale with their frame's link. The joint axes are the model's.
+    """
+    check_model(preset, model)
+    doc = json.loads(model.to_json())
+    world = model.frame_transforms(model.neutral)
+    names, parents, dofs = model.frame_names, model.frame_parents, model.frame_dofs
+    points = _link_points(preset, model)
+    origin_point = np.zeros(3)
+
+    def target_point(i):
+        if i is None:
+            return origin_point
+        key = points.get(i)
+        if key is None:  # a frame sharing its parent's origin
+            return target_point(parents[i])
+        return neutral_points[key]
+
+    scale_of_frame = {}
+    original = json.loads(model.to_json())["frames"]
+    for i, frame in enumerate(doc["frames"]):
+        p = parents[i]
+        base = world[p] if p is not None else np.eye(4)
+        v_model = world[i, :3, 3] - base[:3, 3]
+        if np.linalg.norm(v_model) < 1e-9:
+            continue
+        if i not in points:
+            raise RetargetError(f"preset {preset.name}: cannot find the target point of model frame '{names[i]}'")
+        v_target = target_point(i) - target_point(p)
+        if dofs[i] is not None and "fixed" not in original[i]:
+            s = float(np.linalg.norm(v_target) / np.linalg.norm(v_model))
+            frame["d"] = frame["d"] * s
+            frame["a"] = frame["a"] * s
+            scale_of_frame[names[i]] = s
+        else:
+            # Express the target vector in the parent frame, then subtract what the DH part
+            # adds (with the dof at neutral), and put the rest in the fixed translation.
+            # The whole link becomes the fixed translation (parent coordinates); the DH
+            # part, with d = a = 0, is then a pure rotation, so the frame's axes stay.
+            fixed = np.array(frame.get("fixed", np.eye(4)), dtype=np.float64)
+            fixed[:3, 3] = base[:3, :3].T @ v_target
+            frame["d"], frame["a"] = 0.0, 0.0
+            frame["fixed"] = fixed.tolist()
+            scale_of_frame[names[i]] = float(np.linalg.norm(v_target) / np.linalg.norm(v_model))
+    # A set vector is the target's point minus where the fitted model puts the parent
+    # (not the target's parent point: the scaled spine need not end where the target's
+    # does), so the fitted model's neutral clavicles and hands are the target's.
+    import reachpose
+
+    for _ in range(len(names)):
+        fitted_world = reachpose.Model.from_json(json.dumps(doc)).frame_transforms(model.neutral)
+        for i, frame in enumerate(doc["frames"]):
+            p = parents[i]
+            if i not in points or (dofs[i] is not None and "fixed" not in original[i]):
+                continue
+            base = fitted_world[p] if p is not None else np.eye(4)
+            fixed = np.array(frame["fixed"], dtype=np.float64)
+            fixed[:3, 3] = base[:3, :3].T @ (target_point(i) - base[:3, 3])
+            frame["fixed"] = fixed.tolist()
+        if np.allclose(fitted_world, reachpose.Model.from_json(json.dumps(doc)).frame_transforms(model.neutral), atol=1e-12):
+            break
+    for effector in doc["end_effectors"]:
+        s = scale_of_frame.get(effector["frame"], 1.0)
+        effector["point"] = [float(c) * s for c in effector["point"]]
+    doc["name"] = f"{doc['name']}_fitted_{preset.name}"
+    doc["description"] = f"{doc.get('description', '')} Links fitted to a target rig through retarget preset {preset.name}."
+    return json.dumps(doc)
+
+
+# --- offsets: authoring helper (numpy) ---------------------------------------------------
+
+def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights=(1.0, 1.0, 1.0), iterations: int = 200) -> list[float]:
+    """Angles o (radians) with prod_k rot(axes[k], o_k) @ rest closest to the bone frame
+    ``wanted`` (column-weighted: weights (0, 1, 0) ask only for the bone's direction, Y).
+    Gauss-Newton from a few starts; used to author presets' offsets from a rig's rest pose."""
+    w = np.asarray(weights)
+
+    def residual(o):
+        r = np.eye(3)
+        for a, angle in zip(axes, o):
+            r = r @ axis_rotation(a, angle)
+        return ((r @ rest - wanted) * w).ravel()
+
+    import itertools
+
+    def wrap(o):
+        return (np.asarray(o) + np.pi) % (2 * np.pi) - np.pi
+
+    found = []
+    grid = [0.0, 0.6, -0.6, 1.5, -1.5, 2.6, -2.6]
+    for start in itertools.product(grid, repeat=len(axes)):
+        o = np.array(start, dtype=np.float64)
+        for _ in range(iterations):
+            f = residual(o)
+            jac = np.stack([(residual(o + h) - f) / 1e-7 for h in np.eye(len(o)) * 1e-7], axis=1)
+            step = np.linalg.lstsq(jac, -f, rcond=None)[0]
+            o = o + step
+            if np.linalg.norm(step) < 1e-12:
+                break
+        found.append((round(float(residual(o) @ residual(o)), 12), float(np.abs(wrap(o)).sum()), tuple(wrap(o))))
+    # The best fit; among equally good ones the smallest turn (no bone flipped round).
+    best = min(found)[2]
+    return [float(a) for a in best]
+
+
+# --- bpy: reading the target, posing, keying, measuring ---------------------------------
+
+def rest_rotations(target, bones) -> dict[str, np.ndarray]:
+    return {b: np.array(target.data.bones[b].matrix_local)[:3, :3] for b in bones}
+
+
+def origin_rest(target, preset: Preset) -> np.ndarray:
+    """The target's lumbosacral equivalent (the origin bone's rest head), armature space."""
+    return np.array(target.data.bones[preset.origin_bone].head_local)
+
+
+def world_to_target_model(target, preset: Preset, p_world) -> np.ndarray:
+    """A world point in the target's model frame: armature space, origin at the origin
+    bone's rest head, model axes (frames.py)."""
+    m = np.array(target.matrix_world)
+    p = np.linalg.solve(m, np.append(np.asarray(p_world, dtype=np.float64), 1.0))
+    return frames.point_rig_to_model(p[:3] / p[3] - origin_rest(target, preset))
+
+
+def target_model_to_world(target, preset: Preset, p_model) -> np.ndarray:
+    p = frames.point_model_to_rig(p_model) + origin_rest(target, preset)
+    m = np.array(target.matrix_world)
+    out = m @ np.append(p, 1.0)
+    return out[:3] / out[3]
+
+
+def _set_rotation(pose_bone, mode: str, basis: np.ndarray) -> None:
+    from mathutils import Matrix
+
+    rot = Matrix(basis.tolist())
+    pose_bone.rotation_mode = mode
+    if mode == 'QUATERNION':
+        pose_bone.rotation_quaternion = rot.to_quaternion()
+    elif mode == 'AXIS_ANGLE':
+        axis, angle = rot.to_quaternion().to_axis_angle()
+        pose_bone.rotation_axis_angle = (angle, *axis)
+    else:
+        pose_bone.rotation_euler = rot.to_euler(mode, pose_bone.rotation_euler)
+
+
+def _data_path(mode: str) -> str:
+    return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+
+
+def apply_pose(target, preset: Preset, model, q) -> None:
+    """Poses the target's mapped bones to posture q (rotations only; nothing else touched)."""
+    check_bones(preset, target)
+    bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones()), q)
+    modes = {m.bone: m.rotation_mode for m in preset.dofs}
+    for bone, basis in bases.items():
+        _set_rotation(target.pose.bones[bone], modes[bone], basis)
+    target[TARGET_Q_PROPERTY] = [float(v) for v in q]
+
+
+def key_pose(target, preset: Preset, frame: int) -> None:
+    modes = {m.bone: m.rotation_mode for m in preset.dofs}
+    for bone, mode in modes.items():
+        target.pose.bones[bone].keyframe_insert(_data_path(mode), frame=frame, group=bone)
+
+
+def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:
+    """World-space tails of the effector bones (the reach, as the target rig shows it)."""
+    m = np.array(target.matrix_world)
+    out = {}
+    for effector, bone in preset.effectors.items():
+        tail = m @ np.append(np.array(target.pose.bones[bone].tail), 1.0)
+        out[effector] = tail[:3] / tail[3]
+    return out
+
+
+def _posed_points(target, preset: Preset, model, q, context) -> dict[tuple[str, str], np.ndarray]:
+    """Heads and tails of the preset's bones with the target posed at q, target model frame."""
+    apply_pose(target, preset, model, q)
+    context.view_layer.update()
+    origin = origin_rest(target, preset)
+    out = {}
+    for bone in preset.bones():
+        pb = target.pose.bones[bone]
+        out[(bone, "head")] = frames.point_rig_to_model(np.array(pb.head) - origin)
+        out[(bone, "tail")] = frames.point_rig_to_model(np.array(pb.tail) - origin)
+    return out
+
+
+def _snapshot(target, bones):
+    pbs = [target.pose.bones[b] for b in bones]
+    return [(pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler), tuple(pb.rotation_axis_angle)) for pb in pbs]
+
+
+def _restore(target, bones, snap) -> None:
+    for b, (mode, quat, euler, aa) in zip(bones, snap):
+        pb = target.pose.bones[b]
+        pb.rotation_mode = mode
+        pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle = quat, euler, aa
+
+
+def fit(context, target, preset: Preset, model) -> str:
+    """Fits the model to the target's bones and stores it on the target; the target's pose
+    is left as it was. Returns the fitted model JSON."""
+    import reachpose
+
+    check_model(preset, model)
+    check_bones(preset, target)
+    bones = preset.posed_bones()
+    snap = _snapshot(target, bones)
+    had_q = target.get(TARGET_Q_PROPERTY)
+    try:
+        points = _posed_points(target, preset, model, model.neutral, context)
+    finally:
+        _restore(target, bones, snap)
+        if had_q is None:
+            target.pop(TARGET_Q_PROPERTY, None)
+        else:
+            target[TARGET_Q_PROPERTY] = had_q
+        context.view_layer.update()
+    fitted = fit_model_json(model, preset, points)
+    try:
+        reachpose.Model.from_json(fitted)
+    except ValueError as err:
+        raise RetargetError(f"the model fitted to '{target.name}' is invalid: {err}") from err
+    target[FITTED_PROPERTY] = fitted
+    target[FITTED_PRESET_PROPERTY] = preset.name
+    return fitted
+
+
+def fitted_model(target, preset: Preset):
+    """The model stored on the target by fit() for this preset, or None."""
+    import reachpose
+
+    if target.get(FITTED_PRESET_PROPERTY) != preset.name or FITTED_PROPERTY not in target:
+        return None
+    return reachpose.Model.from_json(target[FITTED_PROPERTY])

@@ -1,0 +1,179 @@
+"""Authors addon/presets/rigify_metarig.json and rigify_fk.json from Rigify's own rigs.
+
+    .venv/bin/python tests/blender/make_retarget_presets.py
+
+Which bone each DOF drives is written here by hand; everything else is derived: the axis
+and sign from the model's joint axis at the neutral posture (armature space, frames.py),
+the rotation mode from the bone, and the offsets (the model's neutral posture on the
+rig: arms hanging straight down, elbow and wrist straight, the elbow bending in the
+sagittal plane) from the rig's rest pose by addon.retarget.solve_offsets.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+
+SPINE = {
+    "rigify_metarig": {"spine_1": "spine.001", "spine_2": "spine.002", "spine_3": "spine.003", "spine_4": "spine.003"},
+    "rigify_fk": {"spine_1": "spine_fk.002", "spine_2": "spine_fk.002", "spine_3": "spine_fk.003", "spine_4": "spine_fk.003"},
+}
+ARM = {
+    "rigify_metarig": {"clavicle": "shoulder", "shoulder": "upper_arm", "elbow": "forearm", "forearm": "forearm", "wrist": "hand"},
+    "rigify_fk": {"clavicle": "shoulder", "shoulder": "upper_arm_fk", "elbow": "forearm_fk", "forearm": "forearm_fk", "wrist": "hand_fk"},
+}
+ORIGIN = {"rigify_metarig": "spine.001", "rigify_fk": "spine_fk.002"}
+DESCRIPTION = {
+    "rigify_metarig": "Blender's Rigify human meta-rig (bpy.ops.object.armature_human_metarig_add()). "
+    "The lumbosacral joint is the head of spine.001; spine_1 and spine_2 drive spine.001 and spine.002, "
+    "spine_3 and spine_4 both drive spine.003.",
+    "rigify_fk": "The rig Rigify generates from its human meta-rig: its FK controls (spine_fk.002/.003, "
+    "shoulder, upper_arm_fk, forearm_fk, hand_fk; set the arms' IK_FK to 1 to see the deform bones follow). "
+    "The lumbosacral joint is the torso pivot, the head of spine_fk.002; spine_1 and spine_2 drive "
+    "spine_fk.002, spine_3 and spine_4 spine_fk.003 (below the pivot Rigify's FK bones move the hips).",
+}
+
+
+def bone_for(preset: str, dof: str) -> str:
+    if dof.startswith("spine_"):
+        return SPINE[preset]["_".join(dof.split("_")[:2])]
+    side, part = dof.split("_")[0], dof.split("_")[1]
+    return f"{ARM[preset][part]}.{'R' if side == 'right' else 'L'}"
+
+
+def joint_axes(model) -> dict[str, np.ndarray]:
+    """Each dof's joint axis at the neutral posture, armature space (the parent frame's z)."""
+    from addon import frames
+
+    world = model.frame_transforms(model.neutral)
+    doc = json.loads(model.to_json())
+    axes = {}
+    for i, d in enumerate(model.frame_dofs):
+        if d is None:
+            continue
+        p = model.frame_parents[i]
+        # T(frame) = T(parent) * fixed * DH(theta + q, ...): the joint turns about fixed's z.
+        base = (world[p] if p is not None else np.eye(4)) @ np.array(doc["frames"][i].get("fixed", np.eye(4)))
+        z = base[:3, 2]
+        axes[model.dof_names[d]] = frames.point_model_to_rig(z)
+    return axes
+
+
+def neutral_frame(rest: np.ndarray) -> np.ndarray:
+    """Bone hanging straight down (armature -Z), its X along the armature's X axis (sign
+    kept from the rest pose after the swing down)."""
+    y = np.array([0.0, 0.0, -1.0])
+    x = np.array([1.0, 0.0, 0.0]) * np.sign(rest[0, 0] or 1.0)
+    # The swing taking the rest Y to straight down, applied to the rest X, decides the sign.
+    ry = rest[:, 1]
+    axis = np.cross(ry, y)
+    angle = np.arccos(np.clip(ry @ y, -1, 1))
+    if np.linalg.norm(axis) > 1e-9:
+        k = axis / np.linalg.norm(axis)
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        swing = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+        x = np.array([1.0, 0.0, 0.0]) * np.sign((swing @ rest[:, 0])[0])
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+def make(preset: str, target, model) -> dict:
+    from addon import retarget
+
+    axes = joint_axes(model)
+    entries = {}
+    for dof in model.dof_names:
+        a = axes[dof]
+        k = int(np.argmax(np.abs(a)))
+        assert abs(abs(a[k]) - 1.0) < 1e-6, (dof, a)  # the model's axes are the body's at neutral
+        bone = bone_for(preset, dof)
+        entries[dof] = {
+            "bone": bone,
+            "axis": "XYZ"[k],
+            "sign": int(np.sign(a[k])),
+            "offset": 0.0,
+            "rotation_mode": target.pose.bones[bone].rotation_mode,
+        }
+    # Offsets: arm bones to the model's neutral (hanging straight down).
+    data = {
+        "format": retarget.FORMAT,
+        "model": "santos30",
+        "description": DESCRIPTION[preset],
+        "origin": {"bone": ORIGIN[preset], "at": "head"},
+        "dofs": entries,
+        "effectors": {
+            "right_hand": {"bone": f"{ARM[preset]['wrist']}.R", "tail": True},
+            "left_hand": {"bone": f"{ARM[preset]['wrist']}.L", "tail": True},
+        },
+    }
+    parsed = retarget.parse_preset(data, preset)
+    chain = retarget.bone_chain(parsed, model)
+    rests = {b: np.array(target.data.bones[b].matrix_local)[:3, :3] for b in chain}
+    dofs_of = {b: [d for d in model.dof_names if entries[d]["bone"] == b] for b in chain}
+    offsets: dict[str, np.ndarray] = {b: np.eye(3) for b in chain}
+    residuals = {}
+
+    def set_offsets(bone, wanted, weights):
+        axes = [retarget.AXES[entries[d]["axis"]] for d in dofs_of[bone]]
+        angles = retarget.solve_offsets(axes, wanted, carried(bone) @ rests[bone], weights)
+        r = np.eye(3)
+        for d, a, angle in zip(dofs_of[bone], axes, angles):
+            entries[d]["offset"] = round(float(np.degrees(angle)), 4)
+            r = r @ retarget.axis_rotation(a, np.radians(entries[d]["offset"]))
+        offsets[bone] = r
+
+    def carried(bone):
+        c = np.eye(3)
+        for a in chain[bone]:
+            c = offsets[a] @ c
+        return c
+
+    def down_residual(bone):
+        direction = (offsets[bone] @ carried(bone) @ rests[bone])[:, 1]
+        return float(np.degrees(np.arccos(np.clip(-direction[2], -1, 1))))
+
+    direction_only = (0.0, 1.0, 0.0)
+    for side in ("R", "L"):
+        upper, fore, hand = (f"{ARM[preset][p]}.{side}" for p in ("shoulder", "elbow", "wrist"))
+
+        def forearm_miss(roll):
+            spin = retarget.axis_rotation(2, np.radians(roll))
+            set_offsets(upper, spin @ neutral_frame(rests[upper]), (1.0, 1.0, 1.0))
+            set_offsets(fore, neutral_frame(rests[fore]), direction_only)
+            return down_residual(fore)
+
+        forearm_miss(0.0)  # the forearm and hand are then straightened in armature axes
+        set_offsets(hand, neutral_frame(rests[hand]), direction_only)
+        for b in (upper, fore, hand):
+            residuals[b] = down_residual(b)
+    print(preset, "neutral direction residuals (deg):", {b: round(v, 3) for b, v in residuals.items()})
+    return data
+
+
+def main() -> None:
+    import bpy
+
+    sys.path.insert(0, str(REPO))
+    import reachpose
+
+    model = reachpose.Model.builtin("m50")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    meta = bpy.context.view_layer.objects.active
+    out = {"rigify_metarig": make("rigify_metarig", meta, model)}
+    bpy.ops.pose.rigify_generate()
+    out["rigify_fk"] = make("rigify_fk", bpy.context.view_layer.objects.active, model)
+    for name, data in out.items():
+        path = REPO / "addon" / "presets" / f"{name}.json"
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(json.dumps(data, indent=1) + "\n")
+        print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""Posing Rigify's meta-rig and the rig Rigify generates through the retarget presets,
+with the model fitted to their bones: the hands' bone tails reach the paper's targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+# Measured (see addon/README.md); the bound has margin over the worst measured miss.
+BOUND_MM = 5.0
+
+SESSION = """
+import numpy as np
+import session
+bpy, addon = session.start_from_source()
+from addon import retarget
+bpy.ops.preferences.addon_enable(module='rigify')
+human = session.add_human()
+bpy.ops.object.armature_human_metarig_add()
+target = bpy.context.view_layer.objects.active
+target.location = (1.5, 0.3, 0.0)   # anywhere: the targets follow its lumbosacral joint
+if {generated}:
+    bpy.ops.object.mode_set(mode='OBJECT')
+    assert bpy.ops.pose.rigify_generate() == {{'FINISHED'}}
+    target = bpy.context.view_layer.objects.active
+bpy.context.view_layer.objects.active = human
+preset_name = {preset!r}
+assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset=preset_name) == {{'FINISHED'}}
+assert retarget.FITTED_PROPERTY in target
+preset = retarget.load_preset(preset_name)
+fitted = retarget.fitted_model(target, preset)
+result = {{"misses": {{}}, "fitted": fitted.name}}
+for number, frame in ((1, 1), (2, 5), (3, 9)):
+    bpy.context.scene.frame_set(frame)
+    for effector, p_cm in session.PAPER_SETS[number].items():
+        session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+    before = session.pose_snapshot(human)
+    assert bpy.ops.reachpose.solve(target_rig=target.name, preset=preset_name) == {{'FINISHED'}}
+    assert session.pose_snapshot(human) == before   # the human rig is not touched
+    session.update()
+    tails = retarget.effector_points(target, preset)
+    result["misses"][number] = {{e: float(1000 * np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}}
+    result.setdefault("status", {{}})[number] = human.reachpose.status
+keys = session.keys(target)
+for bone in preset.posed_bones():
+    assert any(f'pose.bones["{{bone}}"]' in path and set(k) >= {{1.0, 5.0, 9.0}} for path, k in keys.items()), bone
+if {render!r}:
+    bpy.context.scene.frame_set(9)
+    import render_helpers
+    render_helpers.render_rig(target, human, {render!r})
+session.emit(result)
+"""
+
+
+def _run(run_blender, preset, generated, render=""):
+    result, output = run_blender(SESSION.format(preset=preset, generated=generated, render=render), timeout=240)
+    print(preset, result)
+    return result
+
+
+@pytest.mark.parametrize("preset,generated", [("rigify_metarig", False), ("rigify_fk", True)])
+def test_rigify_reaches_the_paper_sets(run_blender, out_dir, preset, generated):
+    render = str(out_dir / "rigify_set3.png") if generated else ""
+    result = _run(run_blender, preset, generated, render)
+    for number, misses in result["misses"].items():
+        assert result["status"][number] == "converged", result
+        assert max(misses.values()) < BOUND_MM, (number, misses)
