@@ -60,8 +60,49 @@ def _run(run_blender, preset, generated, render=""):
 
 @pytest.mark.parametrize("preset,generated", [("rigify_metarig", False), ("rigify_fk", True)])
 def test_rigify_reaches_the_paper_sets(run_blender, out_dir, preset, generated):
-    render = str(out_dir / "rigify_set3.png") if generated else ""
+    # The meta-rig is posed directly; the generated rig's deform bones follow its FK
+    # controls only through Rigify's constraints (see addon/README.md).
+    render = str(out_dir / "rigify_set3.png") if not generated else ""
     result = _run(run_blender, preset, generated, render)
     for number, misses in result["misses"].items():
         assert result["status"][number] == "converged", result
         assert max(misses.values()) < BOUND_MM, (number, misses)
+
+
+MISSING_BONE_SESSION = """
+import session
+bpy, addon = session.start_from_source()
+bpy.ops.preferences.addon_enable(module='rigify')
+human = session.add_human()
+bpy.ops.object.armature_human_metarig_add()
+target = bpy.context.view_layer.objects.active
+bpy.ops.object.mode_set(mode='EDIT')
+target.data.edit_bones["forearm.R"].name = "lower_arm.R"
+bpy.ops.object.mode_set(mode='OBJECT')
+bpy.context.view_layer.objects.active = human
+result = {}
+for call in ("fit", "solve"):
+    before = [tuple(b.matrix_basis.col[3]) + tuple(b.rotation_quaternion) for b in target.pose.bones]
+    try:
+        if call == "fit":
+            bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig")
+        else:
+            bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig")
+        result[call] = "no error"
+    except RuntimeError as error:
+        result[call] = str(error)
+    after = [tuple(b.matrix_basis.col[3]) + tuple(b.rotation_quaternion) for b in target.pose.bones]
+    result[call + "_unchanged"] = before == after
+result["action"] = target.animation_data is not None and target.animation_data.action is not None
+result["fitted"] = "reachpose_fitted_model" in target
+session.emit(result)
+"""
+
+
+def test_a_preset_bone_the_rig_lacks_is_an_error_naming_it(run_blender):
+    result, _ = run_blender(MISSING_BONE_SESSION, timeout=240)
+    for call in ("fit", "solve"):
+        assert "forearm.R" in result[call], result
+        assert result[call + "_unchanged"], result
+    assert not result["action"], "nothing keyed on failure"
+    assert not result["fitted"], "no fitted model stored on failure"
