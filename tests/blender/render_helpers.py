@@ -3,15 +3,24 @@
 from __future__ import annotations
 
 
+def switch_to_fk(target) -> None:
+    """Rigify's limbs follow their FK controls at IK_FK = 1. The switch works through
+    drivers, which re-evaluate only once the rig is tagged and the frame re-set."""
+    import bpy
+
+    for bone in target.pose.bones:
+        if "IK_FK" in bone:
+            bone["IK_FK"] = 1.0
+    target.update_tag()
+    bpy.context.scene.frame_set(bpy.context.scene.frame_current)
+
+
 def render_rig(target, human, path: str) -> None:
     import bpy
     from mathutils import Vector
 
     scene = bpy.context.scene
-    for bone in target.pose.bones:
-        if "IK_FK" in bone:
-            bone["IK_FK"] = 1.0  # the deform bones follow the FK controls
-    bpy.context.view_layer.update()
+    switch_to_fk(target)
     bones = [b for b in target.pose.bones if b.bone.use_deform and not any(k in b.name for k in ("f_", "thumb", "palm", "breast", "pelvis", "heel"))]
     mw = target.matrix_world
     for b in bones:

@@ -44,9 +44,20 @@ for number, frame in ((1, 1), (2, 5), (3, 9)):
 keys = session.keys(target)
 for bone in preset.posed_bones():
     assert any(f'pose.bones["{{bone}}"]' in path and set(k) >= {{1.0, 5.0, 9.0}} for path, k in keys.items()), bone
+import render_helpers
+if {generated}:
+    # With the arms switched to FK, Rigify's deform hands follow the posed controls.
+    bpy.context.scene.frame_set(9)
+    render_helpers.switch_to_fk(target)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = target.evaluated_get(depsgraph)
+    result["deform_misses"] = {{
+        e: float(1000 * np.linalg.norm(np.array(evaluated.matrix_world @ evaluated.pose.bones[bone].tail)
+                                       - np.array(session.target(human, e).matrix_world.translation)))
+        for e, bone in (("right_hand", "DEF-hand.R"), ("left_hand", "DEF-hand.L"))
+    }}
 if {render!r}:
     bpy.context.scene.frame_set(9)
-    import render_helpers
     render_helpers.render_rig(target, human, {render!r})
 session.emit(result)
 """
@@ -60,13 +71,14 @@ def _run(run_blender, preset, generated, render=""):
 
 @pytest.mark.parametrize("preset,generated", [("rigify_metarig", False), ("rigify_fk", True)])
 def test_rigify_reaches_the_paper_sets(run_blender, out_dir, preset, generated):
-    # The meta-rig is posed directly; the generated rig's deform bones follow its FK
-    # controls only through Rigify's constraints (see addon/README.md).
-    render = str(out_dir / "rigify_set3.png") if not generated else ""
+    render = str(out_dir / ("rigify_set3.png" if generated else "metarig_set3.png"))
     result = _run(run_blender, preset, generated, render)
     for number, misses in result["misses"].items():
         assert result["status"][number] == "converged", result
         assert max(misses.values()) < BOUND_MM, (number, misses)
+    if generated:
+        # Set 3's posture, on the deform bones the mesh follows.
+        assert max(result["deform_misses"].values()) < BOUND_MM, result["deform_misses"]
 
 
 MISSING_BONE_SESSION = """
