@@ -105,15 +105,29 @@ fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
     })
 }
 
-fn export(
+/// Checks the arguments, builds the export and writes what `encode` makes of it.
+fn export_to(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
+    path: &PathBuf,
     targets: Option<&Bound<'_, PyDict>>,
     legs_name: &str,
-) -> Result<(Vec<Vec<f64>>, Vec<MarkedTargets>, BodyPosture)> {
+    overwrite: bool,
+    encode: impl Fn(&HumanExport) -> std::result::Result<Vec<u8>, reachpose_export::ExportError>,
+) -> Result<()> {
     let postures = postures(&model.model, q)?;
     let marks = marked(&model.model, targets, postures.len())?;
-    Ok((postures, marks, legs(legs_name)?))
+    let bytes = encode(&HumanExport {
+        targets: &marks,
+        body_posture: legs(legs_name)?,
+        provenance: serde_json::json!({
+            "generator": format!("reachpose {} (Python)", env!("CARGO_PKG_VERSION")),
+            "model": model.model.name(),
+        }),
+        ..HumanExport::new(&model.model, &postures)
+    })
+    .map_err(|e| input_error(e.to_string()))?;
+    write(path, &bytes, overwrite)
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), an animation at 24 per second — as glTF
@@ -128,15 +142,15 @@ pub fn export_gltf(
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    let (postures, marks, body) = export(model, q, targets, legs)?;
-    let bytes = reachpose_export::glb(&HumanExport {
-        targets: &marks,
-        body_posture: body,
-        provenance: serde_json::json!({"generator": "reachpose (Python)", "model": model.model.name()}),
-        ..HumanExport::new(&model.model, &postures)
-    })
-    .map_err(|e| input_error(e.to_string()))?;
-    write(&path, &bytes, overwrite)
+    export_to(
+        model,
+        q,
+        &path,
+        targets,
+        legs,
+        overwrite,
+        reachpose_export::glb,
+    )
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), one time sample each at 24 per second —
@@ -151,13 +165,7 @@ pub fn export_usd(
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    let (postures, marks, body) = export(model, q, targets, legs)?;
-    let text = reachpose_export::usd(&HumanExport {
-        targets: &marks,
-        body_posture: body,
-        provenance: serde_json::json!({"generator": "reachpose (Python)", "model": model.model.name()}),
-        ..HumanExport::new(&model.model, &postures)
+    export_to(model, q, &path, targets, legs, overwrite, |export| {
+        reachpose_export::usd(export).map(String::into_bytes)
     })
-    .map_err(|e| input_error(e.to_string()))?;
-    write(&path, text.as_bytes(), overwrite)
 }
