@@ -1,4 +1,4 @@
-//! Convergence and speed of the reference solver on random reachable targets (forward
+//! Convergence and speed of the reference (SLSQP) solver on random reachable targets (forward
 //! kinematics of uniform random postures within the limits), for each way of stating the
 //! reach constraint: `cargo run --release -p reachpose --example convergence [COUNT] [all]`.
 
@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::solve::ConstraintForm;
-use reachpose::{Model, Problem, SolveOptions, Solver, Status};
+use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, Status};
 
 fn main() {
     let count: usize = std::env::args()
@@ -30,8 +30,10 @@ fn main() {
         vec![ConstraintForm::default()]
     };
     for form in forms {
+        // The constraint statements are the reference solver's.
         let options = SolveOptions {
             constraint_form: form,
+            solver: SolverKind::Reference,
             ..SolveOptions::default()
         };
         let mut times = Vec::new();

@@ -6,13 +6,19 @@ use reachpose::paper::TARGET_SETS;
 use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::solve::{ConstraintForm, kkt_residuals};
 use reachpose::{
-    Model, Problem, SolveError, SolveOptions, Solver, Status, Workspace, kinematics, solve,
+    Model, Problem, SolveError, SolveOptions, Solver, SolverKind, Status, Workspace, kinematics,
+    solve,
 };
 
 const VARIANT: &str = include_str!("data/variant.json");
 
+/// This file tests the reference (SLSQP) solver, the oracle of tests/fast.rs; the default
+/// solver is the fast one.
 fn options() -> SolveOptions {
-    SolveOptions::default()
+    SolveOptions {
+        solver: SolverKind::Reference,
+        ..SolveOptions::default()
+    }
 }
 
 fn hands(model: &Model) -> (usize, usize) {
