@@ -18,11 +18,14 @@
 //! ||x - t||^2 <= eps form, so objectives compare with the reference's at the same
 //! tolerance.
 //!
-//! Several starts. A cold start (every free DOF at neutral) runs the SQP from neutral and
-//! from `COLD_STARTS` fixed spread postures and keeps the lowest objective among the
-//! converged runs: the problem has many local optima and the SQP is cheap enough. A warm
-//! start (any other start posture) runs once from it, to follow the local optimum
-//! nearest the previous frame; more starts only if that run fails.
+//! Several starts. A cold start (every free DOF at neutral) runs the SQP from
+//! `DESIGNED_STARTS` designed postures — neutral with the DOFs that sit on a limit there
+//! (the elbows) moved into their range or not, hand by hand — and from `COLD_STARTS`
+//! fixed spread postures, and keeps the lowest objective among the converged runs: the
+//! problem has many local optima (which way the spine twists, flexion or abduction of
+//! the shoulder, a straight or a bent elbow). A warm start (any other start posture) runs
+//! once from it, to follow the local optimum nearest the previous frame; more starts only
+//! if that run fails.
 //!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
@@ -72,10 +75,19 @@ const MIN_TRUST_RADIUS: f64 = 1e-3;
 /// A DOF this close to a limit (radians) is put on it: the rounding of q + d must not
 /// leave a DOF the QP put on its limit a hair off it.
 const SNAP: f64 = 1e-12;
-/// Extra SQP starts (fixed spread postures) a cold start tries for a lower optimum
-/// (measured on 10,000 random reachable targets: 4 starts put 98.55% of the answers
-/// within 1e-4 of the reference's objective or lower, 8 starts 99.02%, 16 starts 99.45%).
-const COLD_STARTS: usize = 8;
+/// Designed cold starts (see `Context::designed_start`): every combination of the two
+/// hands' chains with their at-limit DOFs at neutral or moved into their range.
+const DESIGNED_STARTS: usize = 4;
+/// How far a designed start moves a DOF whose neutral is on a limit into its range (a
+/// fraction of the range; measured on 10,000 random reachable targets, single start: 0.3
+/// 94.5%, 0.45 94.8%, 0.6 94.9% of answers within 1e-4 of the reference's or lower, against
+/// 88.9% from neutral itself).
+const DESIGNED_START_INWARD: f64 = 0.45;
+/// Extra SQP starts (fixed spread postures) a cold start tries after the designed ones
+/// (measured on 10,000 random reachable targets: the 4 designed starts alone put 99.06% of
+/// the answers within 1e-4 of the reference's objective or lower, with 2 more 99.35%, 4
+/// more 99.43%; neutral and 8 spread starts gave 99.37%).
+const COLD_STARTS: usize = 2;
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
 const COLD_SPREAD: f64 = 0.5;
@@ -262,6 +274,10 @@ impl Context<'_> {
         let mut best = std::mem::take(&mut self.scratch.best);
         let mut closest = std::mem::take(&mut self.scratch.spare);
         q[..n].copy_from_slice(start);
+        let designed = if cold { DESIGNED_STARTS } else { 0 };
+        if designed > 0 {
+            self.designed_start(0, start, &mut q);
+        }
         let mut best_objective = f64::INFINITY;
         let mut first_stop = "";
         match self.sqp(&mut q) {
@@ -309,6 +325,21 @@ impl Context<'_> {
         // (Stopping once a few runs agree on the best objective was measured: it loses a
         // third of the gain, as several starts often share a poor optimum.)
         let extra = if cold { COLD_STARTS } else { 0 };
+        let varied = self.chains_with_dofs_at_limit();
+        for k in 1..designed {
+            if k & !varied != 0 {
+                // The same posture as a start already run.
+                continue;
+            }
+            self.designed_start(k, start, &mut q);
+            if let SqpEnd::Converged = self.sqp(&mut q) {
+                let objective = crate::measure::joint_displacement(self.model, &q);
+                if objective < best_objective {
+                    best_objective = objective;
+                    best.copy_from_slice(&q);
+                }
+            }
+        }
         for k in 0..extra + SPREAD_STARTS {
             if best_objective.is_finite() && k >= extra {
                 break;
@@ -335,6 +366,51 @@ impl Context<'_> {
             "the targets are reachable but the solver did not reach them (first run: {first_stop})"
         );
         self.finish(Status::NotConverged, q, Some(message))
+    }
+
+    /// Designed cold start `k` into `q`: neutral, with the free DOFs whose neutral is on
+    /// a limit (the elbows: from a straight arm, a singular posture, the SQP tends to
+    /// keep the arm straight) moved `DESIGNED_START_INWARD` of their range into it or
+    /// left there, chain by chain: bit e of k set leaves those of effector e's chain (the
+    /// first effector whose support holds the DOF) on their limit. k = 0 moves them all.
+    fn designed_start(&self, k: usize, start: &[f64], q: &mut [f64]) {
+        q.copy_from_slice(start);
+        for &i in self.free {
+            let d = &self.model.dofs()[i];
+            q[i] = d.neutral;
+            if (k >> self.chain_of(i)) & 1 == 1 {
+                continue;
+            }
+            let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
+            if d.neutral <= d.lower {
+                q[i] = d.lower + inward;
+            } else if d.neutral >= d.upper {
+                q[i] = d.upper - inward;
+            }
+        }
+    }
+
+    /// The index of the first effector whose support holds DOF `i` (0 if none does).
+    fn chain_of(&self, i: usize) -> usize {
+        self.model
+            .effectors()
+            .iter()
+            .position(|e| e.support.contains(&i))
+            .unwrap_or(0)
+    }
+
+    /// Bit e set when effector e's chain has a free DOF whose neutral is on a limit: the
+    /// designed starts that differ from one another.
+    fn chains_with_dofs_at_limit(&self) -> usize {
+        let mut mask = 0;
+        for &i in self.free {
+            let d = &self.model.dofs()[i];
+            let chain = self.chain_of(i);
+            if (d.neutral <= d.lower || d.neutral >= d.upper) && chain < usize::BITS as usize {
+                mask |= 1 << chain;
+            }
+        }
+        mask
     }
 
     /// Start posture `k` into `q`: 0 is neutral, k >= 1 fixed pseudo-random postures
@@ -415,11 +491,16 @@ impl Context<'_> {
     /// equations; when those are singular, `kkt_residuals` itself (its SVD) decides.
     /// Leaves kinematics and Jacobians at q.
     fn kkt_holds(&mut self, q: &[f64]) -> bool {
+        self.kkt_holds_within(q, self.options.kkt_tolerance, true)
+    }
+
+    /// [`Self::kkt_holds`] at relative tolerance `tolerance`; when the normal equations
+    /// are singular, the oracle decides if `oracle`, else the answer is no.
+    fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         forward_kinematics(self.model, self.ws, q);
         effector_jacobians(self.model, self.ws);
-        let tolerance = self.options.kkt_tolerance;
         let s = &mut *self.scratch;
         joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
         let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
@@ -473,7 +554,7 @@ impl Context<'_> {
                 || !qp::cholesky_in_place(&mut s.small[..m * m], m)
                 || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-14 * largest)
             {
-                return self.kkt_holds_by_oracle(q);
+                return oracle && self.kkt_holds_by_oracle(q);
             }
             qp::forward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m], 0);
             qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m]);
@@ -612,13 +693,8 @@ impl Context<'_> {
         }
     }
 
-    /// The SQP from posture `q` (updated in place). Returns with q the last iterate.
-    fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
-        let nf = self.free.len();
-        let m = 3 * self.targets.len();
-        let tolerance = self.options.tolerance;
-        let budget = self.evaluations + self.options.max_evaluations;
-        // The working set starts from the limits the start posture sits on.
+    /// The QP's working set: the limits `q` is on.
+    fn start_working_set(&mut self, q: &[f64]) {
         for (a, &i) in self.free.iter().enumerate() {
             let dof = &self.model.dofs()[i];
             self.scratch.qp.working[a] = if q[i] <= dof.lower {
@@ -629,6 +705,14 @@ impl Context<'_> {
                 Bound::Free
             };
         }
+    }
+
+    /// The SQP from posture `q` (updated in place). Returns with q the last iterate.
+    fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let tolerance = self.options.tolerance;
+        let budget = self.evaluations + self.options.max_evaluations;
         self.evaluate(q);
         effector_jacobians(self.model, self.ws);
         let mut objective =
@@ -642,8 +726,35 @@ impl Context<'_> {
         // multipliers those of the problem (an elastic step's are a penalty's, huge).
         let mut qp_multipliers_valid = false;
         let mut qp_optimal;
+        let mut qp_solved = false;
         for _ in 0..MAX_SQP_ITERATIONS {
             self.iterations += 1;
+            // The QP's working set starts from the limits q is on: the last QP's other
+            // bounds (the trust region's, limits a shortened step did not reach) are
+            // seldom this one's, and each wrong guess costs a working-set change.
+            self.start_working_set(q);
+            // Converged already? Tested before this iteration's QP, with least-squares
+            // multipliers (the QP would only confirm it): saves the last iteration. The
+            // move into the tolerance ball then uses the last QP's H and A, with the
+            // gradient and bounds of this point.
+            if qp_solved
+                && self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance
+                && self.kkt_holds_within(
+                    q,
+                    STATIONARITY_FRACTION * self.options.kkt_tolerance,
+                    false,
+                )
+            {
+                let s = &mut *self.scratch;
+                for (a, &i) in self.free.iter().enumerate() {
+                    let dof = &self.model.dofs()[i];
+                    s.gradient[a] = s.full_gradient[i];
+                    s.lower[a] = (dof.lower - q[i]).max(-radius);
+                    s.upper[a] = (dof.upper - q[i]).min(radius);
+                }
+                self.settle_into_ball(q);
+                return SqpEnd::Converged;
+            }
             self.gather_jacobians();
             if !qp_multipliers_valid {
                 self.estimate_multipliers();
@@ -677,6 +788,7 @@ impl Context<'_> {
                 };
                 let report = s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
                 qp_optimal = report.status == QpStatus::Optimal;
+                qp_solved = true;
             }
 
             // Stationarity of the current point with the QP's multipliers is H d.
@@ -719,11 +831,18 @@ impl Context<'_> {
             }
             // Also enough penalty that the step is a descent direction of the merit when
             // it reduces the linearised violation (an elastic step's case).
+            // (The model the QP solved: with the fallback diagonal when H was too
+            // indefinite.)
+            let fallback = s.qp.used_fallback();
             let model_change: f64 = {
                 let mut value = 0.0;
                 for a in 0..nf {
-                    let row = &s.hessian[a * nf..(a + 1) * nf];
-                    let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
+                    let hd: f64 = if fallback {
+                        s.diagonal[a] * s.step[a]
+                    } else {
+                        let row = &s.hessian[a * nf..(a + 1) * nf];
+                        row.iter().zip(&s.step).map(|(h, d)| h * d).sum()
+                    };
                     value += s.step[a] * (s.gradient[a] + 0.5 * hd);
                 }
                 value

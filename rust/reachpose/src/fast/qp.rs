@@ -15,6 +15,10 @@
 //! removes one column of Y and one row and column of S: O(n^2) work, never another
 //! n x n factorisation.
 //!
+//! The working set is first corrected by a few primal-dual active-set rounds, each
+//! changing every bound that is wrong at once; the primal method (one bound per solve,
+//! monotone, finite) finishes what they leave.
+//!
 //! All scratch is sized once; matrices are flat row-major slices. nalgebra's
 //! factorisations own (and resize) their storage and S changes size with the working
 //! set, so the small factorisations here are written out in place.
@@ -105,6 +109,8 @@ pub(crate) struct Qp {
     current: Vec<f64>,
     /// Extra curvature of the variables pinned at a zero bound (see `factorise`).
     pin: Vec<f64>,
+    /// The working-set rows a primal-dual round frees (see `primal_dual_rounds`).
+    removals: Vec<usize>,
 }
 
 /// Relative regularisation of the equality rows in S: the QP's hand equations become a
@@ -112,6 +118,9 @@ pub(crate) struct Qp {
 /// cannot be met within the bounds (rank-deficient A_F, or a target out of reach);
 /// otherwise the relative change in d is of order delta.
 const SCHUR_REGULARISATION: f64 = 1e-10;
+
+/// Primal-dual active-set rounds before the primal method takes over.
+const PRIMAL_DUAL_ROUNDS: usize = 4;
 
 impl Qp {
     /// Sizes the scratch for n variables and m rows (allocates only when they change).
@@ -138,6 +147,7 @@ impl Qp {
         self.candidate.resize(n, 0.0);
         self.current.resize(n, 0.0);
         self.pin.resize(n, 0.0);
+        self.removals.reserve(n);
     }
 
     /// Whether the last solve replaced H by the fallback diagonal (H + sigma A'A was not
@@ -232,6 +242,14 @@ impl Qp {
 
         let scale = data.gradient.iter().fold(1.0f64, |s, g| s.max(g.abs()));
         let multiplier_tolerance = 1e-12 * scale;
+        if self.primal_dual_rounds(data, multiplier_tolerance) {
+            step[..n].copy_from_slice(&self.current[..n]);
+            multipliers[..m].copy_from_slice(&self.mu[..m]);
+            self.last = QpReport {
+                status: QpStatus::Optimal,
+            };
+            return self.last;
+        }
         let max_changes = 4 * n + 10;
         let mut changes = 0;
         let mut status = QpStatus::IterationLimit;
@@ -306,6 +324,69 @@ impl Qp {
         let report = QpReport { status };
         self.last = report;
         report
+    }
+
+    /// Primal-dual active-set rounds (Hintermueller, Ito and Kunisch 2002) from the
+    /// working set: solve with it, then put every free variable past a bound on that
+    /// bound and free every variable whose bound multiplier has the wrong sign, all at
+    /// once. When a round changes nothing the candidate is the QP's solution (returns
+    /// true, the step in `current`). The primal method changes one bound per solve; far
+    /// from the answer a QP meets ten or more, and these rounds take most of them in two
+    /// or three solves. They may cycle when H is far from diagonal: after
+    /// `PRIMAL_DUAL_ROUNDS` the primal method goes on from the last working set, at the
+    /// candidate moved into the bounds (returns false).
+    fn primal_dual_rounds(&mut self, data: &QpData, multiplier_tolerance: f64) -> bool {
+        let (n, m) = (data.n, data.m);
+        for _ in 0..PRIMAL_DUAL_ROUNDS {
+            self.solve_working_set(data);
+            self.removals.clear();
+            for (k, &i) in self.fixed.iter().enumerate() {
+                let nu = self.mu[m + k];
+                let multiplier = if self.working[i] == Bound::Lower {
+                    -nu
+                } else {
+                    nu
+                };
+                if multiplier < -multiplier_tolerance {
+                    self.removals.push(k);
+                }
+            }
+            let mut added = false;
+            for i in 0..n {
+                if self.working[i] != Bound::Free {
+                    continue;
+                }
+                let side = if self.candidate[i] < data.lower[i] {
+                    Bound::Lower
+                } else if self.candidate[i] > data.upper[i] {
+                    Bound::Upper
+                } else {
+                    continue;
+                };
+                self.working[i] = side;
+                self.add_fixed(i, m);
+                added = true;
+            }
+            if !added && self.removals.is_empty() {
+                self.current[..n].copy_from_slice(&self.candidate[..n]);
+                return true;
+            }
+            // Highest index first: `remove_fixed` moves the last row into the freed
+            // place, which is then never one still to be removed.
+            while let Some(k) = self.removals.pop() {
+                let i = self.fixed[k];
+                self.working[i] = Bound::Free;
+                self.remove_fixed(k, m);
+            }
+        }
+        for i in 0..n {
+            self.current[i] = match self.working[i] {
+                Bound::Free => self.candidate[i].clamp(data.lower[i], data.upper[i]),
+                Bound::Lower => data.lower[i],
+                Bound::Upper => data.upper[i],
+            };
+        }
+        false
     }
 
     /// Factorises K = H + sigma A'A + shift I. A growing sigma first: exact (the QP's
