@@ -84,10 +84,11 @@ const DESIGNED_STARTS: usize = 4;
 /// 88.9% from neutral itself).
 const DESIGNED_START_INWARD: f64 = 0.45;
 /// Extra SQP starts (fixed spread postures) a cold start tries after the designed ones
-/// (measured on 10,000 random reachable targets: the 4 designed starts alone put 99.06% of
-/// the answers within 1e-4 of the reference's objective or lower, with 2 more 99.35%, 4
-/// more 99.43%; neutral and 8 spread starts gave 99.37%).
-const COLD_STARTS: usize = 2;
+/// (measured on 10,000 random reachable targets before the approach phase: the 4
+/// designed starts alone put 99.06% of the answers within 1e-4 of the reference's
+/// objective or lower, with 2 more 99.35%, 4 more 99.43%, where neutral and 8 spread
+/// starts gave 99.37%; with the approach phase, 2 more 99.20%, 3 more 99.36%).
+const COLD_STARTS: usize = 3;
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
 const COLD_SPREAD: f64 = 0.5;
@@ -97,6 +98,19 @@ const SPREAD_STARTS: usize = 8;
 /// Starts of the least-miss phase beyond where the SQP stopped (neutral, then spread).
 const LEAST_MISS_STARTS: usize = 6;
 
+/// The approach phase (see `Context::approach`): it hands over to the SQP when every
+/// hand is this close (m; 5 cm and 2 mm measured alike), or after this many steps, each
+/// at most this long (radians, per DOF), the clamping settled in at most this many rounds.
+const APPROACH_MISS: f64 = 1e-2;
+const APPROACH_STEPS: usize = 30;
+const APPROACH_MAX_STEP: f64 = 0.5;
+const APPROACH_ROUNDS: usize = 6;
+/// Hand rows the fixed-size scratch of the approach allows (16 hands).
+const MAX_HAND_ROWS: usize = 48;
+/// An SQP run that has not brought the hands closer in this many iterations in a row
+/// stops: it is stuck (typically a trust region at its floor against limits and an
+/// infeasible linearisation, each QP then costing many working-set changes).
+const STALLED_ITERATIONS: usize = 10;
 /// Armijo sufficient-decrease fraction.
 const ARMIJO: f64 = 1e-4;
 /// Smallest step fraction of a line search.
@@ -168,6 +182,9 @@ struct Scratch {
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
     small: Vec<f64>,
+    /// The approach phase's clamped DOFs and D^-1-scaled rows (m x nf).
+    clamped: Vec<bool>,
+    scaled_rows: Vec<f64>,
     qp: Qp,
 }
 
@@ -193,6 +210,8 @@ impl Scratch {
         self.hessian.resize(nf * nf, 0.0);
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
+        self.clamped.resize(nf, false);
+        self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
             (&mut self.lower, nf),
@@ -713,6 +732,7 @@ impl Context<'_> {
         let m = 3 * self.targets.len();
         let tolerance = self.options.tolerance;
         let budget = self.evaluations + self.options.max_evaluations;
+        self.approach(q);
         self.evaluate(q);
         effector_jacobians(self.model, self.ws);
         let mut objective =
@@ -727,6 +747,10 @@ impl Context<'_> {
         let mut qp_multipliers_valid = false;
         let mut qp_optimal;
         let mut qp_solved = false;
+        // Iterations in a row that have not brought the hands closer (l1 violation down
+        // by a percent from the least so far) while they are not yet there.
+        let mut least_violation = f64::INFINITY;
+        let mut stalled = 0;
         for _ in 0..MAX_SQP_ITERATIONS {
             self.iterations += 1;
             // The QP's working set starts from the limits q is on: the last QP's other
@@ -816,6 +840,17 @@ impl Context<'_> {
 
             let s = &mut *self.scratch;
             let violation: f64 = s.residual.iter().map(|c| c.abs()).sum();
+            if !feasible {
+                if violation < 0.99 * least_violation {
+                    least_violation = violation;
+                    stalled = 0;
+                } else {
+                    stalled += 1;
+                    if stalled >= STALLED_ITERATIONS {
+                        return SqpEnd::Stopped("the hands stopped coming closer");
+                    }
+                }
+            }
             let mut linearised_violation = 0.0;
             for r in 0..m {
                 let row = &s.constraints[r * nf..(r + 1) * nf];
@@ -913,6 +948,125 @@ impl Context<'_> {
             objective = joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
         }
         SqpEnd::Stopped("the iteration budget ran out")
+    }
+
+    /// Cheap first-order steps toward the targets from q (updated in place) until every
+    /// hand is within `APPROACH_MISS` (at most `APPROACH_STEPS`). Far from the targets
+    /// the SQP's QPs cannot meet the linearised hand equations within the trust region
+    /// and the limits: they meet many bounds, each a working-set change, and return a
+    /// penalty's multipliers. These steps take the hands close for a fraction of that:
+    /// each is the SQP's QP with the objective's own (diagonal) Hessian D and the limits
+    /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`.
+    /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
+    /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    fn approach(&mut self, q: &mut [f64]) {
+        if 3 * self.targets.len() > MAX_HAND_ROWS {
+            return;
+        }
+        for _ in 0..APPROACH_STEPS {
+            self.evaluate(q);
+            if self.max_miss() <= APPROACH_MISS {
+                return;
+            }
+            self.iterations += 1;
+            effector_jacobians(self.model, self.ws);
+            joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
+            self.gather_jacobians();
+            if !self.approach_step(q) {
+                return;
+            }
+            let s = &*self.scratch;
+            let size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
+            let scale = if size > APPROACH_MAX_STEP {
+                APPROACH_MAX_STEP / size
+            } else {
+                1.0
+            };
+            for (a, &i) in self.free.iter().enumerate() {
+                let dof = &self.model.dofs()[i];
+                q[i] = snap_to_limits(dof, (q[i] + scale * s.step[a]).clamp(dof.lower, dof.upper));
+            }
+        }
+    }
+
+    /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to
+    /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
+    /// it (found in a few rounds, each adding those the last one pushed past). The
+    /// solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
+    /// (J_F D^-1 J_F' + mu I) lambda = -(b + J_F D^-1 g_F). Returns false if that is
+    /// singular or the rounds do not settle. Uses the gathered Jacobian rows.
+    fn approach_step(&mut self, q: &[f64]) -> bool {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let s = &mut *self.scratch;
+        for (a, &i) in self.free.iter().enumerate() {
+            s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
+            s.gradient[a] = s.full_gradient[i];
+            s.clamped[a] = false;
+        }
+        for _ in 0..APPROACH_ROUNDS {
+            // The rows scaled by D^-1 over the unclamped DOFs.
+            for r in 0..m {
+                for a in 0..nf {
+                    s.scaled_rows[r * nf + a] = if s.clamped[a] {
+                        0.0
+                    } else {
+                        s.constraints[r * nf + a] / s.diagonal[a]
+                    };
+                }
+            }
+            let mut lambda = [0.0; MAX_HAND_ROWS];
+            let mut largest: f64 = 0.0;
+            for r in 0..m {
+                let row = &s.constraints[r * nf..(r + 1) * nf];
+                let scaled = &s.scaled_rows[r * nf..(r + 1) * nf];
+                let mut b = -s.residual[r];
+                for a in 0..nf {
+                    if s.clamped[a] {
+                        b -= row[a] * s.step[a];
+                    }
+                }
+                lambda[r] = -(b + qp::dot(scaled, &s.gradient));
+                for p in 0..=r {
+                    s.small[r * m + p] = qp::dot(scaled, &s.constraints[p * nf..(p + 1) * nf]);
+                }
+                largest = largest.max(s.small[r * m + r]);
+            }
+            // A little damping: a straight arm makes J rank-deficient.
+            let damping = 1e-6 * largest + 1e-12;
+            for r in 0..m {
+                s.small[r * m + r] += damping;
+            }
+            if !qp::cholesky_in_place(&mut s.small[..m * m], m) {
+                return false;
+            }
+            qp::forward_substitute(&s.small[..m * m], m, &mut lambda[..m], 0);
+            qp::backward_substitute(&s.small[..m * m], m, &mut lambda[..m]);
+            let mut newly_clamped = false;
+            for (a, &i) in self.free.iter().enumerate() {
+                if s.clamped[a] {
+                    continue;
+                }
+                let pull: f64 = (0..m).map(|r| s.constraints[r * nf + a] * lambda[r]).sum();
+                let d = -(s.gradient[a] + pull) / s.diagonal[a];
+                let dof = &self.model.dofs()[i];
+                s.step[a] = if q[i] + d < dof.lower {
+                    s.clamped[a] = true;
+                    newly_clamped = true;
+                    dof.lower - q[i]
+                } else if q[i] + d > dof.upper {
+                    s.clamped[a] = true;
+                    newly_clamped = true;
+                    dof.upper - q[i]
+                } else {
+                    d
+                };
+            }
+            if !newly_clamped {
+                return s.step.iter().all(|d| d.is_finite());
+            }
+        }
+        false
     }
 
     /// l1 norm of the trial residual.
@@ -1119,6 +1273,12 @@ impl Context<'_> {
             if ratio > 1e-2 {
                 q.copy_from_slice(&trial);
                 value = trial_value;
+                if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * self.options.tolerance {
+                    // Every hand there: the targets are reachable, and the SQP takes over
+                    // from here (the displacement term only picks among unreachable
+                    // postures).
+                    break;
+                }
                 effector_jacobians(self.model, self.ws);
                 damping *= if ratio > 0.75 { 0.2 } else { 0.5 };
                 fresh = true;
