@@ -1017,16 +1017,18 @@ impl Context<'_> {
             }
             let mut lambda = [0.0; MAX_HAND_ROWS];
             let mut largest: f64 = 0.0;
-            for r in 0..m {
+            for (r, value) in lambda.iter_mut().enumerate().take(m) {
                 let row = &s.constraints[r * nf..(r + 1) * nf];
                 let scaled = &s.scaled_rows[r * nf..(r + 1) * nf];
-                let mut b = -s.residual[r];
-                for a in 0..nf {
-                    if s.clamped[a] {
-                        b -= row[a] * s.step[a];
-                    }
-                }
-                lambda[r] = -(b + qp::dot(scaled, &s.gradient));
+                let clamped_share: f64 = row
+                    .iter()
+                    .zip(&s.step)
+                    .zip(&s.clamped)
+                    .filter(|(_, clamped)| **clamped)
+                    .map(|((j, d), _)| j * d)
+                    .sum();
+                let b = -s.residual[r] - clamped_share;
+                *value = -(b + qp::dot(scaled, &s.gradient));
                 for p in 0..=r {
                     s.small[r * m + p] = qp::dot(scaled, &s.constraints[p * nf..(p + 1) * nf]);
                 }
