@@ -38,7 +38,19 @@ fn main() {
         moved.targets[0].position.z += 0.01;
         let moved = moved.with_initial(first.q.clone());
         let s = solver.solve(&moved, &options).unwrap();
-        println!("warm {} it {} f {}", s.status, s.iterations, s.objective);
+        let reps = 5000;
+        let started = std::time::Instant::now();
+        for _ in 0..reps {
+            solver.solve(&moved, &options).unwrap();
+        }
+        println!(
+            "warm {} it {} ev {} f {}: {:.1} us per solve",
+            s.status,
+            s.iterations,
+            s.evaluations,
+            s.objective,
+            started.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
         return;
     }
     // NUDGE=1: start from neutral with one DOF moved by 1e-6 rad, which the fast solver

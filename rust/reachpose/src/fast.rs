@@ -68,8 +68,11 @@ const STATIONARITY_FRACTION: f64 = 1e-2;
 /// that the miss is minimised first, large enough to pick the least-displacement posture
 /// among the equally close ones.
 const LEAST_MISS_DISPLACEMENT_WEIGHT: f64 = 1e-9;
-/// Trust-region radius (radians, per DOF) of the first SQP step, its bounds.
-const INITIAL_TRUST_RADIUS: f64 = 0.5;
+/// Trust-region radius (radians, per DOF) of the first SQP step, its bounds. The first
+/// radius is wide: the approach phase has brought the hands close, and a box the QP's
+/// step meets costs a working-set change per DOF (0.5 measured 15 % slower, with the same
+/// answers).
+const INITIAL_TRUST_RADIUS: f64 = 4.0;
 const MAX_TRUST_RADIUS: f64 = 4.0;
 const MIN_TRUST_RADIUS: f64 = 1e-3;
 /// A DOF this close to a limit (radians) is put on it: the rounding of q + d must not
@@ -738,8 +741,9 @@ impl Context<'_> {
         let mut objective =
             joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
         let mut penalty: f64 = 0.0;
-        // A box trust region on the step (radians): far from the answer the linearised
-        // hand equations overshoot badly, and a bounded step keeps the QP meaningful.
+        // A box trust region on the step (radians): where the linearised hand equations
+        // overshoot (a line search had to shorten the step) the next steps stay within
+        // what the last one achieved.
         let mut radius = INITIAL_TRUST_RADIUS;
 
         // Whether the last QP met its linearised hand equations: only then are its
