@@ -513,16 +513,17 @@ impl Context<'_> {
     /// equations; when those are singular, `kkt_residuals` itself (its SVD) decides.
     /// Leaves kinematics and Jacobians at q.
     fn kkt_holds(&mut self, q: &[f64]) -> bool {
+        forward_kinematics(self.model, self.ws, q);
+        effector_jacobians(self.model, self.ws);
         self.kkt_holds_within(q, self.options.kkt_tolerance, true)
     }
 
-    /// [`Self::kkt_holds`] at relative tolerance `tolerance`; when the normal equations
-    /// are singular, the oracle decides if `oracle`, else the answer is no.
+    /// [`Self::kkt_holds`] at relative tolerance `tolerance`, with the kinematics and
+    /// Jacobians already at q; when the normal equations are singular, the oracle decides
+    /// if `oracle`, else the answer is no.
     fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
-        forward_kinematics(self.model, self.ws, q);
-        effector_jacobians(self.model, self.ws);
         let s = &mut *self.scratch;
         joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
         let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
@@ -736,7 +737,6 @@ impl Context<'_> {
         let tolerance = self.options.tolerance;
         let budget = self.evaluations + self.options.max_evaluations;
         self.approach(q);
-        self.evaluate(q);
         effector_jacobians(self.model, self.ws);
         let mut objective =
             joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
@@ -833,7 +833,7 @@ impl Context<'_> {
             if feasible
                 && (stationarity <= STATIONARITY_FRACTION * self.options.kkt_tolerance * scale
                     || step_size <= 1e-13)
-                && self.kkt_holds(q)
+                && self.kkt_holds_within(q, self.options.kkt_tolerance, true)
             {
                 self.settle_into_ball(q);
                 return SqpEnd::Converged;
@@ -963,8 +963,10 @@ impl Context<'_> {
     /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`.
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    /// Leaves the kinematics and residuals evaluated at q.
     fn approach(&mut self, q: &mut [f64]) {
         if 3 * self.targets.len() > MAX_HAND_ROWS {
+            self.evaluate(q);
             return;
         }
         for _ in 0..APPROACH_STEPS {
@@ -991,6 +993,7 @@ impl Context<'_> {
                 q[i] = snap_to_limits(dof, (q[i] + scale * s.step[a]).clamp(dof.lower, dof.upper));
             }
         }
+        self.evaluate(q);
     }
 
     /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to

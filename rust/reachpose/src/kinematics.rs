@@ -139,17 +139,29 @@ pub fn add_weighted_position_hessian(
     let support = &model.effectors()[effector].support;
     let jacobian = &ws.jacobians[effector];
     let dofs = model.dofs();
+    // weight x axis_i once per DOF of the chain (on the stack for chains up to 64 DOFs).
+    const STACK: usize = 64;
+    let mut levers = [Vector3::zeros(); STACK];
+    let lever = |k: usize, i: usize, levers: &[Vector3<f64>; STACK]| {
+        if k < STACK {
+            levers[k]
+        } else {
+            weight.cross(&ws.joint_axes[i])
+        }
+    };
+    for (k, &i) in support.iter().enumerate().take(STACK) {
+        levers[k] = weight.cross(&ws.joint_axes[i]);
+    }
     for (a, &i) in support.iter().enumerate() {
-        for &j in &support[a..] {
+        for (b, &j) in support.iter().enumerate().skip(a) {
             // The ancestor is the DOF whose frame comes first (frames are topological and
             // the support is one chain).
-            let (ancestor, descendant) = if dofs[i].frame <= dofs[j].frame {
-                (i, j)
+            let (ancestor_lever, descendant) = if dofs[i].frame <= dofs[j].frame {
+                (lever(a, i, &levers), j)
             } else {
-                (j, i)
+                (lever(b, j, &levers), i)
             };
-            let lever = weight.cross(&ws.joint_axes[ancestor]);
-            let entry = lever.dot(&jacobian.column(descendant));
+            let entry = ancestor_lever.dot(&jacobian.column(descendant));
             hessian[(i, j)] += entry;
             if i != j {
                 hessian[(j, i)] += entry;
