@@ -114,6 +114,11 @@ const MAX_HAND_ROWS: usize = 48;
 /// stops: it is stuck (typically a trust region at its floor against limits and an
 /// infeasible linearisation, each QP then costing many working-set changes).
 const STALLED_ITERATIONS: usize = 10;
+/// Two approach endpoints closer than this on every DOF (radians) lead to the same
+/// optimum (see `Context::is_duplicate_approach`; measured on 10,000 random reachable
+/// targets: 0.05, 0.2 and 0.4 cut the cold median by 5, 14 and 18 %, with 99.28, 99.28
+/// and 99.26 % of the answers within 1e-4 of the reference's objective or lower).
+const DUPLICATE_DISTANCE: f64 = 0.2;
 /// Armijo sufficient-decrease fraction.
 const ARMIJO: f64 = 1e-4;
 /// Smallest step fraction of a line search.
@@ -141,6 +146,7 @@ pub(crate) fn solve(
             scratch: &mut scratch,
             iterations: 0,
             evaluations: 0,
+            skip_duplicates: false,
         };
         context.run(start)
     })
@@ -185,6 +191,10 @@ struct Scratch {
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
     small: Vec<f64>,
+    /// Where the runs of this solve ended their approach (`approached_count` of them, n
+    /// each).
+    approached: Vec<f64>,
+    approached_count: usize,
     /// The approach phase's clamped DOFs and D^-1-scaled rows (m x nf).
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
@@ -214,6 +224,9 @@ impl Scratch {
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
+        self.approached
+            .resize((DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2) * n, 0.0);
+        self.approached_count = 0;
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -260,6 +273,9 @@ struct Context<'a> {
     scratch: &'a mut Scratch,
     iterations: usize,
     evaluations: usize,
+    /// Whether the SQP runs now are optional extra starts, given up when they join an
+    /// earlier run (see `is_duplicate_approach`).
+    skip_duplicates: bool,
 }
 
 impl Context<'_> {
@@ -348,6 +364,7 @@ impl Context<'_> {
         // third of the gain, as several starts often share a poor optimum.)
         let extra = if cold { COLD_STARTS } else { 0 };
         let varied = self.chains_with_dofs_at_limit();
+        self.skip_duplicates = true;
         for k in 1..designed {
             if k & !varied != 0 {
                 // The same posture as a start already run.
@@ -366,6 +383,9 @@ impl Context<'_> {
             if best_objective.is_finite() && k >= extra {
                 break;
             }
+            // Starts past the extra ones are tried only while no run has converged: each
+            // must run in full.
+            self.skip_duplicates = k < extra;
             self.start_posture(k + 1, start, &mut q);
             if let SqpEnd::Converged = self.sqp(&mut q) {
                 let objective = crate::measure::joint_displacement(self.model, &q);
@@ -737,6 +757,9 @@ impl Context<'_> {
         let tolerance = self.options.tolerance;
         let budget = self.evaluations + self.options.max_evaluations;
         self.approach(q);
+        if self.is_duplicate_approach(q) {
+            return SqpEnd::Stopped("it joined an earlier run");
+        }
         effector_jacobians(self.model, self.ws);
         let mut objective =
             joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
@@ -963,6 +986,29 @@ impl Context<'_> {
     /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`.
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    /// Whether an optional start's approach has ended where an earlier run's did (within
+    /// `DUPLICATE_DISTANCE` on every free DOF): its SQP would find the same optimum.
+    /// Records where this one ended.
+    fn is_duplicate_approach(&mut self, q: &[f64]) -> bool {
+        let n = self.model.dof_count();
+        let s = &mut *self.scratch;
+        let duplicate = self.skip_duplicates
+            && s.approached
+                .chunks_exact(n)
+                .take(s.approached_count)
+                .any(|other| {
+                    self.free
+                        .iter()
+                        .all(|&i| (other[i] - q[i]).abs() <= DUPLICATE_DISTANCE)
+                });
+        if !duplicate && (s.approached_count + 1) * n <= s.approached.len() {
+            let k = s.approached_count;
+            s.approached[k * n..(k + 1) * n].copy_from_slice(&q[..n]);
+            s.approached_count += 1;
+        }
+        duplicate
+    }
+
     /// Leaves the kinematics and residuals evaluated at q.
     fn approach(&mut self, q: &mut [f64]) {
         if 3 * self.targets.len() > MAX_HAND_ROWS {
