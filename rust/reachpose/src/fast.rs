@@ -119,6 +119,12 @@ const STALLED_ITERATIONS: usize = 10;
 /// targets: 0.05, 0.2 and 0.4 cut the cold median by 5, 14 and 18 %, with 99.28, 99.28
 /// and 99.26 % of the answers within 1e-4 of the reference's objective or lower).
 const DUPLICATE_DISTANCE: f64 = 0.2;
+/// An optional run whose hands are within `JOIN_MISS` (m) and whose posture is within
+/// `JOIN_DISTANCE` (radians, every DOF) of an optimum already found is given up
+/// (measured: cold median -9 %, agreement 99.28 -> 99.26 %; 0.3 rad gained 2 % more
+/// and lost 0.04 %).
+const JOIN_MISS: f64 = 1e-2;
+const JOIN_DISTANCE: f64 = 0.1;
 /// Armijo sufficient-decrease fraction.
 const ARMIJO: f64 = 1e-4;
 /// Smallest step fraction of a line search.
@@ -195,6 +201,9 @@ struct Scratch {
     /// each).
     approached: Vec<f64>,
     approached_count: usize,
+    /// The optima the runs of this solve converged to (`optima_count`, n each).
+    optima: Vec<f64>,
+    optima_count: usize,
     /// The approach phase's clamped DOFs and D^-1-scaled rows (m x nf).
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
@@ -227,6 +236,9 @@ impl Scratch {
         self.approached
             .resize((DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2) * n, 0.0);
         self.approached_count = 0;
+        self.optima
+            .resize((DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2) * n, 0.0);
+        self.optima_count = 0;
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -750,8 +762,40 @@ impl Context<'_> {
         }
     }
 
-    /// The SQP from posture `q` (updated in place). Returns with q the last iterate.
+    /// The SQP from posture `q` (updated in place). Returns with q the last iterate; a
+    /// converged one is recorded for [`Self::joins_an_optimum`].
     fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
+        let end = self.sqp_run(q);
+        if let SqpEnd::Converged = end {
+            let n = self.model.dof_count();
+            let s = &mut *self.scratch;
+            if (s.optima_count + 1) * n <= s.optima.len() {
+                let k = s.optima_count;
+                s.optima[k * n..(k + 1) * n].copy_from_slice(&q[..n]);
+                s.optima_count += 1;
+            }
+        }
+        end
+    }
+
+    /// Whether an optional run's nearly feasible iterate q is within `JOIN_DISTANCE` of
+    /// an optimum an earlier run converged to (on every free DOF): it is heading there.
+    fn joins_an_optimum(&self, q: &[f64]) -> bool {
+        let n = self.model.dof_count();
+        let s = &*self.scratch;
+        self.skip_duplicates
+            && self.max_miss() <= JOIN_MISS
+            && s.optima
+                .chunks_exact(n)
+                .take(s.optima_count)
+                .any(|optimum| {
+                    self.free
+                        .iter()
+                        .all(|&i| (optimum[i] - q[i]).abs() <= JOIN_DISTANCE)
+                })
+    }
+
+    fn sqp_run(&mut self, q: &mut [f64]) -> SqpEnd {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let tolerance = self.options.tolerance;
@@ -784,6 +828,9 @@ impl Context<'_> {
             // bounds (the trust region's, limits a shortened step did not reach) are
             // seldom this one's, and each wrong guess costs a working-set change.
             self.start_working_set(q);
+            if self.joins_an_optimum(q) {
+                return SqpEnd::Stopped("it joined an earlier run's optimum");
+            }
             // Converged already? Tested before this iteration's QP, with least-squares
             // multipliers (the QP would only confirm it): saves the last iteration. The
             // move into the tolerance ball then uses the last QP's H and A, with the
