@@ -71,5 +71,48 @@ fn benches(c: &mut Criterion) {
     });
 }
 
-criterion_group!(fast, benches);
+/// Cold solves of independent random reachable targets on two threads: what
+/// `solve-batch` does with a table of unrelated tasks.
+fn cold_batch(c: &mut Criterion) {
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let mut rng = reachpose::sampling::Lcg(2026);
+    let problems: Vec<Problem> = (0..256)
+        .map(|_| {
+            let q: Vec<f64> = model
+                .dofs()
+                .iter()
+                .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
+                .collect();
+            let hands = reachpose::kinematics::effector_positions(&model, &q);
+            Problem::new()
+                .with_target(right, hands[right].into())
+                .with_target(left, hands[left].into())
+        })
+        .collect();
+    let options = options();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut group = c.benchmark_group("fast cold batch");
+    group.sample_size(10);
+    group.bench_function("256 random reachable targets, 2 threads", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                problems
+                    .par_iter()
+                    .map_init(
+                        || Solver::new(&model),
+                        |solver, problem| solver.solve(problem, &options).unwrap().objective,
+                    )
+                    .sum::<f64>()
+            })
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(fast, benches, cold_batch);
 criterion_main!(fast);
