@@ -120,14 +120,38 @@ fn paper_sets_match_the_reference() {
             answer.objective,
             oracle.objective
         );
-        // A cold solve runs the SQP from neutral and from 8 fixed spread postures (the
-        // lowest objective wins): iterations count all nine runs.
+        // A cold solve runs the SQP from 4 designed and 3 spread postures (the lowest
+        // objective wins), each after up to 30 approach steps: iterations count them all.
         assert!(
             answer.iterations <= 9 * 30,
             "set {}: {}",
             set.number,
             answer.iterations
         );
+    }
+}
+
+#[test]
+fn a_straight_elbow_at_neutral_does_not_trap_a_cold_solve() {
+    // Rows 25, 159 and 172 of seed 2024: neutral (where the elbows sit on their limit,
+    // straight) and the spread starts all end 5-8 % above the reference's objective; a
+    // designed start with a bent elbow finds the reference's optimum.
+    let model = Model::default_model();
+    let mut solver = Solver::new(&model);
+    let mut rng = Lcg(2024);
+    let postures: Vec<Vec<f64>> = (0..173).map(|_| rng.posture(&model)).collect();
+    for row in [25, 159, 172] {
+        let problem = reachable_problem(&model, &postures[row]);
+        let oracle = solver.solve(&problem, &reference()).unwrap();
+        let answer = solver.solve(&problem, &fast()).unwrap();
+        assert_eq!(answer.status, Status::Converged, "row {row}");
+        assert!(
+            answer.objective <= oracle.objective * (1.0 + 1e-4),
+            "row {row}: fast {} reference {}",
+            answer.objective,
+            oracle.objective
+        );
+        assert!(kkt_holds(&mut solver, &problem, &answer));
     }
 }
 
