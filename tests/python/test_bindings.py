@@ -563,30 +563,38 @@ def test_solve_batch_bad_input_raises(
 
 def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
     """A Python thread keeps running while a single-threaded batch solves."""
-    rows = np.tile(np.array(PAPER_TARGETS_CM[2][0]) / 100, (150, 1))
-    ticks: list[float] = []
-    stop = threading.Event()
+    target = np.array(PAPER_TARGETS_CM[2][0]) / 100
+    # The batch must last long enough to tell: it grows until it takes 0.2 s (the solver
+    # gets faster; the machine may be busy).
+    count = 150
+    while True:
+        rows = np.tile(target, (count, 1))
+        ticks: list[float] = []
+        stop = threading.Event()
 
-    def count_ticks() -> None:
-        while not stop.is_set():
-            ticks.append(time.perf_counter())
-            time.sleep(0.001)
+        def count_ticks() -> None:
+            while not stop.is_set():
+                ticks.append(time.perf_counter())
+                time.sleep(0.001)
 
-    counter = threading.Thread(target=count_ticks)
-    counter.start()
-    try:
-        started = time.perf_counter()
-        batch = reachpose.solve_batch(model, right=rows, threads=1)
-        finished = time.perf_counter()
-    finally:
-        stop.set()
-        counter.join()
+        counter = threading.Thread(target=count_ticks)
+        counter.start()
+        try:
+            started = time.perf_counter()
+            batch = reachpose.solve_batch(model, right=rows, threads=1)
+            finished = time.perf_counter()
+        finally:
+            stop.set()
+            counter.join()
+        duration = finished - started
+        if duration > 0.2 or count >= 150 * 4**4:
+            break
+        count *= 4
     assert (batch["status"] == "converged").all()
-    duration = finished - started
     # Ticks in the middle half of the call: impossible if the call held the GIL (the
     # interpreter could switch threads only before the call began or after it ended).
     middle = [t for t in ticks if started + duration / 4 < t < finished - duration / 4]
-    assert duration > 0.05, "the batch was too quick to tell"
+    assert duration > 0.05, f"the batch of {count} was too quick to tell"
     assert len(middle) >= 5, f"{len(middle)} ticks in the middle of a {duration:.3f} s batch"
 
 
