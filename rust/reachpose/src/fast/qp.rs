@@ -391,9 +391,9 @@ impl Qp {
 
     /// Factorises K = H + sigma A'A + shift I. A growing sigma first: exact (the QP's
     /// solution does not change) and enough whenever the reduced Hessian is positive
-    /// definite and A well conditioned; then a diagonal shift (a modified Hessian: the
-    /// reduced one is indefinite, as it may be far from a minimum), starting near the
-    /// last solve's.
+    /// definite and A well conditioned; then the fallback diagonal for H (a modified
+    /// Hessian: the reduced one is indefinite, as it may be far from a minimum), shifted
+    /// only if that is singular.
     fn factorise(&mut self, data: &QpData) {
         let (n, m) = (data.n, data.m);
         let max_diagonal = (0..n).fold(1.0f64, |a, i| a.max(data.hessian[i * n + i].abs()));
@@ -423,12 +423,12 @@ impl Qp {
                 }
             }
         }
-        // sigma, then 1e4 sigma, then the pinned variables; if K is still not positive
+        // sigma, then 1e4 sigma with the pinned variables; if K is still not positive
         // definite the reduced Hessian is indefinite (far from a minimum): drop to the
         // fallback diagonal (the objective's own Hessian, positive definite), shifted
         // only if that is singular.
-        // If K is not positive definite with sigma and 1e4 sigma, variables of the warm
-        // working set whose bound is d_i = 0 (a DOF on its limit) get a large extra
+        // If K is not positive definite with sigma, variables of the warm working set
+        // whose bound is d_i = 0 (a DOF on its limit) get a large extra
         // curvature before the fallback is used: exact while they stay fixed (it adds only
         // rho d_i^2 / 2 = 0 to the objective and, with d_i = 0, nothing to their
         // multipliers), and it keeps the curvature of DOFs pressed against their limits
@@ -482,12 +482,11 @@ impl Qp {
                 break;
             }
             attempt += 1;
-            if attempt == 1 && base_sigma > 0.0 {
+            if attempt == 1 && (base_sigma > 0.0 || self.pin.iter().any(|&p| p > 0.0)) {
+                // A larger sigma and the pins at once: together they succeed about as
+                // often as one after the other, for one factorisation instead of two.
                 sigma *= 1e4;
-                continue;
-            }
-            if !pinned && !use_fallback && self.pin.iter().any(|&p| p > 0.0) {
-                pinned = true;
+                pinned = self.pin.iter().any(|&p| p > 0.0);
                 continue;
             }
             if !use_fallback {
