@@ -173,6 +173,8 @@ struct Scratch {
     /// DOFs and the hand rows).
     kkt_gradient: Vec<f64>,
     kkt_side: Vec<i8>,
+    kkt_free_gradient: Vec<f64>,
+    kkt_rows: Vec<f64>,
     multipliers_kkt: Vec<f64>,
     /// The lowest-objective converged posture so far.
     best: Vec<f64>,
@@ -225,6 +227,8 @@ impl Scratch {
         }
         self.goals.resize(m / 3, Vector3::zeros());
         self.kkt_side.resize(nf, 0);
+        self.kkt_free_gradient.resize(nf, 0.0);
+        self.kkt_rows.resize(m * nf, 0.0);
         self.multipliers_kkt.resize(m, 0.0);
         if self.full_hessian.nrows() != n {
             self.full_hessian = DMatrix::zeros(n, n);
@@ -552,7 +556,8 @@ impl Context<'_> {
 
     /// [`Self::kkt_holds`] at relative tolerance `tolerance`, with the kinematics and
     /// Jacobians already at q; when the normal equations are singular, the oracle decides
-    /// if `oracle`, else the answer is no.
+    /// if `oracle`, else the answer is no. (Its own copy of the Jacobian rows: the QP's
+    /// may be the last iterate's, which a move into the tolerance ball still uses.)
     fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
@@ -579,31 +584,30 @@ impl Context<'_> {
                 off_count += 1;
                 0
             };
+            s.kkt_free_gradient[a] = s.kkt_gradient[i];
         }
-        let row = |ws: &Workspace, r: usize, i: usize| {
-            ws.jacobian(self.targets[r / 3].effector)[(r % 3, i)]
-        };
+        // The Jacobian rows, and those rows over the DOFs off their limits only.
+        for (t, target) in self.targets.iter().enumerate() {
+            let jacobian = self.ws.jacobian(target.effector);
+            for axis in 0..3 {
+                let r = 3 * t + axis;
+                for (a, &i) in self.free.iter().enumerate() {
+                    let value = jacobian[(axis, i)];
+                    s.kkt_rows[r * nf + a] = value;
+                    s.scaled_rows[r * nf + a] = if s.kkt_side[a] == 0 { value } else { 0.0 };
+                }
+            }
+        }
         s.multipliers_kkt.iter_mut().for_each(|v| *v = 0.0);
         if off_count > 0 {
             let mut largest: f64 = 0.0;
             for r in 0..m {
+                let masked = &s.scaled_rows[r * nf..(r + 1) * nf];
                 for p in 0..=r {
-                    let mut value = 0.0;
-                    for (a, &i) in self.free.iter().enumerate() {
-                        if s.kkt_side[a] == 0 {
-                            value += row(self.ws, r, i) * row(self.ws, p, i);
-                        }
-                    }
-                    s.small[r * m + p] = value;
+                    s.small[r * m + p] = qp::dot(masked, &s.kkt_rows[p * nf..(p + 1) * nf]);
                 }
                 largest = largest.max(s.small[r * m + r]);
-                let mut value = 0.0;
-                for (a, &i) in self.free.iter().enumerate() {
-                    if s.kkt_side[a] == 0 {
-                        value -= row(self.ws, r, i) * s.kkt_gradient[i];
-                    }
-                }
-                s.multipliers_kkt[r] = value;
+                s.multipliers_kkt[r] = -qp::dot(masked, &s.kkt_free_gradient);
             }
             if off_count < m
                 || !qp::cholesky_in_place(&mut s.small[..m * m], m)
@@ -616,10 +620,10 @@ impl Context<'_> {
         }
         let mut stationarity: f64 = 0.0;
         let mut min_multiplier: f64 = 0.0;
-        for (a, &i) in self.free.iter().enumerate() {
-            let mut value = s.kkt_gradient[i];
+        for a in 0..nf {
+            let mut value = s.kkt_free_gradient[a];
             for r in 0..m {
-                value += s.multipliers_kkt[r] * row(self.ws, r, i);
+                value += s.multipliers_kkt[r] * s.kkt_rows[r * nf + a];
             }
             match s.kkt_side[a] {
                 0 => stationarity = stationarity.max(value.abs()),
@@ -627,7 +631,6 @@ impl Context<'_> {
                 _ => min_multiplier = min_multiplier.min(-value),
             }
         }
-        let _ = nf;
         stationarity / reference <= tolerance && min_multiplier / reference >= -tolerance
     }
 
