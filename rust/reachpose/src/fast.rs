@@ -729,6 +729,12 @@ impl Context<'_> {
     fn gather_hessian(&mut self) {
         let nf = self.free.len();
         let s = &mut *self.scratch;
+        if nf == self.model.dof_count() {
+            // Every DOF free (`free` is then 0..n): the symmetric full Hessian's
+            // column-major storage is the row-major reduced one.
+            s.hessian.copy_from_slice(s.full_hessian.as_slice());
+            return;
+        }
         for (a, &i) in self.free.iter().enumerate() {
             for (b, &j) in self.free.iter().enumerate() {
                 s.hessian[a * nf + b] = s.full_hessian[(i, j)];
