@@ -387,13 +387,7 @@ impl Context<'_> {
                 continue;
             }
             self.designed_start(k, start, &mut q);
-            if let SqpEnd::Converged = self.sqp(&mut q) {
-                let objective = crate::measure::joint_displacement(self.model, &q);
-                if objective < best_objective {
-                    best_objective = objective;
-                    best.copy_from_slice(&q);
-                }
-            }
+            self.sqp_keeping_the_lowest(&mut q, &mut best, &mut best_objective);
         }
         for k in 0..extra + SPREAD_STARTS {
             if best_objective.is_finite() && k >= extra {
@@ -403,13 +397,7 @@ impl Context<'_> {
             // must run in full.
             self.skip_duplicates = k < extra;
             self.start_posture(k + 1, start, &mut q);
-            if let SqpEnd::Converged = self.sqp(&mut q) {
-                let objective = crate::measure::joint_displacement(self.model, &q);
-                if objective < best_objective {
-                    best_objective = objective;
-                    best.copy_from_slice(&q);
-                }
-            }
+            self.sqp_keeping_the_lowest(&mut q, &mut best, &mut best_objective);
         }
         self.scratch.spare = closest;
         if best_objective.is_finite() {
@@ -424,6 +412,23 @@ impl Context<'_> {
             "the targets are reachable but the solver did not reach them (first run: {first_stop})"
         );
         self.finish(Status::NotConverged, q, Some(message))
+    }
+
+    /// The SQP from `q`; a converged answer with an objective below `best_objective`
+    /// goes into `best`.
+    fn sqp_keeping_the_lowest(
+        &mut self,
+        q: &mut [f64],
+        best: &mut [f64],
+        best_objective: &mut f64,
+    ) {
+        if let SqpEnd::Converged = self.sqp(q) {
+            let objective = crate::measure::joint_displacement(self.model, q);
+            if objective < *best_objective {
+                *best_objective = objective;
+                best.copy_from_slice(q);
+            }
+        }
     }
 
     /// Designed cold start `k` into `q`: neutral, with the free DOFs whose neutral is on
