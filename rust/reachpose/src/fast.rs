@@ -12,6 +12,12 @@
 //! exact-penalty merit function with backtracking and a second-order correction (against
 //! the Maratos effect) makes it converge from far away.
 //!
+//! Each SQP run starts with an approach phase (`Context::approach`): first-order steps —
+//! the same QP with the objective's diagonal Hessian and the limits by clamping, one
+//! m x m solve each — until the hands are within 1 cm. Far from the targets the SQP's
+//! QPs cannot meet the linearised hand equations within the limits, and each would cost
+//! many working-set changes.
+//!
 //! At a converged point each hand is moved onto its tolerance ball (radius half the
 //! tolerance, as the reference aims) at the point that lowers the objective most, by one
 //! more QP step with the same factorisation: the answer then solves the paper's
@@ -23,9 +29,11 @@
 //! (the elbows) moved into their range or not, hand by hand — and from `COLD_STARTS`
 //! fixed spread postures, and keeps the lowest objective among the converged runs: the
 //! problem has many local optima (which way the spine twists, flexion or abduction of
-//! the shoulder, a straight or a bent elbow). A warm start (any other start posture) runs
-//! once from it, to follow the local optimum nearest the previous frame; more starts only
-//! if that run fails.
+//! the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
+//! to head where an earlier run went (its approach ends at an earlier run's approach
+//! endpoint, or it comes near an optimum already found). A warm start (any other start
+//! posture) runs once from it, to follow the local optimum nearest the previous frame;
+//! more starts only if that run fails.
 //!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
