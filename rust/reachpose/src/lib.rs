@@ -16,7 +16,7 @@
 //! assert!(solution.effectors[0].error < 1e-5);
 //! ```
 //!
-//! The data flows one way: model file -> [`Model`] -> [`Problem`] -> [`solve`] ->
+//! The data flows one way: model file -> [`Model`] -> [`Problem`] -> [`solve()`] ->
 //! [`Solution`]. A [`Model`] is immutable and shared; scratch lives in a
 //! [`kinematics::Workspace`] (or a [`Solver`]) owned by one thread.
 
