@@ -214,7 +214,8 @@ struct Scratch {
     /// The optima the runs of this solve converged to (`optima_count`, n each).
     optima: Vec<f64>,
     optima_count: usize,
-    /// The approach phase's clamped DOFs and D^-1-scaled rows (m x nf).
+    /// The approach phase's clamped DOFs; rows (m x nf) for scratch: the approach's
+    /// D^-1-scaled Jacobian rows, the KKT test's rows over the DOFs off their limits.
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
     qp: Qp,
