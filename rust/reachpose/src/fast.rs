@@ -207,13 +207,10 @@ struct Scratch {
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
     small: Vec<f64>,
-    /// Where the runs of this solve ended their approach (`approached_count` of them, n
-    /// each).
-    approached: Vec<f64>,
-    approached_count: usize,
-    /// The optima the runs of this solve converged to (`optima_count`, n each).
-    optima: Vec<f64>,
-    optima_count: usize,
+    /// Where the runs of this solve ended their approach, and the optima they converged
+    /// to.
+    approached: PostureLog,
+    optima: PostureLog,
     /// The approach phase's clamped DOFs; rows (m x nf) for scratch: the approach's
     /// D^-1-scaled Jacobian rows, the KKT test's rows over the DOFs off their limits.
     clamped: Vec<bool>,
@@ -246,12 +243,8 @@ impl Scratch {
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
-        self.approached
-            .resize((DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2) * n, 0.0);
-        self.approached_count = 0;
-        self.optima
-            .resize((DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2) * n, 0.0);
-        self.optima_count = 0;
+        self.approached.clear(n);
+        self.optima.clear(n);
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -269,6 +262,44 @@ impl Scratch {
             v.resize(len, 0.0);
         }
         self.qp.resize(nf, m);
+    }
+}
+
+/// Postures recorded during one solve (at most one per SQP run a solve can make), in
+/// storage kept across solves.
+#[derive(Debug, Clone, Default)]
+struct PostureLog {
+    postures: Vec<f64>,
+    dof_count: usize,
+    count: usize,
+}
+
+impl PostureLog {
+    /// Most runs one solve makes: the designed and spread starts, the least-miss restart.
+    const CAPACITY: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
+
+    /// Empties the log for postures of `dof_count` DOFs.
+    fn clear(&mut self, dof_count: usize) {
+        self.postures.resize(Self::CAPACITY * dof_count, 0.0);
+        self.dof_count = dof_count;
+        self.count = 0;
+    }
+
+    /// Records `q` (ignored once the log is full).
+    fn push(&mut self, q: &[f64]) {
+        let n = self.dof_count;
+        if self.count < Self::CAPACITY {
+            self.postures[self.count * n..(self.count + 1) * n].copy_from_slice(&q[..n]);
+            self.count += 1;
+        }
+    }
+
+    /// Whether a recorded posture is within `distance` of `q` on every DOF of `free`.
+    fn has_near(&self, q: &[f64], free: &[usize], distance: f64) -> bool {
+        self.postures
+            .chunks_exact(self.dof_count.max(1))
+            .take(self.count)
+            .any(|other| free.iter().all(|&i| (other[i] - q[i]).abs() <= distance))
     }
 }
 
@@ -790,13 +821,7 @@ impl Context<'_> {
     fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
         let end = self.sqp_run(q);
         if let SqpEnd::Converged = end {
-            let n = self.model.dof_count();
-            let s = &mut *self.scratch;
-            if (s.optima_count + 1) * n <= s.optima.len() {
-                let k = s.optima_count;
-                s.optima[k * n..(k + 1) * n].copy_from_slice(&q[..n]);
-                s.optima_count += 1;
-            }
+            self.scratch.optima.push(q);
         }
         end
     }
@@ -804,18 +829,9 @@ impl Context<'_> {
     /// Whether an optional run's nearly feasible iterate q is within `JOIN_DISTANCE` of
     /// an optimum an earlier run converged to (on every free DOF): it is heading there.
     fn joins_an_optimum(&self, q: &[f64]) -> bool {
-        let n = self.model.dof_count();
-        let s = &*self.scratch;
         self.skip_duplicates
             && self.max_miss() <= JOIN_MISS
-            && s.optima
-                .chunks_exact(n)
-                .take(s.optima_count)
-                .any(|optimum| {
-                    self.free
-                        .iter()
-                        .all(|&i| (optimum[i] - q[i]).abs() <= JOIN_DISTANCE)
-                })
+            && self.scratch.optima.has_near(q, self.free, JOIN_DISTANCE)
     }
 
     fn sqp_run(&mut self, q: &mut [f64]) -> SqpEnd {
@@ -1047,6 +1063,18 @@ impl Context<'_> {
         SqpEnd::Stopped("the iteration budget ran out")
     }
 
+    /// Whether an optional start's approach has ended where an earlier run's did (within
+    /// `DUPLICATE_DISTANCE` on every free DOF): its SQP would find the same optimum.
+    /// Records where this one ended.
+    fn is_duplicate_approach(&mut self, q: &[f64]) -> bool {
+        let log = &mut self.scratch.approached;
+        let duplicate = self.skip_duplicates && log.has_near(q, self.free, DUPLICATE_DISTANCE);
+        if !duplicate {
+            log.push(q);
+        }
+        duplicate
+    }
+
     /// Cheap first-order steps toward the targets from q (updated in place) until every
     /// hand is within `APPROACH_MISS` (at most `APPROACH_STEPS`). Far from the targets
     /// the SQP's QPs cannot meet the linearised hand equations within the trust region
@@ -1056,29 +1084,6 @@ impl Context<'_> {
     /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`.
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
-    /// Whether an optional start's approach has ended where an earlier run's did (within
-    /// `DUPLICATE_DISTANCE` on every free DOF): its SQP would find the same optimum.
-    /// Records where this one ended.
-    fn is_duplicate_approach(&mut self, q: &[f64]) -> bool {
-        let n = self.model.dof_count();
-        let s = &mut *self.scratch;
-        let duplicate = self.skip_duplicates
-            && s.approached
-                .chunks_exact(n)
-                .take(s.approached_count)
-                .any(|other| {
-                    self.free
-                        .iter()
-                        .all(|&i| (other[i] - q[i]).abs() <= DUPLICATE_DISTANCE)
-                });
-        if !duplicate && (s.approached_count + 1) * n <= s.approached.len() {
-            let k = s.approached_count;
-            s.approached[k * n..(k + 1) * n].copy_from_slice(&q[..n]);
-            s.approached_count += 1;
-        }
-        duplicate
-    }
-
     /// Leaves the kinematics and residuals evaluated at q.
     fn approach(&mut self, q: &mut [f64]) {
         if 3 * self.targets.len() > MAX_HAND_ROWS {
