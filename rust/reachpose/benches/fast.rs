@@ -80,15 +80,7 @@ fn cold_batch(c: &mut Criterion) {
     let mut rng = reachpose::sampling::Lcg(2026);
     let problems: Vec<Problem> = (0..256)
         .map(|_| {
-            let q: Vec<f64> = model
-                .dofs()
-                .iter()
-                .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
-                .collect();
-            let hands = reachpose::kinematics::effector_positions(&model, &q);
-            Problem::new()
-                .with_target(right, hands[right].into())
-                .with_target(left, hands[left].into())
+            reachpose::sampling::reachable_problem(&model, &rng.posture(&model), &[right, left])
         })
         .collect();
     let options = options();

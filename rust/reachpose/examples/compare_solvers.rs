@@ -5,10 +5,8 @@
 //! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`
 
 use rayon::prelude::*;
-use reachpose::sampling::Lcg;
-use reachpose::{
-    Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, kinematics, paper,
-};
+use reachpose::sampling::{Lcg, reachable_problem};
+use reachpose::{Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, paper};
 
 /// What the comparison needs of one answer.
 #[derive(Debug, Clone)]
@@ -94,18 +92,8 @@ fn main() {
         .collect();
     let mut rng = Lcg(seed);
     for i in 0..rows {
-        let q: Vec<f64> = model
-            .dofs()
-            .iter()
-            .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
-            .collect();
-        let hands = kinematics::effector_positions(&model, &q);
-        problems.push((
-            format!("random {i}"),
-            Problem::new()
-                .with_target(right, hands[right].into())
-                .with_target(left, hands[left].into()),
-        ));
+        let problem = reachable_problem(&model, &rng.posture(&model), &[right, left]);
+        problems.push((format!("random {i}"), problem));
     }
 
     let reference_options = SolveOptions {

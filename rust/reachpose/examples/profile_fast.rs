@@ -1,8 +1,8 @@
 //! Cold fast-solver solves of random reachable dual-arm targets on one thread, for
 //! profiling (`perf record`) and for the time and iteration distribution:
 //! `cargo run --release -p reachpose --example profile_fast -- [rows] [seed]`.
-use reachpose::sampling::Lcg;
-use reachpose::{Model, Problem, SolveOptions, Solver, SolverKind, kinematics};
+use reachpose::sampling::{Lcg, reachable_problem};
+use reachpose::{Model, SolveOptions, Solver, SolverKind};
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -20,15 +20,7 @@ fn main() {
     // (solve time in microseconds, iterations) per row.
     let mut per_row: Vec<(f64, usize)> = Vec::with_capacity(rows);
     for _ in 0..rows {
-        let q: Vec<f64> = model
-            .dofs()
-            .iter()
-            .map(|d| d.lower + (d.upper - d.lower) * rng.next_unit())
-            .collect();
-        let hands = kinematics::effector_positions(&model, &q);
-        let problem = Problem::new()
-            .with_target(right, hands[right].into())
-            .with_target(left, hands[left].into());
+        let problem = reachable_problem(&model, &rng.posture(&model), &[right, left]);
         let s = solver.solve(&problem, &options).unwrap();
         per_row.push((s.solve_time_us, s.iterations));
     }
