@@ -112,9 +112,11 @@ const LEAST_MISS_STARTS: usize = 6;
 /// The approach phase (see `Context::approach`): it hands over to the SQP when every
 /// hand is this close (m; 5 cm and 2 mm measured alike), or after this many steps, each
 /// at most this long (radians, per DOF), the clamping settled in at most this many rounds.
+/// (A longest step of 1.0 against 0.5, measured on 10,000 random reachable targets: cold
+/// median -4 %, answers within 1e-4 of the reference's or lower 99.25 -> 99.29 %.)
 const APPROACH_MISS: f64 = 1e-2;
 const APPROACH_STEPS: usize = 30;
-const APPROACH_MAX_STEP: f64 = 0.5;
+const APPROACH_MAX_STEP: f64 = 1.0;
 const APPROACH_ROUNDS: usize = 6;
 /// Hand rows the fixed-size scratch of the approach allows (16 hands).
 const MAX_HAND_ROWS: usize = 48;
@@ -215,6 +217,8 @@ struct Scratch {
     /// D^-1-scaled Jacobian rows, the KKT test's rows over the DOFs off their limits.
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
+    /// The approach step's m x m normal matrix, downdated as DOFs are clamped.
+    approach_normal: Vec<f64>,
     qp: Qp,
 }
 
@@ -242,6 +246,7 @@ impl Scratch {
         self.hessian.resize(nf * nf, 0.0);
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
+        self.approach_normal.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
         self.approached.clear(n);
         self.optima.clear(n);
@@ -1121,46 +1126,45 @@ impl Context<'_> {
     /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
     /// it (found in a few rounds, each adding those the last one pushed past). The
     /// solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
-    /// (J_F D^-1 J_F' + mu I) lambda = -(b + J_F D^-1 g_F). Returns false if that is
-    /// singular or the rounds do not settle. Uses the gathered Jacobian rows.
+    /// (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W - J_F D^-1 g_F. Its matrix and right
+    /// side are built once over every DOF; a round takes the newly clamped DOFs' shares
+    /// out (rank-one downdates), so a round costs one m x m factorisation, not a pass
+    /// over the rows. Returns false if the system is singular or the rounds do not
+    /// settle. Uses the gathered Jacobian rows.
     fn approach_step(&mut self, q: &[f64]) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let s = &mut *self.scratch;
+        let rows = &s.constraints[..m * nf];
+        // The diagonal's inverse (in `correction`, unused here) and the clamping state.
         for (a, &i) in self.free.iter().enumerate() {
             s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
+            s.correction[a] = 1.0 / s.diagonal[a];
             s.gradient[a] = s.full_gradient[i];
             s.clamped[a] = false;
         }
-        for _ in 0..APPROACH_ROUNDS {
-            // The rows scaled by D^-1 over the unclamped DOFs.
-            for r in 0..m {
-                for a in 0..nf {
-                    s.scaled_rows[r * nf + a] = if s.clamped[a] {
-                        0.0
-                    } else {
-                        s.constraints[r * nf + a] / s.diagonal[a]
-                    };
-                }
+        // normal = J D^-1 J' (lower triangle), pulled = J D^-1 g, pushed = J_W d_W.
+        let normal = &mut s.approach_normal[..m * m];
+        let mut pulled = [0.0; MAX_HAND_ROWS];
+        let mut pushed = [0.0; MAX_HAND_ROWS];
+        for r in 0..m {
+            let row = &rows[r * nf..(r + 1) * nf];
+            for (a, v) in s.scaled_rows[..nf].iter_mut().enumerate() {
+                *v = row[a] * s.correction[a];
             }
+            let scaled = &s.scaled_rows[..nf];
+            for p in 0..=r {
+                normal[r * m + p] = qp::dot(scaled, &rows[p * nf..(p + 1) * nf]);
+            }
+            pulled[r] = qp::dot(scaled, &s.gradient[..nf]);
+        }
+        for _ in 0..APPROACH_ROUNDS {
             let mut lambda = [0.0; MAX_HAND_ROWS];
             let mut largest: f64 = 0.0;
-            for (r, value) in lambda.iter_mut().enumerate().take(m) {
-                let row = &s.constraints[r * nf..(r + 1) * nf];
-                let scaled = &s.scaled_rows[r * nf..(r + 1) * nf];
-                let clamped_share: f64 = row
-                    .iter()
-                    .zip(&s.step)
-                    .zip(&s.clamped)
-                    .filter(|(_, clamped)| **clamped)
-                    .map(|((j, d), _)| j * d)
-                    .sum();
-                let b = -s.residual[r] - clamped_share;
-                *value = -(b + qp::dot(scaled, &s.gradient));
-                for p in 0..=r {
-                    s.small[r * m + p] = qp::dot(scaled, &s.constraints[p * nf..(p + 1) * nf]);
-                }
-                largest = largest.max(s.small[r * m + r]);
+            for r in 0..m {
+                s.small[r * m..r * m + r + 1].copy_from_slice(&normal[r * m..r * m + r + 1]);
+                largest = largest.max(normal[r * m + r]);
+                lambda[r] = s.residual[r] + pushed[r] - pulled[r];
             }
             // A little damping: a straight arm makes J rank-deficient.
             let damping = 1e-6 * largest + 1e-12;
@@ -1177,20 +1181,30 @@ impl Context<'_> {
                 if s.clamped[a] {
                     continue;
                 }
-                let pull: f64 = (0..m).map(|r| s.constraints[r * nf + a] * lambda[r]).sum();
-                let d = -(s.gradient[a] + pull) / s.diagonal[a];
+                let pull: f64 = (0..m).map(|r| rows[r * nf + a] * lambda[r]).sum();
+                let d = -(s.gradient[a] + pull) * s.correction[a];
                 let dof = &self.model.dofs()[i];
-                s.step[a] = if q[i] + d < dof.lower {
-                    s.clamped[a] = true;
-                    newly_clamped = true;
-                    dof.lower - q[i]
+                let limit = if q[i] + d < dof.lower {
+                    dof.lower
                 } else if q[i] + d > dof.upper {
-                    s.clamped[a] = true;
-                    newly_clamped = true;
-                    dof.upper - q[i]
+                    dof.upper
                 } else {
-                    d
+                    s.step[a] = d;
+                    continue;
                 };
+                s.step[a] = limit - q[i];
+                s.clamped[a] = true;
+                newly_clamped = true;
+                // DOF a leaves J_F D^-1 J_F' and J_F D^-1 g_F, and joins J_W d_W.
+                for r in 0..m {
+                    let column_r = rows[r * nf + a];
+                    let scaled = column_r * s.correction[a];
+                    for p in 0..=r {
+                        normal[r * m + p] -= scaled * rows[p * nf + a];
+                    }
+                    pulled[r] -= scaled * s.gradient[a];
+                    pushed[r] += column_r * s.step[a];
+                }
             }
             if !newly_clamped {
                 return s.step.iter().all(|d| d.is_finite());
