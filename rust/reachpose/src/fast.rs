@@ -98,8 +98,11 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// (measured on 10,000 random reachable targets before the approach phase: the 4
 /// designed starts alone put 99.06% of the answers within 1e-4 of the reference's
 /// objective or lower, with 2 more 99.35%, 4 more 99.43%, where neutral and 8 spread
-/// starts gave 99.37%; with the approach phase, 2 more 99.20%, 3 more 99.36%).
-const COLD_STARTS: usize = 3;
+/// starts gave 99.37%; with the approach phase, 2 more 99.20%, 3 more 99.36%; with the
+/// approach's halving and optional starts given up when it stops short, on seeds 12345
+/// and 777: 3 more 99.12 / 99.25%, 4 more 99.26 / 99.32%, 5 more 99.30 / 99.35% at a
+/// cold median 12% slower than 4).
+const COLD_STARTS: usize = 4;
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
 const COLD_SPREAD: f64 = 0.5;
@@ -111,13 +114,19 @@ const LEAST_MISS_STARTS: usize = 6;
 
 /// The approach phase (see `Context::approach`): it hands over to the SQP when every
 /// hand is this close (m; 5 cm and 2 mm measured alike), or after this many steps, each
-/// at most this long (radians, per DOF), the clamping settled in at most this many rounds.
-/// (A longest step of 1.0 against 0.5, measured on 10,000 random reachable targets: cold
-/// median -4 %, answers within 1e-4 of the reference's or lower 99.25 -> 99.29 %.)
+/// at most this long (radians, per DOF) and halved at most this many times until the
+/// hands come closer. (A longest step of 1.0 against 0.5, measured on 10,000 random
+/// reachable targets: cold median -4 %, answers within 1e-4 of the reference's or lower
+/// 99.25 -> 99.29 %. Without the halving a fifth of the approaches oscillated for all
+/// their steps and handed the SQP a posture decimetres away.)
 const APPROACH_MISS: f64 = 1e-2;
 const APPROACH_STEPS: usize = 30;
 const APPROACH_MAX_STEP: f64 = 1.0;
-const APPROACH_ROUNDS: usize = 6;
+const APPROACH_HALVINGS: usize = 3;
+/// An optional start whose approach stops farther than this from a target (m: no
+/// shortened step brings the hands closer) is given up: its SQP would start far away,
+/// where each QP meets many bounds and falls back to first-order steps.
+const APPROACH_SHORTFALL: f64 = 5e-2;
 /// Hand rows the fixed-size scratch of the approach allows (16 hands).
 const MAX_HAND_ROWS: usize = 48;
 /// An SQP run that has not brought the hands closer in this many iterations in a row
@@ -848,6 +857,9 @@ impl Context<'_> {
         if self.is_duplicate_approach(q) {
             return SqpEnd::Stopped("it joined an earlier run");
         }
+        if self.skip_duplicates && self.max_miss() > APPROACH_SHORTFALL {
+            return SqpEnd::Stopped("its approach stopped short");
+        }
         effector_jacobians(self.model, self.ws);
         let mut objective =
             joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
@@ -1086,7 +1098,9 @@ impl Context<'_> {
     /// and the limits: they meet many bounds, each a working-set change, and return a
     /// penalty's multipliers. These steps take the hands close for a fraction of that:
     /// each is the SQP's QP with the objective's own (diagonal) Hessian D and the limits
-    /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`.
+    /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`
+    /// and halved until the sum of the squared misses comes down (the approach ends where
+    /// no halving does).
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
     /// Leaves the kinematics and residuals evaluated at q.
@@ -1095,42 +1109,67 @@ impl Context<'_> {
             self.evaluate(q);
             return;
         }
+        self.evaluate(q);
+        let mut trial = std::mem::take(&mut self.scratch.trial);
+        let mut merit = self.squared_miss();
         for _ in 0..APPROACH_STEPS {
-            self.evaluate(q);
             if self.max_miss() <= APPROACH_MISS {
-                return;
+                break;
             }
             self.iterations += 1;
             effector_jacobians(self.model, self.ws);
             joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
             self.gather_jacobians();
             if !self.approach_step(q) {
-                return;
+                break;
             }
-            let s = &*self.scratch;
-            let size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
-            let scale = if size > APPROACH_MAX_STEP {
+            let size = self.scratch.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
+            let mut scale = if size > APPROACH_MAX_STEP {
                 APPROACH_MAX_STEP / size
             } else {
                 1.0
             };
-            for (a, &i) in self.free.iter().enumerate() {
-                let dof = &self.model.dofs()[i];
-                q[i] = snap_to_limits(dof, (q[i] + scale * s.step[a]).clamp(dof.lower, dof.upper));
+            // The full linearised step can overshoot and oscillate: shorten it until the
+            // hands come closer.
+            let mut accepted = false;
+            for _ in 0..=APPROACH_HALVINGS {
+                for (a, &i) in self.free.iter().enumerate() {
+                    let dof = &self.model.dofs()[i];
+                    let value = q[i] + scale * self.scratch.step[a];
+                    trial[i] = snap_to_limits(dof, value.clamp(dof.lower, dof.upper));
+                }
+                self.evaluate(&trial);
+                let trial_merit = self.squared_miss();
+                if trial_merit < merit {
+                    merit = trial_merit;
+                    accepted = true;
+                    break;
+                }
+                scale *= 0.5;
             }
+            if !accepted {
+                self.evaluate(q);
+                break;
+            }
+            q.copy_from_slice(&trial);
         }
-        self.evaluate(q);
+        self.scratch.trial = trial;
+    }
+
+    /// The sum of the squared hand misses of the last [`Self::evaluate`].
+    fn squared_miss(&self) -> f64 {
+        self.scratch.residual.iter().map(|r| r * r).sum()
     }
 
     /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to
     /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
-    /// it (found in a few rounds, each adding those the last one pushed past). The
-    /// solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
+    /// it (found in rounds, each adding those the last one pushed past: at most one round
+    /// per DOF). The solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
     /// (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W - J_F D^-1 g_F. Its matrix and right
     /// side are built once over every DOF; a round takes the newly clamped DOFs' shares
     /// out (rank-one downdates), so a round costs one m x m factorisation, not a pass
-    /// over the rows. Returns false if the system is singular or the rounds do not
-    /// settle. Uses the gathered Jacobian rows.
+    /// over the rows. (Six rounds at most failed a fifth of the approaches.) Returns
+    /// false if the system is singular. Uses the gathered Jacobian rows.
     fn approach_step(&mut self, q: &[f64]) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
@@ -1158,7 +1197,7 @@ impl Context<'_> {
             }
             pulled[r] = qp::dot(scaled, &s.gradient[..nf]);
         }
-        for _ in 0..APPROACH_ROUNDS {
+        for _ in 0..=nf {
             let mut lambda = [0.0; MAX_HAND_ROWS];
             let mut largest: f64 = 0.0;
             for r in 0..m {
