@@ -30,8 +30,8 @@
 //! fixed spread postures, and keeps the lowest objective among the converged runs: the
 //! problem has many local optima (which way the spine twists, flexion or abduction of
 //! the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
-//! to head where an earlier run went (its approach ends at an earlier run's approach
-//! endpoint, or it comes near an optimum already found). A warm start (any other start
+//! to head where an earlier run went (its approach comes near a posture an earlier
+//! run's approach went through, or it comes near an optimum already found). A warm start (any other start
 //! posture) runs once from it, to follow the local optimum nearest the previous frame;
 //! more starts only if that run fails.
 //!
@@ -133,10 +133,13 @@ const MAX_HAND_ROWS: usize = 48;
 /// stops: it is stuck (typically a trust region at its floor against limits and an
 /// infeasible linearisation, each QP then costing many working-set changes).
 const STALLED_ITERATIONS: usize = 10;
-/// Two approach endpoints closer than this on every DOF (radians) lead to the same
-/// optimum (see `Context::is_duplicate_approach`; measured on 10,000 random reachable
+/// An optional start's approach that comes this close (radians, every DOF) to a posture
+/// an earlier run's approach went through follows that approach to the same optimum
+/// (see `Context::approach`; between endpoints only, measured on 10,000 random reachable
 /// targets: 0.05, 0.2 and 0.4 cut the cold median by 5, 14 and 18 %, with 99.28, 99.28
-/// and 99.26 % of the answers within 1e-4 of the reference's objective or lower).
+/// and 99.26 % of the answers within 1e-4 of the reference's objective or lower; against
+/// every posture of the earlier approaches, 0.2 cut it by 8 % more, for 99.25 / 99.29 %
+/// on seeds 12345 / 777 against 99.26 / 99.32 %, and 0.3 by 15 % for 99.21 / 99.27 %).
 const DUPLICATE_DISTANCE: f64 = 0.2;
 /// An optional run whose hands are within `JOIN_MISS` (m) and whose posture is within
 /// `JOIN_DISTANCE` (radians, every DOF) of an optimum already found is given up
@@ -218,9 +221,9 @@ struct Scratch {
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
     small: Vec<f64>,
-    /// Where the runs of this solve ended their approach, and the optima they converged
-    /// to.
-    approached: PostureLog,
+    /// The postures the approaches of this solve went through, and the optima its runs
+    /// converged to.
+    approach_paths: PostureLog,
     optima: PostureLog,
     /// The approach phase's clamped DOFs; rows (m x nf) for scratch: the approach's
     /// D^-1-scaled Jacobian rows, the KKT test's rows over the DOFs off their limits.
@@ -257,8 +260,9 @@ impl Scratch {
         self.small.resize(m * m, 0.0);
         self.approach_normal.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
-        self.approached.clear(n);
-        self.optima.clear(n);
+        self.approach_paths
+            .clear(n, PostureLog::RUNS * (APPROACH_STEPS + 1));
+        self.optima.clear(n, PostureLog::RUNS);
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -279,41 +283,48 @@ impl Scratch {
     }
 }
 
-/// Postures recorded during one solve (at most one per SQP run a solve can make), in
-/// storage kept across solves.
+/// Postures recorded during one solve, in storage kept across solves.
 #[derive(Debug, Clone, Default)]
 struct PostureLog {
     postures: Vec<f64>,
     dof_count: usize,
+    capacity: usize,
     count: usize,
 }
 
 impl PostureLog {
     /// Most runs one solve makes: the designed and spread starts, the least-miss restart.
-    const CAPACITY: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
+    const RUNS: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
 
-    /// Empties the log for postures of `dof_count` DOFs.
-    fn clear(&mut self, dof_count: usize) {
-        self.postures.resize(Self::CAPACITY * dof_count, 0.0);
+    /// Empties the log for at most `capacity` postures of `dof_count` DOFs.
+    fn clear(&mut self, dof_count: usize, capacity: usize) {
+        self.postures.resize(capacity * dof_count, 0.0);
         self.dof_count = dof_count;
+        self.capacity = capacity;
         self.count = 0;
     }
 
     /// Records `q` (ignored once the log is full).
     fn push(&mut self, q: &[f64]) {
         let n = self.dof_count;
-        if self.count < Self::CAPACITY {
+        if self.count < self.capacity {
             self.postures[self.count * n..(self.count + 1) * n].copy_from_slice(&q[..n]);
             self.count += 1;
         }
     }
 
-    /// Whether a recorded posture is within `distance` of `q` on every DOF of `free`.
-    fn has_near(&self, q: &[f64], free: &[usize], distance: f64) -> bool {
+    /// Whether one of the first `first` recorded postures is within `distance` of `q` on
+    /// every DOF of `free`.
+    fn has_near_among(&self, first: usize, q: &[f64], free: &[usize], distance: f64) -> bool {
         self.postures
             .chunks_exact(self.dof_count.max(1))
-            .take(self.count)
+            .take(self.count.min(first))
             .any(|other| free.iter().all(|&i| (other[i] - q[i]).abs() <= distance))
+    }
+
+    /// Whether any recorded posture is within `distance` of `q` on every DOF of `free`.
+    fn has_near(&self, q: &[f64], free: &[usize], distance: f64) -> bool {
+        self.has_near_among(self.count, q, free, distance)
     }
 }
 
@@ -344,7 +355,7 @@ struct Context<'a> {
     iterations: usize,
     evaluations: usize,
     /// Whether the SQP runs now are optional extra starts, given up when they join an
-    /// earlier run (see `is_duplicate_approach`).
+    /// earlier run (see `approach`).
     skip_duplicates: bool,
 }
 
@@ -853,8 +864,7 @@ impl Context<'_> {
         let m = 3 * self.targets.len();
         let tolerance = self.options.tolerance;
         let budget = self.evaluations + self.options.max_evaluations;
-        self.approach(q);
-        if self.is_duplicate_approach(q) {
+        if self.approach(q) {
             return SqpEnd::Stopped("it joined an earlier run");
         }
         if self.skip_duplicates && self.max_miss() > APPROACH_SHORTFALL {
@@ -1080,18 +1090,6 @@ impl Context<'_> {
         SqpEnd::Stopped("the iteration budget ran out")
     }
 
-    /// Whether an optional start's approach has ended where an earlier run's did (within
-    /// `DUPLICATE_DISTANCE` on every free DOF): its SQP would find the same optimum.
-    /// Records where this one ended.
-    fn is_duplicate_approach(&mut self, q: &[f64]) -> bool {
-        let log = &mut self.scratch.approached;
-        let duplicate = self.skip_duplicates && log.has_near(q, self.free, DUPLICATE_DISTANCE);
-        if !duplicate {
-            log.push(q);
-        }
-        duplicate
-    }
-
     /// Cheap first-order steps toward the targets from q (updated in place) until every
     /// hand is within `APPROACH_MISS` (at most `APPROACH_STEPS`). Far from the targets
     /// the SQP's QPs cannot meet the linearised hand equations within the trust region
@@ -1103,16 +1101,29 @@ impl Context<'_> {
     /// no halving does).
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    ///
+    /// Returns true when an optional start's approach comes within `DUPLICATE_DISTANCE`
+    /// of a posture an earlier run's approach went through: from there it would follow
+    /// that approach (each step depends on the posture alone), so the run is given up.
     /// Leaves the kinematics and residuals evaluated at q.
-    fn approach(&mut self, q: &mut [f64]) {
-        if 3 * self.targets.len() > MAX_HAND_ROWS {
-            self.evaluate(q);
-            return;
-        }
+    fn approach(&mut self, q: &mut [f64]) -> bool {
         self.evaluate(q);
+        if 3 * self.targets.len() > MAX_HAND_ROWS {
+            return false;
+        }
+        let earlier = self.scratch.approach_paths.count;
         let mut trial = std::mem::take(&mut self.scratch.trial);
         let mut merit = self.squared_miss();
+        let mut joined = false;
         for _ in 0..APPROACH_STEPS {
+            let paths = &mut self.scratch.approach_paths;
+            if self.skip_duplicates
+                && paths.has_near_among(earlier, q, self.free, DUPLICATE_DISTANCE)
+            {
+                joined = true;
+                break;
+            }
+            paths.push(q);
             if self.max_miss() <= APPROACH_MISS {
                 break;
             }
@@ -1154,6 +1165,7 @@ impl Context<'_> {
             q.copy_from_slice(&trial);
         }
         self.scratch.trial = trial;
+        joined
     }
 
     /// The sum of the squared hand misses of the last [`Self::evaluate`].
@@ -1215,13 +1227,20 @@ impl Context<'_> {
             }
             qp::forward_substitute(&s.small[..m * m], m, &mut lambda[..m], 0);
             qp::backward_substitute(&s.small[..m * m], m, &mut lambda[..m]);
+            // J' lambda, row by row (contiguous).
+            let pull = &mut s.scaled_rows[..nf];
+            pull.iter_mut().for_each(|p| *p = 0.0);
+            for (row, l) in rows.chunks_exact(nf).zip(&lambda[..m]) {
+                for (p, j) in pull.iter_mut().zip(row) {
+                    *p += j * l;
+                }
+            }
             let mut newly_clamped = false;
             for (a, &i) in self.free.iter().enumerate() {
                 if s.clamped[a] {
                     continue;
                 }
-                let pull: f64 = (0..m).map(|r| rows[r * nf + a] * lambda[r]).sum();
-                let d = -(s.gradient[a] + pull) * s.correction[a];
+                let d = -(s.gradient[a] + s.scaled_rows[a]) * s.correction[a];
                 let dof = &self.model.dofs()[i];
                 let limit = if q[i] + d < dof.lower {
                     dof.lower
