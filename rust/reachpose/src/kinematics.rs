@@ -5,9 +5,9 @@
 //! (paper eq. 3). All scratch lives in a [`Workspace`] sized from the model once, so the
 //! solve loop allocates nothing.
 
-use nalgebra::{IsometryMatrix3, Matrix3xX, Point3, Vector3};
+use nalgebra::{IsometryMatrix3, Matrix3, Matrix3xX, Point3, Rotation3, Vector3};
 
-use crate::model::{Model, rotation_z};
+use crate::model::Model;
 
 /// Scratch for kinematics of one model, owned by one thread.
 #[derive(Debug, Clone)]
@@ -68,22 +68,45 @@ impl Workspace {
 
 /// Computes every frame's world transform, every joint axis and every end-effector
 /// position for posture `q` (length `model.dof_count()`).
+///
+/// Each frame is `parent * fixed * Rz(theta + q) * Tz(d) Tx(a) Rx(alpha)`. The z and x
+/// rotations only mix two columns each, so they are applied as such (the general 3 x 3
+/// products cost three times as much), and an identity `fixed` is skipped.
 pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
     debug_assert_eq!(q.len(), model.dof_count());
     for (i, frame) in model.frames().iter().enumerate() {
         let base = match frame.parent {
+            Some(parent) if frame.fixed_is_identity => ws.world[parent],
             Some(parent) => ws.world[parent] * frame.fixed,
             None => frame.fixed,
         };
+        let rotation = base.rotation.matrix();
+        let (x, y, z) = (rotation.column(0), rotation.column(1), rotation.column(2));
         let joint = match frame.dof {
             Some(dof) => {
-                ws.joint_axes[dof] = base.rotation * Vector3::z();
+                ws.joint_axes[dof] = z.into_owned();
                 ws.joint_origins[dof] = base.translation.vector;
                 q[dof]
             }
             None => 0.0,
         };
-        ws.world[i] = base * rotation_z(frame.dh.theta + joint) * frame.dh_tail;
+        let (sin, cos) = (frame.dh.theta + joint).sin_cos();
+        // base * Rz: the x and y columns turn about z.
+        let x_turned = x * cos + y * sin;
+        let y_turned = y * cos - x * sin;
+        // * Rx(alpha) (the tail's rotation, columns (1, 0, 0), (0, ca, sa), (0, -sa, ca)).
+        let tail = frame.dh_tail.rotation.matrix();
+        let (alpha_cos, alpha_sin) = (tail[(1, 1)], tail[(2, 1)]);
+        let y_final = y_turned * alpha_cos + z * alpha_sin;
+        let z_final = z * alpha_cos - y_turned * alpha_sin;
+        // The tail's translation (a, 0, d) is in the turned frame.
+        let translation = base.translation.vector
+            + x_turned * frame.dh_tail.translation.vector.x
+            + z * frame.dh_tail.translation.vector.z;
+        ws.world[i] = IsometryMatrix3::from_parts(
+            translation.into(),
+            Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x_turned, y_final, z_final])),
+        );
     }
     for (e, effector) in model.effectors().iter().enumerate() {
         ws.effector_positions[e] = ws.world[effector.frame]

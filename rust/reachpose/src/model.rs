@@ -204,6 +204,8 @@ pub struct Frame {
     pub(crate) dh_tail: IsometryMatrix3<f64>,
     /// Whether `fixed` was given in the file (so that writing the file back omits it).
     fixed_given: bool,
+    /// Whether `fixed` is exactly the identity (forward kinematics then skips it).
+    pub(crate) fixed_is_identity: bool,
 }
 
 /// An end-effector of a compiled model.
@@ -407,6 +409,7 @@ impl Model {
                 dof: spec.dof,
                 dh_tail: dh.tail(),
                 fixed_given: spec.fixed.is_some(),
+                fixed_is_identity: fixed == IsometryMatrix3::identity(),
             });
         }
         if let Some(unused) = dofs.iter().find(|d| d.frame == usize::MAX) {

@@ -251,3 +251,28 @@ fn frame_transforms_are_rigid() {
         assert!((r.determinant() - 1.0).abs() < 1e-9);
     }
 }
+
+#[test]
+fn frame_transforms_are_the_products_of_the_dh_matrices() {
+    // forward_kinematics applies the z and x rotations column by column; this is the
+    // plain product parent * fixed * Rz(theta + q) Tz(d) Tx(a) Rx(alpha).
+    for model in [Model::from_json(VARIANT).unwrap(), tiny_chain()] {
+        let mut rng = Lcg(11);
+        for _ in 0..20 {
+            let q = rng.posture(&model);
+            let fast = kinematics::frame_transforms(&model, &q);
+            let mut plain: Vec<nalgebra::IsometryMatrix3<f64>> = Vec::new();
+            for frame in model.frames() {
+                let joint = frame.dof.map_or(0.0, |dof| q[dof]);
+                let local = frame.fixed * frame.dh.transform(joint);
+                plain.push(match frame.parent {
+                    Some(parent) => plain[parent] * local,
+                    None => local,
+                });
+            }
+            for (a, b) in fast.iter().zip(&plain) {
+                assert!((a.to_homogeneous() - b.to_homogeneous()).amax() < 1e-12);
+            }
+        }
+    }
+}
