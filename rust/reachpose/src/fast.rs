@@ -1254,14 +1254,18 @@ impl Context<'_> {
                 s.clamped[a] = true;
                 newly_clamped = true;
                 // DOF a leaves J_F D^-1 J_F' and J_F D^-1 g_F, and joins J_W d_W.
-                for r in 0..m {
-                    let column_r = rows[r * nf + a];
-                    let scaled = column_r * s.correction[a];
-                    for p in 0..=r {
-                        normal[r * m + p] -= scaled * rows[p * nf + a];
+                let mut column = [0.0; MAX_HAND_ROWS];
+                for (c, row) in column.iter_mut().zip(rows.chunks_exact(nf)) {
+                    *c = row[a];
+                }
+                let (inverse, gradient, step) = (s.correction[a], s.gradient[a], s.step[a]);
+                for (r, normal_row) in normal.chunks_exact_mut(m).enumerate() {
+                    let scaled = column[r] * inverse;
+                    for (v, c) in normal_row[..=r].iter_mut().zip(&column) {
+                        *v -= scaled * c;
                     }
-                    pulled[r] -= scaled * s.gradient[a];
-                    pushed[r] += column_r * s.step[a];
+                    pulled[r] -= scaled * gradient;
+                    pushed[r] += column[r] * step;
                 }
             }
             if !newly_clamped {

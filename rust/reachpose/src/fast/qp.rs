@@ -389,7 +389,7 @@ impl Qp {
         false
     }
 
-    /// Factorises K = H + sigma A'A + shift I. A growing sigma first: exact (the QP's
+    /// Factorises K = H + sigma A'A + shift I. A large sigma first: exact (the QP's
     /// solution does not change) and enough whenever the reduced Hessian is positive
     /// definite and A well conditioned; then the fallback diagonal for H (a modified
     /// Hessian: the reduced one is indefinite, as it may be far from a minimum), shifted
@@ -423,13 +423,13 @@ impl Qp {
                 }
             }
         }
-        // sigma, then 1e4 sigma with the pinned variables; if K is still not positive
-        // definite the reduced Hessian is indefinite (far from a minimum): drop to the
-        // fallback diagonal (the objective's own Hessian, positive definite), shifted
-        // only if that is singular.
-        // If K is not positive definite with sigma, variables of the warm working set
-        // whose bound is d_i = 0 (a DOF on its limit) get a large extra
-        // curvature before the fallback is used: exact while they stay fixed (it adds only
+        // 1e4 sigma, with the pinned variables below; if K is not positive definite the
+        // reduced Hessian is indefinite (far from a minimum): drop to the fallback
+        // diagonal (the objective's own Hessian, positive definite), shifted only if that
+        // is singular. (Trying sigma itself, unpinned, first failed on 80 % of the QPs of a
+        // cold solve, for 0.66 factorisations more per QP and the same answers.)
+        // Variables of the warm working set whose bound is d_i = 0 (a DOF on its limit)
+        // get a large extra curvature: exact while they stay fixed (it adds only
         // rho d_i^2 / 2 = 0 to the objective and, with d_i = 0, nothing to their
         // multipliers), and it keeps the curvature of DOFs pressed against their limits
         // out of K, which then stays positive definite whenever the reduced Hessian over
@@ -451,11 +451,9 @@ impl Qp {
                 0.0
             };
         }
-        let mut sigma = base_sigma;
+        let mut sigma = 1e4 * base_sigma;
         let mut shift = 0.0;
-        let mut attempt = 0;
         let mut use_fallback = false;
-        let mut pinned = false;
         loop {
             for i in 0..n {
                 let row = &mut self.factor[i * n..i * n + i + 1];
@@ -472,22 +470,12 @@ impl Qp {
                     {
                         *v = h + sigma * a;
                     }
-                    if pinned {
-                        row[i] += self.pin[i];
-                    }
+                    row[i] += self.pin[i];
                 }
                 row[i] += shift;
             }
             if cholesky_in_place(&mut self.factor[..n * n], n) {
                 break;
-            }
-            attempt += 1;
-            if attempt == 1 && (base_sigma > 0.0 || self.pin.iter().any(|&p| p > 0.0)) {
-                // A larger sigma and the pins at once: together they succeed about as
-                // often as one after the other, for one factorisation instead of two.
-                sigma *= 1e4;
-                pinned = self.pin.iter().any(|&p| p > 0.0);
-                continue;
             }
             if !use_fallback {
                 use_fallback = true;
