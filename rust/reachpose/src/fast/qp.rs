@@ -187,11 +187,8 @@ impl Qp {
     fn prepare_rows(&mut self, data: &QpData) {
         let (n, m) = (data.n, data.m);
         // Y's columns for A's rows, and S's A block.
-        for r in 0..m {
-            let column = &mut self.lever[r * n..(r + 1) * n];
-            column.copy_from_slice(&data.constraints[r * n..(r + 1) * n]);
-            forward_substitute(&self.factor, n, column, 0);
-        }
+        self.lever[..m * n].copy_from_slice(&data.constraints[..m * n]);
+        forward_substitute_columns(&self.factor, n, &mut self.lever[..m * n]);
         let stride = m + n;
         let mut largest: f64 = 0.0;
         for r in 0..m {
@@ -650,6 +647,20 @@ pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize) -> bool {
 /// before index `first`.
 pub(crate) fn forward_substitute(factor: &[f64], k: usize, x: &mut [f64], first: usize) {
     forward_substitute_strided(factor, k, k, x, first);
+}
+
+/// Solves L Y = X in place for the columns of X, each n long and stored one after the
+/// other: row by row across all the columns, so that their substitutions (each a chain
+/// of dependent steps) overlap.
+fn forward_substitute_columns(factor: &[f64], n: usize, columns: &mut [f64]) {
+    for i in 0..n {
+        let row = &factor[i * n..i * n + i];
+        let inverse = 1.0 / factor[i * n + i];
+        for column in columns.chunks_exact_mut(n) {
+            let value = column[i] - dot(row, &column[..i]);
+            column[i] = value * inverse;
+        }
+    }
 }
 
 /// As [`forward_substitute`] with rows `stride` apart.
