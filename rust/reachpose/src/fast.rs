@@ -51,10 +51,10 @@ mod qp;
 
 use std::cell::RefCell;
 
-use nalgebra::{DMatrix, Vector3};
+use nalgebra::Vector3;
 
 use crate::kinematics::{
-    Workspace, add_weighted_position_hessian, effector_jacobians, forward_kinematics,
+    Workspace, effector_jacobians, forward_kinematics, visit_weighted_position_hessian,
 };
 use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
@@ -147,6 +147,8 @@ const DUPLICATE_DISTANCE: f64 = 0.2;
 /// and lost 0.04 %).
 const JOIN_MISS: f64 = 1e-2;
 const JOIN_DISTANCE: f64 = 0.1;
+/// `Scratch::free_position` of a DOF that is not free.
+const LOCKED: usize = usize::MAX;
 /// Armijo sufficient-decrease fraction.
 const ARMIJO: f64 = 1e-4;
 /// Smallest step fraction of a line search.
@@ -164,7 +166,7 @@ pub(crate) fn solve(
 ) -> Outcome {
     SCRATCH.with(|cell| {
         let mut scratch = cell.borrow_mut();
-        scratch.resize(model, free.len(), 3 * targets.len());
+        scratch.resize(model, free, 3 * targets.len());
         let mut context = Context {
             model,
             ws: workspace,
@@ -203,8 +205,8 @@ struct Scratch {
     /// Per target: where the SQP aims (the target, or a point on its tolerance ball).
     goals: Vec<Vector3<f64>>,
     full_gradient: Vec<f64>,
-    /// The Lagrangian Hessian over all DOFs (n x n).
-    full_hessian: DMatrix<f64>,
+    /// Per DOF: its index among the free DOFs, `LOCKED` if it is not free.
+    free_position: Vec<usize>,
     // Over the free DOFs (nf) and the hand rows (m = 3 per target), row-major.
     hessian: Vec<f64>,
     gradient: Vec<f64>,
@@ -235,8 +237,15 @@ struct Scratch {
 }
 
 impl Scratch {
-    fn resize(&mut self, model: &Model, nf: usize, m: usize) {
+    /// Sizes every buffer for `model` with the DOFs `free` and `m` hand rows.
+    fn resize(&mut self, model: &Model, free: &[usize], m: usize) {
         let n = model.dof_count();
+        let nf = free.len();
+        self.free_position.clear();
+        self.free_position.resize(n, LOCKED);
+        for (a, &i) in free.iter().enumerate() {
+            self.free_position[i] = a;
+        }
         for v in [
             &mut self.q,
             &mut self.trial,
@@ -252,9 +261,6 @@ impl Scratch {
         self.kkt_free_gradient.resize(nf, 0.0);
         self.kkt_rows.resize(m * nf, 0.0);
         self.multipliers_kkt.resize(m, 0.0);
-        if self.full_hessian.nrows() != n {
-            self.full_hessian = DMatrix::zeros(n, n);
-        }
         self.hessian.resize(nf * nf, 0.0);
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
@@ -773,42 +779,33 @@ impl Context<'_> {
         self.scratch.trial = trial;
     }
 
-    /// Fills `scratch.full_hessian` with diag(2 w(q)) + sum_e weights_e . d^2 x_e / dq^2
-    /// (weights from `per_target(t)`), using the Jacobians at q.
+    /// Fills `scratch.hessian` (over the free DOFs) with diag(2 w(q)) +
+    /// sum_e weights_e . d^2 x_e / dq^2, using the Jacobians at q.
     fn lagrangian_hessian(&mut self, q: &[f64], weights: &[f64]) {
-        let hessian = &mut self.scratch.full_hessian;
-        hessian.fill(0.0);
-        for (i, dof) in self.model.dofs().iter().enumerate() {
-            hessian[(i, i)] = 2.0 * weight_at(dof, q[i]);
-        }
-        for (t, target) in self.targets.iter().enumerate() {
-            let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
-            if weight != Vector3::zeros() {
-                add_weighted_position_hessian(
-                    self.model,
-                    self.ws,
-                    target.effector,
-                    &weight,
-                    hessian,
-                );
-            }
-        }
-    }
-
-    /// Copies the free-DOF block of the full Hessian into the reduced row-major buffer.
-    fn gather_hessian(&mut self) {
         let nf = self.free.len();
         let s = &mut *self.scratch;
-        if nf == self.model.dof_count() {
-            // Every DOF free (`free` is then 0..n): the symmetric full Hessian's
-            // column-major storage is the row-major reduced one.
-            s.hessian.copy_from_slice(s.full_hessian.as_slice());
-            return;
-        }
+        let hessian = &mut s.hessian[..nf * nf];
+        hessian.iter_mut().for_each(|h| *h = 0.0);
         for (a, &i) in self.free.iter().enumerate() {
-            for (b, &j) in self.free.iter().enumerate() {
-                s.hessian[a * nf + b] = s.full_hessian[(i, j)];
+            hessian[a * nf + a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
+        }
+        let position = &s.free_position;
+        for (t, target) in self.targets.iter().enumerate() {
+            let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
+            if weight == Vector3::zeros() {
+                continue;
             }
+            visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, {
+                |i, j, entry| {
+                    let (a, b) = (position[i], position[j]);
+                    if a != LOCKED && b != LOCKED {
+                        hessian[a * nf + b] += entry;
+                        if a != b {
+                            hessian[b * nf + a] += entry;
+                        }
+                    }
+                }
+            });
         }
     }
 
@@ -926,7 +923,6 @@ impl Context<'_> {
             let multipliers = std::mem::take(&mut self.scratch.multipliers);
             self.lagrangian_hessian(q, &multipliers);
             self.scratch.multipliers = multipliers;
-            self.gather_hessian();
             {
                 let s = &mut *self.scratch;
                 for (a, &i) in self.free.iter().enumerate() {
@@ -1400,7 +1396,6 @@ impl Context<'_> {
                 self.lagrangian_hessian(q, &weights);
                 self.scratch.next_multipliers = weights;
                 self.gather_jacobians();
-                self.gather_hessian();
                 let s = &mut *self.scratch;
                 joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
                 for (a, &i) in self.free.iter().enumerate() {

@@ -146,12 +146,7 @@ pub fn frame_transforms(model: &Model, q: &[f64]) -> Vec<IsometryMatrix3<f64>> {
 /// Adds `sum_k weight_k * d^2 x_k / (dq dq)` — the second derivatives of end-effector
 /// `effector`'s position contracted with `weight` — into `hessian` (dof_count x
 /// dof_count), using the joint axes and Jacobian of the last [`forward_kinematics`] and
-/// [`effector_jacobians`].
-///
-/// For revolute joints i and j on the effector's chain, i the ancestor (or i = j),
-/// d^2 x / (dq_i dq_j) = axis_i x (axis_j x (x - origin_j)) = axis_i x J_j: turning joint
-/// i rotates both joint j's axis and its lever arm. So the contracted entry is
-/// weight . (axis_i x J_j) = J_j . (weight x axis_i), one dot product per pair.
+/// [`effector_jacobians`] (see [`visit_weighted_position_hessian`]).
 pub fn add_weighted_position_hessian(
     model: &Model,
     ws: &Workspace,
@@ -159,36 +154,36 @@ pub fn add_weighted_position_hessian(
     weight: &Vector3<f64>,
     hessian: &mut nalgebra::DMatrix<f64>,
 ) {
-    let support = &model.effectors()[effector].support;
-    let jacobian = &ws.jacobians[effector];
-    let dofs = model.dofs();
-    // weight x axis_i once per DOF of the chain (on the stack for chains up to 64 DOFs).
-    const STACK: usize = 64;
-    let mut levers = [Vector3::zeros(); STACK];
-    let lever = |k: usize, i: usize, levers: &[Vector3<f64>; STACK]| {
-        if k < STACK {
-            levers[k]
-        } else {
-            weight.cross(&ws.joint_axes[i])
+    visit_weighted_position_hessian(model, ws, effector, weight, |i, j, entry| {
+        hessian[(i, j)] += entry;
+        if i != j {
+            hessian[(j, i)] += entry;
         }
-    };
-    for (k, &i) in support.iter().enumerate().take(STACK) {
-        levers[k] = weight.cross(&ws.joint_axes[i]);
-    }
-    for (a, &i) in support.iter().enumerate() {
-        for (b, &j) in support.iter().enumerate().skip(a) {
-            // The ancestor is the DOF whose frame comes first (frames are topological and
-            // the support is one chain).
-            let (ancestor_lever, descendant) = if dofs[i].frame <= dofs[j].frame {
-                (lever(a, i, &levers), j)
-            } else {
-                (lever(b, j, &levers), i)
-            };
-            let entry = ancestor_lever.dot(&jacobian.column(descendant));
-            hessian[(i, j)] += entry;
-            if i != j {
-                hessian[(j, i)] += entry;
-            }
+    });
+}
+
+/// Calls `visit(i, j, entry)` once for every pair of DOFs i, j on end-effector
+/// `effector`'s chain with i = j or i an ancestor of j, where `entry` is
+/// `sum_k weight_k * d^2 x_k / (dq_i dq_j)` (the Hessian is symmetric; every other entry
+/// is zero).
+///
+/// For revolute joints i and j on the effector's chain, i the ancestor (or i = j),
+/// d^2 x / (dq_i dq_j) = axis_i x (axis_j x (x - origin_j)) = axis_i x J_j: turning joint
+/// i rotates both joint j's axis and its lever arm. So the contracted entry is
+/// weight . (axis_i x J_j) = J_j . (weight x axis_i), one dot product per pair.
+pub(crate) fn visit_weighted_position_hessian(
+    model: &Model,
+    ws: &Workspace,
+    effector: usize,
+    weight: &Vector3<f64>,
+    mut visit: impl FnMut(usize, usize, f64),
+) {
+    let chain = &model.effectors()[effector].chain;
+    let jacobian = &ws.jacobians[effector];
+    for (a, &i) in chain.iter().enumerate() {
+        let lever = weight.cross(&ws.joint_axes[i]);
+        for &j in &chain[a..] {
+            visit(i, j, lever.dot(&jacobian.fixed_view::<3, 1>(0, j)));
         }
     }
 }

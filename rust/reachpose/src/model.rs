@@ -217,6 +217,8 @@ pub struct Effector {
     /// The DOFs that move this effector (those of the frame and its ancestors), in
     /// increasing order: the effector's Jacobian is zero elsewhere.
     pub support: Vec<usize>,
+    /// The same DOFs from the root to the effector (each an ancestor of the next).
+    pub(crate) chain: Vec<usize>,
 }
 
 /// A validated kinematic model: immutable, cheap to share across threads.
@@ -445,12 +447,14 @@ impl Model {
                 }
                 cursor = frames[f].parent;
             }
+            let chain: Vec<usize> = support.iter().rev().copied().collect();
             support.sort_unstable();
             effectors.push(Effector {
                 name: spec.name.clone(),
                 frame,
                 point: Vector3::from(spec.point),
                 support,
+                chain,
             });
         }
 
