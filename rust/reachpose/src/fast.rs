@@ -120,6 +120,10 @@ const LEAST_MISS_STARTS: usize = 6;
 /// 99.25 -> 99.29 %. Without the halving a fifth of the approaches oscillated for all
 /// their steps and handed the SQP a posture decimetres away.)
 const APPROACH_MISS: f64 = 1e-2;
+/// A warm start hands over to the SQP sooner: from the last frame's optimum the hands
+/// are close and the QPs meet few bounds (the approach step to 1 cm cost a tenth of a
+/// warm solve; for cold starts 5 cm measured 20 % slower).
+const WARM_APPROACH_MISS: f64 = 5e-2;
 const APPROACH_STEPS: usize = 30;
 const APPROACH_MAX_STEP: f64 = 1.0;
 const APPROACH_HALVINGS: usize = 3;
@@ -177,6 +181,7 @@ pub(crate) fn solve(
             iterations: 0,
             evaluations: 0,
             skip_duplicates: false,
+            approach_miss: APPROACH_MISS,
         };
         context.run(start)
     })
@@ -363,6 +368,8 @@ struct Context<'a> {
     /// Whether the SQP runs now are optional extra starts, given up when they join an
     /// earlier run (see `approach`).
     skip_duplicates: bool,
+    /// Where the approach hands over (m): `APPROACH_MISS`, or `WARM_APPROACH_MISS`.
+    approach_miss: f64,
 }
 
 impl Context<'_> {
@@ -394,6 +401,11 @@ impl Context<'_> {
             .free
             .iter()
             .all(|&i| start[i] == self.model.dofs()[i].neutral);
+        self.approach_miss = if cold {
+            APPROACH_MISS
+        } else {
+            WARM_APPROACH_MISS
+        };
 
         let mut q = std::mem::take(&mut self.scratch.q);
         let mut best = std::mem::take(&mut self.scratch.best);
@@ -1087,7 +1099,7 @@ impl Context<'_> {
     }
 
     /// Cheap first-order steps toward the targets from q (updated in place) until every
-    /// hand is within `APPROACH_MISS` (at most `APPROACH_STEPS`). Far from the targets
+    /// hand is within `approach_miss` (at most `APPROACH_STEPS`). Far from the targets
     /// the SQP's QPs cannot meet the linearised hand equations within the trust region
     /// and the limits: they meet many bounds, each a working-set change, and return a
     /// penalty's multipliers. These steps take the hands close for a fraction of that:
@@ -1120,7 +1132,7 @@ impl Context<'_> {
                 break;
             }
             paths.push(q);
-            if self.max_miss() <= APPROACH_MISS {
+            if self.max_miss() <= self.approach_miss {
                 break;
             }
             self.iterations += 1;
