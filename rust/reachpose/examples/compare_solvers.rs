@@ -2,7 +2,8 @@
 //! random reachable targets (forward kinematics of uniformly random postures within the
 //! limits), and prints the issue-3 figures.
 //!
-//! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`
+//! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`, on the
+//! default model or `MODEL=builtin:NAME` / `MODEL=path/to/model.json`.
 
 use rayon::prelude::*;
 use reachpose::sampling::{Lcg, reachable_problem};
@@ -75,7 +76,12 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let rows: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(1000);
     let seed: u64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(12345);
-    let model = Model::default_model();
+    // MODEL=builtin:NAME or MODEL=path/to/model.json compares on another model.
+    let model_choice = std::env::var("MODEL").unwrap_or_else(|_| "builtin:m50".into());
+    let model = match model_choice.strip_prefix("builtin:") {
+        Some(name) => Model::builtin(name).unwrap(),
+        None => Model::from_json(&std::fs::read_to_string(&model_choice).unwrap()).unwrap(),
+    };
     let right = model.effector_index("right_hand").unwrap();
     let left = model.effector_index("left_hand").unwrap();
 
@@ -106,8 +112,14 @@ fn main() {
     };
     // The reference's answers do not change while the fast solver is worked on: with
     // REFERENCE_CACHE=path they are read from (or written to) that file.
-    let cache_path = std::env::var_os("REFERENCE_CACHE")
-        .map(|p| format!("{}.{rows}.{seed}", p.to_string_lossy()));
+    let cache_path = std::env::var_os("REFERENCE_CACHE").map(|p| {
+        let tag = if model_choice == "builtin:m50" {
+            String::new()
+        } else {
+            format!(".{}", model.name())
+        };
+        format!("{}{tag}.{rows}.{seed}", p.to_string_lossy())
+    });
     let cached: Option<Vec<Summary>> = cache_path
         .as_ref()
         .and_then(|p| std::fs::read_to_string(p).ok())

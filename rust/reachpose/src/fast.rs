@@ -7,16 +7,17 @@
 //!
 //! Each major iteration solves one dense QP over the free DOFs (`qp`): the exact
 //! Lagrangian Hessian — diag(2 w), sign-dependent, plus the multiplier-weighted second
-//! derivatives of forward kinematics (`kinematics::add_weighted_position_hessian`) — the
+//! derivatives of forward kinematics (`kinematics::visit_weighted_position_hessian`) — the
 //! linearised hand equations, and the joint limits by a warm-started active set. An l1
 //! exact-penalty merit function with backtracking and a second-order correction (against
 //! the Maratos effect) makes it converge from far away.
 //!
 //! Each SQP run starts with an approach phase (`Context::approach`): first-order steps —
 //! the same QP with the objective's diagonal Hessian and the limits by clamping, one
-//! m x m solve each — until the hands are within 1 cm. Far from the targets the SQP's
-//! QPs cannot meet the linearised hand equations within the limits, and each would cost
-//! many working-set changes.
+//! m x m solve each, halved until the hands come closer — until the hands are within
+//! 1 cm (5 cm for a warm start). Far from the targets the SQP's QPs cannot meet the
+//! linearised hand equations within the limits, and each would cost many working-set
+//! changes.
 //!
 //! At a converged point each hand is moved onto its tolerance ball (radius half the
 //! tolerance, as the reference aims) at the point that lowers the objective most, by one
@@ -31,9 +32,10 @@
 //! problem has many local optima (which way the spine twists, flexion or abduction of
 //! the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
 //! to head where an earlier run went (its approach comes near a posture an earlier
-//! run's approach went through, or it comes near an optimum already found). A warm start (any other start
-//! posture) runs once from it, to follow the local optimum nearest the previous frame;
-//! more starts only if that run fails.
+//! run's approach went through, or it comes near an optimum already found), or when its
+//! approach stops short of the targets. A warm start (any other start posture) runs once
+//! from it, to follow the local optimum nearest the previous frame; more starts only if
+//! that run fails.
 //!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
