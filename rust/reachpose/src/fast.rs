@@ -103,8 +103,11 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// starts gave 99.37%; with the approach phase, 2 more 99.20%, 3 more 99.36%; with the
 /// approach's halving and optional starts given up when it stops short, on seeds 12345
 /// and 777: 3 more 99.12 / 99.25%, 4 more 99.26 / 99.32%, 5 more 99.30 / 99.35% at a
-/// cold median 12% slower than 4).
-const COLD_STARTS: usize = 4;
+/// cold median 12% slower than 4; with `DUPLICATE_DISTANCE` 0.3, on seeds 12345 / 777 /
+/// 4242: 4 more 99.21 / 99.27 / 99.14%, 5 more 99.26 / 99.28 / 99.22%, 6 more 99.37 /
+/// 99.37 / 99.28% at a median 10% slower than 4, 8 more 99.39 / 99.43 / 99.36% at 24%:
+/// 6 keeps a margin over the 99% of issue 3 on every seed tried).
+const COLD_STARTS: usize = 6;
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
 const COLD_SPREAD: f64 = 0.5;
@@ -145,8 +148,10 @@ const STALLED_ITERATIONS: usize = 10;
 /// targets: 0.05, 0.2 and 0.4 cut the cold median by 5, 14 and 18 %, with 99.28, 99.28
 /// and 99.26 % of the answers within 1e-4 of the reference's objective or lower; against
 /// every posture of the earlier approaches, 0.2 cut it by 8 % more, for 99.25 / 99.29 %
-/// on seeds 12345 / 777 against 99.26 / 99.32 %, and 0.3 by 15 % for 99.21 / 99.27 %).
-const DUPLICATE_DISTANCE: f64 = 0.2;
+/// on seeds 12345 / 777 against 99.26 / 99.32 %, and 0.3 by 15 % for 99.21 / 99.27 %;
+/// spending that on more spread starts buys more agreement than a smaller distance does,
+/// see `COLD_STARTS`).
+const DUPLICATE_DISTANCE: f64 = 0.3;
 /// An optional run whose hands are within `JOIN_MISS` (m) and whose posture is within
 /// `JOIN_DISTANCE` (radians, every DOF) of an optimum already found is given up
 /// (measured: cold median -9 %, agreement 99.28 -> 99.26 %; 0.3 rad gained 2 % more
