@@ -1127,7 +1127,9 @@ impl Context<'_> {
             return false;
         }
         let earlier = self.scratch.approach_paths.count;
+        // The trial posture starts as q: the steps below change only the free DOFs.
         let mut trial = std::mem::take(&mut self.scratch.trial);
+        trial.copy_from_slice(q);
         let mut merit = self.squared_miss();
         let mut joined = false;
         for _ in 0..APPROACH_STEPS {

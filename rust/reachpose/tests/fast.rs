@@ -336,6 +336,38 @@ fn locked_dofs_keep_their_start_values() {
 }
 
 #[test]
+fn locked_dofs_stay_put_after_a_free_solve_moved_them() {
+    // The scratch postures of a thread outlive a solve: locking the DOFs a free solve
+    // moved most must still keep them at their start.
+    let model = Model::default_model();
+    let (right, _) = hands(&model);
+    let mut solver = Solver::new(&model);
+    let target = [-0.35, 0.15, 0.35];
+    let free = solver
+        .solve(&Problem::new().with_target(right, target), &fast())
+        .unwrap();
+    let neutral = model.neutral();
+    let mut moved: Vec<usize> = (0..model.dof_count()).collect();
+    moved.sort_by(|&a, &b| {
+        let (da, db) = (
+            (free.q[a] - neutral[a]).abs(),
+            (free.q[b] - neutral[b]).abs(),
+        );
+        db.total_cmp(&da)
+    });
+    moved.truncate(2);
+    assert!((free.q[moved[1]] - neutral[moved[1]]).abs() > 0.1);
+    let problem = Problem::new()
+        .with_target(right, target)
+        .with_locked(moved.clone());
+    let answer = solver.solve(&problem, &fast()).unwrap();
+    assert_sane(&model, &answer);
+    for &i in &moved {
+        assert_eq!(answer.q[i], neutral[i], "locked DOF {i} moved");
+    }
+}
+
+#[test]
 fn warm_start_after_a_small_move_is_cheap() {
     let model = Model::default_model();
     let (right, left) = hands(&model);
