@@ -231,6 +231,8 @@ struct Scratch {
     /// The objective's Hessian diagonal, the QP's fallback.
     diagonal: Vec<f64>,
     step: Vec<f64>,
+    /// H times the step.
+    hessian_step: Vec<f64>,
     correction: Vec<f64>,
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
@@ -288,6 +290,7 @@ impl Scratch {
             (&mut self.upper, nf),
             (&mut self.diagonal, nf),
             (&mut self.step, nf),
+            (&mut self.hessian_step, nf),
             (&mut self.correction, nf),
             (&mut self.residual, m),
             (&mut self.trial_residual, m),
@@ -971,14 +974,12 @@ impl Context<'_> {
             }
 
             // Stationarity of the current point with the QP's multipliers is H d.
-            let s = &*self.scratch;
-            let scale = s.full_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
-            let mut stationarity: f64 = 0.0;
-            for a in 0..nf {
-                let row = &s.hessian[a * nf..(a + 1) * nf];
-                let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
-                stationarity = stationarity.max(hd.abs());
+            let s = &mut *self.scratch;
+            for (a, hd) in s.hessian_step.iter_mut().enumerate() {
+                *hd = qp::dot(&s.hessian[a * nf..(a + 1) * nf], &s.step);
             }
+            let scale = s.full_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
+            let stationarity = s.hessian_step.iter().fold(0.0f64, |a, hd| a.max(hd.abs()));
             let step_size = s.step.iter().fold(0.0f64, |a, d| a.max(d.abs()));
             let feasible = self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance;
             if feasible
@@ -1027,11 +1028,10 @@ impl Context<'_> {
             let model_change: f64 = {
                 let mut value = 0.0;
                 for a in 0..nf {
-                    let hd: f64 = if fallback {
+                    let hd = if fallback {
                         s.diagonal[a] * s.step[a]
                     } else {
-                        let row = &s.hessian[a * nf..(a + 1) * nf];
-                        row.iter().zip(&s.step).map(|(h, d)| h * d).sum()
+                        s.hessian_step[a]
                     };
                     value += s.step[a] * (s.gradient[a] + 0.5 * hd);
                 }
