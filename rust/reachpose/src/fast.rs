@@ -242,7 +242,8 @@ struct Scratch {
     approach_paths: PostureLog,
     optima: PostureLog,
     /// The approach phase's clamped DOFs; rows (m x nf) for scratch: the approach's
-    /// D^-1-scaled Jacobian rows, the KKT test's rows over the DOFs off their limits.
+    /// D^-1-scaled Jacobian row and J' lambda (the first nf), the KKT test's rows over
+    /// the DOFs off their limits.
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
     /// The approach step's m x m normal matrix, downdated as DOFs are clamped.
@@ -817,17 +818,16 @@ impl Context<'_> {
             if weight == Vector3::zeros() {
                 continue;
             }
-            visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, {
-                |i, j, entry| {
-                    let (a, b) = (position[i], position[j]);
-                    if a != LOCKED && b != LOCKED {
-                        hessian[a * nf + b] += entry;
-                        if a != b {
-                            hessian[b * nf + a] += entry;
-                        }
+            let add = |i: usize, j: usize, entry: f64| {
+                let (a, b) = (position[i], position[j]);
+                if a != LOCKED && b != LOCKED {
+                    hessian[a * nf + b] += entry;
+                    if a != b {
+                        hessian[b * nf + a] += entry;
                     }
                 }
-            });
+            };
+            visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
         }
     }
 
