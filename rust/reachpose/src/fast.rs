@@ -40,7 +40,9 @@
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
 //! again), from where the SQP stopped, neutral and fixed spread postures: the least total
-//! miss and, among the postures achieving it, (nearly) the least displacement. If that
+//! miss and, among the postures achieving it, (nearly) the least displacement. The starts
+//! are compared once their miss has settled; only the one kept is run on until its
+//! displacement has settled too (`LeastMiss`). If that
 //! reaches the targets after all, the SQP restarts from there; otherwise the answer is
 //! `unreachable`.
 //!
@@ -350,6 +352,27 @@ impl PostureLog {
     }
 }
 
+/// How far a least-miss run goes (see `Context::least_miss`).
+#[derive(Debug, Clone, Copy)]
+enum LeastMiss {
+    /// Until the miss has settled: the predicted reduction is below 1e-10 of the value,
+    /// which the displacement term (1e-9 f) barely moves. Enough to compare starts.
+    Miss,
+    /// Until the displacement has settled too (1e-16 of the value): along the valley of
+    /// equally close postures each step gains only ~1e-12, so this takes hundreds of
+    /// steps, spent on the one start kept.
+    Displacement,
+}
+
+impl LeastMiss {
+    fn relative(self) -> f64 {
+        match self {
+            LeastMiss::Miss => 1e-10,
+            LeastMiss::Displacement => 1e-16,
+        }
+    }
+}
+
 /// How an SQP run ended.
 enum SqpEnd {
     Converged,
@@ -441,13 +464,13 @@ impl Context<'_> {
             // from where it stopped, from neutral and from fixed spread postures, until
             // one start reaches.
             closest.copy_from_slice(&q);
-            let mut closest_miss = self.least_miss(&mut closest);
+            let mut closest_miss = self.least_miss(&mut closest, LeastMiss::Miss);
             let goal = INTERNAL_TOLERANCE_FRACTION * tolerance;
             let mut k = 0;
             while self.largest_miss_at(&closest) > goal && k <= LEAST_MISS_STARTS {
                 self.start_posture(k, start, &mut q);
                 k += 1;
-                let miss = self.least_miss(&mut q);
+                let miss = self.least_miss(&mut q, LeastMiss::Miss);
                 if miss < closest_miss {
                     closest.copy_from_slice(&q);
                     closest_miss = miss;
@@ -462,6 +485,9 @@ impl Context<'_> {
                     best.copy_from_slice(&q);
                 }
             } else {
+                // Unreachable: among the postures of (nearly) that least miss, the one of
+                // least displacement.
+                self.least_miss(&mut closest, LeastMiss::Displacement);
                 q.copy_from_slice(&closest);
                 self.scratch.best = best;
                 self.scratch.spare = closest;
@@ -1395,7 +1421,7 @@ impl Context<'_> {
     /// d^2 x_e + eps diag(2 w)) plus mu I, each a bound-constrained QP solved by the same
     /// active-set QP as the SQP (no equality rows). Returns the root of the total squared
     /// miss at the end.
-    fn least_miss(&mut self, q: &mut [f64]) -> f64 {
+    fn least_miss(&mut self, q: &mut [f64], until: LeastMiss) -> f64 {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let eps = LEAST_MISS_DISPLACEMENT_WEIGHT;
@@ -1485,7 +1511,10 @@ impl Context<'_> {
                 s.hessian[a * nf + a] -= damping;
             }
             let step_size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
-            if predicted.is_nan() || predicted <= 1e-22 + 1e-16 * value || step_size <= 1e-13 {
+            if predicted.is_nan()
+                || predicted <= 1e-22 + until.relative() * value
+                || step_size <= 1e-13
+            {
                 break;
             }
             self.trial_point(q, 1.0, &mut trial);

@@ -220,6 +220,31 @@ fn unreachable_targets_miss_as_the_reference_does() {
 }
 
 #[test]
+fn one_hand_out_of_reach_costs_no_displacement_crawl_per_start() {
+    // The least-miss phase compares its starts on the miss alone and polishes the
+    // displacement of the one it keeps: polishing every start (hundreds of steps each
+    // along the valley of equally close postures) took 6,773 iterations here.
+    let model = Model::default_model();
+    let (right, left) = hands(&model);
+    let mut solver = Solver::new(&model);
+    let problem = Problem::new()
+        .with_target(right, [-2.0, 0.5, 0.3])
+        .with_target(left, [0.3, 0.4, 0.2]);
+    let answer = solver.solve(&problem, &fast()).unwrap();
+    assert_sane(&model, &answer);
+    assert_eq!(answer.status, Status::Unreachable);
+    assert!(answer.iterations < 2500, "{} iterations", answer.iterations);
+    let error = |solution: &Solution, effector: usize| {
+        let result = solution.effectors.iter().find(|e| e.effector == effector);
+        result.unwrap().error
+    };
+    assert!(error(&answer, left) < 1e-5, "{}", error(&answer, left));
+    let oracle = solver.solve(&problem, &reference()).unwrap();
+    assert_eq!(oracle.status, Status::Unreachable);
+    assert!((error(&answer, right) - error(&oracle, right)).abs() < 1e-5);
+}
+
+#[test]
 fn degenerate_cases_give_the_reference_status() {
     let model = Model::default_model();
     let (right, left) = hands(&model);
