@@ -80,6 +80,13 @@ const STATIONARITY_FRACTION: f64 = 1e-2;
 /// that the miss is minimised first, large enough to pick the least-displacement posture
 /// among the equally close ones.
 const LEAST_MISS_DISPLACEMENT_WEIGHT: f64 = 1e-9;
+/// The same weight for the run that settles the displacement of the least-miss posture
+/// kept (`LeastMiss::Displacement`). Larger, so that the steps along the valley of
+/// equally close postures are not lost in the damping the miss needs (one hand out of
+/// reach: 1e-9 stopped at its 1,000-step budget 0.6 % above the least displacement, 1e-8
+/// settled in 450 to 800 steps; the reachable hand then misses by 0.1 µm, against 1 µm at
+/// 1e-7 and 9 µm at 1e-6).
+const POLISH_DISPLACEMENT_WEIGHT: f64 = 1e-8;
 /// Trust-region radius (radians, per DOF) of the first SQP step, its bounds. The first
 /// radius is wide: the approach phase has brought the hands close, and a box the QP's
 /// step meets costs a working-set change per DOF (0.5 measured 15 % slower, with the same
@@ -355,19 +362,26 @@ impl PostureLog {
 /// How far a least-miss run goes (see `Context::least_miss`).
 #[derive(Debug, Clone, Copy)]
 enum LeastMiss {
-    /// Until the miss has settled: the predicted reduction is below 1e-10 of the value,
-    /// which the displacement term (1e-9 f) barely moves. Enough to compare starts.
+    /// Until the miss has settled: the predicted reduction is below 1e-6 of the value.
+    /// Enough to compare starts (a tighter test cost hundreds of steps per start at a
+    /// straight arm, where the miss converges slowly).
     Miss,
-    /// Until the displacement has settled too (1e-16 of the value): along the valley of
-    /// equally close postures each step gains only ~1e-12, so this takes hundreds of
-    /// steps, spent on the one start kept.
+    /// Until the displacement has settled too (1e-16 of the value), with the larger
+    /// `POLISH_DISPLACEMENT_WEIGHT`: for the one start kept.
     Displacement,
 }
 
 impl LeastMiss {
+    fn displacement_weight(self) -> f64 {
+        match self {
+            LeastMiss::Miss => LEAST_MISS_DISPLACEMENT_WEIGHT,
+            LeastMiss::Displacement => POLISH_DISPLACEMENT_WEIGHT,
+        }
+    }
+
     fn relative(self) -> f64 {
         match self {
-            LeastMiss::Miss => 1e-10,
+            LeastMiss::Miss => 1e-6,
             LeastMiss::Displacement => 1e-16,
         }
     }
@@ -1424,12 +1438,12 @@ impl Context<'_> {
     fn least_miss(&mut self, q: &mut [f64], until: LeastMiss) -> f64 {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
-        let eps = LEAST_MISS_DISPLACEMENT_WEIGHT;
+        let eps = until.displacement_weight();
         let budget = self.evaluations + self.options.max_evaluations;
         self.scratch.qp.reset_working_set();
         self.evaluate(q);
         effector_jacobians(self.model, self.ws);
-        let mut value = self.least_miss_value(q);
+        let mut value = self.least_miss_value(q, eps);
         let mut trial = std::mem::take(&mut self.scratch.trial);
         let mut damping = -1.0;
         let mut fresh = true;
@@ -1519,7 +1533,7 @@ impl Context<'_> {
             }
             self.trial_point(q, 1.0, &mut trial);
             self.evaluate(&trial);
-            let trial_value = self.least_miss_value(&trial);
+            let trial_value = self.least_miss_value(&trial, eps);
             let ratio = (value - trial_value) / predicted;
             if ratio > 1e-2 {
                 q.copy_from_slice(&trial);
@@ -1553,8 +1567,8 @@ impl Context<'_> {
     }
 
     /// sum |r|^2 + eps f at q (the residual of the last evaluation).
-    fn least_miss_value(&self, q: &[f64]) -> f64 {
+    fn least_miss_value(&self, q: &[f64], eps: f64) -> f64 {
         let miss: f64 = self.scratch.residual.iter().map(|r| r * r).sum();
-        miss + LEAST_MISS_DISPLACEMENT_WEIGHT * crate::measure::joint_displacement(self.model, q)
+        miss + eps * crate::measure::joint_displacement(self.model, q)
     }
 }

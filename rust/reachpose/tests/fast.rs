@@ -221,9 +221,9 @@ fn unreachable_targets_miss_as_the_reference_does() {
 
 #[test]
 fn one_hand_out_of_reach_costs_no_displacement_crawl_per_start() {
-    // The least-miss phase compares its starts on the miss alone and polishes the
-    // displacement of the one it keeps: polishing every start (hundreds of steps each
-    // along the valley of equally close postures) took 6,773 iterations here.
+    // The least-miss phase compares its starts on the miss alone and settles the
+    // displacement of the one it keeps: settling every start (hundreds of steps each
+    // along the valley of equally close postures) took 6,773 iterations here, 447 now.
     let model = Model::default_model();
     let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
@@ -233,7 +233,7 @@ fn one_hand_out_of_reach_costs_no_displacement_crawl_per_start() {
     let answer = solver.solve(&problem, &fast()).unwrap();
     assert_sane(&model, &answer);
     assert_eq!(answer.status, Status::Unreachable);
-    assert!(answer.iterations < 2500, "{} iterations", answer.iterations);
+    assert!(answer.iterations < 1500, "{} iterations", answer.iterations);
     let error = |solution: &Solution, effector: usize| {
         let result = solution.effectors.iter().find(|e| e.effector == effector);
         result.unwrap().error
