@@ -94,5 +94,3 @@ fn main() {
         );
     }
 }
-#[allow(dead_code)]
-fn unused() {}

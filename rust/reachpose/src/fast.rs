@@ -387,6 +387,14 @@ impl LeastMiss {
     }
 }
 
+/// Which scratch rows [`Context::copy_jacobian_rows_into`] fills: the QP's (the last
+/// iterate's, which the move into the tolerance ball still uses) or the KKT check's.
+#[derive(Debug, Clone, Copy)]
+enum RowsOf {
+    Constraints,
+    KktCheck,
+}
+
 /// How an SQP run ended.
 enum SqpEnd {
     Converged,
@@ -726,16 +734,13 @@ impl Context<'_> {
             s.kkt_free_gradient[a] = s.kkt_gradient[i];
         }
         // The Jacobian rows, and those rows over the DOFs off their limits only.
-        for (t, target) in self.targets.iter().enumerate() {
-            let jacobian = self.ws.jacobian(target.effector);
-            for axis in 0..3 {
-                let r = 3 * t + axis;
-                for (a, &i) in self.free.iter().enumerate() {
-                    let value = jacobian[(axis, i)];
-                    s.kkt_rows[r * nf + a] = value;
-                    s.scaled_rows[r * nf + a] = if s.kkt_side[a] == 0 { value } else { 0.0 };
-                }
-            }
+        self.copy_jacobian_rows_into(RowsOf::KktCheck);
+        let s = &mut *self.scratch;
+        for (masked, (value, a)) in s.scaled_rows[..m * nf]
+            .iter_mut()
+            .zip(s.kkt_rows.iter().zip((0..nf).cycle()))
+        {
+            *masked = if s.kkt_side[a] == 0 { *value } else { 0.0 };
         }
         s.multipliers_kkt.iter_mut().for_each(|v| *v = 0.0);
         if off_count > 0 {
@@ -873,12 +878,21 @@ impl Context<'_> {
 
     /// Copies the hand Jacobians' free columns into the reduced constraint rows.
     fn gather_jacobians(&mut self) {
+        self.copy_jacobian_rows_into(RowsOf::Constraints);
+    }
+
+    /// The hand Jacobians' free columns as rows (m x nf, row-major) into `rows`.
+    fn copy_jacobian_rows_into(&mut self, rows: RowsOf) {
         let nf = self.free.len();
         let s = &mut *self.scratch;
+        let rows = match rows {
+            RowsOf::Constraints => &mut s.constraints,
+            RowsOf::KktCheck => &mut s.kkt_rows,
+        };
         for (t, target) in self.targets.iter().enumerate() {
             let jacobian = self.ws.jacobian(target.effector);
             for axis in 0..3 {
-                let row = &mut s.constraints[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
+                let row = &mut rows[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
                 for (a, &i) in self.free.iter().enumerate() {
                     row[a] = jacobian[(axis, i)];
                 }
@@ -1373,7 +1387,7 @@ impl Context<'_> {
         {
             return false;
         }
-        let mut y = [0.0; 48];
+        let mut y = [0.0; MAX_HAND_ROWS];
         if m > y.len() {
             return false;
         }
@@ -1558,17 +1572,11 @@ impl Context<'_> {
         }
         self.scratch.trial = trial;
         self.evaluate(q);
-        self.scratch
-            .residual
-            .iter()
-            .map(|r| r * r)
-            .sum::<f64>()
-            .sqrt()
+        self.squared_miss().sqrt()
     }
 
     /// sum |r|^2 + eps f at q (the residual of the last evaluation).
     fn least_miss_value(&self, q: &[f64], eps: f64) -> f64 {
-        let miss: f64 = self.scratch.residual.iter().map(|r| r * r).sum();
-        miss + eps * crate::measure::joint_displacement(self.model, q)
+        self.squared_miss() + eps * crate::measure::joint_displacement(self.model, q)
     }
 }
