@@ -291,8 +291,8 @@ impl Scratch {
         self.approach_normal.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
         self.approach_paths
-            .clear(n, PostureLog::RUNS * (APPROACH_STEPS + 1));
-        self.optima.clear(n, PostureLog::RUNS);
+            .clear(nf, PostureLog::RUNS * (APPROACH_STEPS + 1));
+        self.optima.clear(nf, PostureLog::RUNS);
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -314,11 +314,14 @@ impl Scratch {
     }
 }
 
-/// Postures recorded during one solve, in storage kept across solves.
+/// Postures recorded during one solve, in storage kept across solves: the free DOFs
+/// only, one posture after the other, so that a search compares contiguous values.
 #[derive(Debug, Clone, Default)]
 struct PostureLog {
     postures: Vec<f64>,
-    dof_count: usize,
+    /// The free DOFs of the posture searched for, gathered.
+    probe: Vec<f64>,
+    free_count: usize,
     capacity: usize,
     count: usize,
 }
@@ -327,34 +330,47 @@ impl PostureLog {
     /// Most runs one solve makes: the designed and spread starts, the least-miss restart.
     const RUNS: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
 
-    /// Empties the log for at most `capacity` postures of `dof_count` DOFs.
-    fn clear(&mut self, dof_count: usize, capacity: usize) {
-        self.postures.resize(capacity * dof_count, 0.0);
-        self.dof_count = dof_count;
+    /// Empties the log for at most `capacity` postures of `free_count` free DOFs.
+    fn clear(&mut self, free_count: usize, capacity: usize) {
+        self.postures.resize(capacity * free_count, 0.0);
+        self.probe.resize(free_count, 0.0);
+        self.free_count = free_count;
         self.capacity = capacity;
         self.count = 0;
     }
 
-    /// Records `q` (ignored once the log is full).
-    fn push(&mut self, q: &[f64]) {
-        let n = self.dof_count;
+    /// Records the DOFs `free` of `q` (ignored once the log is full).
+    fn push(&mut self, q: &[f64], free: &[usize]) {
+        let n = self.free_count;
         if self.count < self.capacity {
-            self.postures[self.count * n..(self.count + 1) * n].copy_from_slice(&q[..n]);
+            let slot = &mut self.postures[self.count * n..(self.count + 1) * n];
+            for (v, &i) in slot.iter_mut().zip(free) {
+                *v = q[i];
+            }
             self.count += 1;
         }
     }
 
     /// Whether one of the first `first` recorded postures is within `distance` of `q` on
-    /// every DOF of `free`.
-    fn has_near_among(&self, first: usize, q: &[f64], free: &[usize], distance: f64) -> bool {
+    /// every DOF of `free` (the DOFs they were recorded with).
+    fn has_near_among(&mut self, first: usize, q: &[f64], free: &[usize], distance: f64) -> bool {
+        for (v, &i) in self.probe.iter_mut().zip(free) {
+            *v = q[i];
+        }
+        let probe = &self.probe;
         self.postures
-            .chunks_exact(self.dof_count.max(1))
+            .chunks_exact(self.free_count.max(1))
             .take(self.count.min(first))
-            .any(|other| free.iter().all(|&i| (other[i] - q[i]).abs() <= distance))
+            .any(|other| {
+                other
+                    .iter()
+                    .zip(probe)
+                    .all(|(a, b)| (a - b).abs() <= distance)
+            })
     }
 
     /// Whether any recorded posture is within `distance` of `q` on every DOF of `free`.
-    fn has_near(&self, q: &[f64], free: &[usize], distance: f64) -> bool {
+    fn has_near(&mut self, q: &[f64], free: &[usize], distance: f64) -> bool {
         self.has_near_among(self.count, q, free, distance)
     }
 }
@@ -919,14 +935,14 @@ impl Context<'_> {
     fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
         let end = self.sqp_run(q);
         if let SqpEnd::Converged = end {
-            self.scratch.optima.push(q);
+            self.scratch.optima.push(q, self.free);
         }
         end
     }
 
     /// Whether an optional run's nearly feasible iterate q is within `JOIN_DISTANCE` of
     /// an optimum an earlier run converged to (on every free DOF): it is heading there.
-    fn joins_an_optimum(&self, q: &[f64]) -> bool {
+    fn joins_an_optimum(&mut self, q: &[f64]) -> bool {
         self.skip_duplicates
             && self.max_miss() <= JOIN_MISS
             && self.scratch.optima.has_near(q, self.free, JOIN_DISTANCE)
@@ -1194,7 +1210,7 @@ impl Context<'_> {
                 joined = true;
                 break;
             }
-            paths.push(q);
+            paths.push(q, self.free);
             if self.max_miss() <= self.approach_miss {
                 break;
             }
