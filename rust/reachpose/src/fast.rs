@@ -291,8 +291,8 @@ impl Scratch {
         self.approach_normal.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
         self.approach_paths
-            .clear(nf, PostureLog::RUNS * (APPROACH_STEPS + 1));
-        self.optima.clear(nf, PostureLog::RUNS);
+            .clear(model, free, PostureLog::RUNS * (APPROACH_STEPS + 1));
+        self.optima.clear(model, free, PostureLog::RUNS);
         self.scaled_rows.resize(m * nf, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
@@ -315,13 +315,15 @@ impl Scratch {
 }
 
 /// Postures recorded during one solve, in storage kept across solves: the free DOFs
-/// only, one posture after the other, so that a search compares contiguous values.
+/// only, one posture after the other, widest range first: a search compares contiguous
+/// values, and the DOFs most likely to tell two postures apart come first.
 #[derive(Debug, Clone, Default)]
 struct PostureLog {
     postures: Vec<f64>,
-    /// The free DOFs of the posture searched for, gathered.
+    /// The DOFs recorded, in their order in a record.
+    order: Vec<usize>,
+    /// The posture searched for, gathered in that order.
     probe: Vec<f64>,
-    free_count: usize,
     capacity: usize,
     count: usize,
 }
@@ -330,21 +332,24 @@ impl PostureLog {
     /// Most runs one solve makes: the designed and spread starts, the least-miss restart.
     const RUNS: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
 
-    /// Empties the log for at most `capacity` postures of `free_count` free DOFs.
-    fn clear(&mut self, free_count: usize, capacity: usize) {
-        self.postures.resize(capacity * free_count, 0.0);
-        self.probe.resize(free_count, 0.0);
-        self.free_count = free_count;
+    /// Empties the log for at most `capacity` postures of the DOFs `free`.
+    fn clear(&mut self, model: &Model, free: &[usize], capacity: usize) {
+        let range = |i: usize| model.dofs()[i].upper - model.dofs()[i].lower;
+        self.order.clear();
+        self.order.extend_from_slice(free);
+        self.order.sort_by(|&a, &b| range(b).total_cmp(&range(a)));
+        self.postures.resize(capacity * free.len(), 0.0);
+        self.probe.resize(free.len(), 0.0);
         self.capacity = capacity;
         self.count = 0;
     }
 
-    /// Records the DOFs `free` of `q` (ignored once the log is full).
-    fn push(&mut self, q: &[f64], free: &[usize]) {
-        let n = self.free_count;
+    /// Records `q` (ignored once the log is full).
+    fn push(&mut self, q: &[f64]) {
+        let n = self.order.len();
         if self.count < self.capacity {
             let slot = &mut self.postures[self.count * n..(self.count + 1) * n];
-            for (v, &i) in slot.iter_mut().zip(free) {
+            for (v, &i) in slot.iter_mut().zip(&self.order) {
                 *v = q[i];
             }
             self.count += 1;
@@ -352,14 +357,14 @@ impl PostureLog {
     }
 
     /// Whether one of the first `first` recorded postures is within `distance` of `q` on
-    /// every DOF of `free` (the DOFs they were recorded with).
-    fn has_near_among(&mut self, first: usize, q: &[f64], free: &[usize], distance: f64) -> bool {
-        for (v, &i) in self.probe.iter_mut().zip(free) {
+    /// every DOF recorded.
+    fn has_near_among(&mut self, first: usize, q: &[f64], distance: f64) -> bool {
+        for (v, &i) in self.probe.iter_mut().zip(&self.order) {
             *v = q[i];
         }
         let probe = &self.probe;
         self.postures
-            .chunks_exact(self.free_count.max(1))
+            .chunks_exact(self.order.len().max(1))
             .take(self.count.min(first))
             .any(|other| {
                 other
@@ -369,9 +374,9 @@ impl PostureLog {
             })
     }
 
-    /// Whether any recorded posture is within `distance` of `q` on every DOF of `free`.
-    fn has_near(&mut self, q: &[f64], free: &[usize], distance: f64) -> bool {
-        self.has_near_among(self.count, q, free, distance)
+    /// Whether any recorded posture is within `distance` of `q` on every DOF recorded.
+    fn has_near(&mut self, q: &[f64], distance: f64) -> bool {
+        self.has_near_among(self.count, q, distance)
     }
 }
 
@@ -935,7 +940,7 @@ impl Context<'_> {
     fn sqp(&mut self, q: &mut [f64]) -> SqpEnd {
         let end = self.sqp_run(q);
         if let SqpEnd::Converged = end {
-            self.scratch.optima.push(q, self.free);
+            self.scratch.optima.push(q);
         }
         end
     }
@@ -945,7 +950,7 @@ impl Context<'_> {
     fn joins_an_optimum(&mut self, q: &[f64]) -> bool {
         self.skip_duplicates
             && self.max_miss() <= JOIN_MISS
-            && self.scratch.optima.has_near(q, self.free, JOIN_DISTANCE)
+            && self.scratch.optima.has_near(q, JOIN_DISTANCE)
     }
 
     fn sqp_run(&mut self, q: &mut [f64]) -> SqpEnd {
@@ -1204,13 +1209,11 @@ impl Context<'_> {
         let mut joined = false;
         for _ in 0..APPROACH_STEPS {
             let paths = &mut self.scratch.approach_paths;
-            if self.skip_duplicates
-                && paths.has_near_among(earlier, q, self.free, DUPLICATE_DISTANCE)
-            {
+            if self.skip_duplicates && paths.has_near_among(earlier, q, DUPLICATE_DISTANCE) {
                 joined = true;
                 break;
             }
-            paths.push(q, self.free);
+            paths.push(q);
             if self.max_miss() <= self.approach_miss {
                 break;
             }
