@@ -141,6 +141,14 @@ const WARM_APPROACH_MISS: f64 = 5e-2;
 const APPROACH_STEPS: usize = 30;
 const APPROACH_MAX_STEP: f64 = 1.0;
 const APPROACH_HALVINGS: usize = 3;
+/// Clamping rounds of one approach step (see `Context::approach_step`). (Measured on
+/// 10,000 random reachable targets, seeds 12345 / 777 / 4242 (f05, 5,000): as many rounds
+/// as it takes, 3.6 a step on average, put 99.37 / 99.37 / 99.28 % of the answers within
+/// 1e-4 of the reference's objective or lower; 4 rounds 99.32 / 99.40 / 99.42 % at a cold
+/// median 7 % lower; 3 rounds 99.20 / 99.32 / 99.08 %; 2 rounds 98.0 / 98.1 / 98.4 %, 22 %
+/// lower. Before the approach halved its steps, 6 rounds left a fifth of the approaches
+/// decimetres short.)
+const APPROACH_ROUNDS: usize = 4;
 /// An optional start whose approach stops farther than this from a target (m: no
 /// shortened step brings the hands closer) is given up: its SQP would start far away,
 /// where each QP meets many bounds and falls back to first-order steps.
@@ -1265,13 +1273,14 @@ impl Context<'_> {
 
     /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to
     /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
-    /// it (found in rounds, each adding those the last one pushed past: at most one round
-    /// per DOF). The solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
+    /// it (found in rounds, each adding those the last one pushed past; after
+    /// `APPROACH_ROUNDS` the DOFs still past a limit are put on it, and the hands miss
+    /// the linearised targets by their share). The solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
     /// (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W - J_F D^-1 g_F. Its matrix and right
     /// side are built once over every DOF; a round takes the newly clamped DOFs' shares
     /// out (rank-one downdates), so a round costs one m x m factorisation, not a pass
-    /// over the rows. (Six rounds at most failed a fifth of the approaches.) Returns
-    /// false if the system is singular. Uses the gathered Jacobian rows.
+    /// over the rows. Returns false if the system is singular. Uses the gathered Jacobian
+    /// rows.
     fn approach_step(&mut self, q: &[f64]) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
@@ -1299,7 +1308,7 @@ impl Context<'_> {
             }
             pulled[r] = qp::dot(scaled, &s.gradient[..nf]);
         }
-        for _ in 0..=nf {
+        for round in 0..APPROACH_ROUNDS {
             let mut lambda = [0.0; MAX_HAND_ROWS];
             let mut largest: f64 = 0.0;
             for r in 0..m {
@@ -1358,7 +1367,7 @@ impl Context<'_> {
                     pushed[r] += column[r] * step;
                 }
             }
-            if !newly_clamped {
+            if !newly_clamped || round + 1 == APPROACH_ROUNDS {
                 return s.step.iter().all(|d| d.is_finite());
             }
         }
