@@ -6,6 +6,7 @@
 //! solve loop allocates nothing.
 
 use nalgebra::{IsometryMatrix3, Matrix3, Matrix3xX, Point3, Rotation3, Vector3};
+use wide::f64x4;
 
 use crate::model::Model;
 
@@ -20,6 +21,11 @@ pub struct Workspace {
     effector_positions: Vec<Vector3<f64>>,
     /// Per effector: d(position)/dq, 3 x dof_count.
     jacobians: Vec<Matrix3xX<f64>>,
+    /// Per frame, padded to a multiple of four: its z angle (theta + q), then the angle's
+    /// sine and cosine.
+    angles: Vec<f64>,
+    sines: Vec<f64>,
+    cosines: Vec<f64>,
 }
 
 impl Workspace {
@@ -32,6 +38,9 @@ impl Workspace {
             joint_origins: vec![Vector3::zeros(); n],
             effector_positions: vec![Vector3::zeros(); model.effector_count()],
             jacobians: vec![Matrix3xX::zeros(n); model.effector_count()],
+            angles: vec![0.0; model.frame_count().next_multiple_of(4)],
+            sines: vec![0.0; model.frame_count().next_multiple_of(4)],
+            cosines: vec![0.0; model.frame_count().next_multiple_of(4)],
         }
     }
 
@@ -74,6 +83,10 @@ impl Workspace {
 /// products cost three times as much), and an identity `fixed` is skipped.
 pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
     debug_assert_eq!(q.len(), model.dof_count());
+    for (angle, frame) in ws.angles.iter_mut().zip(model.frames()) {
+        *angle = frame.dh.theta + frame.dof.map_or(0.0, |dof| q[dof]);
+    }
+    sin_cos_all(&ws.angles, &mut ws.sines, &mut ws.cosines);
     for (i, frame) in model.frames().iter().enumerate() {
         let base = match frame.parent {
             Some(parent) if frame.fixed_is_identity => ws.world[parent],
@@ -82,15 +95,11 @@ pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
         };
         let rotation = base.rotation.matrix();
         let (x, y, z) = (rotation.column(0), rotation.column(1), rotation.column(2));
-        let joint = match frame.dof {
-            Some(dof) => {
-                ws.joint_axes[dof] = z.into_owned();
-                ws.joint_origins[dof] = base.translation.vector;
-                q[dof]
-            }
-            None => 0.0,
-        };
-        let (sin, cos) = (frame.dh.theta + joint).sin_cos();
+        if let Some(dof) = frame.dof {
+            ws.joint_axes[dof] = z.into_owned();
+            ws.joint_origins[dof] = base.translation.vector;
+        }
+        let (sin, cos) = (ws.sines[i], ws.cosines[i]);
         // base * Rz: the x and y columns turn about z.
         let x_turned = x * cos + y * sin;
         let y_turned = y * cos - x * sin;
@@ -112,6 +121,28 @@ pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
         ws.effector_positions[e] = ws.world[effector.frame]
             .transform_point(&Point3::from(effector.point))
             .coords;
+    }
+}
+
+/// The sines and cosines of `angles` (a multiple of four long), four at a time: `wide`'s
+/// SIMD `sin_cos` is as accurate as `f64::sin_cos` (1 ulp) up to |angle| = 1e6 and a
+/// third of its cost, and forward kinematics takes one per frame. Larger angles (not
+/// joint angles, but not to be answered wrongly) go through `f64::sin_cos`.
+fn sin_cos_all(angles: &[f64], sines: &mut [f64], cosines: &mut [f64]) {
+    for ((angle, sine), cosine) in angles
+        .chunks_exact(4)
+        .zip(sines.chunks_exact_mut(4))
+        .zip(cosines.chunks_exact_mut(4))
+    {
+        if angle.iter().all(|a| a.abs() <= 1e6) {
+            let (sin, cos) = f64x4::from([angle[0], angle[1], angle[2], angle[3]]).sin_cos();
+            sine.copy_from_slice(&sin.to_array());
+            cosine.copy_from_slice(&cos.to_array());
+        } else {
+            for ((a, s), c) in angle.iter().zip(sine.iter_mut()).zip(cosine.iter_mut()) {
+                (*s, *c) = a.sin_cos();
+            }
+        }
     }
 }
 
@@ -184,6 +215,29 @@ pub(crate) fn visit_weighted_position_hessian(
         let lever = weight.cross(&ws.joint_axes[i]);
         for &j in &chain[a..] {
             visit(i, j, lever.dot(&jacobian.fixed_view::<3, 1>(0, j)));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sin_cos_all;
+
+    #[test]
+    fn sines_and_cosines_four_at_a_time_match_the_scalar_ones() {
+        // Joint-like angles, a chunk with one huge angle (the scalar path) and a NaN.
+        let mut angles: Vec<f64> = (0..4000).map(|k| -7.0 + 14.0 * k as f64 / 3999.0).collect();
+        angles.extend([0.3, 1e300, -2.0, 5.0, f64::NAN, 0.0, -0.0, 1e6]);
+        let (mut sines, mut cosines) = (vec![0.0; angles.len()], vec![0.0; angles.len()]);
+        sin_cos_all(&angles, &mut sines, &mut cosines);
+        for ((a, s), c) in angles.iter().zip(&sines).zip(&cosines) {
+            let (sin, cos) = a.sin_cos();
+            if a.is_nan() {
+                assert!(s.is_nan() && c.is_nan());
+                continue;
+            }
+            assert!((s - sin).abs() <= 2.3e-16, "sin({a}): {s} against {sin}");
+            assert!((c - cos).abs() <= 2.3e-16, "cos({a}): {c} against {cos}");
         }
     }
 }
