@@ -254,6 +254,8 @@ struct Scratch {
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
     small: Vec<f64>,
+    /// The reciprocals of the diagonal of `small`'s Cholesky factor.
+    small_reciprocal: Vec<f64>,
     /// The postures the approaches of this solve went through, and the optima its runs
     /// converged to.
     approach_paths: PostureLog,
@@ -296,6 +298,7 @@ impl Scratch {
         self.hessian.resize(nf * nf, 0.0);
         self.constraints.resize(m * nf, 0.0);
         self.small.resize(m * m, 0.0);
+        self.small_reciprocal.resize(m, 0.0);
         self.approach_normal.resize(m * m, 0.0);
         self.clamped.resize(nf, false);
         self.approach_paths
@@ -783,13 +786,24 @@ impl Context<'_> {
                 s.multipliers_kkt[r] = -qp::dot(masked, &s.kkt_free_gradient);
             }
             if off_count < m
-                || !qp::cholesky_in_place(&mut s.small[..m * m], m)
+                || !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal)
                 || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-14 * largest)
             {
                 return oracle && self.kkt_holds_by_oracle(q);
             }
-            qp::forward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m], 0);
-            qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers_kkt[..m]);
+            qp::forward_substitute(
+                &s.small[..m * m],
+                m,
+                &s.small_reciprocal,
+                &mut s.multipliers_kkt[..m],
+                0,
+            );
+            qp::backward_substitute(
+                &s.small[..m * m],
+                m,
+                &s.small_reciprocal,
+                &mut s.multipliers_kkt[..m],
+            );
         }
         let mut stationarity: f64 = 0.0;
         let mut min_multiplier: f64 = 0.0;
@@ -1321,11 +1335,17 @@ impl Context<'_> {
             for r in 0..m {
                 s.small[r * m + r] += damping;
             }
-            if !qp::cholesky_in_place(&mut s.small[..m * m], m) {
+            if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal) {
                 return false;
             }
-            qp::forward_substitute(&s.small[..m * m], m, &mut lambda[..m], 0);
-            qp::backward_substitute(&s.small[..m * m], m, &mut lambda[..m]);
+            qp::forward_substitute(
+                &s.small[..m * m],
+                m,
+                &s.small_reciprocal,
+                &mut lambda[..m],
+                0,
+            );
+            qp::backward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut lambda[..m]);
             // J' lambda, row by row (contiguous).
             let pull = &mut s.scaled_rows[..nf];
             pull.iter_mut().for_each(|p| *p = 0.0);
@@ -1410,7 +1430,7 @@ impl Context<'_> {
             }
             largest = largest.max(s.small[r * m + r]);
         }
-        if !qp::cholesky_in_place(&mut s.small[..m * m], m)
+        if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal)
             || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-12 * largest)
         {
             return false;
@@ -1420,8 +1440,8 @@ impl Context<'_> {
             return false;
         }
         y[..m].copy_from_slice(&s.trial_residual[..m]);
-        qp::forward_substitute(&s.small[..m * m], m, &mut y[..m], 0);
-        qp::backward_substitute(&s.small[..m * m], m, &mut y[..m]);
+        qp::forward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m], 0);
+        qp::backward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m]);
         for a in 0..nf {
             s.correction[a] = if off(a) {
                 -(0..m)
@@ -1462,14 +1482,25 @@ impl Context<'_> {
             }
             s.multipliers[r] = value;
         }
-        if !qp::cholesky_in_place(&mut s.small[..m * m], m)
+        if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal)
             || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-10 * largest)
         {
             s.multipliers.iter_mut().for_each(|l| *l = 0.0);
             return;
         }
-        qp::forward_substitute(&s.small[..m * m], m, &mut s.multipliers[..m], 0);
-        qp::backward_substitute(&s.small[..m * m], m, &mut s.multipliers[..m]);
+        qp::forward_substitute(
+            &s.small[..m * m],
+            m,
+            &s.small_reciprocal,
+            &mut s.multipliers[..m],
+            0,
+        );
+        qp::backward_substitute(
+            &s.small[..m * m],
+            m,
+            &s.small_reciprocal,
+            &mut s.multipliers[..m],
+        );
     }
 
     /// Minimises sum_e |x_e - t_e|^2 + eps f(q) within the limits from q (updated in

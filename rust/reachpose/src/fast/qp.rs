@@ -81,8 +81,10 @@ pub(crate) struct Qp {
     /// Capacity: variables and equality rows.
     n: usize,
     m: usize,
-    /// L with L L' = H + sigma A'A + shift I, n x n row-major (lower triangle).
+    /// L with L L' = H + sigma A'A + shift I, n x n row-major (lower triangle), and the
+    /// reciprocals of its diagonal (the substitutions multiply by them).
     factor: Vec<f64>,
+    factor_reciprocal: Vec<f64>,
     /// A'A (lower triangle), n x n.
     augmentation: Vec<f64>,
     sigma: f64,
@@ -97,8 +99,10 @@ pub(crate) struct Qp {
     lever: Vec<f64>,
     /// S = Y'Y (+ delta on A's block), (m + n) square with stride m + n.
     schur: Vec<f64>,
-    /// Cholesky factor of S, stride m + n; its first `factored` rows are valid.
+    /// Cholesky factor of S, stride m + n, and its diagonal's reciprocals; the first
+    /// `factored` rows are valid.
     schur_factor: Vec<f64>,
+    schur_reciprocal: Vec<f64>,
     factored: usize,
     /// z = L^-1 (g - sigma A'b).
     z: Vec<f64>,
@@ -136,11 +140,13 @@ impl Qp {
         self.m = m;
         let k = m + n;
         self.factor.resize(n * n, 0.0);
+        self.factor_reciprocal.resize(n, 0.0);
         self.augmentation.resize(n * n, 0.0);
         self.fixed.reserve(n);
         self.lever.resize(k * n, 0.0);
         self.schur.resize(k * k, 0.0);
         self.schur_factor.resize(k * k, 0.0);
+        self.schur_reciprocal.resize(k, 0.0);
         self.z.resize(n, 0.0);
         self.mu.resize(k, 0.0);
         self.work.resize(k.max(n), 0.0);
@@ -188,7 +194,12 @@ impl Qp {
         let (n, m) = (data.n, data.m);
         // Y's columns for A's rows, and S's A block.
         self.lever[..m * n].copy_from_slice(&data.constraints[..m * n]);
-        forward_substitute_columns(&self.factor, n, &mut self.lever[..m * n]);
+        forward_substitute_columns(
+            &self.factor,
+            n,
+            &self.factor_reciprocal,
+            &mut self.lever[..m * n],
+        );
         let stride = m + n;
         let mut largest: f64 = 0.0;
         for r in 0..m {
@@ -221,7 +232,7 @@ impl Qp {
             }
             self.z[i] = value;
         }
-        forward_substitute(&self.factor, n, &mut self.z, 0);
+        forward_substitute(&self.factor, n, &self.factor_reciprocal, &mut self.z, 0);
         // The warm working set's rows; d starts at 0 with those variables on their bounds
         // (a bound-feasible point, and every step below keeps bound feasibility).
         self.fixed.clear();
@@ -471,7 +482,7 @@ impl Qp {
                 }
                 row[i] += shift;
             }
-            if cholesky_in_place(&mut self.factor[..n * n], n) {
+            if cholesky_in_place(&mut self.factor[..n * n], n, &mut self.factor_reciprocal) {
                 break;
             }
             if !use_fallback {
@@ -501,7 +512,7 @@ impl Qp {
         column.iter_mut().for_each(|v| *v = 0.0);
         column[i] = 1.0;
         // L^-1 e_i is zero above i.
-        forward_substitute(&self.factor, n, column, i);
+        forward_substitute(&self.factor, n, &self.factor_reciprocal, column, i);
         for other in 0..c {
             let value = dot(&before[other * n + i..(other + 1) * n], &column[i..]);
             self.schur[c * stride + other] = value;
@@ -558,19 +569,21 @@ impl Qp {
                 self.schur_factor[r * stride..r * stride + r + 1]
                     .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
             }
-            if !cholesky_rows(&mut self.schur_factor, stride, self.factored, k) {
+            let (factor, reciprocal) = (&mut self.schur_factor, &mut self.schur_reciprocal);
+            if !cholesky_rows(factor, stride, reciprocal, self.factored, k) {
                 // Rounding made S indefinite: regularise every row and refactor.
                 for r in 0..k {
-                    self.schur_factor[r * stride..r * stride + r + 1]
+                    factor[r * stride..r * stride + r + 1]
                         .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
-                    self.schur_factor[r * stride + r] += self.delta.max(1e-12);
+                    factor[r * stride + r] += self.delta.max(1e-12);
                 }
-                let _ = cholesky_rows(&mut self.schur_factor, stride, 0, k);
+                let _ = cholesky_rows(factor, stride, reciprocal, 0, k);
             }
             self.factored = k;
         }
-        forward_substitute_strided(&self.schur_factor, stride, k, &mut self.mu[..k], 0);
-        backward_substitute_strided(&self.schur_factor, stride, k, &mut self.mu[..k]);
+        let (factor, reciprocal) = (&self.schur_factor, &self.schur_reciprocal);
+        forward_substitute_strided(factor, stride, k, reciprocal, &mut self.mu[..k], 0);
+        backward_substitute_strided(factor, stride, k, reciprocal, &mut self.mu[..k]);
         // d = -L^-T (z + Y mu).
         self.work[..n].copy_from_slice(&self.z);
         for r in 0..k {
@@ -582,7 +595,12 @@ impl Qp {
                 *w += y * mu;
             }
         }
-        backward_substitute(&self.factor, n, &mut self.work[..n]);
+        backward_substitute(
+            &self.factor,
+            n,
+            &self.factor_reciprocal,
+            &mut self.work[..n],
+        );
         for i in 0..n {
             self.candidate[i] = -self.work[i];
         }
@@ -619,12 +637,14 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     (partial[0] + partial[1]) + (partial[2] + partial[3]) + tail
 }
 
-/// In-place Cholesky of the lower triangle of the k x k row-major `matrix` (L L').
+/// In-place Cholesky of the lower triangle of the k x k row-major `matrix` (L L'), with
+/// the reciprocals of L's diagonal into `reciprocal` (k): the substitutions multiply by
+/// them, since a division on their chain of dependent steps costs four multiplications.
 /// Returns false when a pivot is not positive.
 ///
 /// Column by column; the entries below a pivot are taken two rows at a time, so that each
 /// load of the pivot row serves two dot products (22 % faster at k = 30).
-pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize) -> bool {
+pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize, reciprocal: &mut [f64]) -> bool {
     for j in 0..k {
         let (_, rest) = matrix.split_at_mut(j * k);
         let (row_j, below) = rest.split_at_mut(k);
@@ -635,6 +655,7 @@ pub(crate) fn cholesky_in_place(matrix: &mut [f64], k: usize) -> bool {
         let pivot = diagonal.sqrt();
         let inverse = 1.0 / pivot;
         row_j[j] = pivot;
+        reciprocal[j] = inverse;
         let row_j = &row_j[..j];
         let mut pairs = below[..(k - j - 1) * k].chunks_exact_mut(2 * k);
         for pair in &mut pairs {
@@ -682,22 +703,27 @@ fn dot_pair(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
     )
 }
 
-/// Solves L y = x in place (L lower triangular, row-major k x k), given that x is zero
-/// before index `first`.
-pub(crate) fn forward_substitute(factor: &[f64], k: usize, x: &mut [f64], first: usize) {
-    forward_substitute_strided(factor, k, k, x, first);
+/// Solves L y = x in place (L lower triangular, row-major k x k, with its diagonal's
+/// reciprocals), given that x is zero before index `first`.
+pub(crate) fn forward_substitute(
+    factor: &[f64],
+    k: usize,
+    reciprocal: &[f64],
+    x: &mut [f64],
+    first: usize,
+) {
+    forward_substitute_strided(factor, k, k, reciprocal, x, first);
 }
 
 /// Solves L Y = X in place for the columns of X, each n long and stored one after the
 /// other: row by row across all the columns, so that their substitutions (each a chain
 /// of dependent steps) overlap.
-fn forward_substitute_columns(factor: &[f64], n: usize, columns: &mut [f64]) {
+fn forward_substitute_columns(factor: &[f64], n: usize, reciprocal: &[f64], columns: &mut [f64]) {
     for i in 0..n {
         let row = &factor[i * n..i * n + i];
-        let inverse = 1.0 / factor[i * n + i];
         for column in columns.chunks_exact_mut(n) {
             let value = column[i] - dot(row, &column[..i]);
-            column[i] = value * inverse;
+            column[i] = value * reciprocal[i];
         }
     }
 }
@@ -707,26 +733,33 @@ fn forward_substitute_strided(
     factor: &[f64],
     stride: usize,
     k: usize,
+    reciprocal: &[f64],
     x: &mut [f64],
     first: usize,
 ) {
     for i in first..k {
         let row = &factor[i * stride..i * stride + i];
         let value = x[i] - dot(&row[first..], &x[first..i]);
-        x[i] = value / factor[i * stride + i];
+        x[i] = value * reciprocal[i];
     }
 }
 
 /// Solves L' y = x in place.
-pub(crate) fn backward_substitute(factor: &[f64], k: usize, x: &mut [f64]) {
-    backward_substitute_strided(factor, k, k, x);
+pub(crate) fn backward_substitute(factor: &[f64], k: usize, reciprocal: &[f64], x: &mut [f64]) {
+    backward_substitute_strided(factor, k, k, reciprocal, x);
 }
 
 /// As [`backward_substitute`] with rows `stride` apart.
-fn backward_substitute_strided(factor: &[f64], stride: usize, k: usize, x: &mut [f64]) {
+fn backward_substitute_strided(
+    factor: &[f64],
+    stride: usize,
+    k: usize,
+    reciprocal: &[f64],
+    x: &mut [f64],
+) {
     // Column-oriented: once x_i is known, remove its share from the rows above.
     for i in (0..k).rev() {
-        x[i] /= factor[i * stride + i];
+        x[i] *= reciprocal[i];
         let value = x[i];
         let row = &factor[i * stride..i * stride + i];
         for (x, l) in x[..i].iter_mut().zip(row) {
@@ -736,22 +769,29 @@ fn backward_substitute_strided(factor: &[f64], stride: usize, k: usize, x: &mut 
 }
 
 /// Rows `from..to` of the Cholesky factor (lower triangle, rows `stride` apart) of the
-/// matrix whose lower triangle those rows hold, given rows `0..from` already factored.
-/// Returns false when a pivot is not positive.
-fn cholesky_rows(matrix: &mut [f64], stride: usize, from: usize, to: usize) -> bool {
+/// matrix whose lower triangle those rows hold, given rows `0..from` already factored,
+/// and their diagonal's reciprocals. Returns false when a pivot is not positive.
+fn cholesky_rows(
+    matrix: &mut [f64],
+    stride: usize,
+    reciprocal: &mut [f64],
+    from: usize,
+    to: usize,
+) -> bool {
     for j in from..to {
         let (done, rest) = matrix.split_at_mut(j * stride);
         let row_j = &mut rest[..j + 1];
         for p in 0..j {
-            let row_p = &done[p * stride..p * stride + p + 1];
-            let value = row_j[p] - dot(&row_j[..p], &row_p[..p]);
-            row_j[p] = value / row_p[p];
+            let row_p = &done[p * stride..p * stride + p];
+            let value = row_j[p] - dot(&row_j[..p], row_p);
+            row_j[p] = value * reciprocal[p];
         }
         let diagonal = row_j[j] - dot(&row_j[..j], &row_j[..j]);
         if diagonal.is_nan() || diagonal <= 0.0 || diagonal.is_infinite() {
             return false;
         }
         row_j[j] = diagonal.sqrt();
+        reciprocal[j] = 1.0 / row_j[j];
     }
     true
 }
