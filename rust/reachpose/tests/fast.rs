@@ -422,6 +422,55 @@ fn warm_start_after_a_small_move_is_cheap() {
     }
 }
 
+/// Live posing solves each frame from the last answer. A target moved back and forth must
+/// bring the posture back, not let it creep along a flat valley of the objective (a
+/// first step on the last frame's QP, tried, did: 1e-3 rad after 2,000 frames).
+#[test]
+fn warm_frames_back_and_forth_do_not_creep() {
+    let model = Model::default_model();
+    let (right, left) = hands(&model);
+    let mut solver = Solver::new(&model);
+    for set in paper::TARGET_SETS {
+        let home = Problem::new()
+            .with_target(right, set.right())
+            .with_target(left, set.left());
+        let mut moved = set.right();
+        moved[2] += 0.01;
+        let away = Problem::new()
+            .with_target(right, moved)
+            .with_target(left, set.left());
+        let mut q = solver.solve(&home, &fast()).unwrap().q;
+        let mut first_return: Option<Solution> = None;
+        for frame in 0..400 {
+            let problem = if frame % 2 == 0 { &away } else { &home };
+            let solution = solver
+                .solve(&problem.clone().with_initial(q.clone()), &fast())
+                .unwrap();
+            assert_eq!(
+                solution.status,
+                Status::Converged,
+                "set {} frame {frame}",
+                set.number
+            );
+            if frame % 2 == 1 {
+                let first = first_return.get_or_insert_with(|| solution.clone());
+                let creep = first
+                    .q
+                    .iter()
+                    .zip(&solution.q)
+                    .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+                assert!(
+                    creep < 1e-5,
+                    "set {} frame {frame}: crept {creep} rad",
+                    set.number
+                );
+                assert!(kkt_holds(&mut solver, problem, &solution));
+            }
+            q = solution.q;
+        }
+    }
+}
+
 #[test]
 fn no_targets_or_nothing_free() {
     let model = Model::default_model();
