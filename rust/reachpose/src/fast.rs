@@ -167,8 +167,11 @@ const STALLED_ITERATIONS: usize = 10;
 /// every posture of the earlier approaches, 0.2 cut it by 8 % more, for 99.25 / 99.29 %
 /// on seeds 12345 / 777 against 99.26 / 99.32 %, and 0.3 by 15 % for 99.21 / 99.27 %;
 /// spending that on more spread starts buys more agreement than a smaller distance does,
-/// see `COLD_STARTS`).
-const DUPLICATE_DISTANCE: f64 = 0.3;
+/// see `COLD_STARTS`; with 4 clamping rounds an approach step, on seeds 12345 / 777 /
+/// 2024 / 4242 (f05): 0.3 99.32 / 99.39 / 99.49 / 99.42 %, 0.35 -5 % for 99.32 / 99.38 /
+/// 99.48 / 99.42 %, 0.4 -7 % for 99.30 / 99.36 / 99.46 / 99.42 %, 0.5 -11 % for 99.22 /
+/// 99.28 / 99.36 / 99.34 %).
+const DUPLICATE_DISTANCE: f64 = 0.4;
 /// An optional run whose hands are within `JOIN_MISS` (m) and whose posture is within
 /// `JOIN_DISTANCE` (radians, every DOF) of an optimum already found is given up
 /// (measured: cold median -9 %, agreement 99.28 -> 99.26 %; 0.3 rad gained 2 % more
