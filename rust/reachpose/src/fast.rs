@@ -936,12 +936,13 @@ impl Context<'_> {
             RowsOf::KktCheck => &mut s.kkt_rows,
         };
         for (t, target) in self.targets.iter().enumerate() {
-            let jacobian = self.ws.jacobian(target.effector);
-            for axis in 0..3 {
-                let row = &mut rows[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
-                for (a, &i) in self.free.iter().enumerate() {
-                    row[a] = jacobian[(axis, i)];
-                }
+            // Column-major 3 x n: DOF i's column is entries 3i..3i + 3.
+            let jacobian = self.ws.jacobian(target.effector).as_slice();
+            let (x, rest) = rows[3 * t * nf..(3 * t + 3) * nf].split_at_mut(nf);
+            let (y, z) = rest.split_at_mut(nf);
+            for (a, &i) in self.free.iter().enumerate() {
+                let column = &jacobian[3 * i..3 * i + 3];
+                (x[a], y[a], z[a]) = (column[0], column[1], column[2]);
             }
         }
     }
