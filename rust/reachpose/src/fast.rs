@@ -334,8 +334,9 @@ impl Scratch {
 #[derive(Debug, Clone, Default)]
 struct PostureLog {
     postures: Vec<f64>,
-    /// The DOFs recorded, in their order in a record.
+    /// The DOFs recorded, in their order in a record, and the free DOFs it was sorted from.
     order: Vec<usize>,
+    sorted_from: Vec<usize>,
     /// The posture searched for, gathered in that order.
     probe: Vec<f64>,
     capacity: usize,
@@ -348,10 +349,17 @@ impl PostureLog {
 
     /// Empties the log for at most `capacity` postures of the DOFs `free`.
     fn clear(&mut self, model: &Model, free: &[usize], capacity: usize) {
-        let range = |i: usize| model.dofs()[i].upper - model.dofs()[i].lower;
-        self.order.clear();
-        self.order.extend_from_slice(free);
-        self.order.sort_by(|&a, &b| range(b).total_cmp(&range(a)));
+        // Sorted again only for other free DOFs (the order is a heuristic: any order of
+        // the same DOFs gives the same answers).
+        if self.sorted_from != free {
+            let range = |i: usize| model.dofs()[i].upper - model.dofs()[i].lower;
+            self.order.clear();
+            self.order.extend_from_slice(free);
+            self.order
+                .sort_unstable_by(|&a, &b| range(b).total_cmp(&range(a)).then(a.cmp(&b)));
+            self.sorted_from.clear();
+            self.sorted_from.extend_from_slice(free);
+        }
         self.postures.resize(capacity * free.len(), 0.0);
         self.probe.resize(free.len(), 0.0);
         self.capacity = capacity;
