@@ -802,14 +802,7 @@ impl Context<'_> {
             {
                 return oracle && self.kkt_holds_by_oracle(q);
             }
-            qp::forward_substitute(
-                &s.small[..m * m],
-                m,
-                &s.small_reciprocal,
-                &mut s.multipliers_kkt[..m],
-                0,
-            );
-            qp::backward_substitute(
+            qp::cholesky_solve(
                 &s.small[..m * m],
                 m,
                 &s.small_reciprocal,
@@ -1301,15 +1294,15 @@ impl Context<'_> {
     /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
     /// it (found in rounds, each adding those the last one pushed past; after
     /// `APPROACH_ROUNDS` the DOFs still past a limit are put on it, and the hands miss
-    /// the linearised targets by their share). The solution d_F = -D^-1 (g + J_F' lambda) needs only the m x m system
-    /// (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W - J_F D^-1 g_F. Its matrix and right
-    /// side are built once over every DOF; a round takes the newly clamped DOFs' shares
-    /// out (rank-one downdates), so a round costs one m x m factorisation, not a pass
-    /// over the rows. Returns false if the system is singular. Uses the gathered Jacobian
-    /// rows.
+    /// the linearised targets by their share). The solution d_F = -D^-1 (g + J_F' lambda)
+    /// needs only the m x m system (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W -
+    /// J_F D^-1 g_F. Its matrix and right side are built once over every DOF; a round
+    /// takes the newly clamped DOFs' shares out (rank-one downdates), so a round costs one
+    /// m x m factorisation, not a pass over the rows. Returns false if the system is
+    /// singular. Uses the gathered Jacobian rows.
     fn approach_step(&mut self, q: &[f64]) -> bool {
         // Scratch sized to the rows of one or two hands, so that the m x m work is
-        // unrolled (15 % faster than one size for all).
+        // unrolled (a step 15 % faster than with one size for all).
         match 3 * self.targets.len() {
             3 => self.approach_step_sized::<3>(q),
             6 => self.approach_step_sized::<6>(q),
@@ -1365,14 +1358,7 @@ impl Context<'_> {
             if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal) {
                 return false;
             }
-            qp::forward_substitute(
-                &s.small[..m * m],
-                m,
-                &s.small_reciprocal,
-                &mut lambda[..m],
-                0,
-            );
-            qp::backward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut lambda[..m]);
+            qp::cholesky_solve(&s.small[..m * m], m, &s.small_reciprocal, &mut lambda[..m]);
             // J' lambda, row by row (contiguous).
             let pull = &mut s.scaled_rows[..nf];
             pull.iter_mut().for_each(|p| *p = 0.0);
@@ -1467,8 +1453,7 @@ impl Context<'_> {
             return false;
         }
         y[..m].copy_from_slice(&s.trial_residual[..m]);
-        qp::forward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m], 0);
-        qp::backward_substitute(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m]);
+        qp::cholesky_solve(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m]);
         for a in 0..nf {
             s.correction[a] = if off(a) {
                 -(0..m)
@@ -1515,14 +1500,7 @@ impl Context<'_> {
             s.multipliers.iter_mut().for_each(|l| *l = 0.0);
             return;
         }
-        qp::forward_substitute(
-            &s.small[..m * m],
-            m,
-            &s.small_reciprocal,
-            &mut s.multipliers[..m],
-            0,
-        );
-        qp::backward_substitute(
+        qp::cholesky_solve(
             &s.small[..m * m],
             m,
             &s.small_reciprocal,

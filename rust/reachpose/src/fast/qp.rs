@@ -715,6 +715,13 @@ pub(crate) fn forward_substitute(
     forward_substitute_strided(factor, k, k, reciprocal, x, first);
 }
 
+/// Solves L L' y = x in place (L with its diagonal's reciprocals, as
+/// [`cholesky_in_place`] leaves them).
+pub(crate) fn cholesky_solve(factor: &[f64], k: usize, reciprocal: &[f64], x: &mut [f64]) {
+    forward_substitute(factor, k, reciprocal, x, 0);
+    backward_substitute(factor, k, reciprocal, x);
+}
+
 /// Solves L Y = X in place for the columns of X, each n long and stored one after the
 /// other: row by row across all the columns, so that their substitutions (each a chain
 /// of dependent steps) overlap.
