@@ -39,8 +39,10 @@
 //!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
-//! again), from where the SQP stopped, neutral and fixed spread postures: the least total
-//! miss and, among the postures achieving it, (nearly) the least displacement. The starts
+//! again), from where the SQP stopped, neutral and fixed spread postures, and once more
+//! from the closest of those with the DOFs on their neutral's limit (the elbows) moved
+//! into their range: the least total miss and, among the postures achieving it, (nearly)
+//! the least displacement. The starts
 //! are compared once their miss has settled; only the one kept is run on until its
 //! displacement has settled too (`LeastMiss`). If that
 //! reaches the targets after all, the SQP restarts from there; otherwise the answer is
@@ -541,6 +543,15 @@ impl Context<'_> {
                     closest_miss = miss;
                 }
             }
+            // A DOF whose neutral is on a limit (an elbow) left on it can hold a hand short
+            // of a target the hand reaches with it bent: once more from the closest
+            // posture with those DOFs moved into their range.
+            if self.largest_miss_at(&closest) > goal
+                && self.moved_off_neutral_limits(&closest, &mut q)
+                && self.least_miss(&mut q, LeastMiss::Miss) < closest_miss
+            {
+                closest.copy_from_slice(&q);
+            }
             if self.largest_miss_at(&closest) <= goal {
                 // Reachable after all: the first run lost its way. Start again from there.
                 reached = true;
@@ -636,6 +647,26 @@ impl Context<'_> {
                 q[i] = d.upper - inward;
             }
         }
+    }
+
+    /// `from` into `q` with the free DOFs that sit on the limit their neutral is on moved
+    /// `DESIGNED_START_INWARD` of their range into it (as [`Self::designed_start`] does
+    /// from neutral). Returns whether any was.
+    fn moved_off_neutral_limits(&self, from: &[f64], q: &mut [f64]) -> bool {
+        q.copy_from_slice(from);
+        let mut moved = false;
+        for &i in self.free {
+            let d = &self.model.dofs()[i];
+            let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
+            if d.neutral <= d.lower && q[i] <= d.lower {
+                q[i] = d.lower + inward;
+                moved = true;
+            } else if d.neutral >= d.upper && q[i] >= d.upper {
+                q[i] = d.upper - inward;
+                moved = true;
+            }
+        }
+        moved
     }
 
     /// The index of the first effector whose support holds DOF `i` (0 if none does).

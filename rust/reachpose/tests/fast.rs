@@ -185,6 +185,12 @@ fn unreachable_targets_miss_as_the_reference_does() {
     let model = Model::default_model();
     let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
+    // Paper set 2 with the right target 1.5 m further out: every start's least-miss run
+    // ended with the left elbow straight on its limit, the left hand 3.5 cm short of a
+    // target it reaches with the elbow bent (the total miss 8 mm above the reference's).
+    let set = paper::TARGET_SETS[1];
+    let mut far = set.right();
+    far[0] += 1.5;
     let problems = [
         Problem::new().with_target(right, [-2.0, 0.3, 0.5]),
         Problem::new()
@@ -193,6 +199,9 @@ fn unreachable_targets_miss_as_the_reference_does() {
         Problem::new()
             .with_target(right, [-2.0, 0.0, 0.0])
             .with_target(left, [2.0, 0.0, 0.0]),
+        Problem::new()
+            .with_target(right, far)
+            .with_target(left, set.left()),
     ];
     for problem in &problems {
         let oracle = solver.solve(problem, &reference()).unwrap();
