@@ -42,9 +42,8 @@
 //! again), from where the SQP stopped, neutral and fixed spread postures, and once more
 //! from the closest of those with the DOFs on their neutral's limit (the elbows) moved
 //! into their range: the least total miss and, among the postures achieving it, (nearly)
-//! the least displacement. The starts
-//! are compared once their miss has settled; only the one kept is run on until its
-//! displacement has settled too (`LeastMiss`). If that
+//! the least displacement. The starts are compared once their miss has settled; only the
+//! one kept is run on until its displacement has settled too (`LeastMiss`). If that
 //! reaches the targets after all, the SQP restarts from there; otherwise the answer is
 //! `unreachable`.
 //!
@@ -120,7 +119,9 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// 6 keeps a margin over the 99% of issue 3 on every seed tried).
 const COLD_STARTS: usize = 6;
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
-/// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse).
+/// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse; again with
+/// the 4-round approach on five seeds: 0.3 as close in agreement, slower on two of them;
+/// 0.2 0.2 % lower).
 const COLD_SPREAD: f64 = 0.5;
 /// Further spread postures (uniform within the limits: these converge more often) tried
 /// when no run has converged.
@@ -446,6 +447,19 @@ enum SqpEnd {
     Stopped(&'static str),
 }
 
+/// For a DOF whose neutral is on a limit (an elbow): `DESIGNED_START_INWARD` of its range
+/// into it from there.
+fn off_neutral_limit(d: &crate::model::Dof) -> Option<f64> {
+    let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
+    if d.neutral <= d.lower {
+        Some(d.lower + inward)
+    } else if d.neutral >= d.upper {
+        Some(d.upper - inward)
+    } else {
+        None
+    }
+}
+
 /// `value` within the DOF's limits, on a limit if within `SNAP` of it.
 fn snap_to_limits(dof: &crate::model::Dof, value: f64) -> f64 {
     if value <= dof.lower + SNAP {
@@ -636,16 +650,10 @@ impl Context<'_> {
         q.copy_from_slice(start);
         for &i in self.free {
             let d = &self.model.dofs()[i];
-            q[i] = d.neutral;
-            if (k >> self.chain_of(i)) & 1 == 1 {
-                continue;
-            }
-            let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
-            if d.neutral <= d.lower {
-                q[i] = d.lower + inward;
-            } else if d.neutral >= d.upper {
-                q[i] = d.upper - inward;
-            }
+            q[i] = match off_neutral_limit(d) {
+                Some(value) if (k >> self.chain_of(i)) & 1 == 0 => value,
+                _ => d.neutral,
+            };
         }
     }
 
@@ -657,12 +665,11 @@ impl Context<'_> {
         let mut moved = false;
         for &i in self.free {
             let d = &self.model.dofs()[i];
-            let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
-            if d.neutral <= d.lower && q[i] <= d.lower {
-                q[i] = d.lower + inward;
-                moved = true;
-            } else if d.neutral >= d.upper && q[i] >= d.upper {
-                q[i] = d.upper - inward;
+            // Still on the limit its neutral is on.
+            if let Some(value) = off_neutral_limit(d)
+                && q[i] == d.neutral
+            {
+                q[i] = value;
                 moved = true;
             }
         }

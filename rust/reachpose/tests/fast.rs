@@ -31,6 +31,14 @@ fn hands(model: &Model) -> (usize, usize) {
     )
 }
 
+/// Paper target set `set`, both hands.
+fn paper_problem(model: &Model, set: &paper::TargetSet) -> Problem {
+    let (right, left) = hands(model);
+    Problem::new()
+        .with_target(right, set.right())
+        .with_target(left, set.left())
+}
+
 fn reachable_problem(model: &Model, q: &[f64]) -> Problem {
     let (right, left) = hands(model);
     let p = kinematics::effector_positions(model, q);
@@ -99,12 +107,9 @@ fn position_hessian_matches_finite_differences() {
 #[test]
 fn paper_sets_match_the_reference() {
     let model = Model::default_model();
-    let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
     for set in paper::TARGET_SETS {
-        let problem = Problem::new()
-            .with_target(right, set.right())
-            .with_target(left, set.left());
+        let problem = paper_problem(&model, &set);
         let oracle = solver.solve(&problem, &reference()).unwrap();
         let answer = solver.solve(&problem, &fast()).unwrap();
         assert_sane(&model, &answer);
@@ -407,9 +412,7 @@ fn warm_start_after_a_small_move_is_cheap() {
     let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
     for set in paper::TARGET_SETS {
-        let problem = Problem::new()
-            .with_target(right, set.right())
-            .with_target(left, set.left());
+        let problem = paper_problem(&model, &set);
         let first = solver.solve(&problem, &fast()).unwrap();
         assert_eq!(first.status, Status::Converged);
         let mut moved = set.right();
@@ -440,9 +443,7 @@ fn warm_frames_back_and_forth_do_not_creep() {
     let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
     for set in paper::TARGET_SETS {
-        let home = Problem::new()
-            .with_target(right, set.right())
-            .with_target(left, set.left());
+        let home = paper_problem(&model, &set);
         let mut moved = set.right();
         moved[2] += 0.01;
         let away = Problem::new()

@@ -705,13 +705,7 @@ fn dot_pair(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
 
 /// Solves L y = x in place (L lower triangular, row-major k x k, with its diagonal's
 /// reciprocals), given that x is zero before index `first`.
-pub(crate) fn forward_substitute(
-    factor: &[f64],
-    k: usize,
-    reciprocal: &[f64],
-    x: &mut [f64],
-    first: usize,
-) {
+fn forward_substitute(factor: &[f64], k: usize, reciprocal: &[f64], x: &mut [f64], first: usize) {
     forward_substitute_strided(factor, k, k, reciprocal, x, first);
 }
 
@@ -752,7 +746,7 @@ fn forward_substitute_strided(
 }
 
 /// Solves L' y = x in place.
-pub(crate) fn backward_substitute(factor: &[f64], k: usize, reciprocal: &[f64], x: &mut [f64]) {
+fn backward_substitute(factor: &[f64], k: usize, reciprocal: &[f64], x: &mut [f64]) {
     backward_substitute_strided(factor, k, k, reciprocal, x);
 }
 
