@@ -39,6 +39,16 @@ fn paper_problem(model: &Model, set: &paper::TargetSet) -> Problem {
         .with_target(left, set.left())
 }
 
+/// Paper target set `set` with the right target moved 1 cm up: the warm-start move.
+fn paper_problem_right_raised(model: &Model, set: &paper::TargetSet) -> Problem {
+    let (right, left) = hands(model);
+    let mut moved = set.right();
+    moved[2] += 0.01;
+    Problem::new()
+        .with_target(right, moved)
+        .with_target(left, set.left())
+}
+
 fn reachable_problem(model: &Model, q: &[f64]) -> Problem {
     let (right, left) = hands(model);
     let p = kinematics::effector_positions(model, q);
@@ -409,18 +419,12 @@ fn locked_dofs_stay_put_after_a_free_solve_moved_them() {
 #[test]
 fn warm_start_after_a_small_move_is_cheap() {
     let model = Model::default_model();
-    let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
     for set in paper::TARGET_SETS {
         let problem = paper_problem(&model, &set);
         let first = solver.solve(&problem, &fast()).unwrap();
         assert_eq!(first.status, Status::Converged);
-        let mut moved = set.right();
-        moved[2] += 0.01;
-        let next = Problem::new()
-            .with_target(right, moved)
-            .with_target(left, set.left())
-            .with_initial(first.q.clone());
+        let next = paper_problem_right_raised(&model, &set).with_initial(first.q.clone());
         let warm = solver.solve(&next, &fast()).unwrap();
         assert_eq!(warm.status, Status::Converged, "{:?}", warm.message);
         assert!(
@@ -440,15 +444,10 @@ fn warm_start_after_a_small_move_is_cheap() {
 #[test]
 fn warm_frames_back_and_forth_do_not_creep() {
     let model = Model::default_model();
-    let (right, left) = hands(&model);
     let mut solver = Solver::new(&model);
     for set in paper::TARGET_SETS {
         let home = paper_problem(&model, &set);
-        let mut moved = set.right();
-        moved[2] += 0.01;
-        let away = Problem::new()
-            .with_target(right, moved)
-            .with_target(left, set.left());
+        let away = paper_problem_right_raised(&model, &set);
         let mut q = solver.solve(&home, &fast()).unwrap().q;
         let mut first_return: Option<Solution> = None;
         for frame in 0..400 {
