@@ -82,8 +82,9 @@ fn main() {
         Some(name) => Model::builtin(name).unwrap(),
         None => Model::from_json(&std::fs::read_to_string(&model_choice).unwrap()).unwrap(),
     };
-    let right = model.effector_index("right_hand").unwrap();
-    let left = model.effector_index("left_hand").unwrap();
+    // A model without the default hands' names: its first two end-effectors.
+    let right = model.effector_index("right_hand").unwrap_or(0);
+    let left = model.effector_index("left_hand").unwrap_or(1);
 
     let mut problems: Vec<(String, Problem)> = paper::TARGET_SETS
         .iter()

@@ -26,8 +26,9 @@
 //! tolerance.
 //!
 //! Several starts. A cold start (every free DOF at neutral) runs the SQP from
-//! `DESIGNED_STARTS` designed postures — neutral with the DOFs that sit on a limit there
-//! (the elbows) moved into their range or not, hand by hand — and from `COLD_STARTS`
+//! `DESIGNED_STARTS` designed postures — neutral with the DOFs that straighten their
+//! chain at a limit (the elbows, found from the model's geometry) on that limit or bent
+//! off it, hand by hand — and from `COLD_STARTS`
 //! fixed spread postures, and keeps the lowest objective among the converged runs: the
 //! problem has many local optima (which way the spine twists, flexion or abduction of
 //! the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
@@ -40,8 +41,8 @@
 //! If the SQP cannot reach the targets, a least-miss phase minimises
 //! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
 //! again), from where the SQP stopped, neutral and fixed spread postures, and once more
-//! from the closest of those with the DOFs on their neutral's limit (the elbows) moved
-//! into their range: the least total miss and, among the postures achieving it, (nearly)
+//! from the closest of those with the DOFs left straight on their limit (the elbows)
+//! bent off it: the least total miss and, among the postures achieving it, (nearly)
 //! the least displacement. The starts are compared once their miss has settled; only the
 //! one kept is run on until its displacement has settled too (`LeastMiss`). If that
 //! reaches the targets after all, the SQP restarts from there; otherwise the answer is
@@ -99,9 +100,9 @@ const MIN_TRUST_RADIUS: f64 = 1e-3;
 /// leave a DOF the QP put on its limit a hair off it.
 const SNAP: f64 = 1e-12;
 /// Designed cold starts (see `Context::designed_start`): every combination of the two
-/// hands' chains with their at-limit DOFs at neutral or moved into their range.
+/// hands' chains with their straightening DOFs (elbows) straight or bent.
 const DESIGNED_STARTS: usize = 4;
-/// How far a designed start moves a DOF whose neutral is on a limit into its range (a
+/// How far a designed start bends a DOF off the limit where it straightens its chain (a
 /// fraction of the range; measured on 10,000 random reachable targets, single start: 0.3
 /// 94.5%, 0.45 94.8%, 0.6 94.9% of answers within 1e-4 of the reference's or lower, against
 /// 88.9% from neutral itself).
@@ -447,17 +448,26 @@ enum SqpEnd {
     Stopped(&'static str),
 }
 
-/// For a DOF whose neutral is on a limit (an elbow): `DESIGNED_START_INWARD` of its range
-/// into it from there.
-fn off_neutral_limit(d: &crate::model::Dof) -> Option<f64> {
+/// The limit at which a DOF straightens its chain (an elbow, see
+/// [`Model::straightening_limit`]) and the value `DESIGNED_START_INWARD` of its range
+/// into it from there, if it has one.
+fn straight_limit(model: &Model, i: usize) -> Option<StraightLimit> {
+    let d = &model.dofs()[i];
     let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
-    if d.neutral <= d.lower {
-        Some(d.lower + inward)
-    } else if d.neutral >= d.upper {
-        Some(d.upper - inward)
-    } else {
-        None
-    }
+    model.straightening_limit(i).map(|limit| StraightLimit {
+        limit,
+        bent: if limit == d.lower {
+            limit + inward
+        } else {
+            limit - inward
+        },
+    })
+}
+
+/// See [`straight_limit`].
+struct StraightLimit {
+    limit: f64,
+    bent: f64,
 }
 
 /// `value` within the DOF's limits, on a limit if within `SNAP` of it.
@@ -557,11 +567,11 @@ impl Context<'_> {
                     closest_miss = miss;
                 }
             }
-            // A DOF whose neutral is on a limit (an elbow) left on it can hold a hand short
-            // of a target the hand reaches with it bent: once more from the closest
-            // posture with those DOFs moved into their range.
+            // A DOF left straight on its limit (an elbow) can hold a hand short of a
+            // target the hand reaches with it bent: once more from the closest posture
+            // with those DOFs bent.
             if self.largest_miss_at(&closest) > goal
-                && self.moved_off_neutral_limits(&closest, &mut q)
+                && self.bent_off_straight_limits(&closest, &mut q)
                 && self.least_miss(&mut q, LeastMiss::Miss) < closest_miss
             {
                 closest.copy_from_slice(&q);
@@ -589,7 +599,7 @@ impl Context<'_> {
         // (Stopping once a few runs agree on the best objective was measured: it loses a
         // third of the gain, as several starts often share a poor optimum.)
         let extra = if cold { COLD_STARTS } else { 0 };
-        let varied = self.chains_with_dofs_at_limit();
+        let varied = self.chains_with_straightening_dofs();
         self.skip_duplicates = true;
         for k in 1..designed {
             if k & !varied != 0 {
@@ -641,35 +651,34 @@ impl Context<'_> {
         }
     }
 
-    /// Designed cold start `k` into `q`: neutral, with the free DOFs whose neutral is on
-    /// a limit (the elbows: from a straight arm, a singular posture, the SQP tends to
-    /// keep the arm straight) moved `DESIGNED_START_INWARD` of their range into it or
-    /// left there, chain by chain: bit e of k set leaves those of effector e's chain (the
-    /// first effector whose support holds the DOF) on their limit. k = 0 moves them all.
+    /// Designed cold start `k` into `q`: neutral, with the free DOFs that straighten their
+    /// chain at a limit (the elbows: from a straight arm, a singular posture, the SQP
+    /// tends to keep the arm straight, and the optimum often has it so) bent
+    /// `DESIGNED_START_INWARD` of their range off it or put on it, chain by chain: bit e
+    /// of k set puts those of effector e's chain (the first effector whose support holds
+    /// the DOF) on their limit. k = 0 bends them all.
     fn designed_start(&self, k: usize, start: &[f64], q: &mut [f64]) {
         q.copy_from_slice(start);
         for &i in self.free {
-            let d = &self.model.dofs()[i];
-            q[i] = match off_neutral_limit(d) {
-                Some(value) if (k >> self.chain_of(i)) & 1 == 0 => value,
-                _ => d.neutral,
+            q[i] = match straight_limit(self.model, i) {
+                Some(straight) if (k >> self.chain_of(i)) & 1 == 0 => straight.bent,
+                Some(straight) => straight.limit,
+                None => self.model.dofs()[i].neutral,
             };
         }
     }
 
-    /// `from` into `q` with the free DOFs that sit on the limit their neutral is on moved
-    /// `DESIGNED_START_INWARD` of their range into it (as [`Self::designed_start`] does
-    /// from neutral). Returns whether any was.
-    fn moved_off_neutral_limits(&self, from: &[f64], q: &mut [f64]) -> bool {
+    /// `from` into `q` with the free DOFs that sit straight on their straightening limit
+    /// bent off it (as [`Self::designed_start`] bends them). Returns whether any was.
+    fn bent_off_straight_limits(&self, from: &[f64], q: &mut [f64]) -> bool {
         q.copy_from_slice(from);
         let mut moved = false;
         for &i in self.free {
-            let d = &self.model.dofs()[i];
-            // Still on the limit its neutral is on.
-            if let Some(value) = off_neutral_limit(d)
-                && q[i] == d.neutral
+            // Still straight on that limit.
+            if let Some(straight) = straight_limit(self.model, i)
+                && q[i] == straight.limit
             {
-                q[i] = value;
+                q[i] = straight.bent;
                 moved = true;
             }
         }
@@ -685,14 +694,13 @@ impl Context<'_> {
             .unwrap_or(0)
     }
 
-    /// Bit e set when effector e's chain has a free DOF whose neutral is on a limit: the
-    /// designed starts that differ from one another.
-    fn chains_with_dofs_at_limit(&self) -> usize {
+    /// Bit e set when effector e's chain has a free DOF that straightens it at a limit:
+    /// the designed starts that differ from one another.
+    fn chains_with_straightening_dofs(&self) -> usize {
         let mut mask = 0;
         for &i in self.free {
-            let d = &self.model.dofs()[i];
             let chain = self.chain_of(i);
-            if (d.neutral <= d.lower || d.neutral >= d.upper) && chain < usize::BITS as usize {
+            if self.model.straightening_limit(i).is_some() && chain < usize::BITS as usize {
                 mask |= 1 << chain;
             }
         }

@@ -174,6 +174,68 @@ pub fn frame_transforms(model: &Model, q: &[f64]) -> Vec<IsometryMatrix3<f64>> {
     ws.world
 }
 
+/// How nearly in line (radians short of a straight angle) a joint, the joint before it
+/// and an end-effector must be for the joint to count as straightening the chain, and
+/// how nearly across the joint's axis the line must run.
+const STRAIGHT_ANGLE: f64 = 0.1;
+/// The shortest lever (m, from the joint axis) that makes a straight angle meaningful.
+const MIN_LEVER: f64 = 0.02;
+
+/// Per DOF, the limit at which it straightens the chain of an end-effector it moves, if
+/// it has one: an elbow at full extension, where the joint before it, its axis and the
+/// hand are in a line across its axis with the other DOFs at neutral. The joint
+/// before it is the nearest one up the chain whose axis point is `MIN_LEVER` off this
+/// axis (for an elbow, the shoulder). From such a limit (a singular posture) local
+/// solvers tend to keep the arm straight, and the optimum often has it there: the fast
+/// solver starts both from it and from the joint bent into its range.
+pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<f64>> {
+    let mut ws = Workspace::new(model);
+    let mut q = model.neutral();
+    let mut limits = vec![None; model.dof_count()];
+    for (i, dof) in model.dofs().iter().enumerate() {
+        for limit in [dof.lower, dof.upper] {
+            q[i] = limit;
+            forward_kinematics(model, &mut ws, &q);
+            let straight = model.effectors().iter().enumerate().any(|(e, effector)| {
+                let Some(at) = effector.chain.iter().position(|&k| k == i) else {
+                    return false;
+                };
+                let axis = ws.joint_axes[i];
+                let origin = ws.joint_origins[i];
+                // Seen along the axis: the offsets from it, projected on its normal plane.
+                let off_axis = |p: Vector3<f64>| {
+                    let offset = p - origin;
+                    offset - axis * axis.dot(&offset)
+                };
+                let hand = ws.effector_positions[e];
+                let before = effector.chain[..at]
+                    .iter()
+                    .rev()
+                    .map(|&k| ws.joint_origins[k])
+                    .find(|&p| off_axis(p).norm() >= MIN_LEVER);
+                match before {
+                    Some(before) if off_axis(hand).norm() >= MIN_LEVER => {
+                        // In line through the axis, and across it: the segment from the
+                        // joint before to the hand lies in the axis' normal plane (a hinge,
+                        // not a turn about a line along the limb).
+                        let across = (off_axis(before) - off_axis(hand)).norm();
+                        off_axis(before).angle(&off_axis(hand))
+                            >= std::f64::consts::PI - STRAIGHT_ANGLE
+                            && across >= STRAIGHT_ANGLE.cos() * (before - hand).norm()
+                    }
+                    _ => false,
+                }
+            });
+            if straight {
+                limits[i] = Some(limit);
+                break;
+            }
+        }
+        q[i] = dof.neutral;
+    }
+    limits
+}
+
 /// Adds `sum_k weight_k * d^2 x_k / (dq dq)` — the second derivatives of end-effector
 /// `effector`'s position contracted with `weight` — into `hessian` (dof_count x
 /// dof_count), using the joint axes and Jacobian of the last [`forward_kinematics`] and

@@ -229,6 +229,9 @@ pub struct Model {
     dofs: Vec<Dof>,
     frames: Vec<Frame>,
     effectors: Vec<Effector>,
+    /// Per DOF, the limit at which it straightens an effector's chain (see
+    /// `kinematics::straightening_limits`): derived from the rest, once.
+    straightening: Vec<Option<f64>>,
 }
 
 /// The built-in models, by name, embedded in the binary.
@@ -458,13 +461,16 @@ impl Model {
             });
         }
 
-        Ok(Model {
+        let mut model = Model {
             name: file.name.clone(),
             description: file.description.clone(),
             dofs,
             frames,
             effectors,
-        })
+            straightening: Vec::new(),
+        };
+        model.straightening = crate::kinematics::straightening_limits(&model);
+        Ok(model)
     }
 
     /// The model as a `reachpose-model/1` file.
@@ -554,6 +560,11 @@ impl Model {
         self.effectors.iter().position(|e| e.name == name)
     }
 
+    /// The limit at which DOF `dof` straightens the chain of an effector it moves (an
+    /// elbow at full extension), if it has one.
+    pub fn straightening_limit(&self, dof: usize) -> Option<f64> {
+        self.straightening[dof]
+    }
     /// The neutral posture.
     pub fn neutral(&self) -> Vec<f64> {
         self.dofs.iter().map(|d| d.neutral).collect()

@@ -170,6 +170,46 @@ fn a_straight_elbow_at_neutral_does_not_trap_a_cold_solve() {
     }
 }
 
+/// The repository's variant model (other names, 29 DOFs, three end-effectors) with its
+/// elbows bent 0.5 rad at neutral, a fifth of their range.
+fn variant_with_bent_elbows() -> Model {
+    let mut file = Model::from_json(include_str!("data/variant.json"))
+        .unwrap()
+        .to_file();
+    for dof in &mut file.dofs {
+        if dof.name.ends_with("elbow_flexion") {
+            dof.neutral = 0.5;
+        }
+    }
+    Model::compile(&file).unwrap()
+}
+
+#[test]
+fn an_elbow_bent_at_neutral_is_still_tried_straight() {
+    // Rows 259, 332 and 357 of seed 31: the reference's optima have an arm straight on
+    // its elbow limit. When only elbows whose neutral sat on that limit got a straight
+    // and a bent start, every start ended 5-22 % above it.
+    let model = variant_with_bent_elbows();
+    let (grip, other_grip) = (0, 1);
+    let mut solver = Solver::new(&model);
+    let mut rng = Lcg(31);
+    let postures: Vec<Vec<f64>> = (0..358).map(|_| rng.posture(&model)).collect();
+    for row in [259, 332, 357] {
+        let problem =
+            reachpose::sampling::reachable_problem(&model, &postures[row], &[grip, other_grip]);
+        let oracle = solver.solve(&problem, &reference()).unwrap();
+        let answer = solver.solve(&problem, &fast()).unwrap();
+        assert_eq!(answer.status, Status::Converged, "row {row}");
+        assert!(
+            answer.objective <= oracle.objective * (1.0 + 1e-4),
+            "row {row}: fast {} reference {}",
+            answer.objective,
+            oracle.objective
+        );
+        assert!(kkt_holds(&mut solver, &problem, &answer));
+    }
+}
+
 #[test]
 fn random_reachable_targets_converge_with_kkt() {
     let model = Model::default_model();

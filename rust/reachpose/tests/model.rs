@@ -374,3 +374,35 @@ fn empty_models_are_rejected() {
     file.end_effectors.clear();
     assert!(matches!(compile_err(&file), ModelError::Empty { .. }));
 }
+
+#[test]
+fn the_elbows_straighten_their_arms_at_their_limit() {
+    let straightening = |model: &Model| -> Vec<(String, f64)> {
+        (0..model.dof_count())
+            .filter_map(|i| {
+                model
+                    .straightening_limit(i)
+                    .map(|limit| (model.dofs()[i].name.clone(), limit))
+            })
+            .collect()
+    };
+    for name in ["m50", "f05", "m95"] {
+        let expected = vec![
+            ("right_elbow_flexion".to_string(), 0.0),
+            ("left_elbow_flexion".to_string(), 0.0),
+        ];
+        assert_eq!(straightening(&Model::builtin(name).unwrap()), expected);
+    }
+    // A matter of geometry, not of where neutral is: the variant's elbows rest bent.
+    let mut file = Model::from_json(VARIANT).unwrap().to_file();
+    for dof in &mut file.dofs {
+        if dof.name.ends_with("elbow_flexion") {
+            dof.neutral = 1.0;
+        }
+    }
+    let expected = vec![
+        ("r_elbow_flexion".to_string(), 0.0),
+        ("l_elbow_flexion".to_string(), 0.0),
+    ];
+    assert_eq!(straightening(&Model::compile(&file).unwrap()), expected);
+}
