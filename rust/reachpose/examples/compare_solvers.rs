@@ -3,7 +3,8 @@
 //! limits), and prints the issue-3 figures.
 //!
 //! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`, on the
-//! default model or `MODEL=builtin:NAME` / `MODEL=path/to/model.json`.
+//! default model or `MODEL=builtin:NAME` / `MODEL=path/to/model.json`
+//! (`EFFECTORS=name,name,...` for other end-effectors than the two hands).
 
 use rayon::prelude::*;
 use reachpose::sampling::{Lcg, reachable_problem};
@@ -97,9 +98,21 @@ fn main() {
             )
         })
         .collect();
+    // EFFECTORS=a,b,c targets those end-effectors in the random rows (default: the hands).
+    let effectors: Vec<usize> = match std::env::var("EFFECTORS") {
+        Ok(names) => names
+            .split(',')
+            .map(|name| {
+                model
+                    .effector_index(name)
+                    .expect("an effector of the model")
+            })
+            .collect(),
+        Err(_) => vec![right, left],
+    };
     let mut rng = Lcg(seed);
     for i in 0..rows {
-        let problem = reachable_problem(&model, &rng.posture(&model), &[right, left]);
+        let problem = reachable_problem(&model, &rng.posture(&model), &effectors);
         problems.push((format!("random {i}"), problem));
     }
 
@@ -114,11 +127,14 @@ fn main() {
     // The reference's answers do not change while the fast solver is worked on: with
     // REFERENCE_CACHE=path they are read from (or written to) that file.
     let cache_path = std::env::var_os("REFERENCE_CACHE").map(|p| {
-        let tag = if model_choice == "builtin:m50" {
+        let mut tag = if model_choice == "builtin:m50" {
             String::new()
         } else {
             format!(".{}", model.name())
         };
+        if let Ok(names) = std::env::var("EFFECTORS") {
+            tag += &format!(".{}", names.replace(',', "+"));
+        }
         format!("{}{tag}.{rows}.{seed}", p.to_string_lossy())
     });
     let cached: Option<Vec<Summary>> = cache_path
