@@ -289,6 +289,12 @@ def test_nan_target_raises_the_engine_message(model: reachpose.Model) -> None:
     assert str(raised.value) == 'target for "right_hand": x is not a finite number (NaN)'
     with pytest.raises(ValueError, match=r'"left_hand": z is not a finite number \(inf\)'):
         model.solve(left=(0.3, 0.0, np.inf))
+    # Finite but absurd: every squared miss would overflow.
+    with pytest.raises(ValueError, match=r'"right_hand": y = 1e300 m is farther out'):
+        model.solve(right=(0.3, 1e300, 0.3))
+    far_row = r'^row 1: target for "right_hand": y = 1e300 m is farther out'
+    with pytest.raises(ValueError, match=far_row):
+        reachpose.solve_batch(model, right=np.array([RIGHT_M, (0.3, 1e300, 0.3)]))
 
 
 @pytest.mark.parametrize(

@@ -170,6 +170,15 @@ pub enum SolveError {
         axis: &'static str,
         value: f64,
     },
+    #[error(
+        "target for {effector:?}: {axis} = {value:e} m is farther out than any target can be \
+         ({MAX_TARGET_COORDINATE:e} m)"
+    )]
+    TargetTooFar {
+        effector: String,
+        axis: &'static str,
+        value: f64,
+    },
     #[error("initial posture has {found} values; the model has {expected} dofs")]
     InitialLength { expected: usize, found: usize },
     #[error("initial posture: dof {dof:?} is not a finite number ({value})")]
@@ -431,6 +440,11 @@ impl<'m> Solver<'m> {
     }
 }
 
+/// The largest target coordinate (m) a solve accepts: far beyond any reach, and small
+/// enough that squared distances cannot overflow (a target at 1e300 m made every miss
+/// infinite, and the answer and its reported error meaningless).
+pub const MAX_TARGET_COORDINATE: f64 = 1e6;
+
 fn validate(model: &Model, problem: &Problem, options: &SolveOptions) -> Result<(), SolveError> {
     if !(options.tolerance.is_finite() && options.tolerance > 0.0) {
         return Err(SolveError::BadTolerance(options.tolerance));
@@ -454,6 +468,13 @@ fn validate(model: &Model, problem: &Problem, options: &SolveOptions) -> Result<
         for (axis, value) in ["x", "y", "z"].into_iter().zip(t.position.iter()) {
             if !value.is_finite() {
                 return Err(SolveError::NonFiniteTarget {
+                    effector: effector.name.clone(),
+                    axis,
+                    value: *value,
+                });
+            }
+            if value.abs() > MAX_TARGET_COORDINATE {
+                return Err(SolveError::TargetTooFar {
                     effector: effector.name.clone(),
                     axis,
                     value: *value,

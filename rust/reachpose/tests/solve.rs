@@ -352,6 +352,11 @@ fn bad_input_is_an_error_naming_what_is_wrong() {
             "y",
         ),
         (
+            Problem::new().with_target(r, [0.0, 0.0, -1e300]),
+            options(),
+            "z = -1e300",
+        ),
+        (
             Problem::new().with_target(7, [0.0, 0.0, 0.0]),
             options(),
             "7",
