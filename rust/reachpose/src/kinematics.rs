@@ -196,37 +196,7 @@ pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<f64>> {
         for limit in [dof.lower, dof.upper] {
             q[i] = limit;
             forward_kinematics(model, &mut ws, &q);
-            let straight = model.effectors().iter().enumerate().any(|(e, effector)| {
-                let Some(at) = effector.chain.iter().position(|&k| k == i) else {
-                    return false;
-                };
-                let axis = ws.joint_axes[i];
-                let origin = ws.joint_origins[i];
-                // Seen along the axis: the offsets from it, projected on its normal plane.
-                let off_axis = |p: Vector3<f64>| {
-                    let offset = p - origin;
-                    offset - axis * axis.dot(&offset)
-                };
-                let hand = ws.effector_positions[e];
-                let before = effector.chain[..at]
-                    .iter()
-                    .rev()
-                    .map(|&k| ws.joint_origins[k])
-                    .find(|&p| off_axis(p).norm() >= MIN_LEVER);
-                match before {
-                    Some(before) if off_axis(hand).norm() >= MIN_LEVER => {
-                        // In line through the axis, and across it: the segment from the
-                        // joint before to the hand lies in the axis' normal plane (a hinge,
-                        // not a turn about a line along the limb).
-                        let across = (off_axis(before) - off_axis(hand)).norm();
-                        off_axis(before).angle(&off_axis(hand))
-                            >= std::f64::consts::PI - STRAIGHT_ANGLE
-                            && across >= STRAIGHT_ANGLE.cos() * (before - hand).norm()
-                    }
-                    _ => false,
-                }
-            });
-            if straight {
+            if (0..model.effector_count()).any(|e| straightens(model, &ws, i, e)) {
                 limits[i] = Some(limit);
                 break;
             }
@@ -234,6 +204,39 @@ pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<f64>> {
         q[i] = dof.neutral;
     }
     limits
+}
+
+/// Whether DOF `i`'s joint, the joint before it on effector `e`'s chain and the effector
+/// are in a line across the joint's axis, in the posture of the last
+/// [`forward_kinematics`] (see [`straightening_limits`]).
+fn straightens(model: &Model, ws: &Workspace, i: usize, e: usize) -> bool {
+    let chain = &model.effectors()[e].chain;
+    let Some(at) = chain.iter().position(|&k| k == i) else {
+        return false;
+    };
+    let (axis, origin) = (ws.joint_axes[i], ws.joint_origins[i]);
+    // Seen along the axis: offsets from it, projected on its normal plane.
+    let off_axis = |p: Vector3<f64>| {
+        let offset = p - origin;
+        offset - axis * axis.dot(&offset)
+    };
+    let hand = ws.effector_positions[e];
+    let before = chain[..at]
+        .iter()
+        .rev()
+        .map(|&k| ws.joint_origins[k])
+        .find(|&p| off_axis(p).norm() >= MIN_LEVER);
+    let Some(before) = before else {
+        return false;
+    };
+    if off_axis(hand).norm() < MIN_LEVER {
+        return false;
+    }
+    // In line through the axis, and across it: the segment from the joint before to the
+    // hand lies in the axis' normal plane (a hinge, not a turn about the limb's own line).
+    let in_line = off_axis(before).angle(&off_axis(hand)) >= std::f64::consts::PI - STRAIGHT_ANGLE;
+    let across = (off_axis(before) - off_axis(hand)).norm();
+    in_line && across >= STRAIGHT_ANGLE.cos() * (before - hand).norm()
 }
 
 /// Adds `sum_k weight_k * d^2 x_k / (dq dq)` — the second derivatives of end-effector

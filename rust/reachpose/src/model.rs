@@ -565,6 +565,7 @@ impl Model {
     pub fn straightening_limit(&self, dof: usize) -> Option<f64> {
         self.straightening[dof]
     }
+
     /// The neutral posture.
     pub fn neutral(&self) -> Vec<f64> {
         self.dofs.iter().map(|d| d.neutral).collect()
