@@ -7,12 +7,7 @@ from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import exporting, retarget, solving
 from . import rig as rigmod
-
-MODEL_ITEMS = [
-    ('m50', "m50", "50th-percentile adult male"),
-    ('f05', "f05", "5th-percentile adult female"),
-    ('m95', "m95", "95th-percentile adult male"),
-]
+from .properties import MODEL_ITEMS
 
 
 def _rig_or_report(op, context):
@@ -37,6 +32,11 @@ class REACHPOSE_OT_add_human(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default='m50')
+    filepath: StringProperty(
+        name="Model File",
+        subtype='FILE_PATH',
+        description="A reachpose-model/1 JSON file, read when Model is From File",
+    )
     posture: EnumProperty(
         name="Legs",
         items=[('standing', "Standing", "Standing legs"), ('seated', "Seated", "Seated legs (the thighs forward)")],
@@ -44,12 +44,18 @@ class REACHPOSE_OT_add_human(bpy.types.Operator):
     )
 
     def execute(self, context):
+        filepath = None
+        if self.model == 'FILE':
+            if not self.filepath:
+                self.report({'ERROR'}, "Model is From File, but no Model File is given")
+                return {'CANCELLED'}
+            filepath = bpy.path.abspath(self.filepath)
         try:
-            rig = rigmod.add_human(context, self.model, posture=self.posture)
-        except ValueError as err:
+            rig = rigmod.add_human(context, self.model, posture=self.posture, filepath=filepath)
+        except (ValueError, OSError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        self.report({'INFO'}, f"added '{rig.name}' ({self.model})")
+        self.report({'INFO'}, f"added '{rig.name}' ({rig.reachpose.model_name})")
         return {'FINISHED'}
 
 
@@ -281,19 +287,23 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
             return {'CANCELLED'}
         try:
             preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or "rigify_fk")
-            model = rigmod.compiled(human).model if human is not None else reachpose_builtin(context)
+            model = rigmod.compiled(human).model if human is not None else scene_model(context)
             retarget.fit(context, target, preset, model)
-        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
+        except (rigmod.RigError, retarget.RetargetError, ValueError, OSError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         self.report({'INFO'}, f"fitted {model.name} to '{target.name}' through {preset.name}")
         return {'FINISHED'}
 
 
-def reachpose_builtin(context):
+def scene_model(context):
+    """The scene's chosen body: a built-in model, or the Model File when From File."""
     import reachpose
 
-    return reachpose.Model.builtin(context.scene.reachpose.model)
+    settings = context.scene.reachpose
+    if settings.model == 'FILE':
+        return reachpose.Model.from_file(bpy.path.abspath(settings.model_file))
+    return reachpose.Model.builtin(settings.model)
 
 
 class _ExportBase:

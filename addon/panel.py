@@ -23,9 +23,14 @@ class REACHPOSE_PT_posture(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
+        scene_settings = context.scene.reachpose
         row = layout.row(align=True)
-        row.prop(context.scene.reachpose, "model", text="")
-        row.operator("reachpose.add_human", icon='ARMATURE_DATA').model = context.scene.reachpose.model
+        row.prop(scene_settings, "model", text="")
+        add = row.operator("reachpose.add_human", icon='ARMATURE_DATA')
+        add.model = scene_settings.model
+        if scene_settings.model == 'FILE':
+            layout.prop(scene_settings, "model_file", text="")
+            add.filepath = scene_settings.model_file
 
         rig = rigmod.active_rig(context)
         if rig is None:

@@ -85,15 +85,21 @@ class ReachposeRig(bpy.types.PropertyGroup):
     miss_left: FloatProperty(name="Left miss", unit='LENGTH', default=0.0)
 
 
+MODEL_ITEMS = [
+    ('m50', "m50", "50th-percentile adult male"),
+    ('f05', "f05", "5th-percentile adult female"),
+    ('m95', "m95", "95th-percentile adult male"),
+    ('FILE', "From File", "A reachpose-model/1 file (Model File)"),
+]
+"""The bodies Add Human offers: the built-in models, or a model file."""
+
+
 class ReachposeScene(bpy.types.PropertyGroup):
-    model: EnumProperty(
-        name="Model",
-        items=[
-            ('m50', "m50", "50th-percentile adult male"),
-            ('f05', "f05", "5th-percentile adult female"),
-            ('m95', "m95", "95th-percentile adult male"),
-        ],
-        default='m50',
+    model: EnumProperty(name="Model", items=MODEL_ITEMS, default='m50')
+    model_file: StringProperty(
+        name="Model File",
+        subtype='FILE_PATH',
+        description="A reachpose-model/1 JSON file, for Model From File",
     )
 
 

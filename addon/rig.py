@@ -67,9 +67,17 @@ def active_rig(context):
 
 # --- building ---------------------------------------------------------------------------
 
-def add_human(context, model_name: str, name: str = "Human", posture: str = "standing"):
-    """posture: the legs of the body mesh, "standing" or "seated" (frame 0 is the origin either way)."""
-    model = reachpose.Model.builtin(model_name)
+def add_human(context, model_name: str, name: str = "Human", posture: str = "standing", filepath: str | None = None):
+    """The rig of built-in model `model_name`, or of the model file at `filepath` when given.
+
+    posture: the legs of the body mesh, "standing" or "seated" (frame 0 is the origin either way).
+    """
+    model = reachpose.Model.from_file(filepath) if filepath else reachpose.Model.builtin(model_name)
+    if not any(effector in model.effector_names for effector in TARGET_PROPERTIES):
+        raise ValueError(
+            f"model {model.name!r} has no right_hand or left_hand end-effector, the ones the rig's "
+            f"target empties drive (its end-effectors: {', '.join(model.effector_names)})"
+        )
     specs = skeleton.bone_specs(model)
     body = model.body_mesh(posture=posture)
     collection = context.collection or context.scene.collection
@@ -110,7 +118,7 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
 
     settings = rig.reachpose
     settings.is_rig = True
-    settings.model_name = model_name
+    settings.model_name = model.name if filepath else model_name
     rig[MODEL_PROPERTY] = model.to_json()
     rig[Q_PROPERTY] = [float(v) for v in model.neutral]
     for dof in model.dof_names:

@@ -230,3 +230,74 @@ def test_posture_panel_draws_against_a_recording_layout(run_blender):
     )
     assert {"reachpose.solve", "reachpose.bake", "reachpose.export_gltf", "reachpose.export_usd"} <= set(result["operators"])
     assert {"live", "target_right", "target_left", "hands"} <= set(result["props"])
+
+
+def test_add_human_from_a_model_file(run_blender):
+    run_blender(
+        """
+        import json
+        import numpy as np
+        from mathutils import Vector
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        # A body of its own: m50 with forearms 4 cm longer and elbows resting bent.
+        doc = json.loads(reachpose.Model.default().to_json())
+        doc["name"] = "long_forearms"
+        for frame in doc["frames"]:
+            if frame["name"].endswith("wrist_flexion"):
+                frame["d"] += 0.04 if frame["d"] >= 0 else -0.04
+        for dof in doc["dofs"]:
+            if dof["name"].endswith("elbow_flexion"):
+                dof["neutral"] = 0.3
+        path = "long_forearms.json"  # in the session's working folder
+        with open(path, "w") as f:
+            json.dump(doc, f)
+        expected = reachpose.Model.from_file(path)
+        assert expected.to_json() != reachpose.Model.default().to_json()
+
+        def fails(needle, **props):
+            count = len(bpy.data.objects)
+            try:
+                bpy.ops.reachpose.add_human(**props)
+            except RuntimeError as err:
+                assert needle in str(err), err
+            else:
+                raise AssertionError(f"add_human({props}) did not fail")
+            assert len(bpy.data.objects) == count
+
+        fails("no Model File", model='FILE')
+        fails("cannot read model file", model='FILE', filepath="/no/such/model.json")
+        with open("broken.json", "w") as f:
+            f.write("{not json")
+        fails("not valid reachpose-model/1", model='FILE', filepath="broken.json")
+        for effector in doc["end_effectors"]:
+            effector["name"] = "grip_" + effector["name"][0]
+        with open("no_hands.json", "w") as f:
+            json.dump(doc, f)
+        fails("no right_hand or left_hand", model='FILE', filepath="no_hands.json")
+
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath=path) == {'FINISHED'}
+        rig = bpy.context.view_layer.objects.active
+        assert rig.reachpose.model_name == "long_forearms"
+        model = session.model_of(rig)
+        assert model.to_json() == expected.to_json()
+        # The bones and the empties follow the file's body, not m50's.
+        neutral = model.frame_transforms(model.neutral)
+        origins = {name: neutral[i, :3, 3] for i, name in enumerate(model.frame_names)}
+        for bone in rig.data.bones:
+            frame = bone.get("reachpose_frame")
+            if frame is not None:
+                x, y, z = origins[frame]
+                assert (bone.tail_local - Vector((x, -z, y))).length < 1e-6, bone.name
+        hands = model.forward(model.neutral)
+        for effector in ("right_hand", "left_hand"):
+            x, y, z = hands[effector]
+            assert (session.target(rig, effector).location - rig.matrix_world @ Vector((x, -z, y))).length < 1e-6
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig)
+        session.assert_limits_held(rig)
+        """
+    )
