@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
-from . import exporting, retarget, solving
+from . import exporting, retarget, skeleton, solving
 from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
@@ -261,9 +261,13 @@ class REACHPOSE_OT_lock_dofs(bpy.types.Operator):
         rig = _rig_or_report(self, context)
         if rig is None:
             return {'CANCELLED'}
-        prefix = {'SPINE': "spine_", 'RIGHT': "right_", 'LEFT': "left_", 'ALL': ""}[self.group]
+        try:
+            group = skeleton.dof_groups(rigmod.compiled(rig).model)[self.group]
+        except rigmod.RigError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
         for dof in rig.reachpose.dofs:
-            if dof.name.startswith(prefix):
+            if dof.name in group:
                 dof.locked = self.lock
         return {'FINISHED'}
 

@@ -123,3 +123,32 @@ def pose_bases(
             local = np.linalg.inv(rest_b) @ rest[parent] @ np.linalg.inv(armature_pose[parent]) @ pose_b
         bases[name] = local
     return bases
+
+
+def chain_dofs(model, effector: str) -> set[int]:
+    """The DOFs that move end-effector `effector`: those of its frame and the frame's ancestors."""
+    frame = model.frame_names.index(model.effector_frames[model.effector_names.index(effector)])
+    dofs = set()
+    while frame is not None:
+        if model.frame_dofs[frame] is not None:
+            dofs.add(model.frame_dofs[frame])
+        frame = model.frame_parents[frame]
+    return dofs
+
+
+def dof_groups(model) -> dict[str, set[str]]:
+    """The lock groups' joints by name, from the frame tree whatever the names: the spine is
+    what both hands' chains share, an arm the rest of its hand's chain. A model with one hand
+    only has no shared part: its spine is the dofs named ``spine_*`` (as the built-ins')."""
+    chains = {e: chain_dofs(model, e) for e in ("right_hand", "left_hand") if e in model.effector_names}
+    if len(chains) == 2:
+        spine = chains["right_hand"] & chains["left_hand"]
+    else:
+        spine = {i for i, name in enumerate(model.dof_names) if name.startswith("spine_")}
+    names = model.dof_names
+    return {
+        'SPINE': {names[i] for i in spine},
+        'RIGHT': {names[i] for i in chains.get("right_hand", set()) - spine},
+        'LEFT': {names[i] for i in chains.get("left_hand", set()) - spine},
+        'ALL': set(names),
+    }

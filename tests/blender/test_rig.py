@@ -250,6 +250,9 @@ def test_add_human_from_a_model_file(run_blender):
         for dof in doc["dofs"]:
             if dof["name"].endswith("elbow_flexion"):
                 dof["neutral"] = 0.3
+            # Joint names of its own: the lock groups follow the frame tree, not names.
+            for old, new in (("spine_", "lumbar_"), ("right_", "dx_"), ("left_", "sx_")):
+                dof["name"] = dof["name"].replace(old, new)
         path = "long_forearms.json"  # in the session's working folder
         with open(path, "w") as f:
             json.dump(doc, f)
@@ -294,6 +297,11 @@ def test_add_human_from_a_model_file(run_blender):
         for effector in ("right_hand", "left_hand"):
             x, y, z = hands[effector]
             assert (session.target(rig, effector).location - rig.matrix_world @ Vector((x, -z, y))).length < 1e-6
+        for group, prefix in (('SPINE', "lumbar_"), ('RIGHT', "dx_"), ('LEFT', "sx_")):
+            assert bpy.ops.reachpose.lock_dofs(group=group, lock=True) == {'FINISHED'}
+            locked = {d.name for d in rig.reachpose.dofs if d.locked}
+            assert locked == {n for n in model.dof_names if n.startswith(prefix)}, (group, locked)
+            assert bpy.ops.reachpose.lock_dofs(group='ALL', lock=False) == {'FINISHED'}
         session.place_paper_set(rig, 1)
         assert bpy.ops.reachpose.solve() == {'FINISHED'}
         assert rig.reachpose.status == "converged", rig.reachpose.status
