@@ -52,8 +52,19 @@
 //! the model on first use; the final KKT check is computed here on that scratch (the same
 //! test as `solve::kkt_residuals`, which it calls only when the normal equations are
 //! singular). The returned posture and any message allocate.
+//!
+//! Layout: this file holds the tuning constants (each with what it was measured at), the
+//! multi-start driver (`Context::run`) and the SQP iteration; `approach` the approach
+//! phase, `starts` the start postures, `posture_log` the search for runs heading where an
+//! earlier one went, `least_miss` the unreachable case, `kkt` the final check and `qp`
+//! the QP.
 
+mod approach;
+mod kkt;
+mod least_miss;
+mod posture_log;
 mod qp;
+mod starts;
 
 use std::cell::RefCell;
 
@@ -64,8 +75,10 @@ use crate::kinematics::{
 };
 use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
-use crate::solve::{AT_LIMIT, Outcome, Problem, SolveOptions, Status, Target, kkt_residuals};
+use crate::solve::{Outcome, SolveOptions, Status, Target};
 
+use least_miss::LeastMiss;
+use posture_log::PostureLog;
 use qp::{Bound, Qp, QpData, QpStatus};
 
 /// Major-iteration budget of one SQP run.
@@ -332,108 +345,6 @@ impl Scratch {
     }
 }
 
-/// Postures recorded during one solve, in storage kept across solves: the free DOFs
-/// only, one posture after the other, widest range first: a search compares contiguous
-/// values, and the DOFs most likely to tell two postures apart come first.
-#[derive(Debug, Clone, Default)]
-struct PostureLog {
-    postures: Vec<f64>,
-    /// The DOFs recorded, in their order in a record, and the free DOFs it was sorted from.
-    order: Vec<usize>,
-    sorted_from: Vec<usize>,
-    /// The posture searched for, gathered in that order.
-    probe: Vec<f64>,
-    capacity: usize,
-    count: usize,
-}
-
-impl PostureLog {
-    /// Most runs one solve makes: the designed and spread starts, the least-miss restart.
-    const RUNS: usize = DESIGNED_STARTS + COLD_STARTS + SPREAD_STARTS + 2;
-
-    /// Empties the log for at most `capacity` postures of the DOFs `free`.
-    fn clear(&mut self, model: &Model, free: &[usize], capacity: usize) {
-        // Sorted again only for other free DOFs (the order is a heuristic: any order of
-        // the same DOFs gives the same answers).
-        if self.sorted_from != free {
-            let range = |i: usize| model.dofs()[i].upper - model.dofs()[i].lower;
-            self.order.clear();
-            self.order.extend_from_slice(free);
-            self.order
-                .sort_unstable_by(|&a, &b| range(b).total_cmp(&range(a)).then(a.cmp(&b)));
-            self.sorted_from.clear();
-            self.sorted_from.extend_from_slice(free);
-        }
-        self.postures.resize(capacity * free.len(), 0.0);
-        self.probe.resize(free.len(), 0.0);
-        self.capacity = capacity;
-        self.count = 0;
-    }
-
-    /// Records `q` (ignored once the log is full).
-    fn push(&mut self, q: &[f64]) {
-        let n = self.order.len();
-        if self.count < self.capacity {
-            let slot = &mut self.postures[self.count * n..(self.count + 1) * n];
-            for (v, &i) in slot.iter_mut().zip(&self.order) {
-                *v = q[i];
-            }
-            self.count += 1;
-        }
-    }
-
-    /// Whether one of the first `first` recorded postures is within `distance` of `q` on
-    /// every DOF recorded.
-    fn has_near_among(&mut self, first: usize, q: &[f64], distance: f64) -> bool {
-        for (v, &i) in self.probe.iter_mut().zip(&self.order) {
-            *v = q[i];
-        }
-        let probe = &self.probe;
-        self.postures
-            .chunks_exact(self.order.len().max(1))
-            .take(self.count.min(first))
-            .any(|other| {
-                other
-                    .iter()
-                    .zip(probe)
-                    .all(|(a, b)| (a - b).abs() <= distance)
-            })
-    }
-
-    /// Whether any recorded posture is within `distance` of `q` on every DOF recorded.
-    fn has_near(&mut self, q: &[f64], distance: f64) -> bool {
-        self.has_near_among(self.count, q, distance)
-    }
-}
-
-/// How far a least-miss run goes (see `Context::least_miss`).
-#[derive(Debug, Clone, Copy)]
-enum LeastMiss {
-    /// Until the miss has settled: the predicted reduction is below 1e-6 of the value.
-    /// Enough to compare starts (a tighter test cost hundreds of steps per start at a
-    /// straight arm, where the miss converges slowly).
-    Miss,
-    /// Until the displacement has settled too (1e-16 of the value), with the larger
-    /// `POLISH_DISPLACEMENT_WEIGHT`: for the one start kept.
-    Displacement,
-}
-
-impl LeastMiss {
-    fn displacement_weight(self) -> f64 {
-        match self {
-            LeastMiss::Miss => LEAST_MISS_DISPLACEMENT_WEIGHT,
-            LeastMiss::Displacement => POLISH_DISPLACEMENT_WEIGHT,
-        }
-    }
-
-    fn relative(self) -> f64 {
-        match self {
-            LeastMiss::Miss => 1e-6,
-            LeastMiss::Displacement => 1e-16,
-        }
-    }
-}
-
 /// Which scratch rows [`Context::copy_jacobian_rows_into`] fills: the QP's (the last
 /// iterate's, which the move into the tolerance ball still uses) or the KKT check's.
 #[derive(Debug, Clone, Copy)]
@@ -446,28 +357,6 @@ enum RowsOf {
 enum SqpEnd {
     Converged,
     Stopped(&'static str),
-}
-
-/// The limit at which a DOF straightens its chain (an elbow, see
-/// [`Model::straightening_limit`]) and the value `DESIGNED_START_INWARD` of its range
-/// into it from there, if it has one.
-fn straight_limit(model: &Model, i: usize) -> Option<StraightLimit> {
-    let d = &model.dofs()[i];
-    let inward = DESIGNED_START_INWARD * (d.upper - d.lower);
-    model.straightening_limit(i).map(|limit| StraightLimit {
-        limit,
-        bent: if limit == d.lower {
-            limit + inward
-        } else {
-            limit - inward
-        },
-    })
-}
-
-/// See [`straight_limit`].
-struct StraightLimit {
-    limit: f64,
-    bent: f64,
 }
 
 /// `value` within the DOF's limits, on a limit if within `SNAP` of it.
@@ -651,83 +540,6 @@ impl Context<'_> {
         }
     }
 
-    /// Designed cold start `k` into `q`: neutral, with the free DOFs that straighten their
-    /// chain at a limit (the elbows: from a straight arm, a singular posture, the SQP
-    /// tends to keep the arm straight, and the optimum often has it so) bent
-    /// `DESIGNED_START_INWARD` of their range off it or put on it, chain by chain: bit e
-    /// of k set puts those of effector e's chain (the first effector whose support holds
-    /// the DOF) on their limit. k = 0 bends them all.
-    fn designed_start(&self, k: usize, start: &[f64], q: &mut [f64]) {
-        q.copy_from_slice(start);
-        for &i in self.free {
-            q[i] = match straight_limit(self.model, i) {
-                Some(straight) if (k >> self.chain_of(i)) & 1 == 0 => straight.bent,
-                Some(straight) => straight.limit,
-                None => self.model.dofs()[i].neutral,
-            };
-        }
-    }
-
-    /// `from` into `q` with the free DOFs that sit straight on their straightening limit
-    /// bent off it (as [`Self::designed_start`] bends them). Returns whether any was.
-    fn bent_off_straight_limits(&self, from: &[f64], q: &mut [f64]) -> bool {
-        q.copy_from_slice(from);
-        let mut moved = false;
-        for &i in self.free {
-            // Still straight on that limit.
-            if let Some(straight) = straight_limit(self.model, i)
-                && q[i] == straight.limit
-            {
-                q[i] = straight.bent;
-                moved = true;
-            }
-        }
-        moved
-    }
-
-    /// The index of the first effector whose support holds DOF `i` (0 if none does).
-    fn chain_of(&self, i: usize) -> usize {
-        self.model
-            .effectors()
-            .iter()
-            .position(|e| e.support.contains(&i))
-            .unwrap_or(0)
-    }
-
-    /// Bit e set when effector e's chain has a free DOF that straightens it at a limit:
-    /// the designed starts that differ from one another.
-    fn chains_with_straightening_dofs(&self) -> usize {
-        let mut mask = 0;
-        for &i in self.free {
-            let chain = self.chain_of(i);
-            if self.model.straightening_limit(i).is_some() && chain < usize::BITS as usize {
-                mask |= 1 << chain;
-            }
-        }
-        mask
-    }
-
-    /// Start posture `k` into `q`: 0 is neutral, k >= 1 fixed pseudo-random postures
-    /// (the same every time, so solves stay deterministic); locked DOFs as in `start`.
-    fn start_posture(&self, k: usize, start: &[f64], q: &mut [f64]) {
-        q.copy_from_slice(start);
-        let mut seed = 0x5EED_u64 ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        for &i in self.free {
-            let d = &self.model.dofs()[i];
-            if k == 0 {
-                q[i] = d.neutral;
-                continue;
-            }
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
-            let spread = if k <= COLD_STARTS { COLD_SPREAD } else { 1.0 };
-            let value = d.lower + u * (d.upper - d.lower);
-            q[i] = (d.neutral + spread * (value - d.neutral)).clamp(d.lower, d.upper);
-        }
-    }
-
     /// Builds the outcome from the scratch posture `q` (which goes back to the scratch).
     fn finish(&mut self, status: Status, q: Vec<f64>, message: Option<String>) -> Outcome {
         let answer = q.clone();
@@ -774,114 +586,14 @@ impl Context<'_> {
             .fold(0.0, f64::max)
     }
 
+    /// The sum of the squared hand misses of the last [`Self::evaluate`].
+    fn squared_miss(&self) -> f64 {
+        self.scratch.residual.iter().map(|r| r * r).sum()
+    }
+
     fn largest_miss_at(&mut self, q: &[f64]) -> f64 {
         self.evaluate(q);
         self.max_miss()
-    }
-
-    /// The final KKT check of a reached posture (INTERFACES.md section 2): the same
-    /// test as `solve::kkt_residuals` (the oracle in tests/fast.rs), without allocating.
-    /// Least-squares hand multipliers over the DOFs off their limits by the normal
-    /// equations; when those are singular, `kkt_residuals` itself (its SVD) decides.
-    /// Leaves kinematics and Jacobians at q.
-    fn kkt_holds(&mut self, q: &[f64]) -> bool {
-        forward_kinematics(self.model, self.ws, q);
-        effector_jacobians(self.model, self.ws);
-        self.kkt_holds_within(q, self.options.kkt_tolerance, true)
-    }
-
-    /// [`Self::kkt_holds`] at relative tolerance `tolerance`, with the kinematics and
-    /// Jacobians already at q; when the normal equations are singular, the oracle decides
-    /// if `oracle`, else the answer is no. (Its own copy of the Jacobian rows: the QP's
-    /// may be the last iterate's, which a move into the tolerance ball still uses.)
-    fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
-        let nf = self.free.len();
-        let m = 3 * self.targets.len();
-        let s = &mut *self.scratch;
-        joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
-        let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
-        let max_miss = self
-            .targets
-            .iter()
-            .map(|t| (self.ws.effector_position(t.effector) - t.position).norm())
-            .fold(0.0, f64::max);
-        if max_miss > self.options.tolerance {
-            return false;
-        }
-        // Limit state of each free DOF: 0 off its limits, -1 at the lower, 1 at the upper.
-        let mut off_count = 0;
-        for (a, &i) in self.free.iter().enumerate() {
-            let d = &self.model.dofs()[i];
-            s.kkt_side[a] = if q[i] - d.lower <= AT_LIMIT {
-                -1
-            } else if d.upper - q[i] <= AT_LIMIT {
-                1
-            } else {
-                off_count += 1;
-                0
-            };
-            s.kkt_free_gradient[a] = s.kkt_gradient[i];
-        }
-        // The Jacobian rows, and those rows over the DOFs off their limits only.
-        self.copy_jacobian_rows_into(RowsOf::KktCheck);
-        let s = &mut *self.scratch;
-        for (masked, (value, a)) in s.scaled_rows[..m * nf]
-            .iter_mut()
-            .zip(s.kkt_rows.iter().zip((0..nf).cycle()))
-        {
-            *masked = if s.kkt_side[a] == 0 { *value } else { 0.0 };
-        }
-        s.multipliers_kkt.iter_mut().for_each(|v| *v = 0.0);
-        if off_count > 0 {
-            let mut largest: f64 = 0.0;
-            for r in 0..m {
-                let masked = &s.scaled_rows[r * nf..(r + 1) * nf];
-                for p in 0..=r {
-                    s.small[r * m + p] = qp::dot(masked, &s.kkt_rows[p * nf..(p + 1) * nf]);
-                }
-                largest = largest.max(s.small[r * m + r]);
-                s.multipliers_kkt[r] = -qp::dot(masked, &s.kkt_free_gradient);
-            }
-            if off_count < m
-                || !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal)
-                || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-14 * largest)
-            {
-                return oracle && self.kkt_holds_by_oracle(q);
-            }
-            qp::cholesky_solve(
-                &s.small[..m * m],
-                m,
-                &s.small_reciprocal,
-                &mut s.multipliers_kkt[..m],
-            );
-        }
-        let mut stationarity: f64 = 0.0;
-        let mut min_multiplier: f64 = 0.0;
-        for a in 0..nf {
-            let mut value = s.kkt_free_gradient[a];
-            for r in 0..m {
-                value += s.multipliers_kkt[r] * s.kkt_rows[r * nf + a];
-            }
-            match s.kkt_side[a] {
-                0 => stationarity = stationarity.max(value.abs()),
-                -1 => min_multiplier = min_multiplier.min(value),
-                _ => min_multiplier = min_multiplier.min(-value),
-            }
-        }
-        stationarity / reference <= tolerance && min_multiplier / reference >= -tolerance
-    }
-
-    /// `solve::kkt_residuals` (allocates): for the rare rank-deficient case.
-    fn kkt_holds_by_oracle(&mut self, q: &[f64]) -> bool {
-        let problem = Problem {
-            targets: self.targets.to_vec(),
-            initial: None,
-            locked: (0..self.model.dof_count())
-                .filter(|i| !self.free.contains(i))
-                .collect(),
-        };
-        let report = kkt_residuals(self.model, self.ws, &problem, q);
-        report.holds(self.options.kkt_tolerance, self.options.tolerance)
     }
 
     /// At a converged q (kinematics there, the QP of the last iteration still factorised
@@ -1221,7 +933,7 @@ impl Context<'_> {
                     accepted = true;
                     break;
                 }
-                if alpha == 1.0 && self.second_order_correction(q, &mut trial) {
+                if alpha == 1.0 && self.second_order_correction(&mut trial) {
                     self.evaluate_trial(&trial);
                     let trial_objective = crate::measure::joint_displacement(self.model, &trial);
                     let trial_merit = trial_objective + penalty * self.trial_violation();
@@ -1253,206 +965,6 @@ impl Context<'_> {
         SqpEnd::Stopped("the iteration budget ran out")
     }
 
-    /// Cheap first-order steps toward the targets from q (updated in place) until every
-    /// hand is within `approach_miss` (at most `APPROACH_STEPS`). Far from the targets
-    /// the SQP's QPs cannot meet the linearised hand equations within the trust region
-    /// and the limits: they meet many bounds, each a working-set change, and return a
-    /// penalty's multipliers. These steps take the hands close for a fraction of that:
-    /// each is the SQP's QP with the objective's own (diagonal) Hessian D and the limits
-    /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`
-    /// and halved until the sum of the squared misses comes down (the approach ends where
-    /// no halving does).
-    /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
-    /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
-    ///
-    /// Returns true when an optional start's approach comes within `DUPLICATE_DISTANCE`
-    /// of a posture an earlier run's approach went through: from there it would follow
-    /// that approach (each step depends on the posture alone), so the run is given up.
-    /// Leaves the kinematics and residuals evaluated at q.
-    fn approach(&mut self, q: &mut [f64]) -> bool {
-        self.evaluate(q);
-        if 3 * self.targets.len() > MAX_HAND_ROWS {
-            return false;
-        }
-        let earlier = self.scratch.approach_paths.count;
-        // The trial posture starts as q: the steps below change only the free DOFs.
-        let mut trial = std::mem::take(&mut self.scratch.trial);
-        trial.copy_from_slice(q);
-        let mut merit = self.squared_miss();
-        let mut joined = false;
-        for _ in 0..APPROACH_STEPS {
-            let paths = &mut self.scratch.approach_paths;
-            if self.skip_duplicates && paths.has_near_among(earlier, q, DUPLICATE_DISTANCE) {
-                joined = true;
-                break;
-            }
-            paths.push(q);
-            if self.max_miss() <= self.approach_miss {
-                break;
-            }
-            self.iterations += 1;
-            effector_jacobians(self.model, self.ws);
-            joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
-            self.gather_jacobians();
-            if !self.approach_step(q) {
-                break;
-            }
-            let size = self.scratch.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
-            let mut scale = if size > APPROACH_MAX_STEP {
-                APPROACH_MAX_STEP / size
-            } else {
-                1.0
-            };
-            // The full linearised step can overshoot and oscillate: shorten it until the
-            // hands come closer.
-            let mut accepted = false;
-            for _ in 0..=APPROACH_HALVINGS {
-                for (a, &i) in self.free.iter().enumerate() {
-                    let dof = &self.model.dofs()[i];
-                    let value = q[i] + scale * self.scratch.step[a];
-                    trial[i] = snap_to_limits(dof, value.clamp(dof.lower, dof.upper));
-                }
-                self.evaluate(&trial);
-                let trial_merit = self.squared_miss();
-                if trial_merit < merit {
-                    merit = trial_merit;
-                    accepted = true;
-                    break;
-                }
-                scale *= 0.5;
-            }
-            if !accepted {
-                self.evaluate(q);
-                break;
-            }
-            q.copy_from_slice(&trial);
-        }
-        self.scratch.trial = trial;
-        joined
-    }
-
-    /// The sum of the squared hand misses of the last [`Self::evaluate`].
-    fn squared_miss(&self) -> f64 {
-        self.scratch.residual.iter().map(|r| r * r).sum()
-    }
-
-    /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to
-    /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
-    /// it (found in rounds, each adding those the last one pushed past; after
-    /// `APPROACH_ROUNDS` the DOFs still past a limit are put on it, and the hands miss
-    /// the linearised targets by their share). The solution d_F = -D^-1 (g + J_F' lambda)
-    /// needs only the m x m system (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W -
-    /// J_F D^-1 g_F. Its matrix and right side are built once over every DOF; a round
-    /// takes the newly clamped DOFs' shares out (rank-one downdates), so a round costs one
-    /// m x m factorisation, not a pass over the rows. Returns false if the system is
-    /// singular. Uses the gathered Jacobian rows.
-    fn approach_step(&mut self, q: &[f64]) -> bool {
-        // Scratch sized to the rows of one or two hands, so that the m x m work is
-        // unrolled (a step 15 % faster than with one size for all).
-        match 3 * self.targets.len() {
-            3 => self.approach_step_sized::<3>(q),
-            6 => self.approach_step_sized::<6>(q),
-            _ => self.approach_step_sized::<MAX_HAND_ROWS>(q),
-        }
-    }
-
-    /// [`Self::approach_step`] with `ROWS` hand rows (at most, for `MAX_HAND_ROWS`).
-    fn approach_step_sized<const ROWS: usize>(&mut self, q: &[f64]) -> bool {
-        let nf = self.free.len();
-        let m = if ROWS == MAX_HAND_ROWS {
-            3 * self.targets.len()
-        } else {
-            ROWS
-        };
-        let s = &mut *self.scratch;
-        let rows = &s.constraints[..m * nf];
-        // The diagonal's inverse (in `correction`, unused here) and the clamping state.
-        for (a, &i) in self.free.iter().enumerate() {
-            s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
-            s.correction[a] = 1.0 / s.diagonal[a];
-            s.gradient[a] = s.full_gradient[i];
-            s.clamped[a] = false;
-        }
-        // normal = J D^-1 J' (lower triangle), pulled = J D^-1 g, pushed = J_W d_W.
-        let normal = &mut s.approach_normal[..m * m];
-        let mut pulled = [0.0; ROWS];
-        let mut pushed = [0.0; ROWS];
-        for r in 0..m {
-            let row = &rows[r * nf..(r + 1) * nf];
-            for (a, v) in s.scaled_rows[..nf].iter_mut().enumerate() {
-                *v = row[a] * s.correction[a];
-            }
-            let scaled = &s.scaled_rows[..nf];
-            for p in 0..=r {
-                normal[r * m + p] = qp::dot(scaled, &rows[p * nf..(p + 1) * nf]);
-            }
-            pulled[r] = qp::dot(scaled, &s.gradient[..nf]);
-        }
-        for round in 0..APPROACH_ROUNDS {
-            let mut lambda = [0.0; ROWS];
-            let mut largest: f64 = 0.0;
-            for r in 0..m {
-                s.small[r * m..r * m + r + 1].copy_from_slice(&normal[r * m..r * m + r + 1]);
-                largest = largest.max(normal[r * m + r]);
-                lambda[r] = s.residual[r] + pushed[r] - pulled[r];
-            }
-            // A little damping: a straight arm makes J rank-deficient.
-            let damping = 1e-6 * largest + 1e-12;
-            for r in 0..m {
-                s.small[r * m + r] += damping;
-            }
-            if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal) {
-                return false;
-            }
-            qp::cholesky_solve(&s.small[..m * m], m, &s.small_reciprocal, &mut lambda[..m]);
-            // J' lambda, row by row (contiguous).
-            let pull = &mut s.scaled_rows[..nf];
-            pull.iter_mut().for_each(|p| *p = 0.0);
-            for (row, l) in rows.chunks_exact(nf).zip(&lambda[..m]) {
-                for (p, j) in pull.iter_mut().zip(row) {
-                    *p += j * l;
-                }
-            }
-            let mut newly_clamped = false;
-            for (a, &i) in self.free.iter().enumerate() {
-                if s.clamped[a] {
-                    continue;
-                }
-                let d = -(s.gradient[a] + s.scaled_rows[a]) * s.correction[a];
-                let dof = &self.model.dofs()[i];
-                let limit = if q[i] + d < dof.lower {
-                    dof.lower
-                } else if q[i] + d > dof.upper {
-                    dof.upper
-                } else {
-                    s.step[a] = d;
-                    continue;
-                };
-                s.step[a] = limit - q[i];
-                s.clamped[a] = true;
-                newly_clamped = true;
-                // DOF a leaves J_F D^-1 J_F' and J_F D^-1 g_F, and joins J_W d_W.
-                let mut column = [0.0; ROWS];
-                for (c, row) in column.iter_mut().zip(rows.chunks_exact(nf)) {
-                    *c = row[a];
-                }
-                let (inverse, gradient, step) = (s.correction[a], s.gradient[a], s.step[a]);
-                for (r, normal_row) in normal.chunks_exact_mut(m).enumerate() {
-                    let scaled = column[r] * inverse;
-                    for (v, c) in normal_row[..=r].iter_mut().zip(&column) {
-                        *v -= scaled * c;
-                    }
-                    pulled[r] -= scaled * gradient;
-                    pushed[r] += column[r] * step;
-                }
-            }
-            if !newly_clamped || round + 1 == APPROACH_ROUNDS {
-                return s.step.iter().all(|d| d.is_finite());
-            }
-        }
-        false
-    }
-
     /// l1 norm of the trial residual.
     fn trial_violation(&self) -> f64 {
         self.scratch.trial_residual.iter().map(|c| c.abs()).sum()
@@ -1471,7 +983,7 @@ impl Context<'_> {
     /// Replaces `trial` (= q + d, rejected) by q + d + c with c the least-norm correction
     /// over the DOFs off their limits that cancels the linearised residual at the trial
     /// point: c = -A_F' (A_F A_F')^-1 r(q + d). Returns false if that is not possible.
-    fn second_order_correction(&mut self, q: &[f64], trial: &mut [f64]) -> bool {
+    fn second_order_correction(&mut self, trial: &mut [f64]) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let s = &mut *self.scratch;
@@ -1513,7 +1025,6 @@ impl Context<'_> {
             let dof = &self.model.dofs()[i];
             trial[i] = snap_to_limits(dof, trial[i] + s.correction[a]);
         }
-        let _ = q;
         true
     }
 
@@ -1552,141 +1063,5 @@ impl Context<'_> {
             &s.small_reciprocal,
             &mut s.multipliers[..m],
         );
-    }
-
-    /// Minimises sum_e |x_e - t_e|^2 + eps f(q) within the limits from q (updated in
-    /// place): Levenberg-Marquardt steps with the exact Hessian (2 J'J + 2 sum_e r_e .
-    /// d^2 x_e + eps diag(2 w)) plus mu I, each a bound-constrained QP solved by the same
-    /// active-set QP as the SQP (no equality rows). Returns the root of the total squared
-    /// miss at the end.
-    fn least_miss(&mut self, q: &mut [f64], until: LeastMiss) -> f64 {
-        let nf = self.free.len();
-        let m = 3 * self.targets.len();
-        let eps = until.displacement_weight();
-        let budget = self.evaluations + self.options.max_evaluations;
-        self.scratch.qp.reset_working_set();
-        self.evaluate(q);
-        effector_jacobians(self.model, self.ws);
-        let mut value = self.least_miss_value(q, eps);
-        let mut trial = std::mem::take(&mut self.scratch.trial);
-        let mut damping = -1.0;
-        let mut fresh = true;
-        for _ in 0..MAX_LEAST_MISS_ITERATIONS {
-            self.iterations += 1;
-            if fresh {
-                let mut weights = std::mem::take(&mut self.scratch.next_multipliers);
-                for (w, r) in weights.iter_mut().zip(&self.scratch.residual) {
-                    *w = 2.0 * r;
-                }
-                self.lagrangian_hessian(q, &weights);
-                self.scratch.next_multipliers = weights;
-                self.gather_jacobians();
-                let s = &mut *self.scratch;
-                joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
-                for (a, &i) in self.free.iter().enumerate() {
-                    // lagrangian_hessian put 2 w on the diagonal; the objective's share is eps.
-                    let w2 = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
-                    s.hessian[a * nf + a] -= (1.0 - eps) * w2;
-                    let mut g = eps * s.full_gradient[i];
-                    for r in 0..m {
-                        g += 2.0 * s.constraints[r * nf + a] * s.residual[r];
-                    }
-                    s.gradient[a] = g;
-                }
-                for a in 0..nf {
-                    for b in 0..=a {
-                        let h: f64 = (0..m)
-                            .map(|r| s.constraints[r * nf + a] * s.constraints[r * nf + b])
-                            .sum();
-                        s.hessian[a * nf + b] += 2.0 * h;
-                        if a != b {
-                            s.hessian[b * nf + a] += 2.0 * h;
-                        }
-                    }
-                }
-                if damping < 0.0 {
-                    let largest = (0..nf).fold(0.0f64, |x, a| x.max(s.hessian[a * nf + a]));
-                    damping = 1e-6 * largest;
-                }
-            }
-            let s = &mut *self.scratch;
-            for (a, &i) in self.free.iter().enumerate() {
-                let dof = &self.model.dofs()[i];
-                s.lower[a] = dof.lower - q[i];
-                s.upper[a] = dof.upper - q[i];
-                s.hessian[a * nf + a] += damping;
-                s.diagonal[a] = s.hessian[a * nf + a].abs().max(damping).max(1e-12);
-            }
-            let data = QpData {
-                n: nf,
-                m: 0,
-                hessian: &s.hessian,
-                gradient: &s.gradient,
-                constraints: &s.constraints[..0],
-                rhs: &s.rhs[..0],
-                lower: &s.lower,
-                upper: &s.upper,
-                fallback_diagonal: &s.diagonal,
-            };
-            s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
-            if s.qp.used_fallback() {
-                // The damped Hessian is indefinite: more damping, same model.
-                for a in 0..nf {
-                    s.hessian[a * nf + a] -= damping;
-                }
-                damping = (damping * 8.0).max(1e-12);
-                fresh = false;
-                continue;
-            }
-            let mut predicted = 0.0;
-            for a in 0..nf {
-                let row = &s.hessian[a * nf..(a + 1) * nf];
-                let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
-                predicted -= s.step[a] * (s.gradient[a] + 0.5 * hd);
-            }
-            // Undo the damping on the diagonal (the next attempt adds its own).
-            for a in 0..nf {
-                s.hessian[a * nf + a] -= damping;
-            }
-            let step_size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
-            if predicted.is_nan()
-                || predicted <= 1e-22 + until.relative() * value
-                || step_size <= 1e-13
-            {
-                break;
-            }
-            self.trial_point(q, 1.0, &mut trial);
-            self.evaluate(&trial);
-            let trial_value = self.least_miss_value(&trial, eps);
-            let ratio = (value - trial_value) / predicted;
-            if ratio > 1e-2 {
-                q.copy_from_slice(&trial);
-                value = trial_value;
-                if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * self.options.tolerance {
-                    // Every hand there: the targets are reachable, and the SQP takes over
-                    // from here (the displacement term only picks among unreachable
-                    // postures).
-                    break;
-                }
-                effector_jacobians(self.model, self.ws);
-                damping *= if ratio > 0.75 { 0.2 } else { 0.5 };
-                fresh = true;
-            } else {
-                damping = (damping * 8.0).max(1e-12);
-                fresh = false;
-                self.evaluate(q);
-            }
-            if self.evaluations >= budget {
-                break;
-            }
-        }
-        self.scratch.trial = trial;
-        self.evaluate(q);
-        self.squared_miss().sqrt()
-    }
-
-    /// sum |r|^2 + eps f at q (the residual of the last evaluation).
-    fn least_miss_value(&self, q: &[f64], eps: f64) -> f64 {
-        self.squared_miss() + eps * crate::measure::joint_displacement(self.model, q)
     }
 }

@@ -242,7 +242,7 @@ fn straightens(model: &Model, ws: &Workspace, i: usize, e: usize) -> bool {
 /// Adds `sum_k weight_k * d^2 x_k / (dq dq)` — the second derivatives of end-effector
 /// `effector`'s position contracted with `weight` — into `hessian` (dof_count x
 /// dof_count), using the joint axes and Jacobian of the last [`forward_kinematics`] and
-/// [`effector_jacobians`] (see [`visit_weighted_position_hessian`]).
+/// [`effector_jacobians`] (its entries come from `visit_weighted_position_hessian`).
 pub fn add_weighted_position_hessian(
     model: &Model,
     ws: &Workspace,

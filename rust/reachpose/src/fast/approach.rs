@@ -1,0 +1,206 @@
+//! The approach phase of an SQP run (see [`Context::approach`]): cheap first-order steps
+//! that bring the hands within reach of the SQP's linearisation.
+
+use super::{
+    APPROACH_HALVINGS, APPROACH_MAX_STEP, APPROACH_ROUNDS, APPROACH_STEPS, Context,
+    DUPLICATE_DISTANCE, MAX_HAND_ROWS, qp, snap_to_limits,
+};
+use crate::kinematics::effector_jacobians;
+use crate::measure::{joint_displacement_with_gradient, weight_at};
+
+impl Context<'_> {
+    /// Cheap first-order steps toward the targets from q (updated in place) until every
+    /// hand is within `approach_miss` (at most `APPROACH_STEPS`). Far from the targets
+    /// the SQP's QPs cannot meet the linearised hand equations within the trust region
+    /// and the limits: they meet many bounds, each a working-set change, and return a
+    /// penalty's multipliers. These steps take the hands close for a fraction of that:
+    /// each is the SQP's QP with the objective's own (diagonal) Hessian D and the limits
+    /// by clamping (see [`Self::approach_step`]), scaled to at most `APPROACH_MAX_STEP`
+    /// and halved until the sum of the squared misses comes down (the approach ends where
+    /// no halving does).
+    /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
+    /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    ///
+    /// Returns true when an optional start's approach comes within `DUPLICATE_DISTANCE`
+    /// of a posture an earlier run's approach went through: from there it would follow
+    /// that approach (each step depends on the posture alone), so the run is given up.
+    /// Leaves the kinematics and residuals evaluated at q.
+    pub(super) fn approach(&mut self, q: &mut [f64]) -> bool {
+        self.evaluate(q);
+        if 3 * self.targets.len() > MAX_HAND_ROWS {
+            return false;
+        }
+        let earlier = self.scratch.approach_paths.len();
+        // The trial posture starts as q: the steps below change only the free DOFs.
+        let mut trial = std::mem::take(&mut self.scratch.trial);
+        trial.copy_from_slice(q);
+        let mut merit = self.squared_miss();
+        let mut joined = false;
+        for _ in 0..APPROACH_STEPS {
+            let paths = &mut self.scratch.approach_paths;
+            if self.skip_duplicates && paths.has_near_among(earlier, q, DUPLICATE_DISTANCE) {
+                joined = true;
+                break;
+            }
+            paths.push(q);
+            if self.max_miss() <= self.approach_miss {
+                break;
+            }
+            self.iterations += 1;
+            effector_jacobians(self.model, self.ws);
+            joint_displacement_with_gradient(self.model, q, &mut self.scratch.full_gradient);
+            self.gather_jacobians();
+            if !self.approach_step(q) {
+                break;
+            }
+            let size = self.scratch.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
+            let mut scale = if size > APPROACH_MAX_STEP {
+                APPROACH_MAX_STEP / size
+            } else {
+                1.0
+            };
+            // The full linearised step can overshoot and oscillate: shorten it until the
+            // hands come closer.
+            let mut accepted = false;
+            for _ in 0..=APPROACH_HALVINGS {
+                for (a, &i) in self.free.iter().enumerate() {
+                    let dof = &self.model.dofs()[i];
+                    let value = q[i] + scale * self.scratch.step[a];
+                    trial[i] = snap_to_limits(dof, value.clamp(dof.lower, dof.upper));
+                }
+                self.evaluate(&trial);
+                let trial_merit = self.squared_miss();
+                if trial_merit < merit {
+                    merit = trial_merit;
+                    accepted = true;
+                    break;
+                }
+                scale *= 0.5;
+            }
+            if !accepted {
+                self.evaluate(q);
+                break;
+            }
+            q.copy_from_slice(&trial);
+        }
+        self.scratch.trial = trial;
+        joined
+    }
+
+    /// One approach step into `scratch.step`: min 1/2 d'Dd + g'd subject to
+    /// J_F d_F = -r - J_W d_W, with W the DOFs the step would push past a limit, put on
+    /// it (found in rounds, each adding those the last one pushed past; after
+    /// `APPROACH_ROUNDS` the DOFs still past a limit are put on it, and the hands miss
+    /// the linearised targets by their share). The solution d_F = -D^-1 (g + J_F' lambda)
+    /// needs only the m x m system (J_F D^-1 J_F' + mu I) lambda = r + J_W d_W -
+    /// J_F D^-1 g_F. Its matrix and right side are built once over every DOF; a round
+    /// takes the newly clamped DOFs' shares out (rank-one downdates), so a round costs one
+    /// m x m factorisation, not a pass over the rows. Returns false if the system is
+    /// singular. Uses the gathered Jacobian rows.
+    fn approach_step(&mut self, q: &[f64]) -> bool {
+        // Scratch sized to the rows of one or two hands, so that the m x m work is
+        // unrolled (a step 15 % faster than with one size for all).
+        match 3 * self.targets.len() {
+            3 => self.approach_step_sized::<3>(q),
+            6 => self.approach_step_sized::<6>(q),
+            _ => self.approach_step_sized::<MAX_HAND_ROWS>(q),
+        }
+    }
+
+    /// [`Self::approach_step`] with `ROWS` hand rows (at most, for `MAX_HAND_ROWS`).
+    fn approach_step_sized<const ROWS: usize>(&mut self, q: &[f64]) -> bool {
+        let nf = self.free.len();
+        let m = if ROWS == MAX_HAND_ROWS {
+            3 * self.targets.len()
+        } else {
+            ROWS
+        };
+        let s = &mut *self.scratch;
+        let rows = &s.constraints[..m * nf];
+        // The diagonal's inverse (in `correction`, unused here) and the clamping state.
+        for (a, &i) in self.free.iter().enumerate() {
+            s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
+            s.correction[a] = 1.0 / s.diagonal[a];
+            s.gradient[a] = s.full_gradient[i];
+            s.clamped[a] = false;
+        }
+        // normal = J D^-1 J' (lower triangle), pulled = J D^-1 g, pushed = J_W d_W.
+        let normal = &mut s.approach_normal[..m * m];
+        let mut pulled = [0.0; ROWS];
+        let mut pushed = [0.0; ROWS];
+        for r in 0..m {
+            let row = &rows[r * nf..(r + 1) * nf];
+            for (a, v) in s.scaled_rows[..nf].iter_mut().enumerate() {
+                *v = row[a] * s.correction[a];
+            }
+            let scaled = &s.scaled_rows[..nf];
+            for p in 0..=r {
+                normal[r * m + p] = qp::dot(scaled, &rows[p * nf..(p + 1) * nf]);
+            }
+            pulled[r] = qp::dot(scaled, &s.gradient[..nf]);
+        }
+        for round in 0..APPROACH_ROUNDS {
+            let mut lambda = [0.0; ROWS];
+            let mut largest: f64 = 0.0;
+            for r in 0..m {
+                s.small[r * m..r * m + r + 1].copy_from_slice(&normal[r * m..r * m + r + 1]);
+                largest = largest.max(normal[r * m + r]);
+                lambda[r] = s.residual[r] + pushed[r] - pulled[r];
+            }
+            // A little damping: a straight arm makes J rank-deficient.
+            let damping = 1e-6 * largest + 1e-12;
+            for r in 0..m {
+                s.small[r * m + r] += damping;
+            }
+            if !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal) {
+                return false;
+            }
+            qp::cholesky_solve(&s.small[..m * m], m, &s.small_reciprocal, &mut lambda[..m]);
+            // J' lambda, row by row (contiguous).
+            let pull = &mut s.scaled_rows[..nf];
+            pull.iter_mut().for_each(|p| *p = 0.0);
+            for (row, l) in rows.chunks_exact(nf).zip(&lambda[..m]) {
+                for (p, j) in pull.iter_mut().zip(row) {
+                    *p += j * l;
+                }
+            }
+            let mut newly_clamped = false;
+            for (a, &i) in self.free.iter().enumerate() {
+                if s.clamped[a] {
+                    continue;
+                }
+                let d = -(s.gradient[a] + s.scaled_rows[a]) * s.correction[a];
+                let dof = &self.model.dofs()[i];
+                let limit = if q[i] + d < dof.lower {
+                    dof.lower
+                } else if q[i] + d > dof.upper {
+                    dof.upper
+                } else {
+                    s.step[a] = d;
+                    continue;
+                };
+                s.step[a] = limit - q[i];
+                s.clamped[a] = true;
+                newly_clamped = true;
+                // DOF a leaves J_F D^-1 J_F' and J_F D^-1 g_F, and joins J_W d_W.
+                let mut column = [0.0; ROWS];
+                for (c, row) in column.iter_mut().zip(rows.chunks_exact(nf)) {
+                    *c = row[a];
+                }
+                let (inverse, gradient, step) = (s.correction[a], s.gradient[a], s.step[a]);
+                for (r, normal_row) in normal.chunks_exact_mut(m).enumerate() {
+                    let scaled = column[r] * inverse;
+                    for (v, c) in normal_row[..=r].iter_mut().zip(&column) {
+                        *v -= scaled * c;
+                    }
+                    pulled[r] -= scaled * gradient;
+                    pushed[r] += column[r] * step;
+                }
+            }
+            if !newly_clamped || round + 1 == APPROACH_ROUNDS {
+                return s.step.iter().all(|d| d.is_finite());
+            }
+        }
+        false
+    }
+}

@@ -1,0 +1,176 @@
+//! The least-miss phase (unreachable targets): the closest posture within the limits,
+//! and among the equally close ones the least displaced.
+
+use super::qp::QpData;
+use super::{
+    Context, INTERNAL_TOLERANCE_FRACTION, LEAST_MISS_DISPLACEMENT_WEIGHT,
+    MAX_LEAST_MISS_ITERATIONS, POLISH_DISPLACEMENT_WEIGHT,
+};
+use crate::kinematics::effector_jacobians;
+use crate::measure::{joint_displacement_with_gradient, weight_at};
+
+/// How far a least-miss run goes (see `Context::least_miss`).
+#[derive(Debug, Clone, Copy)]
+pub(super) enum LeastMiss {
+    /// Until the miss has settled: the predicted reduction is below 1e-6 of the value.
+    /// Enough to compare starts (a tighter test cost hundreds of steps per start at a
+    /// straight arm, where the miss converges slowly).
+    Miss,
+    /// Until the displacement has settled too (1e-16 of the value), with the larger
+    /// `POLISH_DISPLACEMENT_WEIGHT`: for the one start kept.
+    Displacement,
+}
+
+impl LeastMiss {
+    fn displacement_weight(self) -> f64 {
+        match self {
+            LeastMiss::Miss => LEAST_MISS_DISPLACEMENT_WEIGHT,
+            LeastMiss::Displacement => POLISH_DISPLACEMENT_WEIGHT,
+        }
+    }
+
+    fn relative(self) -> f64 {
+        match self {
+            LeastMiss::Miss => 1e-6,
+            LeastMiss::Displacement => 1e-16,
+        }
+    }
+}
+
+impl Context<'_> {
+    /// Minimises sum_e |x_e - t_e|^2 + eps f(q) within the limits from q (updated in
+    /// place): Levenberg-Marquardt steps with the exact Hessian (2 J'J + 2 sum_e r_e .
+    /// d^2 x_e + eps diag(2 w)) plus mu I, each a bound-constrained QP solved by the same
+    /// active-set QP as the SQP (no equality rows). Returns the root of the total squared
+    /// miss at the end.
+    pub(super) fn least_miss(&mut self, q: &mut [f64], until: LeastMiss) -> f64 {
+        let nf = self.free.len();
+        let m = 3 * self.targets.len();
+        let eps = until.displacement_weight();
+        let budget = self.evaluations + self.options.max_evaluations;
+        self.scratch.qp.reset_working_set();
+        self.evaluate(q);
+        effector_jacobians(self.model, self.ws);
+        let mut value = self.least_miss_value(q, eps);
+        let mut trial = std::mem::take(&mut self.scratch.trial);
+        let mut damping = -1.0;
+        let mut fresh = true;
+        for _ in 0..MAX_LEAST_MISS_ITERATIONS {
+            self.iterations += 1;
+            if fresh {
+                let mut weights = std::mem::take(&mut self.scratch.next_multipliers);
+                for (w, r) in weights.iter_mut().zip(&self.scratch.residual) {
+                    *w = 2.0 * r;
+                }
+                self.lagrangian_hessian(q, &weights);
+                self.scratch.next_multipliers = weights;
+                self.gather_jacobians();
+                let s = &mut *self.scratch;
+                joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
+                for (a, &i) in self.free.iter().enumerate() {
+                    // lagrangian_hessian put 2 w on the diagonal; the objective's share is eps.
+                    let w2 = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
+                    s.hessian[a * nf + a] -= (1.0 - eps) * w2;
+                    let mut g = eps * s.full_gradient[i];
+                    for r in 0..m {
+                        g += 2.0 * s.constraints[r * nf + a] * s.residual[r];
+                    }
+                    s.gradient[a] = g;
+                }
+                for a in 0..nf {
+                    for b in 0..=a {
+                        let h: f64 = (0..m)
+                            .map(|r| s.constraints[r * nf + a] * s.constraints[r * nf + b])
+                            .sum();
+                        s.hessian[a * nf + b] += 2.0 * h;
+                        if a != b {
+                            s.hessian[b * nf + a] += 2.0 * h;
+                        }
+                    }
+                }
+                if damping < 0.0 {
+                    let largest = (0..nf).fold(0.0f64, |x, a| x.max(s.hessian[a * nf + a]));
+                    damping = 1e-6 * largest;
+                }
+            }
+            let s = &mut *self.scratch;
+            for (a, &i) in self.free.iter().enumerate() {
+                let dof = &self.model.dofs()[i];
+                s.lower[a] = dof.lower - q[i];
+                s.upper[a] = dof.upper - q[i];
+                s.hessian[a * nf + a] += damping;
+                s.diagonal[a] = s.hessian[a * nf + a].abs().max(damping).max(1e-12);
+            }
+            let data = QpData {
+                n: nf,
+                m: 0,
+                hessian: &s.hessian,
+                gradient: &s.gradient,
+                constraints: &s.constraints[..0],
+                rhs: &s.rhs[..0],
+                lower: &s.lower,
+                upper: &s.upper,
+                fallback_diagonal: &s.diagonal,
+            };
+            s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
+            if s.qp.used_fallback() {
+                // The damped Hessian is indefinite: more damping, same model.
+                for a in 0..nf {
+                    s.hessian[a * nf + a] -= damping;
+                }
+                damping = (damping * 8.0).max(1e-12);
+                fresh = false;
+                continue;
+            }
+            let mut predicted = 0.0;
+            for a in 0..nf {
+                let row = &s.hessian[a * nf..(a + 1) * nf];
+                let hd: f64 = row.iter().zip(&s.step).map(|(h, d)| h * d).sum();
+                predicted -= s.step[a] * (s.gradient[a] + 0.5 * hd);
+            }
+            // Undo the damping on the diagonal (the next attempt adds its own).
+            for a in 0..nf {
+                s.hessian[a * nf + a] -= damping;
+            }
+            let step_size = s.step.iter().fold(0.0f64, |x, d| x.max(d.abs()));
+            if predicted.is_nan()
+                || predicted <= 1e-22 + until.relative() * value
+                || step_size <= 1e-13
+            {
+                break;
+            }
+            self.trial_point(q, 1.0, &mut trial);
+            self.evaluate(&trial);
+            let trial_value = self.least_miss_value(&trial, eps);
+            let ratio = (value - trial_value) / predicted;
+            if ratio > 1e-2 {
+                q.copy_from_slice(&trial);
+                value = trial_value;
+                if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * self.options.tolerance {
+                    // Every hand there: the targets are reachable, and the SQP takes over
+                    // from here (the displacement term only picks among unreachable
+                    // postures).
+                    break;
+                }
+                effector_jacobians(self.model, self.ws);
+                damping *= if ratio > 0.75 { 0.2 } else { 0.5 };
+                fresh = true;
+            } else {
+                damping = (damping * 8.0).max(1e-12);
+                fresh = false;
+                self.evaluate(q);
+            }
+            if self.evaluations >= budget {
+                break;
+            }
+        }
+        self.scratch.trial = trial;
+        self.evaluate(q);
+        self.squared_miss().sqrt()
+    }
+
+    /// sum |r|^2 + eps f at q (the residual of the last evaluation).
+    fn least_miss_value(&self, q: &[f64], eps: f64) -> f64 {
+        self.squared_miss() + eps * crate::measure::joint_displacement(self.model, q)
+    }
+}
