@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`, on the
 //! default model or `MODEL=builtin:NAME` / `MODEL=path/to/model.json`
-//! (`EFFECTORS=name,name,...` for other end-effectors than the two hands).
+//! (`EFFECTORS=name,name,...` for other end-effectors than the two hands; `TARGETS=box`
+//! for targets drawn in boxes in front of the shoulders instead of reachable ones).
 
 use rayon::prelude::*;
 use reachpose::sampling::{Lcg, reachable_problem};
@@ -110,9 +111,24 @@ fn main() {
             .collect(),
         Err(_) => vec![right, left],
     };
+    // TARGETS=box: points drawn uniformly in a box in front of each shoulder instead (m:
+    // x -0.7..0.2 for the right hand, -0.2..0.7 for the left, y -0.3..0.7, z 0..0.7; the
+    // rows out of reach are answered `unreachable` and left out of the comparison).
+    let boxes = std::env::var("TARGETS").is_ok_and(|t| t == "box");
     let mut rng = Lcg(seed);
     for i in 0..rows {
-        let problem = reachable_problem(&model, &rng.posture(&model), &effectors);
+        let problem = if boxes {
+            let mut point = |x0: f64| {
+                let x = x0 + 0.9 * rng.next_unit();
+                let y = -0.3 + rng.next_unit();
+                let z = 0.7 * rng.next_unit();
+                [x, y, z]
+            };
+            let (r, l) = (point(-0.7), point(-0.2));
+            Problem::new().with_target(right, r).with_target(left, l)
+        } else {
+            reachable_problem(&model, &rng.posture(&model), &effectors)
+        };
         problems.push((format!("random {i}"), problem));
     }
 
@@ -132,6 +148,9 @@ fn main() {
         } else {
             format!(".{}", model.name())
         };
+        if boxes {
+            tag += ".box";
+        }
         if let Ok(names) = std::env::var("EFFECTORS") {
             tag += &format!(".{}", names.replace(',', "+"));
         }
@@ -226,7 +245,8 @@ fn main() {
             v[v.len() / 2]
         }
     };
-    println!("random reachable rows: {}", random.len());
+    let kind = if boxes { "box" } else { "reachable" };
+    println!("random {kind} rows: {}", random.len());
     println!(
         "converged: fast {:.2}% ({fast_converged}), reference {:.2}% ({reference_converged})",
         100.0 * fast_converged as f64 / count,
