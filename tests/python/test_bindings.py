@@ -389,6 +389,25 @@ def test_fast_solver_agrees_with_the_reference(
         model.solve(right=RIGHT_M, solver="slow")  # type: ignore[arg-type]
 
 
+def test_fewer_starts_answer_sooner_and_never_lower(model: reachpose.Model) -> None:
+    default = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm")
+    single = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm", starts=1)
+    assert reachpose.DEFAULT_STARTS == 10
+    assert single.status == "converged"
+    assert max(single.errors.values()) <= REACH_TOLERANCE_M
+    assert default.objective <= single.objective * (1 + 1e-12)
+    assert single.iterations < default.iterations
+    batch = reachpose.solve_batch(
+        model, right=[RIGHT_M, RIGHT_M], left=[LEFT_M, LEFT_M], starts=1
+    )
+    assert list(batch["iterations"]) == [single.iterations] * 2
+    for starts in (0, -3):
+        with pytest.raises(ValueError, match=rf"starts must be at least 1 \(got {starts}\)"):
+            model.solve(right=RIGHT_M, starts=starts)
+        with pytest.raises(ValueError, match=rf"starts must be at least 1 \(got {starts}\)"):
+            reachpose.solve_batch(model, right=[RIGHT_M], starts=starts)
+
+
 # ---------------------------------------------------------------------------------------
 # Kinematics
 # ---------------------------------------------------------------------------------------

@@ -76,6 +76,15 @@ pub struct SolverArgs {
         value_parser = parse_tolerance
     )]
     pub tolerance: Option<f64>,
+    /// The most start postures a cold fast solve runs, keeping the lowest optimum
+    /// (default 10); fewer is faster and more often a worse optimum.
+    #[arg(
+        long,
+        value_name = "N",
+        allow_negative_numbers = true,
+        value_parser = clap::value_parser!(u16).range(1..)
+    )]
+    pub starts: Option<u16>,
 }
 
 #[derive(Debug, Args)]

@@ -355,6 +355,35 @@ fn bad_unit_and_tolerance_are_bad_input() {
 }
 
 #[test]
+fn fewer_starts_answer_sooner_and_never_lower() {
+    let solution = solve_json(&["--right", "-0.3,0.1,0.35", "--left", "0.3,0.1,0.35"]);
+    let single = solve_json(&[
+        "--right",
+        "-0.3,0.1,0.35",
+        "--left",
+        "0.3,0.1,0.35",
+        "--starts",
+        "1",
+    ]);
+    assert_converged(&single, &[("right_hand", RIGHT), ("left_hand", LEFT)]);
+    let objective = |s: &Value| s["objective"].as_f64().unwrap();
+    let iterations = |s: &Value| s["iterations"].as_u64().unwrap();
+    assert!(objective(&solution) <= objective(&single) * (1.0 + 1e-12));
+    assert!(
+        iterations(&single) < iterations(&solution),
+        "one start: {} iterations, the default: {}",
+        iterations(&single),
+        iterations(&solution)
+    );
+}
+
+#[test]
+fn zero_starts_is_bad_input() {
+    let message = rejected(&["solve", "--starts", "0", "--right", "1,2,3"]);
+    assert!(message.contains("--starts"), "{message}");
+}
+
+#[test]
 fn malformed_model_file_is_bad_input_naming_the_frame() {
     let mut file: Value = serde_json::from_str(&Model::default_model().to_json()).unwrap();
     file["frames"][5]["parent"] = Value::from("no_such_frame");

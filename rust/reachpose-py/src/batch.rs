@@ -81,13 +81,16 @@ fn solve_rows(
 ///     leaves that hand free in that row; any other non-finite value is an error.
 /// threads: worker threads (None: every core). Each row is solved from the neutral
 ///     posture, so the answers do not depend on the thread count.
-/// unit, solver, tolerance: as for Model.solve.
+/// unit, solver, tolerance, starts: as for Model.solve.
 ///
 /// Returns a dict of numpy arrays: q (N, dof_count), status (N,) of str, objective
 /// (N,), errors (N, n_effectors) in effector order, metres, NaN for a free hand, and
 /// iterations (N,).
 #[pyfunction]
-#[pyo3(signature = (model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None))]
+#[pyo3(signature = (
+    model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None,
+    starts=None
+))]
 #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
 pub fn solve_batch<'py>(
     py: Python<'py>,
@@ -98,10 +101,11 @@ pub fn solve_batch<'py>(
     unit: &str,
     solver: Option<&str>,
     tolerance: Option<f64>,
+    starts: Option<i64>,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
-    let options = solve_options(tolerance, solver)?;
+    let options = solve_options(tolerance, solver, starts)?;
     let threads = match threads {
         None => None,
         Some(count) if count >= 1 => Some(count as usize),

@@ -126,7 +126,7 @@ pub fn units_per_metre(unit: &str) -> Result<f64> {
     }
 }
 
-/// The solver named `name` (`None`: the default, the reference solver).
+/// The solver named `name` (`None`: the default, the fast solver).
 pub fn solver_kind(name: Option<&str>) -> Result<SolverKind> {
     const KNOWN: [SolverKind; 2] = [SolverKind::Reference, SolverKind::Fast];
     let Some(name) = name else {
@@ -145,11 +145,26 @@ pub fn solver_kind(name: Option<&str>) -> Result<SolverKind> {
 }
 
 /// Solve options from the Python keywords; the engine validates the tolerance.
-pub fn solve_options(tolerance: Option<f64>, solver: Option<&str>) -> Result<SolveOptions> {
+pub fn solve_options(
+    tolerance: Option<f64>,
+    solver: Option<&str>,
+    starts: Option<i64>,
+) -> Result<SolveOptions> {
     let defaults = SolveOptions::default();
+    let starts = match starts {
+        None => defaults.starts,
+        Some(count) if count >= 1 => usize::try_from(count).unwrap_or(usize::MAX),
+        Some(count) => {
+            return Err(input_error(format!(
+                "starts must be at least 1 (got {count}); None uses the default, {}",
+                defaults.starts
+            )));
+        }
+    };
     Ok(SolveOptions {
         tolerance: tolerance.unwrap_or(defaults.tolerance),
         solver: solver_kind(solver)?,
+        starts,
         ..defaults
     })
 }

@@ -19,6 +19,7 @@ fn _native(module: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = module.py();
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;
     module.add("DEFAULT_TOLERANCE", reachpose::solve::DEFAULT_TOLERANCE)?;
+    module.add("DEFAULT_STARTS", reachpose::solve::DEFAULT_STARTS)?;
     module.add_class::<model::PyModel>()?;
     module.add_class::<solution::PySolution>()?;
     module.add_function(wrap_pyfunction!(batch::solve_batch, module)?)?;

@@ -203,12 +203,15 @@ impl PyModel {
     /// unit: the unit of the targets ("m", "cm" or "mm"); results are always metres.
     /// locked: dofs (names or indices) held at their start value.
     /// tolerance: reach tolerance in metres (default DEFAULT_TOLERANCE, 1e-5).
-    /// solver: "reference" (SLSQP, the default) or "fast".
+    /// solver: "fast" (the default) or "reference" (SLSQP).
+    /// starts: the most start postures a cold fast solve runs, keeping the lowest
+    ///     optimum (default DEFAULT_STARTS, 10); fewer is faster and more often a worse
+    ///     optimum.
     ///
     /// Returns a Solution; raises ValueError (SolveError, ReachposeError) on bad input.
     #[pyo3(signature = (
         right=None, left=None, targets=None, initial=None, unit="m", locked=None,
-        tolerance=None, solver=None
+        tolerance=None, solver=None, starts=None
     ))]
     #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
     fn solve(
@@ -222,10 +225,11 @@ impl PyModel {
         locked: Option<&Bound<'_, PyAny>>,
         tolerance: Option<f64>,
         solver: Option<&str>,
+        starts: Option<i64>,
     ) -> Result<PySolution> {
         let model = &self.model;
         let per_metre = units_per_metre(unit)?;
-        let options = solve_options(tolerance, solver)?;
+        let options = solve_options(tolerance, solver, starts)?;
 
         let mut problem = Problem::new();
         let mut named: Vec<(usize, String)> = Vec::new();

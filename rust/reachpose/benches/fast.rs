@@ -25,6 +25,13 @@ fn benches(c: &mut Criterion) {
     c.bench_function("fast cold dual-arm (paper set 1)", |b| {
         b.iter(|| solver.solve(&problem, &options).unwrap())
     });
+    let one_start = SolveOptions {
+        starts: 1,
+        ..options
+    };
+    c.bench_function("fast cold dual-arm, one start (paper set 1)", |b| {
+        b.iter(|| solver.solve(&problem, &one_start).unwrap())
+    });
     let first = solver.solve(&problem, &options).unwrap();
     let mut moved = set.right();
     moved[2] += 0.01;
@@ -83,26 +90,37 @@ fn cold_batch(c: &mut Criterion) {
             reachpose::sampling::reachable_problem(&model, &rng.posture(&model), &[right, left])
         })
         .collect();
-    let options = options();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
     let mut group = c.benchmark_group("fast cold batch");
     group.sample_size(10);
-    group.bench_function("256 random reachable targets, 2 threads", |b| {
-        b.iter(|| {
-            pool.install(|| {
-                problems
-                    .par_iter()
-                    .map_init(
-                        || Solver::new(&model),
-                        |solver, problem| solver.solve(problem, &options).unwrap().objective,
-                    )
-                    .sum::<f64>()
+    for (name, starts) in [
+        (
+            "256 random reachable targets, 2 threads",
+            reachpose::solve::DEFAULT_STARTS,
+        ),
+        ("256 random reachable targets, 2 threads, one start", 1),
+    ] {
+        let options = SolveOptions {
+            starts,
+            ..options()
+        };
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    problems
+                        .par_iter()
+                        .map_init(
+                            || Solver::new(&model),
+                            |solver, problem| solver.solve(problem, &options).unwrap().objective,
+                        )
+                        .sum::<f64>()
+                })
             })
-        })
-    });
+        });
+    }
     group.finish();
 }
 

@@ -4,8 +4,9 @@
 //!
 //! `cargo run --release -p reachpose --example compare_solvers -- [rows] [seed]`, on the
 //! default model or `MODEL=builtin:NAME` / `MODEL=path/to/model.json`
-//! (`EFFECTORS=name,name,...` for other end-effectors than the two hands; `TARGETS=box`
-//! for targets drawn in boxes in front of the shoulders instead of reachable ones).
+//! (`EFFECTORS=name,name,...` for other end-effectors than the two hands; `STARTS=N` for
+//! the fast solver's cold starts; `TARGETS=box` for targets drawn in boxes in front of
+//! the shoulders instead of reachable ones).
 
 use rayon::prelude::*;
 use reachpose::sampling::{Lcg, reachable_problem};
@@ -136,8 +137,12 @@ fn main() {
         solver: SolverKind::Reference,
         ..Default::default()
     };
+    // STARTS=N: the fast solver's cold starts (SolveOptions::starts).
     let fast_options = SolveOptions {
         solver: SolverKind::Fast,
+        starts: std::env::var("STARTS")
+            .map(|n| n.parse().expect("STARTS=N, a number"))
+            .unwrap_or(reachpose::solve::DEFAULT_STARTS),
         ..Default::default()
     };
     // The reference's answers do not change while the fast solver is worked on: with

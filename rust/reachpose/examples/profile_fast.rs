@@ -1,6 +1,7 @@
 //! Cold fast-solver solves of random reachable dual-arm targets on one thread, for
 //! profiling (`perf record`) and for the time and iteration distribution:
-//! `cargo run --release -p reachpose --example profile_fast -- [rows] [seed]`.
+//! `cargo run --release -p reachpose --example profile_fast -- [rows] [seed]`
+//! (`STARTS=N` for the cold starts, `SolveOptions::starts`).
 use reachpose::sampling::{Lcg, reachable_problem};
 use reachpose::{Model, SolveOptions, Solver, SolverKind};
 
@@ -12,8 +13,12 @@ fn main() {
     let right = model.effector_index("right_hand").unwrap();
     let left = model.effector_index("left_hand").unwrap();
     let mut rng = Lcg(seed);
+    // STARTS=N: the fast solver's cold starts (SolveOptions::starts).
     let options = SolveOptions {
         solver: SolverKind::Fast,
+        starts: std::env::var("STARTS")
+            .map(|n| n.parse().expect("STARTS=N, a number"))
+            .unwrap_or(reachpose::solve::DEFAULT_STARTS),
         ..Default::default()
     };
     let mut solver = Solver::new(&model);

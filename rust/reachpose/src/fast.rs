@@ -132,6 +132,7 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// 99.37 / 99.28% at a median 10% slower than 4, 8 more 99.39 / 99.43 / 99.36% at 24%:
 /// 6 keeps a margin over the 99% of issue 3 on every seed tried).
 const COLD_STARTS: usize = 6;
+const _: () = assert!(DESIGNED_STARTS + COLD_STARTS == crate::solve::DEFAULT_STARTS);
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse; again with
 /// the 4-round approach on five seeds: 0.3 as close in agreement, slower on two of them;
@@ -483,11 +484,12 @@ impl Context<'_> {
                 return self.finish(Status::Unreachable, q, None);
             }
         }
-        // More starts: on a cold start for a lower optimum, on any start while no run has
+        // More starts: on a cold start for a lower optimum, up to `options.starts` runs
+        // (the first counts), the designed ones first; on any start while no run has
         // converged.
         // (Stopping once a few runs agree on the best objective was measured: it loses a
         // third of the gain, as several starts often share a poor optimum.)
-        let extra = if cold { COLD_STARTS } else { 0 };
+        let mut runs = 1;
         let varied = self.chains_with_straightening_dofs();
         self.skip_duplicates = true;
         for k in 1..designed {
@@ -495,17 +497,32 @@ impl Context<'_> {
                 // The same posture as a start already run.
                 continue;
             }
+            if runs >= self.options.starts && best_objective.is_finite() {
+                break;
+            }
+            runs += 1;
             self.designed_start(k, start, &mut q);
             self.sqp_keeping_the_lowest(&mut q, &mut best, &mut best_objective);
         }
+        let extra = if cold {
+            COLD_STARTS.min(self.options.starts.saturating_sub(runs))
+        } else {
+            0
+        };
         for k in 0..extra + SPREAD_STARTS {
             if best_objective.is_finite() && k >= extra {
                 break;
             }
             // Starts past the extra ones are tried only while no run has converged: each
-            // must run in full.
+            // must run in full. A cold solve with fewer starts goes on with the postures a
+            // full one would try after its own.
             self.skip_duplicates = k < extra;
-            self.start_posture(k + 1, start, &mut q);
+            let posture = if cold && k >= extra {
+                COLD_STARTS + 1 + k - extra
+            } else {
+                k + 1
+            };
+            self.start_posture(posture, start, &mut q);
             self.sqp_keeping_the_lowest(&mut q, &mut best, &mut best_objective);
         }
         self.scratch.spare = closest;

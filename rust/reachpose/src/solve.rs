@@ -26,6 +26,10 @@ use crate::model::Model;
 /// Default reach tolerance: 0.01 mm.
 pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 
+/// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
+/// 6 spread ones.
+pub const DEFAULT_STARTS: usize = 10;
+
 /// The answer's kind (INTERFACES.md section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Status {
@@ -100,8 +104,14 @@ pub struct SolveOptions {
     pub max_evaluations: usize,
     pub solver: SolverKind,
     pub constraint_form: ConstraintForm,
-    /// Relative tolerance of the KKT check a `converged` answer passes (default 1e-4).
+    /// Relative tolerance of the KKT check a `converged` answer passes (default 1e-3).
     pub kkt_tolerance: f64,
+    /// The most start postures a cold solve of the fast solver runs, keeping the lowest
+    /// local optimum (default [`DEFAULT_STARTS`], at least 1). Fewer is faster and finds
+    /// a worse optimum more often (README, "The solvers"); a start that fails is still
+    /// followed by more until one converges. A warm start runs once; the reference
+    /// solver runs once from its start.
+    pub starts: usize,
 }
 
 impl Default for SolveOptions {
@@ -112,6 +122,7 @@ impl Default for SolveOptions {
             solver: SolverKind::default(),
             constraint_form: ConstraintForm::SquaredDistance,
             kkt_tolerance: 1e-3,
+            starts: DEFAULT_STARTS,
         }
     }
 }
@@ -187,6 +198,8 @@ pub enum SolveError {
     UnknownDof { index: usize, count: usize },
     #[error("tolerance must be a positive finite number of metres (got {0})")]
     BadTolerance(f64),
+    #[error("starts must be at least 1 (got 0)")]
+    NoStarts,
 }
 
 /// The answer for one targeted end-effector.
@@ -448,6 +461,9 @@ pub const MAX_TARGET_COORDINATE: f64 = 1e6;
 fn validate(model: &Model, problem: &Problem, options: &SolveOptions) -> Result<(), SolveError> {
     if !(options.tolerance.is_finite() && options.tolerance > 0.0) {
         return Err(SolveError::BadTolerance(options.tolerance));
+    }
+    if options.starts == 0 {
+        return Err(SolveError::NoStarts);
     }
     let count = model.effector_count();
     for (i, t) in problem.targets.iter().enumerate() {

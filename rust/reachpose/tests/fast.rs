@@ -235,6 +235,61 @@ fn random_reachable_targets_converge_with_kkt() {
     );
 }
 
+/// `SolveOptions::starts`: a cold solve runs at most that many starts, the first of
+/// them the same run whatever the count, so more starts never end higher.
+#[test]
+fn fewer_starts_cost_fewer_iterations_and_never_end_lower() {
+    let model = Model::default_model();
+    let mut solver = Solver::new(&model);
+    let mut rng = Lcg(77);
+    let one = SolveOptions {
+        starts: 1,
+        ..fast()
+    };
+    let (mut iterations_one, mut iterations_all, mut lower_with_all) = (0, 0, 0);
+    for _ in 0..100 {
+        let problem = reachable_problem(&model, &rng.posture(&model));
+        let single = solver.solve(&problem, &one).unwrap();
+        let all = solver.solve(&problem, &fast()).unwrap();
+        assert_eq!(single.status, Status::Converged);
+        assert_eq!(all.status, Status::Converged);
+        assert!(kkt_holds(&mut solver, &problem, &single));
+        assert!(
+            all.objective <= single.objective * (1.0 + 1e-12),
+            "{} starts ended at {}, one at {}",
+            reachpose::solve::DEFAULT_STARTS,
+            all.objective,
+            single.objective
+        );
+        if all.objective < single.objective * (1.0 - 1e-4) {
+            lower_with_all += 1;
+        }
+        iterations_one += single.iterations;
+        iterations_all += all.iterations;
+    }
+    // A few rows need the other starts (about 6 % of random reachable rows).
+    assert!(
+        lower_with_all >= 1,
+        "no row found a lower optimum with more starts"
+    );
+    assert!(
+        2 * iterations_one < iterations_all,
+        "one start: {iterations_one} iterations, all: {iterations_all}"
+    );
+}
+
+#[test]
+fn zero_starts_is_bad_input() {
+    let model = Model::default_model();
+    let problem = paper_problem(&model, &paper::TARGET_SETS[0]);
+    let none = SolveOptions {
+        starts: 0,
+        ..fast()
+    };
+    let error = Solver::new(&model).solve(&problem, &none).unwrap_err();
+    assert!(error.to_string().contains("starts"), "{error}");
+}
+
 #[test]
 fn unreachable_targets_miss_as_the_reference_does() {
     let model = Model::default_model();

@@ -20,6 +20,9 @@ pub fn solve_options(args: &SolverArgs) -> SolveOptions {
     if let Some(tolerance) = args.tolerance {
         options.tolerance = tolerance;
     }
+    if let Some(starts) = args.starts {
+        options.starts = starts.into();
+    }
     options
 }
 

@@ -18,6 +18,7 @@ subclasses ``ModelError`` and ``SolveError``) with a message naming what is wron
 """
 
 from reachpose._native import (
+    DEFAULT_STARTS,
     DEFAULT_TOLERANCE,
     Model,
     ModelError,
@@ -31,6 +32,7 @@ from reachpose._native import (
 )
 
 __all__ = [
+    "DEFAULT_STARTS",
     "DEFAULT_TOLERANCE",
     "Model",
     "ModelError",

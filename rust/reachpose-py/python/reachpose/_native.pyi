@@ -10,8 +10,11 @@ import numpy.typing as npt
 __version__: Final[str]
 DEFAULT_TOLERANCE: Final[float]
 """Default reach tolerance in metres (1e-5, 0.01 mm)."""
+DEFAULT_STARTS: Final[int]
+"""Default of ``starts=``: the start postures a cold fast solve runs (10)."""
 
 __all__ = [
+    "DEFAULT_STARTS",
     "DEFAULT_TOLERANCE",
     "Model",
     "ModelError",
@@ -110,6 +113,7 @@ class Model:
         locked: Iterable[str | int] | None = None,
         tolerance: float | None = None,
         solver: _SolverName | None = None,
+        starts: int | None = None,
     ) -> Solution:
         """Predicts the posture that reaches the targets.
 
@@ -121,7 +125,10 @@ class Model:
         unit: the unit of the targets ("m", "cm" or "mm"); results are metres.
         locked: dofs (names or indices) held at their start value.
         tolerance: reach tolerance in metres (default ``DEFAULT_TOLERANCE``).
-        solver: "reference" (SLSQP, the default) or "fast".
+        solver: "fast" (the default) or "reference" (SLSQP).
+        starts: the most start postures a cold fast solve runs, keeping the lowest
+            optimum (default ``DEFAULT_STARTS``); fewer is faster and more often a
+            worse optimum.
         """
     def body_mesh(
         self, posture: _BodyPosture = "standing", q: _ArrayLike | None = None
@@ -192,6 +199,7 @@ def solve_batch(
     unit: _Unit = "m",
     solver: _SolverName | None = None,
     tolerance: float | None = None,
+    starts: int | None = None,
 ) -> _BatchResult:
     """Solves one target set per row, in parallel, with the GIL released.
 
@@ -199,6 +207,7 @@ def solve_batch(
         NaN leaves that hand free in that row; any other non-finite value is an error.
     threads: worker threads (None: every core). Each row is solved from neutral, so the
         answers do not depend on the thread count.
+    unit, solver, tolerance, starts: as for ``Model.solve``.
     """
 
 _Legs: TypeAlias = Literal["standing", "seated"]
