@@ -28,10 +28,10 @@
 //! Several starts. A cold start (every free DOF at neutral) runs the SQP from
 //! `DESIGNED_STARTS` designed postures — neutral with the DOFs that straighten their
 //! chain at a limit (the elbows, found from the model's geometry) on that limit or bent
-//! off it, hand by hand — and from `COLD_STARTS`
-//! fixed spread postures, and keeps the lowest objective among the converged runs: the
-//! problem has many local optima (which way the spine twists, flexion or abduction of
-//! the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
+//! off it, hand by hand — and from `COLD_STARTS` fixed spread postures (at most
+//! `SolveOptions::starts` runs in all, designed ones first), and keeps the lowest
+//! objective among the converged runs: the problem has many local optima (which way the
+//! spine twists, flexion or abduction of the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
 //! to head where an earlier run went (its approach comes near a posture an earlier
 //! run's approach went through, or it comes near an optimum already found), or when its
 //! approach stops short of the targets. A warm start (any other start posture) runs once
