@@ -146,6 +146,21 @@ fn paper_sets_match_the_reference() {
     }
 }
 
+/// The fast solver converges on `problem` (random row `row`) to the reference's
+/// objective or lower, at a KKT point.
+fn assert_reaches_the_reference_optimum(solver: &mut Solver, problem: &Problem, row: usize) {
+    let oracle = solver.solve(problem, &reference()).unwrap();
+    let answer = solver.solve(problem, &fast()).unwrap();
+    assert_eq!(answer.status, Status::Converged, "row {row}");
+    assert!(
+        answer.objective <= oracle.objective * (1.0 + 1e-4),
+        "row {row}: fast {} reference {}",
+        answer.objective,
+        oracle.objective
+    );
+    assert!(kkt_holds(solver, problem, &answer));
+}
+
 #[test]
 fn a_straight_elbow_at_neutral_does_not_trap_a_cold_solve() {
     // Rows 25, 159 and 172 of seed 2024: neutral (where the elbows sit on their limit,
@@ -157,16 +172,7 @@ fn a_straight_elbow_at_neutral_does_not_trap_a_cold_solve() {
     let postures: Vec<Vec<f64>> = (0..173).map(|_| rng.posture(&model)).collect();
     for row in [25, 159, 172] {
         let problem = reachable_problem(&model, &postures[row]);
-        let oracle = solver.solve(&problem, &reference()).unwrap();
-        let answer = solver.solve(&problem, &fast()).unwrap();
-        assert_eq!(answer.status, Status::Converged, "row {row}");
-        assert!(
-            answer.objective <= oracle.objective * (1.0 + 1e-4),
-            "row {row}: fast {} reference {}",
-            answer.objective,
-            oracle.objective
-        );
-        assert!(kkt_holds(&mut solver, &problem, &answer));
+        assert_reaches_the_reference_optimum(&mut solver, &problem, row);
     }
 }
 
@@ -197,16 +203,7 @@ fn an_elbow_bent_at_neutral_is_still_tried_straight() {
     for row in [259, 332, 357] {
         let problem =
             reachpose::sampling::reachable_problem(&model, &postures[row], &[grip, other_grip]);
-        let oracle = solver.solve(&problem, &reference()).unwrap();
-        let answer = solver.solve(&problem, &fast()).unwrap();
-        assert_eq!(answer.status, Status::Converged, "row {row}");
-        assert!(
-            answer.objective <= oracle.objective * (1.0 + 1e-4),
-            "row {row}: fast {} reference {}",
-            answer.objective,
-            oracle.objective
-        );
-        assert!(kkt_holds(&mut solver, &problem, &answer));
+        assert_reaches_the_reference_optimum(&mut solver, &problem, row);
     }
 }
 
