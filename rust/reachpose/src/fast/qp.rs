@@ -142,6 +142,9 @@ impl Qp {
         self.factor.resize(n * n, 0.0);
         self.factor_reciprocal.resize(n, 0.0);
         self.augmentation.resize(n * n, 0.0);
+        // `reserve` counts from the current length: empty first, so that a resize never
+        // allocates again for a size it has held.
+        self.fixed.clear();
         self.fixed.reserve(n);
         self.lever.resize(k * n, 0.0);
         self.schur.resize(k * k, 0.0);
@@ -153,6 +156,7 @@ impl Qp {
         self.candidate.resize(n, 0.0);
         self.current.resize(n, 0.0);
         self.pin.resize(n, 0.0);
+        self.removals.clear();
         self.removals.reserve(n);
     }
 
