@@ -561,9 +561,9 @@ impl Model {
     }
 
     /// The limit at which DOF `dof` straightens the chain of an effector it moves (an
-    /// elbow at full extension), if it has one.
+    /// elbow at full extension), if it has one (None for an index out of range too).
     pub fn straightening_limit(&self, dof: usize) -> Option<f64> {
-        self.straightening[dof]
+        self.straightening.get(dof).copied().flatten()
     }
 
     /// The neutral posture.

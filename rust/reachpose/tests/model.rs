@@ -393,6 +393,7 @@ fn the_elbows_straighten_their_arms_at_their_limit() {
         ];
         assert_eq!(straightening(&Model::builtin(name).unwrap()), expected);
     }
+    assert_eq!(Model::default_model().straightening_limit(30), None);
     // A matter of geometry, not of where neutral is: the variant's elbows rest bent.
     let mut file = Model::from_json(VARIANT).unwrap().to_file();
     for dof in &mut file.dofs {
