@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import frames
+from . import frames, skeleton
 
 FORMAT = "reachpose-retarget/1"
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -182,21 +182,16 @@ def bone_chain(preset: Preset, model) -> dict[str, list[str]]:
     """Each posed bone's mapped ancestors (root first), from the model's frame tree: bone
     a is an ancestor of b when a dof on a is a model ancestor of a dof on b."""
     frame_of_dof = {model.dof_names[d]: i for i, d in enumerate(model.frame_dofs) if d is not None}
-    parents = model.frame_parents
     bone_of = {m.dof: m.bone for m in preset.dofs}
     chain: dict[str, list[str]] = {}
     for m in _ordered(preset, model):
         if m.bone in chain:
             continue
         ancestors: list[str] = []
-        f = parents[frame_of_dof[m.dof]]
-        while f is not None:
-            d = model.frame_dofs[f]
-            if d is not None:
-                b = bone_of[model.dof_names[d]]
-                if b != m.bone and b not in ancestors:
-                    ancestors.append(b)
-            f = parents[f]
+        for d in skeleton.ancestor_dofs(model, frame_of_dof[m.dof]):
+            b = bone_of[model.dof_names[d]]
+            if b != m.bone and b not in ancestors:
+                ancestors.append(b)
         chain[m.bone] = ancestors[::-1]
     return chain
 

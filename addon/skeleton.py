@@ -125,15 +125,22 @@ def pose_bases(
     return bases
 
 
+def ancestor_dofs(model, frame: int) -> list[int]:
+    """The DOFs of frame `frame`'s ancestors in the frame tree, nearest first."""
+    dofs = []
+    frame = model.frame_parents[frame]
+    while frame is not None:
+        if model.frame_dofs[frame] is not None:
+            dofs.append(model.frame_dofs[frame])
+        frame = model.frame_parents[frame]
+    return dofs
+
+
 def chain_dofs(model, effector: str) -> set[int]:
     """The DOFs that move end-effector `effector`: those of its frame and the frame's ancestors."""
     frame = model.frame_names.index(model.effector_frames[model.effector_names.index(effector)])
-    dofs = set()
-    while frame is not None:
-        if model.frame_dofs[frame] is not None:
-            dofs.add(model.frame_dofs[frame])
-        frame = model.frame_parents[frame]
-    return dofs
+    own = model.frame_dofs[frame]
+    return set(ancestor_dofs(model, frame)) | ({own} if own is not None else set())
 
 
 def dof_groups(model) -> dict[str, set[str]]:
