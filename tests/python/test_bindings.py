@@ -530,6 +530,31 @@ def test_solve_batch_thread_count_does_not_change_answers(model: reachpose.Model
         assert list(other["status"]) == list(one["status"])
 
 
+def test_solve_batch_follow_solves_each_row_from_the_answer_before(
+    model: reachpose.Model,
+) -> None:
+    # The right hand moving 1 cm a row, the left one still: frames of one motion.
+    steps = np.arange(20)[:, None] * np.array([0.0, 0.01, 0.0])
+    right = np.array(RIGHT_M) + steps
+    left = np.tile(LEFT_M, (len(right), 1))
+    followed = reachpose.solve_batch(model, right=right, left=left, follow=True)
+    assert (followed["status"] == "converged").all()
+    previous = None
+    for row in range(len(right)):
+        single = model.solve(right=right[row], left=left[row], initial=previous)
+        np.testing.assert_array_equal(followed["q"][row], single.q)
+        assert followed["iterations"][row] == single.iterations
+        previous = single.q
+    # One thread is the only choice; without follow the later rows are solved cold.
+    same = reachpose.solve_batch(model, right=right, left=left, follow=True, threads=1)
+    np.testing.assert_array_equal(same["q"], followed["q"])
+    with pytest.raises(ValueError, match=r"follow=True solves the rows in order on one thread"):
+        reachpose.solve_batch(model, right=right, left=left, follow=True, threads=2)
+    cold = reachpose.solve_batch(model, right=right, left=left)
+    np.testing.assert_array_equal(cold["q"][0], followed["q"][0])
+    assert (cold["iterations"][1:] > followed["iterations"][1:]).all()
+
+
 def test_solve_batch_units_and_one_hand(model: reachpose.Model) -> None:
     right, left = paper_batch_m()
     in_metres = reachpose.solve_batch(model, right=right[:3], left=left[:3])

@@ -127,6 +127,12 @@ pub struct SolveBatchArgs {
         value_parser = clap::value_parser!(u16).range(1..)
     )]
     pub threads: Option<u16>,
+    /// Solve the rows in order as the frames of one motion, each from the previous row's
+    /// answer: the postures follow one local optimum without jumping between optima, and
+    /// solve several times faster. On one thread; each answer then depends on the rows
+    /// before it
+    #[arg(long, conflicts_with = "threads")]
+    pub follow: bool,
     #[command(flatten)]
     pub solver: SolverArgs,
     #[command(flatten)]

@@ -721,3 +721,72 @@ fn pose_scene_names_a_missing_node() {
     ]);
     assert!(out.path().exists());
 }
+
+#[test]
+fn batch_follow_solves_each_row_from_the_answer_before() {
+    // The right hand moving 1 cm a row from the paper's set 1, the left one still.
+    let set = TARGET_SETS[0];
+    let rows: Vec<([f64; 3], [f64; 3])> = (0..30)
+        .map(|k| {
+            let mut right = set.right();
+            right[1] += 0.01 * k as f64;
+            (right, set.left())
+        })
+        .collect();
+    let mut csv = String::from("rx,ry,rz,lx,ly,lz\n");
+    for (r, l) in &rows {
+        csv += &format!("{},{},{},{},{},{}\n", r[0], r[1], r[2], l[0], l[1], l[2]);
+    }
+    let input = TempPath::with_contents("path.csv", &csv);
+    let run = reachpose(&["solve-batch", "--input", input.arg(), "--follow"]);
+    assert_eq!(run.status.code(), Some(0), "{}", stderr(&run));
+    let lines = json_lines(&stdout(&run));
+    assert_eq!(lines.len(), rows.len());
+    assert_eq!(summary_fields(&stderr(&run))[1].1, rows.len().to_string());
+
+    // The engine's Solver::follow on the same rows, in process.
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let problems: Vec<reachpose::Problem> = rows
+        .iter()
+        .map(|(r, l)| {
+            reachpose::Problem::new()
+                .with_target(right, *r)
+                .with_target(left, *l)
+        })
+        .collect();
+    let mut solver = reachpose::Solver::new(&model);
+    let options = reachpose::SolveOptions::default();
+    for (k, (line, answer)) in lines
+        .iter()
+        .zip(solver.follow(&problems, &options))
+        .enumerate()
+    {
+        assert_eq!(q_of(line), answer.unwrap().q, "row {k}");
+        assert_eq!(line["status"], "converged", "row {k}");
+    }
+    // Without --follow the later rows are solved cold: other answers.
+    let cold = json_lines(&answered(&["solve-batch", "--input", input.arg()]));
+    assert_eq!(q_of(&cold[0]), q_of(&lines[0]));
+    assert!((1..rows.len()).any(|k| q_of(&cold[k]) != q_of(&lines[k])));
+}
+
+#[test]
+fn batch_follow_runs_on_one_thread() {
+    let input = TempPath::with_contents("follow.csv", BATCH_CSV);
+    let run = reachpose(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--follow",
+        "--threads",
+        "2",
+    ]);
+    assert_eq!(run.status.code(), Some(2));
+    let message = stderr(&run);
+    assert!(
+        message.contains("--follow") && message.contains("--threads"),
+        "{message}"
+    );
+}

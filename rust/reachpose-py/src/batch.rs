@@ -81,6 +81,10 @@ fn solve_rows(
 ///     leaves that hand free in that row; any other non-finite value is an error.
 /// threads: worker threads (None: every core). Each row is solved from the neutral
 ///     posture, so the answers do not depend on the thread count.
+/// follow: solve the rows in order as the frames of one motion, each from the previous
+///     row's answer: the postures follow one local optimum without jumping between
+///     optima, several times faster, on one thread (threads must be None or 1); each
+///     answer then depends on the rows before it.
 /// unit, solver, tolerance, starts: as for Model.solve.
 ///
 /// Returns a dict of numpy arrays: q (N, dof_count), status (N,) of str, objective
@@ -89,7 +93,7 @@ fn solve_rows(
 #[pyfunction]
 #[pyo3(signature = (
     model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None,
-    starts=None
+    starts=None, follow=false
 ))]
 #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
 pub fn solve_batch<'py>(
@@ -102,12 +106,18 @@ pub fn solve_batch<'py>(
     solver: Option<&str>,
     tolerance: Option<f64>,
     starts: Option<i64>,
+    follow: bool,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
     let options = solve_options(tolerance, solver, starts)?;
     let threads = match threads {
         None => None,
+        Some(count) if follow && count > 1 => {
+            return Err(input_error(format!(
+                "follow=True solves the rows in order on one thread; got threads={count}"
+            )));
+        }
         Some(count) if count >= 1 => Some(count as usize),
         Some(count) => {
             return Err(input_error(format!(
@@ -142,6 +152,7 @@ pub fn solve_batch<'py>(
 
     // The GIL is released for the whole batch: other Python threads run meanwhile.
     let results = py.detach(|| match threads {
+        _ if follow => Ok(Solver::new(model).follow(&problems, &options).collect()),
         None => Ok(solve_rows(model, &problems, &options)),
         Some(count) => rayon::ThreadPoolBuilder::new()
             .num_threads(count)

@@ -33,5 +33,6 @@ pub mod solve;
 pub use kinematics::{Workspace, effector_jacobians, forward_kinematics};
 pub use model::{Model, ModelError, ModelFile};
 pub use solve::{
-    EffectorResult, Problem, Solution, SolveError, SolveOptions, Solver, SolverKind, Status, solve,
+    EffectorResult, Follow, Problem, Solution, SolveError, SolveOptions, Solver, SolverKind,
+    Status, solve,
 };

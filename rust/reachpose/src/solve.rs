@@ -13,6 +13,7 @@
 //! within the limits; a last phase then minimises f among the postures that miss by no
 //! more than that (INTERFACES.md section 2).
 
+use std::borrow::Borrow;
 use std::cell::RefCell;
 use std::time::Instant;
 
@@ -351,6 +352,38 @@ pub struct Solver<'m> {
     workspace: Workspace,
 }
 
+/// The answers of [`Solver::follow`], one per frame, in order.
+pub struct Follow<'a, 'm, I> {
+    solver: &'a mut Solver<'m>,
+    frames: I,
+    options: &'a SolveOptions,
+    /// The last answer's posture, where the next frame starts.
+    last: Option<Vec<f64>>,
+}
+
+impl<I> Iterator for Follow<'_, '_, I>
+where
+    I: Iterator,
+    I::Item: Borrow<Problem>,
+{
+    type Item = Result<Solution, SolveError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let frame = self.frames.next()?;
+        let frame: &Problem = frame.borrow();
+        let start = self.last.as_deref().or(frame.initial.as_deref());
+        let answer = self.solver.solve_from(frame, start, self.options);
+        if let Ok(solution) = &answer {
+            self.last = Some(solution.q.clone());
+        }
+        Some(answer)
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        self.frames.size_hint()
+    }
+}
+
 /// Per-DOF variable scale: z = s (q - neutral) with s = sqrt of the DOF's typical weight,
 /// so the objective is close to |z|^2.
 fn variable_scale(model: &Model, dof: usize) -> f64 {
@@ -385,14 +418,64 @@ impl<'m> Solver<'m> {
         problem: &Problem,
         options: &SolveOptions,
     ) -> Result<Solution, SolveError> {
+        self.solve_from(problem, problem.initial.as_deref(), options)
+    }
+
+    /// Solves `frames` in order as the frames of one motion, lazily: each frame after the
+    /// first starts from the previous frame's answer (a warm start), so the postures
+    /// follow one local optimum continuously. Solved cold, neighbouring frames may each
+    /// find a different local optimum and the pose jumps between them (README,
+    /// "Following a path"); warm solves are also several times cheaper. The first frame
+    /// starts as it says (neutral unless it has an `initial`); the later frames' own
+    /// `initial` is replaced by the previous answer. A frame that is bad input yields its
+    /// error, and the next starts from the last answer before it.
+    ///
+    /// ```
+    /// use reachpose::{Model, Problem, SolveOptions, Solver, Status};
+    ///
+    /// let model = Model::default_model();
+    /// let right = model.effector_index("right_hand").unwrap();
+    /// let frames: Vec<Problem> = (0..10)
+    ///     .map(|k| Problem::new().with_target(right, [-0.30, 0.10 + 0.01 * k as f64, 0.35]))
+    ///     .collect();
+    /// let mut solver = Solver::new(&model);
+    /// for answer in solver.follow(&frames, &SolveOptions::default()) {
+    ///     assert_eq!(answer.unwrap().status, Status::Converged);
+    /// }
+    /// ```
+    pub fn follow<'a, I>(
+        &'a mut self,
+        frames: I,
+        options: &'a SolveOptions,
+    ) -> Follow<'a, 'm, I::IntoIter>
+    where
+        I: IntoIterator,
+        I::Item: Borrow<Problem>,
+    {
+        Follow {
+            solver: self,
+            frames: frames.into_iter(),
+            options,
+            last: None,
+        }
+    }
+
+    /// [`Self::solve`] from the posture `initial` (neutral when `None`) instead of the
+    /// problem's own (which is still validated).
+    fn solve_from(
+        &mut self,
+        problem: &Problem,
+        initial: Option<&[f64]>,
+        options: &SolveOptions,
+    ) -> Result<Solution, SolveError> {
         let started = Instant::now();
         let model = self.model;
         validate(model, problem, options)?;
         let mut targets = problem.targets.clone();
         targets.sort_by_key(|t| t.effector);
 
-        let mut start: Vec<f64> = match &problem.initial {
-            Some(q) => q.clone(),
+        let mut start: Vec<f64> = match initial {
+            Some(q) => q.to_vec(),
             None => model.neutral(),
         };
         for (v, d) in start.iter_mut().zip(model.dofs()) {

@@ -2,7 +2,9 @@
 //!
 //! The whole input is validated before anything is solved or written. Every row is
 //! solved from the neutral posture, so an answer depends on its row only: the output is
-//! the same whatever the order, the chunking or the number of threads.
+//! the same whatever the order, the chunking or the number of threads. With `--follow`
+//! the rows are the frames of one motion instead, solved in order on one thread, each
+//! from the previous row's answer (`Solver::follow`).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -46,9 +48,15 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
 
     let mut sink = Sink::open(args.output.as_deref())?;
     let mut stats = Stats::default();
+    let mut path_solver = Solver::new(&model);
+    let mut path = path_solver.follow(&problems, &options);
     for (chunk_rows, chunk_problems) in rows.chunks(CHUNK_ROWS).zip(problems.chunks(CHUNK_ROWS)) {
         let started = Instant::now();
-        let solutions = pool.install(|| solve_chunk(&model, chunk_problems, &options));
+        let solutions: Vec<_> = if args.follow {
+            path.by_ref().take(chunk_problems.len()).collect()
+        } else {
+            pool.install(|| solve_chunk(&model, chunk_problems, &options))
+        };
         stats.solve_time += started.elapsed();
         for (row, solution) in chunk_rows.iter().zip(solutions) {
             // Input was validated above, so the core has nothing left to reject; if it

@@ -200,6 +200,7 @@ def solve_batch(
     solver: _SolverName | None = None,
     tolerance: float | None = None,
     starts: int | None = None,
+    follow: bool = False,
 ) -> _BatchResult:
     """Solves one target set per row, in parallel, with the GIL released.
 
@@ -207,6 +208,10 @@ def solve_batch(
         NaN leaves that hand free in that row; any other non-finite value is an error.
     threads: worker threads (None: every core). Each row is solved from neutral, so the
         answers do not depend on the thread count.
+    follow: solve the rows in order as the frames of one motion, each from the previous
+        row's answer: the postures follow one local optimum without jumping between
+        optima, several times faster, on one thread (threads must be None or 1); each
+        answer then depends on the rows before it.
     unit, solver, tolerance, starts: as for ``Model.solve``.
     """
 
