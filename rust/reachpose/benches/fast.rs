@@ -1,5 +1,5 @@
 //! Fast-solver timings (issue 3): cold dual-arm solve, warm solve after a 1 cm move,
-//! and batch throughput on two threads.
+//! a path of frames each from the last answer, and cold batch throughput on two threads.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rayon::prelude::*;
@@ -42,38 +42,23 @@ fn benches(c: &mut Criterion) {
     c.bench_function("fast warm dual-arm (1 cm move)", |b| {
         b.iter(|| solver.solve(&warm, &options).unwrap())
     });
-    // A batch of 256 frames along a path, two threads, warm-started frame to frame.
-    let frames: Vec<[f64; 3]> = (0..256)
+    // 256 frames along a path (the right hand rising 1 mm a frame), each solved from
+    // the previous answer: `Solver::follow`, what `solve-batch --follow` does.
+    let frames: Vec<Problem> = (0..256)
         .map(|k| {
             let mut p = set.right();
             p[2] += 0.001 * k as f64;
-            p
+            Problem::new()
+                .with_target(right, p)
+                .with_target(left, set.left())
         })
         .collect();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
-    c.bench_function("fast batch 256 frames, 2 threads", |b| {
+    c.bench_function("fast follow 256 frames along a path, one thread", |b| {
         b.iter(|| {
-            pool.install(|| {
-                frames
-                    .par_chunks(128)
-                    .map(|chunk| {
-                        let mut solver = Solver::new(&model);
-                        let mut previous: Option<Vec<f64>> = None;
-                        for p in chunk {
-                            let mut problem = Problem::new()
-                                .with_target(right, *p)
-                                .with_target(left, set.left());
-                            if let Some(q) = previous.take() {
-                                problem = problem.with_initial(q);
-                            }
-                            previous = Some(solver.solve(&problem, &options).unwrap().q);
-                        }
-                    })
-                    .count()
-            })
+            solver
+                .follow(&frames, &options)
+                .map(|answer| answer.unwrap().objective)
+                .sum::<f64>()
         })
     });
 }
