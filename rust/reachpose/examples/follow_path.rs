@@ -1,9 +1,10 @@
 //! Cold solves against `Solver::follow` on a smooth motion: both hands moving around a
-//! loop about each of the paper's target sets, one thread. Prints, per set and mode, how
+//! loop from each of the paper's target sets (`sampling::hand_loops`), one thread. Prints, per set and mode, how
 //! many frames converged, how often the posture jumps between neighbouring frames, the
 //! mean objective and the frames per second:
 //! `cargo run --release -p reachpose --example follow_path -- [frames]`
-use reachpose::{Model, Problem, SolveOptions, Solver, Status, paper};
+use reachpose::sampling::hand_loops;
+use reachpose::{Model, SolveOptions, Solver, Status, paper};
 
 fn main() {
     let frames: usize = std::env::args()
@@ -11,35 +12,10 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(2000);
     let model = Model::default_model();
-    let right = model.effector_index("right_hand").unwrap();
-    let left = model.effector_index("left_hand").unwrap();
     let options = SolveOptions::default();
     let mut solver = Solver::new(&model);
     for (set_number, set) in paper::TARGET_SETS.iter().enumerate() {
-        let (r, l) = (set.right(), set.left());
-        // One closed loop per hand, up to 15 cm from the set's target.
-        let path: Vec<Problem> = (0..frames)
-            .map(|k| {
-                let t = k as f64 / frames as f64 * std::f64::consts::TAU;
-                Problem::new()
-                    .with_target(
-                        right,
-                        [
-                            r[0] + 0.15 * t.sin(),
-                            r[1] + 0.1 * (2.0 * t).sin(),
-                            r[2] + 0.15 * (1.0 - t.cos()),
-                        ],
-                    )
-                    .with_target(
-                        left,
-                        [
-                            l[0] - 0.1 * t.sin(),
-                            l[1] + 0.1 * (1.0 - t.cos()),
-                            l[2] - 0.1 * t.sin(),
-                        ],
-                    )
-            })
-            .collect();
+        let path = hand_loops(&model, set.right(), set.left(), frames);
         for follow in [false, true] {
             let started = std::time::Instant::now();
             let answers: Vec<_> = if follow {

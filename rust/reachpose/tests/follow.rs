@@ -1,37 +1,17 @@
 //! `Solver::follow`: the frames of one motion, each solved from the previous answer.
 
 use reachpose::paper::TARGET_SETS;
+use reachpose::sampling::hand_loops;
 use reachpose::{Model, Problem, SolveError, SolveOptions, Solver, SolverKind, Status};
 
 /// `count` frames of both hands moving smoothly around the paper's set 2 (the right hand
 /// low and to the side, where the dual-arm problem has several close local optima),
 /// `frames_per_loop` to a closed loop.
 fn path(model: &Model, count: usize, frames_per_loop: usize) -> Vec<Problem> {
-    let right = model.effector_index("right_hand").unwrap();
-    let left = model.effector_index("left_hand").unwrap();
-    let (r, l) = (TARGET_SETS[1].right(), TARGET_SETS[1].left());
-    (0..count)
-        .map(|k| {
-            let t = k as f64 / frames_per_loop as f64 * std::f64::consts::TAU;
-            Problem::new()
-                .with_target(
-                    right,
-                    [
-                        r[0] + 0.15 * t.sin(),
-                        r[1] + 0.1 * (2.0 * t).sin(),
-                        r[2] + 0.15 * (1.0 - t.cos()),
-                    ],
-                )
-                .with_target(
-                    left,
-                    [
-                        l[0] - 0.1 * t.sin(),
-                        l[1] + 0.1 * (1.0 - t.cos()),
-                        l[2] - 0.1 * t.sin(),
-                    ],
-                )
-        })
-        .collect()
+    let set = TARGET_SETS[1];
+    let mut frames = hand_loops(model, set.right(), set.left(), frames_per_loop);
+    frames.truncate(count);
+    frames
 }
 
 fn largest_change(a: &[f64], b: &[f64]) -> f64 {
