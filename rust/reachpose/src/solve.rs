@@ -353,6 +353,7 @@ pub struct Solver<'m> {
 }
 
 /// The answers of [`Solver::follow`], one per frame, in order.
+#[derive(Debug)]
 pub struct Follow<'a, 'm, I> {
     solver: &'a mut Solver<'m>,
     frames: I,

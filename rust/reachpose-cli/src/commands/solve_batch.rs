@@ -40,10 +40,16 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
     let mut exported: Vec<Solution> = Vec::new();
 
-    let pool = rayon::ThreadPoolBuilder::new()
-        // 0 lets rayon use every core.
-        .num_threads(args.threads.map_or(0, usize::from))
-        .build()
+    // Independent rows on worker threads; the frames of a motion (`--follow`) in order on
+    // this one.
+    let pool = (!args.follow)
+        .then(|| {
+            rayon::ThreadPoolBuilder::new()
+                // 0 lets rayon use every core.
+                .num_threads(args.threads.map_or(0, usize::from))
+                .build()
+        })
+        .transpose()
         .map_err(|e| CliError::internal(format!("cannot start worker threads: {e}")))?;
 
     let mut sink = Sink::open(args.output.as_deref())?;
@@ -52,10 +58,9 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let mut path = path_solver.follow(&problems, &options);
     for (chunk_rows, chunk_problems) in rows.chunks(CHUNK_ROWS).zip(problems.chunks(CHUNK_ROWS)) {
         let started = Instant::now();
-        let solutions: Vec<_> = if args.follow {
-            path.by_ref().take(chunk_problems.len()).collect()
-        } else {
-            pool.install(|| solve_chunk(&model, chunk_problems, &options))
+        let solutions: Vec<_> = match &pool {
+            Some(pool) => pool.install(|| solve_chunk(&model, chunk_problems, &options)),
+            None => path.by_ref().take(chunk_problems.len()).collect(),
         };
         stats.solve_time += started.elapsed();
         for (row, solution) in chunk_rows.iter().zip(solutions) {
