@@ -31,7 +31,11 @@
 //! off it, hand by hand — and from `COLD_STARTS` fixed spread postures (at most
 //! `SolveOptions::starts` runs in all, designed ones first), and keeps the lowest
 //! objective among the converged runs: the problem has many local optima (which way the
-//! spine twists, flexion or abduction of the shoulder, a straight or a bent elbow). An extra start is given up once it is seen
+//! spine twists, flexion or abduction of the shoulder, a straight or a bent elbow). The
+//! first run approaches the targets as the reference solver does, by the paper's
+//! squared distance linearised (`approach::ApproachForm`), which more often ends in the
+//! reference's optimum; the others by the hand equations, whose paths from different
+//! starts stay apart longer. An extra start is given up once it is seen
 //! to head where an earlier run went (its approach comes near a posture an earlier
 //! run's approach went through, or it comes near an optimum already found), or when its
 //! approach stops short of the targets. A warm start (any other start posture) runs once
@@ -77,6 +81,7 @@ use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
 use crate::solve::{Outcome, SolveOptions, Status, Target};
 
+use approach::ApproachForm;
 use least_miss::LeastMiss;
 use posture_log::PostureLog;
 use qp::{Bound, Qp, QpData, QpStatus};
@@ -130,9 +135,11 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// cold median 12% slower than 4; with `DUPLICATE_DISTANCE` 0.3, on seeds 12345 / 777 /
 /// 4242: 4 more 99.21 / 99.27 / 99.14%, 5 more 99.26 / 99.28 / 99.22%, 6 more 99.37 /
 /// 99.37 / 99.28% at a median 10% slower than 4, 8 more 99.39 / 99.43 / 99.36% at 24%:
-/// 6 keeps a margin over the 99% of issue 3 on every seed tried).
+/// 6 keeps a margin over the 99% of issue 3 on every seed tried). Since the first run
+/// approaches by the squared distance, the default (`DEFAULT_STARTS`) runs 2 of them;
+/// `SolveOptions::starts` 10 runs all 6.
 const COLD_STARTS: usize = 6;
-const _: () = assert!(DESIGNED_STARTS + COLD_STARTS == crate::solve::DEFAULT_STARTS);
+const _: () = assert!(crate::solve::DEFAULT_STARTS <= DESIGNED_STARTS + COLD_STARTS);
 /// How far the cold starts spread from neutral: a fraction of the way to a uniform
 /// random posture within the limits (0.3 and 0.5 measured alike, 1.0 worse; again with
 /// the 4-round approach on five seeds: 0.3 as close in agreement, slower on two of them;
@@ -227,6 +234,7 @@ pub(crate) fn solve(
             evaluations: 0,
             skip_duplicates: false,
             approach_miss: APPROACH_MISS,
+            approach_form: ApproachForm::Equations,
         };
         context.run(start)
     })
@@ -286,6 +294,10 @@ struct Scratch {
     /// the DOFs off their limits.
     clamped: Vec<bool>,
     scaled_rows: Vec<f64>,
+    /// The hands' linearised squared distances for `ApproachForm::SquaredDistance`:
+    /// a row (nf) and a right side per target.
+    distance_rows: Vec<f64>,
+    distance_residual: Vec<f64>,
     /// The approach step's m x m normal matrix, downdated as DOFs are clamped.
     approach_normal: Vec<f64>,
     qp: Qp,
@@ -326,6 +338,8 @@ impl Scratch {
             .clear(model, free, PostureLog::RUNS * (APPROACH_STEPS + 1));
         self.optima.clear(model, free, PostureLog::RUNS);
         self.scaled_rows.resize(m * nf, 0.0);
+        self.distance_rows.resize(m / 3 * nf, 0.0);
+        self.distance_residual.resize(m / 3, 0.0);
         for (v, len) in [
             (&mut self.gradient, nf),
             (&mut self.lower, nf),
@@ -385,6 +399,8 @@ struct Context<'a> {
     skip_duplicates: bool,
     /// Where the approach hands over (m): `APPROACH_MISS`, or `WARM_APPROACH_MISS`.
     approach_miss: f64,
+    /// How the approach steps state the hands' reach.
+    approach_form: ApproachForm,
 }
 
 impl Context<'_> {
@@ -432,7 +448,17 @@ impl Context<'_> {
         }
         let mut best_objective = f64::INFINITY;
         let mut first_stop = "";
-        match self.sqp(&mut q) {
+        // The first cold run approaches as the reference solver does (the paper's squared
+        // distance); the later runs, which are there to find other optima, by the
+        // equations, whose paths from different starts stay apart longer.
+        self.approach_form = if cold {
+            ApproachForm::SquaredDistance
+        } else {
+            ApproachForm::Equations
+        };
+        let first_end = self.sqp(&mut q);
+        self.approach_form = ApproachForm::Equations;
+        match first_end {
             SqpEnd::Converged => {
                 best_objective = crate::measure::joint_displacement(self.model, &q);
                 best.copy_from_slice(&q);

@@ -28,8 +28,10 @@ use crate::model::Model;
 pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 
 /// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
-/// 6 spread ones.
-pub const DEFAULT_STARTS: usize = 10;
+/// 2 of its 6 spread ones (README, "Fewer starts": with the first run approaching as the
+/// reference does, 6 starts agree with the reference as often as 10 did before, at a
+/// fifth fewer instructions; 10 runs them all).
+pub const DEFAULT_STARTS: usize = 6;
 
 /// The answer's kind (INTERFACES.md section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -5,6 +5,21 @@ use super::{
     APPROACH_HALVINGS, APPROACH_MAX_STEP, APPROACH_ROUNDS, APPROACH_STEPS, Context,
     DUPLICATE_DISTANCE, MAX_HAND_ROWS, qp, snap_to_limits,
 };
+
+/// How an approach step states the hands' reach (see [`Context::approach_step`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum ApproachForm {
+    /// Three equations per hand, J d = -r: each step aims every hand at its target.
+    Equations,
+    /// The paper's squared distance |r|^2, linearised: one row per hand,
+    /// 2 r' J d = -|r|^2, as SLSQP's steps state it. Each step brings a hand halfway
+    /// along the line to its target and leaves it free across that line, so the path
+    /// from a start bends as the reference solver's does, and ends more often where the
+    /// reference's does. A cold solve's first run approaches so, until these steps stall
+    /// (some decimetres out, where the objective's pull balances them), then by the
+    /// equations.
+    SquaredDistance,
+}
 use crate::kinematics::effector_jacobians;
 use crate::measure::{joint_displacement_with_gradient, weight_at};
 
@@ -20,6 +35,11 @@ impl Context<'_> {
     /// no halving does).
     /// (Measured on 10,000 random reachable targets, cold: median solve 3.5 -> 2.0 ms,
     /// the answers within 1e-4 of the reference's objective or lower 99.35% -> 99.20%.)
+    /// In `ApproachForm::SquaredDistance` the steps state each hand's reach as the
+    /// paper's squared distance until they stall, then as the equations. (Measured on
+    /// the same rows, the first run alone: 93.75 % within 1e-4 by the equations, 96.27 %
+    /// so, 96.98 % by the squared distance all the way, which hands the SQP postures a
+    /// few decimetres out and costs a fifth more instructions again.)
     ///
     /// Returns true when an optional start's approach comes within `DUPLICATE_DISTANCE`
     /// of a posture an earlier run's approach went through: from there it would follow
@@ -79,6 +99,13 @@ impl Context<'_> {
             }
             if !accepted {
                 self.evaluate(q);
+                // The squared distance's steps stall some decimetres out, where the
+                // objective's pull balances their halfway moves: the equations take the
+                // hands the rest of the way.
+                if self.approach_form == ApproachForm::SquaredDistance {
+                    self.approach_form = ApproachForm::Equations;
+                    continue;
+                }
                 break;
             }
             q.copy_from_slice(&trial);
@@ -96,27 +123,56 @@ impl Context<'_> {
     /// J_F D^-1 g_F. Its matrix and right side are built once over every DOF; a round
     /// takes the newly clamped DOFs' shares out (rank-one downdates), so a round costs one
     /// m x m factorisation, not a pass over the rows. Returns false if the system is
-    /// singular. Uses the gathered Jacobian rows.
+    /// singular. Uses the gathered Jacobian rows; in `ApproachForm::SquaredDistance`
+    /// the rows (and right sides) are each hand's r'J (and |r|^2 / 2) instead.
     fn approach_step(&mut self, q: &[f64]) -> bool {
+        let m = match self.approach_form {
+            ApproachForm::Equations => 3 * self.targets.len(),
+            ApproachForm::SquaredDistance => {
+                self.squared_distance_rows();
+                self.targets.len()
+            }
+        };
         // Scratch sized to the rows of one or two hands, so that the m x m work is
         // unrolled (a step 15 % faster than with one size for all).
-        match 3 * self.targets.len() {
-            3 => self.approach_step_sized::<3>(q),
-            6 => self.approach_step_sized::<6>(q),
-            _ => self.approach_step_sized::<MAX_HAND_ROWS>(q),
+        match m {
+            1 => self.approach_step_sized::<1>(q, m),
+            2 => self.approach_step_sized::<2>(q, m),
+            3 => self.approach_step_sized::<3>(q, m),
+            6 => self.approach_step_sized::<6>(q, m),
+            _ => self.approach_step_sized::<MAX_HAND_ROWS>(q, m),
         }
     }
 
-    /// [`Self::approach_step`] with `ROWS` hand rows (at most, for `MAX_HAND_ROWS`).
-    fn approach_step_sized<const ROWS: usize>(&mut self, q: &[f64]) -> bool {
+    /// Each hand's linearised squared distance, halved: the row r'J into
+    /// `scratch.distance_rows` and |r|^2 / 2 into `scratch.distance_residual` (so that
+    /// the step's "row d = -residual" is 2 r' J d = -|r|^2).
+    fn squared_distance_rows(&mut self) {
         let nf = self.free.len();
-        let m = if ROWS == MAX_HAND_ROWS {
-            3 * self.targets.len()
-        } else {
-            ROWS
-        };
         let s = &mut *self.scratch;
-        let rows = &s.constraints[..m * nf];
+        for t in 0..self.targets.len() {
+            let miss = &s.residual[3 * t..3 * t + 3];
+            let (x, rest) = s.constraints[3 * t * nf..(3 * t + 3) * nf].split_at(nf);
+            let (y, z) = rest.split_at(nf);
+            let row = &mut s.distance_rows[t * nf..(t + 1) * nf];
+            for (a, v) in row.iter_mut().enumerate() {
+                *v = miss[0] * x[a] + miss[1] * y[a] + miss[2] * z[a];
+            }
+            s.distance_residual[t] =
+                0.5 * (miss[0] * miss[0] + miss[1] * miss[1] + miss[2] * miss[2]);
+        }
+    }
+
+    /// [`Self::approach_step`] with m <= `ROWS` hand rows.
+    fn approach_step_sized<const ROWS: usize>(&mut self, q: &[f64], m: usize) -> bool {
+        let nf = self.free.len();
+        let s = &mut *self.scratch;
+        let (rows, residual) = match self.approach_form {
+            ApproachForm::Equations => (&s.constraints[..m * nf], &s.residual[..m]),
+            ApproachForm::SquaredDistance => {
+                (&s.distance_rows[..m * nf], &s.distance_residual[..m])
+            }
+        };
         // The diagonal's inverse (in `correction`, unused here) and the clamping state.
         for (a, &i) in self.free.iter().enumerate() {
             s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
@@ -145,7 +201,7 @@ impl Context<'_> {
             for r in 0..m {
                 s.small[r * m..r * m + r + 1].copy_from_slice(&normal[r * m..r * m + r + 1]);
                 largest = largest.max(normal[r * m + r]);
-                lambda[r] = s.residual[r] + pushed[r] - pulled[r];
+                lambda[r] = residual[r] + pushed[r] - pulled[r];
             }
             // A little damping: a straight arm makes J rank-deficient.
             let damping = 1e-6 * largest + 1e-12;
