@@ -392,7 +392,7 @@ def test_fast_solver_agrees_with_the_reference(
 def test_fewer_starts_answer_sooner_and_never_lower(model: reachpose.Model) -> None:
     default = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm")
     single = model.solve(right=RIGHT_CM, left=LEFT_CM, unit="cm", starts=1)
-    assert reachpose.DEFAULT_STARTS == 6
+    assert reachpose.DEFAULT_STARTS == 8
     assert single.status == "converged"
     assert max(single.errors.values()) <= REACH_TOLERANCE_M
     assert default.objective <= single.objective * (1 + 1e-12)

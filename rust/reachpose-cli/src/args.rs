@@ -77,7 +77,7 @@ pub struct SolverArgs {
     )]
     pub tolerance: Option<f64>,
     /// The most start postures a cold fast solve runs, keeping the lowest optimum
-    /// (default 6; 10 or more runs all ten); fewer is faster and more often a worse optimum.
+    /// (default 8; 10 or more runs all ten); fewer is faster and more often a worse optimum.
     #[arg(
         long,
         value_name = "N",

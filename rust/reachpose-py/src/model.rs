@@ -205,7 +205,7 @@ impl PyModel {
     /// tolerance: reach tolerance in metres (default DEFAULT_TOLERANCE, 1e-5).
     /// solver: "fast" (the default) or "reference" (SLSQP).
     /// starts: the most start postures a cold fast solve runs, keeping the lowest
-    ///     optimum (default DEFAULT_STARTS, 6); fewer is faster and more often a worse
+    ///     optimum (default DEFAULT_STARTS, 8); fewer is faster and more often a worse
     ///     optimum.
     ///
     /// Returns a Solution; raises ValueError (SolveError, ReachposeError) on bad input.

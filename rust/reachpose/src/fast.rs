@@ -136,7 +136,7 @@ const DESIGNED_START_INWARD: f64 = 0.45;
 /// 4242: 4 more 99.21 / 99.27 / 99.14%, 5 more 99.26 / 99.28 / 99.22%, 6 more 99.37 /
 /// 99.37 / 99.28% at a median 10% slower than 4, 8 more 99.39 / 99.43 / 99.36% at 24%:
 /// 6 keeps a margin over the 99% of issue 3 on every seed tried). Since the first run
-/// approaches by the squared distance, the default (`DEFAULT_STARTS`) runs 2 of them;
+/// approaches by the squared distance, the default (`DEFAULT_STARTS`) runs 4 of them;
 /// `SolveOptions::starts` 10 runs all 6.
 const COLD_STARTS: usize = 6;
 const _: () = assert!(crate::solve::DEFAULT_STARTS <= DESIGNED_STARTS + COLD_STARTS);

@@ -28,10 +28,11 @@ use crate::model::Model;
 pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 
 /// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
-/// 2 of its 6 spread ones (README, "Fewer starts": with the first run approaching as the
-/// reference does, 6 starts agree with the reference as often as 10 did before, at a
-/// fifth fewer instructions; 10 runs them all).
-pub const DEFAULT_STARTS: usize = 6;
+/// 4 of its 6 spread ones; 10 runs them all. (README, "Fewer starts": since the first run
+/// approaches as the reference does, 8 starts agree with the reference at least as
+/// often as 10 did before on nearly every set measured, for 8 % fewer instructions; 6
+/// would save 19 %, but one-hand problems fell below 99 %.)
+pub const DEFAULT_STARTS: usize = 8;
 
 /// The answer's kind (INTERFACES.md section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -11,7 +11,7 @@ __version__: Final[str]
 DEFAULT_TOLERANCE: Final[float]
 """Default reach tolerance in metres (1e-5, 0.01 mm)."""
 DEFAULT_STARTS: Final[int]
-"""Default of ``starts=``: the start postures a cold fast solve runs (6)."""
+"""Default of ``starts=``: the start postures a cold fast solve runs (8)."""
 
 __all__ = [
     "DEFAULT_STARTS",
