@@ -149,8 +149,18 @@ fn paper_sets_match_the_reference() {
 /// The fast solver converges on `problem` (random row `row`) to the reference's
 /// objective or lower, at a KKT point.
 fn assert_reaches_the_reference_optimum(solver: &mut Solver, problem: &Problem, row: usize) {
+    assert_reaches_the_reference_optimum_with(solver, problem, row, &fast());
+}
+
+/// [`assert_reaches_the_reference_optimum`] with these fast-solver options.
+fn assert_reaches_the_reference_optimum_with(
+    solver: &mut Solver,
+    problem: &Problem,
+    row: usize,
+    options: &SolveOptions,
+) {
     let oracle = solver.solve(problem, &reference()).unwrap();
-    let answer = solver.solve(problem, &fast()).unwrap();
+    let answer = solver.solve(problem, options).unwrap();
     assert_eq!(answer.status, Status::Converged, "row {row}");
     assert!(
         answer.objective <= oracle.objective * (1.0 + 1e-4),
@@ -173,6 +183,25 @@ fn a_straight_elbow_at_neutral_does_not_trap_a_cold_solve() {
     for row in [25, 159, 172] {
         let problem = reachable_problem(&model, &postures[row]);
         assert_reaches_the_reference_optimum(&mut solver, &problem, row);
+    }
+}
+
+#[test]
+fn the_first_run_approaches_as_the_reference_does() {
+    // Rows 15, 42 and 58 of seed 12345, one start: approaching by the hand equations, the
+    // run ended 2-13 % above the reference's objective; approaching by the paper's squared
+    // distance, as SLSQP linearises it, it reaches the reference's optimum.
+    let model = Model::default_model();
+    let mut solver = Solver::new(&model);
+    let mut rng = Lcg(12345);
+    let postures: Vec<Vec<f64>> = (0..59).map(|_| rng.posture(&model)).collect();
+    let one_start = SolveOptions {
+        starts: 1,
+        ..fast()
+    };
+    for row in [15, 42, 58] {
+        let problem = reachable_problem(&model, &postures[row]);
+        assert_reaches_the_reference_optimum_with(&mut solver, &problem, row, &one_start);
     }
 }
 
