@@ -5,6 +5,8 @@ use super::{
     APPROACH_HALVINGS, APPROACH_MAX_STEP, APPROACH_ROUNDS, APPROACH_STEPS, Context,
     DUPLICATE_DISTANCE, MAX_HAND_ROWS, qp, snap_to_limits,
 };
+use crate::kinematics::effector_jacobians;
+use crate::measure::{joint_displacement_with_gradient, weight_at};
 
 /// How an approach step states the hands' reach (see [`Context::approach_step`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -20,8 +22,6 @@ pub(super) enum ApproachForm {
     /// equations.
     SquaredDistance,
 }
-use crate::kinematics::effector_jacobians;
-use crate::measure::{joint_displacement_with_gradient, weight_at};
 
 impl Context<'_> {
     /// Cheap first-order steps toward the targets from q (updated in place) until every
