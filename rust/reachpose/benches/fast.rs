@@ -17,9 +17,7 @@ fn benches(c: &mut Criterion) {
     let right = model.effector_index("right_hand").unwrap();
     let left = model.effector_index("left_hand").unwrap();
     let set = paper::TARGET_SETS[0];
-    let problem = Problem::new()
-        .with_target(right, set.right())
-        .with_target(left, set.left());
+    let problem = set.problem(right, left);
     let mut solver = Solver::new(&model);
     let options = options();
     c.bench_function("fast cold dual-arm (paper set 1)", |b| {
@@ -33,11 +31,8 @@ fn benches(c: &mut Criterion) {
         b.iter(|| solver.solve(&problem, &one_start).unwrap())
     });
     let first = solver.solve(&problem, &options).unwrap();
-    let mut moved = set.right();
-    moved[2] += 0.01;
-    let warm = Problem::new()
-        .with_target(right, moved)
-        .with_target(left, set.left())
+    let warm = set
+        .problem_with_right_moved(right, left, [0.0, 0.0, 0.01])
         .with_initial(first.q.clone());
     c.bench_function("fast warm dual-arm (1 cm move)", |b| {
         b.iter(|| solver.solve(&warm, &options).unwrap())

@@ -94,9 +94,7 @@ fn main() {
         .map(|set| {
             (
                 format!("paper set {}", set.number),
-                Problem::new()
-                    .with_target(right, set.right())
-                    .with_target(left, set.left()),
+                set.problem(right, left),
             )
         })
         .collect();

@@ -22,10 +22,7 @@ fn main() {
             .with_target(right, hands[right].into())
             .with_target(left, hands[left].into())
     } else {
-        let set = paper::TARGET_SETS[index];
-        Problem::new()
-            .with_target(right, set.right())
-            .with_target(left, set.left())
+        paper::TARGET_SETS[index].problem(right, left)
     };
     let mut solver = Solver::new(&model);
     if std::env::var_os("WARM").is_some() {

@@ -1,6 +1,8 @@
 //! The source paper's experiments as data (PAPER.md, "The experiments").
 //! Targets are in centimetres in frame 0, as printed in the paper.
 
+use crate::solve::Problem;
+
 /// One of the paper's target sets.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetSet {
@@ -19,6 +21,22 @@ impl TargetSet {
     /// Left-hand target in metres.
     pub fn left(&self) -> [f64; 3] {
         self.left_cm.map(|v| v / 100.0)
+    }
+    /// The dual-arm problem: both hands at this set's targets (`right` and `left` are the
+    /// hands' effector indices).
+    pub fn problem(&self, right: usize, left: usize) -> Problem {
+        self.problem_with_right_moved(right, left, [0.0; 3])
+    }
+    /// [`Self::problem`] with the right-hand target moved by `offset` (m); the warm-start
+    /// case the benchmarks and tests time is 1 cm up, `[0.0, 0.0, 0.01]`.
+    pub fn problem_with_right_moved(&self, right: usize, left: usize, offset: [f64; 3]) -> Problem {
+        let mut target = self.right();
+        for (t, o) in target.iter_mut().zip(offset) {
+            *t += o;
+        }
+        Problem::new()
+            .with_target(right, target)
+            .with_target(left, self.left())
     }
 }
 

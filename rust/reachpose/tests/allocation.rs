@@ -62,16 +62,11 @@ fn a_fast_solve_allocates_its_answer_only() {
     let set = paper::TARGET_SETS[0];
     let options = SolveOptions::default();
     let mut solver = Solver::new(&model);
-    let paper_set = Problem::new()
-        .with_target(right, set.right())
-        .with_target(left, set.left());
+    let paper_set = set.problem(right, left);
     // The first solve on a thread sizes its scratch.
     let first = solver.solve(&paper_set, &options).unwrap();
-    let mut moved = set.right();
-    moved[2] += 0.01;
-    let warm = Problem::new()
-        .with_target(right, moved)
-        .with_target(left, set.left())
+    let warm = set
+        .problem_with_right_moved(right, left, [0.0, 0.0, 0.01])
         .with_initial(first.q.clone());
     let out_of_reach = Problem::new()
         .with_target(right, [-1.5, 0.3, 0.4])

@@ -34,19 +34,13 @@ fn hands(model: &Model) -> (usize, usize) {
 /// Paper target set `set`, both hands.
 fn paper_problem(model: &Model, set: &paper::TargetSet) -> Problem {
     let (right, left) = hands(model);
-    Problem::new()
-        .with_target(right, set.right())
-        .with_target(left, set.left())
+    set.problem(right, left)
 }
 
 /// Paper target set `set` with the right target moved 1 cm up: the warm-start move.
 fn paper_problem_right_raised(model: &Model, set: &paper::TargetSet) -> Problem {
     let (right, left) = hands(model);
-    let mut moved = set.right();
-    moved[2] += 0.01;
-    Problem::new()
-        .with_target(right, moved)
-        .with_target(left, set.left())
+    set.problem_with_right_moved(right, left, [0.0, 0.0, 0.01])
 }
 
 fn reachable_problem(model: &Model, q: &[f64]) -> Problem {

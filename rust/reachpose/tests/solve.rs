@@ -53,9 +53,7 @@ fn the_papers_target_sets_are_reached_with_both_hands() {
     let model = Model::default_model();
     let (r, l) = hands(&model);
     for set in TARGET_SETS {
-        let problem = Problem::new()
-            .with_target(r, set.right())
-            .with_target(l, set.left());
+        let problem = set.problem(r, l);
         let solution = solve(&model, &problem, &options()).unwrap();
         assert_converged_answer(&model, &problem, &solution);
         assert_eq!(solution.effectors.len(), 2);
@@ -94,14 +92,7 @@ fn the_second_hand_shifts_the_shared_spine() {
         &options(),
     )
     .unwrap();
-    let dual = solve(
-        &model,
-        &Problem::new()
-            .with_target(r, set.right())
-            .with_target(l, set.left()),
-        &options(),
-    )
-    .unwrap();
+    let dual = solve(&model, &set.problem(r, l), &options()).unwrap();
     let shift = (0..12)
         .map(|k| (dual.q[k] - single.q[k]).abs())
         .fold(0.0, f64::max);
@@ -123,9 +114,7 @@ fn every_constraint_form_reaches_the_papers_sets() {
             ..options()
         };
         for set in TARGET_SETS {
-            let problem = Problem::new()
-                .with_target(r, set.right())
-                .with_target(l, set.left());
+            let problem = set.problem(r, l);
             let solution = solve(&model, &problem, &options).unwrap();
             assert_eq!(solution.status, Status::Converged, "{form:?}");
             assert!(solution.max_error() <= options.tolerance);
@@ -245,15 +234,9 @@ fn warm_starts_converge_to_the_same_posture() {
     let model = Model::default_model();
     let (r, l) = hands(&model);
     let set = TARGET_SETS[0];
-    let problem = Problem::new()
-        .with_target(r, set.right())
-        .with_target(l, set.left());
+    let problem = set.problem(r, l);
     let cold = solve(&model, &problem, &options()).unwrap();
-    let mut moved = set.right();
-    moved[2] += 0.01;
-    let next = Problem::new()
-        .with_target(r, moved)
-        .with_target(l, set.left());
+    let next = set.problem_with_right_moved(r, l, [0.0, 0.0, 0.01]);
     let cold_next = solve(&model, &next, &options()).unwrap();
     let warm_next = solve(
         &model,
@@ -282,9 +265,8 @@ fn locked_dofs_stay_at_their_start_values() {
     let mut start = model.neutral();
     start[model.dof_index("spine_1_flexion").unwrap()] = 0.1;
     let spine: Vec<usize> = (0..12).collect();
-    let problem = Problem::new()
-        .with_target(r, set.right())
-        .with_target(l, set.left())
+    let problem = set
+        .problem(r, l)
         .with_initial(start.clone())
         .with_locked(spine.clone());
     let solution = solve(&model, &problem, &options()).unwrap();
@@ -300,9 +282,7 @@ fn solves_are_deterministic() {
     let model = Model::default_model();
     let (r, l) = hands(&model);
     let set = TARGET_SETS[2];
-    let problem = Problem::new()
-        .with_target(r, set.right())
-        .with_target(l, set.left());
+    let problem = set.problem(r, l);
     let a = solve(&model, &problem, &options()).unwrap();
     let b = Solver::new(&model).solve(&problem, &options()).unwrap();
     assert_eq!(a.q, b.q);

@@ -47,11 +47,7 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
     };
     let mut experiments = Vec::with_capacity(TARGET_SETS.len());
     for set in TARGET_SETS {
-        let dual = solve(
-            Problem::new()
-                .with_target(right, set.right())
-                .with_target(left, set.left()),
-        )?;
+        let dual = solve(set.problem(right, left))?;
         let single = solve(Problem::new().with_target(right, set.right()))?;
         experiments.push(Experiment { set, dual, single });
     }
