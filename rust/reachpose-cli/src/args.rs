@@ -130,7 +130,7 @@ pub struct SolveBatchArgs {
     /// Solve the rows in order as the frames of one motion, each from the previous row's
     /// answer: the postures follow one local optimum without jumping between optima, and
     /// solve several times faster. On one thread; each answer then depends on the rows
-    /// before it
+    /// before it.
     #[arg(long, conflicts_with = "threads")]
     pub follow: bool,
     #[command(flatten)]

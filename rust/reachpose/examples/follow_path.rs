@@ -1,7 +1,7 @@
 //! Cold solves against `Solver::follow` on a smooth motion: both hands moving around a
-//! loop from each of the paper's target sets (`sampling::hand_loops`), one thread. Prints, per set and mode, how
-//! many frames converged, how often the posture jumps between neighbouring frames, the
-//! mean objective and the frames per second:
+//! loop from each of the paper's target sets (`sampling::hand_loops`), one thread.
+//! Prints, per set and mode, how many frames converged, how often the posture jumps
+//! between neighbouring frames, the mean objective and the frames per second:
 //! `cargo run --release -p reachpose --example follow_path -- [frames]`
 use reachpose::sampling::hand_loops;
 use reachpose::{Model, SolveOptions, Solver, Status, paper};
@@ -12,10 +12,12 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(2000);
     let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
     let options = SolveOptions::default();
     let mut solver = Solver::new(&model);
     for (set_number, set) in paper::TARGET_SETS.iter().enumerate() {
-        let path = hand_loops(&model, set.right(), set.left(), frames);
+        let path = hand_loops((right, set.right()), (left, set.left()), frames);
         for follow in [false, true] {
             let started = std::time::Instant::now();
             let answers: Vec<_> = if follow {

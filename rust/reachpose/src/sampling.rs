@@ -39,36 +39,35 @@ pub fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Probl
 }
 
 /// The frames of a smooth dual-arm motion: both hands moving once around closed loops
-/// that start at `right` and `left` (m), the right hand up to 15 cm from its start and
-/// the left up to 10 cm (`frames` to the loop; see `Solver::follow`).
-pub fn hand_loops(model: &Model, right: [f64; 3], left: [f64; 3], frames: usize) -> Vec<Problem> {
-    let right_hand = model.effector_index("right_hand");
-    let left_hand = model.effector_index("left_hand");
+/// from where they start, `right` and `left` as (effector index, start in m), the right
+/// hand up to 15 cm from its start and the left up to 10 cm, `frames` to the loop (see
+/// `Solver::follow`).
+pub fn hand_loops(
+    right: (usize, [f64; 3]),
+    left: (usize, [f64; 3]),
+    frames: usize,
+) -> Vec<Problem> {
+    let ((right_hand, r), (left_hand, l)) = (right, left);
     (0..frames)
         .map(|k| {
             let t = k as f64 / frames as f64 * std::f64::consts::TAU;
-            let mut problem = Problem::new();
-            if let Some(effector) = right_hand {
-                problem = problem.with_target(
-                    effector,
+            Problem::new()
+                .with_target(
+                    right_hand,
                     [
-                        right[0] + 0.15 * t.sin(),
-                        right[1] + 0.1 * (2.0 * t).sin(),
-                        right[2] + 0.15 * (1.0 - t.cos()),
+                        r[0] + 0.15 * t.sin(),
+                        r[1] + 0.1 * (2.0 * t).sin(),
+                        r[2] + 0.15 * (1.0 - t.cos()),
                     ],
-                );
-            }
-            if let Some(effector) = left_hand {
-                problem = problem.with_target(
-                    effector,
+                )
+                .with_target(
+                    left_hand,
                     [
-                        left[0] - 0.1 * t.sin(),
-                        left[1] + 0.1 * (1.0 - t.cos()),
-                        left[2] - 0.1 * t.sin(),
+                        l[0] - 0.1 * t.sin(),
+                        l[1] + 0.1 * (1.0 - t.cos()),
+                        l[2] - 0.1 * t.sin(),
                     ],
-                );
-            }
-            problem
+                )
         })
         .collect()
 }

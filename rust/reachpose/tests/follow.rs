@@ -9,7 +9,9 @@ use reachpose::{Model, Problem, SolveError, SolveOptions, Solver, SolverKind, St
 /// `frames_per_loop` to a closed loop.
 fn path(model: &Model, count: usize, frames_per_loop: usize) -> Vec<Problem> {
     let set = TARGET_SETS[1];
-    let mut frames = hand_loops(model, set.right(), set.left(), frames_per_loop);
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let mut frames = hand_loops((right, set.right()), (left, set.left()), frames_per_loop);
     frames.truncate(count);
     frames
 }
