@@ -37,12 +37,14 @@ fn main() {
     iterations.sort_unstable();
     let at = |f: f64| ((rows as f64 * f) as usize).min(rows - 1);
     println!(
-        "{rows} cold solves: time median {:.0} us (p10 {:.0}, p90 {:.0}, p99 {:.0}); \
-         iterations median {} (p90 {}); {:.1} us per iteration",
+        "{rows} cold solves: time median {:.0} us (p10 {:.0}, p90 {:.0}, p99 {:.0}; mean {:.0}, \
+         which sets a batch's throughput); iterations median {} (p90 {}); {:.1} us per \
+         iteration",
         times[at(0.5)],
         times[at(0.1)],
         times[at(0.9)],
         times[at(0.99)],
+        total_us / rows as f64,
         iterations[at(0.5)],
         iterations[at(0.9)],
         total_us / total_iterations as f64
