@@ -153,6 +153,17 @@ impl Problem {
     pub fn new() -> Problem {
         Problem::default()
     }
+    /// `targets` with every DOF of `model` but `free` locked: the problem a solver's
+    /// internal state (sorted targets, free DOFs) stands for, for the KKT check.
+    pub(crate) fn over_free(model: &Model, targets: &[Target], free: &[usize]) -> Problem {
+        Problem {
+            targets: targets.to_vec(),
+            initial: None,
+            locked: (0..model.dof_count())
+                .filter(|i| !free.contains(i))
+                .collect(),
+        }
+    }
     /// Adds a target for end-effector `effector` (an index into `Model::effectors`).
     pub fn with_target(mut self, effector: usize, position: [f64; 3]) -> Problem {
         self.targets.push(Target {
@@ -956,13 +967,7 @@ impl<'e> Phases<'e> {
 
     fn kkt(&self, q: &[f64]) -> KktReport {
         let mut ev = self.evaluator.borrow_mut();
-        let problem = Problem {
-            targets: ev.targets.to_vec(),
-            initial: None,
-            locked: (0..ev.model.dof_count())
-                .filter(|i| !ev.free.contains(i))
-                .collect(),
-        };
+        let problem = Problem::over_free(ev.model, ev.targets, ev.free);
         // The cached posture is about to change under the evaluator.
         ev.cached_z.iter_mut().for_each(|z| *z = f64::NAN);
         kkt_residuals(ev.model, ev.ws, &problem, q)

@@ -100,13 +100,7 @@ impl Context<'_> {
 
     /// `solve::kkt_residuals` (allocates): for the rare rank-deficient case.
     fn kkt_holds_by_oracle(&mut self, q: &[f64]) -> bool {
-        let problem = Problem {
-            targets: self.targets.to_vec(),
-            initial: None,
-            locked: (0..self.model.dof_count())
-                .filter(|i| !self.free.contains(i))
-                .collect(),
-        };
+        let problem = Problem::over_free(self.model, self.targets, self.free);
         let report = kkt_residuals(self.model, self.ws, &problem, q);
         report.holds(self.options.kkt_tolerance, self.options.tolerance)
     }
