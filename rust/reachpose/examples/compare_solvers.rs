@@ -9,7 +9,7 @@
 //! the shoulders instead of reachable ones).
 
 use rayon::prelude::*;
-use reachpose::sampling::{Lcg, reachable_problem};
+use reachpose::sampling::{Lcg, reachable_problem, shoulder_box_problem};
 use reachpose::{Model, Problem, Solution, SolveOptions, Solver, SolverKind, Status, paper};
 
 /// What the comparison needs of one answer.
@@ -110,21 +110,14 @@ fn main() {
             .collect(),
         Err(_) => vec![right, left],
     };
-    // TARGETS=box: points drawn uniformly in a box in front of each shoulder instead (m:
-    // x -0.7..0.2 for the right hand, -0.2..0.7 for the left, y -0.3..0.7, z 0..0.7; the
-    // rows out of reach are answered `unreachable` and left out of the comparison).
+    // TARGETS=box: points drawn in boxes in front of the shoulders instead
+    // (`sampling::shoulder_box_problem`; the rows out of reach are answered `unreachable`
+    // and left out of the comparison).
     let boxes = std::env::var("TARGETS").is_ok_and(|t| t == "box");
     let mut rng = Lcg(seed);
     for i in 0..rows {
         let problem = if boxes {
-            let mut point = |x0: f64| {
-                let x = x0 + 0.9 * rng.next_unit();
-                let y = -0.3 + rng.next_unit();
-                let z = 0.7 * rng.next_unit();
-                [x, y, z]
-            };
-            let (r, l) = (point(-0.7), point(-0.2));
-            Problem::new().with_target(right, r).with_target(left, l)
+            shoulder_box_problem(&mut rng, right, left)
         } else {
             reachable_problem(&model, &rng.posture(&model), &effectors)
         };

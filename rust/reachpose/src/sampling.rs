@@ -38,6 +38,21 @@ pub fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Probl
     })
 }
 
+/// Targets drawn uniformly in a box in front of each shoulder (m, frame 0: x -0.7..0.2
+/// for the right hand, -0.2..0.7 for the left, y -0.3..0.7, z 0..0.7), `right` and `left`
+/// the hands' effector indices: not all of them reachable, unlike
+/// [`reachable_problem`]'s.
+pub fn shoulder_box_problem(rng: &mut Lcg, right: usize, left: usize) -> Problem {
+    let mut point = |x0: f64| {
+        let x = x0 + 0.9 * rng.next_unit();
+        let y = -0.3 + rng.next_unit();
+        let z = 0.7 * rng.next_unit();
+        [x, y, z]
+    };
+    let (r, l) = (point(-0.7), point(-0.2));
+    Problem::new().with_target(right, r).with_target(left, l)
+}
+
 /// The frames of a smooth dual-arm motion: both hands moving once around closed loops
 /// from where they start, `right` and `left` as (effector index, start in m), the right
 /// hand up to 15 cm from its start and the left up to 10 cm, `frames` to the loop (see
