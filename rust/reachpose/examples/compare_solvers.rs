@@ -279,9 +279,10 @@ fn main() {
     let fast_iterations: Vec<f64> = random.iter().map(|r| r.fast.iterations as f64).collect();
     let fast_evaluations: Vec<f64> = random.iter().map(|r| r.fast.evaluations as f64).collect();
     println!(
-        "fast iterations median {} max {}; evaluations median {}; time median {:.1} us \
-         (reference {:.0} us)",
+        "fast iterations median {} mean {:.1} max {}; evaluations median {}; time median \
+         {:.1} us (reference {:.0} us)",
         median(fast_iterations.clone()),
+        fast_iterations.iter().sum::<f64>() / fast_iterations.len() as f64,
         fast_iterations.iter().cloned().fold(0.0, f64::max),
         median(fast_evaluations),
         median(random.iter().map(|r| r.fast.solve_time_us).collect()),
