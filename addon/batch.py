@@ -149,8 +149,11 @@ class Pool:
     """N worker processes (``batch.py --worker``), fed one task at a time over stdin,
     answering over a pipe; Blender's own output goes to a log file."""
 
-    def __init__(self, args, config_path: Path, log_dir: Path):
+    def __init__(self, args, config_path: Path, log_dir: Path, temp_dir: Path):
         self.args, self.config_path, self.log_dir = args, config_path, log_dir
+        # Blender's session temp folders go here, not in the system's: the run clears
+        # it, also of what a worker that died (or was killed) left.
+        self.temp_dir = temp_dir
         self.events: queue.Queue = queue.Queue()
         self.workers: dict[int, dict] = {}
         self.spawned = 0
@@ -160,7 +163,7 @@ class Pool:
         self.spawned += 1
         read_fd, write_fd = os.pipe()
         log = open(self.log_dir / f"worker-{wid}.log", "ab")  # noqa: SIM115 (the child keeps it)
-        env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+        env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", TMPDIR=str(self.temp_dir))
         proc = subprocess.Popen(
             [
                 sys.executable,
@@ -302,7 +305,7 @@ def run(args) -> int:
             f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
             file=sys.stderr,
         )
-    pool = Pool(args, config_path, state)
+    pool = Pool(args, config_path, state, tmp)
     interrupted = False
     try:
         queue_ = list(pending)

@@ -36,8 +36,14 @@ FLOAT32_TARGET = 1e-6  # metres: Blender keeps object locations in single precis
 def _env(tmp: Path) -> dict:
     user = tmp / "blender_user"
     user.mkdir(parents=True, exist_ok=True)
+    # Blender's session temp folder too: a worker the tests kill leaves it behind.
+    temp = tmp / "temp"
+    temp.mkdir(exist_ok=True)
     return dict(
-        os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONDONTWRITEBYTECODE="1"
+        os.environ,
+        BLENDER_USER_RESOURCES=str(user),
+        PYTHONDONTWRITEBYTECODE="1",
+        TMPDIR=str(temp),
     )
 
 
@@ -488,6 +494,9 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
         if ".tmp" in p.name or (p.parent.name == "tmp" and p.is_file())
     ]
     assert leftovers == []
+    # The killed workers' Blender temp folders went with the run's own temp folder.
+    assert list((out / ".reachpose-batch" / "tmp").iterdir()) == []
+    assert list((tmp_path / "temp").glob("blender_*")) == []
 
     # A second --resume has nothing left to do.
     again = subprocess.run(
