@@ -282,6 +282,9 @@ struct Scratch {
     correction: Vec<f64>,
     multipliers: Vec<f64>,
     next_multipliers: Vec<f64>,
+    /// The multipliers of the move into the tolerance ball's QP (unused, but m long:
+    /// a model can have fewer free DOFs than hand rows).
+    ball_multipliers: Vec<f64>,
     small: Vec<f64>,
     /// The reciprocals of the diagonal of `small`'s Cholesky factor.
     small_reciprocal: Vec<f64>,
@@ -353,6 +356,7 @@ impl Scratch {
             (&mut self.rhs, m),
             (&mut self.multipliers, m),
             (&mut self.next_multipliers, m),
+            (&mut self.ball_multipliers, m),
         ] {
             v.resize(len, 0.0);
         }
@@ -680,7 +684,7 @@ impl Context<'_> {
                 upper: &s.upper,
                 fallback_diagonal: &s.diagonal,
             };
-            s.qp.resolve(&data, &mut s.step, &mut s.correction);
+            s.qp.resolve(&data, &mut s.step, &mut s.ball_multipliers);
         }
         let mut trial = std::mem::take(&mut self.scratch.trial);
         self.trial_point(q, 1.0, &mut trial);

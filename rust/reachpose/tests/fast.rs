@@ -611,3 +611,60 @@ fn no_targets_or_nothing_free() {
     assert_eq!(answer.status, Status::Unreachable);
     assert_eq!(answer.q, model.neutral());
 }
+
+/// A two-link planar arm (2 DOFs) with one end-effector `tip`.
+const PLANAR_TWO_LINKS: &str = r#"{
+  "format": "reachpose-model/1", "name": "planar2", "description": "two links",
+  "dofs": [
+    {"name": "q0", "lower": -1.5, "upper": 1.5, "neutral": 0.0, "weight_neg": 1.0, "weight_pos": 1.0},
+    {"name": "q1", "lower": -1.5, "upper": 1.5, "neutral": 0.0, "weight_neg": 1.0, "weight_pos": 1.0}
+  ],
+  "frames": [
+    {"name": "link0", "parent": null, "theta": 0.0, "d": 0.0, "a": 0.2, "alpha": 1.5708, "dof": 0},
+    {"name": "link1", "parent": "link0", "theta": 0.0, "d": 0.0, "a": 0.2, "alpha": 0.0, "dof": 1}
+  ],
+  "end_effectors": [{"name": "tip", "frame": "link1", "point": [0.0, 0.0, 0.0]}]
+}"#;
+
+#[test]
+fn fewer_free_dofs_than_hand_rows_are_answered() {
+    // Three equations for two DOFs: the QP's buffers over the hand rows are longer than
+    // those over the DOFs (this once indexed past the end of one).
+    let model = Model::from_json(PLANAR_TWO_LINKS).unwrap();
+    let tip = model.effector_index("tip").unwrap();
+    let reached = kinematics::effector_positions(&model, &[0.4, 0.4])[tip];
+    let problem = Problem::new().with_target(tip, reached.into());
+    let mut solver = Solver::new(&model);
+    let answer = solver.solve(&problem, &fast()).unwrap();
+    assert_sane(&model, &answer);
+    assert_eq!(answer.status, Status::Converged, "{:?}", answer.message);
+    assert!((answer.q[0] - 0.4).abs() < 1e-4 && (answer.q[1] - 0.4).abs() < 1e-4);
+    let reference = solver.solve(&problem, &reference()).unwrap();
+    assert_eq!(reference.status, Status::Converged);
+    assert!((answer.objective - reference.objective).abs() <= 1e-4 * reference.objective);
+
+    // The built-in body with all but the right elbow and shoulder flexion locked: 2 free
+    // DOFs, 6 hand rows (the left hand's target where it stays).
+    let model = Model::default_model();
+    let (right, left) = hands(&model);
+    let (shoulder, elbow) = (
+        model.dof_index("right_shoulder_flexion").unwrap(),
+        model.dof_index("right_elbow_flexion").unwrap(),
+    );
+    let mut bent = model.neutral();
+    bent[shoulder] += 0.5;
+    bent[elbow] += 0.7;
+    let hands_there = kinematics::effector_positions(&model, &bent);
+    let problem = Problem::new()
+        .with_target(right, hands_there[right].into())
+        .with_target(left, hands_there[left].into())
+        .with_locked(
+            (0..model.dof_count())
+                .filter(|&i| i != shoulder && i != elbow)
+                .collect(),
+        );
+    let answer = Solver::new(&model).solve(&problem, &fast()).unwrap();
+    assert_eq!(answer.status, Status::Converged, "{:?}", answer.message);
+    assert!((answer.q[shoulder] - bent[shoulder]).abs() < 1e-4);
+    assert!((answer.q[elbow] - bent[elbow]).abs() < 1e-4);
+}
