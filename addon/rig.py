@@ -160,13 +160,40 @@ def _add_body(rig, collection, model, specs, body, vertices) -> None:
 
 # --- finding the parts ----------------------------------------------------------------
 
-def target_object(rig, effector: str):
-    """The target empty of an effector: by pointer first, by name as fallback."""
+def _in_a_scene(obj) -> bool:
+    """False for an object deleted from the scene but still in bpy.data: the 3D View's
+    Delete leaves it there while the rig's pointer holds a user, as does unlinking it
+    from every collection."""
+    return obj is not None and obj.name in bpy.data.objects and bool(obj.users_scene)
+
+
+def _find_target(rig, effector: str):
+    """(the target empty or None, why it is missing)."""
     prop = TARGET_PROPERTIES.get(effector)
-    obj = getattr(rig.reachpose, prop) if prop else None
-    if obj is not None and obj.name in bpy.data.objects:
-        return obj
-    return bpy.data.objects.get(naming.target_name(rig.name, effector))
+    pointed = getattr(rig.reachpose, prop) if prop else None
+    if _in_a_scene(pointed):
+        return pointed, ""
+    name = naming.target_name(rig.name, effector)
+    named = bpy.data.objects.get(name)
+    if _in_a_scene(named):
+        return named, ""
+    gone = [obj.name for obj in (pointed, named) if obj is not None and obj.name in bpy.data.objects]
+    if gone:
+        why = f"'{gone[0]}' is in no scene (deleted or unlinked from every collection)"
+    else:
+        why = f"no pointer and no object named '{name}'"
+    return None, why
+
+
+def target_object(rig, effector: str):
+    """The target empty of an effector: by pointer first, by name as fallback; an object
+    that is in no scene counts as missing."""
+    return _find_target(rig, effector)[0]
+
+
+def missing_target_error(rig, effector: str) -> RigError:
+    why = _find_target(rig, effector)[1]
+    return RigError(f"rig '{rig.name}': target empty of {effector} is missing ({why})")
 
 
 def wanted_effectors(rig, model) -> list[str]:
@@ -182,10 +209,7 @@ def read_targets(rig, model) -> dict[str, np.ndarray]:
     for effector in wanted_effectors(rig, model):
         obj = target_object(rig, effector)
         if obj is None:
-            raise RigError(
-                f"rig '{rig.name}': target empty of {effector} is missing "
-                f"(no pointer and no object named '{naming.target_name(rig.name, effector)}')"
-            )
+            raise missing_target_error(rig, effector)
         targets[effector] = frames.world_point_to_model(matrix_world, obj.matrix_world.translation)
     return targets
 

@@ -129,7 +129,7 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     for effector in rigmod.wanted_effectors(job.rig, model):
         empty = rigmod.target_object(job.rig, effector)
         if empty is None:
-            raise rigmod.RigError(f"rig '{job.rig.name}': target empty of {effector} is missing")
+            raise rigmod.missing_target_error(job.rig, effector)
         targets[effector] = retarget.world_to_target_model(job.target, job.preset, empty.matrix_world.translation)
     locked = locked_dofs(job.rig)
     if initial is None and (warm_start or locked):

@@ -309,3 +309,57 @@ def test_add_human_from_a_model_file(run_blender):
         session.assert_limits_held(rig)
         """
     )
+
+
+def test_an_empty_deleted_from_the_scene_is_missing(run_blender):
+    """The 3D View's Delete leaves the empty in bpy.data (the rig's pointer keeps a user)
+    but in no scene; unlinking it from every collection does the same. Either way it is
+    missing: an ERROR naming it, nothing posed, keyed or stored."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+
+        def refuses(rig, empty_name, op=bpy.ops.reachpose.solve, **props):
+            bpy.context.view_layer.objects.active = rig
+            before = session.pose_snapshot(rig)
+            q_before = list(rig["reachpose_q"])
+            keys_before = session.keys(rig)
+            try:
+                op(**props)
+            except RuntimeError as err:
+                assert empty_name in str(err) and "missing" in str(err) and "in no scene" in str(err), err
+            else:
+                raise AssertionError(f"{op} with '{empty_name}' in no scene did not fail")
+            assert session.pose_snapshot(rig) == before
+            assert list(rig["reachpose_q"]) == q_before
+            assert session.keys(rig) == keys_before
+
+        rig = session.add_human()
+        right = session.target(rig, "right_hand")
+        right.location.y -= 0.3
+        for obj in bpy.context.view_layer.objects:
+            obj.select_set(False)
+        right.select_set(True)
+        bpy.context.view_layer.objects.active = right
+        assert bpy.ops.object.delete() == {'FINISHED'}
+        ghost = bpy.data.objects.get("Human.target.right_hand")
+        assert ghost is not None and not ghost.users_scene  # the case the add-on must see through
+        refuses(rig, "Human.target.right_hand")
+        refuses(rig, "Human.target.right_hand", bpy.ops.reachpose.bake, frame_start=1, frame_end=3)
+        # Pointer cleared: the name fallback must not take the ghost either.
+        rig.reachpose.target_right = None
+        refuses(rig, "Human.target.right_hand")
+
+        second = session.add_human()
+        left = session.target(second, "left_hand")
+        left.location.x += 0.1
+        for collection in list(left.users_collection):
+            collection.objects.unlink(left)
+        refuses(second, f"{second.name}.target.left_hand")
+        # Linked back, it is found again and reached.
+        bpy.context.scene.collection.objects.link(left)
+        assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
+        session.assert_reached(second)
+        """
+    )
