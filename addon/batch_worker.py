@@ -167,11 +167,10 @@ class Session:
             return
         if scene.camera is not None:
             return
-        import numpy as np
         from mathutils import Vector
 
         view = CAMERAS[self.posture]
-        m = np.array(self.rig.matrix_world)
+        m = self.rigmod.model_frame_matrix(self.rig)
         eye = Vector(self.frames.model_point_to_world(m, view["eye"]))
         look = Vector(self.frames.model_point_to_world(m, view["look"]))
         data = bpy.data.cameras.new("reachpose_batch.camera")
@@ -244,7 +243,8 @@ class Session:
         view_layer = bpy.context.view_layer
         hands = set(task["coords"]) | set(task["objects"])
         world = {}
-        matrix = __import__("numpy").array(rig.matrix_world)
+        # The model frame as the rig's (possibly posed) root bone carries it, as solve reads it.
+        matrix = rigmod.model_frame_matrix(rig)
         for hand, p in task["coords"].items():
             world[hand] = tuple(self.frames.model_point_to_world(matrix, p))
         for hand, name in task["objects"].items():

@@ -126,7 +126,7 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
 
     _add_body(rig, collection, model, specs, body, vertices)
     hands = model.forward(model.neutral)
-    matrix_world = np.array(rig.matrix_world)
+    matrix_world = model_frame_matrix(rig)
     for effector, prop in TARGET_PROPERTIES.items():
         if effector not in hands:
             continue
@@ -202,9 +202,27 @@ def wanted_effectors(rig, model) -> list[str]:
     return [e for e in wanted if e in model.effector_names]
 
 
+def model_frame_matrix(rig) -> np.ndarray:
+    """Armature space -> world for the model frame as the root bone carries it.
+
+    The root bone stands for model frame 0 and the spine hangs from it, so a posed root
+    (the pelvis turned in pose mode) moves the whole model: frame 0 in world is
+    ``rig.matrix_world @ (root pose @ root rest^-1)``. The root is parentless, so its
+    armature-space pose is ``rest @ matrix_basis``, read from its channels (no depsgraph
+    update needed). Use with frames.world_point_to_model / model_point_to_world.
+    """
+    root = rig.pose.bones.get(naming.ROOT_BONE)
+    if root is None:
+        raise RigError(f"rig '{rig.name}' has no bone '{naming.ROOT_BONE}'")
+    rest = np.array(root.bone.matrix_local)
+    motion = rest @ np.array(root.matrix_basis) @ np.linalg.inv(rest)
+    return np.array(rig.matrix_world) @ motion
+
+
 def read_targets(rig, model) -> dict[str, np.ndarray]:
-    """Each wanted effector's target in the model frame (world -> rig object -> model)."""
-    matrix_world = np.array(rig.matrix_world)
+    """Each wanted effector's target in the model frame (world -> rig object -> posed
+    root -> model)."""
+    matrix_world = model_frame_matrix(rig)
     targets = {}
     for effector in wanted_effectors(rig, model):
         obj = target_object(rig, effector)

@@ -363,3 +363,65 @@ def test_an_empty_deleted_from_the_scene_is_missing(run_blender):
         session.assert_reached(second)
         """
     )
+
+
+def test_a_posed_root_bone_carries_the_model_frame(run_blender):
+    """The spine hangs from the root bone: with the root turned and moved in pose mode,
+    solve, bake and live mode read the targets in the frame the root carries, and the
+    hand bones' world tails end at the empties."""
+    run_blender(
+        """
+        import numpy as np
+        from mathutils import Quaternion, Vector
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        rig.location = (0.5, 1.0, 0.2)
+        rig.rotation_euler = (0.0, 0.0, 0.4)
+        session.update()
+        root = rig.pose.bones["root"]
+        root.rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.5) @ Quaternion((0.0, 0.0, 1.0), 0.3)
+        root.location = (0.03, 0.0, -0.05)
+        # Read straight from the root's channels: no depsgraph update needed.
+        model = session.model_of(rig)
+        targets = addon.rig.read_targets(rig, model)
+        session.update()
+        frame0 = rig.matrix_world @ root.matrix @ root.bone.matrix_local.inverted()
+        for effector, p in targets.items():
+            x, y, z = p
+            world = frame0 @ Vector((x, -z, y))
+            assert (world - session.target(rig, effector).matrix_world.translation).length < 1e-5, effector
+        # The empties are where the neutral hands were; the turned root moved the hands off them.
+        assert min(session.effector_tail_misses(rig).values()) > 0.03
+        tails = {pb.bone["reachpose_effector"]: rig.matrix_world @ pb.tail
+                 for pb in rig.pose.bones if "reachpose_effector" in pb.bone}
+        session.target(rig, "right_hand").location = tails["right_hand"] + Vector((0.0, -0.2, 0.05))
+        session.target(rig, "left_hand").location = tails["left_hand"] + Vector((0.05, -0.1, 0.1))
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig)
+        assert max(rig["reachpose_errors"].values()) < 1e-3
+
+        # Bake over an animated target: every frame played back reaches.
+        right = session.target(rig, "right_hand")
+        for frame, dz in ((1, 0.0), (4, 0.15)):
+            scene.frame_set(frame)
+            right.location = tails["right_hand"] + Vector((0.0, -0.2, dz))
+            right.keyframe_insert("location", frame=frame)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=4) == {'FINISHED'}
+        for frame in range(1, 5):
+            scene.frame_set(frame)
+            session.assert_reached(rig)
+
+        # Live mode on a second rig with a posed root.
+        other = session.add_human()
+        other.pose.bones["root"].rotation_quaternion = Quaternion((0.0, 1.0, 0.0), -0.4)
+        other.reachpose.live = True
+        session.target(other, "left_hand").location.y -= 0.15
+        session.update()  # the live handler solves
+        assert other.reachpose.status == "converged", other.reachpose.status
+        session.assert_reached(other)
+        assert session.keys(other) == {}
+        """
+    )
