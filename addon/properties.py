@@ -81,8 +81,18 @@ class ReachposeRig(bpy.types.PropertyGroup):
     dofs: CollectionProperty(type=ReachposeDof)
     dof_index: IntProperty()
     status: StringProperty(name="Last status", default="")
-    miss_right: FloatProperty(name="Right miss", unit='LENGTH', default=0.0)
-    miss_left: FloatProperty(name="Left miss", unit='LENGTH', default=0.0)
+    miss_right: FloatProperty(
+        name="Right miss",
+        unit='LENGTH',
+        default=0.0,
+        description="Last solve: world distance in the scene from the right hand bone's tail to its target empty",
+    )
+    miss_left: FloatProperty(
+        name="Left miss",
+        unit='LENGTH',
+        default=0.0,
+        description="Last solve: world distance in the scene from the left hand bone's tail to its target empty",
+    )
 
 
 MODEL_ITEMS = [

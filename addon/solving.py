@@ -7,12 +7,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import frames
 from . import rig as rigmod
 
 OBJECTIVE_PROPERTY = "reachpose_objective"
 """Custom property on the rig object: the last solve's objective (NaN after a reset)."""
 ERRORS_PROPERTY = "reachpose_errors"
-"""Custom property on the rig object: the last solve's miss distance per effector (metres, double)."""
+"""Custom property on the rig object: the last solve's miss distance per effector (world
+distance in the scene, metres, double)."""
 
 
 @dataclass
@@ -20,12 +22,13 @@ class Outcome:
     status: str
     q: np.ndarray
     errors: dict[str, float] = field(default_factory=dict)
+    """Per effector: the world distance from the hand to its target (see world_errors)."""
     message: str | None = None
     objective: float = float("nan")
 
     @property
     def miss(self) -> float:
-        """The largest miss distance, metres in the model (rig-space) frame."""
+        """The largest miss distance, metres in world space."""
         return max(self.errors.values(), default=0.0)
 
     @property
@@ -40,6 +43,22 @@ class Outcome:
 
 def locked_dofs(rig) -> list[str]:
     return [dof.name for dof in rig.reachpose.dofs if dof.locked]
+
+
+def world_errors(matrix, model, q, targets: dict, errors: dict) -> dict[str, float]:
+    """The engine's misses (model frame, model units) as world distances: each miss vector
+    (posture q's effector point minus its target, in the model frame) carried to world
+    by `matrix` (armature space -> world, e.g. rig.model_frame_matrix), its length. On a
+    scaled rig that is the distance the user sees between the hand and the empty."""
+    reached = model.forward(np.asarray(q, dtype=np.float64))
+    out = {}
+    for name, err in errors.items():
+        if name in targets and name in reached:
+            miss = np.asarray(reached[name], dtype=np.float64) - np.asarray(targets[name], dtype=np.float64)
+            out[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss)))
+        else:
+            out[name] = float(err)
+    return out
 
 
 def prepare(rig):
@@ -63,9 +82,8 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     rigmod.apply_pose(rig, rig_data, solution.q)
-    outcome = Outcome(
-        solution.status, np.array(solution.q), dict(solution.errors), solution.message, float(solution.objective)
-    )
+    errors = world_errors(rigmod.model_frame_matrix(rig), model, solution.q, targets, dict(solution.errors))
+    outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message, float(solution.objective))
     record(rig, outcome)
     return outcome
 
@@ -137,6 +155,8 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
         initial = stored if stored.shape == (model.dof_count,) else None
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     retarget.apply_pose(job.target, job.preset, model, solution.q)
-    outcome = Outcome(solution.status, np.array(solution.q), dict(solution.errors), solution.message)
+    # The target's model frame is its armature space (shifted), so its matrix carries misses to world.
+    errors = world_errors(np.array(job.target.matrix_world), model, solution.q, targets, dict(solution.errors))
+    outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message)
     record(job.rig, outcome)
     return outcome

@@ -45,11 +45,22 @@ impl From<Legs> for BodyPosture {
 }
 
 impl ExportArgs {
-    /// Refuses outputs that exist (without `--force`): checked before any solve.
-    pub fn check(&self) -> CliResult<()> {
+    /// Refuses outputs that exist (without `--force`), and two outputs on one path (with
+    /// the command's `other` output, flag and path): checked before any solve.
+    pub fn check(&self, other: Option<(&str, &Path)>) -> CliResult<()> {
+        let mut outputs: Vec<(&str, &Path)> = other.into_iter().collect();
         for (flag, path) in [("--gltf", &self.gltf), ("--usd", &self.usd)] {
             if let Some(path) = path {
                 check_writable(flag, path, self.force)?;
+                outputs.push((flag, path));
+            }
+        }
+        for (k, (flag, path)) in outputs.iter().enumerate() {
+            if let Some((earlier, _)) = outputs[..k].iter().find(|(_, p)| same_file(p, path)) {
+                return Err(CliError::bad_input(format!(
+                    "{flag}: {} is also the {earlier} file",
+                    path.display()
+                )));
             }
         }
         Ok(())
@@ -84,6 +95,14 @@ pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
         )));
     }
     Ok(())
+}
+
+/// Whether two output paths name one file (an existing one, or lexically the same).
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => std::path::absolute(a).ok() == std::path::absolute(b).ok(),
+    }
 }
 
 /// The targets of each problem, as the exporters mark them.

@@ -73,22 +73,26 @@ fn run(cli: &Cli) -> CliResult<()> {
     }
 }
 
-/// Help and version go to stdout (exit 0). A bad value is reported on one line naming
-/// the flag (exit 2); other usage errors keep clap's full text with its usage hint.
+/// Help and version go to stdout (exit 0). A usage error is reported on one line (exit
+/// 2): clap's message (for a bad choice with its possible values), pointing to `--help`
+/// for the usage clap would print below it; no subcommand at all prints the help.
 fn clap_error(error: clap::Error) -> ExitCode {
-    match error.kind() {
-        ErrorKind::InvalidValue | ErrorKind::ValueValidation => {
-            let rendered = error.render().to_string();
-            // The first paragraph: the message and, for a choice, its possible values.
-            let first = rendered.split("\n\n").next().unwrap_or(&rendered);
-            eprintln!("{}", single_line(first));
-            ExitCode::from(BAD_INPUT)
-        }
-        _ => {
-            let code = if error.use_stderr() { BAD_INPUT } else { 0 };
-            // Printing can only fail when stderr/stdout is gone; nothing left to tell.
-            let _ = error.print();
-            ExitCode::from(code)
-        }
+    if !error.use_stderr() {
+        // Printing can only fail when stdout is gone; nothing left to tell.
+        let _ = error.print();
+        return ExitCode::SUCCESS;
     }
+    if error.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+        // `reachpose` alone: the help is the answer (on stderr, as it asked for nothing).
+        let _ = error.print();
+        return ExitCode::from(BAD_INPUT);
+    }
+    let rendered = error.render().to_string();
+    let first = rendered.split("\n\n").next().unwrap_or(&rendered);
+    let hint = match error.kind() {
+        ErrorKind::InvalidValue | ErrorKind::ValueValidation => "",
+        _ => " (see --help)",
+    };
+    eprintln!("{}{hint}", single_line(first));
+    ExitCode::from(BAD_INPUT)
 }

@@ -422,8 +422,36 @@ fn missing_model_file_is_bad_input() {
 
 #[test]
 fn usage_errors_exit_2() {
-    let output = reachpose(&["solve", "--no-such-flag"]);
-    assert_eq!(output.status.code(), Some(2));
+    // Each on one line naming what is wrong, as bad values are.
+    for (args, named) in [
+        (&["solve", "--no-such-flag"][..], "--no-such-flag"),
+        (&["solve", "--right=1,2,3", "--right=1,2,3"], "--right"),
+        (&["solve-batch"], "--input"),
+        (
+            &[
+                "pose-scene",
+                "--scene",
+                "a.glb",
+                "--out",
+                "b.glb",
+                "--seat",
+                "s",
+                "--seat-transform",
+                "0,0,0",
+            ],
+            "--seat-transform",
+        ),
+        (&["no-such-command"], "no-such-command"),
+    ] {
+        let output = reachpose(args);
+        assert_eq!(output.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8(output.stderr).unwrap();
+        assert_eq!(stderr.lines().count(), 1, "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(named) && stderr.contains("--help"),
+            "{stderr}"
+        );
+    }
     assert_eq!(reachpose(&[]).status.code(), Some(2));
     assert_eq!(reachpose(&["--help"]).status.code(), Some(0));
 }
@@ -789,4 +817,45 @@ fn batch_follow_runs_on_one_thread() {
         message.contains("--follow") && message.contains("--threads"),
         "{message}"
     );
+}
+
+#[test]
+fn two_outputs_on_one_path_are_bad_input() {
+    let shared = TempPath::new("shared.glb");
+    let message = rejected(&[
+        "solve",
+        "--right=-0.3,0.1,0.35",
+        "--gltf",
+        shared.arg(),
+        "--usd",
+        shared.arg(),
+    ]);
+    assert!(
+        message.contains("--usd") && message.contains("--gltf"),
+        "{message}"
+    );
+    assert!(!shared.path().exists(), "nothing written");
+
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    let output = TempPath::with_contents("out.jsonl", "kept\n");
+    let message = rejected(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        output.arg(),
+        "--gltf",
+        output.arg(),
+        "--force",
+    ]);
+    assert!(message.contains("--output"), "{message}");
+    assert_eq!(std::fs::read_to_string(output.path()).unwrap(), "kept\n");
+}
+
+#[test]
+fn paper_out_on_a_file_is_bad_input_before_any_output() {
+    let file = TempPath::with_contents("not-a-directory", "kept\n");
+    let message = rejected(&["paper", "--out", file.arg()]);
+    assert!(message.contains("not a directory"), "{message}");
+    assert_eq!(std::fs::read_to_string(file.path()).unwrap(), "kept\n");
 }

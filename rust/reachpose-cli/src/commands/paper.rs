@@ -29,6 +29,12 @@ struct Experiment {
 pub fn run(args: &PaperArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     if let Some(directory) = &args.out {
+        if directory.exists() && !directory.is_dir() {
+            return Err(CliError::bad_input(format!(
+                "--out: {} is not a directory",
+                directory.display()
+            )));
+        }
         for path in output_paths(directory) {
             check_writable("--out", &path, args.force)?;
         }

@@ -36,7 +36,8 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
-    args.export.check()?;
+    args.export
+        .check(args.output.as_deref().map(|p| ("--output", p)))?;
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
     let mut exported: Vec<Solution> = Vec::new();
 
