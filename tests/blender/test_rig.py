@@ -425,3 +425,41 @@ def test_a_posed_root_bone_carries_the_model_frame(run_blender):
         assert session.keys(other) == {}
         """
     )
+
+
+def test_misses_are_world_distances_on_a_scaled_rig(run_blender):
+    """On a rig scaled 2x the reported miss (WARNING text, miss_right, reachpose_errors,
+    the bake's worst miss) is the distance in the scene between the hand bone's world
+    tail and the empty, not the model-frame (rig-local) one."""
+    import re
+
+    result, output = run_blender(
+        """
+        import math
+        from mathutils import Quaternion, Vector
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        rig.scale = (2.0, 2.0, 2.0)
+        rig.rotation_euler = (0.0, 0.0, math.radians(30.0))
+        rig.pose.bones["root"].rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.2)
+        session.update()
+        session.target(rig, "right_hand").location = rig.matrix_world @ Vector((-3.0, -0.5, 0.5))
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "unreachable"
+        world = session.effector_tail_misses(rig)["right_hand"]
+        model_frame = rig["reachpose_errors"]["right_hand"]
+        assert world > 3.0, world
+        assert abs(rig["reachpose_errors"]["right_hand"] - world) < 1e-4, (model_frame, world)
+        assert abs(rig.reachpose.miss_right - world) < 1e-4, (rig.reachpose.miss_right, world)
+        assert abs(rig["reachpose_errors"]["left_hand"] - session.effector_tail_misses(rig)["left_hand"]) < 1e-4
+        assert bpy.ops.reachpose.bake(frame_start=2, frame_end=3) == {'FINISHED'}
+        assert abs(rig.reachpose.miss_right - world) < 1e-3
+        session.emit({"world_mm": 1000 * world})
+        """
+    )
+    world_mm = result["world_mm"]
+    reported = [float(m) for m in re.findall(r"miss right_hand ([0-9.]+) mm", output)]
+    worst = [float(m) for m in re.findall(r"worst miss ([0-9.]+) mm", output)]
+    assert len(reported) == 1 and abs(reported[0] - world_mm) < 0.2, (reported, world_mm)
+    assert len(worst) == 1 and abs(worst[0] - world_mm) < 1.0, (worst, world_mm)
