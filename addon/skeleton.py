@@ -19,7 +19,8 @@ from . import frames, naming
 
 # Links shorter than this (metres) are joint axes sharing a centre, not segments.
 _MIN_SEGMENT = 1e-6
-# Length of a bone that must exist for a zero-length frame (skin or effector on it).
+# Length of a bone that must exist for a zero-length frame (skin or effector on it);
+# an effector's stub ends at the effector point, a skin stub starts at the frame's origin.
 _STUB_LENGTH = 0.03
 # The root bone hangs below frame 0 so the first spine bone starts at its tail.
 _ROOT_LENGTH = 0.1
@@ -60,7 +61,12 @@ def bone_specs(model) -> list[BoneSpec]:
         has_segment = np.linalg.norm(tail - head) > _MIN_SEGMENT
         if not has_segment and i not in skinned and effector is None:
             continue
-        if not has_segment:
+        if not has_segment and effector is not None:
+            # An effector on a frame with no link of its own: the bone's tail is the
+            # effector point (the contract), its head a stub length back along the
+            # frame's y axis. The bone moves rigidly with its frame, so either end works.
+            head = tail - _STUB_LENGTH * world[i, :3, 1]
+        elif not has_segment:
             tail = head + _STUB_LENGTH * world[i, :3, 1]
         parent_bone = naming.ROOT_BONE
         ancestor = parent

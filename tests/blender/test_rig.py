@@ -463,3 +463,54 @@ def test_misses_are_world_distances_on_a_scaled_rig(run_blender):
     worst = [float(m) for m in re.findall(r"worst miss ([0-9.]+) mm", output)]
     assert len(reported) == 1 and abs(reported[0] - world_mm) < 0.2, (reported, world_mm)
     assert len(worst) == 1 and abs(worst[0] - world_mm) < 1.0, (worst, world_mm)
+
+
+def test_an_effector_on_a_frame_without_a_link_ends_its_bone(run_blender):
+    """m50 plus an effector at the origin of right_elbow_flexion, a frame with no link of
+    its own: its stub bone ends (tail) at the effector point, and stays there posed."""
+    run_blender(
+        """
+        import json
+        import numpy as np
+        from mathutils import Vector
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        doc = json.loads(reachpose.Model.default().to_json())
+        doc["end_effectors"].append({"name": "right_elbow", "frame": "right_elbow_flexion", "point": [0.0, 0.0, 0.0]})
+        with open("elbow.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="elbow.json") == {'FINISHED'}
+        rig = bpy.context.view_layer.objects.active
+        model = session.model_of(rig)
+        tagged = {b["reachpose_effector"]: b for b in rig.data.bones if "reachpose_effector" in b}
+        assert set(tagged) == {"right_hand", "left_hand", "right_elbow"}, set(tagged)
+        elbow = tagged["right_elbow"]
+        assert abs(elbow.length - 0.03) < 1e-6, elbow.length
+
+        def model_world(p):
+            x, y, z = p
+            return rig.matrix_world @ Vector((x, -z, y))
+
+        neutral = model.forward(model.neutral)
+        for effector, bone in tagged.items():
+            x, y, z = neutral[effector]
+            assert (bone.tail_local - Vector((x, -z, y))).length < 1e-6, (effector, bone.name)
+        session.place_paper_set(rig, 2)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.update()
+        for effector in ("right_hand", "left_hand"):
+            tail = rig.matrix_world @ rig.pose.bones[tagged[effector].name].tail
+            assert (tail - session.target(rig, effector).matrix_world.translation).length < 1e-3, effector
+        posed = model.forward(np.array(rig["reachpose_q"]))
+        pose_bone = rig.pose.bones[elbow.name]
+        assert (rig.matrix_world @ pose_bone.tail - model_world(posed["right_elbow"])).length < 1e-5
+        # The bone moved rigidly with its frame: still 3 cm, pointing along the frame's y axis.
+        assert abs(pose_bone.length - 0.03) < 1e-6
+        frame = model.frame_transforms(np.array(rig["reachpose_q"]))[model.frame_names.index("right_elbow_flexion")]
+        head = rig.matrix_world @ pose_bone.head
+        expected_head = model_world(posed["right_elbow"] - 0.03 * frame[:3, 1])
+        assert (head - expected_head).length < 1e-5, (head, expected_head)
+        """
+    )
