@@ -85,6 +85,7 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != 'OBJECT':
         bpy.ops.object.mode_set(mode='OBJECT')
 
+    name = free_rig_name(name, [e for e in TARGET_PROPERTIES if e in model.effector_names])
     armature = bpy.data.armatures.new(name)
     rig = bpy.data.objects.new(name, armature)
     collection.objects.link(rig)
@@ -138,6 +139,23 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
         setattr(settings, prop, empty)
     context.view_layer.update()
     return rig
+
+
+def free_rig_name(base: str, effectors) -> str:
+    """`base`, else `base.001`, `base.002`, ...: the first name for which the rig, its body
+    and every `<rig>.target.<effector>` are all free object names, so the empties get
+    exactly the contract's names and the name fallback cannot find a stale object (a
+    deleted rig's leftover empties)."""
+
+    def taken(name: str) -> bool:
+        wanted = [name, naming.mesh_name(name), *(naming.target_name(name, e) for e in effectors)]
+        return any(n in bpy.data.objects for n in wanted)
+
+    name, number = base, 0
+    while taken(name):
+        number += 1
+        name = f"{base}.{number:03d}"
+    return name
 
 
 def _add_body(rig, collection, model, specs, body, vertices) -> None:

@@ -514,3 +514,36 @@ def test_an_effector_on_a_frame_without_a_link_ends_its_bone(run_blender):
         assert (head - expected_head).length < 1e-5, (head, expected_head)
         """
     )
+
+
+def test_add_human_picks_a_name_whose_targets_are_free(run_blender):
+    """A deleted rig's leftover empties keep their names: the next rig takes the first
+    name (Human, Human.001, ...) whose rig, body and target names are all free, and its
+    empties are named exactly <rig>.target.<effector>."""
+    result, _ = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        old = session.add_human()
+        bpy.data.objects.remove(bpy.data.objects["Human.body"])
+        bpy.data.objects.remove(old)  # the user deletes the rig, keeps the empties
+        # A stray object holding the next candidate's right target name, too.
+        stray = bpy.data.objects.new("Human.001.target.right_hand", None)
+        bpy.context.scene.collection.objects.link(stray)
+        stale = {n: tuple(bpy.data.objects[n].location) for n in ("Human.target.right_hand", "Human.target.left_hand")}
+        rig = session.add_human()
+        assert rig.name == "Human.002", rig.name
+        for effector, prop in (("right_hand", "target_right"), ("left_hand", "target_left")):
+            assert getattr(rig.reachpose, prop).name == f"Human.002.target.{effector}"
+        assert "Human.002.body" in bpy.data.objects
+        # The name fallback finds the rig's own empty, not a stale one.
+        rig.reachpose.target_right = None
+        rig.reachpose.target_left = None
+        session.target(rig, "right_hand").location.y -= 0.2
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        session.assert_reached(rig)
+        assert {n: tuple(bpy.data.objects[n].location) for n in stale} == stale
+        session.emit(sorted(o.name for o in bpy.data.objects))
+        """
+    )
+    assert not any(name.count(".target.") and name.endswith(".001") for name in result), result
