@@ -38,7 +38,13 @@ class _Selection:
 
 
 def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
+    """The rig's active action only: one glTF animation, named after the action. ('ACTIONS'
+    mode would add every stored action the armature can play, and NLA tracks, as
+    animations of their own; 'ACTIVE_ACTIONS' takes the assigned actions alone, merged
+    into one animation, which for the rig and its children is the rig's keyed action.)"""
     fmt = 'GLTF_SEPARATE' if filepath.lower().endswith(".gltf") else 'GLB'
+    anim = rig.animation_data
+    action = anim.action if anim is not None else None
     with _Selection(context, _objects_to_export(rig)):
         return bpy.ops.export_scene.gltf(
             filepath=filepath,
@@ -48,7 +54,8 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
             export_apply=False,  # applying the armature modifier would bake the pose into the mesh
             export_skins=True,
             export_animations=True,
-            export_animation_mode='ACTIONS',
+            export_animation_mode='ACTIVE_ACTIONS',
+            export_nla_strips_merged_animation_name=action.name if action is not None else "Animation",
             export_force_sampling=True,
             export_rest_position_armature=True,  # the neutral posture is the bind pose
             export_reset_pose_bones=True,

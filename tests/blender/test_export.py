@@ -155,3 +155,49 @@ def test_usd_keeps_skel_animation_and_the_neutral_bind_pose(run_blender, out_dir
         assert np.linalg.norm(head - np.array(result["posed"][name])) < 1e-3, name
         bind_head = (rest_world @ np.array(binds[k]).T)[:3, 3]
         assert np.linalg.norm(bind_head - np.array(result["rest"][name])) < 1e-3, name
+
+
+def test_gltf_exports_only_the_rigs_active_action(run_blender, tmp_path):
+    """Other actions in the file (an older take of the rig kept with a fake user, one on
+    an NLA track, another armature's) are not written: one animation, the rig's keyed one."""
+    path = tmp_path / "takes.glb"
+    result, _ = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        scene.frame_set(3)
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        old = rig.animation_data.action.copy()
+        old.name = "OldTake"
+        old.use_fake_user = True
+        stashed = rig.animation_data.action.copy()
+        stashed.name = "OnTrack"
+        track = rig.animation_data.nla_tracks.new()
+        track.strips.new("OnTrack", 50, stashed)
+        scene.frame_set(12)
+        session.place_paper_set(rig, 3)
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        other = bpy.data.objects.new("Other", bpy.data.armatures.new("Other"))
+        scene.collection.objects.link(other)
+        other.keyframe_insert("location", frame=1)
+        other.location.x = 1.0
+        other.keyframe_insert("location", frame=40)
+        bpy.context.view_layer.objects.active = rig
+        assert bpy.ops.reachpose.export_gltf(filepath={str(path)!r}) == {{'FINISHED'}}
+        session.emit({{"action": rig.animation_data.action.name, "bones": [b.name for b in rig.data.bones if "reachpose_frame" in b]}})
+        """
+    )
+    gltf = pygltflib.GLTF2().load(str(path))
+    blob = gltf.binary_blob()
+    assert [a.name for a in gltf.animations] == [result["action"]], [a.name for a in gltf.animations]
+    animation = gltf.animations[0]
+    targets = {gltf.nodes[c.target.node].name for c in animation.channels}
+    # The posed bones, and the root (sampled too, never keyed); nothing of the other armature.
+    assert targets == set(result["bones"]) | {"root"}, targets ^ set(result["bones"])
+    for channel in animation.channels:
+        times = _accessor(gltf, blob, animation.samplers[channel.sampler].input)[:, 0]
+        # Keyed on frames 3 and 12, sampled every frame between (force sampling).
+        assert abs(times[0] - 3 / FPS) < 1e-4 and abs(times[-1] - 12 / FPS) < 1e-4, times
