@@ -206,13 +206,19 @@ def test_usd_joints_equal_fk_at_every_time_sample(single, batch, paper, out):
         query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath("/Human/Skeleton")))
         assert query
         names = [str(j).split("/")[-1] for j in query.GetJointOrder()]
-        for k, row in enumerate(rows):
-            transforms = query.ComputeJointSkelTransforms(Usd.TimeCode(k))
+        # Row k at time k; at the default time (a viewer that plays no animation) the
+        # first row, a single posture's only one.
+        times = [(Usd.TimeCode(k), row) for k, row in enumerate(rows)]
+        for time, row in times + [(Usd.TimeCode.Default(), rows[0])]:
+            transforms = query.ComputeJointSkelTransforms(time)
             fk = MODEL.frame_transforms(np.array(row["q"]))
             for name, expected in zip(MODEL.frame_names, fk):
                 # USD matrices are row-vector: transpose to compare.
                 got = np.array(transforms[names.index(name)]).T
-                assert np.abs(got - expected).max() < 1e-5, (path.name, k, name)
+                assert np.abs(got - expected).max() < 1e-5, (path.name, time, name)
+        if len(rows) == 1:
+            animation = UsdSkel.Animation(stage.GetPrimAtPath("/Human/Skeleton/Postures"))
+            assert animation.GetRotationsAttr().GetNumTimeSamples() == 0
         # The body mesh is bound to the skeleton, every vertex with one influence.
         bindings = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
         assert len(bindings) == 1

@@ -75,35 +75,43 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     )
     .expect("writing to a String");
 
-    // The animation: local transforms per time sample.
-    let mut translations = String::new();
-    let mut rotations = String::new();
-    for (k, local) in skeleton.local.iter().enumerate() {
-        let t: Vec<String> = local
-            .iter()
-            .map(|m| {
-                let v = m.translation.vector;
-                format!("({}, {}, {})", v.x, v.y, v.z)
-            })
-            .collect();
-        let r: Vec<String> = local
-            .iter()
-            .map(|m| {
-                let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
-                // USD writes quaternions real part first.
-                format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
-            })
-            .collect();
-        writeln!(translations, "                {k}: [{}],", t.join(", ")).expect("string");
-        writeln!(rotations, "                {k}: [{}],", r.join(", ")).expect("string");
-    }
+    // The animation: local transforms, row k at time k.
+    let translations: Vec<String> = skeleton
+        .local
+        .iter()
+        .map(|local| {
+            let t: Vec<String> = local
+                .iter()
+                .map(|m| {
+                    let v = m.translation.vector;
+                    format!("({}, {}, {})", v.x, v.y, v.z)
+                })
+                .collect();
+            format!("[{}]", t.join(", "))
+        })
+        .collect();
+    let rotations: Vec<String> = skeleton
+        .local
+        .iter()
+        .map(|local| {
+            let r: Vec<String> = local
+                .iter()
+                .map(|m| {
+                    let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
+                    // USD writes quaternions real part first.
+                    format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
+                })
+                .collect();
+            format!("[{}]", r.join(", "))
+        })
+        .collect();
     let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
     writeln!(
         out,
-        "        def SkelAnimation \"Postures\"\n        {{\n            uniform token[] joints = {joints}\n            \
-         float3[] translations.timeSamples = {{\n{translations}            }}\n            \
-         quatf[] rotations.timeSamples = {{\n{rotations}            }}\n            \
-         half3[] scales = [{scales}]\n        }}\n    }}\n"
+        "        def SkelAnimation \"Postures\"\n        {{\n            uniform token[] joints = {joints}\n{}{}            \
+         half3[] scales = [{scales}]\n        }}\n    }}\n",
+        held("float3[] translations", &translations, "            "),
+        held("quatf[] rotations", &rotations, "            "),
     )
     .expect("writing to a String");
 
@@ -155,23 +163,40 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     effectors.sort_unstable();
     effectors.dedup();
     for e in effectors {
-        let mut samples = String::new();
-        for k in 0..count {
-            let p = crate::marker_position(export, &skeleton, k, e);
-            write!(samples, "{k}: ({}, {}, {}), ", p[0], p[1], p[2]).expect("string");
-        }
+        let positions: Vec<String> = (0..count)
+            .map(|k| {
+                let p = crate::marker_position(export, &skeleton, k, e);
+                format!("({}, {}, {})", p[0], p[1], p[2])
+            })
+            .collect();
         writeln!(
             out,
             "    def Sphere \"target_{}\"\n    {{\n        double radius = 0.015\n        \
-             color3f[] primvars:displayColor = [(0.9, 0.15, 0.1)]\n        \
-             double3 xformOp:translate.timeSamples = {{ {samples}}}\n        \
+             color3f[] primvars:displayColor = [(0.9, 0.15, 0.1)]\n{}        \
              uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n",
-            model.effectors()[e].name
+            model.effectors()[e].name,
+            held("double3 xformOp:translate", &positions, "        "),
         )
         .expect("string");
     }
     out.push_str("}\n");
     Ok(out)
+}
+
+/// The lines of attribute `declaration` (type and name) holding `values[k]` at time k,
+/// each line indented by `indent`. The first value is also the attribute's default, so a
+/// viewer that plays no animation (or reads the default time) shows the first row; a
+/// single posture is held in the default alone.
+fn held(declaration: &str, values: &[String], indent: &str) -> String {
+    let mut lines = format!("{indent}{declaration} = {}\n", values[0]);
+    if values.len() > 1 {
+        lines += &format!("{indent}{declaration}.timeSamples = {{\n");
+        for (k, value) in values.iter().enumerate() {
+            lines += &format!("{indent}    {k}: {value},\n");
+        }
+        lines += &format!("{indent}}}\n");
+    }
+    lines
 }
 
 /// A rigid transform as a USD matrix4d literal (row-vector convention: transposed).

@@ -39,6 +39,11 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     args.export
         .check(args.output.as_deref().map(|p| ("--output", p)))?;
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
+    if exporting && rows.is_empty() {
+        return Err(CliError::bad_input(format!(
+            "{input}: no rows, so nothing to export (--gltf, --usd)"
+        )));
+    }
     let mut exported: Vec<Solution> = Vec::new();
 
     // Independent rows on worker threads; the frames of a motion (`--follow`) in order on
