@@ -335,3 +335,46 @@ def test_python_exports_match_fk(out):
         reachpose.export_gltf(model, first.q, out / "legs.glb", legs="kneeling")
     reachpose.export_gltf(model, second.q, glb, overwrite=True)
     assert np.abs(node_worlds(glb)["right_palm"][:3, 3] - model.forward(second.q)["right_hand"]).max() < 1e-5
+
+
+def test_pose_scene_in_a_scaled_scene(tmp_path):
+    # A scene modelled in millimetres (the root scaled by 0.001), the seat turned 30
+    # degrees about the vertical, the targets under a parent scaled unevenly: the human is
+    # seated at the seat's position and orientation at its own size, and its hands reach
+    # the target nodes' world positions.
+    turn = np.radians(30.0)
+    seat_world = np.eye(4)
+    seat_world[:3, :3] = [[np.cos(turn), 0, np.sin(turn)], [0, 1, 0], [-np.sin(turn), 0, np.cos(turn)]]
+    seat_world[:3, 3] = [0.2, 0.0, 0.3]
+    targets = {"right_hand": (-0.417, -0.043, 0.387), "left_hand": (0.391, -0.044, 0.401)}
+    world_targets = {h: (seat_world @ np.append(p, 1.0))[:3] for h, p in targets.items()}
+    props_scale = np.array([3.0, 1.5, 0.7])
+    nodes = [
+        pygltflib.Node(name="vehicle", scale=[0.001] * 3, children=[1, 2]),
+        pygltflib.Node(
+            name="seat",
+            translation=list(seat_world[:3, 3] * 1000.0),
+            rotation=[0.0, float(np.sin(turn / 2)), 0.0, float(np.cos(turn / 2))],
+        ),
+        pygltflib.Node(name="props", scale=list(props_scale), children=[3, 4]),
+    ]
+    for hand, point in world_targets.items():
+        local = point / (0.001 * props_scale)
+        nodes.append(pygltflib.Node(name=f"target_{hand}", translation=list(local)))
+    scene = pygltflib.GLTF2(scenes=[pygltflib.Scene(nodes=[0])], scene=0, nodes=nodes)
+    scene_path, out_path = tmp_path / "mm.glb", tmp_path / "posed.glb"
+    scene.save_binary(str(scene_path))
+
+    result = run_cli("pose-scene", "--scene", scene_path, "--out", out_path, "--json")
+    solution = json.loads(result.stdout)
+    assert solution["status"] == "converged"
+    for hand, target in targets.items():
+        assert np.allclose(solution["effectors"][hand]["target"], target, atol=1e-6)
+    worlds = node_worlds(out_path)
+    fk = MODEL.frame_transforms(np.array(solution["q"]))
+    for name, transform in zip(MODEL.frame_names, fk):
+        assert np.abs(worlds[name] - seat_world @ transform).max() < 1e-5, name
+    for hand, point in world_targets.items():
+        assert np.linalg.norm(worlds[f"{hand}_end"][:3, 3] - point) < 1e-4, hand
+    report = validate([out_path])[0]
+    assert report["errors"] == 0, report

@@ -43,7 +43,9 @@ pub enum ExportError {
     Scene(String),
     #[error("the scene has no node named {0:?}")]
     MissingNode(String),
-    #[error("node {node:?} is scaled or sheared; a seat or target must be a rigid placement")]
+    #[error(
+        "node {node:?} is sheared or mirrored; a seat must be placed by a rotation and a translation (and any scale)"
+    )]
     NotRigid { node: String },
     #[error("internal export error: {0}")]
     Internal(String),

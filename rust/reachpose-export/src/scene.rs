@@ -55,8 +55,22 @@ impl Scene {
             .collect()
     }
 
-    /// The world transform of the first node named `name`; it must be rigid.
+    /// The placement of the first node named `name`: its world position and orientation,
+    /// any scale of it or its parents taken out (a scene modelled in millimetres still
+    /// seats a human of its own size). A sheared or mirrored node places nothing.
     pub fn node_world(&self, name: &str) -> Result<IsometryMatrix3<f64>, ExportError> {
+        placement(&self.world_matrix(name)?).ok_or_else(|| ExportError::NotRigid {
+            node: name.to_string(),
+        })
+    }
+
+    /// The world position of the first node named `name` (its origin; any transform).
+    pub fn node_world_position(&self, name: &str) -> Result<[f64; 3], ExportError> {
+        let world = self.world_matrix(name)?;
+        Ok([world[(0, 3)], world[(1, 3)], world[(2, 3)]])
+    }
+
+    fn world_matrix(&self, name: &str) -> Result<Matrix4<f64>, ExportError> {
         let index = self
             .root
             .nodes
@@ -69,9 +83,7 @@ impl Scene {
             world = local_matrix(&self.root.nodes[i]) * world;
             cursor = self.parents[i];
         }
-        rigid(&world).ok_or_else(|| ExportError::NotRigid {
-            node: name.to_string(),
-        })
+        Ok(world)
     }
 
     /// The scene with `export`'s human added to its default scene, as a .glb.
@@ -122,8 +134,17 @@ fn local_matrix(node: &json::Node) -> Matrix4<f64> {
     m
 }
 
-fn rigid(m: &Matrix4<f64>) -> Option<IsometryMatrix3<f64>> {
-    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+/// The rotation and translation of `m` with the scale of its columns taken out; None
+/// when the columns are not orthogonal (shear), degenerate or mirrored.
+fn placement(m: &Matrix4<f64>) -> Option<IsometryMatrix3<f64>> {
+    let mut r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    for mut column in r.column_iter_mut() {
+        let length = column.norm();
+        if !(length > 1e-12 && length.is_finite()) {
+            return None;
+        }
+        column /= length;
+    }
     let orthonormal = (r.transpose() * r - Matrix3::identity()).amax() < 1e-4;
     if !orthonormal || r.determinant() <= 0.0 {
         return None;

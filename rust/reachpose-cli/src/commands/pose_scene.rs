@@ -51,8 +51,8 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
             continue; // this hand is free
         }
         let index = effector_index(&model, effector, flag)?;
-        let world = scene.node_world(node).map_err(scene_error)?;
-        let target = to_frame0 * Point3::from(world.translation.vector);
+        let world = scene.node_world_position(node).map_err(scene_error)?;
+        let target = to_frame0 * Point3::from(world);
         problem = problem.with_target(index, target.coords.into());
     }
     let options = SolveOptions {
