@@ -45,9 +45,13 @@ impl From<Legs> for BodyPosture {
 }
 
 impl ExportArgs {
-    /// Refuses outputs that exist (without `--force`), and two outputs on one path (with
-    /// the command's `other` output, flag and path): checked before any solve.
-    pub fn check(&self, other: Option<(&str, &Path)>) -> CliResult<()> {
+    /// Refuses outputs that exist (without `--force`), two outputs on one path (with the
+    /// command's `other` output, flag and path) and a model whose names would clash in
+    /// the files: checked before any solve.
+    pub fn check(&self, model: &Model, other: Option<(&str, &Path)>) -> CliResult<()> {
+        if self.gltf.is_some() || self.usd.is_some() {
+            reachpose_export::check_names(model, true).map_err(export_failed)?;
+        }
         let mut outputs: Vec<(&str, &Path)> = other.into_iter().collect();
         for (flag, path) in [("--gltf", &self.gltf), ("--usd", &self.usd)] {
             if let Some(path) = path {
@@ -146,8 +150,14 @@ pub fn provenance(model: &Model, solver: SolverKind, solutions: &[&Solution]) ->
     })
 }
 
-fn export_failed(error: reachpose_export::ExportError) -> CliError {
-    CliError::internal(format!("cannot export: {error}"))
+pub fn export_failed(error: reachpose_export::ExportError) -> CliError {
+    match error {
+        // The model's names: the user's input.
+        reachpose_export::ExportError::NameClash { .. } => {
+            CliError::bad_input(format!("cannot export: {error}"))
+        }
+        _ => CliError::internal(format!("cannot export: {error}")),
+    }
 }
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.

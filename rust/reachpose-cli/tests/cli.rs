@@ -859,3 +859,16 @@ fn paper_out_on_a_file_is_bad_input_before_any_output() {
     assert!(message.contains("not a directory"), "{message}");
     assert_eq!(std::fs::read_to_string(file.path()).unwrap(), "kept\n");
 }
+
+#[test]
+fn a_model_whose_names_would_clash_in_an_export_is_bad_input() {
+    let clashing = answered(&["model", "--json"]).replace("\"right_palm\"", "\"right_hand_end\"");
+    let model = TempPath::with_contents("clash.json", &clashing);
+    let out = TempPath::new("clash.glb");
+    let args = ["solve", "--model", model.arg(), "--right=-0.3,0.1,0.35"];
+    let message = rejected(&[&args[..], &["--gltf", out.arg()]].concat());
+    assert!(message.contains("right_hand_end"), "{message}");
+    assert!(!out.path().exists());
+    // Without an export the model solves.
+    assert!(answered(&args).contains("converged"));
+}

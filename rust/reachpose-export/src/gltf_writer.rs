@@ -366,8 +366,19 @@ pub(crate) fn add_human(
         };
         for &e in &effectors {
             let position = marker_position(export, &skeleton, 0, e);
+            // A scene the human is posed into may name its own target nodes so
+            // (`pose-scene`'s defaults): the marker then takes another name.
+            let mut name = format!("target_{}", model.effectors()[e].name);
+            if builder
+                .root
+                .nodes
+                .iter()
+                .any(|n| n.name.as_deref() == Some(&name))
+            {
+                name = format!("reachpose_{name}");
+            }
             let node = builder.root.push(json::Node {
-                name: Some(format!("target_{}", model.effectors()[e].name)),
+                name: Some(name),
                 mesh: Some(sphere_mesh),
                 translation: Some(position.map(|v| v as f32)),
                 ..Default::default()

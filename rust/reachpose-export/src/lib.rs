@@ -47,6 +47,14 @@ pub enum ExportError {
         "node {node:?} is sheared or mirrored; a seat must be placed by a rotation and a translation (and any scale)"
     )]
     NotRigid { node: String },
+    #[error(
+        "two nodes of the export would be named {name:?}: {first} and {second}; rename one in the model"
+    )]
+    NameClash {
+        name: String,
+        first: String,
+        second: String,
+    },
     #[error("internal export error: {0}")]
     Internal(String),
 }
@@ -114,8 +122,48 @@ impl<'a> HumanExport<'a> {
                 postures: self.postures.len(),
             });
         }
-        Ok(())
+        self.check_names()
     }
+
+    fn check_names(&self) -> Result<(), ExportError> {
+        check_names(self.model, !self.targets.is_empty())
+    }
+}
+
+/// Whether `model` can be exported: consumers find the joints and end points by name
+/// (three.js `getObjectByName`, USD joint tokens), so a model whose frame is named like
+/// another node of the export (a frame `tool_end` beside the end point of effector
+/// `tool`) cannot be. `markers`: whether target markers are written too.
+pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
+    let mut names: Vec<(String, String)> = vec![
+        (skeleton::ROOT_JOINT.into(), "the human's root node".into()),
+        (
+            format!("{}_body", model.name()),
+            "the body mesh's node".into(),
+        ),
+    ];
+    for frame in model.frames() {
+        names.push((frame.name.clone(), format!("frame {:?}", frame.name)));
+    }
+    for effector in model.effectors() {
+        let what = format!("the end point of effector {:?}", effector.name);
+        names.push((format!("{}_end", effector.name), what));
+        if markers {
+            let what = format!("the target marker of effector {:?}", effector.name);
+            names.push((format!("target_{}", effector.name), what));
+        }
+    }
+    let mut seen: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
+    for (name, what) in &names {
+        if let Some(first) = seen.insert(name, what) {
+            return Err(ExportError::NameClash {
+                name: name.clone(),
+                first: first.to_string(),
+                second: what.clone(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The .glb file of a human alone.

@@ -293,3 +293,38 @@ fn the_shipped_cabin_is_the_generators_output() {
         assert_eq!(solution.status, reachpose::Status::Converged, "{name}");
     }
 }
+
+#[test]
+fn every_node_name_is_the_exports_own() {
+    // Posed into the cabin, which names its target nodes as the exporter names its
+    // markers: the markers take other names, and no name is given twice.
+    let model = Model::default_model();
+    let cabin = include_bytes!("../../../scenes/vehicle_interior/cabin.glb");
+    let scene = Scene::from_glb(cabin).unwrap();
+    let seat = scene.node_world("seat").unwrap();
+    let (posed, targets) = paper_postures(&model);
+    let out = scene
+        .with_human(&HumanExport {
+            placement: seat,
+            targets: &targets[..1],
+            ..HumanExport::new(&model, &posed[..1])
+        })
+        .unwrap();
+    let document = gltf::Gltf::from_slice(&out).unwrap().document;
+    let mut names: Vec<&str> = document.nodes().filter_map(|n| n.name()).collect();
+    assert!(names.contains(&"target_right_hand"), "the cabin's own node");
+    assert!(names.contains(&"reachpose_target_right_hand"), "the marker");
+    let count = names.len();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), count, "a node name given twice");
+
+    // A model with a frame named as an effector's end node cannot be exported.
+    let clashing = model
+        .to_json()
+        .replace("\"right_palm\"", "\"right_hand_end\"");
+    let clashing = Model::from_json(&clashing).unwrap();
+    let err = glb(&HumanExport::new(&clashing, &posed[..1])).unwrap_err();
+    assert!(err.to_string().contains("\"right_hand_end\""), "{err}");
+    assert!(usd(&HumanExport::new(&clashing, &posed[..1])).is_err());
+}

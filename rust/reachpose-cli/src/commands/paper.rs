@@ -13,7 +13,7 @@ use reachpose_export::HumanExport;
 use crate::args::PaperArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
-use crate::export::{check_writable, provenance, write_atomically};
+use crate::export::{check_writable, export_failed, provenance, write_atomically};
 use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
 
@@ -38,6 +38,7 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
         for path in output_paths(directory) {
             check_writable("--out", &path, args.force)?;
         }
+        reachpose_export::check_names(&model, true).map_err(export_failed)?;
     }
     let right = effector_index(&model, "right_hand", "paper")?;
     let left = effector_index(&model, "left_hand", "paper")?;
@@ -217,10 +218,8 @@ fn write_files(
                 provenance: provenance(model, solver, &[solution]),
                 ..HumanExport::new(model, &postures)
             };
-            let glb = reachpose_export::glb(&export)
-                .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
-            let usda = reachpose_export::usd(&export)
-                .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
+            let glb = reachpose_export::glb(&export).map_err(export_failed)?;
+            let usda = reachpose_export::usd(&export).map_err(export_failed)?;
             for bytes in [glb, usda.into_bytes()] {
                 let path = paths.next().expect("one path per file");
                 check_writable("--out", &path, force)?;

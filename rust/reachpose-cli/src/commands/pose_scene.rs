@@ -11,12 +11,13 @@ use reachpose_export::{HumanExport, Scene};
 use crate::args::PoseSceneArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
-use crate::export::{check_writable, provenance, write_atomically};
+use crate::export::{check_writable, export_failed, provenance, write_atomically};
 use crate::model_source::load_model;
 use crate::output::{SolutionDocument, print_stdout, solution_report};
 
 pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
+    reachpose_export::check_names(&model, true).map_err(export_failed)?;
     check_writable("--out", &args.out, args.force)?;
     let bytes = std::fs::read(&args.scene).map_err(|e| {
         CliError::bad_input(format!(
@@ -78,7 +79,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
             provenance: provenance(&model, options.solver, &[&solution]),
             ..HumanExport::new(&model, &postures)
         })
-        .map_err(|e| CliError::internal(format!("cannot export: {e}")))?;
+        .map_err(export_failed)?;
     write_atomically(&args.out, &out)?;
     if args.json {
         let mut line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;

@@ -14,7 +14,7 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     let problem = problem_from_args(&model, args)?;
     let options = solve_options(&args.solver);
-    args.export.check(None)?;
+    args.export.check(&model, None)?;
     let solution = Solver::new(&model)
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;

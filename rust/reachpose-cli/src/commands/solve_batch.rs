@@ -37,7 +37,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
     args.export
-        .check(args.output.as_deref().map(|p| ("--output", p)))?;
+        .check(&model, args.output.as_deref().map(|p| ("--output", p)))?;
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
     if exporting && rows.is_empty() {
         return Err(CliError::bad_input(format!(
