@@ -6,6 +6,7 @@ Set up with tests/python/setup_env.sh, then run `.venv/bin/python -m pytest test
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from pathlib import Path
@@ -692,3 +693,44 @@ def test_body_mesh_follows_the_frames(
         np.testing.assert_allclose(mesh["posed_positions"][vertex], expected, atol=1e-9)
     with pytest.raises(ValueError, match="q has 2 values"):
         model.body_mesh(q=[0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------------------
+# Inputs found by an outside audit
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_reversed_view_is_a_point(model: reachpose.Model) -> None:
+    reversed_view = np.array(RIGHT_M[::-1])[::-1]  # stride -8
+    assert reversed_view.strides == (-8,)
+    by_view = model.solve(right=reversed_view)
+    by_copy = model.solve(right=np.array(RIGHT_M))
+    assert by_view.status == "converged"
+    np.testing.assert_array_equal(by_view.q, by_copy.q)
+    by_name = model.solve(targets={"right_hand": reversed_view})
+    np.testing.assert_array_equal(by_name.q, by_copy.q)
+
+
+def test_an_extension_that_names_another_format_is_refused(
+    model: reachpose.Model, paper_solution: reachpose.Solution, tmp_path: Path
+) -> None:
+    for export, name in ((reachpose.export_usd, "pose.usdc"), (reachpose.export_gltf, "pose.gltf")):
+        with pytest.raises(ValueError, match=r"name the file"):
+            export(model, paper_solution.q, tmp_path / name)
+        assert not (tmp_path / name).exists()
+    reachpose.export_usd(model, paper_solution.q, tmp_path / "pose.usd")
+    assert (tmp_path / "pose.usd").read_text().startswith("#usda")
+
+
+def test_model_files_not_text_or_with_a_bom(tmp_path: Path) -> None:
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00{")
+    with pytest.raises(reachpose.ModelError, match="not UTF-8"):
+        reachpose.Model.from_file(binary)
+    with_bom = tmp_path / "bom.json"
+    with_bom.write_bytes(b"\xef\xbb\xbf" + reachpose.Model.default().to_json().encode())
+    assert reachpose.Model.from_file(with_bom).dof_count == 30
+    nan = re.sub(r'"lower": [-0-9.e]+', '"lower": NaN', reachpose.Model.default().to_json(), 1)
+    assert "NaN" in nan
+    with pytest.raises(reachpose.ModelError, match="finite"):
+        reachpose.Model.from_json(nan)

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 use reachpose::body::BodyPosture;
 use reachpose::{Model, Problem, Solution, SolverKind};
-use reachpose_export::{HumanExport, MarkedTargets};
+use reachpose_export::{Format, HumanExport, MarkedTargets};
 
 use crate::error::{CliError, CliResult};
 
@@ -53,8 +53,14 @@ impl ExportArgs {
             reachpose_export::check_names(model, true).map_err(export_failed)?;
         }
         let mut outputs: Vec<(&str, &Path)> = other.into_iter().collect();
-        for (flag, path) in [("--gltf", &self.gltf), ("--usd", &self.usd)] {
+        for (flag, path, format) in [
+            ("--gltf", &self.gltf, Format::Glb),
+            ("--usd", &self.usd, Format::UsdText),
+        ] {
             if let Some(path) = path {
+                if let Some(problem) = reachpose_export::extension_problem(path, format) {
+                    return Err(CliError::bad_input(format!("{flag}: {problem}")));
+                }
                 check_writable(flag, path, self.force)?;
                 outputs.push((flag, path));
             }

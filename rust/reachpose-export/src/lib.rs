@@ -166,6 +166,34 @@ pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
     Ok(())
 }
 
+/// The file formats the exporters write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// glTF 2.0 binary (`glb`).
+    Glb,
+    /// USD text (`usd`).
+    UsdText,
+}
+
+/// Why `path`'s extension would mislead a reader about a file written in `format`
+/// (viewers pick the parser by it: a `.gltf` is JSON, a `.usdc` binary), if it would.
+pub fn extension_problem(path: &std::path::Path, format: Format) -> Option<String> {
+    let extension = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    let (misleading, wanted): (&[&str], &str) = match format {
+        Format::Glb => (&["gltf"], "binary glTF: name the file .glb"),
+        Format::UsdText => (&["usdc", "usdz"], "USD text: name the file .usda or .usd"),
+    };
+    match extension {
+        Some(e) if misleading.contains(&e.as_str()) => Some(format!(
+            "{} is a .{e} name, but the file written is {wanted}",
+            path.display()
+        )),
+        _ => None,
+    }
+}
+
 /// The .glb file of a human alone.
 pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
     export.validate()?;

@@ -79,8 +79,9 @@ fn solve_rows(
 ///
 /// right, left: shape (N, 3) targets in `unit` (at least one of them); a row of all NaN
 ///     leaves that hand free in that row; any other non-finite value is an error.
-/// threads: worker threads (None: every core). Each row is solved from the neutral
-///     posture, so the answers do not depend on the thread count.
+/// threads: worker threads (None: every core; at most one per row and four per core
+///     are started). Each row is solved from the neutral posture, so the answers do not
+///     depend on the thread count.
 /// follow: solve the rows in order as the frames of one motion, each from the previous
 ///     row's answer: the postures follow one local optimum without jumping between
 ///     optima, several times faster, on one thread (threads must be None or 1); each
@@ -155,7 +156,7 @@ pub fn solve_batch<'py>(
         _ if follow => Ok(Solver::new(model).follow(&problems, &options).collect()),
         None => Ok(solve_rows(model, &problems, &options)),
         Some(count) => rayon::ThreadPoolBuilder::new()
-            .num_threads(count)
+            .num_threads(useful_threads(count, row_count))
             .build()
             .map(|pool| pool.install(|| solve_rows(model, &problems, &options)))
             .map_err(|error| Error::Threads(format!("cannot start {count} threads: {error}"))),
@@ -194,4 +195,11 @@ pub fn solve_batch<'py>(
     output.set_item("errors", PyArray2::from_owned_array(py, errors))?;
     output.set_item("iterations", PyArray1::from_vec(py, iterations))?;
     Ok(output)
+}
+
+/// At most one thread per row, and four per core: more would only wait (a pool of many
+/// thousands of idle threads starves the machine).
+fn useful_threads(requested: usize, rows: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    requested.min(rows.max(1)).min(4 * cores)
 }

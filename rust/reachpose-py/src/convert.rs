@@ -29,7 +29,12 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
             "{argument} must be an array of real numbers (numpy did not give float64)"
         ))
     })?;
-    Ok(array.readonly().as_array().to_owned())
+    // Row-major whatever the strides (a reversed view too), so callers can take slices.
+    Ok(array
+        .readonly()
+        .as_array()
+        .as_standard_layout()
+        .into_owned())
 }
 
 fn shape_text(shape: &[usize]) -> String {

@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use reachpose::Model;
 use reachpose::body::BodyPosture;
-use reachpose_export::{HumanExport, MarkedTargets};
+use reachpose_export::{Format, HumanExport, MarkedTargets};
 
 use crate::convert::{effector_index, float_array, posture};
 use crate::error::{Error, Result, input_error};
@@ -105,19 +105,22 @@ fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
     })
 }
 
-/// Checks the arguments, builds the export and writes what `encode` makes of it.
+/// Checks the arguments, builds the export and writes it in `format`.
 fn export_to(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: &PathBuf,
+    format: Format,
     targets: Option<&Bound<'_, PyDict>>,
     legs_name: &str,
     overwrite: bool,
-    encode: impl Fn(&HumanExport) -> std::result::Result<Vec<u8>, reachpose_export::ExportError>,
 ) -> Result<()> {
+    if let Some(problem) = reachpose_export::extension_problem(path, format) {
+        return Err(input_error(problem));
+    }
     let postures = postures(&model.model, q)?;
     let marks = marked(&model.model, targets, postures.len())?;
-    let bytes = encode(&HumanExport {
+    let export = HumanExport {
         targets: &marks,
         body_posture: legs(legs_name)?,
         provenance: serde_json::json!({
@@ -125,7 +128,11 @@ fn export_to(
             "model": model.model.name(),
         }),
         ..HumanExport::new(&model.model, &postures)
-    })
+    };
+    let bytes = match format {
+        Format::Glb => reachpose_export::glb(&export),
+        Format::UsdText => reachpose_export::usd(&export).map(String::into_bytes),
+    }
     .map_err(|e| input_error(e.to_string()))?;
     write(path, &bytes, overwrite)
 }
@@ -142,15 +149,7 @@ pub fn export_gltf(
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    export_to(
-        model,
-        q,
-        &path,
-        targets,
-        legs,
-        overwrite,
-        reachpose_export::glb,
-    )
+    export_to(model, q, &path, Format::Glb, targets, legs, overwrite)
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), one time sample each at 24 per second —
@@ -165,7 +164,5 @@ pub fn export_usd(
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    export_to(model, q, &path, targets, legs, overwrite, |export| {
-        reachpose_export::usd(export).map(String::into_bytes)
-    })
+    export_to(model, q, &path, Format::UsdText, targets, legs, overwrite)
 }

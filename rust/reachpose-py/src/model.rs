@@ -7,7 +7,7 @@ use numpy::ndarray::{Array2, Array3};
 use numpy::{PyArray1, PyArray2, PyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyMapping};
-use reachpose::{Model, Problem, Solver, kinematics};
+use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
@@ -60,9 +60,14 @@ impl PyModel {
     #[staticmethod]
     fn from_file(path: PathBuf) -> Result<PyModel> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
+        let bytes = std::fs::read(&path).map_err(|source| Error::Io {
             path: shown.clone(),
             source,
+        })?;
+        // Not text at all: a malformed model file (ModelError), not an OS failure.
+        let text = String::from_utf8(bytes).map_err(|_| Error::ModelFile {
+            path: shown.clone(),
+            error: ModelError::Parse("the file is not UTF-8 text".into()),
         })?;
         let model =
             Model::from_json(&text).map_err(|error| Error::ModelFile { path: shown, error })?;

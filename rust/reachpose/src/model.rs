@@ -269,9 +269,23 @@ impl Model {
     }
 
     /// Parses and validates a `reachpose-model/1` document.
+    /// (A leading byte-order mark, which some editors write, is skipped.)
     pub fn from_json(text: &str) -> Result<Model, ModelError> {
-        let file: ModelFile =
-            serde_json::from_str(text).map_err(|e| ModelError::Parse(e.to_string()))?;
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        let file: ModelFile = serde_json::from_str(text).map_err(|e| {
+            // JSON has no NaN or infinity: say so where the parser stopped at one.
+            let at = text
+                .lines()
+                .nth(e.line().saturating_sub(1))
+                .and_then(|line| line.get(e.column().saturating_sub(1)..));
+            let non_finite = ["NaN", "Infinity", "-Infinity", "inf", "nan"];
+            match at {
+                Some(rest) if non_finite.iter().any(|t| rest.starts_with(t)) => ModelError::Parse(
+                    format!("{e}: a number must be finite (JSON has no NaN or Infinity)"),
+                ),
+                _ => ModelError::Parse(e.to_string()),
+            }
+        })?;
         Model::compile(&file)
     }
 

@@ -6,7 +6,7 @@
 use nalgebra::{IsometryMatrix3, Point3, Quaternion, Translation3, UnitQuaternion};
 use reachpose::body::BodyPosture;
 use reachpose::{Problem, SolveOptions, Solver, SolverKind};
-use reachpose_export::{HumanExport, Scene};
+use reachpose_export::{Format, HumanExport, Scene};
 
 use crate::args::PoseSceneArgs;
 use crate::commands::effector_index;
@@ -18,6 +18,9 @@ use crate::output::{SolutionDocument, print_stdout, solution_report};
 pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     reachpose_export::check_names(&model, true).map_err(export_failed)?;
+    if let Some(problem) = reachpose_export::extension_problem(&args.out, Format::Glb) {
+        return Err(CliError::bad_input(format!("--out: {problem}")));
+    }
     check_writable("--out", &args.out, args.force)?;
     let bytes = std::fs::read(&args.scene).map_err(|e| {
         CliError::bad_input(format!(

@@ -51,8 +51,11 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let pool = (!args.follow)
         .then(|| {
             rayon::ThreadPoolBuilder::new()
-                // 0 lets rayon use every core.
-                .num_threads(args.threads.map_or(0, usize::from))
+                // 0 lets rayon use every core; more threads than rows would only wait.
+                .num_threads(
+                    args.threads
+                        .map_or(0, |t| usize::from(t).min(rows.len().max(1))),
+                )
                 .build()
         })
         .transpose()
