@@ -117,6 +117,12 @@ const MIN_TRUST_RADIUS: f64 = 1e-3;
 /// A DOF this close to a limit (radians) is put on it: the rounding of q + d must not
 /// leave a DOF the QP put on its limit a hair off it.
 const SNAP: f64 = 1e-12;
+/// The widest aim (m; half the tolerance) the one step of `Context::settle_into_ball`
+/// crosses alone: beyond it (a tolerance of a few millimetres) that step's linearised
+/// hands leave the ball and it is refused, so `Context::widen_into_ball` takes rounds.
+const SETTLE_RADIUS: f64 = 1e-3;
+/// At most this many rounds of `Context::widen_into_ball`.
+const BALL_ROUNDS: usize = 30;
 /// Designed cold starts (see `Context::designed_start`): every combination of the two
 /// hands' chains with their straightening DOFs (elbows) straight or bent.
 const DESIGNED_STARTS: usize = 4;
@@ -233,6 +239,7 @@ pub(crate) fn solve(
             iterations: 0,
             evaluations: 0,
             skip_duplicates: false,
+            settle: true,
             approach_miss: APPROACH_MISS,
             approach_form: ApproachForm::Equations,
         };
@@ -372,6 +379,61 @@ enum RowsOf {
     KktCheck,
 }
 
+/// One hand's aim in [`Context::widen_into_ball`]: a point at distance `at` from its
+/// target along `direction` (where the hand is), and the next round's.
+#[derive(Debug, Clone, Copy, Default)]
+struct BallAim {
+    direction: Vector3<f64>,
+    at: f64,
+    next_direction: Vector3<f64>,
+    reach: f64,
+    /// The farthest distance the hand was seen pulled outward, and the nearest it was
+    /// pulled inward (its optimum lies between).
+    outward: f64,
+    inward: Option<f64>,
+}
+
+impl BallAim {
+    /// The next aim, the hand pulled along unit vector `pulled` where it is now.
+    fn step(&mut self, pulled: Vector3<f64>, turn: f64, radius: f64) {
+        if self.at == 0.0 {
+            // At the target: straight along the pull, a little way out.
+            self.next_direction = pulled;
+            self.reach = self.reach.max(2.0 * SETTLE_RADIUS).min(radius);
+            return;
+        }
+        // Pulled mostly outward or mostly inward: the distance moves (a pull mostly
+        // across says the direction is still to turn, not where along it).
+        let radial = pulled.dot(&self.direction);
+        if radial > 0.5 {
+            self.outward = self.outward.max(self.at);
+        } else if radial < -0.5 {
+            self.inward = Some(self.inward.map_or(self.at, |i| i.min(self.at)));
+        }
+        let tangential = pulled - radial * self.direction;
+        self.next_direction = (self.direction + turn * tangential).normalize();
+        self.reach = match self.inward {
+            _ if radial.abs() <= 0.5 => self.at,
+            Some(inward) => 0.5 * (self.outward + inward.max(self.outward)),
+            None => (2.0 * self.at).min(radius),
+        };
+    }
+
+    /// The round held: the hand is at the aim.
+    fn hold(&mut self) {
+        self.direction = self.next_direction;
+        self.at = self.reach;
+    }
+
+    /// The round was taken back: half the step next time.
+    fn shorten(&mut self) {
+        self.reach = 0.5 * (self.at + self.reach);
+        if self.at > 0.0 {
+            self.next_direction = (self.direction + self.next_direction).normalize();
+        }
+    }
+}
+
 /// How an SQP run ended.
 enum SqpEnd {
     Converged,
@@ -401,6 +463,9 @@ struct Context<'a> {
     /// Whether the SQP runs now are optional extra starts, given up when they join an
     /// earlier run (see `approach`).
     skip_duplicates: bool,
+    /// Whether a converged SQP run moves the hands into the tolerance ball (not while
+    /// `widen_into_ball` aims the runs at points of it).
+    settle: bool,
     /// Where the approach hands over (m): `APPROACH_MISS`, or `WARM_APPROACH_MISS`.
     approach_miss: f64,
     /// How the approach steps state the hands' reach.
@@ -441,6 +506,14 @@ impl Context<'_> {
         } else {
             WARM_APPROACH_MISS
         };
+        if cold && INTERNAL_TOLERANCE_FRACTION * tolerance > SETTLE_RADIUS {
+            // Hands within a wide aim at neutral: nothing lowers the objective below
+            // neutral's (and the runs would end on the balls, not inside them).
+            self.evaluate(start);
+            if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance {
+                return self.outcome(Status::Converged, start.to_vec(), None);
+            }
+        }
 
         let mut q = std::mem::take(&mut self.scratch.q);
         let mut best = std::mem::take(&mut self.scratch.best);
@@ -559,6 +632,8 @@ impl Context<'_> {
         if best_objective.is_finite() {
             q.copy_from_slice(&best);
             self.scratch.best = best;
+            self.skip_duplicates = false;
+            self.widen_into_ball(&mut q);
             return self.finish(Status::Converged, q, None);
         }
         self.scratch.best = best;
@@ -697,6 +772,81 @@ impl Context<'_> {
             q.copy_from_slice(&trial);
         }
         self.scratch.trial = trial;
+    }
+
+    /// A tolerance ball wider than `SETTLE_RADIUS`: projected steps on the aims of the
+    /// hands. At the optimum each hand is where its multiplier pulls it no farther: on
+    /// its ball (radius INTERNAL_TOLERANCE_FRACTION * tolerance) along the multiplier, or
+    /// inside it with no pull. Rounds of SQP runs aimed at points of the balls, each from
+    /// the last answer with the multipliers there, turn each aim's direction halfway
+    /// toward its multiplier's (which overshoots on a wide ball) and move its distance
+    /// out (twice as far, up to the ball) or, once a hand was pulled inward, by
+    /// bisection, until the aims stop moving. A round that does not converge, leaves the
+    /// tolerance or does not lower the objective is taken back, and the next one steps
+    /// half as far. Allocates (wide tolerances only).
+    /// (The hand equations x = t, the fast solver's statement, are the paper's squared
+    /// distance as eps -> 0; a wide ball is the paper's constraint itself, and its centre
+    /// is not its optimum.)
+    fn widen_into_ball(&mut self, q: &mut [f64]) {
+        let radius = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+        if radius <= SETTLE_RADIUS {
+            return;
+        }
+        let mut start = std::mem::take(&mut self.scratch.spare);
+        let mut objective = crate::measure::joint_displacement(self.model, q);
+        let mut aims = vec![BallAim::default(); self.targets.len()];
+        let mut turn = 0.5;
+        for _ in 0..BALL_ROUNDS {
+            // The multipliers at q over the DOFs off their limits (the KKT check's).
+            self.evaluate(q);
+            effector_jacobians(self.model, self.ws);
+            self.kkt_holds_within(q, self.options.kkt_tolerance, false);
+            let mut moved: f64 = 0.0;
+            let s = &mut *self.scratch;
+            for ((t, target), aim) in self.targets.iter().enumerate().zip(&mut aims) {
+                let mu = Vector3::new(
+                    s.multipliers_kkt[3 * t],
+                    s.multipliers_kkt[3 * t + 1],
+                    s.multipliers_kkt[3 * t + 2],
+                );
+                let size = mu.norm();
+                let before = target.position + aim.direction * aim.at;
+                if size > 1e-12 && size.is_finite() {
+                    aim.step(mu / size, turn, radius);
+                }
+                s.goals[t] = target.position + aim.next_direction * aim.reach;
+                moved = moved.max((s.goals[t] - before).norm());
+            }
+            if moved <= 1e-3 * radius {
+                break;
+            }
+            start.copy_from_slice(q);
+            self.settle = false;
+            let converged = matches!(self.sqp_run(q), SqpEnd::Converged);
+            self.settle = true;
+            let lower = crate::measure::joint_displacement(self.model, q);
+            forward_kinematics(self.model, self.ws, q);
+            let tolerance = self.options.tolerance;
+            let within = self
+                .targets
+                .iter()
+                .all(|t| (self.ws.effector_position(t.effector) - t.position).norm() <= tolerance);
+            if converged && lower < objective && within {
+                objective = lower;
+                aims.iter_mut().for_each(BallAim::hold);
+            } else {
+                q.copy_from_slice(&start);
+                if turn < 0.05 {
+                    break;
+                }
+                aims.iter_mut().for_each(BallAim::shorten);
+                turn *= 0.5;
+            }
+        }
+        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+            *goal = target.position;
+        }
+        self.scratch.spare = start;
     }
 
     /// Fills `scratch.hessian` (over the free DOFs) with diag(2 w(q)) +
@@ -842,7 +992,9 @@ impl Context<'_> {
                     s.lower[a] = (dof.lower - q[i]).max(-radius);
                     s.upper[a] = (dof.upper - q[i]).min(radius);
                 }
-                self.settle_into_ball(q);
+                if self.settle {
+                    self.settle_into_ball(q);
+                }
                 return SqpEnd::Converged;
             }
             self.gather_jacobians();
@@ -894,7 +1046,9 @@ impl Context<'_> {
                     || step_size <= 1e-13)
                 && self.kkt_holds_within(q, self.options.kkt_tolerance, true)
             {
-                self.settle_into_ball(q);
+                if self.settle {
+                    self.settle_into_ball(q);
+                }
                 return SqpEnd::Converged;
             }
             if self.evaluations >= budget {

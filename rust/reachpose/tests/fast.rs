@@ -668,3 +668,61 @@ fn fewer_free_dofs_than_hand_rows_are_answered() {
     assert!((answer.q[shoulder] - bent[shoulder]).abs() < 1e-4);
     assert!((answer.q[elbow] - bent[elbow]).abs() < 1e-4);
 }
+
+#[test]
+fn a_wide_tolerance_is_the_papers_ball() {
+    // The hands equations' answer is the centre of each tolerance ball; with a ball of
+    // centimetres the optimum lies on it (or inside, for a hand that needs no pull), as
+    // the reference's squared-distance constraint finds.
+    let model = Model::default_model();
+    let (right, left) = hands(&model);
+    let mut solver = Solver::new(&model);
+    let neutral_hands = kinematics::effector_positions(&model, &model.neutral());
+    let near_neutral =
+        |e: usize, by: [f64; 3]| -> [f64; 3] { (neutral_hands[e] + Vector3::from(by)).into() };
+    let cases = [
+        (paper_problem(&model, &paper::TARGET_SETS[0]), 0.02),
+        (paper_problem(&model, &paper::TARGET_SETS[0]), 0.1),
+        (paper_problem(&model, &paper::TARGET_SETS[1]), 0.04),
+        (paper_problem(&model, &paper::TARGET_SETS[2]), 0.06),
+        // The left hand needs no pull: inside its ball.
+        (
+            Problem::new()
+                .with_target(right, paper::TARGET_SETS[0].right())
+                .with_target(left, near_neutral(left, [0.0, 0.06, 0.04])),
+            0.1,
+        ),
+        // Both hands within reach of neutral.
+        (
+            Problem::new()
+                .with_target(right, near_neutral(right, [0.0, 0.03, 0.0]))
+                .with_target(left, near_neutral(left, [0.02, 0.01, 0.0])),
+            0.1,
+        ),
+    ];
+    for (k, (problem, tolerance)) in cases.iter().enumerate() {
+        let options = |solver| SolveOptions {
+            solver,
+            tolerance: *tolerance,
+            ..Default::default()
+        };
+        let fast = solver.solve(problem, &options(SolverKind::Fast)).unwrap();
+        let reference = solver
+            .solve(problem, &options(SolverKind::Reference))
+            .unwrap();
+        assert_eq!(
+            fast.status,
+            Status::Converged,
+            "case {k}: {:?}",
+            fast.message
+        );
+        assert_eq!(reference.status, Status::Converged, "case {k}");
+        assert!(fast.max_error() <= *tolerance, "case {k}");
+        assert!(
+            fast.objective <= reference.objective * (1.0 + 1e-3) + 1e-9,
+            "case {k}: fast {} against the reference's {}",
+            fast.objective,
+            reference.objective
+        );
+    }
+}
