@@ -577,7 +577,12 @@ def test_solve_batch_of_no_rows(model: reachpose.Model) -> None:
 @pytest.mark.parametrize(
     ("arguments", "expected"),
     [
-        ({}, r"solve_batch needs right=, left= or both"),
+        ({}, r"solve_batch needs right=, left= or targets="),
+        (
+            {"right": np.zeros((1, 3)), "targets": {"right_hand": np.zeros((1, 3))}},
+            r'targets\["right_hand"\]: end-effector "right_hand" is also given by right=',
+        ),
+        ({"targets": {"nose": np.zeros((1, 3))}}, r"nose"),
         (
             {"right": np.zeros((4, 2))},
             r"right must have shape \(N, 3\), one target \(x, y, z\) per row; got shape \(4, 2\)",
@@ -585,7 +590,7 @@ def test_solve_batch_of_no_rows(model: reachpose.Model) -> None:
         ({"left": np.zeros(3)}, r"left must have shape \(N, 3\).*got shape \(3,\)"),
         (
             {"right": np.zeros((2, 3)), "left": np.zeros((3, 3))},
-            r"right and left must have the same number of rows; right has 2, left has 3",
+            r"every target array must have the same number of rows; right has 2, left has 3",
         ),
         (
             {"right": [[0.1, np.nan, 0.3]]},
@@ -734,3 +739,24 @@ def test_model_files_not_text_or_with_a_bom(tmp_path: Path) -> None:
     assert "NaN" in nan
     with pytest.raises(reachpose.ModelError, match="finite"):
         reachpose.Model.from_json(nan)
+
+
+def test_solve_batch_targets_any_end_effector(tmp_path: Path) -> None:
+    # A model of its own: the test variant (three end-effectors, other names).
+    variant = Path(__file__).resolve().parents[2] / "rust/reachpose/tests/data/variant.json"
+    model = reachpose.Model.from_file(variant)
+    rng = np.random.default_rng(5)
+    limits = model.dof_limits
+    postures = limits[:, 0] + rng.random((4, model.dof_count)) * (limits[:, 1] - limits[:, 0])
+    names = model.effector_names
+    columns = {name: np.array([model.forward(q)[name] for q in postures]) for name in names[:2]}
+    columns[names[0]][1] = np.nan  # free in row 1
+    batch = reachpose.solve_batch(model, targets=columns)
+    assert batch["q"].shape == (4, model.dof_count)
+    for row in range(4):
+        targets = {n: c[row] for n, c in columns.items() if not np.isnan(c[row]).any()}
+        single = model.solve(targets=targets)
+        assert batch["status"][row] == single.status
+        np.testing.assert_array_equal(batch["q"][row], single.q)
+    assert np.isnan(batch["errors"][1, 0]) and not np.isnan(batch["errors"][0, 0])
+    assert np.isnan(batch["errors"][:, 2]).all()  # the third effector is free throughout

@@ -17,8 +17,8 @@ struct HandTargets {
     rows: Vec<Option<[f64; 3]>>,
 }
 
-/// Reads `right=` / `left=`: shape (N, 3); a row of all NaN frees the hand in that row,
-/// any other non-finite value is an error naming the row.
+/// Reads `right=` / `left=` / a `targets=` entry: shape (N, 3); a row of all NaN frees the
+/// end-effector in that row, any other non-finite value is an error naming the row.
 fn hand_targets(
     model: &Model,
     hand: &str,
@@ -38,7 +38,7 @@ fn hand_targets(
             } else {
                 Err(input_error(format!(
                     "{argument}[{row}] = {target:?} has a non-finite value; a row must be all \
-                     finite, or all NaN to leave the {argument} hand free"
+                     finite, or all NaN to leave {hand} free"
                 )))
             }
         })
@@ -77,8 +77,11 @@ fn solve_rows(
 
 /// Solves one target set per row, in parallel, with the GIL released.
 ///
-/// right, left: shape (N, 3) targets in `unit` (at least one of them); a row of all NaN
-///     leaves that hand free in that row; any other non-finite value is an error.
+/// right, left: shape (N, 3) targets in `unit`; a row of all NaN leaves that hand free
+///     in that row; any other non-finite value is an error.
+/// targets: {end-effector name: (N, 3)}, the same for any end-effector of the model (a
+///     model without hands, or more than two effectors); at least one target array in
+///     all, each effector once.
 /// threads: worker threads (None: every core; at most one per row and four per core
 ///     are started). Each row is solved from the neutral posture, so the answers do not
 ///     depend on the thread count.
@@ -94,7 +97,7 @@ fn solve_rows(
 #[pyfunction]
 #[pyo3(signature = (
     model, right=None, left=None, threads=None, unit="m", solver=None, tolerance=None,
-    starts=None, follow=false
+    starts=None, follow=false, targets=None
 ))]
 #[allow(clippy::too_many_arguments)] // Python keyword arguments, one per option
 pub fn solve_batch<'py>(
@@ -108,6 +111,7 @@ pub fn solve_batch<'py>(
     tolerance: Option<f64>,
     starts: Option<i64>,
     follow: bool,
+    targets: Option<&Bound<'py, PyDict>>,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
@@ -127,24 +131,36 @@ pub fn solve_batch<'py>(
         }
     };
 
-    let mut hands = Vec::new();
+    let mut hands: Vec<(String, HandTargets)> = Vec::new();
     for (hand, argument, value) in [(RIGHT_HAND, "right", right), (LEFT_HAND, "left", left)] {
         if let Some(value) = value {
-            hands.push((
-                argument,
-                hand_targets(model, hand, argument, value, per_metre)?,
-            ));
+            let column = hand_targets(model, hand, argument, value, per_metre)?;
+            hands.push((argument.to_string(), column));
         }
+    }
+    for (name, value) in targets.into_iter().flat_map(|t| t.iter()) {
+        let name: String = name
+            .extract()
+            .map_err(|_| input_error("targets= keys must be end-effector names (str)"))?;
+        let argument = format!("targets[{name:?}]");
+        let column = hand_targets(model, &name, &argument, &value, per_metre)?;
+        if let Some((earlier, _)) = hands.iter().find(|(_, h)| h.effector == column.effector) {
+            return Err(input_error(format!(
+                "{argument}: end-effector {name:?} is also given by {earlier}="
+            )));
+        }
+        hands.push((argument, column));
     }
     let Some(row_count) = hands.first().map(|(_, hand)| hand.rows.len()) else {
         return Err(input_error(
-            "solve_batch needs right=, left= or both (arrays of shape (N, 3))",
+            "solve_batch needs right=, left= or targets= (arrays of shape (N, 3))",
         ));
     };
     if let Some((argument, hand)) = hands.iter().find(|(_, h)| h.rows.len() != row_count) {
         return Err(input_error(format!(
-            "right and left must have the same number of rows; right has {row_count}, \
+            "every target array must have the same number of rows; {} has {row_count}, \
              {argument} has {}",
+            hands[0].0,
             hand.rows.len()
         )));
     }

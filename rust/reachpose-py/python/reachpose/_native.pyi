@@ -201,13 +201,17 @@ def solve_batch(
     tolerance: float | None = None,
     starts: int | None = None,
     follow: bool = False,
+    targets: Mapping[str, _ArrayLike] | None = None,
 ) -> _BatchResult:
     """Solves one target set per row, in parallel, with the GIL released.
 
-    right, left: shape (N, 3) targets in ``unit`` (at least one of them); a row of all
-        NaN leaves that hand free in that row; any other non-finite value is an error.
-    threads: worker threads (None: every core). Each row is solved from neutral, so the
-        answers do not depend on the thread count.
+    right, left: shape (N, 3) targets in ``unit``; a row of all NaN leaves that hand
+        free in that row; any other non-finite value is an error.
+    targets: {end-effector name: (N, 3)}, the same for any end-effector of the model;
+        at least one target array in all, each end-effector once.
+    threads: worker threads (None: every core; at most one per row and four per core
+        are started). Each row is solved from neutral, so the answers do not depend on
+        the thread count.
     follow: solve the rows in order as the frames of one motion, each from the previous
         row's answer: the postures follow one local optimum without jumping between
         optima, several times faster, on one thread (threads must be None or 1); each
