@@ -75,36 +75,26 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     )
     .expect("writing to a String");
 
-    // The animation: local transforms, row k at time k.
-    let translations: Vec<String> = skeleton
-        .local
-        .iter()
-        .map(|local| {
-            let t: Vec<String> = local
-                .iter()
-                .map(|m| {
-                    let v = m.translation.vector;
-                    format!("({}, {}, {})", v.x, v.y, v.z)
-                })
-                .collect();
-            format!("[{}]", t.join(", "))
-        })
-        .collect();
-    let rotations: Vec<String> = skeleton
-        .local
-        .iter()
-        .map(|local| {
-            let r: Vec<String> = local
-                .iter()
-                .map(|m| {
-                    let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
-                    // USD writes quaternions real part first.
-                    format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
-                })
-                .collect();
-            format!("[{}]", r.join(", "))
-        })
-        .collect();
+    // The animation: local transforms, row k at time k, each row an array of `cell`s.
+    let rows = |cell: &dyn Fn(&IsometryMatrix3<f64>) -> String| -> Vec<String> {
+        skeleton
+            .local
+            .iter()
+            .map(|local| {
+                let cells: Vec<String> = local.iter().map(cell).collect();
+                format!("[{}]", cells.join(", "))
+            })
+            .collect()
+    };
+    let translations = rows(&|m| {
+        let v = m.translation.vector;
+        format!("({}, {}, {})", v.x, v.y, v.z)
+    });
+    let rotations = rows(&|m| {
+        let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
+        // USD writes quaternions real part first.
+        format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
+    });
     let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
     writeln!(
         out,
