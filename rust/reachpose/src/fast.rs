@@ -860,21 +860,33 @@ impl Context<'_> {
             hessian[a * nf + a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
         }
         let position = &s.free_position;
+        // Every DOF free (the common case): a DOF's place is its index.
+        let all_free = nf == self.model.dof_count();
         for (t, target) in self.targets.iter().enumerate() {
             let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
             if weight == Vector3::zeros() {
                 continue;
             }
-            let add = |i: usize, j: usize, entry: f64| {
-                let (a, b) = (position[i], position[j]);
-                if a != LOCKED && b != LOCKED {
-                    hessian[a * nf + b] += entry;
-                    if a != b {
-                        hessian[b * nf + a] += entry;
+            if all_free {
+                let add = |i: usize, j: usize, entry: f64| {
+                    hessian[i * nf + j] += entry;
+                    if i != j {
+                        hessian[j * nf + i] += entry;
                     }
-                }
-            };
-            visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
+                };
+                visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
+            } else {
+                let add = |i: usize, j: usize, entry: f64| {
+                    let (a, b) = (position[i], position[j]);
+                    if a != LOCKED && b != LOCKED {
+                        hessian[a * nf + b] += entry;
+                        if a != b {
+                            hessian[b * nf + a] += entry;
+                        }
+                    }
+                };
+                visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
+            }
         }
     }
 
