@@ -315,9 +315,14 @@ def run(args) -> int:
 
         def fail(task: bt.Task, reason: str) -> None:
             record = failed_record(task, reason, task.fingerprint)
-            bt.write_atomic(bt.record_path(out, task), json.dumps(record))
             records[task.index] = record
             bar.update(1)
+            try:
+                bt.write_atomic(bt.record_path(out, task), json.dumps(record))
+            except OSError as err:
+                # The failure is still this run's answer (summary.csv); only a later
+                # --resume loses it, and redoes the task, as it would anyway.
+                record["message"] += f" (its record could not be saved: {err.strerror})"
 
         while any(not w.get("done") for w in pool.workers.values()):
             wid, event = pool.events.get()

@@ -8,6 +8,7 @@ scene (``right_target`` / ``left_target``). A hand with nothing given is free.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
@@ -60,9 +61,24 @@ class Task:
         }
 
 
+MAX_STEM_BYTES = 96
+"""A task's file stem at most this long (UTF-8): its longest file name, the temporary
+``.<stem>.<pid>.usdc.tmp-<pid>`` ones included, stays well under the usual 255-byte limit."""
+
+
+def _short_hash(name: str) -> str:
+    return hashlib.sha256(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+
+
 def _stem(name: str) -> str:
     stem = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "task"
-    return f"{stem}_task" if stem.lower() in RESERVED_STEMS else stem
+    if stem.lower() in RESERVED_STEMS:
+        stem = f"{stem}_task"
+    if len(stem.encode("utf-8")) > MAX_STEM_BYTES:
+        # Cut to the limit and tell the cut names apart by a hash of the whole name.
+        keep = stem.encode("utf-8")[: MAX_STEM_BYTES - 9].decode("utf-8", "ignore")
+        stem = f"{keep.rstrip('._')}-{_short_hash(name)}"
+    return stem
 
 
 def read_tasks(path: Path) -> list[Task]:

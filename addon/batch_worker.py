@@ -358,6 +358,13 @@ def main(config_path: Path, fd: int) -> int:
             break
         record = session.run(task)
         path = out / bt.STATE_DIR / f"{task['stem']}.json"
-        bt.write_atomic(path, json.dumps(record))
+        try:
+            bt.write_atomic(path, json.dumps(record))
+        except OSError as err:
+            traceback.print_exc()
+            record.update(
+                status=bt.FAILED,
+                message=f"its record could not be saved: {err.strerror}",
+            )
         send({"event": "result", "record": record})
     return 0

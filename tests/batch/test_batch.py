@@ -593,3 +593,36 @@ def test_blend_with_its_own_moved_human(tmp_path):
         sol = model.solve(right=target_of(r, "right"), left=target_of(r, "left"))
         assert np.abs(q_of(r, model) - sol.q).max() < 1e-9
         assert_not_blank(out / r["png"])
+
+
+# --- audit fixes ------------------------------------------------------------------------------
+
+FRONT = "-0.25,0.25,0.45,,,"  # a reachable right-hand target (name,rx,ry,rz,lx,ly,lz rows)
+
+
+def _table(tmp: Path, text: str, name: str = "t.csv") -> Path:
+    path = tmp / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_long_names_get_bounded_distinct_file_names(tmp_path):
+    long_a, long_b = "L" * 249 + "a", "L" * 249 + "b"
+    tasks = _table(
+        tmp_path,
+        "name,rx,ry,rz,lx,ly,lz\n"
+        f"{long_a},{FRONT}\n{long_b},-0.25,0.3,0.45,,,\nlast,{FRONT}\n",
+    )
+    out = tmp_path / "out"
+    proc = batch(
+        tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "32x24",
+        "--gltf",
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    rows = summary(out)
+    assert [r["task"] for r in rows] == [long_a, long_b, "last"]
+    assert all(r["status"] == "converged" for r in rows), rows
+    files = [r["png"] for r in rows] + [r["gltf"] for r in rows]
+    assert len(set(files)) == 6
+    for f in files:
+        assert len(f.encode()) < 120 and (out / f).is_file(), f
