@@ -394,6 +394,24 @@ struct BallAim {
 }
 
 impl BallAim {
+    /// The aim of a hand `offset` from its target, on a ball of `radius`.
+    fn from_offset(offset: Vector3<f64>, radius: f64) -> BallAim {
+        let at = offset.norm();
+        if at <= 1e-3 * radius {
+            // At the target, as far as the ball goes.
+            return BallAim::default();
+        }
+        let direction = offset / at;
+        BallAim {
+            direction,
+            at,
+            next_direction: direction,
+            reach: at,
+            outward: 0.0,
+            inward: None,
+        }
+    }
+
     /// The next aim, the hand pulled along unit vector `pulled` where it is now.
     fn step(&mut self, pulled: Vector3<f64>, turn: f64, radius: f64) {
         if self.at == 0.0 {
@@ -415,7 +433,7 @@ impl BallAim {
         self.reach = match self.inward {
             _ if radial.abs() <= 0.5 => self.at,
             Some(inward) => 0.5 * (self.outward + inward.max(self.outward)),
-            None => (2.0 * self.at).min(radius),
+            None => (2.0 * self.at).max(2.0 * SETTLE_RADIUS).min(radius),
         };
     }
 
@@ -573,7 +591,22 @@ impl Context<'_> {
                 // Reachable after all: the first run lost its way. Start again from there.
                 reached = true;
                 q.copy_from_slice(&closest);
-                if let SqpEnd::Converged = self.sqp(&mut q) {
+                let mut end = self.sqp(&mut q);
+                if !matches!(end, SqpEnd::Converged) && goal > SETTLE_RADIUS {
+                    // Within a wide ball but the targets themselves out of reach: aim at
+                    // where the closest posture holds the hands (`widen_into_ball` then
+                    // moves them within the balls).
+                    self.evaluate(&closest);
+                    for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+                        *goal = *self.ws.effector_position(target.effector);
+                    }
+                    q.copy_from_slice(&closest);
+                    end = self.sqp(&mut q);
+                    for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+                        *goal = target.position;
+                    }
+                }
+                if let SqpEnd::Converged = end {
                     best_objective = crate::measure::joint_displacement(self.model, &q);
                     best.copy_from_slice(&q);
                 }
@@ -794,7 +827,16 @@ impl Context<'_> {
         }
         let mut start = std::mem::take(&mut self.scratch.spare);
         let mut objective = crate::measure::joint_displacement(self.model, q);
-        let mut aims = vec![BallAim::default(); self.targets.len()];
+        // Each hand's aim starts where it is (at its target, or within its ball when the
+        // target itself is out of reach).
+        forward_kinematics(self.model, self.ws, q);
+        let mut aims: Vec<BallAim> = self
+            .targets
+            .iter()
+            .map(|t| {
+                BallAim::from_offset(self.ws.effector_position(t.effector) - t.position, radius)
+            })
+            .collect();
         let mut turn = 0.5;
         for _ in 0..BALL_ROUNDS {
             // The multipliers at q over the DOFs off their limits (the KKT check's).

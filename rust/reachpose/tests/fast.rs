@@ -699,6 +699,11 @@ fn a_wide_tolerance_is_the_papers_ball() {
                 .with_target(left, near_neutral(left, [0.02, 0.01, 0.0])),
             0.1,
         ),
+        // A target 3 cm beyond the right hand's reach, within its 5 cm ball.
+        (
+            Problem::new().with_target(right, [-0.706, 0.353, 0.883]),
+            0.1,
+        ),
     ];
     for (k, (problem, tolerance)) in cases.iter().enumerate() {
         let options = |solver| SolveOptions {
