@@ -40,6 +40,29 @@ CAMERAS = {
 }
 
 
+def seat_placement(matrix):
+    """The seat's world position and orientation with its scale taken out (as the
+    engine's pose-scene places a human): the human keeps its own size, whatever the
+    seat node's scale. A sheared, degenerate or mirrored seat is refused (ValueError)."""
+    import numpy as np
+    from mathutils import Matrix
+
+    m = np.array(matrix, dtype=np.float64)
+    r = m[:3, :3].copy()
+    lengths = np.linalg.norm(r, axis=0)
+    if not np.all(np.isfinite(lengths)) or lengths.min() <= 1e-12:
+        raise ValueError("the 'seat' object's transform is degenerate (a zero scale)")
+    r /= lengths
+    if np.abs(r.T @ r - np.eye(3)).max() >= 1e-4 or np.linalg.det(r) <= 0.0:
+        raise ValueError(
+            "the 'seat' object is sheared or mirrored; a seat must be placed by a "
+            "rotation and a translation (and any scale)"
+        )
+    placed = np.eye(4)
+    placed[:3, :3], placed[:3, 3] = r, m[:3, 3]
+    return Matrix(placed.tolist())
+
+
 class TaskError(Exception):
     """This task cannot run (the message says why); the batch goes on."""
 
@@ -117,7 +140,7 @@ class Session:
         if seat is not None:
             # The rig's origin is the model's frame 0, which the seat node marks.
             view_layer.update()
-            rig.matrix_world = seat.matrix_world.copy()
+            rig.matrix_world = seat_placement(seat.matrix_world)
         view_layer.update()
         return rig, posture
 

@@ -626,3 +626,48 @@ def test_long_names_get_bounded_distinct_file_names(tmp_path):
     assert len(set(files)) == 6
     for f in files:
         assert len(f.encode()) < 120 and (out / f).is_file(), f
+
+
+def _seat_scene(tmp: Path, scale, name: str = "seat_scene.py") -> Path:
+    """A scene script: a seat empty at (1, 2, 0.5) turned 90 degrees about z with the
+    given scale, and a `cup` empty at model-frame (-0.25, 0.3, 0.45) from an unscaled seat."""
+    return _table(
+        tmp,
+        "import math, bpy\n"
+        "from mathutils import Matrix, Vector\n"
+        "seat = bpy.data.objects.new('seat', None)\n"
+        "bpy.context.scene.collection.objects.link(seat)\n"
+        "seat.location = (1.0, 2.0, 0.5)\n"
+        "seat.rotation_euler = (0.0, 0.0, math.radians(90))\n"
+        f"seat.scale = {tuple(scale)!r}\n"
+        "cup = bpy.data.objects.new('cup', None)\n"
+        "bpy.context.scene.collection.objects.link(cup)\n"
+        "# model (x left, y up, z forward) -> Blender rig space (x, -z, y)\n"
+        "local = Vector((-0.25, -0.45, 0.3))\n"
+        "cup.location = Vector((1.0, 2.0, 0.5)) + Matrix.Rotation(math.radians(90), 3, 'Z') @ local\n",
+        name,
+    )
+
+
+def test_seat_scale_does_not_scale_the_human(tmp_path):
+    tasks = _table(tmp_path, "name,right_target\ncup,cup\n")
+    out = tmp_path / "out"
+    proc = batch(
+        tmp_path, "--tasks", str(tasks), "--scene", str(_seat_scene(tmp_path, (2, 2, 0.5))),
+        "--out", str(out), "--resolution", "32x24",
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    (row,) = summary(out)
+    assert row["status"] == "converged", row
+    assert np.abs(target_of(row, "right") - [-0.25, 0.3, 0.45]).max() < 1e-5, row
+    assert float(row["miss_right_m"]) < 1e-4
+
+
+def test_mirrored_seat_is_refused(tmp_path):
+    tasks = _table(tmp_path, "name,right_target\ncup,cup\n")
+    out = tmp_path / "out"
+    proc = batch(
+        tmp_path, "--tasks", str(tasks), "--scene", str(_seat_scene(tmp_path, (-1, 1, 1))),
+        "--out", str(out), "--resolution", "32x24",
+    )
+    assert proc.returncode != 0 and "sheared or mirrored" in proc.stderr, proc.stderr
