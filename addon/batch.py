@@ -260,6 +260,7 @@ def run(args) -> int:
     if args.overwrite and state.is_dir():
         shutil.rmtree(state)
     tmp.mkdir(parents=True, exist_ok=True)
+    (state / bt.RECORDS_DIR).mkdir(exist_ok=True)
     _clear(tmp)  # whatever an interrupted run left half-written
 
     records: dict[int, dict] = {}

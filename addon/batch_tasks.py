@@ -28,7 +28,10 @@ FAILED = "failed"
 RESERVED_STEMS = {"summary", "contact_sheet"}
 """File names of the batch's own outputs, which a task's files must not take."""
 STATE_DIR = ".reachpose-batch"
-"""Per-task records and temporary files, inside the output folder."""
+"""The run's own files (config, logs, temporary files), inside the output folder."""
+RECORDS_DIR = "records"
+"""Per-task records, in a folder of their own inside STATE_DIR: no task name can take
+the name of one of the run's own files."""
 
 
 class TableError(ValueError):
@@ -185,8 +188,12 @@ def write_atomic(path: Path, data: bytes | str) -> None:
     os.replace(tmp, path)
 
 
+def record_file(out: Path, stem: str) -> Path:
+    return out / STATE_DIR / RECORDS_DIR / f"{stem}.json"
+
+
 def record_path(out: Path, task: Task) -> Path:
-    return out / STATE_DIR / f"{task.stem}.json"
+    return record_file(out, task.stem)
 
 
 def load_record(out: Path, task: Task) -> dict | None:

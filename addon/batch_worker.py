@@ -380,7 +380,7 @@ def main(config_path: Path, fd: int) -> int:
         if task is None:
             break
         record = session.run(task)
-        path = out / bt.STATE_DIR / f"{task['stem']}.json"
+        path = bt.record_file(out, task["stem"])
         try:
             bt.write_atomic(path, json.dumps(record))
         except OSError as err:

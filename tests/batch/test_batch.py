@@ -384,16 +384,13 @@ def _children(pid: int) -> list[int]:
 
 
 def _records(out: Path) -> list[Path]:
-    return (
-        sorted((out / ".reachpose-batch").glob("*.json"))
-        if (out / ".reachpose-batch").is_dir()
-        else []
-    )
+    folder = out / ".reachpose-batch" / "records"
+    return sorted(folder.glob("*.json")) if folder.is_dir() else []
 
 
 def _wait_for_records(out: Path, n: int, proc, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
-    while len([p for p in _records(out) if p.name != "config.json"]) < n:
+    while len(_records(out)) < n:
         assert proc.poll() is None, "the batch ended before it could be interrupted"
         assert time.monotonic() < deadline
         time.sleep(0.05)
@@ -455,8 +452,6 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
 
     done = {}
     for path in _records(out):
-        if path.name == "config.json":
-            continue
         record = json.loads(path.read_text())
         if record["status"] in ANSWERED:
             done[record["task"]] = {
@@ -671,3 +666,13 @@ def test_mirrored_seat_is_refused(tmp_path):
         "--out", str(out), "--resolution", "32x24",
     )
     assert proc.returncode != 0 and "sheared or mirrored" in proc.stderr, proc.stderr
+
+
+def test_task_named_config_keeps_the_runs_config(tmp_path):
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nconfig,{FRONT}\nother,{FRONT}\n")
+    args = ["--tasks", str(tasks), "--out", str(tmp_path / "out"), "--resolution", "32x24"]
+    assert batch(tmp_path, *args).returncode == 0
+    for _ in range(2):  # the second --resume read the config the first one wrote
+        again = batch(tmp_path, *args, "--resume")
+        assert again.returncode == 0, again.stderr[-3000:]
+        assert "2 of 2 tasks already complete" in again.stderr, again.stderr[-3000:]
