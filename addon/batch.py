@@ -267,11 +267,10 @@ def run(args) -> int:
     pending: list[bt.Task] = []
     for task in tasks:
         record = bt.load_record(out, task) if args.resume else None
-        if (
-            bt.is_complete(record, out, task.fingerprint)
-            and record.get("index") == task.index
-        ):
-            records[task.index] = record
+        # Kept wherever its row now is: same name (so same files), same row values
+        # and same settings (the fingerprint holds both).
+        if bt.is_complete(record, out, task.fingerprint) and record.get("task") == task.name:
+            records[task.index] = dict(record, index=task.index)
         else:
             pending.append(task)
     skipped = len(records)

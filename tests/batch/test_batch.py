@@ -676,3 +676,22 @@ def test_task_named_config_keeps_the_runs_config(tmp_path):
         again = batch(tmp_path, *args, "--resume")
         assert again.returncode == 0, again.stderr[-3000:]
         assert "2 of 2 tasks already complete" in again.stderr, again.stderr[-3000:]
+
+
+def test_resume_keeps_finished_tasks_after_rows_move(tmp_path):
+    out = tmp_path / "out"
+    first = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\na,{FRONT}\nb,-0.25,0.3,0.45,,,\n")
+    args = ["--out", str(out), "--resolution", "32x24"]
+    assert batch(tmp_path, "--tasks", str(first), *args).returncode == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("[ab].png")}
+    assert len(before) == 2
+    moved = _table(
+        tmp_path,
+        f"name,rx,ry,rz,lx,ly,lz\nnew,-0.2,0.3,0.45,,,\nb,-0.25,0.3,0.45,,,\na,{FRONT}\n",
+        "moved.csv",
+    )
+    proc = batch(tmp_path, "--tasks", str(moved), *args, "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "2 of 3 tasks already complete" in proc.stderr, proc.stderr[-3000:]
+    assert {n: (out / n).stat().st_mtime_ns for n in before} == before
+    assert [r["task"] for r in summary(out)] == ["new", "b", "a"]
