@@ -13,7 +13,9 @@ this folder; this file only drives them. Each task is a cold solve (from neutral
 results depend neither on the order of the rows nor on the number of workers.
 
 Exit code: 0 when every task was answered (``unreachable`` is an answer), 1 when any
-task failed, 2 for bad arguments (nothing is touched).
+task failed, 2 for bad arguments (nothing is touched). A scene that does not load, a
+--camera the scene does not have or a seat the human cannot take is a bad argument too:
+the first worker's scene setup checks them before anything is written in --out.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -244,6 +247,42 @@ def failed_record(task: bt.Task, reason: str, fp: dict) -> dict:
     }
 
 
+class RunError(Exception):
+    """The run as a whole cannot go (the scene does not load, no such camera, ...):
+    exit code 2, and the output folder is left as it was."""
+
+
+def _worker_log_tail(path: Path, lines: int = 5) -> str:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return " | ".join(text[-lines:])
+
+
+def prepare_out(args, out: Path, state: Path, tmp: Path, staging: Path) -> None:
+    """Makes the output folder ready; called only once the scene is known to load."""
+    if args.overwrite and state.is_dir():
+        shutil.rmtree(state)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp.mkdir(parents=True, exist_ok=True)
+    (state / bt.RECORDS_DIR).mkdir(exist_ok=True)
+    _clear(tmp)  # whatever an interrupted run left half-written
+    # A run killed outright left its staging folder (Blender's session temp folders)
+    # in the system's temp folder: the path is noted here.
+    note = state / "staging.txt"
+    try:
+        old = Path(note.read_text(encoding="utf-8").strip())
+    except (OSError, ValueError):
+        old = None
+    if old is not None and old.name.startswith(STAGING_PREFIX) and old != staging:
+        shutil.rmtree(old, ignore_errors=True)
+    bt.write_atomic(note, str(staging))
+
+
+STAGING_PREFIX = "reachpose-batch-"
+
+
 def run(args) -> int:
     try:
         tasks = bt.read_tasks(args.tasks)
@@ -257,11 +296,6 @@ def run(args) -> int:
     out: Path = args.out
     state = out / bt.STATE_DIR
     tmp = state / "tmp"
-    if args.overwrite and state.is_dir():
-        shutil.rmtree(state)
-    tmp.mkdir(parents=True, exist_ok=True)
-    (state / bt.RECORDS_DIR).mkdir(exist_ok=True)
-    _clear(tmp)  # whatever an interrupted run left half-written
 
     records: dict[int, dict] = {}
     pending: list[bt.Task] = []
@@ -287,31 +321,57 @@ def run(args) -> int:
         "tmp": str(tmp.resolve()),
         "fingerprint": fp,
     }
-    config_path = state / "config.json"
+    # Until the first worker has loaded the scene, nothing is written in --out: the
+    # workers' config, logs and Blender session folders start in a staging folder.
+    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX))
+    config_path = staging / "config.json"
     bt.write_atomic(config_path, json.dumps(config, indent=1))
 
     from tqdm import tqdm
 
-    bar = tqdm(
-        total=len(tasks),
-        initial=skipped,
-        unit="task",
-        desc="reachpose batch",
-        dynamic_ncols=True,
-        file=sys.stderr,
-    )
-    if skipped:
-        bar.write(
-            f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
-            file=sys.stderr,
-        )
-    pool = Pool(args, config_path, state, tmp)
-    interrupted = False
+    pool = Pool(args, config_path, staging, staging)
+    interrupted = prepared = False
+    bar = None
     try:
         queue_ = list(pending)
-        deaths = 0
         for _ in range(min(args.workers, len(queue_))):
             pool.spawn()
+        early: list[tuple[int, dict]] = []
+        # The first worker's scene setup is the run's check of --scene and --camera.
+        while pool.workers:
+            wid, event = pool.events.get()
+            early.append((wid, event))
+            kind = event.get("event")
+            if kind == "ready":
+                break
+            if kind == "fatal":
+                raise RunError(event["message"])
+            if kind == "exit" and sum(
+                e.get("event") == "exit" for _, e in early
+            ) == len(pool.workers):
+                tail = _worker_log_tail(staging / f"worker-{wid}.log")
+                raise RunError(
+                    f"the worker process ended (exit code {event['code']}) before the "
+                    f"scene was set up{': ' + tail if tail else ''}"
+                )
+        prepare_out(args, out, state, tmp, staging)
+        prepared = True
+        bt.write_atomic(state / "config.json", json.dumps(config, indent=1))
+        pool.log_dir = state
+        bar = tqdm(
+            total=len(tasks),
+            initial=skipped,
+            unit="task",
+            desc="reachpose batch",
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
+        if skipped:
+            bar.write(
+                f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
+                file=sys.stderr,
+            )
+        deaths = 0
 
         def fail(task: bt.Task, reason: str) -> None:
             record = failed_record(task, reason, task.fingerprint)
@@ -324,8 +384,11 @@ def run(args) -> int:
                 # --resume loses it, and redoes the task, as it would anyway.
                 record["message"] += f" (its record could not be saved: {err.strerror})"
 
+        def next_event():
+            return early.pop(0) if early else pool.events.get()
+
         while any(not w.get("done") for w in pool.workers.values()):
-            wid, event = pool.events.get()
+            wid, event = next_event()
             worker = pool.workers[wid]
             kind = event.get("event")
             if kind in ("ready", "result"):
@@ -366,10 +429,23 @@ def run(args) -> int:
                         queue_.clear()
     except KeyboardInterrupt:
         interrupted = True
+    except RunError as err:
+        pool.stop()
+        shutil.rmtree(staging, ignore_errors=True)
+        print(f"batch.py: error: {err}", file=sys.stderr)
+        return 2
     finally:
         pool.stop()
-        bar.close()
-        _clear(tmp)
+        if bar is not None:
+            bar.close()
+        if prepared:
+            _clear(tmp)
+            for log in sorted(staging.glob("worker-*.log")):
+                with open(state / log.name, "ab") as f:
+                    f.write(log.read_bytes())
+        shutil.rmtree(staging, ignore_errors=True)
+    if not prepared:
+        return 130  # interrupted while the scene loaded: nothing written
 
     write_summary(out, tasks, records)
     sheet = contact_sheet(out, tasks, records, args.size)
@@ -386,12 +462,17 @@ def run(args) -> int:
         record = records.get(task.index)
         status = record["status"] if record else "not run (interrupted)"
         print(
-            f"  {task.name}: {status}: {record.get('message') if record else ''}",
+            f"  {task.name}: {status}: {one_line(record.get('message') if record else '')}",
             file=sys.stderr,
         )
     if interrupted:
         return 130
     return 0 if not failed else 1
+
+
+def one_line(text) -> str:
+    """A message on one line (for a summary.csv cell, or the terminal)."""
+    return " ".join(str(text or "").split())
 
 
 # --- summary and contact sheet --------------------------------------------------------------
@@ -453,7 +534,7 @@ def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> 
             files.get("png", ""),
             files.get("gltf", ""),
             files.get("usd", ""),
-            r.get("message") or "",
+            one_line(r.get("message")),
         ]
         writer.writerow(row)
     path = out / SUMMARY
@@ -522,7 +603,6 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
     return run(args)
 
 

@@ -90,6 +90,12 @@ def read_tasks(path: Path) -> list[Task]:
         text = path.read_text(encoding="utf-8-sig")
     except OSError as err:
         raise TableError(f"cannot read tasks file {path}: {err.strerror}") from err
+    except UnicodeDecodeError as err:
+        line = text_line(path.read_bytes(), err.start)
+        raise TableError(
+            f"tasks file {path} is not UTF-8 text (line {line}, byte 0x{err.object[err.start]:02x}); "
+            f"save it as UTF-8"
+        ) from None
     reader = csv.reader(text.splitlines())
     try:
         header = [h.strip() for h in next(reader)]
@@ -140,6 +146,10 @@ def read_tasks(path: Path) -> list[Task]:
         seen_stems[task.stem] = name
         task.error = _parse_hands(task, line_no)
     return tasks
+
+
+def text_line(data: bytes, offset: int) -> int:
+    return data.count(b"\n", 0, offset) + 1
 
 
 def _parse_hands(task: Task, line_no: int) -> str | None:

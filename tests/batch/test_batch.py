@@ -370,6 +370,7 @@ def test_bad_header_exit_2(tmp_path):
     tasks.write_text("name,rx,ry,rz,elbow\na,0,0,0,1\n")
     proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"))
     assert proc.returncode == 2 and "elbow" in proc.stderr
+    assert not (tmp_path / "out").exists()
 
 
 # --- interruption and --resume ----------------------------------------------------------------
@@ -543,8 +544,10 @@ def test_scene_script_and_camera(tmp_path):
         "--resolution",
         SIZE,
     )
-    assert bad.returncode == 1 and "nope" in bad.stderr
-    assert all("no camera object" in r["message"] for r in summary(tmp_path / "out2"))
+    # A run-level error, found once by the first worker: exit 2, one message, nothing written.
+    assert bad.returncode == 2 and "no camera object" in bad.stderr, bad.stderr[-3000:]
+    assert "'nope'" in bad.stderr and bad.stderr.count("no camera object") == 1
+    assert not (tmp_path / "out2").exists()
 
 
 def test_blend_with_its_own_moved_human(tmp_path):
@@ -665,7 +668,8 @@ def test_mirrored_seat_is_refused(tmp_path):
         tmp_path, "--tasks", str(tasks), "--scene", str(_seat_scene(tmp_path, (-1, 1, 1))),
         "--out", str(out), "--resolution", "32x24",
     )
-    assert proc.returncode != 0 and "sheared or mirrored" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "sheared or mirrored" in proc.stderr, proc.stderr
+    assert not out.exists()
 
 
 def test_task_named_config_keeps_the_runs_config(tmp_path):
@@ -695,3 +699,51 @@ def test_resume_keeps_finished_tasks_after_rows_move(tmp_path):
     assert "2 of 3 tasks already complete" in proc.stderr, proc.stderr[-3000:]
     assert {n: (out / n).stat().st_mtime_ns for n in before} == before
     assert [r["task"] for r in summary(out)] == ["new", "b", "a"]
+
+
+@pytest.mark.parametrize("kind", ["raises", "corrupt"])
+def test_scene_that_does_not_load_is_a_run_error(tmp_path, kind):
+    if kind == "raises":
+        scene = _table(tmp_path, "raise RuntimeError('the scene script broke')\n", "s.py")
+        message = "the scene script broke"
+    else:
+        scene = tmp_path / "s.blend"
+        scene.write_bytes(b"BLENDER-v500 not really a blend file" * 10)
+        message = "scene setup failed"
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\na,{FRONT}\nb,{FRONT}\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out))
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert proc.stderr.count(message) == 1, proc.stderr[-3000:]
+    assert not out.exists()
+    # Nor is an existing folder touched (the old state stays for a later --resume).
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    proc = batch(
+        tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--overwrite"
+    )
+    assert proc.returncode == 2 and [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_tasks_file_not_utf8_exit_2(tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_bytes(b"name,rx,ry,rz\nt\xe9st,-0.25,0.25,0.45\n")
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "not UTF-8" in proc.stderr and "line 2" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "out").exists()
+
+
+def test_summary_messages_are_one_line(tmp_path):
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+        import batch_tasks
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    task = batch_tasks.Task(0, "a", "a", {"name": "a"})
+    record = {"status": "failed", "message": "first\nsecond\r\nthird\u2028fourth"}
+    batch_module.write_summary(tmp_path, [task], {0: record})
+    text = (tmp_path / "summary.csv").read_text()
+    assert len(text.splitlines()) == 2, text
+    assert summary(tmp_path)[0]["message"] == "first second third fourth"
