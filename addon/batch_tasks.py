@@ -162,13 +162,15 @@ def _parse_hands(task: Task, line_no: int) -> str | None:
         if any(cells):
             if not all(cells):
                 return f"line {line_no}: {hand} needs all three of {x},{y},{z}"
-            try:
-                values = [float(c) for c in cells]
-            except ValueError:
-                bad = next(c for c in cells if not _is_float(c))
-                return f"line {line_no}: {hand} coordinate {bad!r} is not a number"
+            for column, cell in zip((x, y, z), cells):
+                if not NUMBER.fullmatch(cell):
+                    return (
+                        f"line {line_no}, column {column}: {hand} coordinate {cell!r} is not a "
+                        f"number (plain decimal or scientific notation, e.g. -0.25 or 2.5e-1)"
+                    )
+            values = [float(c) for c in cells]
             if not all(math.isfinite(v) for v in values):
-                return f"line {line_no}: {hand} coordinates must be finite"
+                return f"line {line_no}: {hand} coordinates must be finite (got {', '.join(cells)})"
             task.coords[hand] = values
         elif obj:
             task.objects[hand] = obj
@@ -177,12 +179,9 @@ def _parse_hands(task: Task, line_no: int) -> str | None:
     return None
 
 
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+"""A coordinate: plain decimal or scientific notation; none of float()'s Python-only forms
+(``1_0``, ``nan``, ``inf``, non-ASCII digits)."""
 
 
 # --- files ----------------------------------------------------------------------------

@@ -747,3 +747,25 @@ def test_summary_messages_are_one_line(tmp_path):
     text = (tmp_path / "summary.csv").read_text()
     assert len(text.splitlines()) == 2, text
     assert summary(tmp_path)[0]["message"] == "first second third fourth"
+
+
+def _read(tmp: Path, text: str):
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch_tasks
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    return batch_tasks, batch_tasks.read_tasks(_table(tmp, text))
+
+
+def test_numbers_are_plain_decimals(tmp_path):
+    bad = ["-0_2", "nan", "inf", "0x1p-2", "\u0661", "1e", "."]
+    good = ["-0.25", "+.5", "2.", "2.5e-1", "1E+0"]
+    rows = "".join(f"b{i},-0.25,{c},0.45\n" for i, c in enumerate(bad))
+    rows += "".join(f"g{i},{c},0.25,0.45\n" for i, c in enumerate(good))
+    _, tasks = _read(tmp_path, "name,rx,ry,rz\n" + rows)
+    for i, (task, cell) in enumerate(zip(tasks, bad)):
+        assert task.error and f"line {i + 2}, column ry" in task.error and "not a number" in task.error, (
+            cell, task.error)
+    for task, cell in zip(tasks[len(bad):], good):
+        assert task.error is None and task.coords["right_hand"][0] == float(cell), (cell, task.error)
