@@ -573,7 +573,7 @@ def contact_sheet(
             draw.line([x, y + h - 1, x + w - 1, y], fill=(190, 60, 60), width=2)
         draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
         status = record["status"]
-        draw.text((x + 4, y + h + 2), task.name, fill=(0, 0, 0), font=font)
+        draw.text((x + 4, y + h + 2), one_line(task.name), fill=(0, 0, 0), font=font)
         draw.text(
             (x + 4, y + h + 4 + font_size),
             status,

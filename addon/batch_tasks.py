@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
@@ -87,20 +88,26 @@ def _stem(name: str) -> str:
 def read_tasks(path: Path) -> list[Task]:
     """Parses the table. A bad header raises TableError; a bad row is a Task with .error."""
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        data = path.read_bytes()
     except OSError as err:
         raise TableError(f"cannot read tasks file {path}: {err.strerror}") from err
+    try:
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
-        line = text_line(path.read_bytes(), err.start)
+        line = text_line(data, err.start)
         raise TableError(
-            f"tasks file {path} is not UTF-8 text (line {line}, byte 0x{err.object[err.start]:02x}); "
+            f"tasks file {path} is not UTF-8 text (line {line}, byte 0x{data[err.start]:02x}); "
             f"save it as UTF-8"
         ) from None
-    reader = csv.reader(text.splitlines())
+    # The csv module's own line handling (newline=""): a line break inside quotes stays
+    # in the cell, and U+2028 and the like are no line breaks; line numbers are physical.
+    reader = csv.reader(io.StringIO(text, newline=""))
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
         raise TableError(f"tasks file {path} is empty") from None
+    except csv.Error as err:
+        raise TableError(f"tasks file {path}, line {reader.line_num}: {err}") from None
     unknown = [h for h in header if h not in KNOWN_COLUMNS]
     if unknown:
         raise TableError(
@@ -120,7 +127,14 @@ def read_tasks(path: Path) -> list[Task]:
 
     tasks: list[Task] = []
     seen_stems: dict[str, str] = {}
-    for line_no, cells in enumerate(reader, start=2):
+    while True:
+        line_no = reader.line_num + 1  # where this row starts
+        try:
+            cells = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as err:
+            raise TableError(f"tasks file {path}, line {line_no}: {err}") from None
         if not any(c.strip() for c in cells):
             continue  # blank line
         index = len(tasks)

@@ -769,3 +769,17 @@ def test_numbers_are_plain_decimals(tmp_path):
             cell, task.error)
     for task, cell in zip(tasks[len(bad):], good):
         assert task.error is None and task.coords["right_hand"][0] == float(cell), (cell, task.error)
+
+
+def test_line_breaks_are_the_csv_modules(tmp_path):
+    _, tasks = _read(
+        tmp_path,
+        "name,rx,ry,rz\r\n"
+        "a\u2028b,-0.25,0.25,0.45\r\n"
+        '"two\nlines",-0.25,0.25,0.45\n'
+        "\n"
+        "bad,-0.25,x,0.45\n",
+    )
+    assert [t.name for t in tasks] == ["a\u2028b", "two\nlines", "bad"]
+    assert tasks[0].error is None and tasks[1].error is None
+    assert tasks[2].error.startswith("line 6,"), tasks[2].error
