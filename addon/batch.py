@@ -542,10 +542,78 @@ def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> 
     return path
 
 
+class LabelFonts:
+    """Fonts for the contact sheet's labels: Pillow's own, then Blender's bundled ones
+    (Inter, Noto Sans CJK and the other Noto scripts), the first that has every glyph of
+    a label. A label no font covers is drawn with its characters escaped (``\\u65e5``)
+    rather than as empty boxes."""
+
+    def __init__(self, size: int):
+        from PIL import ImageFont
+
+        self.size, self.ImageFont = size, ImageFont
+        self.paths: list[Path | None] = [None]  # Pillow's default
+        try:
+            import importlib.util
+
+            spec = importlib.util.find_spec("bpy")
+            if spec is not None and spec.origin:
+                fonts = sorted(Path(spec.origin).parent.glob("*/datafiles/fonts/*"))
+                order = ("Inter", "Noto Sans CJK", "NotoSans")
+                self.paths += sorted(
+                    (f for f in fonts if f.name.startswith(order)),
+                    key=lambda f: next(i for i, o in enumerate(order) if f.name.startswith(o)),
+                )
+        except (ImportError, ValueError, OSError):
+            pass
+        self.fonts: dict = {}
+        self.covers: dict = {}
+
+    def _font(self, path):
+        if path not in self.fonts:
+            try:
+                if path is None:
+                    try:
+                        font = self.ImageFont.load_default(size=self.size)
+                    except TypeError:
+                        font = self.ImageFont.load_default()
+                else:
+                    font = self.ImageFont.truetype(str(path), self.size)
+                missing = font.getmask("\U0010fffd")
+                self.fonts[path] = (font, (missing.size, bytes(missing)))
+            except (OSError, ValueError):
+                self.fonts[path] = None
+        return self.fonts[path]
+
+    def _has(self, path, ch: str) -> bool:
+        key = (path, ch)
+        if key not in self.covers:
+            entry = self._font(path)
+            if entry is None:
+                self.covers[key] = False
+            else:
+                font, missing = entry
+                try:
+                    mask = font.getmask(ch)
+                    self.covers[key] = (mask.size, bytes(mask)) != missing
+                except (OSError, ValueError, UnicodeEncodeError):
+                    self.covers[key] = False
+        return self.covers[key]
+
+    def pick(self, text: str):
+        """(font, text to draw)."""
+        chars = {c for c in text if not c.isspace()}
+        for path in self.paths:
+            if self._font(path) is not None and all(self._has(path, c) for c in chars):
+                return self._font(path)[0], text
+        plain = text.encode("ascii", "backslashreplace").decode("ascii")
+        return self._font(None)[0], plain
+
+
 def contact_sheet(
     out: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]
 ) -> Path:
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     n = max(len(tasks), 1)
     cols = max(1, min(n, math.ceil(math.sqrt(n * 4 / 3))))
@@ -553,10 +621,8 @@ def contact_sheet(
     w, h = size
     font_size = max(10, min(24, w // 16))
     label_h = font_size * 2 + 6
-    try:
-        font = ImageFont.load_default(size=font_size)
-    except (TypeError, OSError):
-        font = ImageFont.load_default()
+    fonts = LabelFonts(font_size)
+    font = fonts.pick("")[0]
     sheet = Image.new("RGB", (cols * w, rows * (h + label_h)), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
     colours = {"converged": (20, 110, 40), "unreachable": (190, 110, 0)}
@@ -573,7 +639,8 @@ def contact_sheet(
             draw.line([x, y + h - 1, x + w - 1, y], fill=(190, 60, 60), width=2)
         draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
         status = record["status"]
-        draw.text((x + 4, y + h + 2), one_line(task.name), fill=(0, 0, 0), font=font)
+        label_font, label = fonts.pick(one_line(task.name))
+        draw.text((x + 4, y + h + 2), label, fill=(0, 0, 0), font=label_font)
         draw.text(
             (x + 4, y + h + 4 + font_size),
             status,

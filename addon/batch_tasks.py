@@ -75,14 +75,15 @@ def _short_hash(name: str) -> str:
 
 
 def _stem(name: str) -> str:
-    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "task"
-    if stem.lower() in RESERVED_STEMS:
-        stem = f"{stem}_task"
-    if len(stem.encode("utf-8")) > MAX_STEM_BYTES:
-        # Cut to the limit and tell the cut names apart by a hash of the whole name.
-        keep = stem.encode("utf-8")[: MAX_STEM_BYTES - 9].decode("utf-8", "ignore")
-        stem = f"{keep.rstrip('._')}-{_short_hash(name)}"
-    return stem
+    """The name itself when it is a safe file name (letters of any script, digits, ``_``,
+    ``.``, ``-``); else its safe characters, cut to MAX_STEM_BYTES, and a short hash of
+    the whole name, so different names never share a stem (``日本`` and ``中国``, ``a b``
+    and ``a_b``, two long names that start alike)."""
+    stem = re.sub(r"[^\w.-]+", "_", name).strip("._-")
+    if stem == name and stem.lower() not in RESERVED_STEMS and len(stem.encode("utf-8")) <= MAX_STEM_BYTES:
+        return stem
+    keep = stem.encode("utf-8")[: MAX_STEM_BYTES - 9].decode("utf-8", "ignore").rstrip("._-")
+    return f"{keep or 'task'}-{_short_hash(name)}"
 
 
 def read_tasks(path: Path) -> list[Task]:

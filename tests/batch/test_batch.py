@@ -783,3 +783,25 @@ def test_line_breaks_are_the_csv_modules(tmp_path):
     assert [t.name for t in tasks] == ["a\u2028b", "two\nlines", "bad"]
     assert tasks[0].error is None and tasks[1].error is None
     assert tasks[2].error.startswith("line 6,"), tasks[2].error
+
+
+def test_non_latin_names_get_their_own_files_and_labels(tmp_path):
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\n日本,{FRONT}\n中国,{FRONT}\na b,{FRONT}\na_b,{FRONT}\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = summary(out)
+    assert all(r["status"] == "converged" for r in rows), rows
+    pngs = [r["png"] for r in rows]
+    assert len(set(pngs)) == 4 and pngs[:2] == ["日本.png", "中国.png"] and pngs[3] == "a_b.png"
+    # The contact sheet's labels: a font with those glyphs, not empty boxes.
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    fonts = batch_module.LabelFonts(16)
+    font, text = fonts.pick("日本")
+    assert text == "日本"
+    missing = font.getmask("\U0010fffd")
+    assert all((font.getmask(c).size, bytes(font.getmask(c))) != (missing.size, bytes(missing)) for c in text)
