@@ -179,6 +179,7 @@ class Session:
 
     def _camera(self, name: str | None) -> None:
         bpy, scene = self.bpy, self.scene
+        self.fit_camera = None
         if name:
             obj = bpy.data.objects.get(name)
             if obj is None or obj.type != "CAMERA":
@@ -203,6 +204,62 @@ class Session:
         camera.location = eye
         camera.rotation_euler = (look - eye).to_track_quat("-Z", "Y").to_euler()
         scene.camera = camera
+        # The standing view is refitted to each task's posed body and target spheres
+        # (raised hands stay in frame); the seated one keeps its place in the cabin.
+        self.fit_camera = camera if self.posture == "standing" else None
+
+    def _fit_camera(self) -> None:
+        """Moves the batch's own standing camera along its view axis (same direction) so
+        the posed body and the shown target spheres all fit in the frame."""
+        import numpy as np
+
+        camera = self.fit_camera
+        if camera is None:
+            return
+        bpy = self.bpy
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        points = []
+        for child in self.rig.children:
+            if child.type != "MESH":
+                continue
+            evaluated = child.evaluated_get(depsgraph)
+            mesh = evaluated.to_mesh()
+            try:
+                co = np.empty(len(mesh.vertices) * 3)
+                mesh.vertices.foreach_get("co", co)
+                m = np.array(evaluated.matrix_world)
+                points.append(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
+            finally:
+                evaluated.to_mesh_clear()
+        corners = SPHERE_RADIUS * np.array(
+            [[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float
+        )
+        for sphere in self.spheres.values():
+            if not sphere.hide_render:
+                points.append(np.array(sphere.location) + corners)
+        if not points:
+            return
+        p = np.concatenate(points)
+        rotation = np.array(camera.matrix_world)[:3, :3]
+        rotation /= np.linalg.norm(rotation, axis=0)
+        right, up, forward = rotation[:, 0], rotation[:, 1], -rotation[:, 2]
+        centre = (p.min(axis=0) + p.max(axis=0)) / 2
+        v = p - centre
+        x, y, z = v @ right, v @ up, v @ forward
+        w, h = self.config["size"]
+        half = camera.data.sensor_width / 2 / camera.data.lens  # AUTO fit: the longer side
+        tx, ty = (half, half * h / w) if w >= h else (half * w / h, half)
+        margin = 0.9  # of the half-frame used
+        distance = max(
+            float(np.max(np.abs(x) / (tx * margin) - z)),
+            float(np.max(np.abs(y) / (ty * margin) - z)),
+            0.5,
+        )
+        from mathutils import Vector
+
+        camera.location = Vector(centre - forward * distance)
+        camera.data.clip_end = max(camera.data.clip_end, distance * 4)
+        self.bpy.context.view_layer.update()
 
     def _render_settings(self) -> None:
         bpy, scene = self.bpy, self.scene
@@ -322,6 +379,7 @@ class Session:
             if hand in world:
                 sphere.location = world[hand]
         view_layer.update()
+        self._fit_camera()
         out, tmp, stem = (
             Path(self.config["out"]),
             Path(self.config["tmp"]),

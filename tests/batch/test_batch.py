@@ -805,3 +805,21 @@ def test_non_latin_names_get_their_own_files_and_labels(tmp_path):
     assert text == "日本"
     missing = font.getmask("\U0010fffd")
     assert all((font.getmask(c).size, bytes(font.getmask(c))) != (missing.size, bytes(missing)) for c in text)
+
+
+def test_default_camera_frames_raised_hands_and_targets(tmp_path):
+    tasks = _table(
+        tmp_path,
+        "name,rx,ry,rz,lx,ly,lz\n"
+        "up_both,-0.15,0.9,0.1,0.15,0.9,0.1\nforward_far,-0.15,0.3,0.85,0.15,0.3,0.85\n",
+    )
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "80x60")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for r in summary(out):
+        pixels = image(out / r["png"])
+        background = pixels[pixels.shape[0] // 2, 1]
+        figure = np.abs(pixels - background).sum(axis=2) > 30
+        assert figure.sum() > 200, r["task"]
+        edges = figure[0].sum() + figure[-1].sum() + figure[:, 0].sum() + figure[:, -1].sum()
+        assert edges == 0, f"{r['task']}: the figure or a target touches the frame's edge"
