@@ -93,7 +93,16 @@ class Session:
         self.solving = importlib.import_module(f"{ADDON_MODULE}.solving")
         self._load_scene(config["scene"])
         self.scene = bpy.context.scene
+        # Target names are looked up among the scene file's own objects only, never the
+        # batch's (its rig and target empties, spheres, camera), which move per task.
+        own = {o.name: o for o in bpy.data.objects}
         self.rig, self.posture = self._find_or_add_human()
+        batch_made = {self.rig.name, *(c.name for c in self.rig.children)}
+        for hand in SPHERE_COLOURS:
+            empty = self.rigmod.target_object(self.rig, hand)
+            if empty is not None:
+                batch_made.add(empty.name)
+        self.scene_objects = {n: o for n, o in own.items() if n not in batch_made}
         self._body_material()
         self._camera(config["camera"])
         self._render_settings()
@@ -328,9 +337,12 @@ class Session:
         for hand, p in task["coords"].items():
             world[hand] = tuple(self.frames.model_point_to_world(matrix, p))
         for hand, name in task["objects"].items():
-            obj = bpy.data.objects.get(name)
+            obj = self.scene_objects.get(name)
             if obj is None:
-                raise TaskError(f"{hand}: no object named {name!r} in the scene")
+                raise TaskError(
+                    f"{hand}: no object named {name!r} among the scene's own objects "
+                    f"(the batch's human, its target empties, spheres and camera do not count)"
+                )
             world[hand] = tuple(obj.matrix_world.translation)
         for hand, location in world.items():
             empty = rigmod.target_object(rig, hand)

@@ -823,3 +823,19 @@ def test_default_camera_frames_raised_hands_and_targets(tmp_path):
         assert figure.sum() > 200, r["task"]
         edges = figure[0].sum() + figure[-1].sum() + figure[:, 0].sum() + figure[:, -1].sum()
         assert edges == 0, f"{r['task']}: the figure or a target touches the frame's edge"
+
+
+def test_target_names_are_the_scenes_own_objects(tmp_path):
+    tasks = _table(
+        tmp_path,
+        "name,right_target,left_target,lx,ly,lz\n"
+        "a,,,0.3,0.3,0.4\nb,Human.target.left_hand,,,,\nc,reachpose_batch.target.left_hand,,,,\n",
+    )
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    rows = {r["task"]: r for r in summary(out)}
+    assert rows["a"]["status"] == "converged"
+    for name in ("b", "c"):
+        assert rows[name]["status"] == "failed", rows[name]
+        assert "among the scene's own objects" in rows[name]["message"]
