@@ -78,8 +78,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument(
         "--model",
         choices=("m50", "f05", "m95"),
-        default="m50",
-        help="body model of the added human (default m50)",
+        default=None,
+        help="body model of the added human (default m50); a scene with its own "
+        "reachpose human is posed with that human's model, and refuses a different --model",
     )
     again = parser.add_mutually_exclusive_group()
     again.add_argument(
@@ -480,7 +481,7 @@ def one_line(text) -> str:
 
 def summary_columns(dof_names: list[str]) -> list[str]:
     return (
-        ["task", "status", "miss_right_m", "miss_left_m", "objective"]
+        ["task", "status", "model", "miss_right_m", "miss_left_m", "objective"]
         + [f"target_{h}_{a}_m" for h in ("right", "left") for a in "xyz"]
         + [f"q_{d}_rad" for d in dof_names]
         + [f"q_{d}_deg" for d in dof_names]
@@ -519,6 +520,7 @@ def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> 
         row = [
             task.name,
             r["status"],
+            r.get("model") or "",
             _num(errors.get("right_hand")),
             _num(errors.get("left_hand")),
             _num(r.get("objective")),

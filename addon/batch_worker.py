@@ -103,6 +103,7 @@ class Session:
             if empty is not None:
                 batch_made.add(empty.name)
         self.scene_objects = {n: o for n, o in own.items() if n not in batch_made}
+        self.model_name = self.rig.reachpose.model_name or self.rigmod.compiled(self.rig).model.name
         self._body_material()
         self._camera(config["camera"])
         self._render_settings()
@@ -131,17 +132,27 @@ class Session:
         rigs = sorted(
             (o for o in view_layer.objects if rigmod.is_rig(o)), key=lambda o: o.name
         )
-        if rigs:
-            return rigs[0], "standing"
         seat = bpy.data.objects.get("seat")
         posture = "seated" if seat is not None else "standing"
+        if rigs:
+            # The scene's own human is posed as it is, with its own model.
+            rig = rigs[0]
+            have = rig.reachpose.model_name or rigmod.compiled(rig).model.name
+            wanted = self.config["model"]
+            if wanted is not None and wanted != have:
+                raise ValueError(
+                    f"--model {wanted}: the scene has its own reachpose human {rig.name!r} "
+                    f"of model {have!r}, which the batch poses; leave out --model (or pass "
+                    f"--model {have})"
+                )
+            return rig, posture
         if (
             view_layer.objects.active is not None
             and view_layer.objects.active.mode != "OBJECT"
         ):
             bpy.ops.object.mode_set(mode="OBJECT")
         result = bpy.ops.reachpose.add_human(
-            model=self.config["model"], posture=posture
+            model=self.config["model"] or "m50", posture=posture
         )
         if result != {"FINISHED"}:
             raise RuntimeError(f"reachpose.add_human: {result}")
@@ -314,6 +325,7 @@ class Session:
             "index": task["index"],
             "row": task["row"],
             "fingerprint": dict(self.config["fingerprint"], row=task["row"]),
+            "model": self.model_name,
             "files": {},
         }
         try:

@@ -587,10 +587,18 @@ def test_blend_with_its_own_moved_human(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     model = reachpose.Model.builtin("f05")  # the .blend's human, not a new m50
+    assert {r["model"] for r in summary(out)} == {"f05"}
     for r in summary(out):
         sol = model.solve(right=target_of(r, "right"), left=target_of(r, "left"))
         assert np.abs(q_of(r, model) - sol.q).max() < 1e-9
         assert_not_blank(out / r["png"])
+    # A different --model is refused (the scene's human is what gets posed).
+    refused = batch(
+        tmp_path, "--tasks", str(PAPER), "--scene", str(blend), "--model", "m95",
+        "--out", str(tmp_path / "out2"), "--resolution", SIZE,
+    )
+    assert refused.returncode == 2 and "--model m95" in refused.stderr and "'f05'" in refused.stderr
+    assert not (tmp_path / "out2").exists()
 
 
 # --- audit fixes ------------------------------------------------------------------------------
