@@ -46,6 +46,10 @@ RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
 SCENE_SUFFIXES = {".blend", ".glb", ".gltf", ".py"}
 SUMMARY = "summary.csv"
 CONTACT_SHEET = "contact_sheet.png"
+# Pixels per side a render may have (Blender cannot allocate much larger ones headless).
+MAX_RESOLUTION = 8192
+# Contact sheet tiles are at least this wide, so that their labels fit.
+MIN_TILE_WIDTH = 160
 TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
 
 
@@ -95,12 +99,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         return args
     try:
         w, h = (int(v) for v in args.resolution.lower().split("x"))
-        if w < 1 or h < 1:
+        if not (1 <= w <= MAX_RESOLUTION and 1 <= h <= MAX_RESOLUTION):
             raise ValueError
         args.size = (w, h)
     except ValueError:
         parser.error(
-            f"--resolution must be WxH with positive integers, got {args.resolution!r}"
+            f"--resolution must be WxH with integers from 1 to {MAX_RESOLUTION}, "
+            f"got {args.resolution!r}"
         )
     if args.workers < 1:
         parser.error(f"--workers must be at least 1, got {args.workers}")
@@ -620,7 +625,9 @@ def contact_sheet(
     n = max(len(tasks), 1)
     cols = max(1, min(n, math.ceil(math.sqrt(n * 4 / 3))))
     rows = math.ceil(n / cols)
-    w, h = size
+    # Tiles at the render's size, but wide enough to read a label under each.
+    scale = max(1.0, MIN_TILE_WIDTH / size[0])
+    w, h = round(size[0] * scale), max(1, round(size[1] * scale))
     font_size = max(10, min(24, w // 16))
     label_h = font_size * 2 + 6
     fonts = LabelFonts(font_size)

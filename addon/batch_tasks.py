@@ -109,6 +109,11 @@ def read_tasks(path: Path) -> list[Task]:
         raise TableError(f"tasks file {path} is empty") from None
     except csv.Error as err:
         raise TableError(f"tasks file {path}, line {reader.line_num}: {err}") from None
+    if "" in header:
+        raise TableError(
+            f"tasks file {path}: column {header.index('') + 1} of the header has no name "
+            f"(a trailing comma?)"
+        )
     unknown = [h for h in header if h not in KNOWN_COLUMNS]
     if unknown:
         raise TableError(
@@ -160,6 +165,8 @@ def read_tasks(path: Path) -> list[Task]:
             continue
         seen_stems[task.stem] = name
         task.error = _parse_hands(task, line_no)
+    if not tasks:
+        raise TableError(f"tasks file {path} has a header but no tasks")
     return tasks
 
 

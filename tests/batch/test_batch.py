@@ -310,6 +310,17 @@ def test_contact_sheet_tiles_every_task(cabin_runs, paper_run):
         assert w * h >= n * 160 * 120  # every tile, with its label
 
 
+def test_contact_sheet_of_tiny_renders_is_readable(tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("name,rx,ry,rz\nreach,-0.3,0.1,0.35\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "16x12")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert Image.open(out / "reach.png").size == (16, 12)
+    w, h = Image.open(out / "contact_sheet.png").size
+    assert w >= 160 and h >= 120  # the tile scaled up, its label under it
+
+
 def test_cabin_tasks_csv_as_shipped(tmp_path):
     out = tmp_path / "out"
     proc = batch(
@@ -370,6 +381,22 @@ def test_bad_header_exit_2(tmp_path):
     tasks.write_text("name,rx,ry,rz,elbow\na,0,0,0,1\n")
     proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"))
     assert proc.returncode == 2 and "elbow" in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("table", "args", "says"),
+    [
+        ("name,rx,ry,rz,lx,ly,lz\n", (), "no tasks"),
+        ("name,rx,ry,rz,\na,0,0,0\n", (), "column 5 of the header has no name"),
+        ("name,rx,ry,rz\na,-0.3,0.1,0.35\n", ("--resolution", "9000x10"), "from 1 to 8192"),
+    ],
+)
+def test_tables_and_sizes_that_cannot_run_exit_2(tmp_path, table, args, says):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text(table)
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"), *args)
+    assert proc.returncode == 2 and says in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
 
 
