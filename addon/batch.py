@@ -266,10 +266,35 @@ def _worker_log_tail(path: Path, lines: int = 5) -> str:
     return " | ".join(text[-lines:])
 
 
-def prepare_out(args, out: Path, state: Path, tmp: Path, staging: Path) -> None:
-    """Makes the output folder ready; called only once the scene is known to load."""
+def remove_recorded_outputs(out: Path, record: dict | None) -> None:
+    """Deletes the output files an earlier run's record lists (those inside --out)."""
+    root = out.resolve()
+    for name in (record or {}).get("files", {}).values():
+        if not name:
+            continue
+        path = (out / name).resolve()
+        if path.is_file() and root in path.parents and bt.STATE_DIR not in path.parts:
+            path.unlink()
+
+
+def prepare_out(
+    args, out: Path, state: Path, tmp: Path, staging: Path, redo: list[bt.Task]
+) -> None:
+    """Makes the output folder ready; called only once the scene is known to load.
+    What an earlier run wrote and this one replaces goes first, so nothing stale stays
+    beside the new files: with --overwrite every file its records list, with --resume
+    those of the tasks redone (a file the new settings no longer write, such as a .glb
+    without --gltf, would otherwise stay)."""
     if args.overwrite and state.is_dir():
+        for path in (state / bt.RECORDS_DIR).glob("*.json"):
+            try:
+                remove_recorded_outputs(out, json.loads(path.read_text(encoding="utf-8")))
+            except (OSError, ValueError):
+                pass
         shutil.rmtree(state)
+    elif args.resume:
+        for task in redo:
+            remove_recorded_outputs(out, bt.load_record(out, task))
     out.mkdir(parents=True, exist_ok=True)
     tmp.mkdir(parents=True, exist_ok=True)
     (state / bt.RECORDS_DIR).mkdir(exist_ok=True)
@@ -360,7 +385,7 @@ def run(args) -> int:
                     f"the worker process ended (exit code {event['code']}) before the "
                     f"scene was set up{': ' + tail if tail else ''}"
                 )
-        prepare_out(args, out, state, tmp, staging)
+        prepare_out(args, out, state, tmp, staging, pending)
         prepared = True
         bt.write_atomic(state / "config.json", json.dumps(config, indent=1))
         pool.log_dir = state

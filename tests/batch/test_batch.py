@@ -321,6 +321,25 @@ def test_contact_sheet_of_tiny_renders_is_readable(tmp_path):
     assert w >= 160 and h >= 120  # the tile scaled up, its label under it
 
 
+def test_no_stale_outputs_after_resume_or_overwrite(tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("name,rx,ry,rz\na,-0.3,0.1,0.35\nb,-0.25,0.2,0.3\n")
+    out = tmp_path / "out"
+    common = ("--tasks", str(tasks), "--out", str(out), "--resolution", "32x24")
+    assert batch(tmp_path, *common, "--gltf").returncode == 0
+    assert {p.name for p in out.glob("*.glb")} == {"a.glb", "b.glb"}
+    # The settings changed: both tasks are redone, and the .glb files are not written.
+    proc = batch(tmp_path, *common, "--resume")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert list(out.glob("*.glb")) == [] and {p.name for p in out.glob("?.png")} == {"a.png", "b.png"}
+    # Redone with one task: the other's files go with the old run.
+    tasks.write_text("name,rx,ry,rz\na,-0.3,0.1,0.35\n")
+    proc = batch(tmp_path, *common, "--overwrite")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert {p.name for p in out.glob("?.png")} == {"a.png"}
+    assert [r["task"] for r in summary(out)] == ["a"]
+
+
 def test_cabin_tasks_csv_as_shipped(tmp_path):
     out = tmp_path / "out"
     proc = batch(
