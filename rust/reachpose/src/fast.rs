@@ -292,6 +292,8 @@ struct Scratch {
     /// The multipliers of the move into the tolerance ball's QP (unused, but m long:
     /// a model can have fewer free DOFs than hand rows).
     ball_multipliers: Vec<f64>,
+    /// Per target: its aim in `Context::widen_into_ball`.
+    ball_aims: Vec<BallAim>,
     small: Vec<f64>,
     /// The reciprocals of the diagonal of `small`'s Cholesky factor.
     small_reciprocal: Vec<f64>,
@@ -334,6 +336,7 @@ impl Scratch {
             v.resize(n, 0.0);
         }
         self.goals.resize(m / 3, Vector3::zeros());
+        self.ball_aims.resize(m / 3, BallAim::default());
         self.kkt_side.resize(nf, 0);
         self.kkt_free_gradient.resize(nf, 0.0);
         self.kkt_rows.resize(m * nf, 0.0);
@@ -816,7 +819,7 @@ impl Context<'_> {
     /// out (twice as far, up to the ball) or, once a hand was pulled inward, by
     /// bisection, until the aims stop moving. A round that does not converge, leaves the
     /// tolerance or does not lower the objective is taken back, and the next one steps
-    /// half as far. Allocates (wide tolerances only).
+    /// half as far.
     /// (The hand equations x = t, the fast solver's statement, are the paper's squared
     /// distance as eps -> 0; a wide ball is the paper's constraint itself, and its centre
     /// is not its optimum.)
@@ -830,13 +833,10 @@ impl Context<'_> {
         // Each hand's aim starts where it is (at its target, or within its ball when the
         // target itself is out of reach).
         forward_kinematics(self.model, self.ws, q);
-        let mut aims: Vec<BallAim> = self
-            .targets
-            .iter()
-            .map(|t| {
-                BallAim::from_offset(self.ws.effector_position(t.effector) - t.position, radius)
-            })
-            .collect();
+        let mut aims = std::mem::take(&mut self.scratch.ball_aims);
+        for (aim, t) in aims.iter_mut().zip(self.targets) {
+            *aim = BallAim::from_offset(self.ws.effector_position(t.effector) - t.position, radius);
+        }
         let mut turn = 0.5;
         for _ in 0..BALL_ROUNDS {
             // The multipliers at q over the DOFs off their limits (the KKT check's).
@@ -889,6 +889,7 @@ impl Context<'_> {
             *goal = target.position;
         }
         self.scratch.spare = start;
+        self.scratch.ball_aims = aims;
     }
 
     /// Fills `scratch.hessian` (over the free DOFs) with diag(2 w(q)) +

@@ -98,3 +98,25 @@ fn a_fast_solve_allocates_its_answer_only() {
         "{most} iterations at most"
     );
 }
+
+#[test]
+fn a_wide_tolerance_allocates_nothing_more() {
+    // The rounds into a wide tolerance ball reuse the solver's scratch too.
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let set = paper::TARGET_SETS[0];
+    let mut solver = Solver::new(&model);
+    let paper_set = set.problem(right, left);
+    let narrow = SolveOptions::default();
+    let wide = SolveOptions {
+        tolerance: 0.05,
+        ..Default::default()
+    };
+    solver.solve(&paper_set, &wide).unwrap();
+    let (narrow_count, _) = allocations_during(|| solver.solve(&paper_set, &narrow).unwrap());
+    let (wide_count, answer) = allocations_during(|| solver.solve(&paper_set, &wide).unwrap());
+    assert_eq!(answer.status, Status::Converged);
+    assert!(answer.max_error() > 0.02, "on the ball, {}", answer.max_error());
+    assert_eq!(wide_count, narrow_count);
+}
