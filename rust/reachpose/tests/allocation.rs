@@ -117,6 +117,10 @@ fn a_wide_tolerance_allocates_nothing_more() {
     let (narrow_count, _) = allocations_during(|| solver.solve(&paper_set, &narrow).unwrap());
     let (wide_count, answer) = allocations_during(|| solver.solve(&paper_set, &wide).unwrap());
     assert_eq!(answer.status, Status::Converged);
-    assert!(answer.max_error() > 0.02, "on the ball, {}", answer.max_error());
+    assert!(
+        answer.max_error() > 0.02,
+        "on the ball, {}",
+        answer.max_error()
+    );
     assert_eq!(wide_count, narrow_count);
 }
