@@ -455,6 +455,29 @@ impl BallAim {
     }
 }
 
+/// Adds end-effector `effector`'s position Hessian contracted with `weight` into
+/// `hessian` (nf x nf over the free DOFs), DOF i at row and column `place(i)` (`LOCKED`
+/// for a DOF that is not free: left out).
+fn add_position_hessian(
+    model: &Model,
+    ws: &crate::kinematics::Workspace,
+    effector: usize,
+    weight: &Vector3<f64>,
+    hessian: &mut [f64],
+    nf: usize,
+    place: impl Fn(usize) -> usize,
+) {
+    visit_weighted_position_hessian(model, ws, effector, weight, |i, j, entry| {
+        let (a, b) = (place(i), place(j));
+        if a != LOCKED && b != LOCKED {
+            hessian[a * nf + b] += entry;
+            if a != b {
+                hessian[b * nf + a] += entry;
+            }
+        }
+    });
+}
+
 /// How an SQP run ended.
 enum SqpEnd {
     Converged,
@@ -497,9 +520,7 @@ impl Context<'_> {
     fn run(&mut self, start: &[f64]) -> Outcome {
         let n = self.model.dof_count();
         let tolerance = self.options.tolerance;
-        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
-            *goal = target.position;
-        }
+        self.aim_at_targets();
         if self.targets.is_empty() || self.free.is_empty() {
             // Nothing to move toward (or nothing to move): neutral, or the start.
             let mut q = start.to_vec();
@@ -605,9 +626,7 @@ impl Context<'_> {
                     }
                     q.copy_from_slice(&closest);
                     end = self.sqp(&mut q);
-                    for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
-                        *goal = target.position;
-                    }
+                    self.aim_at_targets();
                 }
                 if let SqpEnd::Converged = end {
                     best_objective = crate::measure::joint_displacement(self.model, &q);
@@ -744,6 +763,22 @@ impl Context<'_> {
             .fold(0.0, f64::max)
     }
 
+    /// The hands aim at their targets (not at points of the tolerance balls).
+    fn aim_at_targets(&mut self) {
+        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+            *goal = target.position;
+        }
+    }
+
+    /// The largest distance from a hand to its target (not its aim) in the kinematics
+    /// last computed.
+    fn largest_target_miss(&self) -> f64 {
+        self.targets
+            .iter()
+            .map(|t| (self.ws.effector_position(t.effector) - t.position).norm())
+            .fold(0.0, f64::max)
+    }
+
     /// The sum of the squared hand misses of the last [`Self::evaluate`].
     fn squared_miss(&self) -> f64 {
         self.scratch.residual.iter().map(|r| r * r).sum()
@@ -799,9 +834,7 @@ impl Context<'_> {
         }
         let mut trial = std::mem::take(&mut self.scratch.trial);
         self.trial_point(q, 1.0, &mut trial);
-        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
-            *goal = target.position;
-        }
+        self.aim_at_targets();
         if crate::measure::joint_displacement(self.model, &trial) < objective
             && self.kkt_holds(&trial)
         {
@@ -868,11 +901,7 @@ impl Context<'_> {
             self.settle = true;
             let lower = crate::measure::joint_displacement(self.model, q);
             forward_kinematics(self.model, self.ws, q);
-            let tolerance = self.options.tolerance;
-            let within = self
-                .targets
-                .iter()
-                .all(|t| (self.ws.effector_position(t.effector) - t.position).norm() <= tolerance);
+            let within = self.largest_target_miss() <= self.options.tolerance;
             if converged && lower < objective && within {
                 objective = lower;
                 aims.iter_mut().for_each(BallAim::hold);
@@ -885,9 +914,7 @@ impl Context<'_> {
                 turn *= 0.5;
             }
         }
-        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
-            *goal = target.position;
-        }
+        self.aim_at_targets();
         self.scratch.spare = start;
         self.scratch.ball_aims = aims;
     }
@@ -903,32 +930,18 @@ impl Context<'_> {
             hessian[a * nf + a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]);
         }
         let position = &s.free_position;
-        // Every DOF free (the common case): a DOF's place is its index.
+        // Every DOF free (the common case): a DOF's place is its index, no lookup.
         let all_free = nf == self.model.dof_count();
         for (t, target) in self.targets.iter().enumerate() {
             let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
             if weight == Vector3::zeros() {
                 continue;
             }
+            let (model, ws, effector) = (self.model, &*self.ws, target.effector);
             if all_free {
-                let add = |i: usize, j: usize, entry: f64| {
-                    hessian[i * nf + j] += entry;
-                    if i != j {
-                        hessian[j * nf + i] += entry;
-                    }
-                };
-                visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
+                add_position_hessian(model, ws, effector, &weight, hessian, nf, |i| i);
             } else {
-                let add = |i: usize, j: usize, entry: f64| {
-                    let (a, b) = (position[i], position[j]);
-                    if a != LOCKED && b != LOCKED {
-                        hessian[a * nf + b] += entry;
-                        if a != b {
-                            hessian[b * nf + a] += entry;
-                        }
-                    }
-                };
-                visit_weighted_position_hessian(self.model, self.ws, target.effector, &weight, add);
+                add_position_hessian(model, ws, effector, &weight, hessian, nf, |i| position[i]);
             }
         }
     }

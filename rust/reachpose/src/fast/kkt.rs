@@ -22,19 +22,14 @@ impl Context<'_> {
     /// if `oracle`, else the answer is no. (Its own copy of the Jacobian rows: the QP's
     /// may be the last iterate's, which a move into the tolerance ball still uses.)
     pub(super) fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
+        if self.largest_target_miss() > self.options.tolerance {
+            return false;
+        }
         let nf = self.free.len();
         let m = 3 * self.targets.len();
         let s = &mut *self.scratch;
         joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
         let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
-        let max_miss = self
-            .targets
-            .iter()
-            .map(|t| (self.ws.effector_position(t.effector) - t.position).norm())
-            .fold(0.0, f64::max);
-        if max_miss > self.options.tolerance {
-            return false;
-        }
         // Limit state of each free DOF: 0 off its limits, -1 at the lower, 1 at the upper.
         let mut off_count = 0;
         for (a, &i) in self.free.iter().enumerate() {
