@@ -50,7 +50,7 @@ impl ExportArgs {
     /// the files: checked before any solve.
     pub fn check(&self, model: &Model, other: Option<(&str, &Path)>) -> CliResult<()> {
         if self.gltf.is_some() || self.usd.is_some() {
-            reachpose_export::check_names(model, true).map_err(export_failed)?;
+            check_exportable(model)?;
         }
         let mut outputs: Vec<(&str, &Path)> = other.into_iter().collect();
         for (flag, path, format) in [
@@ -58,10 +58,7 @@ impl ExportArgs {
             ("--usd", &self.usd, Format::UsdText),
         ] {
             if let Some(path) = path {
-                if let Some(problem) = reachpose_export::extension_problem(path, format) {
-                    return Err(CliError::bad_input(format!("{flag}: {problem}")));
-                }
-                check_writable(flag, path, self.force)?;
+                check_export_path(flag, path, format, self.force)?;
                 outputs.push((flag, path));
             }
         }
@@ -105,6 +102,20 @@ pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
         )));
     }
     Ok(())
+}
+
+/// Bad input if `path` names another format than `format` by its extension, or
+/// [`check_writable`] refuses it.
+pub fn check_export_path(flag: &str, path: &Path, format: Format, force: bool) -> CliResult<()> {
+    if let Some(problem) = reachpose_export::extension_problem(path, format) {
+        return Err(CliError::bad_input(format!("{flag}: {problem}")));
+    }
+    check_writable(flag, path, force)
+}
+
+/// Bad input if `model`'s names would clash in an export (checked before any solve).
+pub fn check_exportable(model: &Model) -> CliResult<()> {
+    reachpose_export::check_names(model, true).map_err(export_failed)
 }
 
 /// Whether two output paths name one file (an existing one, or lexically the same).

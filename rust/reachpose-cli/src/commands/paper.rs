@@ -13,7 +13,9 @@ use reachpose_export::HumanExport;
 use crate::args::PaperArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
-use crate::export::{check_writable, export_failed, provenance, write_atomically};
+use crate::export::{
+    check_exportable, check_writable, export_failed, provenance, write_atomically,
+};
 use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
 
@@ -38,7 +40,7 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
         for path in output_paths(directory) {
             check_writable("--out", &path, args.force)?;
         }
-        reachpose_export::check_names(&model, true).map_err(export_failed)?;
+        check_exportable(&model)?;
     }
     let right = effector_index(&model, "right_hand", "paper")?;
     let left = effector_index(&model, "left_hand", "paper")?;

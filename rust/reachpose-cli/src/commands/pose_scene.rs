@@ -11,17 +11,16 @@ use reachpose_export::{Format, HumanExport, Scene};
 use crate::args::PoseSceneArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
-use crate::export::{check_writable, export_failed, provenance, write_atomically};
+use crate::export::{
+    check_export_path, check_exportable, export_failed, provenance, write_atomically,
+};
 use crate::model_source::load_model;
 use crate::output::{SolutionDocument, print_stdout, solution_report};
 
 pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
-    reachpose_export::check_names(&model, true).map_err(export_failed)?;
-    if let Some(problem) = reachpose_export::extension_problem(&args.out, Format::Glb) {
-        return Err(CliError::bad_input(format!("--out: {problem}")));
-    }
-    check_writable("--out", &args.out, args.force)?;
+    check_exportable(&model)?;
+    check_export_path("--out", &args.out, Format::Glb, args.force)?;
     let bytes = std::fs::read(&args.scene).map_err(|e| {
         CliError::bad_input(format!(
             "--scene: cannot read {}: {e}",
