@@ -345,7 +345,7 @@ pub(crate) fn add_human(
     let skin_material = builder.material("skin", [0.80, 0.62, 0.50, 1.0]);
     let body_mesh_index = builder.mesh("body", &body, Some(&vertex_joints), skin_material);
     let body_node = builder.root.push(json::Node {
-        name: Some(format!("{}_body", model.name())),
+        name: Some(crate::body_node_name(model)),
         mesh: Some(body_mesh_index),
         skin: Some(skin),
         ..Default::default()
@@ -368,7 +368,7 @@ pub(crate) fn add_human(
             let position = marker_position(export, &skeleton, 0, e);
             // A scene the human is posed into may name its own target nodes so
             // (`pose-scene`'s defaults): the marker then takes another name.
-            let mut name = format!("target_{}", model.effectors()[e].name);
+            let mut name = crate::marker_name(&model.effectors()[e].name);
             if builder
                 .root
                 .nodes

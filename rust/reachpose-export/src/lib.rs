@@ -130,6 +130,18 @@ impl<'a> HumanExport<'a> {
     }
 }
 
+/// The names the exports give their nodes beside the frames' own (the one place they
+/// are spelt: the writers and [`check_names`] use these).
+pub(crate) fn end_joint_name(effector: &str) -> String {
+    format!("{effector}_end")
+}
+pub(crate) fn marker_name(effector: &str) -> String {
+    format!("target_{effector}")
+}
+pub(crate) fn body_node_name(model: &Model) -> String {
+    format!("{}_body", model.name())
+}
+
 /// Whether `model` can be exported: consumers find the joints and end points by name
 /// (three.js `getObjectByName`, USD joint tokens), so a model whose frame is named like
 /// another node of the export (a frame `tool_end` beside the end point of effector
@@ -137,20 +149,17 @@ impl<'a> HumanExport<'a> {
 pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
     let mut names: Vec<(String, String)> = vec![
         (skeleton::ROOT_JOINT.into(), "the human's root node".into()),
-        (
-            format!("{}_body", model.name()),
-            "the body mesh's node".into(),
-        ),
+        (body_node_name(model), "the body mesh's node".into()),
     ];
     for frame in model.frames() {
         names.push((frame.name.clone(), format!("frame {:?}", frame.name)));
     }
     for effector in model.effectors() {
         let what = format!("the end point of effector {:?}", effector.name);
-        names.push((format!("{}_end", effector.name), what));
+        names.push((end_joint_name(&effector.name), what));
         if markers {
             let what = format!("the target marker of effector {:?}", effector.name);
-            names.push((format!("target_{}", effector.name), what));
+            names.push((marker_name(&effector.name), what));
         }
     }
     let mut seen: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();

@@ -55,7 +55,7 @@ impl Skeleton {
         }
         for effector in model.effectors() {
             joints.push(Joint {
-                name: format!("{}_end", effector.name),
+                name: crate::end_joint_name(&effector.name),
                 parent: Some(Skeleton::frame_joint(effector.frame)),
             });
         }

@@ -161,10 +161,10 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
             .collect();
         writeln!(
             out,
-            "    def Sphere \"target_{}\"\n    {{\n        double radius = 0.015\n        \
+            "    def Sphere \"{}\"\n    {{\n        double radius = 0.015\n        \
              color3f[] primvars:displayColor = [(0.9, 0.15, 0.1)]\n{}        \
              uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n",
-            model.effectors()[e].name,
+            crate::marker_name(&model.effectors()[e].name),
             held("double3 xformOp:translate", &positions, "        "),
         )
         .expect("string");
