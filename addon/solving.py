@@ -45,16 +45,15 @@ def locked_dofs(rig) -> list[str]:
     return [dof.name for dof in rig.reachpose.dofs if dof.locked]
 
 
-def world_errors(matrix, model, q, targets: dict, errors: dict) -> dict[str, float]:
-    """The engine's misses (model frame, model units) as world distances: each miss vector
-    (posture q's effector point minus its target, in the model frame) carried to world
-    by `matrix` (armature space -> world, e.g. rig.model_frame_matrix), its length. On a
-    scaled rig that is the distance the user sees between the hand and the empty."""
-    reached = model.forward(np.asarray(q, dtype=np.float64))
+def world_errors(matrix, solution, targets: dict) -> dict[str, float]:
+    """The solution's misses (model frame, model units) as world distances: each miss
+    vector (the reached effector point minus its target, in the model frame) carried to
+    world by `matrix` (armature space -> world, e.g. rig.model_frame_matrix), its length.
+    On a scaled rig that is the distance the user sees between the hand and the empty."""
     out = {}
-    for name, err in errors.items():
-        if name in targets and name in reached:
-            miss = np.asarray(reached[name], dtype=np.float64) - np.asarray(targets[name], dtype=np.float64)
+    for name, err in solution.errors.items():
+        if name in targets and name in solution.reached:
+            miss = np.asarray(solution.reached[name], dtype=np.float64) - np.asarray(targets[name], dtype=np.float64)
             out[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss)))
         else:
             out[name] = float(err)
@@ -82,7 +81,7 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     rigmod.apply_pose(rig, rig_data, solution.q)
-    errors = world_errors(rigmod.model_frame_matrix(rig), model, solution.q, targets, dict(solution.errors))
+    errors = world_errors(rigmod.model_frame_matrix(rig), solution, targets)
     outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message, float(solution.objective))
     record(rig, outcome)
     return outcome
@@ -156,7 +155,7 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     retarget.apply_pose(job.target, job.preset, model, solution.q)
     # The target's model frame is its armature space (shifted), so its matrix carries misses to world.
-    errors = world_errors(np.array(job.target.matrix_world), model, solution.q, targets, dict(solution.errors))
+    errors = world_errors(np.array(job.target.matrix_world), solution, targets)
     outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message)
     record(job.rig, outcome)
     return outcome
