@@ -515,49 +515,12 @@ impl Context<'_> {
         }
         let mut reached = best_objective.is_finite();
         if !reached {
-            // The SQP did not reach the targets: find the least miss within the limits,
-            // from where it stopped, from neutral and from fixed spread postures, until
-            // one start reaches.
+            // The SQP did not reach the targets: the least-miss phase tells whether they
+            // are reachable after all (the first run lost its way) and from where.
             closest.copy_from_slice(&q);
-            let mut closest_miss = self.least_miss(&mut closest, LeastMiss::Miss);
-            let goal = INTERNAL_TOLERANCE_FRACTION * tolerance;
-            let mut k = 0;
-            while self.largest_miss_at(&closest) > goal && k <= LEAST_MISS_STARTS {
-                self.start_posture(k, start, &mut q);
-                k += 1;
-                let miss = self.least_miss(&mut q, LeastMiss::Miss);
-                if miss < closest_miss {
-                    closest.copy_from_slice(&q);
-                    closest_miss = miss;
-                }
-            }
-            // A DOF left straight on its limit (an elbow) can hold a hand short of a
-            // target the hand reaches with it bent: once more from the closest posture
-            // with those DOFs bent.
-            if self.largest_miss_at(&closest) > goal
-                && self.bent_off_straight_limits(&closest, &mut q)
-                && self.least_miss(&mut q, LeastMiss::Miss) < closest_miss
-            {
-                closest.copy_from_slice(&q);
-            }
-            if self.largest_miss_at(&closest) <= goal {
-                // Reachable after all: the first run lost its way. Start again from there.
+            if self.closest_reaches(start, &mut q, &mut closest) {
                 reached = true;
-                q.copy_from_slice(&closest);
-                let mut end = self.sqp(&mut q);
-                if !matches!(end, SqpEnd::Converged) && goal > SETTLE_RADIUS {
-                    // Within a wide ball but the targets themselves out of reach: aim at
-                    // where the closest posture holds the hands (`widen_into_ball` then
-                    // moves them within the balls).
-                    self.evaluate(&closest);
-                    for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
-                        *goal = *self.ws.effector_position(target.effector);
-                    }
-                    q.copy_from_slice(&closest);
-                    end = self.sqp(&mut q);
-                    self.aim_at_targets();
-                }
-                if let SqpEnd::Converged = end {
+                if let SqpEnd::Converged = self.sqp_from_closest(&mut q, &closest) {
                     best_objective = crate::measure::joint_displacement(self.model, &q);
                     best.copy_from_slice(&q);
                 }

@@ -3,8 +3,8 @@
 
 use super::qp::QpData;
 use super::{
-    Context, INTERNAL_TOLERANCE_FRACTION, LEAST_MISS_DISPLACEMENT_WEIGHT,
-    MAX_LEAST_MISS_ITERATIONS, POLISH_DISPLACEMENT_WEIGHT,
+    Context, INTERNAL_TOLERANCE_FRACTION, LEAST_MISS_DISPLACEMENT_WEIGHT, LEAST_MISS_STARTS,
+    MAX_LEAST_MISS_ITERATIONS, POLISH_DISPLACEMENT_WEIGHT, SETTLE_RADIUS, SqpEnd,
 };
 use crate::kinematics::effector_jacobians;
 use crate::measure::{joint_displacement_with_gradient, weight_at};
@@ -38,6 +38,60 @@ impl LeastMiss {
 }
 
 impl Context<'_> {
+    /// The least miss within the limits, for a first run that did not reach the
+    /// targets: from where it stopped (`closest` on entry), from neutral and from fixed
+    /// spread postures until one reaches, and once more from the closest with the DOFs
+    /// left straight on their limit (the elbows) bent off it (a straight elbow can hold a
+    /// hand short of a target it reaches bent). The closest posture goes into `closest`
+    /// (`q` is scratch); returns whether it reaches every target.
+    pub(super) fn closest_reaches(
+        &mut self,
+        start: &[f64],
+        q: &mut [f64],
+        closest: &mut [f64],
+    ) -> bool {
+        let goal = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+        let mut closest_miss = self.least_miss(closest, LeastMiss::Miss);
+        let mut k = 0;
+        while self.largest_miss_at(closest) > goal && k <= LEAST_MISS_STARTS {
+            self.start_posture(k, start, q);
+            k += 1;
+            let miss = self.least_miss(q, LeastMiss::Miss);
+            if miss < closest_miss {
+                closest.copy_from_slice(q);
+                closest_miss = miss;
+            }
+        }
+        if self.largest_miss_at(closest) > goal
+            && self.bent_off_straight_limits(closest, q)
+            && self.least_miss(q, LeastMiss::Miss) < closest_miss
+        {
+            closest.copy_from_slice(q);
+        }
+        self.largest_miss_at(closest) <= goal
+    }
+
+    /// The SQP again from `closest`, a posture that reaches the targets (into `q`). When
+    /// only a wide ball is reached there (the targets themselves out of reach), it aims at
+    /// where `closest` holds the hands instead (`widen_into_ball` then moves them within
+    /// the balls).
+    pub(super) fn sqp_from_closest(&mut self, q: &mut [f64], closest: &[f64]) -> SqpEnd {
+        q.copy_from_slice(closest);
+        let end = self.sqp(q);
+        let goal = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
+        if matches!(end, SqpEnd::Converged) || goal <= SETTLE_RADIUS {
+            return end;
+        }
+        self.evaluate(closest);
+        for (goal, target) in self.scratch.goals.iter_mut().zip(self.targets) {
+            *goal = *self.ws.effector_position(target.effector);
+        }
+        q.copy_from_slice(closest);
+        let end = self.sqp(q);
+        self.aim_at_targets();
+        end
+    }
+
     /// Minimises sum_e |x_e - t_e|^2 + eps f(q) within the limits from q (updated in
     /// place): Levenberg-Marquardt steps with the exact Hessian (2 J'J + 2 sum_e r_e .
     /// d^2 x_e + eps diag(2 w)) plus mu I, each a bound-constrained QP solved by the same
