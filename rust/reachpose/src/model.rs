@@ -22,6 +22,11 @@ pub const IDENTITY_ROWS: [[f64; 4]; 4] = [
 /// How far from rigid a `fixed` transform may be (orthonormality of its rotation block).
 pub const RIGID_TOLERANCE: f64 = 1e-6;
 
+/// The longest length (metres) a model may hold in `d`, `a`, a `fixed` translation or an
+/// effector point: as far as the farthest target a solve accepts. Longer ones are no
+/// body, and squaring them in forward kinematics and its misses overflowed.
+pub const MAX_LENGTH: f64 = crate::solve::MAX_TARGET_COORDINATE;
+
 /// What is wrong with a model file. Every variant names the part of the file at fault.
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -36,6 +41,8 @@ pub enum ModelError {
     DuplicateName { what: &'static str, name: String },
     #[error("{field} is not a finite number ({value})")]
     NonFinite { field: String, value: f64 },
+    #[error("{field} is {value:e} m, longer than any body ({MAX_LENGTH:e} m)")]
+    TooLong { field: String, value: f64 },
     #[error("dof {dof:?}: lower limit {lower} is above upper limit {upper}")]
     LimitsReversed { dof: String, lower: f64, upper: f64 },
     #[error("dof {dof:?}: neutral {neutral} is outside its limits [{lower}, {upper}]")]
@@ -393,6 +400,9 @@ impl Model {
             ] {
                 check_finite(|| format!("frame {:?} field {field}", spec.name), value)?;
             }
+            for (field, value) in [("d", spec.d), ("a", spec.a)] {
+                check_length(|| format!("frame {:?} field {field}", spec.name), value)?;
+            }
             let fixed = match &spec.fixed {
                 None => IsometryMatrix3::identity(),
                 Some(rows) => rigid_from_rows(&spec.name, rows)?,
@@ -444,10 +454,9 @@ impl Model {
                 return Err(duplicate("end-effector", &spec.name));
             }
             for (axis, value) in ["x", "y", "z"].iter().zip(spec.point) {
-                check_finite(
-                    || format!("end-effector {:?} point {axis}", spec.name),
-                    value,
-                )?;
+                let field = || format!("end-effector {:?} point {axis}", spec.name);
+                check_finite(field, value)?;
+                check_length(field, value)?;
             }
             let frame = frames
                 .iter()
@@ -611,7 +620,11 @@ pub fn rows_from_rigid(t: &IsometryMatrix3<f64>) -> [[f64; 4]; 4] {
 fn rigid_from_rows(frame: &str, rows: &[[f64; 4]; 4]) -> Result<IsometryMatrix3<f64>, ModelError> {
     for (r, row) in rows.iter().enumerate() {
         for (c, value) in row.iter().enumerate() {
-            check_finite(|| format!("frame {frame:?} field fixed[{r}][{c}]"), *value)?;
+            let field = || format!("frame {frame:?} field fixed[{r}][{c}]");
+            check_finite(field, *value)?;
+            if c == 3 {
+                check_length(field, *value)?;
+            }
         }
     }
     let not_rigid = |reason: String| ModelError::FixedNotRigid {
@@ -647,6 +660,17 @@ fn check_finite(field: impl FnOnce() -> String, value: f64) -> Result<(), ModelE
         Ok(())
     } else {
         Err(ModelError::NonFinite {
+            field: field(),
+            value,
+        })
+    }
+}
+
+fn check_length(field: impl FnOnce() -> String, value: f64) -> Result<(), ModelError> {
+    if value.abs() <= MAX_LENGTH {
+        Ok(())
+    } else {
+        Err(ModelError::TooLong {
             field: field(),
             value,
         })

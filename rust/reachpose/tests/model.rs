@@ -407,3 +407,35 @@ fn the_elbows_straighten_their_arms_at_their_limit() {
     ];
     assert_eq!(straightening(&Model::compile(&file).unwrap()), expected);
 }
+
+/// A length so large that forward kinematics overflows (a link of 1e300 m) made the fast
+/// solver loop forever and the reference one answer a miss of NaN: no body is longer
+/// than the farthest target a solve accepts, so the model is refused, naming the field.
+#[test]
+fn lengths_beyond_any_reach_name_the_field() {
+    type Corruption = Box<dyn Fn(&mut ModelFile)>;
+    let cases: Vec<(Corruption, &str)> = vec![
+        (Box::new(|f| f.frames[2].a = 1e300), "field a"),
+        (Box::new(|f| f.frames[2].d = -2e6), "field d"),
+        (Box::new(|f| f.end_effectors[0].point[2] = 1e7), "point z"),
+        (
+            Box::new(|f| {
+                let mut rows = reachpose::model::IDENTITY_ROWS;
+                rows[0][3] = -1e200;
+                f.frames[2].fixed = Some(rows);
+            }),
+            "fixed[0][3]",
+        ),
+    ];
+    for (corrupt, field) in cases {
+        let mut file = default_file();
+        corrupt(&mut file);
+        let err = compile_err(&file);
+        assert!(matches!(err, ModelError::TooLong { .. }), "{err}");
+        assert!(err.to_string().contains(field), "{err} lacks {field}");
+    }
+    // A long but finite body is still a model.
+    let mut file = default_file();
+    file.frames[2].a = 1e5;
+    assert!(Model::compile(&file).is_ok());
+}
