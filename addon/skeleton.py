@@ -45,9 +45,11 @@ def bone_specs(model) -> list[BoneSpec]:
     world = model.frame_transforms(model.neutral)
     parents = model.frame_parents
     origins = world[:, :3, 3]
-    effector_of_frame = {}
+    # Each frame's effectors in model order, with their points in the model frame.
+    effectors_of_frame: dict[int, list[tuple[str, npt.NDArray[np.float64]]]] = {}
     for name, frame, point in zip(model.effector_names, model.effector_frames, model.effector_points):
-        effector_of_frame[model.frame_names.index(frame)] = (name, world[model.frame_names.index(frame)] @ np.append(point, 1.0))
+        i = model.frame_names.index(frame)
+        effectors_of_frame.setdefault(i, []).append((name, (world[i] @ np.append(point, 1.0))[:3]))
     skinned = {int(f) for f in np.unique(model.body_mesh()["vertex_frames"]) if f >= 0}
 
     root_head = frames.point_model_to_rig([0.0, -_ROOT_LENGTH, 0.0])
@@ -56,8 +58,9 @@ def bone_specs(model) -> list[BoneSpec]:
     for i, name in enumerate(model.frame_names):
         parent = parents[i]
         head = origins[parent] if parent is not None else np.zeros(3)
-        effector = effector_of_frame.get(i)
-        tail = effector[1][:3] if effector else origins[i]
+        effectors = effectors_of_frame.get(i, [])
+        effector = effectors[0] if effectors else None
+        tail = effector[1] if effector else origins[i]
         has_segment = np.linalg.norm(tail - head) > _MIN_SEGMENT
         if not has_segment and i not in skinned and effector is None:
             continue
@@ -75,7 +78,7 @@ def bone_specs(model) -> list[BoneSpec]:
                 parent_bone = bone_of_frame[ancestor]
                 break
             ancestor = parents[ancestor]
-        bone = naming.bone_name(name)
+        bone = naming.free_bone_name(name, {spec.name for spec in specs})
         bone_of_frame[i] = bone
         specs.append(
             BoneSpec(
@@ -88,6 +91,20 @@ def bone_specs(model) -> list[BoneSpec]:
                 effector=effector[0] if effector else None,
             )
         )
+        # Every further effector on this frame gets a stub bone of its own, a child of
+        # the frame's bone moving with the same frame, whose tail is its point.
+        for extra, point in effectors[1:]:
+            specs.append(
+                BoneSpec(
+                    name=naming.free_bone_name(extra, {spec.name for spec in specs}),
+                    frame=i,
+                    parent=bone,
+                    head=frames.point_model_to_rig(point - _STUB_LENGTH * world[i, :3, 1]),
+                    tail=frames.point_model_to_rig(point),
+                    roll_axis=frames.point_model_to_rig(world[i, :3, 0]),
+                    effector=extra,
+                )
+            )
     return specs
 
 
@@ -96,7 +113,7 @@ def frame_of_vertex_group(model, specs: list[BoneSpec]) -> dict[int, str]:
     out = {-1: naming.ROOT_BONE}
     for spec in specs:
         if spec.frame is not None:
-            out[spec.frame] = spec.name
+            out.setdefault(spec.frame, spec.name)  # the frame's own bone, not an effector's stub
     return out
 
 

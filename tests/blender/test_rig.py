@@ -547,3 +547,75 @@ def test_add_human_picks_a_name_whose_targets_are_free(run_blender):
         """
     )
     assert not any(name.count(".target.") and name.endswith(".001") for name in result), result
+
+
+def test_frame_names_blender_would_clash_or_cut_and_two_effectors_on_a_frame(run_blender):
+    """A valid model whose frame is named 'root' (the rig's own root bone), whose right
+    palm frame has a 70-character name (Blender cuts names at 63 bytes) and whose right
+    palm carries a second effector: every frame gets a bone of its own, the root bone is
+    not taken over (a second solve still reaches, the legs stay put), and each effector
+    has a bone whose tail it is."""
+    run_blender(
+        """
+        import json
+        import numpy as np
+        from mathutils import Vector
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        doc = json.loads(reachpose.Model.default().to_json())
+
+        def rename(old, new):
+            for frame in doc["frames"]:
+                if frame["name"] == old:
+                    frame["name"] = new
+                if frame["parent"] == old:
+                    frame["parent"] = new
+            for effector in doc["end_effectors"]:
+                if effector["frame"] == old:
+                    effector["frame"] = new
+
+        long_name = "right_" + "x" * 70
+        rename("spine_1_twist", "root")   # a frame with a link of its own (a bone)
+        rename("right_palm", long_name)
+        doc["end_effectors"].append({"name": "right_tip", "frame": long_name, "point": [0.0, 0.0, 0.08]})
+        with open("names.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="names.json") == {'FINISHED'}
+        rig = bpy.context.view_layer.objects.active
+        model = session.model_of(rig)
+        root = rig.data.bones["root"]
+        assert root.parent is None and "reachpose_frame" not in root
+        framed = [b["reachpose_frame"] for b in rig.data.bones if "reachpose_frame" in b]
+        assert "root" in framed and long_name in framed, framed
+        assert all(len(b.name.encode()) <= 63 for b in rig.data.bones)
+        assert len({b.name for b in rig.data.bones}) == len(rig.data.bones)
+        tagged = {b["reachpose_effector"]: b for b in rig.data.bones if "reachpose_effector" in b}
+        assert set(tagged) == {"right_hand", "left_hand", "right_tip"}, set(tagged)
+        neutral = model.forward(model.neutral)
+        for effector, bone in tagged.items():
+            x, y, z = neutral[effector]
+            assert (bone.tail_local - Vector((x, -z, y))).length < 1e-6, (effector, bone.name)
+        body = bpy.data.objects[rig.name + ".body"]
+        legs_rest = [tuple(body.matrix_world @ v.co) for v in body.data.vertices]
+        for number in (1, 3, 1):
+            session.place_paper_set(rig, number)
+            assert bpy.ops.reachpose.solve() == {'FINISHED'}
+            assert rig.reachpose.status == "converged", rig.reachpose.status
+            session.update()
+            for effector, target in (("right_hand", "right_hand"), ("left_hand", "left_hand")):
+                tail = rig.matrix_world @ rig.pose.bones[tagged[effector].name].tail
+                assert (tail - session.target(rig, target).matrix_world.translation).length < 1e-3, (number, effector)
+            posed = model.forward(np.array(rig["reachpose_q"]))["right_tip"]
+            x, y, z = posed
+            tip = rig.matrix_world @ rig.pose.bones[tagged["right_tip"].name].tail
+            assert (tip - rig.matrix_world @ Vector((x, -z, y))).length < 1e-5
+            assert rig.pose.bones["root"].matrix_basis == rig.pose.bones["root"].matrix_basis.Identity(4)
+        # The legs (skinned to the root bone) have not moved.
+        evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        groups = {g.index: g.name for g in body.vertex_groups}
+        for vertex, rest in zip(evaluated.data.vertices, legs_rest):
+            if groups[body.data.vertices[vertex.index].groups[0].group] == "root":
+                assert (body.matrix_world @ vertex.co - Vector(rest)).length < 1e-6
+        """
+    )
