@@ -403,7 +403,9 @@ where
 /// so the objective is close to |z|^2.
 fn variable_scale(model: &Model, dof: usize) -> f64 {
     let d = &model.dofs()[dof];
-    let typical = (d.weight_neg * d.weight_pos).sqrt();
+    // The geometric mean of the two weights, as a product of square roots: the product
+    // itself overflows for weights above 1e154.
+    let typical = d.weight_neg.sqrt() * d.weight_pos.sqrt();
     if typical > 1e-6 { typical.sqrt() } else { 1.0 }
 }
 
