@@ -885,3 +885,28 @@ fn an_export_name_of_another_format_is_bad_input() {
         assert!(!out.path().exists());
     }
 }
+
+// --------------------------------------------------------------------------------------
+// Found by an outside audit
+// --------------------------------------------------------------------------------------
+
+/// A row the core refuses (a target beyond 1e6 m) was found only when its chunk was
+/// solved: the rows before it were already solved and printed. The whole input is
+/// validated before anything is solved or written.
+#[test]
+fn a_batch_row_the_solver_refuses_is_bad_input_before_any_row_is_answered() {
+    let csv = "rx,ry,rz,lx,ly,lz\n-0.3,0.1,0.35,,,\n-0.3,0.2,0.35,,,\n1e7,0,0,,,\n";
+    let input = TempPath::with_contents("far-row.csv", csv);
+    for follow in [false, true] {
+        let mut args = vec!["solve-batch", "--input", input.arg()];
+        if follow {
+            args.push("--follow");
+        }
+        // `rejected` also checks that nothing reached stdout.
+        let message = rejected(&args);
+        assert!(
+            message.contains("line 4") && message.contains("1e7"),
+            "{message}"
+        );
+    }
+}

@@ -487,7 +487,7 @@ impl<'m> Solver<'m> {
     ) -> Result<Solution, SolveError> {
         let started = Instant::now();
         let model = self.model;
-        validate(model, problem, options)?;
+        check_problem(model, problem, options)?;
         let mut targets = problem.targets.clone();
         targets.sort_by_key(|t| t.effector);
 
@@ -558,7 +558,13 @@ impl<'m> Solver<'m> {
 /// infinite, and the answer and its reported error meaningless).
 pub const MAX_TARGET_COORDINATE: f64 = 1e6;
 
-fn validate(model: &Model, problem: &Problem, options: &SolveOptions) -> Result<(), SolveError> {
+/// The checks a solve makes of its input before solving, on their own: a caller with many
+/// problems (a batch) can refuse bad input before it solves or writes any answer.
+pub fn check_problem(
+    model: &Model,
+    problem: &Problem,
+    options: &SolveOptions,
+) -> Result<(), SolveError> {
     if !(options.tolerance.is_finite() && options.tolerance > 0.0) {
         return Err(SolveError::BadTolerance(options.tolerance));
     }

@@ -371,6 +371,9 @@ fn bad_input_is_an_error_naming_what_is_wrong() {
     for (problem, options, needle) in cases {
         let err: SolveError = solve(&model, &problem, &options).unwrap_err();
         assert!(err.to_string().contains(needle), "{err} lacks {needle}");
+        // The same check on its own, as a batch makes it before solving any row.
+        let checked = reachpose::solve::check_problem(&model, &problem, &options);
+        assert_eq!(checked.unwrap_err().to_string(), err.to_string());
     }
 }
 

@@ -36,6 +36,12 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
+    // What only the solver checks (a target beyond any reach) is bad input too, found
+    // before any row is solved or written.
+    for (row, problem) in rows.iter().zip(&problems) {
+        reachpose::solve::check_problem(&model, problem, &options)
+            .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
+    }
     args.export
         .check(&model, args.output.as_deref().map(|p| ("--output", p)))?;
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
@@ -73,8 +79,8 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
         };
         stats.solve_time += started.elapsed();
         for (row, solution) in chunk_rows.iter().zip(solutions) {
-            // Input was validated above, so the core has nothing left to reject; if it
-            // does, it is still the input's fault, and the line is known.
+            // Every problem was checked above, so the core has nothing left to reject; if
+            // it does, it is still the input's fault, and the line is known.
             let solution = solution
                 .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
             stats.record(&solution);
