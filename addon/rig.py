@@ -237,15 +237,54 @@ def model_frame_matrix(rig) -> np.ndarray:
     return np.array(rig.matrix_world) @ motion
 
 
+def _enabled_in_viewport(obj, view_layer) -> bool:
+    """Blender's rule for an object the viewport evaluates: not disabled in viewports, and in
+    a collection reached through layer collections none of which is excluded or disabled in
+    viewports. (Hiding with the eye icon does not stop evaluation. An object reached only
+    through a pointer, such as the rig's target property, is in the depsgraph too, but its
+    transform is not kept up to date, so the depsgraph cannot tell.)"""
+    if obj.hide_viewport:
+        return False
+    holders = set(obj.users_collection)
+
+    def reached(layer_collection) -> bool:
+        if layer_collection.exclude or layer_collection.collection.hide_viewport:
+            return False
+        return layer_collection.collection in holders or any(reached(c) for c in layer_collection.children)
+
+    return reached(view_layer.layer_collection)
+
+
+def check_evaluated(obj, what: str) -> None:
+    """Raises RigError unless the view layer evaluates `obj`. Blender brings matrix_world up
+    to date only for what it evaluates: an object disabled in viewports (itself or through a
+    collection) or in a collection excluded from the view layer keeps the matrix it last had,
+    so a solve would reach where it was, not where it is, and report no miss."""
+    view_layer = bpy.context.view_layer
+    if not _enabled_in_viewport(obj, view_layer):
+        raise RigError(
+            f"{what} '{obj.name}' is not evaluated in view layer '{view_layer.name}' (it or its "
+            f"collection is disabled in viewports, or its collection is excluded), so its world "
+            f"position is out of date: enable it"
+        )
+
+
+def target_empty(rig, effector: str):
+    """The target empty of an effector, checked: RigError if it is missing or not evaluated."""
+    obj = target_object(rig, effector)
+    if obj is None:
+        raise missing_target_error(rig, effector)
+    check_evaluated(obj, f"target empty of {effector}")
+    return obj
+
+
 def read_targets(rig, model) -> dict[str, np.ndarray]:
     """Each wanted effector's target in the model frame (world -> rig object -> posed
     root -> model)."""
     matrix_world = model_frame_matrix(rig)
     targets = {}
     for effector in wanted_effectors(rig, model):
-        obj = target_object(rig, effector)
-        if obj is None:
-            raise missing_target_error(rig, effector)
+        obj = target_empty(rig, effector)
         targets[effector] = frames.world_point_to_model(matrix_world, obj.matrix_world.translation)
     return targets
 

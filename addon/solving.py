@@ -64,6 +64,7 @@ def prepare(rig):
     """Everything a solve needs from the scene, checked before anything changes."""
     rig_data = rigmod.compiled(rig)
     rigmod.check_bones(rig, rig_data.specs)
+    rigmod.check_evaluated(rig, "rig")  # its matrix_world places the model frame
     targets = rigmod.read_targets(rig, rig_data.model)
     return rig_data, targets
 
@@ -128,6 +129,7 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
             return None
     preset = retarget.load_preset(preset_name or settings.retarget_preset or "rigify_fk")
     retarget.check_bones(preset, target)
+    rigmod.check_evaluated(target, "rig to pose")  # its matrix_world places its model frame
     model = retarget.fitted_model(target, preset)
     if model is None:
         retarget.fit(context, target, preset, rigmod.compiled(rig).model)
@@ -144,9 +146,7 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     model = job.model
     targets = {}
     for effector in rigmod.wanted_effectors(job.rig, model):
-        empty = rigmod.target_object(job.rig, effector)
-        if empty is None:
-            raise rigmod.missing_target_error(job.rig, effector)
+        empty = rigmod.target_empty(job.rig, effector)
         targets[effector] = retarget.world_to_target_model(job.target, job.preset, empty.matrix_world.translation)
     locked = locked_dofs(job.rig)
     if initial is None and (warm_start or locked):

@@ -619,3 +619,57 @@ def test_frame_names_blender_would_clash_or_cut_and_two_effectors_on_a_frame(run
                 assert (body.matrix_world @ vertex.co - Vector(rest)).length < 1e-6
         """
     )
+
+
+def test_a_target_or_rig_the_view_layer_does_not_evaluate_is_an_error(run_blender):
+    """Blender updates matrix_world only for what the view layer evaluates. A target empty
+    in an excluded collection, one disabled in viewports (itself or through its collection),
+    or a rig disabled in viewports, moved by a script, kept its old world position, and the
+    solve reached that (0.5 m off, reported 0.0 mm). Now it is an ERROR naming the object,
+    for solve and bake, with nothing posed or keyed; a hidden (eye icon) empty still works."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene, view_layer = bpy.context.scene, bpy.context.view_layer
+        rig = session.add_human()
+        right = session.target(rig, "right_hand")
+        targets = bpy.data.collections.new("Targets")
+        scene.collection.children.link(targets)
+        for collection in list(right.users_collection):
+            collection.objects.unlink(right)
+        targets.objects.link(right)
+        layer_targets = view_layer.layer_collection.children["Targets"]
+
+        def fails(name):
+            before = session.pose_snapshot(rig)
+            q_before = list(rig["reachpose_q"])
+            for call in (lambda: bpy.ops.reachpose.solve(), lambda: bpy.ops.reachpose.bake(frame_start=1, frame_end=3)):
+                try:
+                    call()
+                except RuntimeError as err:
+                    assert f"'{name}' is not evaluated" in str(err), err
+                else:
+                    raise AssertionError(f"no error for {name}")
+            assert session.pose_snapshot(rig) == before
+            assert list(rig["reachpose_q"]) == q_before
+            assert session.keys(rig) == {}
+
+        switches = [
+            (lambda on: setattr(layer_targets, "exclude", on), right.name),
+            (lambda on: setattr(right, "hide_viewport", on), right.name),
+            (lambda on: setattr(targets, "hide_viewport", on), right.name),
+            (lambda on: setattr(rig, "hide_viewport", on), rig.name),
+        ]
+        for number, (switch, name) in enumerate(switches):
+            switch(True)
+            session.place_paper_set(rig, 1 + number % 3)  # moved by script while not evaluated
+            fails(name)
+            switch(False)
+        right.hide_set(True)  # hidden with the eye icon: still evaluated
+        session.place_paper_set(rig, 3)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig)
+        """
+    )
