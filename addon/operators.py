@@ -10,10 +10,19 @@ from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
 
-def _rig_or_report(op, context):
+def _rig_or_report(op, context, edit: bool = True):
+    """The active rig, or None with an ERROR report; with `edit`, also None for a rig that
+    cannot be changed (linked from a library)."""
     rig = rigmod.active_rig(context)
     if rig is None:
         op.report({'ERROR'}, "no active reachpose rig (select the armature made by Add Human)")
+        return None
+    if edit:
+        try:
+            rigmod.check_editable(rig, "rig")
+        except rigmod.RigError as err:
+            op.report({'ERROR'}, str(err))
+            return None
     return rig
 
 
@@ -292,6 +301,7 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
         try:
             preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or "rigify_fk")
             model = rigmod.compiled(human).model if human is not None else scene_model(context)
+            rigmod.check_editable(target, "rig to fit")
             retarget.fit(context, target, preset, model)
         except (rigmod.RigError, retarget.RetargetError, ValueError, OSError) as err:
             self.report({'ERROR'}, str(err))
@@ -321,7 +331,7 @@ class _ExportBase:
         return {'RUNNING_MODAL'}
 
     def execute(self, context):
-        rig = _rig_or_report(self, context)
+        rig = _rig_or_report(self, context, edit=False)
         if rig is None:
             return {'CANCELLED'}
         if not self.filepath:

@@ -269,6 +269,17 @@ def check_evaluated(obj, what: str) -> None:
         )
 
 
+def check_editable(obj, what: str) -> None:
+    """Raises RigError for linked data (from a library, or a system override): Blender lets
+    a script write its pose and keys, but they are not saved and a reload drops them."""
+    if not obj.is_editable:
+        where = f"linked from library '{obj.library.filepath}'" if obj.library else "a non-editable library override"
+        raise RigError(
+            f"{what} '{obj.name}' is {where}, so it cannot be posed or keyed here: "
+            f"make it a library override first (Object > Library Override > Make)"
+        )
+
+
 def target_empty(rig, effector: str):
     """The target empty of an effector, checked: RigError if it is missing or not evaluated."""
     obj = target_object(rig, effector)

@@ -673,3 +673,61 @@ def test_a_target_or_rig_the_view_layer_does_not_evaluate_is_an_error(run_blende
         session.assert_reached(rig)
         """
     )
+
+
+def test_a_rig_linked_from_a_library_is_refused_and_an_override_is_posed(run_blender):
+    """Blender lets a script write the pose and keys of a linked rig (not saved: a reload
+    drops them); solve, bake, reset and lock used to do so and report success. Now they
+    are an ERROR naming the rig and the library, with nothing changed; exporting it works,
+    and a library override of its collection solves and keys as a local rig does."""
+    run_blender(
+        """
+        import os
+        import session
+        bpy, addon = session.start_from_source()
+        people = bpy.data.collections.new("People")
+        bpy.context.scene.collection.children.link(people)
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.add_human()
+        library = os.path.abspath("library.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=library)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with bpy.data.libraries.load(library, link=True) as (source, linked):
+            linked.collections = ["People"]
+        collection = linked.collections[0]
+        bpy.context.scene.collection.children.link(collection)
+        rig = bpy.data.objects["Human"]
+        assert rig.library is not None
+        bpy.context.view_layer.objects.active = rig
+        q_before = list(rig["reachpose_q"])
+        calls = {
+            "solve": lambda: bpy.ops.reachpose.solve(),
+            "bake": lambda: bpy.ops.reachpose.bake(frame_start=1, frame_end=2),
+            "reset": lambda: bpy.ops.reachpose.reset_pose(key=True),
+            "lock": lambda: bpy.ops.reachpose.lock_dofs(group='SPINE'),
+        }
+        for name, call in calls.items():
+            try:
+                call()
+            except RuntimeError as err:
+                assert "'Human' is linked from library" in str(err) and "library.blend" in str(err), (name, err)
+            else:
+                raise AssertionError(f"{name} on a linked rig did not fail")
+        assert rig.animation_data is None
+        assert list(rig["reachpose_q"]) == q_before
+        assert not any(d.locked for d in rig.reachpose.dofs)
+        assert bpy.ops.reachpose.export_gltf(filepath=os.path.abspath("linked.glb")) == {'FINISHED'}
+        override = collection.override_hierarchy_create(bpy.context.scene, bpy.context.view_layer)
+        rig = next(o for o in override.objects if o.type == 'ARMATURE')
+        assert rig.library is None and rig.is_editable
+        bpy.context.view_layer.objects.active = rig
+        bpy.context.scene.frame_set(4)
+        for effector, p_cm in session.PAPER_SETS[1].items():
+            empty = getattr(rig.reachpose, {"right_hand": "target_right", "left_hand": "target_left"}[effector])
+            assert empty.is_editable, effector
+            empty.location = session.model_to_world(rig, [v / 100.0 for v in p_cm])
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_keyed_on(rig, 4)
+        """
+    )
