@@ -87,7 +87,9 @@ impl ExportArgs {
     }
 }
 
-/// Bad input if `path` exists and `force` is not set, or names a directory.
+/// Bad input if `path` exists and `force` is not set, names a directory, or cannot be
+/// written (its directory missing or read-only): found before any solve, not after the
+/// other outputs were written.
 pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
     if path.is_dir() {
         return Err(CliError::bad_input(format!(
@@ -101,7 +103,42 @@ pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
             path.display()
         )));
     }
+    if is_special_file(path) {
+        return Ok(()); // written into, where it is (see `write_atomically`)
+    }
+    // Create and remove the temporary file the write will use.
+    let temp = temp_path_beside(flag, path)?;
+    std::fs::File::options()
+        .write(true)
+        .create_new(true)
+        .open(&temp)
+        .map_err(|e| {
+            CliError::bad_input(format!("{flag}: cannot write {}: {e}", path.display()))
+        })?;
+    let _ = std::fs::remove_file(&temp);
     Ok(())
+}
+
+/// Whether `path` names an existing file that is not a regular one (a device such as
+/// /dev/null, a FIFO, or a link to one): such a file is written into, never replaced by
+/// a renamed temporary file (as root, that replaced the device itself).
+pub fn is_special_file(path: &Path) -> bool {
+    std::fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir())
+}
+
+/// The temporary file beside `path` that an output is written to before it is renamed.
+pub fn temp_path_beside(flag: &str, path: &Path) -> CliResult<PathBuf> {
+    let directory = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let name = path.file_name().ok_or_else(|| {
+        CliError::bad_input(format!("{flag}: {} does not name a file", path.display()))
+    })?;
+    let mut temp_name = std::ffi::OsString::from(".");
+    temp_name.push(name);
+    temp_name.push(format!(".{}.tmp", std::process::id()));
+    Ok(directory.join(temp_name))
 }
 
 /// Bad input if `path` names another format than `format` by its extension, or
@@ -118,8 +155,8 @@ pub fn check_exportable(model: &Model) -> CliResult<()> {
     reachpose_export::check_names(model, true).map_err(export_failed)
 }
 
-/// Whether two output paths name one file (an existing one, or lexically the same).
-fn same_file(a: &Path, b: &Path) -> bool {
+/// Whether two paths name one file (an existing one, or lexically the same).
+pub fn same_file(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
         _ => std::path::absolute(a).ok() == std::path::absolute(b).ok(),
@@ -177,22 +214,18 @@ pub fn export_failed(error: reachpose_export::ExportError) -> CliError {
     }
 }
 
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
+/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`; a
+/// path that is not a regular file (/dev/null) is written into instead.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> CliResult<()> {
-    let directory = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| CliError::bad_input(format!("{} does not name a file", path.display())))?;
-    let mut temp_name = std::ffi::OsString::from(".");
-    temp_name.push(name);
-    temp_name.push(format!(".{}.tmp", std::process::id()));
-    let temp = directory.join(temp_name);
+    let failed =
+        |e: std::io::Error| CliError::bad_input(format!("cannot write {}: {e}", path.display()));
+    if is_special_file(path) {
+        return std::fs::write(path, bytes).map_err(failed);
+    }
+    let temp = temp_path_beside("output", path)?;
     let result = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
     result.map_err(|e| {
         let _ = std::fs::remove_file(&temp);
-        CliError::bad_input(format!("cannot write {}: {e}", path.display()))
+        failed(e)
     })
 }

@@ -910,3 +910,83 @@ fn a_batch_row_the_solver_refuses_is_bad_input_before_any_row_is_answered() {
         );
     }
 }
+
+/// An output in a directory that does not exist was found only when written: after the
+/// solve, after the other outputs (the --output lines, the --gltf before a --usd, the
+/// paper's table) were already written or printed.
+#[test]
+fn an_output_that_cannot_be_written_is_bad_input_before_anything_is_written() {
+    let missing = TempPath::new("no-such-directory");
+    let in_missing = |name: &str| missing.path().join(name).to_str().unwrap().to_string();
+    let glb = TempPath::new("written-first.glb");
+    let (usd, glb_in_missing) = (in_missing("pose.usda"), in_missing("pose.glb"));
+    let message = rejected(&[
+        "solve",
+        "--right=-0.3,0.1,0.35",
+        "--gltf",
+        glb.arg(),
+        "--usd",
+        &usd,
+    ]);
+    assert!(
+        message.contains("--usd") && message.contains(&usd),
+        "{message}"
+    );
+    assert!(!glb.path().exists(), "the --gltf file was written");
+
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    let lines = TempPath::new("written-first.jsonl");
+    let message = rejected(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        lines.arg(),
+        "--gltf",
+        &glb_in_missing,
+    ]);
+    assert!(message.contains("--gltf"), "{message}");
+    assert!(!lines.path().exists(), "the --output file was written");
+
+    // A directory that cannot be made (under a file): before the table is printed.
+    let file = TempPath::with_contents("a-file", "kept\n");
+    let under_file = file.path().join("out");
+    let message = rejected(&["paper", "--out", under_file.to_str().unwrap()]);
+    assert!(message.contains("--out"), "{message}");
+}
+
+/// --output and --force replaced whatever the path named by a renamed temporary file: a
+/// symbolic link to /dev/null became a regular file (run as root on /dev/null itself,
+/// the device was replaced). A path that is not a regular file is written into.
+#[cfg(unix)]
+#[test]
+fn an_output_that_is_not_a_regular_file_is_written_into_not_replaced() {
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    for (flag, name, extra) in [
+        ("--output", "null.jsonl", &[][..]),
+        ("--gltf", "null.glb", &["--force"][..]),
+        ("--usd", "null.usda", &["--force"][..]),
+    ] {
+        let link = TempPath::new(name);
+        std::os::unix::fs::symlink("/dev/null", link.path()).unwrap();
+        let mut args = vec!["solve-batch", "--input", input.arg(), flag, link.arg()];
+        args.extend_from_slice(extra);
+        answered(&args);
+        let kind = std::fs::symlink_metadata(link.path()).unwrap().file_type();
+        assert!(kind.is_symlink(), "{flag}: the link was replaced by a file");
+    }
+}
+
+/// `solve-batch --output` naming the --input file overwrote the rows with the answers.
+#[test]
+fn a_batch_output_on_its_input_is_bad_input() {
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    for args in [
+        &["--output", input.arg()][..],
+        &["--gltf", input.arg(), "--force"][..],
+    ] {
+        let message = rejected(&[&["solve-batch", "--input", input.arg()][..], args].concat());
+        assert!(message.contains("--input"), "{message}");
+        assert_eq!(std::fs::read_to_string(input.path()).unwrap(), BATCH_CSV);
+    }
+}

@@ -37,13 +37,20 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
                 directory.display()
             )));
         }
-        for path in output_paths(directory) {
-            check_writable("--out", &path, args.force)?;
-        }
         check_exportable(&model)?;
     }
     let right = effector_index(&model, "right_hand", "paper")?;
     let left = effector_index(&model, "left_hand", "paper")?;
+    if let Some(directory) = &args.out {
+        // Made before the solves, so that a directory that cannot be made or written is
+        // bad input before the table.
+        std::fs::create_dir_all(directory).map_err(|e| {
+            CliError::bad_input(format!("--out: cannot create {}: {e}", directory.display()))
+        })?;
+        for path in output_paths(directory) {
+            check_writable("--out", &path, args.force)?;
+        }
+    }
     let options = SolveOptions {
         solver: SolverKind::from(args.solver),
         ..SolveOptions::default()
@@ -201,9 +208,6 @@ fn write_files(
     directory: &Path,
     force: bool,
 ) -> CliResult<()> {
-    std::fs::create_dir_all(directory).map_err(|e| {
-        CliError::bad_input(format!("--out: cannot create {}: {e}", directory.display()))
-    })?;
     let mut paths = output_paths(directory).into_iter();
     for experiment in experiments {
         for solution in [&experiment.dual, &experiment.single] {

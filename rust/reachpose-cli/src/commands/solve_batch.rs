@@ -19,7 +19,7 @@ use crate::args::SolveBatchArgs;
 use crate::commands::{effector_index, solve_options};
 use crate::csv_input::{BatchRow, parse_batch};
 use crate::error::{CliError, CliResult};
-use crate::export::{marked_targets, provenance};
+use crate::export::{is_special_file, marked_targets, provenance, same_file, temp_path_beside};
 use crate::model_source::load_model;
 use crate::output::SolutionDocument;
 
@@ -41,6 +41,18 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     for (row, problem) in rows.iter().zip(&problems) {
         reachpose::solve::check_problem(&model, problem, &options)
             .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
+    }
+    for (flag, output) in [
+        ("--output", &args.output),
+        ("--gltf", &args.export.gltf),
+        ("--usd", &args.export.usd),
+    ] {
+        if let Some(path) = output.as_deref().filter(|p| same_file(p, &args.input)) {
+            return Err(CliError::bad_input(format!(
+                "{flag}: {} is the --input file",
+                path.display()
+            )));
+        }
     }
     args.export
         .check(&model, args.output.as_deref().map(|p| ("--output", p)))?;
@@ -246,7 +258,7 @@ impl Sink {
         match self {
             Sink::Stdout(w) => write(w).map_err(|e| CliError::stdout_write(&e)),
             Sink::File(t) => write(&mut t.writer).map_err(|e| {
-                CliError::internal(format!("cannot write to {}: {e}", t.temp_path.display()))
+                CliError::internal(format!("cannot write to {}: {e}", t.writing_to().display()))
             }),
         }
     }
@@ -259,9 +271,12 @@ impl Sink {
     }
 }
 
+/// A file output: written to a temporary file beside the target and renamed over it at
+/// the end, or, for a target that is not a regular file (/dev/null), written into.
 struct TempOutput {
     target: PathBuf,
-    temp_path: PathBuf,
+    /// `None`: writing into the target itself.
+    temp_path: Option<PathBuf>,
     writer: BufWriter<File>,
     persisted: bool,
 }
@@ -274,19 +289,19 @@ impl TempOutput {
                 "--output: {shown} is a directory"
             )));
         }
-        let Some(file_name) = target.file_name() else {
-            return Err(CliError::bad_input(format!(
-                "--output: {shown} does not name a file"
-            )));
-        };
-        let directory = match target.parent() {
-            Some(parent) if !parent.as_os_str().is_empty() => parent,
-            _ => Path::new("."),
-        };
-        let mut temp_name = std::ffi::OsString::from(".");
-        temp_name.push(file_name);
-        temp_name.push(format!(".{}.tmp", std::process::id()));
-        let temp_path = directory.join(temp_name);
+        if is_special_file(target) {
+            let file = File::options()
+                .write(true)
+                .open(target)
+                .map_err(|e| CliError::bad_input(format!("--output: cannot write {shown}: {e}")))?;
+            return Ok(TempOutput {
+                target: target.to_path_buf(),
+                temp_path: None,
+                writer: BufWriter::new(file),
+                persisted: false,
+            });
+        }
+        let temp_path = temp_path_beside("--output", target)?;
         let file = File::options()
             .write(true)
             .create_new(true)
@@ -299,10 +314,15 @@ impl TempOutput {
             })?;
         Ok(TempOutput {
             target: target.to_path_buf(),
-            temp_path,
+            temp_path: Some(temp_path),
             writer: BufWriter::new(file),
             persisted: false,
         })
+    }
+
+    /// Where the lines are being written.
+    fn writing_to(&self) -> &Path {
+        self.temp_path.as_deref().unwrap_or(&self.target)
     }
 
     fn persist(mut self) -> CliResult<()> {
@@ -313,8 +333,10 @@ impl TempOutput {
             ))
         };
         self.writer.flush().map_err(failed)?;
-        self.writer.get_ref().sync_all().map_err(failed)?;
-        std::fs::rename(&self.temp_path, &self.target).map_err(failed)?;
+        if let Some(temp_path) = &self.temp_path {
+            self.writer.get_ref().sync_all().map_err(failed)?;
+            std::fs::rename(temp_path, &self.target).map_err(failed)?;
+        }
         self.persisted = true;
         Ok(())
     }
@@ -322,9 +344,9 @@ impl TempOutput {
 
 impl Drop for TempOutput {
     fn drop(&mut self) {
-        if !self.persisted {
+        if let (false, Some(temp_path)) = (self.persisted, &self.temp_path) {
             // Best effort: the run has already failed and says why.
-            let _ = std::fs::remove_file(&self.temp_path);
+            let _ = std::fs::remove_file(temp_path);
         }
     }
 }
