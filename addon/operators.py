@@ -29,6 +29,8 @@ def _rig_or_report(op, context, edit: bool = True):
 def _report_outcome(op, outcome: solving.Outcome, prefix: str = "") -> None:
     if outcome.reached:
         op.report({'INFO'}, f"{prefix}{outcome.describe()}")
+    elif outcome.off_target:
+        op.report({'WARNING'}, f"{prefix}{outcome.describe()}")
     else:
         op.report({'WARNING'}, f"{prefix}target out of reach, closest posture applied: {outcome.describe()}")
 

@@ -381,17 +381,35 @@ def origin_rest(target, preset: Preset) -> np.ndarray:
     return np.array(target.data.bones[preset.origin_bone].head_local)
 
 
+def carrier_motion(target, preset: Preset) -> np.ndarray:
+    """The armature-space motion (4x4, posed @ rest^-1) of the origin bone's parent: the
+    pelvis or torso above the mapped chain that an animator poses (the meta-rig's spine,
+    the generated rig's torso). The mapped bones hang from it, so the target's model frame
+    moves with it, as the reachpose rig's model frame moves with its posed root. Identity
+    for a parentless origin bone. Reads the evaluated pose (after a view-layer update)."""
+    parent = target.pose.bones[preset.origin_bone].parent
+    if parent is None:
+        return np.eye(4)
+    return np.array(parent.matrix) @ np.linalg.inv(np.array(parent.bone.matrix_local))
+
+
+def model_frame_matrix(target, preset: Preset) -> np.ndarray:
+    """Armature space as the posed origin parent carries it, to world (the target's
+    matrix_world @ carrier_motion); its origin bone's rest head is the model origin."""
+    return np.array(target.matrix_world) @ carrier_motion(target, preset)
+
+
 def world_to_target_model(target, preset: Preset, p_world) -> np.ndarray:
-    """A world point in the target's model frame: armature space, origin at the origin
-    bone's rest head, model axes (frames.py)."""
-    m = np.array(target.matrix_world)
+    """A world point in the target's model frame: armature space as the posed origin parent
+    carries it, origin at the origin bone's rest head, model axes (frames.py)."""
+    m = model_frame_matrix(target, preset)
     p = np.linalg.solve(m, np.append(np.asarray(p_world, dtype=np.float64), 1.0))
     return frames.point_rig_to_model(p[:3] / p[3] - origin_rest(target, preset))
 
 
 def target_model_to_world(target, preset: Preset, p_model) -> np.ndarray:
     p = frames.point_model_to_rig(p_model) + origin_rest(target, preset)
-    m = np.array(target.matrix_world)
+    m = model_frame_matrix(target, preset)
     out = m @ np.append(p, 1.0)
     return out[:3] / out[3]
 
@@ -445,11 +463,13 @@ def _posed_points(target, preset: Preset, model, q, context) -> dict[tuple[str, 
     apply_pose(target, preset, model, q)
     context.view_layer.update()
     origin = origin_rest(target, preset)
+    uncarry = np.linalg.inv(carrier_motion(target, preset))
     out = {}
     for bone in preset.bones():
         pb = target.pose.bones[bone]
-        out[(bone, "head")] = frames.point_rig_to_model(np.array(pb.head) - origin)
-        out[(bone, "tail")] = frames.point_rig_to_model(np.array(pb.tail) - origin)
+        for end, point in (("head", pb.head), ("tail", pb.tail)):
+            p = uncarry @ np.append(np.array(point), 1.0)
+            out[(bone, end)] = frames.point_rig_to_model(p[:3] - origin)
     return out
 
 

@@ -15,6 +15,10 @@ OBJECTIVE_PROPERTY = "reachpose_objective"
 ERRORS_PROPERTY = "reachpose_errors"
 """Custom property on the rig object: the last solve's miss distance per effector (world
 distance in the scene, metres, double)."""
+RETARGET_WARNING_MISS = 0.01
+"""World distance (m) of a retargeted rig's hand from its empty above which a converged solve
+is reported as a warning: what the preset maps differs from that rig's bones (an edited
+rest pose, constraints). The presets' measured misses on Rigify's own rigs are below 6 mm."""
 
 
 @dataclass
@@ -25,6 +29,8 @@ class Outcome:
     """Per effector: the world distance from the hand to its target (see world_errors)."""
     message: str | None = None
     objective: float = float("nan")
+    off_target: bool = False
+    """A posed rig's hands miss by more than the solve's own answer says (retarget)."""
 
     @property
     def miss(self) -> float:
@@ -33,7 +39,7 @@ class Outcome:
 
     @property
     def reached(self) -> bool:
-        return self.status == "converged"
+        return self.status == "converged" and not self.off_target
 
     def describe(self) -> str:
         per_hand = ", ".join(f"{name} {1000.0 * err:.1f} mm" for name, err in self.errors.items())
@@ -144,19 +150,32 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     """Solves the fitted model for the rig's empties (in the target's frame), poses the target."""
     from . import retarget
 
+    import bpy
+
     model = job.model
-    targets = {}
+    targets, empties = {}, {}
     for effector in rigmod.wanted_effectors(job.rig, model):
-        empty = rigmod.target_empty(job.rig, effector)
-        targets[effector] = retarget.world_to_target_model(job.target, job.preset, empty.matrix_world.translation)
+        empties[effector] = rigmod.target_empty(job.rig, effector)
+        targets[effector] = retarget.world_to_target_model(job.target, job.preset, empties[effector].matrix_world.translation)
     locked = locked_dofs(job.rig)
     if initial is None and (warm_start or locked):
         stored = np.asarray(job.target.get(retarget.TARGET_Q_PROPERTY, []), dtype=np.float64)
         initial = stored if stored.shape == (model.dof_count,) else None
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     retarget.apply_pose(job.target, job.preset, model, solution.q)
-    # The target's model frame is its armature space (shifted), so its matrix carries misses to world.
-    errors = world_errors(np.array(job.target.matrix_world), solution, targets)
-    outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message)
+    # The misses are the posed rig's own: its hand bones' tails to the empties, in the scene
+    # (the fitted model's answer is exact only where the rig's bones do what the preset maps).
+    bpy.context.view_layer.update()
+    tails = retarget.effector_points(job.target, job.preset)
+    errors = {e: float(np.linalg.norm(tails[e] - np.asarray(empties[e].matrix_world.translation))) for e in targets}
+    off_target = solution.status == "converged" and max(errors.values(), default=0.0) > RETARGET_WARNING_MISS
+    message = solution.message
+    if off_target:
+        message = (
+            f"'{job.target.name}' posed through preset {job.preset.name} misses by more than "
+            f"{1000 * RETARGET_WARNING_MISS:.0f} mm: its bones differ from what the preset maps "
+            f"(an edited rest pose, constraints)"
+        )
+    outcome = Outcome(solution.status, np.array(solution.q), errors, message, off_target=off_target)
     record(job.rig, outcome)
     return outcome

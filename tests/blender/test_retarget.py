@@ -118,3 +118,101 @@ def test_a_preset_bone_the_rig_lacks_is_an_error_naming_it(run_blender):
         assert result[call + "_unchanged"], result
     assert not result["action"], "nothing keyed on failure"
     assert not result["fitted"], "no fitted model stored on failure"
+
+
+POSED_PARENT_SESSION = """
+import numpy as np
+import session
+bpy, addon = session.start_from_source()
+from addon import retarget
+bpy.ops.preferences.addon_enable(module='rigify')
+human = session.add_human()
+bpy.ops.object.armature_human_metarig_add()
+target = bpy.context.view_layer.objects.active
+target.location = (1.5, 0.3, 0.0)
+preset_name, carrier = "rigify_metarig", "spine"
+if {generated}:
+    bpy.ops.object.mode_set(mode='OBJECT')
+    assert bpy.ops.pose.rigify_generate() == {{'FINISHED'}}
+    target = bpy.context.view_layer.objects.active
+    preset_name, carrier = "rigify_fk", "torso"
+bpy.context.view_layer.objects.active = human
+preset = retarget.load_preset(preset_name)
+# The animator moves and turns the pelvis (meta-rig) / torso (generated rig) first.
+pose_bone = target.pose.bones[carrier]
+pose_bone.location = (0.0, 0.1, -0.1)
+pose_bone.rotation_mode = 'XYZ'
+pose_bone.rotation_euler = (0.3, 0.2, 0.4)
+bpy.context.view_layer.update()
+assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset=preset_name) == {{'FINISHED'}}
+result = {{}}
+for number in (1, 3):
+    for effector, p_cm in session.PAPER_SETS[number].items():
+        session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+    assert bpy.ops.reachpose.solve(target_rig=target.name, preset=preset_name) == {{'FINISHED'}}
+    session.update()
+    tails = retarget.effector_points(target, preset)
+    misses = {{e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}}
+    reported = dict(human["reachpose_errors"])
+    result[number] = {{"misses_mm": {{e: 1000 * m for e, m in misses.items()}},
+                       "reported_error": max(abs(reported[e] - misses[e]) for e in misses)}}
+session.emit(result)
+"""
+
+
+@pytest.mark.parametrize("generated", [False, True])
+def test_a_posed_pelvis_or_torso_carries_the_retarget_frame(run_blender, generated):
+    """The pelvis above the mapped spine (the meta-rig's 'spine', the generated rig's
+    'torso') moved and turned: the mapped chain hangs from it, so the targets are read in
+    the frame it carries (the hands missed by 0.1-0.46 m, reported as 0.0 mm). The misses
+    reported are the rig's own hand tails' (they were the fitted model's)."""
+    result, _ = run_blender(POSED_PARENT_SESSION.format(generated=generated), timeout=240)
+    print(result)
+    for number, entry in result.items():
+        assert max(entry["misses_mm"].values()) < BOUND_MM, (number, entry)
+        assert entry["reported_error"] < 1e-6, (number, entry)
+
+
+def test_a_rig_whose_bones_differ_from_the_preset_warns_with_its_own_misses(run_blender):
+    """A meta-rig whose right arm was lowered in edit mode (its rest pose is not the one the
+    preset's offsets were derived from): the fitted model converges, but the rig's right
+    hand lands 0.2-0.4 m from its empty. The solve reports that miss in a WARNING, not a
+    converged 0.0 mm."""
+    result, output = run_blender(
+        """
+        import numpy as np
+        from mathutils import Matrix
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        bpy.ops.preferences.addon_enable(module='rigify')
+        human = session.add_human()
+        bpy.ops.object.armature_human_metarig_add()
+        target = bpy.context.view_layer.objects.active
+        bpy.ops.object.mode_set(mode='EDIT')
+        bones = target.data.edit_bones
+        pivot = bones["upper_arm.R"].head.copy()
+        turn = Matrix.Rotation(-0.5, 4, 'Y')
+        for name in ("upper_arm.R", "forearm.R", "hand.R"):
+            bone = bones[name]
+            bone.head, bone.tail = pivot + turn @ (bone.head - pivot), pivot + turn @ (bone.tail - pivot)
+        bpy.ops.object.mode_set(mode='OBJECT')
+        bpy.context.view_layer.objects.active = human
+        preset = retarget.load_preset("rigify_metarig")
+        assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        for effector, p_cm in session.PAPER_SETS[1].items():
+            session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+        assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        session.update()
+        tails = retarget.effector_points(target, preset)
+        misses = {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
+        session.emit({"misses": misses, "reported": dict(human["reachpose_errors"]), "status": human.reachpose.status})
+        """,
+        timeout=240,
+    )
+    assert result["misses"]["right_hand"] > 0.1, result
+    for effector, miss in result["misses"].items():
+        assert abs(result["reported"][effector] - miss) < 1e-6, result
+    warning = next(line for line in output.splitlines() if line.startswith("Warning:"))
+    assert f"right_hand {1000 * result['misses']['right_hand']:.1f} mm" in warning, warning
+    assert "differ from what the preset maps" in warning, warning
