@@ -207,7 +207,8 @@ pub fn provenance(model: &Model, solver: SolverKind, solutions: &[&Solution]) ->
 pub fn export_failed(error: reachpose_export::ExportError) -> CliError {
     match error {
         // The model's names: the user's input.
-        reachpose_export::ExportError::NameClash { .. } => {
+        reachpose_export::ExportError::NameClash { .. }
+        | reachpose_export::ExportError::SceneNameClash { .. } => {
             CliError::bad_input(format!("cannot export: {error}"))
         }
         _ => CliError::internal(format!("cannot export: {error}")),

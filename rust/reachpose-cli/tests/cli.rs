@@ -990,3 +990,33 @@ fn a_batch_output_on_its_input_is_bad_input() {
         assert_eq!(std::fs::read_to_string(input.path()).unwrap(), BATCH_CSV);
     }
 }
+
+/// Posing into a scene posed before gave every joint name twice (the first node of each
+/// name being the old human's); it is bad input before the solve, as is a scene whose
+/// nodes form a cycle (which hung the command).
+#[test]
+fn pose_scene_refuses_a_scene_with_the_humans_names_or_a_cycle() {
+    let cabin = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/vehicle_interior/cabin.glb"
+    );
+    let posed = TempPath::new("posed-once.glb");
+    answered(&["pose-scene", "--scene", cabin, "--out", posed.arg()]);
+    let twice = TempPath::new("posed-twice.glb");
+    let message = rejected(&["pose-scene", "--scene", posed.arg(), "--out", twice.arg()]);
+    assert!(message.contains("already has a node"), "{message}");
+    assert!(!twice.path().exists());
+
+    let json = r#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"name":"seat","children":[1]},{"name":"target_right_hand","children":[0]},{"name":"target_left_hand"}]}"#;
+    let json = format!("{json:width$}", width = json.len().div_ceil(4) * 4);
+    let mut cyclic = b"glTF".to_vec();
+    cyclic.extend_from_slice(&2u32.to_le_bytes());
+    cyclic.extend_from_slice(&(20 + json.len() as u32).to_le_bytes());
+    cyclic.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    cyclic.extend_from_slice(b"JSON");
+    cyclic.extend_from_slice(json.as_bytes());
+    let scene = TempPath::new("cyclic.glb");
+    std::fs::write(scene.path(), cyclic).unwrap();
+    let message = rejected(&["pose-scene", "--scene", scene.arg(), "--out", twice.arg()]);
+    assert!(message.contains("cycle"), "{message}");
+}

@@ -310,7 +310,12 @@ pub(crate) fn add_human(
             Some(_) => first[j],
             None => export.placement,
         };
-        let node = builder.node(&joint.name, Some(&transform));
+        // The root is no frame's: in a scene with a human already, it takes a free name.
+        let name = match joint.parent {
+            Some(_) => joint.name.clone(),
+            None => unused_node_name(&builder.root, &joint.name),
+        };
+        let node = builder.node(&name, Some(&transform));
         if let Some(p) = joint.parent {
             builder.add_child(nodes[p], node);
         }
@@ -345,7 +350,10 @@ pub(crate) fn add_human(
     let skin_material = builder.material("skin", [0.80, 0.62, 0.50, 1.0]);
     let body_mesh_index = builder.mesh("body", &body, Some(&vertex_joints), skin_material);
     let body_node = builder.root.push(json::Node {
-        name: Some(crate::body_node_name(model)),
+        name: Some(unused_node_name(
+            &builder.root,
+            &crate::body_node_name(model),
+        )),
         mesh: Some(body_mesh_index),
         skin: Some(skin),
         ..Default::default()
@@ -369,13 +377,8 @@ pub(crate) fn add_human(
             // A scene the human is posed into may name its own target nodes so
             // (`pose-scene`'s defaults): the marker then takes another name.
             let mut name = crate::marker_name(&model.effectors()[e].name);
-            if builder
-                .root
-                .nodes
-                .iter()
-                .any(|n| n.name.as_deref() == Some(&name))
-            {
-                name = format!("reachpose_{name}");
+            if has_node_named(&builder.root, &name) {
+                name = unused_node_name(&builder.root, &format!("reachpose_{name}"));
             }
             let node = builder.root.push(json::Node {
                 name: Some(name),
@@ -392,6 +395,21 @@ pub(crate) fn add_human(
         add_animation(builder, export, &skeleton, &nodes, &marker_nodes);
     }
     Ok(AddedHuman { scene_nodes })
+}
+
+fn has_node_named(root: &json::Root, name: &str) -> bool {
+    root.nodes.iter().any(|n| n.name.as_deref() == Some(name))
+}
+
+/// `name`, or the first of `name_2`, `name_3`, ... that no node of the document has yet.
+fn unused_node_name(root: &json::Root, name: &str) -> String {
+    if !has_node_named(root, name) {
+        return name.to_string();
+    }
+    (2..)
+        .map(|k| format!("{name}_{k}"))
+        .find(|candidate| !has_node_named(root, candidate))
+        .expect("some suffix is free")
 }
 
 fn add_animation(

@@ -55,6 +55,11 @@ pub enum ExportError {
         first: String,
         second: String,
     },
+    #[error(
+        "the scene already has a node named {name:?}, the name of {what} (a human posed into it \
+         before?): consumers find the human's nodes by name"
+    )]
+    SceneNameClash { name: String, what: String },
     #[error("internal export error: {0}")]
     Internal(String),
 }
@@ -147,21 +152,7 @@ pub(crate) fn body_node_name(model: &Model) -> String {
 /// another node of the export (a frame `tool_end` beside the end point of effector
 /// `tool`) cannot be. `markers`: whether target markers are written too.
 pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
-    let mut names: Vec<(String, String)> = vec![
-        (skeleton::ROOT_JOINT.into(), "the human's root node".into()),
-        (body_node_name(model), "the body mesh's node".into()),
-    ];
-    for frame in model.frames() {
-        names.push((frame.name.clone(), format!("frame {:?}", frame.name)));
-    }
-    for effector in model.effectors() {
-        let what = format!("the end point of effector {:?}", effector.name);
-        names.push((end_joint_name(&effector.name), what));
-        if markers {
-            let what = format!("the target marker of effector {:?}", effector.name);
-            names.push((marker_name(&effector.name), what));
-        }
-    }
+    let names = human_node_names(model, markers);
     let mut seen: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
     for (name, what) in &names {
         if let Some(first) = seen.insert(name, what) {
@@ -173,6 +164,38 @@ pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
         }
     }
     Ok(())
+}
+
+/// The names of the nodes a human of `model` adds to a file, each with what it is: its
+/// root, its body, its joints and (with `markers`) its target markers.
+fn human_node_names(model: &Model, markers: bool) -> Vec<(String, String)> {
+    let mut names: Vec<(String, String)> = vec![
+        (skeleton::ROOT_JOINT.into(), "the human's root node".into()),
+        (body_node_name(model), "the body mesh's node".into()),
+    ];
+    names.extend(joint_names(model));
+    if markers {
+        for effector in model.effectors() {
+            let what = format!("the target marker of effector {:?}", effector.name);
+            names.push((marker_name(&effector.name), what));
+        }
+    }
+    names
+}
+
+/// The names the contract gives the human's joints (a frame's own, `<effector>_end`),
+/// each with what it is. The root, body and markers take other names in a scene that
+/// has theirs already; these cannot.
+pub(crate) fn joint_names(model: &Model) -> Vec<(String, String)> {
+    let frames = model
+        .frames()
+        .iter()
+        .map(|frame| (frame.name.clone(), format!("frame {:?}", frame.name)));
+    let ends = model.effectors().iter().map(|effector| {
+        let what = format!("the end point of effector {:?}", effector.name);
+        (end_joint_name(&effector.name), what)
+    });
+    frames.chain(ends).collect()
 }
 
 /// The file formats the exporters write.

@@ -33,12 +33,7 @@ impl Scene {
                     .into(),
             ));
         }
-        let mut parents = vec![None; root.nodes.len()];
-        for (i, node) in root.nodes.iter().enumerate() {
-            for child in node.children.iter().flatten() {
-                parents[child.value()] = Some(i);
-            }
-        }
+        let parents = node_parents(&root)?;
         Ok(Scene {
             root,
             bin: blob,
@@ -86,9 +81,24 @@ impl Scene {
         Ok(world)
     }
 
+    /// Refuses a scene that already has a node named like a joint of a human of `model`
+    /// (a frame, an `<effector>_end`): that joint could not be found by name. (Its root,
+    /// body and markers take other names in such a scene.)
+    pub fn check_human_names(&self, model: &reachpose::Model) -> Result<(), ExportError> {
+        let taken = self.node_names();
+        match crate::joint_names(model)
+            .into_iter()
+            .find(|(name, _)| taken.contains(&name.as_str()))
+        {
+            Some((name, what)) => Err(ExportError::SceneNameClash { name, what }),
+            None => Ok(()),
+        }
+    }
+
     /// The scene with `export`'s human added to its default scene, as a .glb.
     pub fn with_human(self, export: &HumanExport) -> Result<Vec<u8>, ExportError> {
         export.validate()?;
+        self.check_human_names(export.model)?;
         let mut builder = Builder::extend(self.root, self.bin);
         let added = add_human(&mut builder, export)?;
         let scene = match builder.root.scene {
@@ -108,6 +118,48 @@ impl Scene {
         builder.root.scenes[scene].nodes.extend(added.scene_nodes);
         builder.finish()
     }
+}
+
+/// Per node, its parent. glTF nodes form trees: a node listed as a child twice or a
+/// cycle of children (which made the walk up to the root loop forever) is refused.
+fn node_parents(root: &json::Root) -> Result<Vec<Option<usize>>, ExportError> {
+    let name = |i: usize| match root.nodes[i].name.as_deref() {
+        Some(name) => format!("{name:?}"),
+        None => format!("{i} (unnamed)"),
+    };
+    let mut parents = vec![None; root.nodes.len()];
+    for (i, node) in root.nodes.iter().enumerate() {
+        for child in node.children.iter().flatten() {
+            let child = child.value();
+            if let Some(first) = parents[child] {
+                return Err(ExportError::Scene(format!(
+                    "node {} has two parents, nodes {} and {}",
+                    name(child),
+                    name(first),
+                    name(i)
+                )));
+            }
+            parents[child] = Some(i);
+        }
+    }
+    // With one parent each, a walk up that takes more steps than there are nodes is in
+    // a cycle.
+    for start in 0..parents.len() {
+        let mut cursor = parents[start];
+        for _ in 0..parents.len() {
+            match cursor {
+                Some(i) if i == start => {
+                    return Err(ExportError::Scene(format!(
+                        "node {} is its own ancestor (a cycle of children)",
+                        name(start)
+                    )));
+                }
+                Some(i) => cursor = parents[i],
+                None => break,
+            }
+        }
+    }
+    Ok(parents)
 }
 
 fn local_matrix(node: &json::Node) -> Matrix4<f64> {

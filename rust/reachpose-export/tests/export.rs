@@ -240,24 +240,28 @@ fn bad_exports_are_errors() {
 
 #[test]
 fn a_human_posed_into_a_scene_keeps_everything_in_it() {
-    // A scene of our own: a posed human file stands in for a cabin.
+    // A scene of our own: a posed human file stands in for a cabin, and a human of
+    // another model (other joint names) is posed into it.
     let model = Model::default_model();
     let postures = vec![model.neutral()];
     let cabin = glb(&HumanExport::new(&model, &postures)).unwrap();
     let before = gltf::Gltf::from_slice(&cabin).unwrap();
     let scene = Scene::from_glb(&cabin).unwrap();
     let seat = scene.node_world("right_palm").unwrap();
-    let (posed, _) = paper_postures(&model);
+    let second = Model::from_json(VARIANT).unwrap();
+    let second_postures = vec![second.neutral()];
+    let alone = glb(&HumanExport::new(&second, &second_postures)).unwrap();
+    let alone = gltf::Gltf::from_slice(&alone).unwrap();
     let out = scene
         .with_human(&HumanExport {
             placement: seat,
-            ..HumanExport::new(&model, &posed[..1])
+            ..HumanExport::new(&second, &second_postures)
         })
         .unwrap();
     let after = gltf::Gltf::from_slice(&out).unwrap();
     assert_eq!(
         after.document.nodes().count(),
-        2 * before.document.nodes().count()
+        before.document.nodes().count() + alone.document.nodes().count()
     );
     for (a, b) in before.document.nodes().zip(after.document.nodes()) {
         assert_eq!(a.name(), b.name());
@@ -265,8 +269,15 @@ fn a_human_posed_into_a_scene_keeps_everything_in_it() {
     }
     assert_eq!(
         after.document.meshes().count(),
-        2 * before.document.meshes().count()
+        before.document.meshes().count() + alone.document.meshes().count()
     );
+    // The second human's root, no frame's, takes a free name: no name is given twice.
+    let mut names: Vec<&str> = after.document.nodes().filter_map(|n| n.name()).collect();
+    assert!(names.contains(&"reachpose_root_2"), "{names:?}");
+    let count = names.len();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), count, "a node name given twice");
     assert!(Scene::from_glb(b"not a glb").is_err());
     assert!(Scene::from_glb(&cabin).unwrap().node_world("seat").is_err());
 }
@@ -327,4 +338,81 @@ fn every_node_name_is_the_exports_own() {
     let err = glb(&HumanExport::new(&clashing, &posed[..1])).unwrap_err();
     assert!(err.to_string().contains("\"right_hand_end\""), "{err}");
     assert!(usd(&HumanExport::new(&clashing, &posed[..1])).is_err());
+}
+
+/// A .glb of `json` alone (no binary chunk).
+fn glb_of_json(json: &str) -> Vec<u8> {
+    let mut chunk = json.as_bytes().to_vec();
+    while chunk.len() % 4 != 0 {
+        chunk.push(b' ');
+    }
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(12 + 8 + chunk.len() as u32).to_le_bytes());
+    out.extend_from_slice(&(chunk.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&chunk);
+    out
+}
+
+/// Node trees that are no trees: a cycle made every world transform above it loop
+/// forever (pose-scene hung), and a node listed by two parents was placed under one of
+/// them without a word. Both are refused when the scene is read, naming the node.
+#[test]
+fn a_scene_whose_nodes_are_not_a_tree_is_refused() {
+    let cases = [
+        (
+            r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+                "nodes": [{"name": "seat", "children": [1]},
+                          {"name": "target_right_hand", "children": [0]}]}"#,
+            "cycle",
+        ),
+        (
+            r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+                "nodes": [{"name": "seat", "children": [0]}]}"#,
+            "cycle",
+        ),
+        (
+            r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+                "nodes": [{"name": "seat", "children": [2]}, {"name": "rail", "children": [2]},
+                          {"name": "target_right_hand"}]}"#,
+            "two parents",
+        ),
+    ];
+    for (json, needle) in cases {
+        let err = Scene::from_glb(&glb_of_json(json)).unwrap_err();
+        assert!(err.to_string().contains(needle), "{err}");
+        assert!(err.to_string().contains("\"seat\""), "{err}");
+    }
+}
+
+/// A scene that has a node named like one of the human's (a scene posed into before,
+/// or a node of its own named `right_palm`): the human's joint would share its name, and
+/// consumers find joints by name (the first node of the name is the scene's).
+#[test]
+fn a_scene_that_already_has_the_humans_node_names_is_refused() {
+    let model = Model::default_model();
+    let postures = vec![model.neutral()];
+    let posed_before = glb(&HumanExport::new(&model, &postures)).unwrap();
+    let scene = Scene::from_glb(&posed_before).unwrap();
+    let err = scene.check_human_names(&model).unwrap_err();
+    assert!(
+        err.to_string().contains("frame \"spine_1_lateral\""),
+        "{err}"
+    );
+    let err = scene
+        .with_human(&HumanExport::new(&model, &postures))
+        .unwrap_err();
+    assert!(err.to_string().contains("already has a node"), "{err}");
+
+    let own_palm = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+            "nodes": [{"name": "right_palm"}]}"#,
+    );
+    let err = Scene::from_glb(&own_palm)
+        .unwrap()
+        .check_human_names(&model)
+        .unwrap_err();
+    assert!(err.to_string().contains("frame \"right_palm\""), "{err}");
 }

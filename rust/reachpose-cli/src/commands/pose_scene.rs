@@ -31,6 +31,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         CliError::bad_input(format!("--scene {}: {e}", args.scene.display()))
     };
     let scene = Scene::from_glb(&bytes).map_err(scene_error)?;
+    scene.check_human_names(&model).map_err(scene_error)?;
     let seat = match args.seat_transform {
         Some(p) => IsometryMatrix3::from_parts(
             Translation3::new(p[0], p[1], p[2]),
