@@ -378,3 +378,26 @@ def test_pose_scene_in_a_scaled_scene(tmp_path):
         assert np.linalg.norm(worlds[f"{hand}_end"][:3, 3] - point) < 1e-4, hand
     report = validate([out_path])[0]
     assert report["errors"] == 0, report
+
+
+def test_usd_of_a_model_named_with_any_text_reads_back(tmp_path):
+    # The model's name is free text, written into customLayerData: a carriage return in
+    # it (raw in a .usda string) made pxr refuse the whole file.
+    document = json.loads(MODEL.to_json())
+    document["name"] = 'line\rbreak\nquote" back\\slash\ttab \x01 日本'
+    model_path, usd_path = tmp_path / "named.json", tmp_path / "named.usda"
+    model_path.write_text(json.dumps(document), encoding="utf-8")
+    result = run_cli(
+        "solve", "--model", model_path, "--right=-0.3,0.1,0.35", "--json", "--usd", usd_path
+    )
+    stage = Usd.Stage.Open(str(usd_path))
+    layer_data = stage.GetRootLayer().customLayerData
+    assert layer_data["model"] == document["name"]
+    assert json.loads(layer_data["provenance"])["model"] == document["name"]
+    solution = json.loads(result.stdout)
+    skeleton = UsdSkel.Skeleton(stage.GetPrimAtPath("/Human/Skeleton"))
+    query = UsdSkel.Cache().GetSkelQuery(skeleton)
+    transforms = query.ComputeJointSkelTransforms(Usd.TimeCode.Default())
+    fk = MODEL.frame_transforms(np.array(solution["q"]))
+    palm = MODEL.frame_names.index("right_palm") + 1  # joint 0 is the root
+    assert np.abs(np.array(transforms[palm]).T - fk[palm - 1]).max() < 1e-5

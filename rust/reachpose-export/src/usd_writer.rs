@@ -217,8 +217,21 @@ fn token_array(tokens: &[String]) -> String {
     format!("[{}]", items.join(", "))
 }
 
+/// `text` as the inside of a .usda string literal: quotes, backslashes and line breaks
+/// escaped (a raw carriage return, like a raw newline, ends the literal for pxr), other
+/// control characters as `\xHH`.
 fn escape(text: &str) -> String {
-    text.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '\\' => out.push_str("\\\\"),
+            '"' => out.push_str("\\\""),
+            '\n' => out.push_str("\\n"),
+            '\r' => out.push_str("\\r"),
+            '\t' => out.push_str("\\t"),
+            c if c.is_ascii_control() => out.push_str(&format!("\\x{:02x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out
 }
