@@ -1020,3 +1020,20 @@ fn pose_scene_refuses_a_scene_with_the_humans_names_or_a_cycle() {
     let message = rejected(&["pose-scene", "--scene", scene.arg(), "--out", twice.arg()]);
     assert!(message.contains("cycle"), "{message}");
 }
+
+/// A batch file that is not UTF-8 was refused without the line ("stream did not contain
+/// valid UTF-8"); like every other problem of the input, it names the line.
+#[test]
+fn a_batch_file_that_is_not_utf8_names_the_line() {
+    let input = TempPath::new("latin1.csv");
+    std::fs::write(
+        input.path(),
+        b"rx,ry,rz,lx,ly,lz\n-0.3,0.1,0.35,,,\n-0.3,0.1,0.35,,,\xe9\n",
+    )
+    .unwrap();
+    let message = rejected(&["solve-batch", "--input", input.arg()]);
+    assert!(
+        message.contains("line 3") && message.contains("UTF-8"),
+        "{message}"
+    );
+}

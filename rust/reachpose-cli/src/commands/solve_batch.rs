@@ -29,8 +29,13 @@ const CHUNK_ROWS: usize = 4096;
 
 pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let input = args.input.display().to_string();
-    let text = std::fs::read_to_string(&args.input)
+    let bytes = std::fs::read(&args.input)
         .map_err(|e| CliError::bad_input(format!("--input: cannot read {input}: {e}")))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let line = 1 + valid.iter().filter(|&&b| b == b'\n').count();
+        CliError::bad_input(format!("{input} line {line}: not UTF-8 text"))
+    })?;
     let rows = parse_batch(&text, args.solver.unit)
         .map_err(|e| CliError::bad_input(format!("{input} line {}: {}", e.line, e.reason)))?;
     let model = load_model(&args.model.source)?;
