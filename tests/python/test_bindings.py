@@ -760,3 +760,72 @@ def test_solve_batch_targets_any_end_effector(tmp_path: Path) -> None:
         np.testing.assert_array_equal(batch["q"][row], single.q)
     assert np.isnan(batch["errors"][1, 0]) and not np.isnan(batch["errors"][0, 0])
     assert np.isnan(batch["errors"][:, 2]).all()  # the third effector is free throughout
+
+
+def test_models_and_solutions_pickle_and_copy(model: reachpose.Model, paper_solution: reachpose.Solution) -> None:
+    """Both raised TypeError ("cannot pickle"), so neither could go to or come back from
+    another process (multiprocessing, concurrent.futures), nor be copied."""
+    import copy
+    import pickle
+
+    three = reachpose.Model.from_file(Path(__file__).resolve().parents[2] / "rust/reachpose/tests/data/variant.json")
+    for original in (model, three):
+        restored = pickle.loads(pickle.dumps(original))
+        assert isinstance(restored, reachpose.Model)
+        assert restored.to_json() == original.to_json()
+        q = original.neutral + 0.1
+        np.testing.assert_array_equal(restored.frame_transforms(q), original.frame_transforms(q))
+        assert copy.copy(original) is original and copy.deepcopy(original) is original
+    for solution in (paper_solution, model.solve(right=(0.0, 0.0, 3.0))):
+        for restored in (pickle.loads(pickle.dumps(solution)), copy.deepcopy(solution), copy.copy(solution)):
+            assert isinstance(restored, reachpose.Solution)
+            assert repr(restored) == repr(solution)
+            for name in ("status", "objective", "iterations", "evaluations", "solve_time_us", "message"):
+                assert getattr(restored, name) == getattr(solution, name), name
+            np.testing.assert_array_equal(restored.q, solution.q)
+            assert restored.errors == solution.errors
+            for name in ("reached", "targets"):
+                assert getattr(restored, name).keys() == getattr(solution, name).keys()
+                for key, value in getattr(solution, name).items():
+                    np.testing.assert_array_equal(getattr(restored, name)[key], value)
+    deep = copy.deepcopy(paper_solution)
+    deep.q[0] += 1.0  # a deep copy's arrays are its own
+    assert deep.q[0] != paper_solution.q[0]
+
+
+def test_complex_arrays_are_refused_not_cut_to_their_real_part(model: reachpose.Model) -> None:
+    """numpy casts a complex array to float64 by dropping the imaginary part with only a
+    ComplexWarning: a complex point or posture was solved as its real part."""
+    import warnings
+
+    point = np.array(RIGHT_M, dtype=np.complex128) + 0.1j
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="complex"):
+            model.solve(right=point)
+        with pytest.raises(ValueError, match="complex"):
+            model.forward(np.zeros(model.dof_count, dtype=np.complex64))
+        with pytest.raises(ValueError, match="complex"):
+            reachpose.solve_batch(model, right=point[None, :])
+    # Real dtypes are still read as numbers.
+    assert model.solve(right=np.array(RIGHT_M, dtype=np.float32)).status == "converged"
+
+
+def test_targets_may_be_any_mapping(model: reachpose.Model, tmp_path: Path) -> None:
+    """The stubs promise Mapping for solve_batch's and the exports' targets=, as Model.solve
+    takes; anything but a dict raised TypeError."""
+    from types import MappingProxyType
+
+    rows = np.array([RIGHT_M, RIGHT_M])
+    by_dict = reachpose.solve_batch(model, targets={"right_hand": rows})
+    by_proxy = reachpose.solve_batch(model, targets=MappingProxyType({"right_hand": rows}))
+    np.testing.assert_array_equal(by_proxy["q"], by_dict["q"])
+    reachpose.export_gltf(model, by_dict["q"], tmp_path / "a.glb", targets=MappingProxyType({"right_hand": rows}))
+    assert (tmp_path / "a.glb").stat().st_size > 0
+    for call in (
+        lambda: reachpose.solve_batch(model, targets=[("right_hand", rows)]),
+        lambda: reachpose.export_usd(model, by_dict["q"], tmp_path / "b.usda", targets=[("right_hand", rows)]),
+        lambda: reachpose.export_usd(model, by_dict["q"], tmp_path / "c.usda", targets={1: rows}),
+    ):
+        with pytest.raises(ValueError, match="targets"):
+            call()

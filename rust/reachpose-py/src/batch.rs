@@ -7,7 +7,7 @@ use pyo3::types::{PyDict, PyString};
 use rayon::prelude::*;
 use reachpose::{Model, Problem, Solution, SolveError, SolveOptions, Solver};
 
-use crate::convert::{effector_index, point_rows, solve_options, units_per_metre};
+use crate::convert::{effector_index, mapping_items, point_rows, solve_options, units_per_metre};
 use crate::error::{Error, Result, input_error};
 use crate::model::{LEFT_HAND, PyModel, RIGHT_HAND};
 
@@ -111,7 +111,7 @@ pub fn solve_batch<'py>(
     tolerance: Option<f64>,
     starts: Option<i64>,
     follow: bool,
-    targets: Option<&Bound<'py, PyDict>>,
+    targets: Option<&Bound<'py, PyAny>>,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
@@ -138,7 +138,7 @@ pub fn solve_batch<'py>(
             hands.push((argument.to_string(), column));
         }
     }
-    for (name, value) in targets.into_iter().flat_map(|t| t.iter()) {
+    for (name, value) in mapping_items(targets, "targets")? {
         let name: String = name
             .extract()
             .map_err(|_| input_error("targets= keys must be end-effector names (str)"))?;

@@ -4,7 +4,7 @@
 use numpy::ndarray::ArrayD;
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyMapping};
 use reachpose::{Model, SolveOptions, SolverKind};
 
 use crate::error::{Result, input_error};
@@ -14,16 +14,29 @@ use crate::error::{Result, input_error};
 pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f64>> {
     let py = value.py();
     let numpy = py.import("numpy")?;
+    let not_real = |error: PyErr| {
+        input_error(format!(
+            "{argument} must be an array of real numbers ({error})"
+        ))
+    };
+    // numpy casts a complex array to float64 by dropping the imaginary part, with only a
+    // warning (complex Python numbers it refuses itself).
+    if let Ok(dtype) = value.getattr("dtype")
+        && dtype
+            .getattr("kind")
+            .and_then(|kind| kind.extract::<String>())
+            .is_ok_and(|kind| kind == "c")
+    {
+        return Err(input_error(format!(
+            "{argument} must be an array of real numbers; got complex numbers (dtype {dtype})"
+        )));
+    }
     let keywords = PyDict::new(py);
     keywords.set_item("dtype", numpy.getattr("float64")?)?;
     let converted = numpy
         .getattr("asarray")?
         .call((value,), Some(&keywords))
-        .map_err(|error| {
-            input_error(format!(
-                "{argument} must be an array of real numbers ({error})"
-            ))
-        })?;
+        .map_err(not_real)?;
     let array = converted.cast_into::<PyArrayDyn<f64>>().map_err(|_| {
         input_error(format!(
             "{argument} must be an array of real numbers (numpy did not give float64)"
@@ -197,4 +210,25 @@ pub fn vector3_array<'py>(
     v: &nalgebra::Vector3<f64>,
 ) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, vec![v.x, v.y, v.z])
+}
+
+/// The (key, value) pairs of an optional mapping argument (a dict or any other Mapping);
+/// none for None.
+pub fn mapping_items<'py>(
+    value: Option<&Bound<'py, PyAny>>,
+    argument: &str,
+) -> Result<Vec<(Bound<'py, PyAny>, Bound<'py, PyAny>)>> {
+    let Some(value) = value else {
+        return Ok(Vec::new());
+    };
+    let mapping = value.cast::<PyMapping>().map_err(|_| {
+        input_error(format!(
+            "{argument} must be a dict of end-effector name -> points"
+        ))
+    })?;
+    let mut items = Vec::new();
+    for item in mapping.items()?.iter() {
+        items.push(item.extract()?);
+    }
+    Ok(items)
 }

@@ -4,12 +4,11 @@
 use std::path::PathBuf;
 
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
 use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
-use crate::convert::{effector_index, float_array, posture};
+use crate::convert::{effector_index, float_array, mapping_items, posture};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
 
@@ -50,15 +49,17 @@ fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
 /// `targets={name: (3,) or (N, 3)}` as the markers of each posture (NaN rows: none).
 fn marked(
     model: &Model,
-    targets: Option<&Bound<'_, PyDict>>,
+    targets: Option<&Bound<'_, PyAny>>,
     count: usize,
 ) -> Result<Vec<MarkedTargets>> {
     let mut rows: Vec<MarkedTargets> = vec![Vec::new(); count];
-    let Some(targets) = targets else {
+    if targets.is_none() {
         return Ok(Vec::new());
-    };
-    for (name, value) in targets.iter() {
-        let name: String = name.extract()?;
+    }
+    for (name, value) in mapping_items(targets, "targets")? {
+        let name: String = name
+            .extract()
+            .map_err(|_| input_error("targets= keys must be end-effector names (str)"))?;
         let argument = format!("targets[{name:?}]");
         let effector = effector_index(model, &name, &argument)?;
         let array = float_array(&value, &argument)?;
@@ -111,7 +112,7 @@ fn export_to(
     q: &Bound<'_, PyAny>,
     path: &PathBuf,
     format: Format,
-    targets: Option<&Bound<'_, PyDict>>,
+    targets: Option<&Bound<'_, PyAny>>,
     legs_name: &str,
     overwrite: bool,
 ) -> Result<()> {
@@ -145,7 +146,7 @@ pub fn export_gltf(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: PathBuf,
-    targets: Option<&Bound<'_, PyDict>>,
+    targets: Option<&Bound<'_, PyAny>>,
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
@@ -160,7 +161,7 @@ pub fn export_usd(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: PathBuf,
-    targets: Option<&Bound<'_, PyDict>>,
+    targets: Option<&Bound<'_, PyAny>>,
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {

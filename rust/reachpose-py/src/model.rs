@@ -303,6 +303,22 @@ impl PyModel {
         body_mesh_dict(py, &self.model, posture, q)
     }
 
+    /// Pickling (so a model can be sent to other processes): rebuilt from its
+    /// reachpose-model/1 JSON, which holds the whole model.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        let from_json = slf.get_type().getattr("from_json")?;
+        Ok((from_json, (slf.get().model.to_json(),)))
+    }
+
+    /// A model is immutable: its copy is the model itself.
+    fn __copy__(slf: Bound<'_, Self>) -> Bound<'_, Self> {
+        slf
+    }
+
+    fn __deepcopy__<'py>(slf: Bound<'py, Self>, _memo: &Bound<'py, PyAny>) -> Bound<'py, Self> {
+        slf
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Model(name={:?}, dofs={}, frames={}, effectors={:?})",

@@ -73,8 +73,76 @@ impl PySolution {
     }
 }
 
+/// The statuses a solution can have, as `Status::as_str` spells them.
+const STATUSES: [&str; 3] = ["converged", "unreachable", "not_converged"];
+
 #[pymethods]
 impl PySolution {
+    /// Pickling (so a solution can come back from another process) and copying: the
+    /// solution rebuilt from its fields by `Solution._restore`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, pyo3::types::PyTuple>)> {
+        let py = slf.py();
+        let this = slf.get();
+        let fields = (
+            this.status,
+            this.q.clone_ref(py),
+            this.objective,
+            this.errors.clone_ref(py),
+            this.reached.clone_ref(py),
+            this.targets.clone_ref(py),
+            this.iterations,
+            this.evaluations,
+            this.solve_time_us,
+            this.message.clone(),
+        );
+        Ok((
+            slf.get_type().getattr("_restore")?,
+            fields.into_pyobject(py)?,
+        ))
+    }
+
+    /// The inverse of `__reduce__`; not for other use.
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)] // one argument per field
+    fn _restore(
+        status: &str,
+        q: Py<PyArray1<f64>>,
+        objective: f64,
+        errors: Bound<'_, PyDict>,
+        reached: Py<PyDict>,
+        targets: Py<PyDict>,
+        iterations: usize,
+        evaluations: usize,
+        solve_time_us: f64,
+        message: Option<String>,
+    ) -> PyResult<PySolution> {
+        let status = STATUSES
+            .into_iter()
+            .find(|known| *known == status)
+            .ok_or_else(|| {
+                pyo3::exceptions::PyValueError::new_err(format!("unknown status {status:?}"))
+            })?;
+        let error_summary = errors
+            .iter()
+            .map(|(name, error)| Ok((name.extract::<String>()?, error.extract::<f64>()?)))
+            .collect::<PyResult<_>>()?;
+        Ok(PySolution {
+            status,
+            q,
+            objective,
+            errors: errors.unbind(),
+            reached,
+            targets,
+            iterations,
+            evaluations,
+            solve_time_us,
+            message,
+            error_summary,
+        })
+    }
+
     fn __repr__(&self) -> String {
         let errors: Vec<String> = self
             .error_summary
