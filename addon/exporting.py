@@ -13,25 +13,54 @@ def _objects_to_export(rig) -> list:
     return objects
 
 
+class ExportError(Exception):
+    """An object to export that the exporters would leave out; the message names it."""
+
+
 class _Selection:
-    """Selects exactly the given objects for an exporter, then restores the user's selection."""
+    """Selects exactly the given objects for an exporter, then restores the user's selection.
+
+    The exporters take selected objects only, and Blender does not select a hidden one:
+    an object hidden (eye icon) or disabled in viewports is shown for the export and hidden
+    again after. One it still cannot select (its collection is disabled in viewports or excluded)
+    is an ExportError, raised before anything is changed."""
 
     def __init__(self, context, objects) -> None:
         self.context, self.objects = context, objects
 
     def __enter__(self):
         view_layer = self.context.view_layer
+        for obj in self.objects:
+            if obj.name not in view_layer.objects:
+                raise ExportError(
+                    f"'{obj.name}' cannot be exported: it is in no collection of view layer "
+                    f"'{view_layer.name}' (its collection is excluded)"
+                )
         self.saved = [obj for obj in view_layer.objects if obj.select_get()]
         self.active = view_layer.objects.active
+        self.hidden = [(obj, obj.hide_get(), obj.hide_viewport) for obj in self.objects]
+        for obj in self.objects:
+            obj.hide_viewport = False
+            obj.hide_set(False)
         for obj in self.saved:
             obj.select_set(False)
         for obj in self.objects:
             obj.select_set(True)
+        unselectable = [obj.name for obj in self.objects if not obj.select_get()]
+        if unselectable:
+            self.__exit__()
+            raise ExportError(
+                f"'{unselectable[0]}' cannot be exported: view layer '{view_layer.name}' cannot "
+                f"select it (its collection is disabled in viewports)"
+            )
         view_layer.objects.active = self.objects[0]
         return self
 
     def __exit__(self, *_exc) -> None:
         view_layer = self.context.view_layer
+        for obj, hidden, disabled in self.hidden:
+            obj.hide_viewport = disabled
+            obj.hide_set(hidden)
         for obj in view_layer.objects:
             obj.select_set(obj in self.saved)
         view_layer.objects.active = self.active

@@ -339,7 +339,11 @@ class _ExportBase:
         if not self.filepath:
             self.report({'ERROR'}, "no file path given")
             return {'CANCELLED'}
-        result = self.export(context, rig, bpy.path.abspath(self.filepath), self.whole_scene)
+        try:
+            result = self.export(context, rig, bpy.path.abspath(self.filepath), self.whole_scene)
+        except exporting.ExportError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
         if 'FINISHED' not in result:
             self.report({'ERROR'}, f"export to {self.filepath} failed")
             return {'CANCELLED'}

@@ -201,3 +201,60 @@ def test_gltf_exports_only_the_rigs_active_action(run_blender, tmp_path):
         times = _accessor(gltf, blob, animation.samplers[channel.sampler].input)[:, 0]
         # Keyed on frames 3 and 12, sampled every frame between (force sampling).
         assert abs(times[0] - 3 / FPS) < 1e-4 and abs(times[-1] - 12 / FPS) < 1e-4, times
+
+
+def test_hidden_rig_or_body_is_exported_and_stays_hidden(run_blender, tmp_path):
+    """The exporters take selected objects, and Blender selects no hidden one: a body hidden
+    with the eye icon or disabled in viewports was left out of the glTF and the USD (no
+    mesh), a hidden rig left a mesh with no skeleton, all reported as exported; a body in
+    an excluded collection was a Python traceback. Now hidden parts are exported and hidden
+    again after; one the view layer cannot select is an ERROR naming it."""
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    result, _ = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        body = bpy.data.objects[rig.name + ".body"]
+        body.hide_set(True)
+        rig.hide_viewport = True
+        assert bpy.ops.reachpose.export_gltf(filepath={str(tmp_path / "hidden.glb")!r}) == {{'FINISHED'}}
+        assert bpy.ops.reachpose.export_usd(filepath={str(tmp_path / "hidden.usda")!r}) == {{'FINISHED'}}
+        assert body.hide_get() and not body.hide_viewport
+        assert rig.hide_viewport and not rig.hide_get()
+        rig.hide_viewport = False
+        # A body in a collection the view layer excludes, or one disabled in viewports, cannot be selected.
+        bodies = bpy.data.collections.new("Bodies")
+        bpy.context.scene.collection.children.link(bodies)
+        for collection in list(body.users_collection):
+            collection.objects.unlink(body)
+        bodies.objects.link(body)
+        switches = {{"exclude": bpy.context.view_layer.layer_collection.children["Bodies"], "hide_viewport": bodies}}
+        errors = []
+        for switch, holder in switches.items():
+            setattr(holder, switch, True)
+            bpy.context.view_layer.objects.active = rig
+            for call, name in ((bpy.ops.reachpose.export_gltf, "x.glb"), (bpy.ops.reachpose.export_usd, "x.usda")):
+                try:
+                    call(filepath={str(tmp_path)!r} + "/" + switch + name)
+                except RuntimeError as err:
+                    errors.append(str(err))
+                else:
+                    raise AssertionError(f"{{switch}}: export did not fail")
+                assert not body.hide_viewport and not rig.hide_viewport and not rig.hide_get()
+            setattr(holder, switch, False)
+        session.emit({{"errors": errors, "joints": len(rig.data.bones)}})
+        """
+    )
+    assert len(result["errors"]) == 4 and all("'Human.body' cannot be exported" in e for e in result["errors"]), result
+    assert not any(tmp_path.glob("exclude*")) and not any(tmp_path.glob("hide_viewport*"))
+    gltf = pygltflib.GLTF2().load(str(tmp_path / "hidden.glb"))
+    assert len(gltf.meshes) == 1 and len(gltf.skins) == 1
+    assert len(gltf.skins[0].joints) == result["joints"]
+    stage = Usd.Stage.Open(str(tmp_path / "hidden.usda"))
+    assert any(p.IsA(UsdGeom.Mesh) for p in stage.Traverse())
+    assert any(p.IsA(UsdSkel.Skeleton) for p in stage.Traverse())
