@@ -1037,3 +1037,13 @@ fn a_batch_file_that_is_not_utf8_names_the_line() {
         "{message}"
     );
 }
+
+/// A tolerance finer than doubles resolve at body scale (1e-300 m) answered reachable
+/// targets `unreachable`: bad input, naming the flag.
+#[test]
+fn a_tolerance_below_double_precision_is_bad_input() {
+    let message = rejected(&["solve", "--right=-0.3,0.1,0.35", "--tolerance", "1e-300"]);
+    assert!(message.contains("--tolerance"), "{message}");
+    let fine = solve_json(&["--right=-0.3,0.1,0.35", "--tolerance", "1e-12"]);
+    assert_eq!(fine["status"], "converged");
+}

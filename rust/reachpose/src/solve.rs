@@ -27,6 +27,11 @@ use crate::model::Model;
 /// Default reach tolerance: 0.01 mm.
 pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 
+/// The finest reach tolerance a solve accepts (metres): three orders above the rounding
+/// of forward kinematics at body scale. Below about 1e-15 m reachable targets could not
+/// be met and were answered `unreachable`.
+pub const MIN_TOLERANCE: f64 = 1e-12;
+
 /// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
 /// 4 of its 6 spread ones; 10 runs them all. (README, "Fewer starts": since the first run
 /// approaches as the reference does, 8 starts agree with the reference at least as
@@ -213,6 +218,11 @@ pub enum SolveError {
     UnknownDof { index: usize, count: usize },
     #[error("tolerance must be a positive finite number of metres (got {0})")]
     BadTolerance(f64),
+    #[error(
+        "tolerance {0:e} m is finer than double precision resolves at body scale (at least \
+         {MIN_TOLERANCE:e} m)"
+    )]
+    ToleranceTooFine(f64),
     #[error("starts must be at least 1 (got 0)")]
     NoStarts,
 }
@@ -567,6 +577,9 @@ pub fn check_problem(
 ) -> Result<(), SolveError> {
     if !(options.tolerance.is_finite() && options.tolerance > 0.0) {
         return Err(SolveError::BadTolerance(options.tolerance));
+    }
+    if options.tolerance < MIN_TOLERANCE {
+        return Err(SolveError::ToleranceTooFine(options.tolerance));
     }
     if options.starts == 0 {
         return Err(SolveError::NoStarts);

@@ -367,6 +367,16 @@ fn bad_input_is_an_error_naming_what_is_wrong() {
             },
             "tolerance",
         ),
+        (
+            // Finer than doubles resolve at body scale: reachable targets were answered
+            // `unreachable`.
+            Problem::new(),
+            SolveOptions {
+                tolerance: 1e-300,
+                ..options()
+            },
+            "1e-300",
+        ),
     ];
     for (problem, options, needle) in cases {
         let err: SolveError = solve(&model, &problem, &options).unwrap_err();
