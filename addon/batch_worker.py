@@ -355,6 +355,11 @@ class Session:
                     f"{hand}: no object named {name!r} among the scene's own objects "
                     f"(the batch's human, its target empties, spheres and camera do not count)"
                 )
+            try:
+                # Blender keeps no up-to-date world position of what it does not evaluate.
+                rigmod.check_evaluated(obj, f"{hand}: target")
+            except rigmod.RigError as err:
+                raise TaskError(str(err)) from err
             world[hand] = tuple(obj.matrix_world.translation)
         for hand, location in world.items():
             empty = rigmod.target_object(rig, hand)

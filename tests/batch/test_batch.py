@@ -893,3 +893,30 @@ def test_target_names_are_the_scenes_own_objects(tmp_path):
     for name in ("b", "c"):
         assert rows[name]["status"] == "failed", rows[name]
         assert "among the scene's own objects" in rows[name]["message"]
+
+
+def test_a_target_object_blender_does_not_evaluate_is_a_failed_task(tmp_path):
+    """A scene object disabled in viewports (or in an excluded collection) has no up-to-date
+    world position: a scene script's grip there was read at the world origin and its task
+    answered 'unreachable' for the wrong point. Now that task fails naming it; the same grip
+    enabled is reached."""
+    script = tmp_path / "grips.py"
+    script.write_text(
+        "import bpy\n"
+        "scene = bpy.context.scene\n"
+        "helpers = bpy.data.collections.new('Helpers')\n"
+        "scene.collection.children.link(helpers)\n"
+        "for name in ('grip_on', 'grip_off'):\n"
+        "    grip = bpy.data.objects.new(name, None)\n"
+        "    helpers.objects.link(grip)\n"
+        "    grip.location = (-0.3, -0.4, 1.0)\n"
+        "bpy.data.objects['grip_off'].hide_viewport = True\n"
+    )
+    tasks = _table(tmp_path, "name,right_target,left_target\non,grip_on,\noff,grip_off,\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    rows = {r["task"]: r for r in summary(out)}
+    assert rows["on"]["status"] == "converged", rows["on"]
+    assert rows["off"]["status"] == "failed", rows["off"]
+    assert "'grip_off' is not evaluated" in rows["off"]["message"], rows["off"]["message"]
