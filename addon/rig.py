@@ -81,6 +81,10 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     specs = skeleton.bone_specs(model)
     body = model.body_mesh(posture=posture)
     collection = context.collection or context.scene.collection
+    if not collection.is_editable:
+        # A collection linked from a library takes no new objects: as Blender's own Add menu
+        # does then, the human goes into the scene's collection.
+        collection = context.scene.collection
 
     if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != 'OBJECT':
         bpy.ops.object.mode_set(mode='OBJECT')

@@ -679,7 +679,8 @@ def test_a_rig_linked_from_a_library_is_refused_and_an_override_is_posed(run_ble
     """Blender lets a script write the pose and keys of a linked rig (not saved: a reload
     drops them); solve, bake, reset and lock used to do so and report success. Now they
     are an ERROR naming the rig and the library, with nothing changed; exporting it works,
-    and a library override of its collection solves and keys as a local rig does."""
+    a human added while its collection is active goes into the scene's collection, and a
+    library override of its collection solves and keys as a local rig does."""
     run_blender(
         """
         import os
@@ -717,6 +718,15 @@ def test_a_rig_linked_from_a_library_is_refused_and_an_override_is_posed(run_ble
         assert list(rig["reachpose_q"]) == q_before
         assert not any(d.locked for d in rig.reachpose.dofs)
         assert bpy.ops.reachpose.export_gltf(filepath=os.path.abspath("linked.glb")) == {'FINISHED'}
+        # Adding a human with the linked collection active: into the scene's collection (it
+        # was a traceback from linking to the library's collection, and an orphan armature).
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        count = len(bpy.data.objects)
+        assert bpy.ops.reachpose.add_human() == {'FINISHED'}
+        added = bpy.context.view_layer.objects.active
+        assert added.name == "Human.001" and added.users_collection[0] == bpy.context.scene.collection
+        assert len(bpy.data.objects) == count + 4
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection
         override = collection.override_hierarchy_create(bpy.context.scene, bpy.context.view_layer)
         rig = next(o for o in override.objects if o.type == 'ARMATURE')
         assert rig.library is None and rig.is_editable
