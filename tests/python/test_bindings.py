@@ -829,3 +829,25 @@ def test_targets_may_be_any_mapping(model: reachpose.Model, tmp_path: Path) -> N
     ):
         with pytest.raises(ValueError, match="targets"):
             call()
+
+
+def test_counts_too_large_for_64_bits_are_counts_not_overflow_errors(model: reachpose.Model) -> None:
+    """starts= and threads= of 2**64 raised OverflowError (not a ValueError, and 2**62 was
+    accepted); a huge count is now read as the most the engine runs, a huge negative one is
+    bad input like any count below 1, and a non-integer is a TypeError naming the argument."""
+    huge = 2**64
+    capped = model.solve(right=RIGHT_M, starts=huge)
+    assert capped.status == "converged"
+    np.testing.assert_array_equal(capped.q, model.solve(right=RIGHT_M, starts=2**62).q)
+    batch = reachpose.solve_batch(model, right=[RIGHT_M], threads=huge, starts=huge)
+    np.testing.assert_array_equal(batch["q"][0], capped.q)
+    for call in (
+        lambda: model.solve(right=RIGHT_M, starts=-huge),
+        lambda: reachpose.solve_batch(model, right=[RIGHT_M], threads=-huge),
+    ):
+        with pytest.raises(ValueError, match="at least 1"):
+            call()
+    with pytest.raises(TypeError, match="starts must be an int"):
+        model.solve(right=RIGHT_M, starts=2.5)
+    with pytest.raises(TypeError, match="threads must be an int"):
+        reachpose.solve_batch(model, right=[RIGHT_M], threads="2")

@@ -7,7 +7,9 @@ use pyo3::types::{PyDict, PyString};
 use rayon::prelude::*;
 use reachpose::{Model, Problem, Solution, SolveError, SolveOptions, Solver};
 
-use crate::convert::{effector_index, mapping_items, point_rows, solve_options, units_per_metre};
+use crate::convert::{
+    count, effector_index, mapping_items, point_rows, solve_options, units_per_metre,
+};
 use crate::error::{Error, Result, input_error};
 use crate::model::{LEFT_HAND, PyModel, RIGHT_HAND};
 
@@ -105,18 +107,18 @@ pub fn solve_batch<'py>(
     model: &Bound<'py, PyModel>,
     right: Option<&Bound<'py, PyAny>>,
     left: Option<&Bound<'py, PyAny>>,
-    threads: Option<i64>,
+    threads: Option<&Bound<'py, PyAny>>,
     unit: &str,
     solver: Option<&str>,
     tolerance: Option<f64>,
-    starts: Option<i64>,
+    starts: Option<&Bound<'py, PyAny>>,
     follow: bool,
     targets: Option<&Bound<'py, PyAny>>,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
-    let options = solve_options(tolerance, solver, starts)?;
-    let threads = match threads {
+    let options = solve_options(tolerance, solver, count(starts, "starts")?)?;
+    let threads = match count(threads, "threads")? {
         None => None,
         Some(count) if follow && count > 1 => {
             return Err(input_error(format!(

@@ -232,3 +232,29 @@ pub fn mapping_items<'py>(
     }
     Ok(items)
 }
+
+/// A count argument (`threads=`, `starts=`): any Python int. One too large for 64 bits is
+/// read as the largest (the engine caps every count), not an OverflowError; one too small
+/// is bad input, as any count below 1 is; anything but an int is a TypeError.
+pub fn count(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<i64>> {
+    let Some(value) = value else {
+        return Ok(None);
+    };
+    match value.extract::<i64>() {
+        Ok(count) => Ok(Some(count)),
+        Err(error) if error.is_instance_of::<pyo3::exceptions::PyOverflowError>(value.py()) => {
+            if value.gt(0)? {
+                Ok(Some(i64::MAX))
+            } else {
+                Err(input_error(format!(
+                    "{argument} must be at least 1 (got {value})"
+                )))
+            }
+        }
+        Err(_) => Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "{argument} must be an int or None, not {}",
+            value.get_type().name()?
+        ))
+        .into()),
+    }
+}

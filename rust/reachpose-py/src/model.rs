@@ -11,7 +11,7 @@ use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    effector_index, point, posture, solve_options, units_per_metre, vector, vector3_array,
+    count, effector_index, point, posture, solve_options, units_per_metre, vector, vector3_array,
 };
 use crate::error::{Error, Result, input_error};
 use crate::solution::PySolution;
@@ -230,11 +230,11 @@ impl PyModel {
         locked: Option<&Bound<'_, PyAny>>,
         tolerance: Option<f64>,
         solver: Option<&str>,
-        starts: Option<i64>,
+        starts: Option<&Bound<'_, PyAny>>,
     ) -> Result<PySolution> {
         let model = &self.model;
         let per_metre = units_per_metre(unit)?;
-        let options = solve_options(tolerance, solver, starts)?;
+        let options = solve_options(tolerance, solver, count(starts, "starts")?)?;
 
         let mut problem = Problem::new();
         let mut named: Vec<(usize, String)> = Vec::new();
