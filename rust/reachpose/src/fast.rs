@@ -109,6 +109,11 @@ const LEAST_MISS_DISPLACEMENT_WEIGHT: f64 = 1e-9;
 /// settled in 450 to 800 steps; the reachable hand then misses by 0.1 µm, against 1 µm at
 /// 1e-7 and 9 µm at 1e-6).
 const POLISH_DISPLACEMENT_WEIGHT: f64 = 1e-8;
+/// The largest DOF weight of the bodies those two weights were measured on (the
+/// built-ins'). A model with heavier DOFs gets them scaled down by as much: a weight of
+/// 1e7 had its displacement outweigh the miss, and the arm stopped short of the closest
+/// posture.
+const TUNED_LARGEST_WEIGHT: f64 = 1000.0;
 /// Trust-region radius (radians, per DOF) of the first SQP step, its bounds. The first
 /// radius is wide: the approach phase has brought the hands close, and a box the QP's
 /// step meets costs a working-set change per DOF (0.5 measured 15 % slower, with the same

@@ -359,6 +359,41 @@ fn unreachable_targets_miss_as_the_reference_does() {
 }
 
 #[test]
+fn a_heavy_weight_does_not_trade_the_miss_for_displacement() {
+    // The least-miss phase minimises the miss plus a small multiple of the displacement.
+    // A weight far above the built-in bodies' largest (1,000), as a model may give a DOF
+    // it wants held, made that multiple outweigh the miss: the arm stayed near neutral,
+    // up to 13 cm farther from the target than the closest posture.
+    for weight in [1e7, 1e10, 1e12] {
+        let json = PLANAR_TWO_LINKS.replacen(
+            r#""weight_neg": 1.0, "weight_pos": 1.0"#,
+            &format!(r#""weight_neg": {weight:e}, "weight_pos": {weight:e}"#),
+            1,
+        );
+        let model = Model::from_json(&json).unwrap();
+        let tip = model.effector_index("tip").unwrap();
+        let problem = Problem::new().with_target(tip, [2.0, 2.0, 0.0]);
+        let mut solver = Solver::new(&model);
+        let answer = solver.solve(&problem, &fast()).unwrap();
+        let oracle = solver.solve(&problem, &reference()).unwrap();
+        assert_eq!(answer.status, Status::Unreachable);
+        assert_eq!(oracle.status, Status::Unreachable);
+        // Closest: the arm straight along the target's direction, q0 = pi / 4.
+        let miss = answer.effectors[0].error;
+        assert!(
+            miss <= oracle.effectors[0].error + 1e-6,
+            "weight {weight:e}: miss {miss} against the reference's {}",
+            oracle.effectors[0].error
+        );
+        assert!(
+            (answer.q[0] - std::f64::consts::FRAC_PI_4).abs() < 1e-3,
+            "{:?}",
+            answer.q
+        );
+    }
+}
+
+#[test]
 fn one_hand_out_of_reach_costs_no_displacement_crawl_per_start() {
     // The least-miss phase compares its starts on the miss alone and settles the
     // displacement of the one it keeps: settling every start (hundreds of steps each

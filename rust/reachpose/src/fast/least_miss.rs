@@ -5,6 +5,7 @@ use super::qp::QpData;
 use super::{
     Context, INTERNAL_TOLERANCE_FRACTION, LEAST_MISS_DISPLACEMENT_WEIGHT, LEAST_MISS_STARTS,
     MAX_LEAST_MISS_ITERATIONS, POLISH_DISPLACEMENT_WEIGHT, SETTLE_RADIUS, SqpEnd,
+    TUNED_LARGEST_WEIGHT,
 };
 use crate::kinematics::effector_jacobians;
 use crate::measure::{joint_displacement_with_gradient, weight_at};
@@ -100,7 +101,7 @@ impl Context<'_> {
     pub(super) fn least_miss(&mut self, q: &mut [f64], until: LeastMiss) -> f64 {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
-        let eps = until.displacement_weight();
+        let eps = until.displacement_weight() * self.displacement_weight_scale();
         let budget = self.evaluations + self.options.max_evaluations;
         self.scratch.qp.reset_working_set();
         self.evaluate(q);
@@ -221,6 +222,20 @@ impl Context<'_> {
         self.scratch.trial = trial;
         self.evaluate(q);
         self.squared_miss().sqrt()
+    }
+
+    /// The factor on the displacement's weight: 1, or less for a model whose free DOFs
+    /// weigh more than `TUNED_LARGEST_WEIGHT`, so that the miss still comes first.
+    fn displacement_weight_scale(&self) -> f64 {
+        let heaviest = self
+            .free
+            .iter()
+            .map(|&i| {
+                let dof = &self.model.dofs()[i];
+                dof.weight_neg.max(dof.weight_pos)
+            })
+            .fold(0.0, f64::max);
+        (TUNED_LARGEST_WEIGHT / heaviest).min(1.0)
     }
 
     /// sum |r|^2 + eps f at q (the residual of the last evaluation).
