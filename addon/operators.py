@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
@@ -332,6 +334,9 @@ class _ExportBase:
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
+    # The file name extensions the exporter writes; a name without one gets the first.
+    extensions: tuple[str, ...] = ()
+
     def execute(self, context):
         rig = _rig_or_report(self, context, edit=False)
         if rig is None:
@@ -339,15 +344,27 @@ class _ExportBase:
         if not self.filepath:
             self.report({'ERROR'}, "no file path given")
             return {'CANCELLED'}
+        filepath = bpy.path.abspath(self.filepath)
+        suffix = os.path.splitext(filepath)[1].lower()
+        if not suffix:
+            filepath += self.extensions[0]  # as Blender's exporters do
+        elif suffix not in self.extensions:
+            self.report({'ERROR'}, f"{self.filepath}: {self.bl_label} writes {', '.join(self.extensions)} files")
+            return {'CANCELLED'}
         try:
-            result = self.export(context, rig, bpy.path.abspath(self.filepath), self.whole_scene)
+            result = self.export(context, rig, filepath, self.whole_scene)
         except exporting.ExportError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        if 'FINISHED' not in result:
-            self.report({'ERROR'}, f"export to {self.filepath} failed")
+        except RuntimeError as err:  # the exporter's own error report: its last line says why
+            lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Location:")]
+            reason = lines[-1:] or ["no reason given"]
+            self.report({'ERROR'}, f"export to {filepath} failed: {reason[0].strip()}")
             return {'CANCELLED'}
-        self.report({'INFO'}, f"exported {self.filepath}")
+        if 'FINISHED' not in result:
+            self.report({'ERROR'}, f"export to {filepath} failed")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"exported {filepath}")
         return {'FINISHED'}
 
 
@@ -357,6 +374,7 @@ class REACHPOSE_OT_export_gltf(_ExportBase, bpy.types.Operator):
     bl_idname = "reachpose.export_gltf"
     bl_label = "Export glTF"
     filter_glob: StringProperty(default="*.glb;*.gltf", options={'HIDDEN'})
+    extensions = (".glb", ".gltf")
 
     @staticmethod
     def export(context, rig, filepath, whole_scene):
@@ -368,7 +386,8 @@ class REACHPOSE_OT_export_usd(_ExportBase, bpy.types.Operator):
 
     bl_idname = "reachpose.export_usd"
     bl_label = "Export USD"
-    filter_glob: StringProperty(default="*.usd;*.usda;*.usdc", options={'HIDDEN'})
+    filter_glob: StringProperty(default="*.usd;*.usda;*.usdc;*.usdz", options={'HIDDEN'})
+    extensions = (".usd", ".usda", ".usdc", ".usdz")
 
     @staticmethod
     def export(context, rig, filepath, whole_scene):

@@ -258,3 +258,47 @@ def test_hidden_rig_or_body_is_exported_and_stays_hidden(run_blender, tmp_path):
     stage = Usd.Stage.Open(str(tmp_path / "hidden.usda"))
     assert any(p.IsA(UsdGeom.Mesh) for p in stage.Traverse())
     assert any(p.IsA(UsdSkel.Skeleton) for p in stage.Traverse())
+
+
+def test_export_paths_without_or_with_a_wrong_extension_and_exporter_failures(run_blender, tmp_path):
+    """A USD path without a USD extension (or a glTF name given to it) was a Python
+    traceback from Blender's exporter; a glTF path without an extension was written as
+    <path>.glb but reported as <path>. Now a missing extension gets the first one and the
+    report names the file written; a foreign one, or a path the exporter cannot write (a
+    folder), is an ERROR, nothing written."""
+    (tmp_path / "folder.glb").mkdir()
+    (tmp_path / "folder.usda").mkdir()
+    result, output = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        session.add_human()
+        tmp = {str(tmp_path)!r}
+        assert bpy.ops.reachpose.export_gltf(filepath=tmp + "/plain") == {{'FINISHED'}}
+        assert bpy.ops.reachpose.export_usd(filepath=tmp + "/plain_usd") == {{'FINISHED'}}
+        errors = {{}}
+        for name, call, path in (
+            ("usd_glb", bpy.ops.reachpose.export_usd, "/pose.glb"),
+            ("gltf_usda", bpy.ops.reachpose.export_gltf, "/pose.usda"),
+            ("usd_txt", bpy.ops.reachpose.export_usd, "/pose.txt"),
+            ("gltf_folder", bpy.ops.reachpose.export_gltf, "/folder.glb"),
+            ("usd_folder", bpy.ops.reachpose.export_usd, "/folder.usda"),
+        ):
+            try:
+                call(filepath=tmp + path)
+            except RuntimeError as err:
+                errors[name] = str(err)
+            else:
+                raise AssertionError(name + " did not fail")
+        session.emit(errors)
+        """
+    )
+    assert f"exported {tmp_path / 'plain.glb'}" in output
+    assert f"exported {tmp_path / 'plain_usd.usd'}" in output
+    assert (tmp_path / "plain.glb").is_file() and (tmp_path / "plain_usd.usd").is_file()
+    assert "Export USD writes .usd, .usda, .usdc, .usdz files" in result["usd_glb"]
+    assert "Export USD writes" in result["usd_txt"]
+    assert "Export glTF writes .glb, .gltf files" in result["gltf_usda"]
+    for name in ("gltf_folder", "usd_folder"):
+        assert "failed: " in result[name] and "Traceback" not in result[name], result[name]
+    assert not any((tmp_path / n).exists() for n in ("pose.glb", "pose.usda", "pose.txt", "pose.glb.glb"))
