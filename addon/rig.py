@@ -297,8 +297,15 @@ def read_targets(rig, model) -> dict[str, np.ndarray]:
     """Each wanted effector's target in the model frame (world -> rig object -> posed
     root -> model)."""
     matrix_world = model_frame_matrix(rig)
+    wanted = wanted_effectors(rig, model)
+    if not wanted:
+        hand = {'RIGHT': "right_hand", 'LEFT': "left_hand"}.get(rig.reachpose.hands, "right_hand or left_hand")
+        raise RigError(
+            f"rig '{rig.name}': Hands is {rig.reachpose.hands.title()}, but its model "
+            f"{model.name!r} has no {hand} end-effector (its end-effectors: {', '.join(model.effector_names)})"
+        )
     targets = {}
-    for effector in wanted_effectors(rig, model):
+    for effector in wanted:
         obj = target_empty(rig, effector)
         targets[effector] = frames.world_point_to_model(matrix_world, obj.matrix_world.translation)
     return targets

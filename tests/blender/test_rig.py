@@ -741,3 +741,48 @@ def test_a_rig_linked_from_a_library_is_refused_and_an_override_is_posed(run_ble
         session.assert_keyed_on(rig, 4)
         """
     )
+
+
+def test_hands_naming_an_effector_the_model_lacks_is_an_error(run_blender):
+    """A one-arm model (m50 without its left arm) with Hands set to Left: there is nothing
+    to reach, and solve put the rig back to neutral, keyed it and reported 'converged'.
+    Now it is an ERROR naming the missing end-effector, with nothing posed or keyed; Right
+    (and Both, which means the hands the model has) solve."""
+    run_blender(
+        """
+        import json
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        doc = json.loads(reachpose.Model.default().to_json())
+        left = {f["name"] for f in doc["frames"] if f["name"].startswith("left_")}
+        left_dofs = {f["dof"] for f in doc["frames"] if f["name"] in left and f["dof"] is not None}
+        keep = [i for i in range(len(doc["dofs"])) if i not in left_dofs]
+        renumber = {old: new for new, old in enumerate(keep)}
+        doc["dofs"] = [doc["dofs"][i] for i in keep]
+        doc["frames"] = [dict(f, dof=None if f["dof"] is None else renumber[f["dof"]]) for f in doc["frames"] if f["name"] not in left]
+        doc["end_effectors"] = [e for e in doc["end_effectors"] if e["name"] == "right_hand"]
+        with open("one_arm.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="one_arm.json") == {'FINISHED'}
+        rig = bpy.context.view_layer.objects.active
+        right = session.target(rig, "right_hand")
+        right.location = session.model_to_world(rig, (-0.3, 0.1, 0.35))
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}  # Both: the right hand
+        assert rig.reachpose.status == "converged"
+        rig.reachpose.hands = 'LEFT'
+        before, q_before, keys_before = session.pose_snapshot(rig), list(rig["reachpose_q"]), session.keys(rig)
+        for call in (lambda: bpy.ops.reachpose.solve(), lambda: bpy.ops.reachpose.bake(frame_start=1, frame_end=3)):
+            try:
+                call()
+            except RuntimeError as err:
+                assert "Hands is Left" in str(err) and "no left_hand end-effector" in str(err), err
+            else:
+                raise AssertionError("no error for Hands Left on a model without a left hand")
+        assert session.pose_snapshot(rig) == before and list(rig["reachpose_q"]) == q_before
+        assert session.keys(rig) == keys_before
+        rig.reachpose.hands = 'RIGHT'
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged"
+        """
+    )
