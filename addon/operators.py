@@ -133,8 +133,9 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         if self.rig is None:
             return False
         try:
-            solving.prepare(self.rig)
             self.job = solving.prepare_retarget(context, self.rig, self.target_rig, self.preset)
+            if self.job is None:
+                solving.prepare(self.rig)
         except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return False

@@ -156,6 +156,11 @@ for number in (1, 3):
     reported = dict(human["reachpose_errors"])
     result[number] = {{"misses_mm": {{e: 1000 * m for e, m in misses.items()}},
                        "reported_error": max(abs(reported[e] - misses[e]) for e in misses)}}
+# The human rig itself may be disabled in viewports while it poses another rig: its own
+# matrix plays no part (its empties and the rig posed do).
+human.hide_viewport = True
+assert bpy.ops.reachpose.solve(target_rig=target.name, preset=preset_name) == {{'FINISHED'}}
+assert bpy.ops.reachpose.bake(frame_start=1, frame_end=2, target_rig=target.name, preset=preset_name) == {{'FINISHED'}}
 session.emit(result)
 """
 
