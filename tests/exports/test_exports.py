@@ -333,6 +333,10 @@ def test_python_exports_match_fk(out):
         reachpose.export_usd(model, bad, out / "nan.usda")
     with pytest.raises(ValueError, match="legs"):
         reachpose.export_gltf(model, first.q, out / "legs.glb", legs="kneeling")
+    # A marker as far as no target may be (1e300 m became infinity in the glTF).
+    with pytest.raises(ValueError, match=r"targets\[\"right_hand\"\] has a coordinate beyond 1e6 m"):
+        reachpose.export_gltf(model, first.q, out / "far.glb", targets={"right_hand": (1e300, 0, 0)})
+    assert not (out / "far.glb").exists()
     reachpose.export_gltf(model, second.q, glb, overwrite=True)
     assert np.abs(node_worlds(glb)["right_palm"][:3, 3] - model.forward(second.q)["right_hand"]).max() < 1e-5
 

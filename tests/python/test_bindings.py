@@ -362,6 +362,7 @@ def test_locked_dofs_stay_at_their_start(model: reachpose.Model) -> None:
         (["no_such_dof"], r'locked: the model has no dof "no_such_dof"'),
         ("spine_1", r"locked must be a list of dof names"),
         ([1.5], r"locked must be a list of dof names"),
+        ([False, True], r"locked: False is a bool; give dof names or indices"),
     ],
 )
 def test_bad_locked_raises(model: reachpose.Model, locked: Any, expected: str) -> None:

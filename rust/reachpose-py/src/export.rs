@@ -76,8 +76,16 @@ fn marked(
                 )));
             }
         };
+        let limit = reachpose::solve::MAX_TARGET_COORDINATE;
         for (row, point) in rows.iter_mut().zip(points) {
             if point.iter().all(|v| v.is_finite()) {
+                // As a solve's targets: a marker beyond 1e6 m is no reach (and a glTF's
+                // single-precision positions would turn 1e300 into infinity).
+                if point.iter().any(|v| v.abs() > limit) {
+                    return Err(input_error(format!(
+                        "{argument} has a coordinate beyond {limit:e} m"
+                    )));
+                }
                 row.push((effector, point));
             } else if !point.iter().all(|v| v.is_nan()) {
                 return Err(input_error(format!("{argument} has a non-finite value")));

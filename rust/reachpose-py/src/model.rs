@@ -339,6 +339,12 @@ fn locked_dofs(model: &Model, locked: &Bound<'_, PyAny>) -> Result<Vec<usize>> {
     let mut dofs = Vec::new();
     for item in locked.try_iter().map_err(|_| not_a_list())? {
         let item = item?;
+        // Python's bool is an int: a mask [False, True, ...] would lock DOFs 0 and 1.
+        if item.is_instance_of::<pyo3::types::PyBool>() {
+            return Err(input_error(format!(
+                "locked: {item} is a bool; give dof names or indices (for a mask, the indices of its True entries)"
+            )));
+        }
         if let Ok(name) = item.extract::<String>() {
             let index = model
                 .dof_index(&name)
