@@ -955,37 +955,13 @@ impl Context<'_> {
                 return SqpEnd::Stopped("the QP step is not a descent direction");
             }
 
-            // Backtracking on the merit function, with a second-order correction of the
-            // full step (the l1 merit can reject a good full step near the solution).
-            let mut alpha = 1.0;
-            let mut accepted = false;
             let mut trial = std::mem::take(&mut self.scratch.trial);
-            while alpha >= MIN_STEP {
-                self.trial_point(q, alpha, &mut trial);
-                self.evaluate_trial(&trial);
-                let trial_objective = crate::measure::joint_displacement(self.model, &trial);
-                let trial_merit = trial_objective + penalty * self.trial_violation();
-                if trial_merit <= merit + ARMIJO * alpha * slope {
-                    accepted = true;
-                    break;
-                }
-                if alpha == 1.0 && self.second_order_correction(&mut trial) {
-                    self.evaluate_trial(&trial);
-                    let trial_objective = crate::measure::joint_displacement(self.model, &trial);
-                    let trial_merit = trial_objective + penalty * self.trial_violation();
-                    if trial_merit <= merit + ARMIJO * slope {
-                        accepted = true;
-                        break;
-                    }
-                }
-                alpha *= 0.5;
-            }
-            if !accepted {
+            let Some(alpha) = self.line_search(q, &mut trial, merit, penalty, slope) else {
                 self.scratch.trial = trial;
                 self.evaluate(q);
                 effector_jacobians(self.model, self.ws);
                 return SqpEnd::Stopped("the line search failed");
-            }
+            };
             radius = if alpha == 1.0 {
                 (2.0 * radius).min(MAX_TRUST_RADIUS)
             } else {
@@ -999,6 +975,42 @@ impl Context<'_> {
             objective = joint_displacement_with_gradient(self.model, q, &mut s.full_gradient);
         }
         SqpEnd::Stopped("the iteration budget ran out")
+    }
+
+    /// Backtracking from q along the QP step on the l1 merit (objective + penalty x
+    /// violation, `merit` at q, `slope` its directional derivative), with a second-order
+    /// correction of the full step (the l1 merit can reject a good full step near the
+    /// solution). The accepted point goes into `trial`, evaluated; returns its step
+    /// length, or None when no step down to `MIN_STEP` is accepted.
+    fn line_search(
+        &mut self,
+        q: &[f64],
+        trial: &mut [f64],
+        merit: f64,
+        penalty: f64,
+        slope: f64,
+    ) -> Option<f64> {
+        let mut alpha = 1.0;
+        while alpha >= MIN_STEP {
+            self.trial_point(q, alpha, trial);
+            self.evaluate_trial(trial);
+            if self.trial_merit(trial, penalty) <= merit + ARMIJO * alpha * slope {
+                return Some(alpha);
+            }
+            if alpha == 1.0 && self.second_order_correction(trial) {
+                self.evaluate_trial(trial);
+                if self.trial_merit(trial, penalty) <= merit + ARMIJO * slope {
+                    return Some(alpha);
+                }
+            }
+            alpha *= 0.5;
+        }
+        None
+    }
+
+    /// The l1 merit at the evaluated trial point.
+    fn trial_merit(&self, trial: &[f64], penalty: f64) -> f64 {
+        crate::measure::joint_displacement(self.model, trial) + penalty * self.trial_violation()
     }
 
     /// l1 norm of the trial residual.
