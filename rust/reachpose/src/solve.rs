@@ -109,11 +109,18 @@ pub struct SolveOptions {
     /// Reach tolerance in metres (default 1e-5, 0.01 mm): a target counts as reached when
     /// the hand is within this distance of it.
     pub tolerance: f64,
-    /// Budget of function evaluations per solver phase (default 3000).
+    /// Budget of function evaluations per solver phase (default 3000, at least 1): per
+    /// SLSQP run for the reference solver, per SQP or least-miss run for the fast one. A
+    /// solve whose budget runs out before it has an answer is `not_converged`, with a
+    /// message saying so.
     pub max_evaluations: usize,
+    /// Which solver answers (default [`SolverKind::Fast`]).
     pub solver: SolverKind,
+    /// How the reference solver states a hand's reach (default
+    /// [`ConstraintForm::SquaredDistance`], the paper's); the fast solver ignores it.
     pub constraint_form: ConstraintForm,
-    /// Relative tolerance of the KKT check a `converged` answer passes (default 1e-3).
+    /// Relative tolerance of the KKT check a `converged` answer passes (default 1e-3; a
+    /// positive number, infinity accepting any posture that reaches the targets).
     pub kkt_tolerance: f64,
     /// The most start postures a cold solve of the fast solver runs, keeping the lowest
     /// local optimum (default [`DEFAULT_STARTS`], at least 1). Fewer is faster and finds
@@ -225,6 +232,12 @@ pub enum SolveError {
     ToleranceTooFine(f64),
     #[error("starts must be at least 1 (got 0)")]
     NoStarts,
+    /// `SolveOptions::max_evaluations` is 0.
+    #[error("max_evaluations must be at least 1 (got 0)")]
+    NoEvaluations,
+    /// `SolveOptions::kkt_tolerance` is NaN, zero or negative: no posture could meet it.
+    #[error("kkt_tolerance must be a positive number (got {0})")]
+    BadKktTolerance(f64),
 }
 
 /// The answer for one targeted end-effector.
@@ -523,6 +536,7 @@ impl<'m> Solver<'m> {
                         &start,
                     )),
                     options: options.clone(),
+                    budget_spent: std::cell::Cell::new(false),
                 };
                 phases.run_with_fallback(&start)
             }
@@ -583,6 +597,12 @@ pub fn check_problem(
     }
     if options.starts == 0 {
         return Err(SolveError::NoStarts);
+    }
+    if options.max_evaluations == 0 {
+        return Err(SolveError::NoEvaluations);
+    }
+    if options.kkt_tolerance.is_nan() || options.kkt_tolerance <= 0.0 {
+        return Err(SolveError::BadKktTolerance(options.kkt_tolerance));
     }
     let count = model.effector_count();
     for (i, t) in problem.targets.iter().enumerate() {
@@ -834,6 +854,8 @@ pub(crate) struct Outcome {
 struct Phases<'e> {
     evaluator: RefCell<Evaluator<'e>>,
     options: SolveOptions,
+    /// Whether the last SLSQP run stopped because it spent `options.max_evaluations`.
+    budget_spent: std::cell::Cell<bool>,
 }
 
 type Func<'f, 'e> = dyn Fn(&[f64], Option<&mut [f64]>, &mut &RefCell<Evaluator<'e>>) -> f64 + 'f;
@@ -921,12 +943,14 @@ impl<'e> Phases<'e> {
         // from neutral, and from a few fixed spread-out postures, until one reaches.
         let mut closest = q.clone();
         let mut closest_miss = f64::INFINITY;
+        let mut closest_budget_spent = false;
         for start in self.least_miss_starts(&q, start) {
             let (candidate, _) = self.minimize_miss(&start);
             let miss = self.total_miss(&candidate);
             if miss < closest_miss {
                 closest = candidate;
                 closest_miss = miss;
+                closest_budget_spent = self.budget_spent.get();
             }
             if self.max_miss(&closest) <= tolerance * INTERNAL_TOLERANCE_FRACTION {
                 break;
@@ -948,6 +972,15 @@ impl<'e> Phases<'e> {
             let z = ev.to_z(&closest);
             ev.total_miss_squared(&z, None).sqrt() / CONSTRAINT_SCALE
         };
+        if closest_budget_spent {
+            // The least miss was still coming down: nothing says no posture reaches.
+            let message = format!(
+                "the evaluation budget (max_evaluations = {}) ran out while the miss was \
+                 still coming down; q is the closest posture found (total miss {least:.3e} m)",
+                self.options.max_evaluations
+            );
+            return self.outcome(Status::NotConverged, closest, Some(message));
+        }
         // Among postures missing by no more than that, the least displacement.
         let slack = 1e-7 + 1e-6 * least;
         let (best, _) = self.minimize_displacement_within_miss(&closest, least + slack);
@@ -1070,8 +1103,15 @@ impl<'e> Phases<'e> {
             Some(Self::stop_tolerances(z0.len())),
         );
         let (z, stop) = match result {
-            Ok((status, z, _)) => (z, format!("{status:?}")),
-            Err((status, z, _)) => (z, format!("{status:?}")),
+            Ok((status, z, _)) => {
+                self.budget_spent
+                    .set(matches!(status, slsqp::SuccessStatus::MaxEvalReached));
+                (z, format!("{status:?}"))
+            }
+            Err((status, z, _)) => {
+                self.budget_spent.set(false);
+                (z, format!("{status:?}"))
+            }
         };
         let z = if z.iter().all(|v| v.is_finite()) {
             z
