@@ -4,11 +4,83 @@
 //! so a frame shared by several chains (the spine) is computed once per evaluation
 //! (paper eq. 3). All scratch lives in a [`Workspace`] sized from the model once, so the
 //! solve loop allocates nothing.
+//!
+//! These are the solve loop's kernels: like slice indexing, they panic when given a
+//! posture of the wrong length or a workspace of another model (the message names
+//! both sizes). [`check_posture`] says what is wrong with a posture without panicking.
+//!
+//! ```
+//! use reachpose::{Model, Workspace, forward_kinematics, kinematics};
+//!
+//! let model = Model::default_model();
+//! let q = model.neutral();
+//! kinematics::check_posture(&model, &q).unwrap();
+//! let mut ws = Workspace::new(&model);
+//! forward_kinematics(&model, &mut ws, &q);
+//! let right = model.effector_index("right_hand").unwrap();
+//! // Standing, arms at the sides: the right hand hangs below and to the right of frame 0.
+//! let hand = ws.effector_position(right);
+//! assert!(hand.x < 0.0 && hand.y < 0.0);
+//! assert!(kinematics::check_posture(&model, &q[..3]).is_err());
+//! ```
 
 use nalgebra::{IsometryMatrix3, Matrix3, Matrix3xX, Point3, Rotation3, Vector3};
 use wide::f64x4;
 
 use crate::model::Model;
+
+/// What is wrong with a posture handed to the library (see [`check_posture`]).
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PostureError {
+    /// The posture does not have one value per DOF.
+    #[error("posture has {found} values; the model has {expected} dofs")]
+    Length {
+        /// The model's DOF count.
+        expected: usize,
+        /// The posture's length.
+        found: usize,
+    },
+    /// A value is NaN or infinite.
+    #[error("posture: dof {dof:?} is not a finite number ({value})")]
+    NonFinite {
+        /// The DOF's name.
+        dof: String,
+        /// Its value.
+        value: f64,
+    },
+}
+
+/// Checks that `q` is a posture of `model`: one finite value per DOF (values outside the
+/// limits are postures too). The kinematics functions panic on a posture of the wrong
+/// length; this says what is wrong instead.
+pub fn check_posture(model: &Model, q: &[f64]) -> Result<(), PostureError> {
+    if q.len() != model.dof_count() {
+        return Err(PostureError::Length {
+            expected: model.dof_count(),
+            found: q.len(),
+        });
+    }
+    match model.dofs().iter().zip(q).find(|(_, v)| !v.is_finite()) {
+        Some((dof, value)) => Err(PostureError::NonFinite {
+            dof: dof.name.clone(),
+            value: *value,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Panics with a message naming both sizes unless `q` has one value per DOF of `model`.
+#[track_caller]
+pub(crate) fn assert_posture_length(model: &Model, q: &[f64]) {
+    assert!(
+        q.len() == model.dof_count(),
+        "posture has {} values; the model {:?} has {} dofs",
+        q.len(),
+        model.name(),
+        model.dof_count()
+    );
+}
 
 /// Scratch for kinematics of one model, owned by one thread.
 #[derive(Debug, Clone)]
@@ -30,6 +102,9 @@ pub struct Workspace {
 
 impl Workspace {
     /// A workspace sized for `model`.
+    ///
+    /// A workspace belongs to the model it was sized for: the functions of this module
+    /// panic when given a workspace of another model's size.
     pub fn new(model: &Model) -> Workspace {
         let n = model.dof_count();
         Workspace {
@@ -44,12 +119,23 @@ impl Workspace {
         }
     }
 
+    /// Whether this workspace has the sizes of `model` (frames, DOFs, end-effectors).
+    pub fn fits(&self, model: &Model) -> bool {
+        self.world.len() == model.frame_count()
+            && self.joint_axes.len() == model.dof_count()
+            && self.effector_positions.len() == model.effector_count()
+    }
+
     /// World transforms of every frame, in model frame order (after [`forward_kinematics`]).
     pub fn frame_transforms(&self) -> &[IsometryMatrix3<f64>] {
         &self.world
     }
 
     /// World position of end-effector `effector` (after [`forward_kinematics`]).
+    ///
+    /// # Panics
+    ///
+    /// If `effector` is not an index of the model's end-effectors.
     pub fn effector_position(&self, effector: usize) -> &Vector3<f64> {
         &self.effector_positions[effector]
     }
@@ -60,16 +146,28 @@ impl Workspace {
     }
 
     /// Jacobian of end-effector `effector`, 3 x dof_count (after [`effector_jacobians`]).
+    ///
+    /// # Panics
+    ///
+    /// If `effector` is not an index of the model's end-effectors.
     pub fn jacobian(&self, effector: usize) -> &Matrix3xX<f64> {
         &self.jacobians[effector]
     }
 
     /// World direction of DOF `dof`'s joint axis (after [`forward_kinematics`]).
+    ///
+    /// # Panics
+    ///
+    /// If `dof` is not an index of the model's DOFs.
     pub fn joint_axis(&self, dof: usize) -> &Vector3<f64> {
         &self.joint_axes[dof]
     }
 
     /// A world point on DOF `dof`'s joint axis (after [`forward_kinematics`]).
+    ///
+    /// # Panics
+    ///
+    /// If `dof` is not an index of the model's DOFs.
     pub fn joint_origin(&self, dof: usize) -> &Vector3<f64> {
         &self.joint_origins[dof]
     }
@@ -81,8 +179,19 @@ impl Workspace {
 /// Each frame is `parent * fixed * Rz(theta + q) * Tz(d) Tx(a) Rx(alpha)`. The z and x
 /// rotations only mix two columns each, so they are applied as such (the general 3 x 3
 /// products cost three times as much), and an identity `fixed` is skipped.
+///
+/// # Panics
+///
+/// If `q` does not have one value per DOF ([`check_posture`] says so without
+/// panicking), or `ws` is not sized for `model` ([`Workspace::fits`]).
+#[track_caller]
 pub fn forward_kinematics(model: &Model, ws: &mut Workspace, q: &[f64]) {
-    debug_assert_eq!(q.len(), model.dof_count());
+    assert_posture_length(model, q);
+    assert!(
+        ws.fits(model),
+        "the workspace was sized for another model than {:?}",
+        model.name()
+    );
     for (angle, frame) in ws.angles.iter_mut().zip(model.frames()) {
         *angle = frame.dh.theta + frame.dof.map_or(0.0, |dof| q[dof]);
     }
@@ -149,7 +258,17 @@ fn sin_cos_all(angles: &[f64], sines: &mut [f64], cosines: &mut [f64]) {
 /// Fills every end-effector's Jacobian from the joint axes of the last
 /// [`forward_kinematics`]: column k is `axis_k x (p - origin_k)` for each DOF k that
 /// moves the effector, zero otherwise.
+///
+/// # Panics
+///
+/// If `ws` is not sized for `model` ([`Workspace::fits`]).
+#[track_caller]
 pub fn effector_jacobians(model: &Model, ws: &mut Workspace) {
+    assert!(
+        ws.fits(model),
+        "the workspace was sized for another model than {:?}",
+        model.name()
+    );
     for (e, effector) in model.effectors().iter().enumerate() {
         let p = ws.effector_positions[e];
         let jac = &mut ws.jacobians[e];
@@ -161,6 +280,11 @@ pub fn effector_jacobians(model: &Model, ws: &mut Workspace) {
 }
 
 /// End-effector positions for posture `q` (allocates a workspace: for one-off use).
+///
+/// # Panics
+///
+/// If `q` does not have one value per DOF ([`check_posture`] says so without panicking).
+#[track_caller]
 pub fn effector_positions(model: &Model, q: &[f64]) -> Vec<Vector3<f64>> {
     let mut ws = Workspace::new(model);
     forward_kinematics(model, &mut ws, q);
@@ -168,6 +292,11 @@ pub fn effector_positions(model: &Model, q: &[f64]) -> Vec<Vector3<f64>> {
 }
 
 /// World transforms of every frame for posture `q` (allocates: for one-off use).
+///
+/// # Panics
+///
+/// If `q` does not have one value per DOF ([`check_posture`] says so without panicking).
+#[track_caller]
 pub fn frame_transforms(model: &Model, q: &[f64]) -> Vec<IsometryMatrix3<f64>> {
     let mut ws = Workspace::new(model);
     forward_kinematics(model, &mut ws, q);
@@ -243,6 +372,11 @@ fn straightens(model: &Model, ws: &Workspace, i: usize, e: usize) -> bool {
 /// `effector`'s position contracted with `weight` — into `hessian` (dof_count x
 /// dof_count), using the joint axes and Jacobian of the last [`forward_kinematics`] and
 /// [`effector_jacobians`] (its entries come from `visit_weighted_position_hessian`).
+///
+/// # Panics
+///
+/// If `effector` is not an index of the model's end-effectors, or `hessian` is smaller
+/// than dof_count x dof_count.
 pub fn add_weighted_position_hessian(
     model: &Model,
     ws: &Workspace,

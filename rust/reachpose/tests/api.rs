@@ -3,8 +3,8 @@
 
 use reachpose::model::{DofSpec, EffectorSpec, FrameSpec, MODEL_FORMAT, ModelFile};
 use reachpose::{
-    Model, Problem, SolveError, SolveOptions, Solver, SolverKind, Status, kinematics, measure,
-    solve,
+    Model, Problem, SolveError, SolveOptions, Solver, SolverKind, Status, Workspace, kinematics,
+    measure, solve,
 };
 
 /// A planar two-link arm with one or three end-effectors, built in code.
@@ -204,4 +204,41 @@ fn a_spent_evaluation_budget_is_not_an_unreachable_answer() {
             Status::Unreachable
         );
     }
+}
+
+/// A posture of the wrong length: eq. 9 summed only the first values (0 for a posture of
+/// three zeros on a 30-DOF model), and forward kinematics in a release build ignored the
+/// values past the model's DOFs. `check_posture` says what is wrong without panicking;
+/// the kernels refuse such a posture with a message naming both lengths.
+#[test]
+fn a_posture_of_the_wrong_length_is_refused() {
+    let model = Model::default_model();
+    let err = kinematics::check_posture(&model, &[0.0; 3]).unwrap_err();
+    assert!(
+        err.to_string().contains('3') && err.to_string().contains("30"),
+        "{err}"
+    );
+    let mut q = model.neutral();
+    q[17] = f64::NAN;
+    let err = kinematics::check_posture(&model, &q).unwrap_err();
+    assert!(err.to_string().contains("right_elbow_flexion"), "{err}");
+    assert!(kinematics::check_posture(&model, &model.neutral()).is_ok());
+
+    let refused = |f: &(dyn Fn() + std::panic::RefUnwindSafe)| std::panic::catch_unwind(f).is_err();
+    let long = vec![0.0; 31];
+    assert!(refused(&|| {
+        measure::joint_displacement(&model, &[0.5; 3]);
+    }));
+    assert!(refused(&|| {
+        kinematics::effector_positions(&model, &long);
+    }));
+    assert!(refused(&|| {
+        kinematics::frame_transforms(&model, &long);
+    }));
+    // A workspace sized for another model.
+    let other = arm(1);
+    assert!(refused(&|| {
+        let mut ws = Workspace::new(&other);
+        kinematics::forward_kinematics(&model, &mut ws, &model.neutral());
+    }));
 }
