@@ -323,6 +323,22 @@ struct Scratch {
 }
 
 impl Scratch {
+    /// The objective's change g'd + d'Hd / 2 that the last QP predicted for its step, in
+    /// the model it solved (the fallback diagonal for H when H was too indefinite).
+    fn qp_model_change(&self, nf: usize) -> f64 {
+        let fallback = self.qp.used_fallback();
+        (0..nf)
+            .map(|a| {
+                let hd = if fallback {
+                    self.diagonal[a] * self.step[a]
+                } else {
+                    self.hessian_step[a]
+                };
+                self.step[a] * (self.gradient[a] + 0.5 * hd)
+            })
+            .sum()
+    }
+
     /// Sizes every buffer for `model` with the DOFs `free` and `m` hand rows.
     fn resize(&mut self, model: &Model, free: &[usize], m: usize) {
         let n = model.dof_count();
@@ -918,21 +934,7 @@ impl Context<'_> {
             }
             // Also enough penalty that the step is a descent direction of the merit when
             // it reduces the linearised violation (an elastic step's case).
-            // (The model the QP solved: with the fallback diagonal when H was too
-            // indefinite.)
-            let fallback = s.qp.used_fallback();
-            let model_change: f64 = {
-                let mut value = 0.0;
-                for a in 0..nf {
-                    let hd = if fallback {
-                        s.diagonal[a] * s.step[a]
-                    } else {
-                        s.hessian_step[a]
-                    };
-                    value += s.step[a] * (s.gradient[a] + 0.5 * hd);
-                }
-                value
-            };
+            let model_change = s.qp_model_change(nf);
             let reduction = violation - linearised_violation;
             if model_change > 0.0 && reduction > 0.0 {
                 needed = needed.max(2.0 * model_change / reduction);
