@@ -19,11 +19,14 @@ use crate::model::{
 /// positive joint value turns (right-hand rule).
 #[derive(Debug, Clone, Copy)]
 pub struct AxisLine {
+    /// A point on the line, metres in frame 0.
     pub point: Vector3<f64>,
+    /// The unit direction a positive joint value turns about.
     pub direction: Vector3<f64>,
 }
 
 impl AxisLine {
+    /// The line through `point` along `direction` (normalised here).
     pub fn new(point: [f64; 3], direction: [f64; 3]) -> AxisLine {
         AxisLine {
             point: Vector3::from(point),
@@ -47,9 +50,13 @@ impl AxisLine {
 /// z axis is the next, and the resulting frame.
 #[derive(Debug, Clone, Copy)]
 pub struct DhStep {
+    /// Radians, about the previous z.
     pub theta: f64,
+    /// Metres, along the previous z.
     pub d: f64,
+    /// Metres, along the new x.
     pub a: f64,
+    /// Radians, about the new x.
     pub alpha: f64,
     /// World transform of the new frame in the neutral posture.
     pub frame: IsometryMatrix3<f64>,
@@ -133,12 +140,15 @@ pub struct Proportions {
     /// Heights of the four spine joints above the lumbosacral joint (L5/S1, L3/L4,
     /// T12/L1, T6/T7) and of the top of the thorax (C7/T1).
     pub spine_joints: [f64; 4],
+    /// Height of the top of the thorax (C7/T1) above the lumbosacral joint.
     pub spine_top: f64,
     /// Right sternoclavicular joint (x, y, z) from frame 0.
     pub sternoclavicular: [f64; 3],
     /// Right glenohumeral joint centre (x, y, z) from frame 0.
     pub glenohumeral: [f64; 3],
+    /// Shoulder (glenohumeral) to elbow.
     pub upper_arm: f64,
+    /// Elbow to wrist.
     pub forearm: f64,
     /// Wrist to the centre of the palm (the grip centre).
     pub palm: f64,
@@ -392,9 +402,13 @@ fn round_rows(rows: [[f64; 4]; 4]) -> [[f64; 4]; 4] {
 
 /// A built-in model: its name, stature (m) and the description stored in the file.
 pub struct BuiltinSpec {
+    /// The built-in's short name (`m50`, as in `builtin:m50`).
     pub name: &'static str,
+    /// The model file's `name`.
     pub model_name: &'static str,
+    /// Stature, metres.
     pub stature: f64,
+    /// Who the body stands for, for the description.
     pub who: &'static str,
 }
 

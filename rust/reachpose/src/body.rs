@@ -17,6 +17,7 @@ use crate::model::Model;
 /// How the unposed legs stand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BodyPosture {
+    /// Legs straight down (the default).
     #[default]
     Standing,
     /// Thighs forward, shanks down: a driver's or an office chair's posture.
@@ -24,6 +25,7 @@ pub enum BodyPosture {
 }
 
 impl BodyPosture {
+    /// `standing` or `seated`.
     pub fn as_str(&self) -> &'static str {
         match self {
             BodyPosture::Standing => "standing",
@@ -44,9 +46,12 @@ impl BodyPosture {
 /// One named piece of the mesh and the frame it moves with.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BodyPart {
+    /// What it is: a segment named after its frame, `neck`, `head`, `pelvis`,
+    /// `right_thigh`, ...
     pub name: String,
     /// The frame this part is skinned to; `None`: frame 0, which never moves.
     pub frame: Option<usize>,
+    /// Its vertices' indices into [`BodyMesh::positions`].
     pub vertices: Range<u32>,
 }
 
@@ -54,12 +59,15 @@ pub struct BodyPart {
 /// skinned with weight 1 to one frame.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct BodyMesh {
+    /// Vertex positions, metres in frame 0, neutral posture.
     pub positions: Vec<[f64; 3]>,
+    /// Unit vertex normals, one per vertex.
     pub normals: Vec<[f64; 3]>,
     /// Counter-clockwise seen from outside.
     pub triangles: Vec<[u32; 3]>,
     /// Per vertex: the frame it moves with; `None` for frame 0 (pelvis and legs).
     pub vertex_frames: Vec<Option<usize>>,
+    /// The named pieces, each a contiguous range of vertices.
     pub parts: Vec<BodyPart>,
 }
 
@@ -76,6 +84,12 @@ const CAP_RINGS: usize = 4;
 impl BodyMesh {
     /// Vertex positions in posture `q`: each vertex carried by its frame from the
     /// neutral posture to `q` (linear blend skinning with one influence).
+    ///
+    /// # Panics
+    ///
+    /// If `q` is not a posture of `model` (see
+    /// [`check_posture`](crate::kinematics::check_posture)), or the mesh was built from a
+    /// model with more frames.
     pub fn posed_positions(&self, model: &Model, q: &[f64]) -> Vec<[f64; 3]> {
         let rest = kinematics::frame_transforms(model, &model.neutral());
         let posed = kinematics::frame_transforms(model, q);

@@ -31,61 +31,155 @@ pub const MAX_LENGTH: f64 = crate::solve::MAX_TARGET_COORDINATE;
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ModelError {
+    /// The text is not JSON of the file's shape (the parser's message: line, column and
+    /// what it expected, or the unknown or missing field).
     #[error("model file is not valid reachpose-model/1 JSON: {0}")]
     Parse(String),
+    /// The `format` field is not [`MODEL_FORMAT`].
     #[error("model format is {found:?}; expected {MODEL_FORMAT:?}")]
-    Format { found: String },
-    #[error("{what} name {name:?} is not an identifier ([A-Za-z_][A-Za-z0-9_]*)")]
-    BadName { what: &'static str, name: String },
-    #[error("duplicate {what} name {name:?}")]
-    DuplicateName { what: &'static str, name: String },
-    #[error("{field} is not a finite number ({value})")]
-    NonFinite { field: String, value: f64 },
-    #[error("{field} is {value:e} m, longer than any body ({MAX_LENGTH:e} m)")]
-    TooLong { field: String, value: f64 },
-    #[error("dof {dof:?}: lower limit {lower} is above upper limit {upper}")]
-    LimitsReversed { dof: String, lower: f64, upper: f64 },
-    #[error("dof {dof:?}: neutral {neutral} is outside its limits [{lower}, {upper}]")]
-    NeutralOutsideLimits {
-        dof: String,
-        neutral: f64,
-        lower: f64,
-        upper: f64,
+    Format {
+        /// The file's `format`.
+        found: String,
     },
-    #[error("dof {dof:?}: {field} is negative ({value}); weights must be >= 0")]
-    NegativeWeight {
-        dof: String,
-        field: &'static str,
+    /// A name is not an identifier (`[A-Za-z_][A-Za-z0-9_]*`).
+    #[error("{what} name {name:?} is not an identifier ([A-Za-z_][A-Za-z0-9_]*)")]
+    BadName {
+        /// `dof`, `frame` or `end-effector`.
+        what: &'static str,
+        /// The name.
+        name: String,
+    },
+    /// Two DOFs, frames or end-effectors share a name.
+    #[error("duplicate {what} name {name:?}")]
+    DuplicateName {
+        /// `dof`, `frame` or `end-effector`.
+        what: &'static str,
+        /// The name.
+        name: String,
+    },
+    /// A number is NaN or infinite.
+    #[error("{field} is not a finite number ({value})")]
+    NonFinite {
+        /// Where it is, e.g. `dof "elbow" field upper`.
+        field: String,
+        /// The number.
         value: f64,
     },
+    /// A length (`d`, `a`, a fixed translation, an effector point) beyond [`MAX_LENGTH`].
+    #[error("{field} is {value:e} m, longer than any body ({MAX_LENGTH:e} m)")]
+    TooLong {
+        /// Where it is, e.g. `frame "forearm" field a`.
+        field: String,
+        /// The length, metres.
+        value: f64,
+    },
+    /// A DOF's `lower` is above its `upper`.
+    #[error("dof {dof:?}: lower limit {lower} is above upper limit {upper}")]
+    LimitsReversed {
+        /// The DOF's name.
+        dof: String,
+        /// Its lower limit, radians.
+        lower: f64,
+        /// Its upper limit, radians.
+        upper: f64,
+    },
+    /// A DOF's `neutral` lies outside `[lower, upper]`.
+    #[error("dof {dof:?}: neutral {neutral} is outside its limits [{lower}, {upper}]")]
+    NeutralOutsideLimits {
+        /// The DOF's name.
+        dof: String,
+        /// Its neutral value, radians.
+        neutral: f64,
+        /// Its lower limit, radians.
+        lower: f64,
+        /// Its upper limit, radians.
+        upper: f64,
+    },
+    /// A weight of eq. 9 is negative.
+    #[error("dof {dof:?}: {field} is negative ({value}); weights must be >= 0")]
+    NegativeWeight {
+        /// The DOF's name.
+        dof: String,
+        /// `weight_neg` or `weight_pos`.
+        field: &'static str,
+        /// The weight.
+        value: f64,
+    },
+    /// A frame's `parent` names no frame.
     #[error("frame {frame:?}: parent {parent:?} is not a frame of the model")]
-    UnknownParent { frame: String, parent: String },
+    UnknownParent {
+        /// The frame's name.
+        frame: String,
+        /// The parent it names.
+        parent: String,
+    },
+    /// A frame's parent comes after it in `frames`.
     #[error(
         "frame {frame:?}: parent {parent:?} is listed after it (frames must be in topological order)"
     )]
-    ParentAfterChild { frame: String, parent: String },
+    ParentAfterChild {
+        /// The frame's name.
+        frame: String,
+        /// Its parent's name.
+        parent: String,
+    },
+    /// A frame's `dof` is not an index into `dofs`.
     #[error("frame {frame:?}: dof index {dof} is out of range (the model has {dof_count} dofs)")]
     DofOutOfRange {
+        /// The frame's name.
         frame: String,
+        /// The index it gives.
         dof: usize,
+        /// How many DOFs the file has.
         dof_count: usize,
     },
+    /// Two frames name the same DOF.
     #[error("dof {dof:?} is driven by two frames, {first:?} and {second:?}")]
     DofDrivenTwice {
+        /// The DOF's name.
         dof: String,
+        /// The first frame naming it.
         first: String,
+        /// The second.
         second: String,
     },
+    /// No frame names this DOF.
     #[error("dof {dof:?} is driven by no frame")]
-    DofUnused { dof: String },
+    DofUnused {
+        /// The DOF's name.
+        dof: String,
+    },
+    /// A `fixed` transform is not a rotation and a translation (within
+    /// [`RIGID_TOLERANCE`]).
     #[error("frame {frame:?}: fixed transform is not rigid: {reason}")]
-    FixedNotRigid { frame: String, reason: String },
+    FixedNotRigid {
+        /// The frame's name.
+        frame: String,
+        /// What is wrong with the matrix.
+        reason: String,
+    },
+    /// An end-effector's `frame` names no frame.
     #[error("end-effector {effector:?}: frame {frame:?} is not a frame of the model")]
-    UnknownEffectorFrame { effector: String, frame: String },
+    UnknownEffectorFrame {
+        /// The end-effector's name.
+        effector: String,
+        /// The frame it names.
+        frame: String,
+    },
+    /// The file has no DOFs, frames or end-effectors.
     #[error("the model has no {what}")]
-    Empty { what: &'static str },
+    Empty {
+        /// `dofs`, `frames` or `end_effectors`.
+        what: &'static str,
+    },
+    /// [`Model::builtin`] was given a name it does not know.
     #[error("unknown built-in model {name:?}; built-in models are {known}")]
-    UnknownBuiltin { name: String, known: String },
+    UnknownBuiltin {
+        /// The name asked for.
+        name: String,
+        /// The built-in names, comma-separated.
+        known: String,
+    },
 }
 
 // ---------------------------------------------------------------------------------------
@@ -93,15 +187,53 @@ pub enum ModelError {
 // ---------------------------------------------------------------------------------------
 
 /// A `reachpose-model/1` file as written on disk. [`Model::compile`] validates it.
+///
+/// It is also how a model is built in code:
+///
+/// ```
+/// use reachpose::model::{DofSpec, EffectorSpec, FrameSpec, MODEL_FORMAT, ModelFile};
+/// use reachpose::{Model, Problem, SolveOptions, Status, solve};
+///
+/// let joint = |name: &str| DofSpec {
+///     name: name.into(), lower: -2.0, upper: 2.0, neutral: 0.0,
+///     weight_neg: 1.0, weight_pos: 1.0,
+/// };
+/// let link = |name: &str, parent: Option<&str>, dof: usize| FrameSpec {
+///     name: name.into(), parent: parent.map(Into::into), fixed: None,
+///     theta: 0.0, d: 0.0, a: 0.3, alpha: 0.0, dof: Some(dof),
+/// };
+/// let file = ModelFile {
+///     format: MODEL_FORMAT.into(),
+///     name: "planar_arm".into(),
+///     description: "two 30 cm links turning about z".into(),
+///     dofs: vec![joint("shoulder"), joint("elbow")],
+///     frames: vec![link("upper_arm", None, 0), link("forearm", Some("upper_arm"), 1)],
+///     end_effectors: vec![EffectorSpec {
+///         name: "hand".into(), frame: "forearm".into(), point: [0.0; 3],
+///     }],
+/// };
+/// let model = Model::compile(&file)?;
+/// let hand = model.effector_index("hand").unwrap();
+/// let problem = Problem::new().with_target(hand, [0.3, 0.3, 0.0]);
+/// let solution = solve(&model, &problem, &SolveOptions::default())?;
+/// assert_eq!(solution.status, Status::Converged);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelFile {
+    /// Always [`MODEL_FORMAT`].
     pub format: String,
+    /// The model's name (free text).
     pub name: String,
+    /// Free text: sources of the anthropometry, percentile, ... (optional in the file).
     #[serde(default)]
     pub description: String,
+    /// The generalized coordinates, in DOF order (index 0 is the paper's q1).
     pub dofs: Vec<DofSpec>,
+    /// The frames, each after its parent.
     pub frames: Vec<FrameSpec>,
+    /// The points that can be given targets.
     pub end_effectors: Vec<EffectorSpec>,
 }
 
@@ -109,6 +241,7 @@ pub struct ModelFile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DofSpec {
+    /// An identifier, unique among the DOFs.
     pub name: String,
     /// Radians.
     pub lower: f64,
@@ -126,6 +259,7 @@ pub struct DofSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FrameSpec {
+    /// An identifier, unique among the frames.
     pub name: String,
     /// `None`: the global frame 0.
     #[serde(default)]
@@ -150,7 +284,9 @@ pub struct FrameSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EffectorSpec {
+    /// An identifier, unique among the end-effectors.
     pub name: String,
+    /// The name of the frame the point is fixed in.
     pub frame: String,
     /// Metres, in the frame's coordinates.
     pub point: [f64; 3],
@@ -163,11 +299,17 @@ pub struct EffectorSpec {
 /// A generalized coordinate of a compiled model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dof {
+    /// Its name (an identifier).
     pub name: String,
+    /// Lower limit, radians.
     pub lower: f64,
+    /// Upper limit, radians.
     pub upper: f64,
+    /// Neutral value, radians (within the limits).
     pub neutral: f64,
+    /// Weight of eq. 9 where q - neutral < 0.
     pub weight_neg: f64,
+    /// Weight of eq. 9 where q - neutral > 0.
     pub weight_pos: f64,
     /// The frame whose joint this DOF is.
     pub frame: usize,
@@ -176,9 +318,13 @@ pub struct Dof {
 /// The four Denavit-Hartenberg parameters of a frame (paper eq. 2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dh {
+    /// Radians, about z of the previous frame (the joint value adds to it).
     pub theta: f64,
+    /// Metres, along z of the previous frame.
     pub d: f64,
+    /// Metres, along x of this frame.
     pub a: f64,
+    /// Radians, about x of this frame.
     pub alpha: f64,
 }
 
@@ -200,12 +346,15 @@ impl Dh {
 /// A frame of a compiled model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
+    /// Its name (an identifier).
     pub name: String,
     /// `None`: the global frame 0. Always a lower index than this frame.
     pub parent: Option<usize>,
     /// The fixed transform from the parent frame to this frame's joint (identity if absent).
     pub fixed: IsometryMatrix3<f64>,
+    /// Its Denavit-Hartenberg parameters.
     pub dh: Dh,
+    /// The index of the DOF that turns this frame's joint; `None` for a jointless frame.
     pub dof: Option<usize>,
     /// The DH transform's constant part, precomputed for forward kinematics.
     pub(crate) dh_tail: IsometryMatrix3<f64>,
@@ -218,8 +367,11 @@ pub struct Frame {
 /// An end-effector of a compiled model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Effector {
+    /// Its name (an identifier).
     pub name: String,
+    /// The index of the frame the point is fixed in.
     pub frame: usize,
+    /// The point, metres, in that frame's coordinates.
     pub point: Vector3<f64>,
     /// The DOFs that move this effector (those of the frame and its ancestors), in
     /// increasing order: the effector's Jacobian is zero elsewhere.
@@ -545,27 +697,36 @@ impl Model {
         serde_json::to_string_pretty(&self.to_file()).expect("a model file always serializes")
     }
 
+    /// The model's name (the file's `name`).
     pub fn name(&self) -> &str {
         &self.name
     }
+    /// The file's free-text `description`.
     pub fn description(&self) -> &str {
         &self.description
     }
+    /// The DOFs, in DOF order (the order of a posture's values).
     pub fn dofs(&self) -> &[Dof] {
         &self.dofs
     }
+    /// The frames, each after its parent.
     pub fn frames(&self) -> &[Frame] {
         &self.frames
     }
+    /// The end-effectors; [`Problem::with_target`](crate::Problem::with_target) takes an
+    /// index into this slice.
     pub fn effectors(&self) -> &[Effector] {
         &self.effectors
     }
+    /// How many DOFs (the length of a posture).
     pub fn dof_count(&self) -> usize {
         self.dofs.len()
     }
+    /// How many frames.
     pub fn frame_count(&self) -> usize {
         self.frames.len()
     }
+    /// How many end-effectors.
     pub fn effector_count(&self) -> usize {
         self.effectors.len()
     }
@@ -611,7 +772,7 @@ pub(crate) fn rotation_z(angle: f64) -> IsometryMatrix3<f64> {
     )
 }
 
-/// Converts a rigid transform to row-major rows, as the file stores it.
+/// Converts a rigid transform to row-major rows, as the file stores `fixed`.
 pub fn rows_from_rigid(t: &IsometryMatrix3<f64>) -> [[f64; 4]; 4] {
     let m: Matrix4<f64> = t.to_homogeneous();
     std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))

@@ -6,6 +6,7 @@ use crate::solve::Problem;
 /// One of the paper's target sets.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetSet {
+    /// The set's number in the paper (1-3).
     pub number: usize,
     /// Right-hand target, centimetres.
     pub right_cm: [f64; 3],
@@ -28,7 +29,7 @@ impl TargetSet {
         self.problem_with_right_moved(right, left, [0.0; 3])
     }
     /// [`Self::problem`] with the right-hand target moved by `offset` (m); the warm-start
-    /// case the benchmarks and tests time is 1 cm up, `[0.0, 0.0, 0.01]`.
+    /// case the benchmarks and tests time is 1 cm forward (+z), `[0.0, 0.0, 0.01]`.
     pub fn problem_with_right_moved(&self, right: usize, left: usize, offset: [f64; 3]) -> Problem {
         let mut target = self.right();
         for (t, o) in target.iter_mut().zip(offset) {
@@ -59,6 +60,8 @@ pub const TARGET_SETS: [TargetSet; 3] = [
     },
 ];
 
-/// The paper's reported solve times (2.6 GHz Pentium 4), seconds.
+/// The paper's reported solve time of a dual-arm target set (30 DOFs, 2.6 GHz
+/// Pentium 4), seconds.
 pub const PAPER_DUAL_ARM_SECONDS: f64 = 0.15;
+/// The paper's reported solve time of a single-arm target (21 DOFs), seconds.
 pub const PAPER_SINGLE_ARM_SECONDS: f64 = 0.10;

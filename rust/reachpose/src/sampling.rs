@@ -31,6 +31,10 @@ impl Lcg {
 }
 
 /// Targets reachable by construction: the positions `effectors` have in posture `q`.
+///
+/// # Panics
+///
+/// If `q` is not a posture of `model` or an index in `effectors` is out of range.
 pub fn reachable_problem(model: &Model, q: &[f64], effectors: &[usize]) -> Problem {
     let positions = kinematics::effector_positions(model, q);
     effectors.iter().fold(Problem::new(), |p, &e| {

@@ -146,13 +146,22 @@ impl Default for SolveOptions {
 /// A target position for one end-effector, metres in frame 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {
+    /// Index into [`Model::effectors`].
     pub effector: usize,
+    /// Where the end-effector should be, metres in frame 0.
     pub position: Vector3<f64>,
 }
 
 /// What to solve: targets, an optional warm start, DOFs held still.
+///
+/// An end-effector without a target is free (a hand left to hang). What the builders
+/// are given is checked when the problem is solved ([`check_problem`]): an effector
+/// index out of range, two targets for one effector, a NaN, infinite or too distant
+/// coordinate, a start posture of the wrong length or with a NaN, a locked index out of
+/// range are each a [`SolveError`] naming what is wrong.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Problem {
+    /// One target per constrained end-effector, in any order.
     pub targets: Vec<Target>,
     /// Start posture (warm start); the neutral posture when `None`. Values outside the
     /// limits are clamped into them.
@@ -162,6 +171,7 @@ pub struct Problem {
 }
 
 impl Problem {
+    /// A problem with no targets (its answer is the neutral posture).
     pub fn new() -> Problem {
         Problem::default()
     }
@@ -184,10 +194,15 @@ impl Problem {
         });
         self
     }
+    /// Starts the solve from posture `q` (one value per DOF; clamped into the limits), a
+    /// warm start: the answer is then the local optimum nearest `q`, as for the next
+    /// frame of a motion (see also [`Solver::follow`]).
     pub fn with_initial(mut self, q: Vec<f64>) -> Problem {
         self.initial = Some(q);
         self
     }
+    /// Holds the DOFs with these indices at their starting value (the initial posture's,
+    /// or neutral). Replaces any DOFs locked before; an index may repeat.
     pub fn with_locked(mut self, dofs: Vec<usize>) -> Problem {
         self.locked = dofs;
         self
@@ -198,38 +213,77 @@ impl Problem {
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SolveError {
+    /// A target's effector index is not an index into [`Model::effectors`].
     #[error("end-effector index {index} is out of range (the model has {count})")]
-    UnknownEffector { index: usize, count: usize },
+    UnknownEffector {
+        /// The index given.
+        index: usize,
+        /// How many end-effectors the model has.
+        count: usize,
+    },
+    /// Two targets for one end-effector.
     #[error("two targets for end-effector {effector:?}")]
-    DuplicateTarget { effector: String },
+    DuplicateTarget {
+        /// The end-effector's name.
+        effector: String,
+    },
+    /// A target coordinate is NaN or infinite.
     #[error("target for {effector:?}: {axis} is not a finite number ({value})")]
     NonFiniteTarget {
+        /// The end-effector's name.
         effector: String,
+        /// `x`, `y` or `z`.
         axis: &'static str,
+        /// The coordinate.
         value: f64,
     },
+    /// A target coordinate beyond [`MAX_TARGET_COORDINATE`].
     #[error(
         "target for {effector:?}: {axis} = {value:e} m is farther out than any target can be \
          ({MAX_TARGET_COORDINATE:e} m)"
     )]
     TargetTooFar {
+        /// The end-effector's name.
         effector: String,
+        /// `x`, `y` or `z`.
         axis: &'static str,
+        /// The coordinate, metres.
         value: f64,
     },
+    /// The start posture does not have one value per DOF.
     #[error("initial posture has {found} values; the model has {expected} dofs")]
-    InitialLength { expected: usize, found: usize },
+    InitialLength {
+        /// The model's DOF count.
+        expected: usize,
+        /// The posture's length.
+        found: usize,
+    },
+    /// A value of the start posture is NaN or infinite.
     #[error("initial posture: dof {dof:?} is not a finite number ({value})")]
-    NonFiniteInitial { dof: String, value: f64 },
+    NonFiniteInitial {
+        /// The DOF's name.
+        dof: String,
+        /// Its value.
+        value: f64,
+    },
+    /// A locked index is not an index of the model's DOFs.
     #[error("locked dof index {index} is out of range (the model has {count} dofs)")]
-    UnknownDof { index: usize, count: usize },
+    UnknownDof {
+        /// The index given.
+        index: usize,
+        /// How many DOFs the model has.
+        count: usize,
+    },
+    /// `SolveOptions::tolerance` is NaN, infinite, zero or negative.
     #[error("tolerance must be a positive finite number of metres (got {0})")]
     BadTolerance(f64),
+    /// `SolveOptions::tolerance` is below [`MIN_TOLERANCE`].
     #[error(
         "tolerance {0:e} m is finer than double precision resolves at body scale (at least \
          {MIN_TOLERANCE:e} m)"
     )]
     ToleranceTooFine(f64),
+    /// `SolveOptions::starts` is 0.
     #[error("starts must be at least 1 (got 0)")]
     NoStarts,
     /// `SolveOptions::max_evaluations` is 0.
@@ -243,8 +297,11 @@ pub enum SolveError {
 /// The answer for one targeted end-effector.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EffectorResult {
+    /// Index into [`Model::effectors`].
     pub effector: usize,
+    /// The target, metres in frame 0.
     pub target: Vector3<f64>,
+    /// Where the end-effector is in posture `Solution::q` (its forward kinematics).
     pub reached: Vector3<f64>,
     /// Distance from `reached` to `target`, metres.
     pub error: f64,
@@ -253,7 +310,10 @@ pub struct EffectorResult {
 /// A predicted posture.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Solution {
+    /// What kind of answer this is.
     pub status: Status,
+    /// The posture, one value per DOF (radians), within the limits; locked DOFs at their
+    /// starting value. For `unreachable`, the closest posture.
     pub q: Vec<f64>,
     /// Joint displacement (eq. 9) at `q`.
     pub objective: f64,
@@ -264,6 +324,7 @@ pub struct Solution {
     pub iterations: usize,
     /// Forward-kinematics evaluations, over all phases.
     pub evaluations: usize,
+    /// Wall-clock time of the solve, microseconds.
     pub solve_time_us: f64,
     /// Why the solver stopped early (`not_converged`), or what else happened.
     pub message: Option<String>,
@@ -310,6 +371,13 @@ impl KktReport {
 pub const AT_LIMIT: f64 = 1e-7;
 
 /// The KKT residuals of posture `q` for `problem` (see [`KktReport`]).
+///
+/// # Panics
+///
+/// If `q` is not a posture of `model` or a target's effector index is out of range
+/// ([`check_posture`](crate::kinematics::check_posture) and [`check_problem`] say so
+/// without panicking), or `ws` is not sized for `model`.
+#[track_caller]
 pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[f64]) -> KktReport {
     forward_kinematics(model, ws, q);
     effector_jacobians(model, ws);
@@ -374,6 +442,26 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
 }
 
 /// Solves `problem` on `model` (allocates a [`Solver`]; keep one for repeated solves).
+///
+/// Bad input (see [`check_problem`]) is an error, never a status: `Ok` is an answer,
+/// `converged`, `unreachable` (the closest posture) or `not_converged` (with a message).
+///
+/// ```
+/// use reachpose::{Model, Problem, SolveOptions, Status, solve};
+///
+/// let model = Model::default_model();
+/// let right = model.effector_index("right_hand").unwrap();
+/// // Two metres out: the closest posture, and how far the hand misses.
+/// let far = Problem::new().with_target(right, [-2.0, 0.0, 0.0]);
+/// let solution = solve(&model, &far, &SolveOptions::default())?;
+/// assert_eq!(solution.status, Status::Unreachable);
+/// assert!(solution.effectors[0].error > 1.0);
+/// // A NaN is bad input, an error naming it.
+/// let bad = Problem::new().with_target(right, [f64::NAN, 0.0, 0.0]);
+/// let error = solve(&model, &bad, &SolveOptions::default()).unwrap_err();
+/// assert!(error.to_string().contains("right_hand"));
+/// # Ok::<(), reachpose::SolveError>(())
+/// ```
 pub fn solve(
     model: &Model,
     problem: &Problem,
@@ -441,6 +529,8 @@ const CONSTRAINT_SCALE: f64 = 100.0;
 const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
 
 impl<'m> Solver<'m> {
+    /// A solver for `model`, with scratch sized for it. A solver answers for its model
+    /// only; solves on another model need a solver of their own.
     pub fn new(model: &'m Model) -> Solver<'m> {
         Solver {
             model,
@@ -448,11 +538,12 @@ impl<'m> Solver<'m> {
         }
     }
 
+    /// The model this solver answers for.
     pub fn model(&self) -> &'m Model {
         self.model
     }
 
-    /// Solves one problem.
+    /// Solves one problem (see [`solve()`]); the scratch is reused from solve to solve.
     pub fn solve(
         &mut self,
         problem: &Problem,
@@ -572,6 +663,10 @@ impl<'m> Solver<'m> {
     }
 
     /// The KKT residuals of `q` for `problem` (see [`kkt_residuals`]).
+    ///
+    /// # Panics
+    ///
+    /// As [`kkt_residuals`].
     pub fn kkt(&mut self, problem: &Problem, q: &[f64]) -> KktReport {
         kkt_residuals(self.model, &mut self.workspace, problem, q)
     }
@@ -584,6 +679,12 @@ pub const MAX_TARGET_COORDINATE: f64 = 1e6;
 
 /// The checks a solve makes of its input before solving, on their own: a caller with many
 /// problems (a batch) can refuse bad input before it solves or writes any answer.
+///
+/// The options: a tolerance that is positive, finite and at least [`MIN_TOLERANCE`];
+/// `starts` and `max_evaluations` at least 1; a positive `kkt_tolerance`. The problem:
+/// effector indices in range, one target per effector, finite coordinates within
+/// [`MAX_TARGET_COORDINATE`], a start posture of finite values, one per DOF, locked
+/// indices in range.
 pub fn check_problem(
     model: &Model,
     problem: &Problem,
