@@ -17,8 +17,11 @@ from mathutils import Vector
 VIEWS = {
     # From the passenger seat, a little ahead: the driver's right side and both hands.
     "side": ((-1.35, 1.05, 0.85), (0.0, 0.62, 0.22)),
-    # From the windscreen, looking back at the driver.
-    "front": ((0.05, 1.0, 1.75), (0.0, 0.6, 0.2)),
+    # From the windscreen, just above the dashboard's front edge (z 1.06, top y 0.85) and
+    # below the roof (y 1.285), looking back at the driver's head, torso and both hands on
+    # the wheel. (The eye used to be at (0.05, 1.0, 1.75), below the line from the
+    # dashboard's top to the driver: the dashboard hid both hands and the wheel the chest.)
+    "front": ((0.0, 1.22, 1.2), (0.0, 0.8, 0.2)),
 }
 
 
@@ -28,7 +31,9 @@ def gltf_to_blender(p: tuple[float, float, float]) -> Vector:
     return Vector((x, -z, y))
 
 
-def render(scene_path: Path, out_path: Path, width: int, height: int, view: str) -> None:
+def setup(scene_path: Path, width: int, height: int, view: str):
+    """A fresh Blender with the scene imported and the view's camera and render settings;
+    returns the camera."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.gltf(filepath=str(scene_path))
     scene = bpy.context.scene
@@ -48,7 +53,12 @@ def render(scene_path: Path, out_path: Path, width: int, height: int, view: str)
     scene.render.resolution_y = height
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = str(out_path)
+    return camera
+
+
+def render(scene_path: Path, out_path: Path, width: int, height: int, view: str) -> None:
+    setup(scene_path, width, height, view)
+    bpy.context.scene.render.filepath = str(out_path)
     bpy.ops.render.render(write_still=True)
 
 
