@@ -52,22 +52,62 @@ for _ in ("right_hand", "left_hand"):
     bpy.context.active_object.color = (0.9, 0.1, 0.1, 1.0)
     spheres.append(bpy.context.active_object)
 
+body = next(child for child in human.children if child.type == "MESH")
+shown = [(label, result, frame) for label, result in (("cold", cold), ("follow=True", follow)) for frame in (k - 1, k)]
+
+
+def pose(result, frame) -> None:
+    rig_module.apply_pose(human, compiled, result["q"][frame])
+    for sphere, point in zip(spheres, (right[frame], left[frame])):
+        sphere.location = session.model_to_world(human, point)
+    bpy.context.view_layer.update()
+
+
+def shown_points() -> np.ndarray:
+    """World points of the posed body and the target spheres, for every picture."""
+    points = []
+    for _label, result, frame in shown:
+        pose(result, frame)
+        evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mesh = evaluated.to_mesh()
+        co = np.empty(3 * len(mesh.vertices))
+        mesh.vertices.foreach_get("co", co)
+        m = np.array(evaluated.matrix_world)
+        points.append(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
+        evaluated.to_mesh_clear()
+        points += [np.array(sphere.location) + 0.03 * np.array(c) for sphere in spheres for c in np.ndindex(3, 3, 3)]
+    return np.vstack([np.atleast_2d(p) for p in points])
+
+
+def fit_camera(points: np.ndarray, margin: float = 0.9) -> None:
+    """Moves the camera along its view axis (same direction) until every point is inside
+    `margin` of the half-frame (the whole figure: the camera had cut the legs off)."""
+    rotation = np.array(camera.matrix_world)[:3, :3]
+    rotation /= np.linalg.norm(rotation, axis=0)
+    right_axis, up_axis, forward = rotation[:, 0], rotation[:, 1], -rotation[:, 2]
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    v = points - centre
+    x, y, z = v @ right_axis, v @ up_axis, v @ forward
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    half = camera.data.sensor_width / 2 / camera.data.lens  # AUTO sensor fit: the longer side
+    tx, ty = (half, half * h / w) if w >= h else (half * w / h, half)
+    distance = max(float(np.max(np.abs(x) / (tx * margin) - z)), float(np.max(np.abs(y) / (ty * margin) - z)))
+    camera.location = Vector(centre - forward * distance)
+    bpy.context.view_layer.update()
+
+
+fit_camera(shown_points())
 pictures = []
-for label, result in (("cold", cold), ("follow=True", follow)):
-    for frame in (k - 1, k):
-        rig_module.apply_pose(human, compiled, result["q"][frame])
-        for sphere, point in zip(spheres, (right[frame], left[frame])):
-            sphere.location = session.model_to_world(human, point)
-        path = out.with_name(f"{out.stem}_{len(pictures)}.png")
-        scene.render.filepath = str(path)
-        bpy.ops.render.render(write_still=True)
-        picture = Image.open(path).convert("RGB")
-        path.unlink()
-        step = np.abs(result["q"][frame] - result["q"][frame - 1]).max()
-        ImageDraw.Draw(picture).text(
-            (8, 8), f"{label}, frame {frame}: {step:.3f} rad from the last", fill=(0, 0, 0)
-        )
-        pictures.append(picture)
+for label, result, frame in shown:
+    pose(result, frame)
+    path = out.with_name(f"{out.stem}_{len(pictures)}.png")
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    picture = Image.open(path).convert("RGB")
+    path.unlink()
+    step = np.abs(result["q"][frame] - result["q"][frame - 1]).max()
+    ImageDraw.Draw(picture).text((8, 8), f"{label}, frame {frame}: {step:.3f} rad from the last", fill=(0, 0, 0))
+    pictures.append(picture)
 width, height = pictures[0].size
 sheet = Image.new("RGB", (2 * width, 2 * height), "white")
 for i, picture in enumerate(pictures):
