@@ -128,8 +128,11 @@ const SNAP: f64 = 1e-12;
 /// crosses alone: beyond it (a tolerance of a few millimetres) that step's linearised
 /// hands leave the ball and it is refused, so `Context::widen_into_ball` takes rounds.
 const SETTLE_RADIUS: f64 = 1e-3;
-/// At most this many rounds of `Context::widen_into_ball`.
+/// At most this many rounds of `Context::widen_into_ball`, of the descent after them,
+/// and rounds of that descent taken back in a row.
 const BALL_ROUNDS: usize = 30;
+const BALL_DESCENT_ROUNDS: usize = 30;
+const BALL_REFUSALS: usize = 4;
 /// Designed cold starts (see `Context::designed_start`): every combination of the two
 /// hands' chains with their straightening DOFs (elbows) straight or bent.
 const DESIGNED_STARTS: usize = 4;

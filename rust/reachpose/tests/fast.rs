@@ -766,3 +766,42 @@ fn a_wide_tolerance_is_the_papers_ball() {
         );
     }
 }
+
+#[test]
+fn a_ball_of_decimetres_is_the_papers_ball_too() {
+    // On balls of 20 to 50 cm radius the aims' direction turns far from where the hand is
+    // first pulled, and the rounds that bisect distance and direction stopped short: at a
+    // 0.5 m tolerance the answer was 2.9 times the reference's objective, and higher than
+    // at 0.4 m. A wider tolerance must never answer higher.
+    let model = Model::default_model();
+    let (right, _) = hands(&model);
+    let problem = Problem::new().with_target(right, [-0.3, 0.1, 0.35]);
+    let mut solver = Solver::new(&model);
+    let mut narrower = f64::INFINITY;
+    for tolerance in [0.3, 0.4, 0.5, 0.6, 1.0] {
+        let options = |solver| SolveOptions {
+            solver,
+            tolerance,
+            ..Default::default()
+        };
+        let fast = solver.solve(&problem, &options(SolverKind::Fast)).unwrap();
+        let reference = solver
+            .solve(&problem, &options(SolverKind::Reference))
+            .unwrap();
+        assert_eq!(
+            fast.status,
+            Status::Converged,
+            "{tolerance}: {:?}",
+            fast.message
+        );
+        assert!(fast.max_error() <= tolerance);
+        assert!(
+            fast.objective <= reference.objective * (1.0 + 1e-3) + 1e-6,
+            "tolerance {tolerance}: fast {} against the reference's {}",
+            fast.objective,
+            reference.objective
+        );
+        assert!(fast.objective <= narrower, "tolerance {tolerance}");
+        narrower = fast.objective;
+    }
+}

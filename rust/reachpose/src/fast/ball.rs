@@ -1,12 +1,18 @@
 //! The move of a converged answer into the paper's tolerance balls
 //! (`Context::settle_into_ball`, one QP step for the default tolerance) and, for a wide
 //! tolerance, the rounds of SQP runs aimed at points of the balls
-//! (`Context::widen_into_ball`, each hand's aim a [`BallAim`]).
+//! (`Context::widen_into_ball`, each hand's aim a [`BallAim`], and the descent after them,
+//! `Context::descend_in_ball`).
 
 use nalgebra::Vector3;
 
-use super::{BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION, SETTLE_RADIUS, SqpEnd, qp::QpData};
+use super::qp;
+use super::{
+    BALL_DESCENT_ROUNDS, BALL_REFUSALS, BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION,
+    SETTLE_RADIUS, SqpEnd, qp::QpData,
+};
 use crate::kinematics::{effector_jacobians, forward_kinematics};
+use crate::measure::weight_at;
 
 /// One hand's aim in [`Context::widen_into_ball`]: a point at distance `at` from its
 /// target along `direction` (where the hand is), and the next round's.
@@ -20,6 +26,11 @@ pub(super) struct BallAim {
     /// pulled inward (its optimum lies between).
     outward: f64,
     inward: Option<f64>,
+    /// Where the hand is held in `Context::descend_in_ball`, and where the pulls move it.
+    hand: Vector3<f64>,
+    moving: Vector3<f64>,
+    /// The ball's outward normal at the hand when it is on its ball, pulled outward.
+    across: Option<Vector3<f64>>,
 }
 
 impl BallAim {
@@ -38,6 +49,9 @@ impl BallAim {
             reach: at,
             outward: 0.0,
             inward: None,
+            hand: Vector3::zeros(),
+            moving: Vector3::zeros(),
+            across: None,
         }
     }
 
@@ -64,6 +78,14 @@ impl BallAim {
             Some(inward) => 0.5 * (self.outward + inward.max(self.outward)),
             None => (2.0 * self.at).max(2.0 * SETTLE_RADIUS).min(radius),
         };
+    }
+
+    /// `v` without its component along the radius, when the hand moves along its ball.
+    fn across_radius(&self, v: Vector3<f64>) -> Vector3<f64> {
+        match self.across {
+            Some(normal) => v - normal * v.dot(&normal),
+            None => v,
+        }
     }
 
     /// The round held: the hand is at the aim.
@@ -145,7 +167,11 @@ impl Context<'_> {
     /// out (twice as far, up to the ball) or, once a hand was pulled inward, by
     /// bisection, until the aims stop moving. A round that does not converge, leaves the
     /// tolerance or does not lower the objective is taken back, and the next one steps
-    /// half as far.
+    /// half as far. On a ball of decimetres these rounds can stop well short (the
+    /// direction turns far, and distance and direction are bisected apart), so a
+    /// projected descent on the aims goes on from where they end (`descend_in_ball`;
+    /// alone, it missed the reference's answer for a target beyond reach within its
+    /// ball).
     /// (The hand equations x = t, the fast solver's statement, are the paper's squared
     /// distance as eps -> 0; a wide ball is the paper's constraint itself, and its centre
     /// is not its optimum.)
@@ -207,8 +233,129 @@ impl Context<'_> {
                 turn *= 0.5;
             }
         }
+        self.scratch.ball_aims = aims;
+        self.descend_in_ball(q, &mut start, objective, radius);
         self.aim_at_targets();
         self.scratch.spare = start;
+    }
+
+    /// Projected gradient steps on the aims, from where the rounds above left them (on a
+    /// wide ball those can stop far from the optimum: each aim's direction and distance
+    /// are bisected apart). The objective's least value with the hands held at given
+    /// points is a smooth function of the points, its gradient minus the hands' pulls.
+    /// Each round moves every aim where a steepest-descent step of the posture under those
+    /// pulls would move its hand, J D^-1 J' pull (D the objective's diagonal Hessian, the
+    /// DOFs on a limit held; in the joints' metric, since a plain gradient step zig-zags
+    /// between stiff and soft directions of the arm), times `stride`, back onto its ball,
+    /// and runs the SQP there; a round that holds doubles the stride, one taken back
+    /// quarters it.
+    fn descend_in_ball(
+        &mut self,
+        q: &mut [f64],
+        start: &mut [f64],
+        mut objective: f64,
+        radius: f64,
+    ) {
+        let nf = self.free.len();
+        forward_kinematics(self.model, self.ws, q);
+        let mut aims = std::mem::take(&mut self.scratch.ball_aims);
+        for (aim, t) in aims.iter_mut().zip(self.targets) {
+            aim.hand = *self.ws.effector_position(t.effector);
+        }
+        let mut stride = 0.0;
+        let mut refused = 0;
+        for _ in 0..BALL_DESCENT_ROUNDS {
+            self.evaluate(q);
+            effector_jacobians(self.model, self.ws);
+            // The pulls, the Jacobian rows (`kkt_rows`) and those over the DOFs off their
+            // limits (`scaled_rows`).
+            if !self.kkt_holds_within(q, self.options.kkt_tolerance, false) {
+                break;
+            }
+            let s = &mut *self.scratch;
+            // A hand on its ball and pulled outward moves along the ball only: its pull and
+            // its move are taken across the radius (then the move is a descent direction
+            // on the ball, T P T pull with T those projections).
+            for ((t, target), aim) in self.targets.iter().enumerate().zip(aims.iter_mut()) {
+                let pull = Vector3::new(
+                    s.multipliers_kkt[3 * t],
+                    s.multipliers_kkt[3 * t + 1],
+                    s.multipliers_kkt[3 * t + 2],
+                );
+                let offset = aim.hand - target.position;
+                let distance = offset.norm();
+                aim.across = None;
+                if distance >= (1.0 - 1e-6) * radius {
+                    let normal = offset / distance;
+                    if pull.dot(&normal) > 0.0 {
+                        aim.across = Some(normal);
+                    }
+                }
+                aim.moving = aim.across_radius(pull);
+            }
+            // The posture's step D^-1 J_F' pull, into `correction`.
+            for (a, &i) in self.free.iter().enumerate() {
+                let mut value = 0.0;
+                for (t, aim) in aims.iter().enumerate() {
+                    for axis in 0..3 {
+                        value += s.scaled_rows[(3 * t + axis) * nf + a] * aim.moving[axis];
+                    }
+                }
+                s.correction[a] = value / (2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6));
+            }
+            let mut largest: f64 = 0.0;
+            for (t, aim) in aims.iter_mut().enumerate() {
+                let mut moving = Vector3::zeros();
+                for axis in 0..3 {
+                    let row = &s.scaled_rows[(3 * t + axis) * nf..(3 * t + axis + 1) * nf];
+                    moving[axis] = qp::dot(row, &s.correction[..nf]);
+                }
+                aim.moving = aim.across_radius(moving);
+                largest = largest.max(aim.moving.norm());
+            }
+            if !(largest > 1e-12 && largest.is_finite()) {
+                break;
+            }
+            if stride == 0.0 {
+                stride = 2.0 * SETTLE_RADIUS / largest;
+            }
+            let mut moved: f64 = 0.0;
+            for ((t, target), aim) in self.targets.iter().enumerate().zip(&aims) {
+                let offset = aim.hand + stride * aim.moving - target.position;
+                let distance = offset.norm();
+                s.goals[t] = if distance > radius {
+                    target.position + offset * (radius / distance)
+                } else {
+                    target.position + offset
+                };
+                moved = moved.max((s.goals[t] - aim.hand).norm());
+            }
+            if moved <= 1e-4 * radius {
+                break;
+            }
+            start.copy_from_slice(q);
+            self.settle = false;
+            let converged = matches!(self.sqp_run(q), SqpEnd::Converged);
+            self.settle = true;
+            let lower = crate::measure::joint_displacement(self.model, q);
+            forward_kinematics(self.model, self.ws, q);
+            let within = self.largest_target_miss() <= self.options.tolerance;
+            if converged && lower < objective && within {
+                objective = lower;
+                for (aim, goal) in aims.iter_mut().zip(&self.scratch.goals) {
+                    aim.hand = *goal;
+                }
+                stride *= 2.0;
+                refused = 0;
+            } else {
+                q.copy_from_slice(start);
+                refused += 1;
+                if refused > BALL_REFUSALS {
+                    break;
+                }
+                stride *= 0.25;
+            }
+        }
         self.scratch.ball_aims = aims;
     }
 }
