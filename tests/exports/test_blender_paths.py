@@ -89,13 +89,9 @@ def test_engine_gltf_in_blender_is_the_addons_posture(paths):
     assert paths["gltf"] is not None and paths["gltf"] < SAME, paths
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine (rust/reachpose-export, reported): a single posture's SkelAnimation has "
-    "default values only; Blender 5.0's USD importer reads time samples only, so the body "
-    "imports in the bind (neutral) pose. Writing the posture as a time sample at 0 too fixes it.",
-)
 def test_engine_usd_of_one_posture_in_blender_is_the_addons_posture(paths):
+    # A single posture is a time sample at 0 besides the default: Blender 5.0's USD
+    # importer reads only time samples (from the default alone, the bind pose).
     assert paths["usd"] is not None and paths["usd"] < SAME, paths
 
 

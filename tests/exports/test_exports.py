@@ -216,9 +216,10 @@ def test_usd_joints_equal_fk_at_every_time_sample(single, batch, paper, out):
                 # USD matrices are row-vector: transpose to compare.
                 got = np.array(transforms[names.index(name)]).T
                 assert np.abs(got - expected).max() < 1e-5, (path.name, time, name)
-        if len(rows) == 1:
-            animation = UsdSkel.Animation(stage.GetPrimAtPath("/Human/Skeleton/Postures"))
-            assert animation.GetRotationsAttr().GetNumTimeSamples() == 0
+        # A time sample per row, a single posture's too (Blender's importer reads only
+        # time samples).
+        animation = UsdSkel.Animation(stage.GetPrimAtPath("/Human/Skeleton/Postures"))
+        assert animation.GetRotationsAttr().GetNumTimeSamples() == len(rows)
         # The body mesh is bound to the skeleton, every vertex with one influence.
         bindings = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
         assert len(bindings) == 1

@@ -175,17 +175,16 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
 
 /// The lines of attribute `declaration` (type and name) holding `values[k]` at time k,
 /// each line indented by `indent`. The first value is also the attribute's default, so a
-/// viewer that plays no animation (or reads the default time) shows the first row; a
-/// single posture is held in the default alone.
+/// viewer that plays no animation (or reads the default time) shows the first row. A
+/// single posture is a time sample too: Blender's USD importer reads only time samples
+/// (from the default alone it imported the bind pose).
 fn held(declaration: &str, values: &[String], indent: &str) -> String {
     let mut lines = format!("{indent}{declaration} = {}\n", values[0]);
-    if values.len() > 1 {
-        lines += &format!("{indent}{declaration}.timeSamples = {{\n");
-        for (k, value) in values.iter().enumerate() {
-            lines += &format!("{indent}    {k}: {value},\n");
-        }
-        lines += &format!("{indent}}}\n");
+    lines += &format!("{indent}{declaration}.timeSamples = {{\n");
+    for (k, value) in values.iter().enumerate() {
+        lines += &format!("{indent}    {k}: {value},\n");
     }
+    lines += &format!("{indent}}}\n");
     lines
 }
 
