@@ -95,17 +95,15 @@ def test_engine_usd_of_one_posture_in_blender_is_the_addons_posture(paths):
     assert paths["usd"] is not None and paths["usd"] < SAME, paths
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine (reported): the seated legs of body_mesh reach 0.542 m below frame 0 "
-    "(m50), the cabin's seat node is 0.370 m above its floor: the feet go 17 cm through it.",
-)
-def test_seated_feet_stay_above_the_cabin_floor():
+@pytest.mark.parametrize("body", ["m50", "f05", "m95"])
+def test_seated_feet_stay_above_the_cabin_floor(body):
+    # The seated legs are a driver's (shanks forward and down): hung straight down they
+    # went 10 to 20 cm through the cabin's floor.
     import pygltflib  # noqa: PLC0415
     import numpy as np  # noqa: PLC0415
     import reachpose  # noqa: PLC0415
 
     gltf = pygltflib.GLTF2().load(str(CABIN))
     seat = next(n for n in gltf.nodes if n.name == "seat")
-    lowest = np.array(reachpose.Model.default().body_mesh(posture="seated")["positions"])[:, 1].min()
-    assert seat.translation[1] + lowest > -0.01  # the floor's top is at y = 0
+    lowest = np.array(reachpose.Model.builtin(body).body_mesh(posture="seated")["positions"])[:, 1].min()
+    assert -0.01 < seat.translation[1] + lowest < 0.1  # the floor's top is at y = 0

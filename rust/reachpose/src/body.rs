@@ -20,7 +20,10 @@ pub enum BodyPosture {
     /// Legs straight down (the default).
     #[default]
     Standing,
-    /// Thighs forward, shanks down: a driver's or an office chair's posture.
+    /// A driver's: thighs forward, shanks forward and down, feet on pedals; the heels
+    /// 0.19 of stature below the hips, so that the feet rest on a car's floor with the
+    /// H-point (the hip) about 0.3 m above it (a chair's seat is higher: there they
+    /// reach forward above the floor).
     Seated,
 }
 
@@ -298,11 +301,16 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
                 (knee, knee - Vector3::y() * 0.246 * h)
             }
             BodyPosture::Seated => {
+                // The shank 35 degrees below the horizontal (sin 0.574, cos 0.819).
                 let knee = hip + Vector3::new(0.0, 0.02 * h, 0.245 * h);
-                (knee, knee - Vector3::y() * 0.246 * h)
+                (knee, knee + Vector3::new(0.0, -0.574, 0.819) * 0.246 * h)
             }
         };
-        let toe = ankle + Vector3::new(0.0, -0.02 * h, 0.12 * h);
+        let toe = match posture {
+            BodyPosture::Standing => ankle + Vector3::new(0.0, -0.02 * h, 0.12 * h),
+            // On a pedal: the foot tipped up.
+            BodyPosture::Seated => ankle + Vector3::new(0.0, 0.03 * h, 0.115 * h),
+        };
         mesh.add_capsule(format!("{side}_thigh"), None, hip, knee, 0.075 * scale);
         mesh.add_capsule(format!("{side}_shank"), None, knee, ankle, 0.055 * scale);
         mesh.add_capsule(format!("{side}_foot"), None, ankle, toe, 0.04 * scale);

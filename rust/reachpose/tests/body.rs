@@ -121,6 +121,12 @@ fn a_standing_body_reaches_the_floor_and_a_seated_one_does_not() {
     let standing = lowest(BodyPosture::Standing);
     assert!((-1.08..-0.92).contains(&standing), "{standing}");
     assert!(lowest(BodyPosture::Seated) > standing + 0.3);
+    // Seated as a driver: the feet on a car's floor, about 0.3 m below the H-point (the
+    // hip joint, 0.04 of stature below frame 0); the shanks hung straight down had put
+    // them 17 cm through the shipped cabin's floor.
+    let hip = -0.04 * 1.756;
+    let heels = lowest(BodyPosture::Seated) - hip;
+    assert!((-0.30..-0.24).contains(&heels), "{heels}");
     // And the head is the highest part, about 0.43 of stature above frame 0.
     let mesh = body_mesh(&model, BodyPosture::Standing);
     let highest = mesh.positions.iter().map(|p| p[1]).fold(f64::MIN, f64::max);
