@@ -611,7 +611,7 @@ impl Context<'_> {
         debug_assert!(reached);
         q.copy_from_slice(&self.scratch.spare);
         let message = format!(
-            "the targets are reachable but the solver did not reach them (first run: {first_stop})"
+            "the posture reaches the targets but no run converged to an optimum (first run: {first_stop})"
         );
         self.finish(Status::NotConverged, q, Some(message))
     }

@@ -1064,8 +1064,9 @@ impl<'e> Phases<'e> {
                 return self.polish(q, restart_stop);
             }
             stop = restart_stop;
-            let message =
-                format!("the targets are reachable but the solver did not reach them ({stop})");
+            let message = format!(
+                "the posture reaches the targets but the solver converged to no optimum ({stop})"
+            );
             return self.outcome(Status::NotConverged, closest, Some(message));
         }
         let least = {
