@@ -128,6 +128,9 @@ const SNAP: f64 = 1e-12;
 /// crosses alone: beyond it (a tolerance of a few millimetres) that step's linearised
 /// hands leave the ball and it is refused, so `Context::widen_into_ball` takes rounds.
 const SETTLE_RADIUS: f64 = 1e-3;
+/// How far (a fraction of the aim's radius, per coordinate) that step may leave a hand
+/// from its aim before a second-order correction puts it back.
+const SETTLE_SLACK: f64 = 0.1;
 /// At most this many rounds of `Context::widen_into_ball`, of the descent after them,
 /// and rounds of that descent taken back in a row.
 const BALL_ROUNDS: usize = 30;

@@ -244,7 +244,13 @@ fn random_reachable_targets_converge_with_kkt() {
         assert_sane(&model, &answer);
         if answer.status == Status::Converged {
             converged += 1;
-            assert!(answer.max_error() <= fast().tolerance);
+            // At the aim, half the tolerance, as the reference's answers are (the move
+            // into the ball once took hands to 0.996 of the tolerance).
+            assert!(
+                answer.max_error() <= 0.6 * fast().tolerance,
+                "miss {}",
+                answer.max_error()
+            );
             assert!(kkt_holds(&mut solver, &problem, &answer));
         }
     }

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use super::qp;
 use super::{
     BALL_DESCENT_ROUNDS, BALL_REFUSALS, BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION,
-    SETTLE_RADIUS, SqpEnd, qp::QpData,
+    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, qp::QpData,
 };
 use crate::kinematics::{effector_jacobians, forward_kinematics};
 use crate::measure::weight_at;
@@ -149,6 +149,18 @@ impl Context<'_> {
         }
         let mut trial = std::mem::take(&mut self.scratch.trial);
         self.trial_point(q, 1.0, &mut trial);
+        // The step also goes on along flat directions of the objective (milliradians),
+        // and its second order then took hands up to twice as far as the aim (10 um for
+        // a 5 um aim): a second-order correction puts them back on it.
+        self.evaluate_trial(&trial);
+        let off_aim = self
+            .scratch
+            .trial_residual
+            .iter()
+            .fold(0.0f64, |a, r| a.max(r.abs()));
+        if off_aim > SETTLE_SLACK * radius {
+            self.second_order_correction(&mut trial);
+        }
         self.aim_at_targets();
         if crate::measure::joint_displacement(self.model, &trial) < objective
             && self.kkt_holds(&trial)
