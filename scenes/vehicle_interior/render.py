@@ -58,7 +58,9 @@ def setup(scene_path: Path, width: int, height: int, view: str):
 
 def render(scene_path: Path, out_path: Path, width: int, height: int, view: str) -> None:
     setup(scene_path, width, height, view)
-    bpy.context.scene.render.filepath = str(out_path)
+    # Absolute: Blender reads a relative render path against the .blend file, and there is
+    # none (`posed.png` failed with "cannot save").
+    bpy.context.scene.render.filepath = str(out_path.resolve())
     bpy.ops.render.render(write_still=True)
 
 

@@ -286,10 +286,13 @@ def test_renders_of_the_posed_cabin_are_not_blank(posed_tasks, out):
     pictures = {}
     for name, (path, _) in posed_tasks.items():
         png = out / f"{name}.png"
+        # A relative output path, as the README's command gives it (Blender read it
+        # against a .blend file there is none of, and could not save).
         subprocess.run(
-            [sys.executable, str(RENDER), str(path), str(png), "--resolution", "320x240"],
+            [sys.executable, str(RENDER), str(path), png.name, "--resolution", "320x240"],
             check=True,
             capture_output=True,
+            cwd=out,
         )
         pixels = np.asarray(Image.open(png).convert("RGB"), dtype=float)
         assert pixels.std() > 10, f"{name}: blank render"
