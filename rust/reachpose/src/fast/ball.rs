@@ -108,8 +108,9 @@ impl Context<'_> {
     /// with its multipliers in `scratch.next_multipliers`): aims each hand at the point of
     /// its tolerance ball (radius INTERNAL_TOLERANCE_FRACTION * tolerance, as the
     /// reference's) that lowers the objective most to first order — along its multiplier —
-    /// by one more QP step with the same matrices. Keeps the step if it still passes the
-    /// KKT check and lowers the objective; the goals go back to the targets either way.
+    /// by one more QP step with the same matrices, and a second-order correction when
+    /// that leaves a hand off its aim. Keeps the step if it still passes the KKT check and
+    /// lowers the objective; the goals go back to the targets either way.
     pub(super) fn settle_into_ball(&mut self, q: &mut [f64]) {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
@@ -259,8 +260,9 @@ impl Context<'_> {
     /// pulls would move its hand, J D^-1 J' pull (D the objective's diagonal Hessian, the
     /// DOFs on a limit held; in the joints' metric, since a plain gradient step zig-zags
     /// between stiff and soft directions of the arm), times `stride`, back onto its ball,
-    /// and runs the SQP there; a round that holds doubles the stride, one taken back
-    /// quarters it.
+    /// and runs the SQP there. A hand on its ball and pulled outward moves along the
+    /// ball: its pull and its move are taken across the radius. A round that holds
+    /// doubles the stride, one taken back quarters it.
     fn descend_in_ball(
         &mut self,
         q: &mut [f64],
