@@ -15,7 +15,8 @@ use crate::kinematics::{effector_jacobians, forward_kinematics};
 use crate::measure::weight_at;
 
 /// One hand's aim in [`Context::widen_into_ball`]: a point at distance `at` from its
-/// target along `direction` (where the hand is), and the next round's.
+/// target along `direction` (where the hand is), and the next round's; then its state in
+/// the descent after those rounds (`hand`, `moving`, `across`).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct BallAim {
     direction: Vector3<f64>,
