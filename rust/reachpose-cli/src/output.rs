@@ -168,8 +168,25 @@ pub fn format_point(point: [f64; 3], decimals: usize) -> String {
     )
 }
 
+/// Prints `solution` as one line of reachpose-solution/1 JSON (`json`) or as the
+/// readable report: what `solve` and `pose-scene` answer with.
+pub fn print_solution(
+    model: &Model,
+    solver: SolverKind,
+    solution: &Solution,
+    json: bool,
+) -> CliResult<()> {
+    if json {
+        let mut line = SolutionDocument::new(model, solver, solution).to_line()?;
+        line.push('\n');
+        print_stdout(&line)
+    } else {
+        print_stdout(&solution_report(model, solver, solution))
+    }
+}
+
 /// A solution as a readable report.
-pub fn solution_report(model: &Model, solver: SolverKind, solution: &Solution) -> String {
+fn solution_report(model: &Model, solver: SolverKind, solution: &Solution) -> String {
     let mut out = String::new();
     out.push_str(&format!(
         "model       {} ({} dofs), solver {}\n",

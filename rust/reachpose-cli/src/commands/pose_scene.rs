@@ -15,7 +15,7 @@ use crate::export::{
     check_export_path, check_exportable, export_failed, provenance, write_atomically,
 };
 use crate::model_source::load_model;
-use crate::output::{SolutionDocument, print_stdout, solution_report};
+use crate::output::print_solution;
 
 pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
@@ -84,11 +84,5 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         })
         .map_err(export_failed)?;
     write_atomically(&args.out, &out)?;
-    if args.json {
-        let mut line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
-        line.push('\n');
-        print_stdout(&line)
-    } else {
-        print_stdout(&solution_report(&model, options.solver, &solution))
-    }
+    print_solution(&model, options.solver, &solution, args.json)
 }

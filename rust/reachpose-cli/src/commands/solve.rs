@@ -8,7 +8,7 @@ use crate::commands::{effector_index, solve_options};
 use crate::error::{CliError, CliResult};
 use crate::export::{marked_targets, provenance};
 use crate::model_source::load_model;
-use crate::output::{SolutionDocument, print_stdout, solution_report};
+use crate::output::print_solution;
 
 pub fn run(args: &SolveArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
@@ -26,13 +26,7 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
         provenance: provenance(&model, options.solver, &[&solution]),
         ..HumanExport::new(&model, &postures)
     })?;
-    if args.json {
-        let mut line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
-        line.push('\n');
-        print_stdout(&line)
-    } else {
-        print_stdout(&solution_report(&model, options.solver, &solution))
-    }
+    print_solution(&model, options.solver, &solution, args.json)
 }
 
 /// The targets of `--right`, `--left` and `--target`, in metres.
