@@ -12,7 +12,8 @@ use crate::args::PoseSceneArgs;
 use crate::commands::effector_index;
 use crate::error::{CliError, CliResult};
 use crate::export::{
-    check_export_path, check_exportable, export_failed, provenance, write_atomically,
+    check_export_path, check_exportable, export_failed, marked_targets, provenance,
+    write_atomically,
 };
 use crate::model_source::load_model;
 use crate::output::print_solution;
@@ -67,13 +68,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let postures = [solution.q.clone()];
-    let targets = vec![
-        problem
-            .targets
-            .iter()
-            .map(|t| (t.effector, t.position.into()))
-            .collect(),
-    ];
+    let targets = marked_targets(&[&problem]);
     let out = scene
         .with_human(&HumanExport {
             targets: &targets,
