@@ -4,14 +4,14 @@
 //! right hand only, the left arm free), as the paper does, and the shift of the shared
 //! spine DOFs between the two answers is tabulated (the paper's Fig. 6).
 
-use reachpose::paper::{PAPER_DUAL_ARM_SECONDS, PAPER_SINGLE_ARM_SECONDS, TARGET_SETS, TargetSet};
 use std::path::{Path, PathBuf};
 
-use reachpose::{Model, Problem, Solution, SolveOptions, Solver, SolverKind};
+use reachpose::paper::{PAPER_DUAL_ARM_SECONDS, PAPER_SINGLE_ARM_SECONDS, TARGET_SETS, TargetSet};
+use reachpose::{Model, Problem, Solution, Solver, SolverKind};
 use reachpose_export::HumanExport;
 
 use crate::args::PaperArgs;
-use crate::commands::effector_index;
+use crate::commands::{effector_index, options_for};
 use crate::error::{CliError, CliResult};
 use crate::export::{
     check_exportable, check_writable, export_failed, provenance, write_atomically,
@@ -51,10 +51,7 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
             check_writable("--out", &path, args.force)?;
         }
     }
-    let options = SolveOptions {
-        solver: SolverKind::from(args.solver),
-        ..SolveOptions::default()
-    };
+    let options = options_for(args.solver);
     let mut solver = Solver::new(&model);
     let mut solve = |problem: Problem| {
         solver

@@ -5,11 +5,11 @@
 
 use nalgebra::{IsometryMatrix3, Point3, Quaternion, Translation3, UnitQuaternion};
 use reachpose::body::BodyPosture;
-use reachpose::{Problem, SolveOptions, Solver, SolverKind};
+use reachpose::{Problem, Solver};
 use reachpose_export::{Format, HumanExport, Scene};
 
 use crate::args::PoseSceneArgs;
-use crate::commands::effector_index;
+use crate::commands::{effector_index, options_for};
 use crate::error::{CliError, CliResult};
 use crate::export::{
     check_export_path, check_exportable, export_failed, marked_targets, provenance,
@@ -60,10 +60,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         let target = to_frame0 * Point3::from(world);
         problem = problem.with_target(index, target.coords.into());
     }
-    let options = SolveOptions {
-        solver: SolverKind::from(args.solver),
-        ..SolveOptions::default()
-    };
+    let options = options_for(args.solver);
     let solution = Solver::new(&model)
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
