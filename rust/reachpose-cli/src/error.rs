@@ -2,6 +2,11 @@
 
 use thiserror::Error;
 
+/// The exit code of bad input (a usage error included).
+pub const BAD_INPUT: u8 = 2;
+/// The exit code of an internal failure (a bug, a failed write to stdout).
+pub const INTERNAL_FAILURE: u8 = 1;
+
 /// Why a command did not answer. Every posture that was solved is an answer (exit 0),
 /// whatever its status; these are the other outcomes.
 #[derive(Debug, Error)]
@@ -29,8 +34,8 @@ impl CliError {
 
     pub fn exit_code(&self) -> u8 {
         match self {
-            CliError::BadInput(_) => 2,
-            CliError::Internal(_) | CliError::OutputClosed => 1,
+            CliError::BadInput(_) => BAD_INPUT,
+            CliError::Internal(_) | CliError::OutputClosed => INTERNAL_FAILURE,
         }
     }
 

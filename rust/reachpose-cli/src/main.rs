@@ -19,10 +19,7 @@ use clap::Parser;
 use clap::error::ErrorKind;
 
 use args::{Cli, Command};
-use error::{CliResult, single_line};
-
-const BAD_INPUT: u8 = 2;
-const INTERNAL_FAILURE: u8 = 1;
+use error::{BAD_INPUT, CliResult, INTERNAL_FAILURE, single_line};
 
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
