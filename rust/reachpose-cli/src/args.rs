@@ -192,7 +192,9 @@ pub struct PoseSceneArgs {
     pub solver: SolverChoice,
 }
 
-/// Parses `X,Y,Z` or `X,Y,Z,QX,QY,QZ,QW` (a unit quaternion; normalised).
+/// Parses `X,Y,Z` or `X,Y,Z,QX,QY,QZ,QW` (the identity rotation when the quaternion is
+/// left out). The quaternion need not be of unit length, only non-zero: `pose-scene`
+/// normalises it.
 pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 && parts.len() != 7 {

@@ -73,7 +73,7 @@ impl ExportArgs {
         Ok(())
     }
 
-    /// Writes the requested files for `postures` (one row each) and their targets.
+    /// Writes `export` to the files `--gltf` and `--usd` name, if any.
     pub fn write(&self, export: &HumanExport) -> CliResult<()> {
         if let Some(path) = &self.gltf {
             let bytes = reachpose_export::glb(export).map_err(export_failed)?;
