@@ -134,6 +134,19 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 # --- the driving process ------------------------------------------------------------------
 
 
+def output_settings(args) -> dict:
+    """The settings every task is posed, rendered and exported with: in the workers'
+    config, and (with the scene's contents) in each record's fingerprint."""
+    return {
+        "model": args.model,
+        "render": args.render,
+        "size": list(args.size),
+        "camera": args.camera,
+        "gltf": args.gltf,
+        "usd": args.usd,
+    }
+
+
 def fingerprint(args) -> dict:
     """What a finished task's outputs depend on besides its own row."""
     scene = None
@@ -143,15 +156,7 @@ def fingerprint(args) -> dict:
             "path": str(args.scene.resolve()),
             "sha256": hashlib.sha256(data).hexdigest(),
         }
-    return {
-        "scene": scene,
-        "model": args.model,
-        "render": args.render,
-        "size": list(args.size),
-        "camera": args.camera,
-        "gltf": args.gltf,
-        "usd": args.usd,
-    }
+    return {"scene": scene, **output_settings(args)}
 
 
 class Pool:
@@ -342,12 +347,7 @@ def run(args) -> int:
 
     config = {
         "scene": str(args.scene.resolve()) if args.scene else None,
-        "model": args.model,
-        "render": args.render,
-        "size": list(args.size),
-        "camera": args.camera,
-        "gltf": args.gltf,
-        "usd": args.usd,
+        **output_settings(args),
         "out": str(out.resolve()),
         "tmp": str(tmp.resolve()),
         "fingerprint": fp,
