@@ -51,6 +51,8 @@ MAX_RESOLUTION = 8192
 # Contact sheet tiles are at least this wide, so that their labels fit.
 MIN_TILE_WIDTH = 160
 TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
+# Name prefix of the run's staging folder in the system's temp folder.
+STAGING_PREFIX = "reachpose-batch-"
 
 
 # --- arguments --------------------------------------------------------------------------
@@ -163,8 +165,8 @@ class Pool:
     """N worker processes (``batch.py --worker``), fed one task at a time over stdin,
     answering over a pipe; Blender's own output goes to a log file."""
 
-    def __init__(self, args, config_path: Path, log_dir: Path, temp_dir: Path):
-        self.args, self.config_path, self.log_dir = args, config_path, log_dir
+    def __init__(self, config_path: Path, log_dir: Path, temp_dir: Path):
+        self.config_path, self.log_dir = config_path, log_dir
         # Blender's session temp folders go here, not in the system's: the run clears
         # it, also of what a worker that died (or was killed) left.
         self.temp_dir = temp_dir
@@ -316,9 +318,6 @@ def prepare_out(
     bt.write_atomic(note, str(staging))
 
 
-STAGING_PREFIX = "reachpose-batch-"
-
-
 def run(args) -> int:
     try:
         tasks = bt.read_tasks(args.tasks)
@@ -360,7 +359,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    pool = Pool(args, config_path, staging, staging)
+    pool = Pool(config_path, staging, staging)
     interrupted = prepared = False
     bar = None
     try:
@@ -521,14 +520,8 @@ def summary_columns(dof_names: list[str]) -> list[str]:
 
 
 def _num(value) -> str:
-    if value is None:
-        return ""
-    value = float(value)
-    return (
-        repr(value)
-        if math.isfinite(value)
-        else ("nan" if math.isnan(value) else repr(value))
-    )
+    """A summary.csv number: shortest round-trip decimal (``nan``, ``inf`` as such), empty for None."""
+    return "" if value is None else repr(float(value))
 
 
 def write_summary(out: Path, tasks: list[bt.Task], records: dict[int, dict]) -> Path:
