@@ -276,6 +276,11 @@ impl Builder {
     }
 }
 
+/// `rgb` with alpha 1.
+fn opaque([r, g, b]: [f32; 3]) -> [f32; 4] {
+    [r, g, b, 1.0]
+}
+
 fn accessor_type(width: usize) -> json::accessor::Type {
     match width {
         1 => json::accessor::Type::Scalar,
@@ -347,7 +352,7 @@ pub(crate) fn add_human(
         .iter()
         .map(|f| Skeleton::vertex_joint(*f))
         .collect();
-    let skin_material = builder.material("skin", [0.80, 0.62, 0.50, 1.0]);
+    let skin_material = builder.material("skin", opaque(crate::SKIN_COLOR));
     let body_mesh_index = builder.mesh("body", &body, Some(&vertex_joints), skin_material);
     let body_node = builder.root.push(json::Node {
         name: Some(unused_node_name(
@@ -363,17 +368,11 @@ pub(crate) fn add_human(
     // Target markers: small spheres, children of the human root so they share frame 0.
     let mut marker_nodes = Vec::new();
     if !export.targets.is_empty() {
-        let marker_material = builder.material("target", [0.9, 0.15, 0.1, 1.0]);
-        let sphere = crate::marker_sphere(0.015);
+        let marker_material = builder.material("target", opaque(crate::MARKER_COLOR));
+        let sphere = crate::marker_sphere();
         let sphere_mesh = builder.mesh("target_marker", &sphere, None, marker_material);
-        let effectors: Vec<usize> = {
-            let mut all: Vec<usize> = export.targets.iter().flatten().map(|(e, _)| *e).collect();
-            all.sort_unstable();
-            all.dedup();
-            all
-        };
-        for &e in &effectors {
-            let position = marker_position(export, &skeleton, 0, e);
+        for e in export.marked_effectors() {
+            let position = export.marker_position(&skeleton, 0, e);
             // A scene the human is posed into may name its own target nodes so
             // (`pose-scene`'s defaults): the marker then takes another name.
             let mut name = crate::marker_name(&model.effectors()[e].name);
@@ -487,7 +486,7 @@ fn add_animation(
     for (e, node) in markers {
         let mut translations = Vec::with_capacity(3 * count);
         for k in 0..count {
-            let position = marker_position(export, skeleton, k, *e);
+            let position = export.marker_position(skeleton, k, *e);
             translations.extend(position.map(|v| v as f32));
         }
         push_channel(
@@ -505,22 +504,4 @@ fn add_animation(
         name: Some("postures".into()),
         samplers,
     });
-}
-
-/// Where effector `e`'s marker is in posture `k`: its target, or on the hand when that
-/// hand is free in this posture.
-pub(crate) fn marker_position(
-    export: &HumanExport,
-    skeleton: &Skeleton,
-    k: usize,
-    e: usize,
-) -> [f64; 3] {
-    export.targets[k]
-        .iter()
-        .find(|(effector, _)| *effector == e)
-        .map(|(_, p)| *p)
-        .unwrap_or_else(|| {
-            let joint = skeleton.joints.len() - export.model.effector_count() + e;
-            skeleton.world[k][joint].translation.vector.into()
-        })
 }

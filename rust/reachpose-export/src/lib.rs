@@ -266,9 +266,38 @@ pub(crate) fn provenance_extras(export: &HumanExport) -> gltf_json::Extras {
     serde_json::value::to_raw_value(&export.provenance).ok()
 }
 
-/// A marker sphere of `radius` at the origin.
-pub(crate) fn marker_sphere(radius: f64) -> BodyMesh {
-    capsule_mesh([0.0; 3], [0.0; 3], radius)
+/// The colour of the body (linear RGB), in both formats.
+pub(crate) const SKIN_COLOR: [f32; 3] = [0.8, 0.62, 0.5];
+/// The colour of the target markers (linear RGB), in both formats.
+pub(crate) const MARKER_COLOR: [f32; 3] = [0.9, 0.15, 0.1];
+/// The radius of a target marker's sphere, metres.
+pub(crate) const MARKER_RADIUS: f64 = 0.015;
+
+/// A target marker's sphere, at the origin.
+pub(crate) fn marker_sphere() -> BodyMesh {
+    capsule_mesh([0.0; 3], [0.0; 3], MARKER_RADIUS)
 }
 
-pub(crate) use gltf_writer::marker_position;
+impl HumanExport<'_> {
+    /// The effectors that get a marker: those with a target in any posture, in index
+    /// order.
+    pub(crate) fn marked_effectors(&self) -> Vec<usize> {
+        let mut effectors: Vec<usize> = self.targets.iter().flatten().map(|(e, _)| *e).collect();
+        effectors.sort_unstable();
+        effectors.dedup();
+        effectors
+    }
+
+    /// Where effector `e`'s marker is in posture `k`: its target, or on the hand when
+    /// that hand is free in this posture.
+    pub(crate) fn marker_position(&self, skeleton: &Skeleton, k: usize, e: usize) -> [f64; 3] {
+        self.targets[k]
+            .iter()
+            .find(|(effector, _)| *effector == e)
+            .map(|(_, p)| *p)
+            .unwrap_or_else(|| {
+                let joint = skeleton.joints.len() - self.model.effector_count() + e;
+                skeleton.world[k][joint].translation.vector.into()
+            })
+    }
+}

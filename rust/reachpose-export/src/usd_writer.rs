@@ -134,7 +134,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
          uniform token subdivisionScheme = \"none\"\n        point3f[] points = [{}]\n        \
          normal3f[] normals = [{}] (\n            interpolation = \"vertex\"\n        )\n        \
          int[] faceVertexCounts = [{}]\n        int[] faceVertexIndices = [{}]\n        \
-         color3f[] primvars:displayColor = [(0.8, 0.62, 0.5)]\n        \
+         color3f[] primvars:displayColor = [{}]\n        \
          int[] primvars:skel:jointIndices = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
          float[] primvars:skel:jointWeights = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
          matrix4d primvars:skel:geomBindTransform = {}\n        rel skel:skeleton = </{ROOT_PRIM}/Skeleton>\n    }}\n",
@@ -142,6 +142,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
         normals.join(", "),
         vec!["3"; body.triangles.len()].join(", "),
         indices.join(", "),
+        tuple(&crate::SKIN_COLOR),
         joint_indices.join(", "),
         vec!["1"; body.positions.len()].join(", "),
         matrix(&IsometryMatrix3::identity()),
@@ -149,22 +150,21 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     .expect("writing to a String");
 
     // Target markers.
-    let mut effectors: Vec<usize> = export.targets.iter().flatten().map(|(e, _)| *e).collect();
-    effectors.sort_unstable();
-    effectors.dedup();
-    for e in effectors {
+    for e in export.marked_effectors() {
         let positions: Vec<String> = (0..count)
             .map(|k| {
-                let p = crate::marker_position(export, &skeleton, k, e);
+                let p = export.marker_position(&skeleton, k, e);
                 format!("({}, {}, {})", p[0], p[1], p[2])
             })
             .collect();
         writeln!(
             out,
-            "    def Sphere \"{}\"\n    {{\n        double radius = 0.015\n        \
-             color3f[] primvars:displayColor = [(0.9, 0.15, 0.1)]\n{}        \
+            "    def Sphere \"{}\"\n    {{\n        double radius = {}\n        \
+             color3f[] primvars:displayColor = [{}]\n{}        \
              uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n",
             crate::marker_name(&model.effectors()[e].name),
+            crate::MARKER_RADIUS,
+            tuple(&crate::MARKER_COLOR),
             held("double3 xformOp:translate", &positions, "        "),
         )
         .expect("string");
@@ -186,6 +186,12 @@ fn held(declaration: &str, values: &[String], indent: &str) -> String {
     }
     lines += &format!("{indent}}}\n");
     lines
+}
+
+/// `values` as a USD tuple literal: `(a, b, c)`.
+fn tuple(values: &[impl std::fmt::Display]) -> String {
+    let items: Vec<String> = values.iter().map(ToString::to_string).collect();
+    format!("({})", items.join(", "))
 }
 
 /// A rigid transform as a USD matrix4d literal (row-vector convention: transposed).
