@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import bpy
 import numpy as np
 
-from . import frames
+from . import frames, retarget
 from . import rig as rigmod
 
 OBJECTIVE_PROPERTY = "reachpose_objective"
@@ -120,10 +121,6 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
     """The retarget job of a solve or bake: from the operator's names, else the rig's
     'Pose another rig' setting; None when neither asks for one. Fits (and stores) the
     model on the target when it has no fit for this preset yet."""
-    import bpy
-
-    from . import retarget
-
     settings = rig.reachpose
     if target_name:
         target = bpy.data.objects.get(target_name)
@@ -148,10 +145,6 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
 
 def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
     """Solves the fitted model for the rig's empties (in the target's frame), poses the target."""
-    from . import retarget
-
-    import bpy
-
     model = job.model
     targets, empties = {}, {}
     for effector in rigmod.wanted_effectors(job.rig, model):
