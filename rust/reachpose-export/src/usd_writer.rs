@@ -86,14 +86,11 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
             })
             .collect()
     };
-    let translations = rows(&|m| {
-        let v = m.translation.vector;
-        format!("({}, {}, {})", v.x, v.y, v.z)
-    });
+    let translations = rows(&|m| tuple(m.translation.vector.as_slice()));
     let rotations = rows(&|m| {
         let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
         // USD writes quaternions real part first.
-        format!("({}, {}, {}, {})", q.w, q.i, q.j, q.k)
+        tuple(&[q.w, q.i, q.j, q.k])
     });
     let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
     writeln!(
@@ -107,16 +104,8 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
 
     // The body, bound rigidly (one influence per vertex).
     let body = body_mesh(model, export.body_posture);
-    let points: Vec<String> = body
-        .positions
-        .iter()
-        .map(|p| format!("({}, {}, {})", p[0], p[1], p[2]))
-        .collect();
-    let normals: Vec<String> = body
-        .normals
-        .iter()
-        .map(|p| format!("({}, {}, {})", p[0], p[1], p[2]))
-        .collect();
+    let points: Vec<String> = body.positions.iter().map(|p| tuple(p)).collect();
+    let normals: Vec<String> = body.normals.iter().map(|n| tuple(n)).collect();
     let indices: Vec<String> = body
         .triangles
         .iter()
@@ -152,10 +141,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
     // Target markers.
     for e in export.marked_effectors() {
         let positions: Vec<String> = (0..count)
-            .map(|k| {
-                let p = export.marker_position(&skeleton, k, e);
-                format!("({}, {}, {})", p[0], p[1], p[2])
-            })
+            .map(|k| tuple(&export.marker_position(&skeleton, k, e)))
             .collect();
         writeln!(
             out,
@@ -167,7 +153,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
             tuple(&crate::MARKER_COLOR),
             held("double3 xformOp:translate", &positions, "        "),
         )
-        .expect("string");
+        .expect("writing to a String");
     }
     out.push_str("}\n");
     Ok(out)
@@ -198,16 +184,7 @@ fn tuple(values: &[impl std::fmt::Display]) -> String {
 fn matrix(t: &IsometryMatrix3<f64>) -> String {
     let m = t.to_homogeneous();
     let rows: Vec<String> = (0..4)
-        .map(|r| {
-            // USD row r is our column r.
-            format!(
-                "({}, {}, {}, {})",
-                m[(0, r)],
-                m[(1, r)],
-                m[(2, r)],
-                m[(3, r)]
-            )
-        })
+        .map(|r| tuple(m.column(r).as_slice())) // USD row r is our column r
         .collect();
     format!("( {} )", rows.join(", "))
 }
