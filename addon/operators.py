@@ -91,18 +91,12 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         context.view_layer.update()  # targets moved by script need their world matrices
         try:
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
-            if job is not None:
-                outcome = solving.solve_retarget(job, warm_start=self.warm_start)
-            else:
-                outcome = solving.solve_rig(rig, warm_start=self.warm_start)
+            outcome = solving.solve(rig, job, warm_start=self.warm_start)
         except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        if job is not None:
-            if self.key:
-                retarget.key_pose(job.target, job.preset, context.scene.frame_current)
-        elif self.key:
-            rigmod.key_pose(rig, rigmod.compiled(rig).specs, context.scene.frame_current)
+        if self.key:
+            solving.key(rig, job, context.scene.frame_current)
         context.view_layer.update()
         _report_outcome(self, outcome)
         return {'FINISHED'}
@@ -149,12 +143,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
     def _step(self, context) -> None:
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
-        if self.job is not None:
-            outcome = solving.solve_retarget(self.job, warm_start=True, initial=self.q)
-            retarget.key_pose(self.job.target, self.job.preset, frame)
-        else:
-            outcome = solving.solve_rig(self.rig, warm_start=True, initial=self.q)
-            rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, frame)
+        outcome = solving.solve(self.rig, self.job, warm_start=True, initial=self.q)
+        solving.key(self.rig, self.job, frame)
         self.q = outcome.q
         if not outcome.reached:
             self.unreached.append((frame, outcome.miss))

@@ -172,3 +172,21 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     outcome = Outcome(solution.status, np.array(solution.q), errors, message, off_target=off_target)
     record(job.rig, outcome)
     return outcome
+
+
+# --- either kind -----------------------------------------------------------------------
+
+def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+    """The solve of a solve or bake step: of the retarget job when there is one (see
+    prepare_retarget), else of the rig itself."""
+    if job is not None:
+        return solve_retarget(job, warm_start=warm_start, initial=initial)
+    return solve_rig(rig, warm_start=warm_start, initial=initial)
+
+
+def key(rig, job: RetargetJob | None, frame: int) -> None:
+    """Keys on `frame` what `solve` posed: the job's target bones, else the rig's."""
+    if job is not None:
+        retarget.key_pose(job.target, job.preset, frame)
+    else:
+        rigmod.key_pose(rig, rigmod.compiled(rig).specs, frame)
