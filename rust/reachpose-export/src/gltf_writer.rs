@@ -29,13 +29,7 @@ pub(crate) struct Builder {
 impl Builder {
     pub fn new() -> Builder {
         let mut root = json::Root::default();
-        let buffer = root.push(json::Buffer {
-            byte_length: USize64(0),
-            name: None,
-            uri: None,
-            extensions: None,
-            extras: None,
-        });
+        let buffer = push_empty_buffer(&mut root);
         Builder {
             root,
             bin: Vec::new(),
@@ -51,15 +45,17 @@ impl Builder {
             buffer: json::Index::new(0),
         };
         if builder.root.buffers.is_empty() {
-            builder.buffer = builder.root.push(json::Buffer {
-                byte_length: USize64(0),
-                name: None,
-                uri: None,
-                extensions: None,
-                extras: None,
-            });
+            builder.buffer = push_empty_buffer(&mut builder.root);
         }
         builder
+    }
+
+    /// Pads the binary chunk to a multiple of 4 bytes, as views of f32 and u32 data and
+    /// the GLB chunk itself must be aligned.
+    fn align_bin(&mut self) {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
     }
 
     pub(crate) fn view(
@@ -67,9 +63,7 @@ impl Builder {
         bytes: &[u8],
         target: Option<json::buffer::Target>,
     ) -> json::Index<json::buffer::View> {
-        while self.bin.len() % 4 != 0 {
-            self.bin.push(0);
-        }
+        self.align_bin();
         let offset = self.bin.len();
         self.bin.extend_from_slice(bytes);
         self.root.push(json::buffer::View {
@@ -254,9 +248,7 @@ impl Builder {
 
     /// The GLB file.
     pub fn finish(mut self) -> Result<Vec<u8>, ExportError> {
-        while self.bin.len() % 4 != 0 {
-            self.bin.push(0);
-        }
+        self.align_bin();
         self.root.buffers[self.buffer.value()].byte_length = USize64(self.bin.len() as u64);
         let json = self
             .root
@@ -279,6 +271,17 @@ impl Builder {
 /// `rgb` with alpha 1.
 fn opaque([r, g, b]: [f32; 3]) -> [f32; 4] {
     [r, g, b, 1.0]
+}
+
+/// A buffer without data yet (its length is set when the GLB is finished).
+fn push_empty_buffer(root: &mut json::Root) -> json::Index<json::Buffer> {
+    root.push(json::Buffer {
+        byte_length: USize64(0),
+        name: None,
+        uri: None,
+        extensions: None,
+        extras: None,
+    })
 }
 
 fn accessor_type(width: usize) -> json::accessor::Type {
