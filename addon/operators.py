@@ -294,7 +294,7 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
             self.report({'ERROR'}, f"no armature '{self.rig}' to fit to" if self.rig else "no rig to fit to (set 'Pose rig')")
             return {'CANCELLED'}
         try:
-            preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or "rigify_fk")
+            preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or retarget.DEFAULT_PRESET)
             model = rigmod.compiled(human).model if human is not None else scene_model(context)
             rigmod.check_editable(target, "rig to fit")
             retarget.fit(context, target, preset, model)

@@ -41,6 +41,9 @@ FITTED_PROPERTY = "reachpose_fitted_model"
 FITTED_PRESET_PROPERTY = "reachpose_fitted_preset"
 """Custom property on a target armature: the preset the fitted model was made with."""
 TARGET_Q_PROPERTY = "reachpose_q"
+"""Custom property on a target armature: the last posture applied through the preset (radians)."""
+DEFAULT_PRESET = "rigify_fk"
+"""The preset used when neither the operator nor the rig's setting names one."""
 AXES = {"X": 0, "Y": 1, "Z": 2}
 ROTATION_MODES = {"QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}
 

@@ -130,7 +130,7 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
         target = settings.retarget_rig
         if target is None:
             return None
-    preset = retarget.load_preset(preset_name or settings.retarget_preset or "rigify_fk")
+    preset = retarget.load_preset(preset_name or settings.retarget_preset or retarget.DEFAULT_PRESET)
     retarget.check_bones(preset, target)
     rigmod.check_editable(target, "rig to pose")
     rigmod.check_evaluated(target, "rig to pose")  # its matrix_world places its model frame
