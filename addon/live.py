@@ -52,11 +52,12 @@ def sync_handler() -> None:
     """Installs the handler while some rig is live (and removes it otherwise)."""
     handlers = bpy.app.handlers.depsgraph_update_post
     installed = on_depsgraph_update in handlers
-    if _any_live() and not installed:
+    wanted = _any_live()
+    if wanted and not installed:
         handlers.append(on_depsgraph_update)
-    elif not _any_live() and installed:
+    elif not wanted and installed:
         handlers.remove(on_depsgraph_update)
-    if not _any_live():
+    if not wanted:
         _last_targets.clear()
 
 
