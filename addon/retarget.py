@@ -286,8 +286,14 @@ def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], 
             return target_point(parents[i])
         return neutral_points[key]
 
+    had_fixed = ["fixed" in frame for frame in doc["frames"]]  # before any is set below
+
+    def scaled(i) -> bool:
+        """Frame i's link follows its joint's rotation (DH d and a of a dof frame): it is
+        scaled; any other link is set to the target's vector."""
+        return dofs[i] is not None and not had_fixed[i]
+
     scale_of_frame = {}
-    original = json.loads(model.to_json())["frames"]
     for i, frame in enumerate(doc["frames"]):
         p = parents[i]
         base = world[p] if p is not None else np.eye(4)
@@ -297,16 +303,15 @@ def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], 
         if i not in points:
             raise RetargetError(f"preset {preset.name}: cannot find the target point of model frame '{names[i]}'")
         v_target = target_point(i) - target_point(p)
-        if dofs[i] is not None and "fixed" not in original[i]:
+        if scaled(i):
             s = float(np.linalg.norm(v_target) / np.linalg.norm(v_model))
             frame["d"] = frame["d"] * s
             frame["a"] = frame["a"] * s
             scale_of_frame[names[i]] = s
         else:
-            # Express the target vector in the parent frame, then subtract what the DH part
-            # adds (with the dof at neutral), and put the rest in the fixed translation.
-            # The whole link becomes the fixed translation (parent coordinates); the DH
-            # part, with d = a = 0, is then a pure rotation, so the frame's axes stay.
+            # The whole link becomes the fixed translation (the target vector in parent
+            # coordinates, refined below); the DH part, with d = a = 0, is then a pure
+            # rotation, so the frame's axes stay.
             fixed = np.array(frame.get("fixed", np.eye(4)), dtype=np.float64)
             fixed[:3, 3] = base[:3, :3].T @ v_target
             frame["d"], frame["a"] = 0.0, 0.0
@@ -321,7 +326,7 @@ def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], 
         fitted_world = reachpose.Model.from_json(json.dumps(doc)).frame_transforms(model.neutral)
         for i, frame in enumerate(doc["frames"]):
             p = parents[i]
-            if i not in points or (dofs[i] is not None and "fixed" not in original[i]):
+            if i not in points or scaled(i):
                 continue
             base = fitted_world[p] if p is not None else np.eye(4)
             fixed = np.array(frame["fixed"], dtype=np.float64)
