@@ -18,7 +18,7 @@ use nalgebra::{Rotation3, Vector3};
 use reachpose::body::{BodyMesh, capsule_mesh};
 
 use crate::ExportError;
-use crate::gltf_writer::Builder;
+use crate::gltf_writer::{Builder, asset};
 
 /// Seat H-point in the cabin (the hip joint centre of a seated driver).
 pub const H_POINT: [f64; 3] = [0.0, 0.30, 0.0];
@@ -80,17 +80,13 @@ fn wheel_frame(angle: f64) -> (Vector3<f64>, Vector3<f64>) {
 /// The cabin as a .glb file.
 pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
     let mut b = Builder::new();
-    b.root.asset = json::Asset {
-        copyright: None,
-        extensions: None,
-        extras: None,
-        generator: Some(format!(
+    b.root.asset = asset(
+        format!(
             "reachpose {} vehicle interior (reachpose_export::cabin)",
             env!("CARGO_PKG_VERSION")
-        )),
-        min_version: None,
-        version: "2.0".into(),
-    };
+        ),
+        None,
+    );
     let trim = b.material("interior_trim", [0.35, 0.36, 0.38, 1.0]);
     let seat_fabric = b.material("seat_fabric", [0.18, 0.22, 0.30, 1.0]);
     let black = b.material("black_plastic", [0.05, 0.05, 0.06, 1.0]);
@@ -238,13 +234,7 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
             ..Default::default()
         }));
     }
-    let scene = b.root.push(json::Scene {
-        extensions: None,
-        extras: None,
-        name: Some("vehicle_interior".into()),
-        nodes: scene_nodes,
-    });
-    b.root.scene = Some(scene);
+    b.push_default_scene(Some("vehicle_interior"), scene_nodes);
     b.finish()
 }
 

@@ -246,6 +246,22 @@ impl Builder {
         node.children.get_or_insert_with(Vec::new).push(child);
     }
 
+    /// Adds a scene of `nodes` and makes it the one viewers show.
+    pub(crate) fn push_default_scene(
+        &mut self,
+        name: Option<&str>,
+        nodes: Vec<json::Index<json::Node>>,
+    ) -> json::Index<json::Scene> {
+        let scene = self.root.push(json::Scene {
+            extensions: None,
+            extras: None,
+            name: name.map(Into::into),
+            nodes,
+        });
+        self.root.scene = Some(scene);
+        scene
+    }
+
     /// The GLB file.
     pub fn finish(mut self) -> Result<Vec<u8>, ExportError> {
         self.align_bin();
@@ -271,6 +287,18 @@ impl Builder {
 /// `rgb` with alpha 1.
 fn opaque([r, g, b]: [f32; 3]) -> [f32; 4] {
     [r, g, b, 1.0]
+}
+
+/// The `asset` of a glTF 2.0 document written by `generator`.
+pub(crate) fn asset(generator: String, extras: json::Extras) -> json::Asset {
+    json::Asset {
+        copyright: None,
+        extensions: None,
+        extras,
+        generator: Some(generator),
+        min_version: None,
+        version: "2.0".into(),
+    }
 }
 
 /// A buffer without data yet (its length is set when the GLB is finished).

@@ -232,13 +232,7 @@ pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
     let mut builder = gltf_writer::Builder::new();
     builder.root.asset = asset(export);
     let added = gltf_writer::add_human(&mut builder, export)?;
-    let scene = builder.root.push(gltf_json::Scene {
-        extensions: None,
-        extras: None,
-        name: Some("reachpose".into()),
-        nodes: added.scene_nodes,
-    });
-    builder.root.scene = Some(scene);
+    builder.push_default_scene(Some("reachpose"), added.scene_nodes);
     builder.finish()
 }
 
@@ -249,14 +243,10 @@ pub fn usd(export: &HumanExport) -> Result<String, ExportError> {
 }
 
 fn asset(export: &HumanExport) -> gltf_json::Asset {
-    gltf_json::Asset {
-        copyright: None,
-        extensions: None,
-        extras: provenance_extras(export),
-        generator: Some(format!("reachpose {}", env!("CARGO_PKG_VERSION"))),
-        min_version: None,
-        version: "2.0".into(),
-    }
+    gltf_writer::asset(
+        format!("reachpose {}", env!("CARGO_PKG_VERSION")),
+        provenance_extras(export),
+    )
 }
 
 pub(crate) fn provenance_extras(export: &HumanExport) -> gltf_json::Extras {

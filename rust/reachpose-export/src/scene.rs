@@ -104,16 +104,7 @@ impl Scene {
         let scene = match builder.root.scene {
             Some(scene) => scene.value(),
             None if !builder.root.scenes.is_empty() => 0,
-            None => {
-                let index = builder.root.push(json::Scene {
-                    extensions: None,
-                    extras: None,
-                    name: None,
-                    nodes: Vec::new(),
-                });
-                builder.root.scene = Some(index);
-                index.value()
-            }
+            None => builder.push_default_scene(None, Vec::new()).value(),
         };
         builder.root.scenes[scene].nodes.extend(added.scene_nodes);
         builder.finish()
