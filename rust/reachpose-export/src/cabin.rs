@@ -177,11 +177,15 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
         black,
         false,
     );
-    let knob = grip_points()
-        .into_iter()
-        .find(|(n, _)| *n == "gear_lever")
-        .map(|(_, p)| p)
-        .expect("gear lever");
+    let points = grip_points();
+    let grip_point = |name: &str| {
+        points
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, p)| *p)
+            .expect("a grip point")
+    };
+    let knob = grip_point("gear_lever");
     part(
         &mut b,
         "gear_stick",
@@ -214,17 +218,9 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
     }));
     let marker = capsule_mesh([0.0; 3], [0.0; 3], 0.008);
     let marker_mesh = b.mesh("grip_marker", &marker, None, grip);
-    let points = grip_points();
-    let find = |name: &str| {
-        points
-            .iter()
-            .find(|(n, _)| *n == name)
-            .map(|(_, p)| *p)
-            .expect("a grip point")
-    };
     for (name, position) in points.iter().copied().chain([
-        ("target_right_hand", find("wheel_3")),
-        ("target_left_hand", find("wheel_9")),
+        ("target_right_hand", grip_point("wheel_3")),
+        ("target_left_hand", grip_point("wheel_9")),
     ]) {
         let is_grip = !name.starts_with("target_");
         scene_nodes.push(b.root.push(json::Node {
