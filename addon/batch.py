@@ -42,7 +42,6 @@ if str(HERE) not in sys.path:
 
 import batch_tasks as bt
 
-RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
 SCENE_SUFFIXES = {".blend", ".glb", ".gltf", ".py"}
 SUMMARY = "summary.csv"
 CONTACT_SHEET = "contact_sheet.png"
@@ -71,7 +70,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         type=Path,
         help="a .blend, a .glb/.gltf (imported) or a .py scene script",
     )
-    parser.add_argument("--render", choices=sorted(RENDER_ENGINES), default="workbench")
+    parser.add_argument("--render", choices=sorted(bt.RENDER_ENGINES), default="workbench")
     parser.add_argument(
         "--resolution", default="640x480", help="WxH in pixels (default 640x480)"
     )

@@ -1,4 +1,5 @@
-"""The batch command's task table and per-task records: plain Python, no bpy.
+"""The batch command's task table, per-task records and the constants the driver and its
+workers share: plain Python, no bpy.
 
 A task table is a CSV with a ``name`` column and, for each hand, either three model-frame
 coordinates (``rx,ry,rz`` / ``lx,ly,lz``, metres) or the name of a target object in the
@@ -25,6 +26,8 @@ KNOWN_COLUMNS = {"name"} | {c for cols in HANDS.values() for c in cols}
 ANSWERED = {"converged", "unreachable"}
 """Statuses that answer a task; anything else (``not_converged``, ``failed``) does not."""
 FAILED = "failed"
+RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
+"""--render choice -> Blender's engine (the driver offers the choices, a worker sets the engine)."""
 
 RESERVED_STEMS = {"summary", "contact_sheet"}
 """File names of the batch's own outputs, which a task's files must not take."""

@@ -90,6 +90,7 @@ class Session:
         self.addon.register()
         self.rigmod = importlib.import_module(f"{ADDON_MODULE}.rig")
         self.frames = importlib.import_module(f"{ADDON_MODULE}.frames")
+        self.properties = importlib.import_module(f"{ADDON_MODULE}.properties")
         self.solving = importlib.import_module(f"{ADDON_MODULE}.solving")
         self._load_scene(config["scene"])
         self.scene = bpy.context.scene
@@ -283,9 +284,7 @@ class Session:
 
     def _render_settings(self) -> None:
         bpy, scene = self.bpy, self.scene
-        engine = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}[
-            self.config["render"]
-        ]
+        engine = bt.RENDER_ENGINES[self.config["render"]]
         scene.render.engine = engine
         if scene.world is None:
             scene.world = bpy.data.worlds.new("reachpose_batch.world")
@@ -399,7 +398,7 @@ class Session:
             objective=float(rig[self.solving.OBJECTIVE_PROPERTY]),
             errors={k: float(v) for k, v in rig[self.solving.ERRORS_PROPERTY].items()},
             targets={k: [float(x) for x in v] for k, v in targets.items()},
-            q=[float(v) for v in rig["reachpose_q"]],
+            q=[float(v) for v in rig[self.properties.Q_PROPERTY]],
             dof_names=list(model.dof_names),
         )
 
