@@ -152,7 +152,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
 
     def _finish(self, context, cancelled: bool = False) -> set[str]:
         context.scene.frame_set(self.original_frame)
-        summary = f"baked frames {self.frame_start}..{self.frames[self.done - 1] if self.done else self.frame_start - 1}"
+        last_baked = self.frames[self.done - 1] if self.done else self.frame_start - 1
+        summary = f"baked frames {self.frame_start}..{last_baked}"
         if cancelled:
             self.report({'WARNING'}, f"bake cancelled after {self.done} of {len(self.frames)} frames; {summary}")
             return {'CANCELLED'}
@@ -276,6 +277,16 @@ class REACHPOSE_OT_lock_dofs(bpy.types.Operator):
         return {'FINISHED'}
 
 
+def _scene_model(context):
+    """The scene's chosen body: a built-in model, or the Model File when From File."""
+    import reachpose
+
+    settings = context.scene.reachpose
+    if settings.model == 'FILE':
+        return reachpose.Model.from_file(bpy.path.abspath(settings.model_file))
+    return reachpose.Model.builtin(settings.model)
+
+
 class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
     """Fit the model's link lengths to another armature's bones (through a retarget preset) and store it there"""
 
@@ -295,7 +306,7 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
             return {'CANCELLED'}
         try:
             preset = retarget.load_preset(self.preset or (settings.retarget_preset if settings else "") or retarget.DEFAULT_PRESET)
-            model = rigmod.compiled(human).model if human is not None else scene_model(context)
+            model = rigmod.compiled(human).model if human is not None else _scene_model(context)
             rigmod.check_editable(target, "rig to fit")
             retarget.fit(context, target, preset, model)
         except (rigmod.RigError, retarget.RetargetError, ValueError, OSError) as err:
@@ -305,28 +316,28 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
         return {'FINISHED'}
 
 
-def scene_model(context):
-    """The scene's chosen body: a built-in model, or the Model File when From File."""
-    import reachpose
-
-    settings = context.scene.reachpose
-    if settings.model == 'FILE':
-        return reachpose.Model.from_file(bpy.path.abspath(settings.model_file))
-    return reachpose.Model.builtin(settings.model)
+def _exporter_reason(err: RuntimeError) -> str:
+    """Why an exporter failed, from the error bpy.ops raises: its last line that is not a
+    'Location:' line."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Location:")]
+    return lines[-1] if lines else "no reason given"
 
 
 class _ExportBase:
+    """What the glTF and USD export operators share; a subclass sets `extensions` and
+    `export(context, rig, filepath, whole_scene)`."""
+
     bl_options = {'REGISTER'}
 
     filepath: StringProperty(name="File Path", subtype='FILE_PATH')
     whole_scene: BoolProperty(name="Whole Scene", default=False, description="Export every object, not just the rig and its children")
 
+    # The file name extensions the exporter writes; a name without one gets the first.
+    extensions: tuple[str, ...] = ()
+
     def invoke(self, context, event):
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
-
-    # The file name extensions the exporter writes; a name without one gets the first.
-    extensions: tuple[str, ...] = ()
 
     def execute(self, context):
         rig = _rig_or_report(self, context, edit=False)
@@ -347,10 +358,8 @@ class _ExportBase:
         except exporting.ExportError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        except RuntimeError as err:  # the exporter's own error report: its last line says why
-            lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Location:")]
-            reason = lines[-1:] or ["no reason given"]
-            self.report({'ERROR'}, f"export to {filepath} failed: {reason[0].strip()}")
+        except RuntimeError as err:  # the exporter's own error report
+            self.report({'ERROR'}, f"export to {filepath} failed: {_exporter_reason(err)}")
             return {'CANCELLED'}
         if 'FINISHED' not in result:
             self.report({'ERROR'}, f"export to {filepath} failed")
