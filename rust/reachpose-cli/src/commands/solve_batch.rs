@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use reachpose::{Model, Problem, Solution, SolveOptions, Solver, Status};
 use reachpose_export::HumanExport;
 
-use crate::args::SolveBatchArgs;
+use crate::args::{SolveBatchArgs, Unit};
 use crate::commands::{effector_index, solve_options};
 use crate::csv_input::{BatchRow, parse_batch};
 use crate::error::{CliError, CliResult};
@@ -29,15 +29,7 @@ const CHUNK_ROWS: usize = 4096;
 
 pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let input = args.input.display().to_string();
-    let bytes = std::fs::read(&args.input)
-        .map_err(|e| CliError::bad_input(format!("--input: cannot read {input}: {e}")))?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
-        let line = 1 + valid.iter().filter(|&&b| b == b'\n').count();
-        CliError::bad_input(format!("{input} line {line}: not UTF-8 text"))
-    })?;
-    let rows = parse_batch(&text, args.solver.unit)
-        .map_err(|e| CliError::bad_input(format!("{input} line {}: {}", e.line, e.reason)))?;
+    let rows = read_rows(&args.input, args.solver.unit)?;
     let model = load_model(&args.model.source)?;
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
@@ -47,18 +39,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
         reachpose::solve::check_problem(&model, problem, &options)
             .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
     }
-    for (flag, output) in [
-        ("--output", &args.output),
-        ("--gltf", &args.export.gltf),
-        ("--usd", &args.export.usd),
-    ] {
-        if let Some(path) = output.as_deref().filter(|p| same_file(p, &args.input)) {
-            return Err(CliError::bad_input(format!(
-                "{flag}: {} is the --input file",
-                path.display()
-            )));
-        }
-    }
+    refuse_outputs_on_input(args)?;
     args.export
         .check(&model, args.output.as_deref().map(|p| ("--output", p)))?;
     let exporting = args.export.gltf.is_some() || args.export.usd.is_some();
@@ -67,25 +48,11 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
             "{input}: no rows, so nothing to export (--gltf, --usd)"
         )));
     }
-    let mut exported: Vec<Solution> = Vec::new();
 
-    // Independent rows on worker threads; the frames of a motion (`--follow`) in order on
-    // this one.
-    let pool = (!args.follow)
-        .then(|| {
-            rayon::ThreadPoolBuilder::new()
-                // 0 lets rayon use every core; more threads than rows would only wait.
-                .num_threads(
-                    args.threads
-                        .map_or(0, |t| usize::from(t).min(rows.len().max(1))),
-                )
-                .build()
-        })
-        .transpose()
-        .map_err(|e| CliError::internal(format!("cannot start worker threads: {e}")))?;
-
+    let pool = worker_pool(args, rows.len())?;
     let mut sink = Sink::open(args.output.as_deref())?;
     let mut stats = Stats::default();
+    let mut exported: Vec<Solution> = Vec::new();
     let mut path_solver = Solver::new(&model);
     let mut path = path_solver.follow(&problems, &options);
     for (chunk_rows, chunk_problems) in rows.chunks(CHUNK_ROWS).zip(problems.chunks(CHUNK_ROWS)) {
@@ -124,6 +91,55 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     }
     eprintln!("{}", stats.summary());
     Ok(())
+}
+
+/// The rows of the `--input` file, validated, in metres.
+fn read_rows(path: &Path, unit: Unit) -> CliResult<Vec<BatchRow>> {
+    let input = path.display();
+    let bytes = std::fs::read(path)
+        .map_err(|e| CliError::bad_input(format!("--input: cannot read {input}: {e}")))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let line = 1 + valid.iter().filter(|&&b| b == b'\n').count();
+        CliError::bad_input(format!("{input} line {line}: not UTF-8 text"))
+    })?;
+    parse_batch(&text, unit)
+        .map_err(|e| CliError::bad_input(format!("{input} line {}: {}", e.line, e.reason)))
+}
+
+/// Refuses an output (`--output`, `--gltf`, `--usd`) on the `--input` file, which would
+/// be replaced by the answers to it.
+fn refuse_outputs_on_input(args: &SolveBatchArgs) -> CliResult<()> {
+    for (flag, output) in [
+        ("--output", &args.output),
+        ("--gltf", &args.export.gltf),
+        ("--usd", &args.export.usd),
+    ] {
+        if let Some(path) = output.as_deref().filter(|p| same_file(p, &args.input)) {
+            return Err(CliError::bad_input(format!(
+                "{flag}: {} is the --input file",
+                path.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The worker threads that solve independent rows; `None` with `--follow`, whose frames
+/// of one motion are solved in order on this thread.
+fn worker_pool(args: &SolveBatchArgs, row_count: usize) -> CliResult<Option<rayon::ThreadPool>> {
+    if args.follow {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        // 0 lets rayon use every core; more threads than rows would only wait.
+        .num_threads(
+            args.threads
+                .map_or(0, |t| usize::from(t).min(row_count.max(1))),
+        )
+        .build()
+        .map(Some)
+        .map_err(|e| CliError::internal(format!("cannot start worker threads: {e}")))
 }
 
 /// One problem per row; a hand the model lacks is an error on the first row using it.
