@@ -19,6 +19,7 @@ from . import frames, naming, skeleton
 from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
 
 TARGET_SIZE = 0.03
+"""Display size (m) of the target empties' spheres."""
 
 
 class RigError(Exception):
@@ -97,7 +98,43 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     # The feet stand on the 3D cursor; frame 0 (the lumbosacral joint) is the origin.
     vertices = frames.point_model_to_rig(body["positions"])
     rig.location = Vector(context.scene.cursor.location) - Vector((0.0, 0.0, float(vertices[:, 2].min())))
+    _make_bones(context, rig, model, specs)
 
+    settings = rig.reachpose
+    settings.is_rig = True
+    settings.model_name = model.name if filepath else model_name
+    rig[MODEL_PROPERTY] = model.to_json()
+    rig[Q_PROPERTY] = [float(v) for v in model.neutral]
+    for dof in model.dof_names:
+        settings.dofs.add().name = dof
+
+    _add_body(rig, collection, model, specs, body, vertices)
+    _add_targets(rig, collection, model)
+    context.view_layer.update()
+    return rig
+
+
+def free_rig_name(base: str, effectors) -> str:
+    """`base`, else `base.001`, `base.002`, ...: the first name for which the rig, its body
+    and every `<rig>.target.<effector>` are all free object names, so the empties get
+    exactly the contract's names and the name fallback cannot find a stale object (a
+    deleted rig's leftover empties)."""
+
+    def taken(name: str) -> bool:
+        wanted = [name, naming.mesh_name(name), *(naming.target_name(name, e) for e in effectors)]
+        return any(n in bpy.data.objects for n in wanted)
+
+    name, number = base, 0
+    while taken(name):
+        number += 1
+        name = f"{base}.{number:03d}"
+    return name
+
+
+def _make_bones(context, rig, model, specs) -> None:
+    """The rig's bones (made in edit mode, the rig the one selected and active object),
+    each tagged with its model frame and end-effector."""
+    armature = rig.data
     for obj in context.view_layer.objects.selected:
         obj.select_set(False)
     rig.select_set(True)
@@ -121,15 +158,10 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
             bone[EFFECTOR_PROPERTY] = spec.effector
             pose_bone[EFFECTOR_PROPERTY] = spec.effector
 
-    settings = rig.reachpose
-    settings.is_rig = True
-    settings.model_name = model.name if filepath else model_name
-    rig[MODEL_PROPERTY] = model.to_json()
-    rig[Q_PROPERTY] = [float(v) for v in model.neutral]
-    for dof in model.dof_names:
-        settings.dofs.add().name = dof
 
-    _add_body(rig, collection, model, specs, body, vertices)
+def _add_targets(rig, collection, model) -> None:
+    """A sphere empty per hand the model has, at the hand's neutral position, named
+    ``<rig>.target.<effector>`` and held by the rig's target pointer."""
     hands = model.forward(model.neutral)
     matrix_world = model_frame_matrix(rig)
     for effector, prop in TARGET_PROPERTIES.items():
@@ -140,26 +172,7 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
         empty.empty_display_size = TARGET_SIZE
         empty.location = frames.model_point_to_world(matrix_world, hands[effector])
         collection.objects.link(empty)
-        setattr(settings, prop, empty)
-    context.view_layer.update()
-    return rig
-
-
-def free_rig_name(base: str, effectors) -> str:
-    """`base`, else `base.001`, `base.002`, ...: the first name for which the rig, its body
-    and every `<rig>.target.<effector>` are all free object names, so the empties get
-    exactly the contract's names and the name fallback cannot find a stale object (a
-    deleted rig's leftover empties)."""
-
-    def taken(name: str) -> bool:
-        wanted = [name, naming.mesh_name(name), *(naming.target_name(name, e) for e in effectors)]
-        return any(n in bpy.data.objects for n in wanted)
-
-    name, number = base, 0
-    while taken(name):
-        number += 1
-        name = f"{base}.{number:03d}"
-    return name
+        setattr(rig.reachpose, prop, empty)
 
 
 def _add_body(rig, collection, model, specs, body, vertices) -> None:
