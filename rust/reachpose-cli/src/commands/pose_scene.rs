@@ -3,10 +3,12 @@
 //! positions of named nodes, expressed in frame 0 for the solve; the scene is written
 //! back with the human added and everything it had kept.
 
+use std::path::Path;
+
 use nalgebra::{IsometryMatrix3, Point3, Quaternion, Translation3, UnitQuaternion};
 use reachpose::body::BodyPosture;
-use reachpose::{Problem, Solver};
-use reachpose_export::{Format, HumanExport, Scene};
+use reachpose::{Model, Problem, Solver};
+use reachpose_export::{ExportError, Format, HumanExport, Scene};
 
 use crate::args::PoseSceneArgs;
 use crate::commands::{effector_index, options_for};
@@ -28,38 +30,14 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
             args.scene.display()
         ))
     })?;
-    let scene_error = |e: reachpose_export::ExportError| {
-        CliError::bad_input(format!("--scene {}: {e}", args.scene.display()))
-    };
-    let scene = Scene::from_glb(&bytes).map_err(scene_error)?;
-    scene.check_human_names(&model).map_err(scene_error)?;
+    let bad_scene = scene_error(&args.scene);
+    let scene = Scene::from_glb(&bytes).map_err(bad_scene)?;
+    scene.check_human_names(&model).map_err(bad_scene)?;
     let seat = match args.seat_transform {
-        Some(p) => IsometryMatrix3::from_parts(
-            Translation3::new(p[0], p[1], p[2]),
-            UnitQuaternion::from_quaternion(Quaternion::new(p[6], p[3], p[4], p[5]))
-                .to_rotation_matrix(),
-        ),
-        None => scene.node_world(&args.seat).map_err(scene_error)?,
+        Some(placement) => rigid_transform(placement),
+        None => scene.node_world(&args.seat).map_err(bad_scene)?,
     };
-    if args.right.is_empty() && args.left.is_empty() {
-        return Err(CliError::bad_input(
-            "--right and --left are both empty: at least one hand needs a target node",
-        ));
-    }
-    let to_frame0 = seat.inverse();
-    let mut problem = Problem::new();
-    for (effector, node, flag) in [
-        ("right_hand", &args.right, "--right"),
-        ("left_hand", &args.left, "--left"),
-    ] {
-        if node.is_empty() {
-            continue; // this hand is free
-        }
-        let index = effector_index(&model, effector, flag)?;
-        let world = scene.node_world_position(node).map_err(scene_error)?;
-        let target = to_frame0 * Point3::from(world);
-        problem = problem.with_target(index, target.coords.into());
-    }
+    let problem = hand_targets(&model, &scene, args, &seat)?;
     let options = options_for(args.solver);
     let solution = Solver::new(&model)
         .solve(&problem, &options)
@@ -77,4 +55,50 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         .map_err(export_failed)?;
     write_atomically(&args.out, &out)?;
     print_solution(&model, options.solver, &solution, args.json)
+}
+
+/// A bad-input error about the `--scene` file at `path`.
+fn scene_error(path: &Path) -> impl Fn(ExportError) -> CliError + Copy + '_ {
+    move |e| CliError::bad_input(format!("--scene {}: {e}", path.display()))
+}
+
+/// `--seat-transform X,Y,Z,QX,QY,QZ,QW` as a rigid transform (the quaternion normalised).
+fn rigid_transform(p: [f64; 7]) -> IsometryMatrix3<f64> {
+    IsometryMatrix3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(p[6], p[3], p[4], p[5]))
+            .to_rotation_matrix(),
+    )
+}
+
+/// The problem of reaching the `--right` and `--left` nodes (an empty name leaves that
+/// hand free), their world positions expressed in frame 0, which sits at `seat`.
+fn hand_targets(
+    model: &Model,
+    scene: &Scene,
+    args: &PoseSceneArgs,
+    seat: &IsometryMatrix3<f64>,
+) -> CliResult<Problem> {
+    if args.right.is_empty() && args.left.is_empty() {
+        return Err(CliError::bad_input(
+            "--right and --left are both empty: at least one hand needs a target node",
+        ));
+    }
+    let to_frame0 = seat.inverse();
+    let mut problem = Problem::new();
+    for (effector, node, flag) in [
+        ("right_hand", &args.right, "--right"),
+        ("left_hand", &args.left, "--left"),
+    ] {
+        if node.is_empty() {
+            continue; // this hand is free
+        }
+        let index = effector_index(model, effector, flag)?;
+        let world = scene
+            .node_world_position(node)
+            .map_err(scene_error(&args.scene))?;
+        let target = to_frame0 * Point3::from(world);
+        problem = problem.with_target(index, target.coords.into());
+    }
+    Ok(problem)
 }
