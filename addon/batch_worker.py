@@ -339,12 +339,25 @@ class Session:
         return record
 
     def _task(self, task: dict, record: dict) -> None:
-        bpy, rig, rigmod = self.bpy, self.rig, self.rigmod
-        view_layer = bpy.context.view_layer
-        hands = set(task["coords"]) | set(task["objects"])
+        world = self._target_positions(task)
+        self._place_targets(world)
+        self._solve(record)
+        for hand, sphere in self.spheres.items():
+            sphere.hide_render = hand not in world
+            if hand in world:
+                sphere.location = world[hand]
+        self.bpy.context.view_layer.update()
+        self._fit_camera()
+        self._render(task["stem"], record)
+        self._export(task["stem"], record)
+
+    def _target_positions(self, task: dict) -> dict[str, tuple]:
+        """Each hand's target in world space: the row's model-frame coordinates, or the
+        position of the scene object it names."""
+        rigmod = self.rigmod
         world = {}
         # The model frame as the rig's (possibly posed) root bone carries it, as solve reads it.
-        matrix = rigmod.model_frame_matrix(rig)
+        matrix = rigmod.model_frame_matrix(self.rig)
         for hand, p in task["coords"].items():
             world[hand] = tuple(self.frames.model_point_to_world(matrix, p))
         for hand, name in task["objects"].items():
@@ -360,15 +373,22 @@ class Session:
             except rigmod.RigError as err:
                 raise TaskError(str(err)) from err
             world[hand] = tuple(obj.matrix_world.translation)
+        return world
+
+    def _place_targets(self, world: dict[str, tuple]) -> None:
+        """Moves the rig's target empties there, sets its Hands to the hands given, drops
+        the previous task's keys and makes the rig the one selected, active object."""
+        bpy, rig = self.bpy, self.rig
+        view_layer = bpy.context.view_layer
         for hand, location in world.items():
-            empty = rigmod.target_object(rig, hand)
+            empty = self.rigmod.target_object(rig, hand)
             if empty is None:
                 raise TaskError(f"the rig has no target empty for {hand}")
             empty.matrix_world.translation = location
         rig.reachpose.hands = (
             "BOTH"
-            if len(hands) == 2
-            else ("RIGHT" if "right_hand" in hands else "LEFT")
+            if len(world) == 2
+            else ("RIGHT" if "right_hand" in world else "LEFT")
         )
         # One key per task: the previous task's action goes.
         anim = rig.animation_data
@@ -382,6 +402,9 @@ class Session:
         view_layer.objects.active = rig
         view_layer.update()
 
+    def _solve(self, record: dict) -> None:
+        """A cold solve with the add-on's own operator; its answer into the record."""
+        bpy, rig, rigmod = self.bpy, self.rig, self.rigmod
         start = time.perf_counter()
         try:
             bpy.ops.reachpose.solve(warm_start=False)
@@ -402,25 +425,23 @@ class Session:
             dof_names=list(model.dof_names),
         )
 
-        for hand, sphere in self.spheres.items():
-            sphere.hide_render = hand not in world
-            if hand in world:
-                sphere.location = world[hand]
-        view_layer.update()
-        self._fit_camera()
-        out, tmp, stem = (
-            Path(self.config["out"]),
-            Path(self.config["tmp"]),
-            task["stem"],
-        )
+    def _render(self, stem: str, record: dict) -> None:
+        """The render, written under a temporary name and renamed to ``<stem>.png``."""
+        out, tmp = Path(self.config["out"]), Path(self.config["tmp"])
         start = time.perf_counter()
-        bpy.ops.render.render()
+        self.bpy.ops.render.render()
         tmp_png = tmp / f"{stem}.{os.getpid()}.png"
-        bpy.data.images["Render Result"].save_render(str(tmp_png))
+        self.bpy.data.images["Render Result"].save_render(str(tmp_png))
         os.replace(tmp_png, out / f"{stem}.png")
         record["render_time_s"] = time.perf_counter() - start
         record["files"]["png"] = f"{stem}.png"
 
+    def _export(self, stem: str, record: dict) -> None:
+        """The asked-for exports, with the add-on's own operators, each written under a
+        temporary name and renamed."""
+        bpy = self.bpy
+        view_layer = bpy.context.view_layer
+        out, tmp = Path(self.config["out"]), Path(self.config["tmp"])
         start = time.perf_counter()
         for kind, op, suffix in (
             ("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
@@ -428,7 +449,7 @@ class Session:
         ):
             if not self.config[kind]:
                 continue
-            view_layer.objects.active = rig
+            view_layer.objects.active = self.rig
             tmp_file = tmp / f"{stem}.{os.getpid()}{suffix}"
             try:
                 op(filepath=str(tmp_file))
