@@ -221,22 +221,13 @@ impl Builder {
         })
     }
 
-    fn node(
-        &mut self,
-        name: &str,
-        transform: Option<&IsometryMatrix3<f64>>,
-    ) -> json::Index<json::Node> {
-        let (translation, rotation) = match transform {
-            Some(t) => {
-                let (t, r) = translation_rotation(t);
-                (Some(t), Some(json::scene::UnitQuaternion(r)))
-            }
-            None => (None, None),
-        };
+    /// A node named `name` at `transform` (relative to its parent).
+    fn node(&mut self, name: &str, transform: &IsometryMatrix3<f64>) -> json::Index<json::Node> {
+        let (translation, rotation) = translation_rotation(transform);
         self.root.push(json::Node {
             name: Some(name.into()),
-            translation,
-            rotation,
+            translation: Some(translation),
+            rotation: Some(json::scene::UnitQuaternion(rotation)),
             ..Default::default()
         })
     }
@@ -331,38 +322,63 @@ pub(crate) struct AddedHuman {
 /// Adds the human of `export` to the document: skeleton nodes under a root placed at
 /// `export.placement`, the skinned body mesh, target markers and, for several postures,
 /// an animation.
-pub(crate) fn add_human(
+pub(crate) fn add_human(builder: &mut Builder, export: &HumanExport) -> AddedHuman {
+    let skeleton = Skeleton::new(export.model, export.postures);
+    let joints = add_joint_nodes(builder, export, &skeleton);
+    let body = add_skinned_body(builder, export, &skeleton, &joints);
+    let markers = if export.targets.is_empty() {
+        Vec::new()
+    } else {
+        add_markers(builder, export, &skeleton, joints[0])
+    };
+    if export.postures.len() > 1 {
+        add_animation(builder, export, &skeleton, &joints, &markers);
+    }
+    AddedHuman {
+        scene_nodes: vec![joints[0], body],
+    }
+}
+
+/// One node per joint holding the first posture, parents before children (the skeleton
+/// is in that order); the root, placed at `export.placement`, carries the provenance too
+/// (in a scene posed into, the asset is the scene's).
+fn add_joint_nodes(
     builder: &mut Builder,
     export: &HumanExport,
-) -> Result<AddedHuman, ExportError> {
-    let model = export.model;
-    let skeleton = Skeleton::new(model, export.postures);
+    skeleton: &Skeleton,
+) -> Vec<json::Index<json::Node>> {
     let first = &skeleton.local[0];
-
-    // Joint nodes, parents before children (the skeleton is in that order).
     let mut nodes = Vec::with_capacity(skeleton.joints.len());
     for (j, joint) in skeleton.joints.iter().enumerate() {
-        let transform = match joint.parent {
-            Some(_) => first[j],
-            None => export.placement,
+        let node = match joint.parent {
+            Some(p) => {
+                let node = builder.node(&joint.name, &first[j]);
+                builder.add_child(nodes[p], node);
+                node
+            }
+            // The root is no frame's: in a scene with a human already, it takes a free name.
+            None => {
+                let name = unused_node_name(&builder.root, &joint.name);
+                builder.node(&name, &export.placement)
+            }
         };
-        // The root is no frame's: in a scene with a human already, it takes a free name.
-        let name = match joint.parent {
-            Some(_) => joint.name.clone(),
-            None => unused_node_name(&builder.root, &joint.name),
-        };
-        let node = builder.node(&name, Some(&transform));
-        if let Some(p) = joint.parent {
-            builder.add_child(nodes[p], node);
-        }
         nodes.push(node);
     }
-    // Provenance on the human's root too: in a scene posed into, the asset is the scene's.
     builder.root.nodes[nodes[0].value()].extras = crate::provenance_extras(export);
+    nodes
+}
 
-    // Skin: inverse bind matrices of the neutral posture in the model frame (the mesh's
-    // space); the root's placement applies to mesh and joints alike.
-    let mut inverse_bind = Vec::with_capacity(16 * nodes.len());
+/// The body mesh skinned to `joints`, its node at the scene root.
+fn add_skinned_body(
+    builder: &mut Builder,
+    export: &HumanExport,
+    skeleton: &Skeleton,
+    joints: &[json::Index<json::Node>],
+) -> json::Index<json::Node> {
+    let model = export.model;
+    // Inverse bind matrices of the neutral posture in the model frame (the mesh's space);
+    // the root's placement applies to mesh and joints alike.
+    let mut inverse_bind = Vec::with_capacity(16 * joints.len());
     for bind in &skeleton.bind {
         let m = bind.inverse().to_homogeneous();
         inverse_bind.extend(m.as_slice().iter().map(|&v| v as f32)); // column-major
@@ -372,9 +388,9 @@ pub(crate) fn add_human(
         extensions: None,
         extras: None,
         inverse_bind_matrices: Some(ibm),
-        joints: nodes.clone(),
+        joints: joints.to_vec(),
         name: Some(format!("{}_skin", model.name())),
-        skeleton: Some(nodes[0]),
+        skeleton: Some(joints[0]),
     });
 
     let body = body_mesh(model, export.body_posture);
@@ -385,7 +401,7 @@ pub(crate) fn add_human(
         .collect();
     let skin_material = builder.material("skin", opaque(crate::SKIN_COLOR));
     let body_mesh_index = builder.mesh("body", &body, Some(&vertex_joints), skin_material);
-    let body_node = builder.root.push(json::Node {
+    builder.root.push(json::Node {
         name: Some(unused_node_name(
             &builder.root,
             &crate::body_node_name(model),
@@ -393,38 +409,39 @@ pub(crate) fn add_human(
         mesh: Some(body_mesh_index),
         skin: Some(skin),
         ..Default::default()
-    });
-    let scene_nodes = vec![nodes[0], body_node];
+    })
+}
 
-    // Target markers: small spheres, children of the human root so they share frame 0.
-    let mut marker_nodes = Vec::new();
-    if !export.targets.is_empty() {
-        let marker_material = builder.material("target", opaque(crate::MARKER_COLOR));
-        let sphere = crate::marker_sphere();
-        let sphere_mesh = builder.mesh("target_marker", &sphere, None, marker_material);
-        for e in export.marked_effectors() {
-            let position = export.marker_position(&skeleton, 0, e);
-            // A scene the human is posed into may name its own target nodes so
-            // (`pose-scene`'s defaults): the marker then takes another name.
-            let mut name = crate::marker_name(&model.effectors()[e].name);
-            if has_node_named(&builder.root, &name) {
-                name = unused_node_name(&builder.root, &format!("reachpose_{name}"));
-            }
-            let node = builder.root.push(json::Node {
-                name: Some(name),
-                mesh: Some(sphere_mesh),
-                translation: Some(position.map(|v| v as f32)),
-                ..Default::default()
-            });
-            builder.add_child(nodes[0], node);
-            marker_nodes.push((e, node));
+/// The target markers of the first posture: small spheres, children of the human `root`
+/// so they share frame 0. Each with its effector, for the animation.
+fn add_markers(
+    builder: &mut Builder,
+    export: &HumanExport,
+    skeleton: &Skeleton,
+    root: json::Index<json::Node>,
+) -> Vec<(usize, json::Index<json::Node>)> {
+    let marker_material = builder.material("target", opaque(crate::MARKER_COLOR));
+    let sphere = crate::marker_sphere();
+    let sphere_mesh = builder.mesh("target_marker", &sphere, None, marker_material);
+    let mut markers = Vec::new();
+    for e in export.marked_effectors() {
+        let position = export.marker_position(skeleton, 0, e);
+        // A scene the human is posed into may name its own target nodes so
+        // (`pose-scene`'s defaults): the marker then takes another name.
+        let mut name = crate::marker_name(&export.model.effectors()[e].name);
+        if has_node_named(&builder.root, &name) {
+            name = unused_node_name(&builder.root, &format!("reachpose_{name}"));
         }
+        let node = builder.root.push(json::Node {
+            name: Some(name),
+            mesh: Some(sphere_mesh),
+            translation: Some(position.map(|v| v as f32)),
+            ..Default::default()
+        });
+        builder.add_child(root, node);
+        markers.push((e, node));
     }
-
-    if export.postures.len() > 1 {
-        add_animation(builder, export, &skeleton, &nodes, &marker_nodes);
-    }
-    Ok(AddedHuman { scene_nodes })
+    markers
 }
 
 fn has_node_named(root: &json::Root, name: &str) -> bool {

@@ -231,7 +231,7 @@ pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
     export.validate()?;
     let mut builder = gltf_writer::Builder::new();
     builder.root.asset = asset(export);
-    let added = gltf_writer::add_human(&mut builder, export)?;
+    let added = gltf_writer::add_human(&mut builder, export);
     builder.push_default_scene(Some("reachpose"), added.scene_nodes);
     builder.finish()
 }

@@ -100,7 +100,7 @@ impl Scene {
         export.validate()?;
         self.check_human_names(export.model)?;
         let mut builder = Builder::extend(self.root, self.bin);
-        let added = add_human(&mut builder, export)?;
+        let added = add_human(&mut builder, export);
         let scene = match builder.root.scene {
             Some(scene) => scene.value(),
             None if !builder.root.scenes.is_empty() => 0,
