@@ -201,9 +201,9 @@ pub(crate) fn joint_names(model: &Model) -> Vec<(String, String)> {
 /// The file formats the exporters write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
-    /// glTF 2.0 binary (`glb`).
+    /// glTF 2.0 binary (`.glb`).
     Glb,
-    /// USD text (`usd`).
+    /// USD text (`.usda`, or `.usd`).
     UsdText,
 }
 

@@ -7,8 +7,9 @@ use nalgebra::{IsometryMatrix3, Translation3, UnitQuaternion, Vector3};
 use reachpose::Model;
 use reachpose::kinematics;
 
-/// The name of the root joint (frame 0). Model frames are identifiers too, so a model
-/// with a frame of this name gets a suffixed root instead.
+/// The name of the root joint (frame 0). The writers refuse a model with a frame of this
+/// name ([`crate::check_names`]: consumers find joints by name); [`Skeleton::new`] on its
+/// own gives such a model's root a suffixed name instead.
 pub const ROOT_JOINT: &str = "reachpose_root";
 
 /// One joint of the exported skeleton.
