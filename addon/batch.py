@@ -317,6 +317,48 @@ def prepare_out(
     bt.write_atomic(note, str(staging))
 
 
+def finished_and_pending(
+    tasks: list[bt.Task], out: Path, resume: bool
+) -> tuple[dict[int, dict], list[bt.Task]]:
+    """With --resume, the records of the tasks an earlier run finished (by task index);
+    and the tasks left to run."""
+    records: dict[int, dict] = {}
+    pending: list[bt.Task] = []
+    for task in tasks:
+        record = bt.load_record(out, task) if resume else None
+        # Kept wherever its row now is: same name (so same files), same row values
+        # and same settings (the fingerprint holds both).
+        if bt.is_complete(record, out, task.fingerprint) and record.get("task") == task.name:
+            records[task.index] = dict(record, index=task.index)
+        else:
+            pending.append(task)
+    return records, pending
+
+
+def await_scene_setup(pool: Pool, staging: Path) -> list[tuple[int, dict]]:
+    """Waits until the first worker has set up the scene: that is the run's check of
+    --scene, --camera and the seat. Returns the events seen meanwhile (to be handled
+    next); RunError when a worker reports the scene unusable or every worker ended."""
+    early: list[tuple[int, dict]] = []
+    while pool.workers:
+        wid, event = pool.events.get()
+        early.append((wid, event))
+        kind = event.get("event")
+        if kind == "ready":
+            break
+        if kind == "fatal":
+            raise RunError(event["message"])
+        if kind == "exit" and sum(
+            e.get("event") == "exit" for _, e in early
+        ) == len(pool.workers):
+            tail = _worker_log_tail(staging / f"worker-{wid}.log")
+            raise RunError(
+                f"the worker process ended (exit code {event['code']}) before the "
+                f"scene was set up{': ' + tail if tail else ''}"
+            )
+    return early
+
+
 def run(args) -> int:
     try:
         tasks = bt.read_tasks(args.tasks)
@@ -325,22 +367,12 @@ def run(args) -> int:
         return 2
     fp = fingerprint(args)
     for task in tasks:
-        task_fp = dict(fp, row=task.row)
-        task.fingerprint = task_fp
+        task.fingerprint = dict(fp, row=task.row)
     out: Path = args.out
     state = out / bt.STATE_DIR
     tmp = state / "tmp"
 
-    records: dict[int, dict] = {}
-    pending: list[bt.Task] = []
-    for task in tasks:
-        record = bt.load_record(out, task) if args.resume else None
-        # Kept wherever its row now is: same name (so same files), same row values
-        # and same settings (the fingerprint holds both).
-        if bt.is_complete(record, out, task.fingerprint) and record.get("task") == task.name:
-            records[task.index] = dict(record, index=task.index)
-        else:
-            pending.append(task)
+    records, pending = finished_and_pending(tasks, out, args.resume)
     skipped = len(records)
 
     config = {
@@ -365,24 +397,7 @@ def run(args) -> int:
         queue_ = list(pending)
         for _ in range(min(args.workers, len(queue_))):
             pool.spawn()
-        early: list[tuple[int, dict]] = []
-        # The first worker's scene setup is the run's check of --scene and --camera.
-        while pool.workers:
-            wid, event = pool.events.get()
-            early.append((wid, event))
-            kind = event.get("event")
-            if kind == "ready":
-                break
-            if kind == "fatal":
-                raise RunError(event["message"])
-            if kind == "exit" and sum(
-                e.get("event") == "exit" for _, e in early
-            ) == len(pool.workers):
-                tail = _worker_log_tail(staging / f"worker-{wid}.log")
-                raise RunError(
-                    f"the worker process ended (exit code {event['code']}) before the "
-                    f"scene was set up{': ' + tail if tail else ''}"
-                )
+        early = await_scene_setup(pool, staging)
         prepare_out(args, out, state, tmp, staging, pending)
         prepared = True
         bt.write_atomic(state / "config.json", json.dumps(config, indent=1))

@@ -55,6 +55,8 @@ class Task:
     """Hand -> name of a scene object, for hands given by a target name."""
     error: str | None = None
     """Why the row is bad, or None."""
+    fingerprint: dict = field(default_factory=dict)
+    """What its outputs depend on: the run's settings and the row (set by the driver)."""
 
     def to_json(self) -> dict:
         return {
