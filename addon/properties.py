@@ -30,20 +30,29 @@ def _is_empty(_self, obj) -> bool:
     return obj.type == 'EMPTY'
 
 
+def _is_armature(_self, obj) -> bool:
+    return obj.type == 'ARMATURE' and not obj.reachpose.is_rig
+
+
 def _live_changed(self, context) -> None:
     from . import live
 
     live.sync_handler()
 
 
-def _is_armature(_self, obj) -> bool:
-    return obj.type == 'ARMATURE' and not obj.reachpose.is_rig
+_preset_items_held: list[tuple[str, str, str]] = []
+"""The last items _preset_items returned. Blender keeps pointers to the strings of a
+dynamic enum's items, so Python must hold them (bpy.props.EnumProperty's documented
+caveat); emptied by unregister."""
 
 
 def _preset_items(_self, _context):
     from . import retarget
 
-    return [(name, name, f"retarget preset presets/{name}.json") for name in retarget.preset_names()]
+    items = [(name, name, f"retarget preset presets/{name}.json") for name in retarget.preset_names()]
+    if items != _preset_items_held:
+        _preset_items_held[:] = items
+    return _preset_items_held
 
 
 class ReachposeDof(bpy.types.PropertyGroup):
@@ -128,3 +137,4 @@ def unregister() -> None:
     del bpy.types.Object.reachpose
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
+    _preset_items_held.clear()
