@@ -26,6 +26,7 @@ writing rotations, keying) are at the end.
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -355,8 +356,6 @@ def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights
         for a, angle in zip(axes, o):
             r = r @ axis_rotation(a, angle)
         return ((r @ rest - wanted) * w).ravel()
-
-    import itertools
 
     def wrap(o):
         return (np.asarray(o) + np.pi) % (2 * np.pi) - np.pi
