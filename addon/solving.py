@@ -24,6 +24,8 @@ rest pose, constraints). The presets' measured misses on Rigify's own rigs are b
 
 @dataclass
 class Outcome:
+    """What one solve did, as the operators report it and record() stores it."""
+
     status: str
     q: np.ndarray
     errors: dict[str, float] = field(default_factory=dict)
@@ -96,6 +98,8 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
 
 
 def record(rig, outcome: Outcome) -> None:
+    """Stores the outcome on the rig: status and misses for the panel, objective and
+    per-effector misses as custom properties."""
     settings = rig.reachpose
     settings.status = outcome.status
     settings.miss_right = outcome.errors.get("right_hand", 0.0)
