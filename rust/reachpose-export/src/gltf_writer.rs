@@ -13,10 +13,7 @@ use nalgebra::IsometryMatrix3;
 use reachpose::body::{BodyMesh, body_mesh};
 
 use crate::skeleton::{Skeleton, translation_rotation};
-use crate::{ExportError, HumanExport};
-
-/// Frames per second of exported animations.
-pub const FPS: f32 = 24.0;
+use crate::{ExportError, FPS, HumanExport};
 
 /// The binary buffer being assembled and the root it belongs to.
 pub(crate) struct Builder {

@@ -19,9 +19,11 @@ use reachpose::Model;
 use reachpose::body::{BodyMesh, BodyPosture, capsule_mesh};
 use thiserror::Error;
 
-pub use gltf_writer::FPS;
 pub use scene::Scene;
 pub use skeleton::{Joint, ROOT_JOINT, Skeleton};
+
+/// Postures per second of exported animations: glTF keyframe times and USD time codes.
+pub const FPS: f32 = 24.0;
 
 /// What cannot be exported, and why.
 #[non_exhaustive]
@@ -239,7 +241,7 @@ pub fn glb(export: &HumanExport) -> Result<Vec<u8>, ExportError> {
 /// The .usda text of a human alone (validated like [`glb`]).
 pub fn usd(export: &HumanExport) -> Result<String, ExportError> {
     export.validate()?;
-    usd_writer::usda(export)
+    Ok(usd_writer::usda(export))
 }
 
 fn asset(export: &HumanExport) -> gltf_json::Asset {

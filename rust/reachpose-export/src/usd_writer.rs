@@ -6,36 +6,50 @@
 //! SkelAnimation (one time sample per posture, 24 per second) and the body mesh bound with
 //! SkelBindingAPI. USD matrices use row vectors: a transform is written transposed.
 
-use std::fmt::Write;
-
 use nalgebra::{IsometryMatrix3, UnitQuaternion};
 use reachpose::body::body_mesh;
 
 use crate::skeleton::Skeleton;
-use crate::{ExportError, HumanExport};
+use crate::{FPS, HumanExport};
 
 const ROOT_PRIM: &str = "Human";
 
-/// The .usda text of `export`.
-pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
-    let model = export.model;
-    let skeleton = Skeleton::new(model, export.postures);
-    let count = export.postures.len();
-    let mut out = String::new();
+/// The .usda text of `export` (validated by the caller).
+pub(crate) fn usda(export: &HumanExport) -> String {
+    let skeleton = Skeleton::new(export.model, export.postures);
+    let mut out = layer_header(export);
+    out += &format!(
+        "def SkelRoot \"{ROOT_PRIM}\"\n{{\n    \
+         matrix4d xformOp:transform = {}\n    uniform token[] xformOpOrder = [\"xformOp:transform\"]\n\n",
+        matrix(&export.placement)
+    );
+    out += &skeleton_prim(&skeleton);
+    out += &body_prim(export);
+    for e in export.marked_effectors() {
+        out += &marker_prim(export, &skeleton, e);
+    }
+    out.push_str("}\n");
+    out
+}
+
+/// The layer's metadata: provenance, units, axes and the time codes of the postures.
+fn layer_header(export: &HumanExport) -> String {
     let provenance = escape(&export.provenance.to_string());
-    writeln!(
-        out,
+    format!(
         "#usda 1.0\n(\n    customLayerData = {{\n        string generator = \"reachpose {}\"\n        \
          string model = \"{}\"\n        string provenance = \"{provenance}\"\n    }}\n    \
          defaultPrim = \"{ROOT_PRIM}\"\n    metersPerUnit = 1\n    upAxis = \"Y\"\n    \
-         startTimeCode = 0\n    endTimeCode = {}\n    timeCodesPerSecond = 24\n    \
-         framesPerSecond = 24\n)\n",
+         startTimeCode = 0\n    endTimeCode = {}\n    timeCodesPerSecond = {FPS}\n    \
+         framesPerSecond = {FPS}\n)\n\n",
         env!("CARGO_PKG_VERSION"),
-        escape(model.name()),
-        count - 1
+        escape(export.model.name()),
+        export.postures.len() - 1
     )
-    .expect("writing to a String");
+}
 
+/// The Skeleton prim, with its SkelAnimation inside, closing the SkelRoot's children
+/// block it opens: bind transforms in skeleton space (frame 0), rest transforms local.
+fn skeleton_prim(skeleton: &Skeleton) -> String {
     // Joint paths: each joint's name under its parent's path.
     let mut paths: Vec<String> = Vec::with_capacity(skeleton.joints.len());
     for joint in &skeleton.joints {
@@ -46,16 +60,6 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
         paths.push(path);
     }
     let joints = token_array(&paths);
-
-    writeln!(
-        out,
-        "def SkelRoot \"{ROOT_PRIM}\"\n{{\n    \
-         matrix4d xformOp:transform = {}\n    uniform token[] xformOpOrder = [\"xformOp:transform\"]\n",
-        matrix(&export.placement)
-    )
-    .expect("writing to a String");
-
-    // Skeleton: bind transforms in skeleton space (frame 0), rest transforms local.
     let bind = matrix_array(&skeleton.bind);
     let rest: Vec<IsometryMatrix3<f64>> = skeleton
         .joints
@@ -66,16 +70,18 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
             None => skeleton.bind[j],
         })
         .collect();
-    writeln!(
-        out,
+    format!(
         "    def Skeleton \"Skeleton\" (\n        prepend apiSchemas = [\"SkelBindingAPI\"]\n    )\n    {{\n        \
          uniform token[] joints = {joints}\n        uniform matrix4d[] bindTransforms = {bind}\n        \
-         uniform matrix4d[] restTransforms = {}\n        rel skel:animationSource = </{ROOT_PRIM}/Skeleton/Postures>\n",
-        matrix_array(&rest)
+         uniform matrix4d[] restTransforms = {}\n        rel skel:animationSource = </{ROOT_PRIM}/Skeleton/Postures>\n\n{}",
+        matrix_array(&rest),
+        animation_prim(skeleton, &joints),
     )
-    .expect("writing to a String");
+}
 
-    // The animation: local transforms, row k at time k, each row an array of `cell`s.
+/// The SkelAnimation: local transforms, posture k at time k.
+fn animation_prim(skeleton: &Skeleton, joints: &str) -> String {
+    // Row k at time k, each row an array of `cell`s.
     let rows = |cell: &dyn Fn(&IsometryMatrix3<f64>) -> String| -> Vec<String> {
         skeleton
             .local
@@ -93,17 +99,17 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
         tuple(&[q.w, q.i, q.j, q.k])
     });
     let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
-    writeln!(
-        out,
+    format!(
         "        def SkelAnimation \"Postures\"\n        {{\n            uniform token[] joints = {joints}\n{}{}            \
-         half3[] scales = [{scales}]\n        }}\n    }}\n",
+         half3[] scales = [{scales}]\n        }}\n    }}\n\n",
         held("float3[] translations", &translations, "            "),
         held("quatf[] rotations", &rotations, "            "),
     )
-    .expect("writing to a String");
+}
 
-    // The body, bound rigidly (one influence per vertex).
-    let body = body_mesh(model, export.body_posture);
+/// The body mesh, bound rigidly (one influence per vertex).
+fn body_prim(export: &HumanExport) -> String {
+    let body = body_mesh(export.model, export.body_posture);
     let points: Vec<String> = body.positions.iter().map(|p| tuple(p)).collect();
     let normals: Vec<String> = body.normals.iter().map(|n| tuple(n)).collect();
     let indices: Vec<String> = body
@@ -117,8 +123,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
         .iter()
         .map(|f| Skeleton::vertex_joint(*f).to_string())
         .collect();
-    writeln!(
-        out,
+    format!(
         "    def Mesh \"Body\" (\n        prepend apiSchemas = [\"SkelBindingAPI\"]\n    )\n    {{\n        \
          uniform token subdivisionScheme = \"none\"\n        point3f[] points = [{}]\n        \
          normal3f[] normals = [{}] (\n            interpolation = \"vertex\"\n        )\n        \
@@ -126,7 +131,7 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
          color3f[] primvars:displayColor = [{}]\n        \
          int[] primvars:skel:jointIndices = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
          float[] primvars:skel:jointWeights = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
-         matrix4d primvars:skel:geomBindTransform = {}\n        rel skel:skeleton = </{ROOT_PRIM}/Skeleton>\n    }}\n",
+         matrix4d primvars:skel:geomBindTransform = {}\n        rel skel:skeleton = </{ROOT_PRIM}/Skeleton>\n    }}\n\n",
         points.join(", "),
         normals.join(", "),
         vec!["3"; body.triangles.len()].join(", "),
@@ -136,27 +141,22 @@ pub(crate) fn usda(export: &HumanExport) -> Result<String, ExportError> {
         vec!["1"; body.positions.len()].join(", "),
         matrix(&IsometryMatrix3::identity()),
     )
-    .expect("writing to a String");
+}
 
-    // Target markers.
-    for e in export.marked_effectors() {
-        let positions: Vec<String> = (0..count)
-            .map(|k| tuple(&export.marker_position(&skeleton, k, e)))
-            .collect();
-        writeln!(
-            out,
-            "    def Sphere \"{}\"\n    {{\n        double radius = {}\n        \
-             color3f[] primvars:displayColor = [{}]\n{}        \
-             uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n",
-            crate::marker_name(&model.effectors()[e].name),
-            crate::MARKER_RADIUS,
-            tuple(&crate::MARKER_COLOR),
-            held("double3 xformOp:translate", &positions, "        "),
-        )
-        .expect("writing to a String");
-    }
-    out.push_str("}\n");
-    Ok(out)
+/// The marker sphere of effector `e`, its position a time sample per posture.
+fn marker_prim(export: &HumanExport, skeleton: &Skeleton, e: usize) -> String {
+    let positions: Vec<String> = (0..export.postures.len())
+        .map(|k| tuple(&export.marker_position(skeleton, k, e)))
+        .collect();
+    format!(
+        "    def Sphere \"{}\"\n    {{\n        double radius = {}\n        \
+         color3f[] primvars:displayColor = [{}]\n{}        \
+         uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n\n",
+        crate::marker_name(&export.model.effectors()[e].name),
+        crate::MARKER_RADIUS,
+        tuple(&crate::MARKER_COLOR),
+        held("double3 xformOp:translate", &positions, "        "),
+    )
 }
 
 /// The lines of attribute `declaration` (type and name) holding `values[k]` at time k,
