@@ -50,7 +50,7 @@ fn model_report(model: &Model) -> String {
             format!("{:.1}", dof.neutral.to_degrees()),
             format!("{}", dof.weight_neg),
             format!("{}", dof.weight_pos),
-            frame_name(model, Some(dof.frame)),
+            frame_name(model, dof.frame),
         ]);
     }
     out.push_str(&dofs.render());
@@ -66,7 +66,7 @@ fn model_report(model: &Model) -> String {
             frame.name.clone(),
             frame
                 .parent
-                .map_or("(frame 0)".to_string(), |p| frame_name(model, Some(p))),
+                .map_or("(frame 0)".to_string(), |p| frame_name(model, p)),
             frame.dof.map_or(String::new(), |d| format!("q{}", d + 1)),
             format!("{:.1}", frame.dh.theta.to_degrees()),
             format!("{:.4}", frame.dh.d),
@@ -82,7 +82,7 @@ fn model_report(model: &Model) -> String {
     for effector in model.effectors() {
         effectors.row(vec![
             effector.name.clone(),
-            frame_name(model, Some(effector.frame)),
+            frame_name(model, effector.frame),
             format_point(effector.point.into(), 4),
         ]);
     }
@@ -117,9 +117,11 @@ fn wrap(text: &str, width: usize) -> String {
     out
 }
 
-fn frame_name(model: &Model, index: Option<usize>) -> String {
-    index
-        .and_then(|i| model.frames().get(i))
+/// The name of frame `index` (empty if the model has no such frame).
+fn frame_name(model: &Model, index: usize) -> String {
+    model
+        .frames()
+        .get(index)
         .map_or(String::new(), |f| f.name.clone())
 }
 
