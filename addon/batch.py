@@ -247,13 +247,13 @@ def _clear(folder: Path) -> None:
             stale.unlink()
 
 
-def failed_record(task: bt.Task, reason: str, fp: dict) -> dict:
+def failed_record(task: bt.Task, reason: str) -> dict:
     return {
         "task": task.name,
         "index": task.index,
         "status": bt.FAILED,
         "message": reason,
-        "fingerprint": fp,
+        "fingerprint": task.fingerprint,
         "row": task.row,
         "files": {},
     }
@@ -418,7 +418,7 @@ def run(args) -> int:
         deaths = 0
 
         def fail(task: bt.Task, reason: str) -> None:
-            record = failed_record(task, reason, task.fingerprint)
+            record = failed_record(task, reason)
             records[task.index] = record
             bar.update(1)
             try:

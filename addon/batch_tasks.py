@@ -23,6 +23,9 @@ HANDS = {
     "left_hand": ("lx", "ly", "lz", "left_target"),
 }
 KNOWN_COLUMNS = {"name"} | {c for cols in HANDS.values() for c in cols}
+NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+"""A coordinate: plain decimal or scientific notation; none of float()'s Python-only forms
+(``1_0``, ``nan``, ``inf``, non-ASCII digits)."""
 ANSWERED = {"converged", "unreachable"}
 """Statuses that answer a task; anything else (``not_converged``, ``failed``) does not."""
 FAILED = "failed"
@@ -204,11 +207,6 @@ def _parse_hands(task: Task, line_no: int) -> str | None:
     if not task.coords and not task.objects:
         return f"line {line_no}: no target for either hand"
     return None
-
-
-NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
-"""A coordinate: plain decimal or scientific notation; none of float()'s Python-only forms
-(``1_0``, ``nan``, ``inf``, non-ASCII digits)."""
 
 
 # --- files ----------------------------------------------------------------------------
