@@ -192,29 +192,6 @@ pub struct PoseSceneArgs {
     pub solver: SolverChoice,
 }
 
-/// Parses `X,Y,Z` or `X,Y,Z,QX,QY,QZ,QW` (the identity rotation when the quaternion is
-/// left out). The quaternion need not be of unit length, only non-zero: `pose-scene`
-/// normalises it.
-pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 3 && parts.len() != 7 {
-        return Err(format!(
-            "expected X,Y,Z or X,Y,Z,QX,QY,QZ,QW, found {} numbers",
-            parts.len()
-        ));
-    }
-    let names = ["x", "y", "z", "qx", "qy", "qz", "qw"];
-    let mut out = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-    for (i, part) in parts.iter().enumerate() {
-        out[i] = parse_finite(part).map_err(|reason| format!("{} {reason}", names[i]))?;
-    }
-    let norm = out[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
-    if norm < 1e-9 {
-        return Err("the quaternion QX,QY,QZ,QW is zero".into());
-    }
-    Ok(out)
-}
-
 /// Unit of input coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Unit {
@@ -296,6 +273,29 @@ pub fn parse_point(text: &str) -> Result<[f64; 3], String> {
         *value = parse_finite(part).map_err(|reason| format!("{axis} {reason}"))?;
     }
     Ok(point)
+}
+
+/// Parses `X,Y,Z` or `X,Y,Z,QX,QY,QZ,QW` (the identity rotation when the quaternion is
+/// left out). The quaternion need not be of unit length, only non-zero: `pose-scene`
+/// normalises it.
+pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 && parts.len() != 7 {
+        return Err(format!(
+            "expected X,Y,Z or X,Y,Z,QX,QY,QZ,QW, found {} numbers",
+            parts.len()
+        ));
+    }
+    let names = ["x", "y", "z", "qx", "qy", "qz", "qw"];
+    let mut out = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+    for (i, part) in parts.iter().enumerate() {
+        out[i] = parse_finite(part).map_err(|reason| format!("{} {reason}", names[i]))?;
+    }
+    let norm = out[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+    if norm < 1e-9 {
+        return Err("the quaternion QX,QY,QZ,QW is zero".into());
+    }
+    Ok(out)
 }
 
 /// Parses one finite number; the error completes a sentence naming the field.
