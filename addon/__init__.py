@@ -10,6 +10,7 @@ from __future__ import annotations
 import bpy
 
 from . import live, operators, panel, properties
+from . import rig as rigmod
 
 _CLASSES = operators.CLASSES + panel.CLASSES
 
@@ -32,3 +33,4 @@ def unregister() -> None:
     for cls in reversed(_CLASSES):
         bpy.utils.unregister_class(cls)
     properties.unregister()
+    rigmod.clear_cache()

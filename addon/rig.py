@@ -38,6 +38,11 @@ def _compile(model_json: str) -> CompiledRig:
     return CompiledRig(model, tuple(skeleton.bone_specs(model)))
 
 
+def clear_cache() -> None:
+    """Forgets the compiled models (unregister: no add-on state outlives it)."""
+    _compile.cache_clear()
+
+
 def is_rig(obj) -> bool:
     return obj is not None and obj.type == 'ARMATURE' and obj.reachpose.is_rig and MODEL_PROPERTY in obj
 
