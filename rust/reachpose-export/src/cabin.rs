@@ -90,7 +90,7 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
     let trim = b.material("interior_trim", [0.35, 0.36, 0.38, 1.0]);
     let seat_fabric = b.material("seat_fabric", [0.18, 0.22, 0.30, 1.0]);
     let black = b.material("black_plastic", [0.05, 0.05, 0.06, 1.0]);
-    let glass = b.material("roof_lining", [0.75, 0.74, 0.70, 1.0]);
+    let roof_lining = b.material("roof_lining", [0.75, 0.74, 0.70, 1.0]);
     let dashboard = textured_material(&mut b);
     let grip = b.material("grip_marker", [0.95, 0.75, 0.10, 1.0]);
 
@@ -119,7 +119,7 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
         &mut b,
         "roof",
         cuboid([0.0, 1.30, 0.2], [1.6, 0.03, 1.9]),
-        glass,
+        roof_lining,
         false,
     );
     part(
