@@ -79,6 +79,15 @@ fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> Stri
         model.dof_count(),
         solver.as_str()
     );
+    out.push_str(&results_table(model, experiments));
+    out.push_str(&mean_times(experiments));
+    out.push_str(&spine_shifts(model, experiments));
+    out
+}
+
+/// One row per set and mode: targets, misses, objective, effort and time beside the
+/// paper's.
+fn results_table(model: &Model, experiments: &[Experiment]) -> String {
     let mut table = Table::new(&[
         ">set",
         "mode",
@@ -123,22 +132,28 @@ fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> Stri
             ]);
         }
     }
-    out.push_str(&table.render());
+    table.render()
+}
 
+/// The mean time per solve of each mode, here and in the paper.
+fn mean_times(experiments: &[Experiment]) -> String {
     let mean_ms = |pick: fn(&Experiment) -> &Solution| {
         let total: f64 = experiments.iter().map(|e| pick(e).solve_time_us).sum();
         total / 1000.0 / experiments.len().max(1) as f64
     };
-    out.push_str(&format!(
+    format!(
         "\nTime per solve: dual-arm {:.2} ms here vs {:.0} ms in the paper; single-arm \
          {:.2} ms here vs {:.0} ms in the paper (2.6 GHz Pentium 4).\n",
         mean_ms(|e| &e.dual),
         PAPER_DUAL_ARM_SECONDS * 1000.0,
         mean_ms(|e| &e.single),
         PAPER_SINGLE_ARM_SECONDS * 1000.0,
-    ));
+    )
+}
 
-    out.push_str(
+/// The paper's Fig. 6: how far each spine DOF moves when the second hand is added.
+fn spine_shifts(model: &Model, experiments: &[Experiment]) -> String {
+    let mut out = String::from(
         "\nSpine DOF shift, dual-arm minus single-arm (degrees): the shared DOFs move when \
          the second hand is added\n",
     );
