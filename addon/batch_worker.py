@@ -104,7 +104,7 @@ class Session:
             if empty is not None:
                 batch_made.add(empty.name)
         self.scene_objects = {n: o for n, o in own.items() if n not in batch_made}
-        self.model_name = self.rig.reachpose.model_name or self.rigmod.compiled(self.rig).model.name
+        self.model_name = self._model_name(self.rig)
         self._body_material()
         self._camera(config["camera"])
         self._render_settings()
@@ -127,6 +127,10 @@ class Session:
         else:
             raise ValueError(f"unknown scene type {suffix}")
 
+    def _model_name(self, rig) -> str:
+        """The rig's model as Add Human named it (m50, ...), else the stored model's name."""
+        return rig.reachpose.model_name or self.rigmod.compiled(rig).model.name
+
     def _find_or_add_human(self):
         bpy, rigmod = self.bpy, self.rigmod
         view_layer = bpy.context.view_layer
@@ -138,7 +142,7 @@ class Session:
         if rigs:
             # The scene's own human is posed as it is, with its own model.
             rig = rigs[0]
-            have = rig.reachpose.model_name or rigmod.compiled(rig).model.name
+            have = self._model_name(rig)
             wanted = self.config["model"]
             if wanted is not None and wanted != have:
                 raise ValueError(
