@@ -164,9 +164,9 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
 }
 
 /// The targets of each problem, as the exporters mark them.
-pub fn marked_targets(problems: &[&Problem]) -> Vec<MarkedTargets> {
+pub fn marked_targets<'a>(problems: impl IntoIterator<Item = &'a Problem>) -> Vec<MarkedTargets> {
     problems
-        .iter()
+        .into_iter()
         .map(|p| {
             p.targets
                 .iter()
@@ -177,9 +177,13 @@ pub fn marked_targets(problems: &[&Problem]) -> Vec<MarkedTargets> {
 }
 
 /// What the files record about how they were made.
-pub fn provenance(model: &Model, solver: SolverKind, solutions: &[&Solution]) -> serde_json::Value {
+pub fn provenance<'a>(
+    model: &Model,
+    solver: SolverKind,
+    solutions: impl IntoIterator<Item = &'a Solution>,
+) -> serde_json::Value {
     let rows: Vec<serde_json::Value> = solutions
-        .iter()
+        .into_iter()
         .map(|s| {
             let targets: serde_json::Map<String, serde_json::Value> = s
                 .effectors

@@ -233,7 +233,7 @@ fn write_files(
             ];
             let export = HumanExport {
                 targets: &targets,
-                provenance: provenance(model, solver, &[solution]),
+                provenance: provenance(model, solver, [solution]),
                 ..HumanExport::new(model, &postures)
             };
             let glb = reachpose_export::glb(&export).map_err(export_failed)?;

@@ -43,13 +43,13 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let postures = [solution.q.clone()];
-    let targets = marked_targets(&[&problem]);
+    let targets = marked_targets([&problem]);
     let out = scene
         .with_human(&HumanExport {
             targets: &targets,
             body_posture: BodyPosture::Seated,
             placement: seat,
-            provenance: provenance(&model, options.solver, &[&solution]),
+            provenance: provenance(&model, options.solver, [&solution]),
             ..HumanExport::new(&model, &postures)
         })
         .map_err(export_failed)?;

@@ -19,11 +19,11 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let postures = [solution.q.clone()];
-    let targets = marked_targets(&[&problem]);
+    let targets = marked_targets([&problem]);
     args.export.write(&HumanExport {
         targets: &targets,
         body_posture: args.export.legs.into(),
-        provenance: provenance(&model, options.solver, &[&solution]),
+        provenance: provenance(&model, options.solver, [&solution]),
         ..HumanExport::new(&model, &postures)
     })?;
     print_solution(&model, options.solver, &solution, args.json)

@@ -79,13 +79,11 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     if exporting {
         // One keyframe per row, row k at k/24 s.
         let postures: Vec<Vec<f64>> = exported.iter().map(|s| s.q.clone()).collect();
-        let problem_refs: Vec<&Problem> = problems.iter().collect();
-        let targets = marked_targets(&problem_refs);
-        let solution_refs: Vec<&Solution> = exported.iter().collect();
+        let targets = marked_targets(&problems);
         args.export.write(&HumanExport {
             targets: &targets,
             body_posture: args.export.legs.into(),
-            provenance: provenance(&model, options.solver, &solution_refs),
+            provenance: provenance(&model, options.solver, &exported),
             ..HumanExport::new(&model, &postures)
         })?;
     }
