@@ -23,9 +23,9 @@ pub struct Scene {
 impl Scene {
     /// Reads a .glb (self-contained: buffer 0 is its binary chunk).
     pub fn from_glb(bytes: &[u8]) -> Result<Scene, ExportError> {
-        let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| ExportError::Scene(e.to_string()))?;
-        let blob = gltf.blob.clone().unwrap_or_default();
-        let root = gltf.document.into_json();
+        let gltf::Gltf { document, blob } =
+            gltf::Gltf::from_slice(bytes).map_err(|e| ExportError::Scene(e.to_string()))?;
+        let root = document.into_json();
         if root.buffers.first().is_some_and(|b| b.uri.is_some()) {
             return Err(ExportError::Scene(
                 "buffer 0 refers to an external file; only self-contained .glb scenes can be \
@@ -36,7 +36,7 @@ impl Scene {
         let parents = node_parents(&root)?;
         Ok(Scene {
             root,
-            bin: blob,
+            bin: blob.unwrap_or_default(),
             parents,
         })
     }
