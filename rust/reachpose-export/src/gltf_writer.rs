@@ -17,14 +17,15 @@ use crate::{ExportError, FPS, HumanExport};
 
 /// The binary buffer being assembled and the root it belongs to.
 pub(crate) struct Builder {
-    pub root: json::Root,
-    pub bin: Vec<u8>,
+    pub(crate) root: json::Root,
+    /// The binary chunk: data goes in only through `view`, which aligns it.
+    bin: Vec<u8>,
     /// The buffer all new views go to.
-    pub buffer: json::Index<json::Buffer>,
+    buffer: json::Index<json::Buffer>,
 }
 
 impl Builder {
-    pub fn new() -> Builder {
+    pub(crate) fn new() -> Builder {
         let mut root = json::Root::default();
         let buffer = push_empty_buffer(&mut root);
         Builder {
@@ -35,7 +36,7 @@ impl Builder {
     }
 
     /// Continues an existing document whose buffer 0 is the GLB binary chunk `bin`.
-    pub fn extend(root: json::Root, bin: Vec<u8>) -> Builder {
+    pub(crate) fn extend(root: json::Root, bin: Vec<u8>) -> Builder {
         let mut builder = Builder {
             root,
             bin,
@@ -76,7 +77,7 @@ impl Builder {
     }
 
     /// An accessor over f32 elements of `width` components (VEC3, VEC4, MAT4, SCALAR).
-    pub fn floats(
+    pub(crate) fn floats(
         &mut self,
         values: &[f32],
         width: usize,
@@ -251,7 +252,7 @@ impl Builder {
     }
 
     /// The GLB file.
-    pub fn finish(mut self) -> Result<Vec<u8>, ExportError> {
+    pub(crate) fn finish(mut self) -> Result<Vec<u8>, ExportError> {
         self.align_bin();
         self.root.buffers[self.buffer.value()].byte_length = USize64(self.bin.len() as u64);
         let json = self
