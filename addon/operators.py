@@ -11,6 +11,11 @@ from . import exporting, retarget, skeleton, solving
 from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
+# What a frame of a bake may raise for bad input: the rig's or the empties' state, a
+# retarget preset that no longer fits the rig posed (a bone deleted mid-bake), a solve
+# the engine refuses. Reported as an ERROR naming the frame, never a traceback.
+BAKE_ERRORS = (rigmod.RigError, retarget.RetargetError, ValueError)
+
 
 def _rig_or_report(op, context, edit: bool = True):
     """The active rig, or None with an ERROR report; with `edit`, also None for a rig that
@@ -174,7 +179,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             while self.done < len(self.frames):
                 self._step(context)
                 print(f"reachpose bake: frame {self.frames[self.done - 1]} ({self.done}/{len(self.frames)})", flush=True)
-        except (rigmod.RigError, ValueError) as err:
+        except BAKE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             context.scene.frame_set(self.original_frame)
             return {'CANCELLED'}
@@ -199,8 +204,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             return {'PASS_THROUGH'}
         try:
             self._step(context)
-        except (rigmod.RigError, ValueError) as err:
-            self.report({'ERROR'}, str(err))
+        except BAKE_ERRORS as err:
+            self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             return self._end_modal(context, cancelled=True)
         wm.progress_update(self.done)
         if context.area is not None:

@@ -41,6 +41,37 @@ def test_bake_keys_every_frame_follows_the_targets_and_leaves_other_keys(run_ble
     assert "reachpose bake: frame 10 (10/10)" in output
 
 
+def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
+    # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
+    # escaped the bake as a traceback and left the scene on the failing frame.
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        real_solve, calls = addon.solving.solve, []
+        def failing_solve(*args, **kwargs):
+            calls.append(1)
+            if len(calls) == 3:
+                raise addon.retarget.RetargetError("preset rigify_fk: the rig has no bone 'hand.R'")
+            return real_solve(*args, **kwargs)
+        addon.solving.solve = failing_solve
+        scene.frame_set(17)
+        try:
+            bpy.ops.reachpose.bake(frame_start=1, frame_end=10)
+        except RuntimeError as err:
+            message = str(err)
+        else:
+            raise AssertionError("the bake finished")
+        assert "frame 3: preset rigify_fk: the rig has no bone 'hand.R'" in message, message
+        assert "Traceback" not in message, message
+        assert scene.frame_current == 17
+        """
+    )
+
+
 def test_live_mode_re_poses_without_keying(run_blender):
     run_blender(
         """
