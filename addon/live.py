@@ -6,7 +6,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import rig as rigmod
-from . import solving
+from . import retarget, solving
 
 # Rig name -> the target positions last solved for, so our own pose updates (which
 # trigger the handler again) and unrelated edits do not re-solve.
@@ -37,8 +37,10 @@ def on_depsgraph_update(scene, depsgraph) -> None:
                 continue
             _last_targets[obj.name] = key
             try:
-                solving.solve_rig(obj, warm_start=True)
-            except (rigmod.RigError, ValueError) as err:
+                # The rig's "Pose another rig" setting, as Solve and Bake read it.
+                job = solving.prepare_retarget(bpy.context, obj)
+                solving.solve(obj, job, warm_start=True)
+            except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
                 obj.reachpose.status = f"error: {err}"
     finally:
         _busy = False

@@ -221,3 +221,46 @@ def test_a_rig_whose_bones_differ_from_the_preset_warns_with_its_own_misses(run_
     warning = next(line for line in output.splitlines() if line.startswith("Warning:"))
     assert f"right_hand {1000 * result['misses']['right_hand']:.1f} mm" in warning, warning
     assert "differ from what the preset maps" in warning, warning
+
+
+def test_live_mode_poses_the_other_rig(run_blender):
+    # With "Pose another rig" set, live mode poses that rig as Solve and Bake do (it
+    # posed the human rig instead), and keys nothing.
+    result, _ = run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        bpy.ops.preferences.addon_enable(module='rigify')
+        human = session.add_human()
+        bpy.ops.object.armature_human_metarig_add()
+        target = bpy.context.view_layer.objects.active
+        target.location = (1.5, 0.3, 0.0)
+        bpy.context.view_layer.objects.active = human
+        human.reachpose.retarget_rig = target
+        human.reachpose.retarget_preset = "rigify_metarig"
+        preset = retarget.load_preset("rigify_metarig")
+        human_before = session.pose_snapshot(human)
+        target_before = session.pose_snapshot(target)
+        human.reachpose.live = True
+        session.update()  # fits the model to the meta-rig on the first solve
+        for effector, p_cm in session.PAPER_SETS[1].items():
+            session.target(human, effector).location = retarget.target_model_to_world(
+                target, preset, np.array(p_cm) / 100.0)
+        session.update()
+        session.update()
+        tails = retarget.effector_points(target, preset)
+        misses = {e: float(1000 * np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation)))
+                  for e in tails}
+        session.emit({"misses": misses, "status": human.reachpose.status,
+                      "human_posed": session.pose_snapshot(human) != human_before,
+                      "target_posed": session.pose_snapshot(target) != target_before,
+                      "keys": len(session.keys(target)) + len(session.keys(human))})
+        """,
+        timeout=240,
+    )
+    assert result["status"] == "converged", result
+    assert result["target_posed"] and not result["human_posed"], result
+    assert max(result["misses"].values()) < BOUND_MM, result
+    assert result["keys"] == 0, result
