@@ -434,6 +434,11 @@ fn add_position_hessian(
     });
 }
 
+/// Hand t's three entries of a vector over the hand rows (its multipliers, its pull).
+fn hand_vector(values: &[f64], t: usize) -> Vector3<f64> {
+    Vector3::new(values[3 * t], values[3 * t + 1], values[3 * t + 2])
+}
+
 /// How an SQP run ended.
 enum SqpEnd {
     Converged,
@@ -722,7 +727,7 @@ impl Context<'_> {
         // Every DOF free (the common case): a DOF's place is its index, no lookup.
         let all_free = nf == self.model.dof_count();
         for (t, target) in self.targets.iter().enumerate() {
-            let weight = Vector3::new(weights[3 * t], weights[3 * t + 1], weights[3 * t + 2]);
+            let weight = hand_vector(weights, t);
             if weight == Vector3::zeros() {
                 continue;
             }

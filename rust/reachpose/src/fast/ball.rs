@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use super::qp;
 use super::{
     BALL_DESCENT_ROUNDS, BALL_REFUSALS, BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION,
-    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, qp::QpData,
+    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, hand_vector, qp::QpData,
 };
 use crate::kinematics::{effector_jacobians, forward_kinematics};
 use crate::measure::weight_at;
@@ -120,11 +120,7 @@ impl Context<'_> {
         {
             let s = &mut *self.scratch;
             for (t, target) in self.targets.iter().enumerate() {
-                let mu = Vector3::new(
-                    s.next_multipliers[3 * t],
-                    s.next_multipliers[3 * t + 1],
-                    s.next_multipliers[3 * t + 2],
-                );
+                let mu = hand_vector(&s.next_multipliers, t);
                 let size = mu.norm();
                 s.goals[t] = if size > 1e-12 && size.is_finite() {
                     target.position + mu * (radius / size)
@@ -212,11 +208,7 @@ impl Context<'_> {
             let mut moved: f64 = 0.0;
             let s = &mut *self.scratch;
             for ((t, target), aim) in self.targets.iter().enumerate().zip(&mut aims) {
-                let mu = Vector3::new(
-                    s.multipliers_kkt[3 * t],
-                    s.multipliers_kkt[3 * t + 1],
-                    s.multipliers_kkt[3 * t + 2],
-                );
+                let mu = hand_vector(&s.multipliers_kkt, t);
                 let size = mu.norm();
                 let before = target.position + aim.direction * aim.at;
                 if size > 1e-12 && size.is_finite() {
@@ -228,18 +220,10 @@ impl Context<'_> {
             if moved <= 1e-3 * radius {
                 break;
             }
-            start.copy_from_slice(q);
-            self.settle = false;
-            let converged = matches!(self.sqp_run(q), SqpEnd::Converged);
-            self.settle = true;
-            let lower = crate::measure::joint_displacement(self.model, q);
-            forward_kinematics(self.model, self.ws, q);
-            let within = self.largest_target_miss() <= self.options.tolerance;
-            if converged && lower < objective && within {
+            if let Some(lower) = self.round_holds(q, &mut start, objective) {
                 objective = lower;
                 aims.iter_mut().for_each(BallAim::hold);
             } else {
-                q.copy_from_slice(&start);
                 if turn < 0.05 {
                     break;
                 }
@@ -251,6 +235,26 @@ impl Context<'_> {
         self.descend_in_ball(q, &mut start, objective, radius);
         self.aim_at_targets();
         self.scratch.spare = start;
+    }
+
+    /// One round of the rounds above and of the descent: the SQP from q aimed at
+    /// `scratch.goals` (q saved in `start`). Returns the new objective if the round holds
+    /// (it converged, lowered `objective` and keeps every hand within the tolerance);
+    /// otherwise q is back at `start`.
+    fn round_holds(&mut self, q: &mut [f64], start: &mut [f64], objective: f64) -> Option<f64> {
+        start.copy_from_slice(q);
+        self.settle = false;
+        let converged = matches!(self.sqp_run(q), SqpEnd::Converged);
+        self.settle = true;
+        let lower = crate::measure::joint_displacement(self.model, q);
+        forward_kinematics(self.model, self.ws, q);
+        let within = self.largest_target_miss() <= self.options.tolerance;
+        if converged && lower < objective && within {
+            Some(lower)
+        } else {
+            q.copy_from_slice(start);
+            None
+        }
     }
 
     /// Projected gradient steps on the aims, from where the rounds above left them (on a
@@ -292,11 +296,7 @@ impl Context<'_> {
             // its move are taken across the radius (then the move is a descent direction
             // on the ball, T P T pull with T those projections).
             for ((t, target), aim) in self.targets.iter().enumerate().zip(aims.iter_mut()) {
-                let pull = Vector3::new(
-                    s.multipliers_kkt[3 * t],
-                    s.multipliers_kkt[3 * t + 1],
-                    s.multipliers_kkt[3 * t + 2],
-                );
+                let pull = hand_vector(&s.multipliers_kkt, t);
                 let offset = aim.hand - target.position;
                 let distance = offset.norm();
                 aim.across = None;
@@ -348,14 +348,7 @@ impl Context<'_> {
             if moved <= 1e-4 * radius {
                 break;
             }
-            start.copy_from_slice(q);
-            self.settle = false;
-            let converged = matches!(self.sqp_run(q), SqpEnd::Converged);
-            self.settle = true;
-            let lower = crate::measure::joint_displacement(self.model, q);
-            forward_kinematics(self.model, self.ws, q);
-            let within = self.largest_target_miss() <= self.options.tolerance;
-            if converged && lower < objective && within {
+            if let Some(lower) = self.round_holds(q, start, objective) {
                 objective = lower;
                 for (aim, goal) in aims.iter_mut().zip(&self.scratch.goals) {
                     aim.hand = *goal;
@@ -363,7 +356,6 @@ impl Context<'_> {
                 stride *= 2.0;
                 refused = 0;
             } else {
-                q.copy_from_slice(start);
                 refused += 1;
                 if refused > BALL_REFUSALS {
                     break;
