@@ -247,3 +247,29 @@ def is_complete(record: dict | None, out: Path, fingerprint: dict) -> bool:
     ):
         return False
     return all((out / f).is_file() for f in record.get("files", {}).values() if f)
+
+
+def camera_fit(points, rotation, sensor_width: float, lens: float, width: int, height: int,
+               margin: float = 0.9, nearest: float = 0.0):
+    """Where a camera of world `rotation` (3x3, its -Z the view) goes, moved along its view
+    axis, so that every one of `points` (N x 3) is inside `margin` of the half-frame of a
+    `width` x `height` picture (Blender's AUTO sensor fit: the sensor spans the longer
+    side). Returns (its location, its distance from the points' centre), the distance at
+    least `nearest`."""
+    import numpy as np  # noqa: PLC0415 - numpy only where a camera is fitted
+
+    rotation = np.array(rotation, dtype=float)[:3, :3]
+    rotation /= np.linalg.norm(rotation, axis=0)
+    right, up, forward = rotation[:, 0], rotation[:, 1], -rotation[:, 2]
+    points = np.asarray(points, dtype=float)
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    v = points - centre
+    x, y, z = v @ right, v @ up, v @ forward
+    half = sensor_width / 2 / lens
+    tx, ty = (half, half * height / width) if width >= height else (half * width / height, half)
+    distance = max(
+        float(np.max(np.abs(x) / (tx * margin) - z)),
+        float(np.max(np.abs(y) / (ty * margin) - z)),
+        nearest,
+    )
+    return centre - forward * distance, distance

@@ -264,25 +264,14 @@ class Session:
                 points.append(np.array(sphere.location) + corners)
         if not points:
             return
-        p = np.concatenate(points)
-        rotation = np.array(camera.matrix_world)[:3, :3]
-        rotation /= np.linalg.norm(rotation, axis=0)
-        right, up, forward = rotation[:, 0], rotation[:, 1], -rotation[:, 2]
-        centre = (p.min(axis=0) + p.max(axis=0)) / 2
-        v = p - centre
-        x, y, z = v @ right, v @ up, v @ forward
         w, h = self.config["size"]
-        half = camera.data.sensor_width / 2 / camera.data.lens  # AUTO fit: the longer side
-        tx, ty = (half, half * h / w) if w >= h else (half * w / h, half)
-        margin = 0.9  # of the half-frame used
-        distance = max(
-            float(np.max(np.abs(x) / (tx * margin) - z)),
-            float(np.max(np.abs(y) / (ty * margin) - z)),
-            0.5,
+        location, distance = bt.camera_fit(
+            np.concatenate(points), camera.matrix_world, camera.data.sensor_width, camera.data.lens, w, h,
+            nearest=0.5,
         )
         from mathutils import Vector
 
-        camera.location = Vector(centre - forward * distance)
+        camera.location = Vector(location)
         camera.data.clip_end = max(camera.data.clip_end, distance * 4)
         self.bpy.context.view_layer.update()
 

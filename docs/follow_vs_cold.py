@@ -16,6 +16,7 @@ import session  # noqa: E402  (the Blender tests' helpers: the add-on from the s
 
 bpy, addon = session.start_from_source()
 import reachpose  # noqa: E402
+from addon import batch_tasks  # noqa: E402
 from addon import rig as rig_module  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
@@ -82,17 +83,11 @@ def shown_points() -> np.ndarray:
 def fit_camera(points: np.ndarray, margin: float = 0.9) -> None:
     """Moves the camera along its view axis (same direction) until every point is inside
     `margin` of the half-frame (the whole figure: the camera had cut the legs off)."""
-    rotation = np.array(camera.matrix_world)[:3, :3]
-    rotation /= np.linalg.norm(rotation, axis=0)
-    right_axis, up_axis, forward = rotation[:, 0], rotation[:, 1], -rotation[:, 2]
-    centre = (points.min(axis=0) + points.max(axis=0)) / 2
-    v = points - centre
-    x, y, z = v @ right_axis, v @ up_axis, v @ forward
-    w, h = scene.render.resolution_x, scene.render.resolution_y
-    half = camera.data.sensor_width / 2 / camera.data.lens  # AUTO sensor fit: the longer side
-    tx, ty = (half, half * h / w) if w >= h else (half * w / h, half)
-    distance = max(float(np.max(np.abs(x) / (tx * margin) - z)), float(np.max(np.abs(y) / (ty * margin) - z)))
-    camera.location = Vector(centre - forward * distance)
+    location, _ = batch_tasks.camera_fit(
+        points, camera.matrix_world, camera.data.sensor_width, camera.data.lens,
+        scene.render.resolution_x, scene.render.resolution_y, margin,
+    )
+    camera.location = Vector(location)
     bpy.context.view_layer.update()
 
 
