@@ -59,12 +59,9 @@ pub struct ModelArgs {
     pub json: bool,
 }
 
-/// How the solver is set up: shared by `solve` and `solve-batch`.
+/// How the solver is set up: shared by every command that solves.
 #[derive(Debug, Args)]
 pub struct SolverArgs {
-    /// Unit of the input coordinates; outputs are always in metres.
-    #[arg(long, value_enum, default_value_t = Unit::M)]
-    pub unit: Unit,
     /// Which solver answers.
     #[arg(long, value_enum, default_value_t = SolverChoice::default())]
     pub solver: SolverChoice,
@@ -103,6 +100,9 @@ pub struct SolveArgs {
     /// Print the solution as reachpose-solution/1 JSON.
     #[arg(long)]
     pub json: bool,
+    /// Unit of the input coordinates; outputs are always in metres.
+    #[arg(long, value_enum, default_value_t = Unit::M)]
+    pub unit: Unit,
     #[command(flatten)]
     pub solver: SolverArgs,
     #[command(flatten)]
@@ -133,6 +133,9 @@ pub struct SolveBatchArgs {
     /// before it.
     #[arg(long, conflicts_with = "threads")]
     pub follow: bool,
+    /// Unit of the input coordinates; outputs are always in metres.
+    #[arg(long, value_enum, default_value_t = Unit::M)]
+    pub unit: Unit,
     #[command(flatten)]
     pub solver: SolverArgs,
     #[command(flatten)]
@@ -143,9 +146,8 @@ pub struct SolveBatchArgs {
 pub struct PaperArgs {
     #[command(flatten)]
     pub model: ModelSourceArgs,
-    /// Which solver answers.
-    #[arg(long, value_enum, default_value_t = SolverChoice::default())]
-    pub solver: SolverChoice,
+    #[command(flatten)]
+    pub solver: SolverArgs,
     /// Write set{1,2,3}_{dual,single}.{glb,usda} into this directory (created if absent).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -187,9 +189,8 @@ pub struct PoseSceneArgs {
     /// Replace --out if it exists.
     #[arg(long)]
     pub force: bool,
-    /// Which solver answers.
-    #[arg(long, value_enum, default_value_t = SolverChoice::default())]
-    pub solver: SolverChoice,
+    #[command(flatten)]
+    pub solver: SolverArgs,
 }
 
 /// Unit of input coordinates.

@@ -1,7 +1,6 @@
 //! `--gltf`, `--usd`, `paper --out` and `pose-scene`: files written by the engine through
 //! `reachpose-export`. No existing file is replaced unless `--force` says so; every file
-//! is written to a temporary name beside it and renamed, so a failure leaves nothing
-//! half-written.
+//! is written through `output_file`, so a failure leaves nothing half-written.
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +10,7 @@ use reachpose::{Model, Problem, Solution, SolverKind};
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
 use crate::error::{CliError, CliResult};
+use crate::output_file::{check_writable, write_replacing};
 
 #[derive(Debug, Args)]
 pub struct ExportArgs {
@@ -77,68 +77,14 @@ impl ExportArgs {
     pub fn write(&self, export: &HumanExport) -> CliResult<()> {
         if let Some(path) = &self.gltf {
             let bytes = reachpose_export::glb(export).map_err(export_failed)?;
-            write_atomically(path, &bytes)?;
+            write_replacing("--gltf", path, &bytes)?;
         }
         if let Some(path) = &self.usd {
             let text = reachpose_export::usd(export).map_err(export_failed)?;
-            write_atomically(path, text.as_bytes())?;
+            write_replacing("--usd", path, text.as_bytes())?;
         }
         Ok(())
     }
-}
-
-/// Bad input if `path` exists and `force` is not set, names a directory, or cannot be
-/// written (its directory missing or read-only): found before any solve, not after the
-/// other outputs were written.
-pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
-    if path.is_dir() {
-        return Err(CliError::bad_input(format!(
-            "{flag}: {} is a directory",
-            path.display()
-        )));
-    }
-    if path.exists() && !force {
-        return Err(CliError::bad_input(format!(
-            "{flag}: {} exists; add --force to replace it",
-            path.display()
-        )));
-    }
-    if is_special_file(path) {
-        return Ok(()); // written into, where it is (see `write_atomically`)
-    }
-    // Create and remove the temporary file the write will use.
-    let temp = temp_path_beside(flag, path)?;
-    std::fs::File::options()
-        .write(true)
-        .create_new(true)
-        .open(&temp)
-        .map_err(|e| {
-            CliError::bad_input(format!("{flag}: cannot write {}: {e}", path.display()))
-        })?;
-    let _ = std::fs::remove_file(&temp);
-    Ok(())
-}
-
-/// Whether `path` names an existing file that is not a regular one (a device such as
-/// /dev/null, a FIFO, or a link to one): such a file is written into, never replaced by
-/// a renamed temporary file (as root, that replaced the device itself).
-pub fn is_special_file(path: &Path) -> bool {
-    std::fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir())
-}
-
-/// The temporary file beside `path` that an output is written to before it is renamed.
-pub fn temp_path_beside(flag: &str, path: &Path) -> CliResult<PathBuf> {
-    let directory = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
-        CliError::bad_input(format!("{flag}: {} does not name a file", path.display()))
-    })?;
-    let mut temp_name = std::ffi::OsString::from(".");
-    temp_name.push(name);
-    temp_name.push(format!(".{}.tmp", std::process::id()));
-    Ok(directory.join(temp_name))
 }
 
 /// Bad input if `path` names another format than `format` by its extension, or
@@ -217,20 +163,4 @@ pub fn export_failed(error: reachpose_export::ExportError) -> CliError {
         }
         _ => CliError::internal(format!("cannot export: {error}")),
     }
-}
-
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`; a
-/// path that is not a regular file (/dev/null) is written into instead.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> CliResult<()> {
-    let failed =
-        |e: std::io::Error| CliError::bad_input(format!("cannot write {}: {e}", path.display()));
-    if is_special_file(path) {
-        return std::fs::write(path, bytes).map_err(failed);
-    }
-    let temp = temp_path_beside("output", path)?;
-    let result = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&temp);
-        failed(e)
-    })
 }

@@ -10,6 +10,7 @@ mod error;
 mod export;
 mod model_source;
 mod output;
+mod output_file;
 
 use std::panic::{self, AssertUnwindSafe};
 use std::process::ExitCode;

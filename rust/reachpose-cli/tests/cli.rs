@@ -1047,3 +1047,40 @@ fn a_tolerance_below_double_precision_is_bad_input() {
     let fine = solve_json(&["--right=-0.3,0.1,0.35", "--tolerance", "1e-12"]);
     assert_eq!(fine["status"], "converged");
 }
+
+/// `pose-scene` and `paper` take the solver options `solve` takes (`--tolerance` and
+/// `--starts` were `solve` and `solve-batch` only): a 5 cm tolerance at the cabin's
+/// grips answers within it at a lower objective than the default's exact reach.
+#[test]
+fn every_solving_command_takes_the_solver_options() {
+    let cabin = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/vehicle_interior/cabin.glb"
+    );
+    let pose = |extra: &[&str]| -> Value {
+        let out = TempPath::new("posed-options.glb");
+        let mut args = vec!["pose-scene", "--scene", cabin, "--out", out.arg(), "--json"];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&answered(&args)).expect("pose-scene --json prints JSON")
+    };
+    let exact = pose(&[]);
+    let loose = pose(&["--tolerance", "0.05", "--starts", "2", "--solver", "fast"]);
+    assert_eq!(loose["status"], "converged");
+    for hand in ["right_hand", "left_hand"] {
+        let error = loose["effectors"][hand]["error"].as_f64().unwrap();
+        assert!(error > 0.01 && error <= 0.05, "{hand}: {error}");
+    }
+    let objective = |s: &Value| s["objective"].as_f64().unwrap();
+    assert!(
+        objective(&loose) < objective(&exact),
+        "{loose} against {exact}"
+    );
+
+    let report = answered(&["paper", "--tolerance", "0.05", "--starts", "1"]);
+    assert!(
+        report.contains("set 1") || report.contains("Set 1"),
+        "{report}"
+    );
+    let message = rejected(&["paper", "--starts", "0"]);
+    assert!(message.contains("--starts"), "{message}");
+}

@@ -8,20 +8,15 @@ pub mod solve_batch;
 
 use reachpose::{Model, SolveOptions, SolverKind};
 
-use crate::args::{SolverArgs, SolverChoice};
+use crate::args::SolverArgs;
 use crate::error::{CliError, CliResult};
-
-/// The core's default solve options with `solver` answering (`paper`, `pose-scene`).
-pub fn options_for(solver: SolverChoice) -> SolveOptions {
-    SolveOptions {
-        solver: SolverKind::from(solver),
-        ..SolveOptions::default()
-    }
-}
 
 /// The solve options the flags ask for; everything else as the core's defaults.
 pub fn solve_options(args: &SolverArgs) -> SolveOptions {
-    let mut options = options_for(args.solver);
+    let mut options = SolveOptions {
+        solver: SolverKind::from(args.solver),
+        ..SolveOptions::default()
+    };
     if let Some(tolerance) = args.tolerance {
         options.tolerance = tolerance;
     }

@@ -11,13 +11,12 @@ use reachpose::{Model, Problem, Solution, Solver, SolverKind};
 use reachpose_export::HumanExport;
 
 use crate::args::PaperArgs;
-use crate::commands::{effector_index, options_for};
+use crate::commands::{effector_index, solve_options};
 use crate::error::{CliError, CliResult};
-use crate::export::{
-    check_exportable, check_writable, export_failed, provenance, write_atomically,
-};
+use crate::export::{check_exportable, export_failed, provenance};
 use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
+use crate::output_file::{check_writable, write_replacing};
 
 /// The spine: q1..q12, the DOFs both arms share.
 const SPINE_DOFS: usize = 12;
@@ -51,7 +50,7 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
             check_writable("--out", &path, args.force)?;
         }
     }
-    let options = options_for(args.solver);
+    let options = solve_options(&args.solver);
     let mut solver = Solver::new(&model);
     let mut solve = |problem: Problem| {
         solver
@@ -241,7 +240,7 @@ fn write_files(
             for bytes in [glb, usda.into_bytes()] {
                 let path = paths.next().expect("one path per file");
                 check_writable("--out", &path, force)?;
-                write_atomically(&path, &bytes)?;
+                write_replacing("--out", &path, &bytes)?;
             }
         }
     }

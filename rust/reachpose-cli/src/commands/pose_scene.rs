@@ -11,14 +11,14 @@ use reachpose::{Model, Problem, Solver};
 use reachpose_export::{ExportError, Format, HumanExport, Scene};
 
 use crate::args::PoseSceneArgs;
-use crate::commands::{effector_index, options_for};
+use crate::commands::{effector_index, solve_options};
 use crate::error::{CliError, CliResult};
 use crate::export::{
     check_export_path, check_exportable, export_failed, marked_targets, provenance,
-    write_atomically,
 };
 use crate::model_source::load_model;
 use crate::output::print_solution;
+use crate::output_file::write_replacing;
 
 pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
@@ -38,7 +38,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
         None => scene.node_world(&args.seat).map_err(bad_scene)?,
     };
     let problem = hand_targets(&model, &scene, args, &seat)?;
-    let options = options_for(args.solver);
+    let options = solve_options(&args.solver);
     let solution = Solver::new(&model)
         .solve(&problem, &options)
         .map_err(|e| CliError::bad_input(e.to_string()))?;
@@ -53,7 +53,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
             ..HumanExport::new(&model, &postures)
         })
         .map_err(export_failed)?;
-    write_atomically(&args.out, &out)?;
+    write_replacing("--out", &args.out, &out)?;
     print_solution(&model, options.solver, &solution, args.json)
 }
 

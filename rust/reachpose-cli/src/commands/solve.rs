@@ -61,7 +61,7 @@ fn problem_from_args(model: &Model, args: &SolveArgs) -> CliResult<Problem> {
             )));
         }
         seen.push((index, field));
-        problem = problem.with_target(index, args.solver.unit.to_metres(*point));
+        problem = problem.with_target(index, args.unit.to_metres(*point));
     }
     Ok(problem)
 }

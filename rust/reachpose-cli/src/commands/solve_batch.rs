@@ -6,9 +6,8 @@
 //! the rows are the frames of one motion instead, solved in order on one thread, each
 //! from the previous row's answer (`Solver::follow`).
 
-use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
@@ -19,9 +18,10 @@ use crate::args::{SolveBatchArgs, Unit};
 use crate::commands::{effector_index, solve_options};
 use crate::csv_input::{BatchRow, parse_batch};
 use crate::error::{CliError, CliResult};
-use crate::export::{is_special_file, marked_targets, provenance, same_file, temp_path_beside};
+use crate::export::{marked_targets, provenance, same_file};
 use crate::model_source::load_model;
 use crate::output::SolutionDocument;
+use crate::output_file::ReplacingFile;
 
 /// Rows solved between writes: bounds the memory held for answers on a large input
 /// while giving every thread plenty of rows to balance.
@@ -29,7 +29,7 @@ const CHUNK_ROWS: usize = 4096;
 
 pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let input = args.input.display().to_string();
-    let rows = read_rows(&args.input, args.solver.unit)?;
+    let rows = read_rows(&args.input, args.unit)?;
     let model = load_model(&args.model.source)?;
     let problems = problems_for_rows(&model, &rows, &input)?;
     let options = solve_options(&args.solver);
@@ -252,120 +252,37 @@ fn nearest_rank(sorted: &[f64], p: f64) -> f64 {
     sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
-/// Where the JSON Lines go. A file output is written to a temporary file beside it and
-/// renamed over it at the end, so a failed run never leaves a half-written output and
-/// never destroys the previous one.
+/// Where the JSON Lines go: stdout, or a file replaced only once complete.
 enum Sink {
     Stdout(BufWriter<std::io::Stdout>),
-    File(TempOutput),
+    File(ReplacingFile),
 }
 
 impl Sink {
     fn open(output: Option<&Path>) -> CliResult<Sink> {
         match output {
             None => Ok(Sink::Stdout(BufWriter::new(std::io::stdout()))),
-            Some(path) => Ok(Sink::File(TempOutput::create(path)?)),
+            Some(path) => Ok(Sink::File(ReplacingFile::create("--output", path)?)),
         }
     }
 
     fn write_line(&mut self, line: &str) -> CliResult<()> {
-        let write = |writer: &mut dyn Write| {
-            writer
-                .write_all(line.as_bytes())
-                .and_then(|()| writer.write_all(b"\n"))
-        };
         match self {
-            Sink::Stdout(w) => write(w).map_err(|e| CliError::stdout_write(&e)),
-            Sink::File(t) => write(&mut t.writer).map_err(|e| {
-                CliError::internal(format!("cannot write to {}: {e}", t.writing_to().display()))
-            }),
+            Sink::Stdout(w) => w
+                .write_all(line.as_bytes())
+                .and_then(|()| w.write_all(b"\n"))
+                .map_err(|e| CliError::stdout_write(&e)),
+            Sink::File(f) => {
+                f.write_all(line.as_bytes())?;
+                f.write_all(b"\n")
+            }
         }
     }
 
     fn finish(self) -> CliResult<()> {
         match self {
             Sink::Stdout(mut w) => w.flush().map_err(|e| CliError::stdout_write(&e)),
-            Sink::File(t) => t.persist(),
-        }
-    }
-}
-
-/// A file output: written to a temporary file beside the target and renamed over it at
-/// the end, or, for a target that is not a regular file (/dev/null), written into.
-struct TempOutput {
-    target: PathBuf,
-    /// `None`: writing into the target itself.
-    temp_path: Option<PathBuf>,
-    writer: BufWriter<File>,
-    persisted: bool,
-}
-
-impl TempOutput {
-    fn create(target: &Path) -> CliResult<TempOutput> {
-        let shown = target.display();
-        if target.is_dir() {
-            return Err(CliError::bad_input(format!(
-                "--output: {shown} is a directory"
-            )));
-        }
-        if is_special_file(target) {
-            let file = File::options()
-                .write(true)
-                .open(target)
-                .map_err(|e| CliError::bad_input(format!("--output: cannot write {shown}: {e}")))?;
-            return Ok(TempOutput {
-                target: target.to_path_buf(),
-                temp_path: None,
-                writer: BufWriter::new(file),
-                persisted: false,
-            });
-        }
-        let temp_path = temp_path_beside("--output", target)?;
-        let file = File::options()
-            .write(true)
-            .create_new(true)
-            .open(&temp_path)
-            .map_err(|e| {
-                CliError::bad_input(format!(
-                    "--output {shown}: cannot create {}: {e}",
-                    temp_path.display()
-                ))
-            })?;
-        Ok(TempOutput {
-            target: target.to_path_buf(),
-            temp_path: Some(temp_path),
-            writer: BufWriter::new(file),
-            persisted: false,
-        })
-    }
-
-    /// Where the lines are being written.
-    fn writing_to(&self) -> &Path {
-        self.temp_path.as_deref().unwrap_or(&self.target)
-    }
-
-    fn persist(mut self) -> CliResult<()> {
-        let failed = |e: std::io::Error| {
-            CliError::internal(format!(
-                "cannot write --output {}: {e}",
-                self.target.display()
-            ))
-        };
-        self.writer.flush().map_err(failed)?;
-        if let Some(temp_path) = &self.temp_path {
-            self.writer.get_ref().sync_all().map_err(failed)?;
-            std::fs::rename(temp_path, &self.target).map_err(failed)?;
-        }
-        self.persisted = true;
-        Ok(())
-    }
-}
-
-impl Drop for TempOutput {
-    fn drop(&mut self) {
-        if let (false, Some(temp_path)) = (self.persisted, &self.temp_path) {
-            // Best effort: the run has already failed and says why.
-            let _ = std::fs::remove_file(temp_path);
+            Sink::File(f) => f.persist(),
         }
     }
 }

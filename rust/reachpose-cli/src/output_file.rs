@@ -1,0 +1,147 @@
+//! Output files that are replaced only once complete: every file the CLI writes (the
+//! solve-batch JSON Lines, the exports) goes to a temporary file beside its target and is
+//! renamed over it at the end, so a failed run leaves neither a half-written file nor a
+//! lost previous one.
+//!
+//! Written with std rather than the `tempfile` crate: its files are created 0600, which
+//! a rename would leave on the user's output; these are created as any new file is
+//! (0666 less the umask).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::error::{CliError, CliResult};
+
+/// A file being written for `target`. Dropped before [`ReplacingFile::persist`], it is
+/// removed and the target is untouched.
+pub struct ReplacingFile {
+    target: PathBuf,
+    /// `None`: writing into the target itself (not a regular file: /dev/null, a FIFO).
+    temp_path: Option<PathBuf>,
+    writer: BufWriter<File>,
+    persisted: bool,
+}
+
+impl ReplacingFile {
+    /// Opens the temporary file for `target` (`flag` names the option in errors). Bad
+    /// input if `target` is a directory or its directory cannot be written to.
+    pub fn create(flag: &str, target: &Path) -> CliResult<ReplacingFile> {
+        let shown = target.display();
+        if target.is_dir() {
+            return Err(CliError::bad_input(format!(
+                "{flag}: {shown} is a directory"
+            )));
+        }
+        let cannot_write =
+            |e: std::io::Error| CliError::bad_input(format!("{flag}: cannot write {shown}: {e}"));
+        if is_special_file(target) {
+            let file = File::options()
+                .write(true)
+                .open(target)
+                .map_err(cannot_write)?;
+            return Ok(ReplacingFile {
+                target: target.to_path_buf(),
+                temp_path: None,
+                writer: BufWriter::new(file),
+                persisted: false,
+            });
+        }
+        let temp_path = temp_path_beside(flag, target)?;
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&temp_path)
+            .map_err(cannot_write)?;
+        Ok(ReplacingFile {
+            target: target.to_path_buf(),
+            temp_path: Some(temp_path),
+            writer: BufWriter::new(file),
+            persisted: false,
+        })
+    }
+
+    /// Appends `bytes`. A failure here is not the input's fault (a full disk): internal.
+    pub fn write_all(&mut self, bytes: &[u8]) -> CliResult<()> {
+        self.writer.write_all(bytes).map_err(|e| {
+            let writing_to = self.temp_path.as_deref().unwrap_or(&self.target);
+            CliError::internal(format!("cannot write to {}: {e}", writing_to.display()))
+        })
+    }
+
+    /// Flushes the file to disk and renames it over the target.
+    pub fn persist(mut self) -> CliResult<()> {
+        let failed = |e: std::io::Error| {
+            CliError::internal(format!("cannot write {}: {e}", self.target.display()))
+        };
+        self.writer.flush().map_err(failed)?;
+        if let Some(temp_path) = &self.temp_path {
+            self.writer.get_ref().sync_all().map_err(failed)?;
+            std::fs::rename(temp_path, &self.target).map_err(failed)?;
+        }
+        self.persisted = true;
+        Ok(())
+    }
+}
+
+impl Drop for ReplacingFile {
+    fn drop(&mut self) {
+        if let (false, Some(temp_path)) = (self.persisted, &self.temp_path) {
+            // Best effort: the run has already failed and says why.
+            let _ = std::fs::remove_file(temp_path);
+        }
+    }
+}
+
+/// Writes `bytes` as the whole of `path` through a [`ReplacingFile`].
+pub fn write_replacing(flag: &str, path: &Path, bytes: &[u8]) -> CliResult<()> {
+    let mut file = ReplacingFile::create(flag, path)?;
+    file.write_all(bytes)?;
+    file.persist()
+}
+
+/// Bad input if `path` exists and `force` is not set, names a directory, or cannot be
+/// written (its directory missing or read-only): found before any solve, not after the
+/// other outputs were written.
+pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
+    if path.is_dir() {
+        return Err(CliError::bad_input(format!(
+            "{flag}: {} is a directory",
+            path.display()
+        )));
+    }
+    if path.exists() && !force {
+        return Err(CliError::bad_input(format!(
+            "{flag}: {} exists; add --force to replace it",
+            path.display()
+        )));
+    }
+    if is_special_file(path) {
+        // Written into where it is; opening a FIFO now would wait for its reader.
+        return Ok(());
+    }
+    // Opening the temporary file tells; dropped, it is removed again.
+    ReplacingFile::create(flag, path).map(drop)
+}
+
+/// Whether `path` names an existing file that is not a regular one (a device such as
+/// /dev/null, a FIFO, or a link to one): such a file is written into, never replaced by
+/// a renamed temporary file (as root, that replaced the device itself).
+pub fn is_special_file(path: &Path) -> bool {
+    std::fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir())
+}
+
+/// The temporary file beside `path` that an output is written to before it is renamed.
+fn temp_path_beside(flag: &str, path: &Path) -> CliResult<PathBuf> {
+    let directory = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let name = path.file_name().ok_or_else(|| {
+        CliError::bad_input(format!("{flag}: {} does not name a file", path.display()))
+    })?;
+    let mut temp_name = std::ffi::OsString::from(".");
+    temp_name.push(name);
+    temp_name.push(format!(".{}.tmp", std::process::id()));
+    Ok(directory.join(temp_name))
+}
