@@ -264,6 +264,14 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
+/// The QP solver and the buffers it answers into (`Scratch::qp_parts`).
+struct QpOutputs<'a> {
+    qp: &'a mut Qp,
+    step: &'a mut [f64],
+    next_multipliers: &'a mut [f64],
+    ball_multipliers: &'a mut [f64],
+}
+
 /// Every buffer of a solve, reused across solves on one thread.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
@@ -329,6 +337,44 @@ struct Scratch {
 }
 
 impl Scratch {
+    /// The QP the scratch holds over `nf` free DOFs and the first `m` hand rows (H,
+    /// g, A, b, the step's bounds and the fallback diagonal), beside the solver and the
+    /// buffers it answers into: the step and the two multiplier vectors.
+    fn qp_parts(&mut self, nf: usize, m: usize) -> (QpData<'_>, QpOutputs<'_>) {
+        let Scratch {
+            hessian,
+            gradient,
+            constraints,
+            rhs,
+            lower,
+            upper,
+            diagonal,
+            qp,
+            step,
+            next_multipliers,
+            ball_multipliers,
+            ..
+        } = self;
+        let data = QpData {
+            n: nf,
+            m,
+            hessian,
+            gradient,
+            constraints: &constraints[..m * nf],
+            rhs: &rhs[..m],
+            lower,
+            upper,
+            fallback_diagonal: diagonal,
+        };
+        let outputs = QpOutputs {
+            qp,
+            step,
+            next_multipliers,
+            ball_multipliers,
+        };
+        (data, outputs)
+    }
+
     /// The objective's change g'd + d'Hd / 2 that the last QP predicted for its step, in
     /// the model it solved (the fallback diagonal for H when H was too indefinite).
     fn qp_model_change(&self, nf: usize) -> f64 {
@@ -878,18 +924,8 @@ impl Context<'_> {
                 for r in 0..m {
                     s.rhs[r] = -s.residual[r];
                 }
-                let data = QpData {
-                    n: nf,
-                    m,
-                    hessian: &s.hessian,
-                    gradient: &s.gradient,
-                    constraints: &s.constraints,
-                    rhs: &s.rhs,
-                    lower: &s.lower,
-                    upper: &s.upper,
-                    fallback_diagonal: &s.diagonal,
-                };
-                let report = s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
+                let (data, out) = s.qp_parts(nf, m);
+                let report = out.qp.solve(&data, out.step, out.next_multipliers);
                 qp_optimal = report.status == QpStatus::Optimal;
                 qp_solved = true;
             }

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use super::qp;
 use super::{
     BALL_DESCENT_ROUNDS, BALL_REFUSALS, BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION,
-    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, hand_vector, qp::QpData,
+    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, hand_vector,
 };
 use crate::kinematics::{effector_jacobians, forward_kinematics};
 use crate::measure::weight_at;
@@ -132,18 +132,8 @@ impl Context<'_> {
                     s.rhs[3 * t + axis] = -miss[axis];
                 }
             }
-            let data = QpData {
-                n: nf,
-                m,
-                hessian: &s.hessian,
-                gradient: &s.gradient,
-                constraints: &s.constraints,
-                rhs: &s.rhs,
-                lower: &s.lower,
-                upper: &s.upper,
-                fallback_diagonal: &s.diagonal,
-            };
-            s.qp.resolve(&data, &mut s.step, &mut s.ball_multipliers);
+            let (data, out) = s.qp_parts(nf, m);
+            out.qp.resolve(&data, out.step, out.ball_multipliers);
         }
         let mut trial = std::mem::take(&mut self.scratch.trial);
         self.trial_point(q, 1.0, &mut trial);

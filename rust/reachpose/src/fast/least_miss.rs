@@ -1,7 +1,6 @@
 //! The least-miss phase (unreachable targets): the closest posture within the limits,
 //! and among the equally close ones the least displaced.
 
-use super::qp::QpData;
 use super::{
     Context, INTERNAL_TOLERANCE_FRACTION, LEAST_MISS_DISPLACEMENT_WEIGHT, LEAST_MISS_STARTS,
     MAX_LEAST_MISS_ITERATIONS, POLISH_DISPLACEMENT_WEIGHT, SETTLE_RADIUS, SqpEnd,
@@ -156,18 +155,8 @@ impl Context<'_> {
                 s.hessian[a * nf + a] += damping;
                 s.diagonal[a] = s.hessian[a * nf + a].abs().max(damping).max(1e-12);
             }
-            let data = QpData {
-                n: nf,
-                m: 0,
-                hessian: &s.hessian,
-                gradient: &s.gradient,
-                constraints: &s.constraints[..0],
-                rhs: &s.rhs[..0],
-                lower: &s.lower,
-                upper: &s.upper,
-                fallback_diagonal: &s.diagonal,
-            };
-            s.qp.solve(&data, &mut s.step, &mut s.next_multipliers);
+            let (data, out) = s.qp_parts(nf, 0);
+            out.qp.solve(&data, out.step, out.next_multipliers);
             if s.qp.used_fallback() {
                 // The damped Hessian is indefinite: more damping, same model.
                 for a in 0..nf {
