@@ -315,6 +315,13 @@ pub struct Dof {
     pub frame: usize,
 }
 
+impl Dof {
+    /// Whether its limits meet: a fixed joint, held at its one value by every solve.
+    pub fn is_fixed(&self) -> bool {
+        self.lower == self.upper
+    }
+}
+
 /// The four Denavit-Hartenberg parameters of a frame (paper eq. 2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dh {

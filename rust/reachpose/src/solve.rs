@@ -390,7 +390,8 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
     let mut at_lower = Vec::new();
     let mut at_upper = Vec::new();
     for (i, d) in model.dofs().iter().enumerate() {
-        if problem.locked.contains(&i) {
+        if problem.locked.contains(&i) || d.is_fixed() {
+            // Held: its multiplier has either sign.
             continue;
         }
         if q[i] - d.lower <= AT_LIMIT {
@@ -612,8 +613,10 @@ impl<'m> Solver<'m> {
         for (v, d) in start.iter_mut().zip(model.dofs()) {
             *v = v.clamp(d.lower, d.upper);
         }
+        // A DOF whose limits meet has one value (the start is clamped to it): a fixed
+        // joint, no variable.
         let free: Vec<usize> = (0..model.dof_count())
-            .filter(|i| !problem.locked.contains(i))
+            .filter(|&i| !problem.locked.contains(&i) && !model.dofs()[i].is_fixed())
             .collect();
 
         let outcome = match options.solver {

@@ -411,3 +411,62 @@ fn huge_weights_do_not_overflow_the_variable_scale() {
         assert!(solution.objective.is_finite() && solution.effectors[0].error.is_finite());
     }
 }
+
+/// A DOF whose limits meet (lower = neutral = upper, which the model format allows) is
+/// a fixed joint: both solvers answer as if it were locked. It was a variable on both of
+/// its limits at once, whose multiplier the KKT check required to be >= 0: the
+/// reference answered not_converged and the fast solver not_converged or a far worse
+/// optimum (found by an outside audit on a 7-DOF arm).
+#[test]
+fn a_dof_whose_limits_meet_is_a_fixed_joint() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let fixed = [
+        model.dof_index("spine_4_twist").unwrap(),
+        model.dof_index("right_shoulder_flexion").unwrap(),
+    ];
+    let mut document: serde_json::Value = serde_json::from_str(&model.to_json()).unwrap();
+    for &i in &fixed {
+        let dof = &mut document["dofs"][i];
+        let value = dof["neutral"].clone();
+        dof["lower"] = value.clone();
+        dof["upper"] = value;
+    }
+    let fixed_model = Model::from_json(&document.to_string()).unwrap();
+    let mut rng = Lcg(2027);
+    for solver in [SolverKind::Reference, SolverKind::Fast] {
+        let options = SolveOptions {
+            solver,
+            ..SolveOptions::default()
+        };
+        for _ in 0..6 {
+            let q = rng.posture(&fixed_model);
+            let problem = reachable_problem(&fixed_model, &q, &[r, l]);
+            let solution = solve(&fixed_model, &problem, &options).unwrap();
+            assert_eq!(
+                solution.status,
+                Status::Converged,
+                "{solver:?}: {:?}",
+                solution.message
+            );
+            for &i in &fixed {
+                assert_eq!(solution.q[i], fixed_model.dofs()[i].neutral);
+            }
+            let mut ws = Workspace::new(&fixed_model);
+            let kkt = kkt_residuals(&fixed_model, &mut ws, &problem, &solution.q);
+            assert!(
+                kkt.holds(options.kkt_tolerance, options.tolerance),
+                "{kkt:?}"
+            );
+            // The same problem stated with locks on the unchanged model.
+            let locked = problem.clone().with_locked(fixed.to_vec());
+            let by_locks = solve(&model, &locked, &options).unwrap();
+            assert!(
+                solution.objective <= by_locks.objective * (1.0 + 1e-4) + 1e-9,
+                "{solver:?}: {} against {} with locks",
+                solution.objective,
+                by_locks.objective
+            );
+        }
+    }
+}
