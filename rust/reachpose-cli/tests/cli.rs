@@ -1084,3 +1084,33 @@ fn every_solving_command_takes_the_solver_options() {
     let message = rejected(&["paper", "--starts", "0"]);
     assert!(message.contains("--starts"), "{message}");
 }
+
+/// The spine shift table lists the DOFs both hands' chains share, wherever the model
+/// puts them (it listed DOFs 0-11, arm joints on a model whose DOFs run the other way).
+#[test]
+fn paper_shifts_are_the_shared_dofs_of_any_model() {
+    let mut document: Value = serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    let n = document["dofs"].as_array().unwrap().len() as u64;
+    document["dofs"].as_array_mut().unwrap().reverse();
+    for frame in document["frames"].as_array_mut().unwrap() {
+        if let Some(dof) = frame["dof"].as_u64() {
+            frame["dof"] = Value::from(n - 1 - dof);
+        }
+    }
+    let file = TempPath::with_contents("reversed.json", &document.to_string());
+    let text = answered(&["paper", "--model", file.arg(), "--starts", "1"]);
+    let shifted: Vec<&str> = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with('q'))
+        .map(|l| l.split_whitespace().nth(1).unwrap())
+        .collect();
+    assert_eq!(shifted.len(), 12, "{text}");
+    assert!(
+        shifted.iter().all(|name| name.starts_with("spine_")),
+        "{text}"
+    );
+    assert!(
+        text.contains("q30  spine_1_lateral") || text.contains("q30 spine_1_lateral"),
+        "{text}"
+    );
+}

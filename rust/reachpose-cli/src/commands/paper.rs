@@ -18,9 +18,6 @@ use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
 use crate::output_file::{check_writable, write_replacing};
 
-/// The spine: q1..q12, the DOFs both arms share.
-const SPINE_DOFS: usize = 12;
-
 struct Experiment {
     set: TargetSet,
     dual: Solution,
@@ -63,14 +60,20 @@ pub fn run(args: &PaperArgs) -> CliResult<()> {
         let single = solve(Problem::new().with_target(right, set.right()))?;
         experiments.push(Experiment { set, dual, single });
     }
-    print_stdout(&report(&model, options.solver, &experiments))?;
+    let shared = shared_dofs(&model, right, left);
+    print_stdout(&report(&model, options.solver, &experiments, &shared))?;
     if let Some(directory) = &args.out {
         write_files(&model, options.solver, &experiments, directory, args.force)?;
     }
     Ok(())
 }
 
-fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> String {
+fn report(
+    model: &Model,
+    solver: SolverKind,
+    experiments: &[Experiment],
+    shared: &[usize],
+) -> String {
     let mut out = format!(
         "Farrell, Marler & Abdel-Malek (SAE 2005-01-2686): the paper's target sets on \
          model {} ({} dofs), solver {}\n\n",
@@ -80,7 +83,7 @@ fn report(model: &Model, solver: SolverKind, experiments: &[Experiment]) -> Stri
     );
     out.push_str(&results_table(model, experiments));
     out.push_str(&mean_times(experiments));
-    out.push_str(&spine_shifts(model, experiments));
+    out.push_str(&spine_shifts(model, experiments, shared));
     out
 }
 
@@ -150,8 +153,26 @@ fn mean_times(experiments: &[Experiment]) -> String {
     )
 }
 
-/// The paper's Fig. 6: how far each spine DOF moves when the second hand is added.
-fn spine_shifts(model: &Model, experiments: &[Experiment]) -> String {
+/// The DOFs both hands' chains share, in DOF order: the spine (q1..q12) of the built-in
+/// bodies, whatever order or tree another model has.
+fn shared_dofs(model: &Model, right: usize, left: usize) -> Vec<usize> {
+    let left_support = &model.effectors()[left].support;
+    model.effectors()[right]
+        .support
+        .iter()
+        .copied()
+        .filter(|dof| left_support.contains(dof))
+        .collect()
+}
+
+/// The paper's Fig. 6: how far each spine DOF (`shared`, the DOFs both hands' chains
+/// share) moves when the second hand is added.
+fn spine_shifts(model: &Model, experiments: &[Experiment], shared: &[usize]) -> String {
+    if shared.is_empty() {
+        return String::from(
+            "\nSpine DOF shift: none, the hands' chains share no DOF on this model\n",
+        );
+    }
     let mut out = String::from(
         "\nSpine DOF shift, dual-arm minus single-arm (degrees): the shared DOFs move when \
          the second hand is added\n",
@@ -163,8 +184,8 @@ fn spine_shifts(model: &Model, experiments: &[Experiment]) -> String {
     let mut header = vec![">#", "dof"];
     header.extend(set_columns.iter().map(String::as_str));
     let mut shifts = Table::new(&header);
-    for (i, dof) in model.dofs().iter().enumerate().take(SPINE_DOFS) {
-        let mut row = vec![format!("q{}", i + 1), dof.name.clone()];
+    for &i in shared {
+        let mut row = vec![format!("q{}", i + 1), model.dofs()[i].name.clone()];
         row.extend(
             experiments
                 .iter()
