@@ -246,16 +246,15 @@ def model_frame_matrix(rig) -> np.ndarray:
     """Armature space -> world for the model frame as the root bone carries it.
 
     The root bone stands for model frame 0 and the spine hangs from it, so a posed root
-    (the pelvis turned in pose mode) moves the whole model: frame 0 in world is
-    ``rig.matrix_world @ (root pose @ root rest^-1)``. The root is parentless, so its
-    armature-space pose is ``rest @ matrix_basis``, read from its channels (no depsgraph
-    update needed). Use with frames.world_point_to_model / model_point_to_world.
+    (the pelvis turned in pose mode, or moved by a constraint: Child Of a seat) moves the
+    whole model: frame 0 in world is ``rig.matrix_world @ (root pose @ root rest^-1)``,
+    with the root's evaluated pose (its channels and its constraints, as of the last
+    view-layer update). Use with frames.world_point_to_model / model_point_to_world.
     """
     root = rig.pose.bones.get(naming.ROOT_BONE)
     if root is None:
         raise RigError(f"rig '{rig.name}' has no bone '{naming.ROOT_BONE}'")
-    rest = np.array(root.bone.matrix_local)
-    motion = rest @ np.array(root.matrix_basis) @ np.linalg.inv(rest)
+    motion = np.array(root.matrix) @ np.linalg.inv(np.array(root.bone.matrix_local))
     return np.array(rig.matrix_world) @ motion
 
 
@@ -366,6 +365,23 @@ def apply_pose(rig, rig_data: CompiledRig, q) -> None:
         pose_bone.rotation_quaternion = rotation
         pose_bone.scale = (1.0, 1.0, 1.0)
     rig[Q_PROPERTY] = [float(v) for v in q]
+
+
+def effector_tails(rig, specs) -> dict[str, np.ndarray]:
+    """World positions of the tails of the bones that end at end-effectors: the reach as
+    the rig shows it (its evaluated pose, constraints included: call after a view-layer
+    update)."""
+    matrix_world = rig.matrix_world
+    return {
+        spec.effector: np.array(matrix_world @ rig.pose.bones[spec.name].tail)
+        for spec in specs
+        if spec.effector is not None
+    }
+
+
+def constrained_bones(rig) -> list[str]:
+    """The rig's bones with an enabled constraint (which can pull them off a posture)."""
+    return [b.name for b in rig.pose.bones if any(c.enabled and c.influence > 0.0 for c in b.constraints)]
 
 
 def key_pose(rig, specs, frame: int) -> None:

@@ -29,11 +29,12 @@ class Outcome:
     status: str
     q: np.ndarray
     errors: dict[str, float] = field(default_factory=dict)
-    """Per effector: the world distance from the hand to its target (see world_errors)."""
+    """Per effector: the world distance from the posed hand bone's tail to its target."""
     message: str | None = None
     objective: float = float("nan")
     off_target: bool = False
-    """A posed rig's hands miss by more than the solve's own answer says (retarget)."""
+    """The posed rig's hands are not where the solve's answer puts them (a retargeted rig
+    whose bones differ from its preset, a bone constraint, an empty moving with the rig)."""
 
     @property
     def miss(self) -> float:
@@ -54,19 +55,36 @@ def locked_dofs(rig) -> list[str]:
     return [dof.name for dof in rig.reachpose.dofs if dof.locked]
 
 
-def world_errors(matrix, solution, targets: dict) -> dict[str, float]:
-    """The solution's misses (model frame, model units) as world distances: each miss
-    vector (the reached effector point minus its target, in the model frame) carried to
-    world by `matrix` (armature space -> world, e.g. rig.model_frame_matrix), its length.
-    On a scaled rig that is the distance the user sees between the hand and the empty."""
-    out = {}
-    for name, err in solution.errors.items():
-        if name in targets and name in solution.reached:
-            miss = np.asarray(solution.reached[name], dtype=np.float64) - np.asarray(targets[name], dtype=np.float64)
-            out[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss)))
-        else:
-            out[name] = float(err)
-    return out
+OFF_POSTURE = 1e-4
+"""Model-frame distance (m) of a posed hand bone's tail from where the solved posture puts
+the hand, above which the rig is reported off its targets: something moves the bones
+after they are posed (a constraint) or the targets move with them (an empty parented to
+the rig's own bones). Single-precision bone matrices stay below 1e-5."""
+
+
+def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, float], str | None]:
+    """What the posed rig shows: each hand bone's tail to its empty, world distance (on a
+    scaled rig, the distance the user sees), and why, if the tails are not where the
+    solved posture puts them (None when they are)."""
+    bpy.context.view_layer.update()
+    tails = rigmod.effector_tails(rig, rig_data.specs)
+    matrix = rigmod.model_frame_matrix(rig)
+    errors, off = {}, []
+    for name in targets:
+        empty = rigmod.target_empty(rig, name)
+        errors[name] = float(np.linalg.norm(tails[name] - np.array(empty.matrix_world.translation)))
+        solved = np.asarray(solution.reached[name], dtype=np.float64)
+        if np.linalg.norm(frames.world_point_to_model(matrix, tails[name]) - solved) > OFF_POSTURE:
+            off.append(name)
+    if not off:
+        return errors, None
+    constrained = rigmod.constrained_bones(rig)
+    cause = (
+        f"bone constraints pull the rig off the solved posture ({', '.join(constrained)})"
+        if constrained
+        else "the target empties move with the posed rig (parented to its bones?)"
+    )
+    return errors, f"'{rig.name}': the posed {' and '.join(off)} are not where the solve put them: {cause}"
 
 
 def prepare(rig):
@@ -91,8 +109,15 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     rigmod.apply_pose(rig, rig_data, solution.q)
-    errors = world_errors(rigmod.model_frame_matrix(rig), solution, targets)
-    outcome = Outcome(solution.status, np.array(solution.q), errors, solution.message, float(solution.objective))
+    errors, off_posture = posed_misses(rig, rig_data, solution, targets)
+    outcome = Outcome(
+        solution.status,
+        np.array(solution.q),
+        errors,
+        off_posture or solution.message,
+        float(solution.objective),
+        off_target=off_posture is not None,
+    )
     record(rig, outcome)
     return outcome
 

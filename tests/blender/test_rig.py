@@ -383,10 +383,10 @@ def test_a_posed_root_bone_carries_the_model_frame(run_blender):
         root = rig.pose.bones["root"]
         root.rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.5) @ Quaternion((0.0, 0.0, 1.0), 0.3)
         root.location = (0.03, 0.0, -0.05)
-        # Read straight from the root's channels: no depsgraph update needed.
+        # Read from the root's evaluated pose, as of the last update.
+        session.update()
         model = session.model_of(rig)
         targets = addon.rig.read_targets(rig, model)
-        session.update()
         frame0 = rig.matrix_world @ root.matrix @ root.bone.matrix_local.inverted()
         for effector, p in targets.items():
             x, y, z = p
@@ -425,6 +425,79 @@ def test_a_posed_root_bone_carries_the_model_frame(run_blender):
         assert session.keys(other) == {}
         """
     )
+
+
+def test_constraints_on_the_rigs_bones(run_blender):
+    """A constraint on the root bone (Child Of a seat that turns and moves) carries the
+    model frame as a posed root does: solve and bake reach the empties. One on a spine
+    bone pulls the posed hands off: a WARNING naming the bone, and the misses reported
+    are the posed tails' (the solve's own answer had said 0.005 mm). So is an empty
+    parented to the rig's own palm, which moves when the rig is posed."""
+    result, output = run_blender(
+        """
+        import math
+        from mathutils import Vector
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        seat = bpy.data.objects.new("seat", None)
+        scene.collection.objects.link(seat)
+        root = rig.pose.bones["root"]
+        child_of = root.constraints.new('CHILD_OF')
+        child_of.target = seat
+        child_of.set_inverse_pending = False
+        for frame, x, turn in ((1, 0.0, 0.0), (3, 0.3, 0.4)):
+            seat.location = (x, 0.1, 0.05)
+            seat.rotation_euler = (0.0, 0.0, turn)
+            seat.keyframe_insert("location", frame=frame)
+            seat.keyframe_insert("rotation_euler", frame=frame)
+        scene.frame_set(3)
+        session.update()
+        # Targets 15-20 cm from the hands where the seat has put them.
+        for effector, offset in (("right_hand", (0.0, -0.2, 0.05)), ("left_hand", (0.05, -0.15, 0.1))):
+            bone = next(pb for pb in rig.pose.bones if pb.bone.get("reachpose_effector") == effector)
+            session.target(rig, effector).location = rig.matrix_world @ bone.tail + Vector(offset)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=3) == {'FINISHED'}
+        for frame in (1, 2, 3):
+            scene.frame_set(frame)
+            session.assert_reached(rig)
+
+        # A spine bone turned by a constraint: the hands miss, and the report says why.
+        spine = next(pb for pb in rig.pose.bones if pb.name.startswith("spine_") and pb.children)
+        tilt = bpy.data.objects.new("tilt", None)
+        scene.collection.objects.link(tilt)
+        tilt.rotation_euler = (0.5, 0.0, 0.3)
+        turn = spine.constraints.new('COPY_ROTATION')
+        turn.target = tilt
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        measured = session.effector_tail_misses(rig)
+        assert max(measured.values()) > 0.01, measured
+        for effector, miss in measured.items():
+            assert abs(rig["reachpose_errors"][effector] - miss) < 1e-5, (effector, miss)
+        spine.constraints.remove(turn)
+
+        # A target that moves with the rig's own palm.
+        left = session.target(rig, "left_hand")
+        world = left.matrix_world.copy()
+        left.parent = rig
+        left.parent_type = 'BONE'
+        left.parent_bone = "palm.R"
+        session.update()
+        left.matrix_world = world
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        measured = session.effector_tail_misses(rig)
+        assert abs(rig["reachpose_errors"]["left_hand"] - measured["left_hand"]) < 1e-5, measured
+        session.emit({"spine": spine.name, "moved_mm": 1000 * measured["left_hand"]})
+        """
+    )
+    warnings = [line for line in output.splitlines() if "not where the solve put them" in line]
+    assert any(result["spine"] in line for line in warnings), output
+    if result["moved_mm"] > 0.1:
+        assert any("move with the posed rig" in line for line in warnings), output
 
 
 def test_misses_are_world_distances_on_a_scaled_rig(run_blender):
