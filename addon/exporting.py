@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import bpy
 
+from . import rig as rigmod
+
 
 def _objects_to_export(rig) -> list:
     objects = [rig]
@@ -66,15 +68,43 @@ class _Selection:
         view_layer.objects.active = self.active
 
 
+class _PostureAsAction:
+    """Keys the rig's current posture into a temporary action when it has none, and removes
+    that action after. glTF holds a pose only as animation (its nodes' own transforms are
+    the rest pose), so a posture solved without keys (live mode, Solve with Key off) would
+    be exported as the neutral one; USD writes the current pose either way."""
+
+    def __init__(self, context, rig) -> None:
+        self.context, self.rig = context, rig
+
+    def __enter__(self):
+        anim = self.rig.animation_data
+        self.action = None
+        self.had_animation_data = anim is not None
+        if anim is not None and anim.action is not None:
+            return anim.action
+        rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, self.context.scene.frame_current)
+        self.action = self.rig.animation_data.action
+        self.action.name = f"{self.rig.name} posture"
+        return self.action
+
+    def __exit__(self, *_exc) -> None:
+        if self.action is None:
+            return
+        self.rig.animation_data.action = None
+        bpy.data.actions.remove(self.action)
+        if not self.had_animation_data:
+            self.rig.animation_data_clear()
+
+
 def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
     """The rig's active action only: one glTF animation, named after the action. ('ACTIONS'
     mode would add every stored action the armature can play, and NLA tracks, as
     animations of their own; 'ACTIVE_ACTIONS' takes the assigned actions alone, merged
-    into one animation, which for the rig and its children is the rig's keyed action.)"""
+    into one animation, which for the rig and its children is the rig's keyed action.)
+    A rig with no action is exported with its current posture as a one-frame animation."""
     fmt = 'GLTF_SEPARATE' if filepath.lower().endswith(".gltf") else 'GLB'
-    anim = rig.animation_data
-    action = anim.action if anim is not None else None
-    with _Selection(context, _objects_to_export(rig)):
+    with _Selection(context, _objects_to_export(rig)), _PostureAsAction(context, rig) as action:
         return bpy.ops.export_scene.gltf(
             filepath=filepath,
             export_format=fmt,
@@ -84,7 +114,7 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
             export_skins=True,
             export_animations=True,
             export_animation_mode='ACTIVE_ACTIONS',
-            export_nla_strips_merged_animation_name=action.name if action is not None else "Animation",
+            export_nla_strips_merged_animation_name=action.name,
             export_force_sampling=True,
             export_rest_position_armature=True,  # the neutral posture is the bind pose
             export_reset_pose_bones=True,

@@ -203,6 +203,42 @@ def test_gltf_exports_only_the_rigs_active_action(run_blender, tmp_path):
         assert abs(times[0] - 3 / FPS) < 1e-4 and abs(times[-1] - 12 / FPS) < 1e-4, times
 
 
+def test_a_posture_solved_without_keys_is_exported(run_blender, tmp_path):
+    """Live mode and Solve with Key off leave no action: the glTF carries the posture as a
+    one-frame animation at the current frame (it held the neutral pose only, and USD the
+    posture), and the temporary action is gone again after the export."""
+    path = tmp_path / "unkeyed.glb"
+    result, _ = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        scene.frame_set(7)
+        session.place_paper_set(rig, 2)
+        assert bpy.ops.reachpose.solve(key=False) == {{'FINISHED'}}
+        session.update()
+        posed = {{pb.name: list(rig.matrix_world @ pb.head) for pb in rig.pose.bones}}
+        rest = {{b.name: list(rig.matrix_world @ b.head_local) for b in rig.data.bones}}
+        assert bpy.ops.reachpose.export_gltf(filepath={str(path)!r}) == {{'FINISHED'}}
+        assert rig.animation_data is None and len(bpy.data.actions) == 0, list(bpy.data.actions)
+        session.emit({{"posed": posed, "rest": rest, "still": session.effector_tail_misses(rig)}})
+        """
+    )
+    gltf = pygltflib.GLTF2().load(str(path))
+    blob = gltf.binary_blob()
+    assert len(gltf.animations) == 1
+    posed = _world_positions(gltf, blob, 7 / FPS)
+    rest = _world_positions(gltf, blob, None)
+    moved = 0.0
+    for name in result["posed"]:
+        assert np.linalg.norm(posed[name] - blender_to_gltf(result["posed"][name])) < 1e-3, name
+        assert np.linalg.norm(rest[name] - blender_to_gltf(result["rest"][name])) < 1e-3, name
+        moved = max(moved, float(np.linalg.norm(np.subtract(result["posed"][name], result["rest"][name]))))
+    assert moved > 0.3, moved
+    assert max(result["still"].values()) < 1e-3  # the pose is the same after the export
+
+
 def test_hidden_rig_or_body_is_exported_and_stays_hidden(run_blender, tmp_path):
     """The exporters take selected objects, and Blender selects no hidden one: a body hidden
     with the eye icon or disabled in viewports was left out of the glTF and the USD (no
