@@ -164,7 +164,18 @@ def check_bones(preset: Preset, target) -> None:
         raise RetargetError(f"retarget: {getattr(target, 'name', None)!r} is not an armature")
     for bone in preset.bones():
         if bone not in target.data.bones:
-            raise RetargetError(f"target rig '{target.name}' has no bone '{bone}' (named by preset {preset.name})")
+            fitting = [name for name in preset_names() if name != preset.name and _has_bones(name, target)]
+            hint = f"; preset {' or '.join(fitting)} names this rig's bones" if fitting else ""
+            raise RetargetError(f"target rig '{target.name}' has no bone '{bone}' (named by preset {preset.name}){hint}")
+
+
+def _has_bones(preset_name: str, target) -> bool:
+    """Whether every bone the shipped preset `preset_name` names is in `target`."""
+    try:
+        preset = load_preset(preset_name)
+    except RetargetError:
+        return False
+    return all(bone in target.data.bones for bone in preset.bones())
 
 
 # --- the mapping (numpy) ----------------------------------------------------------------

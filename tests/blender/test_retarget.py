@@ -264,3 +264,30 @@ def test_live_mode_poses_the_other_rig(run_blender):
     assert result["target_posed"] and not result["human_posed"], result
     assert max(result["misses"].values()) < BOUND_MM, result
     assert result["keys"] == 0, result
+
+
+def test_the_wrong_preset_for_a_rig_names_the_one_that_fits(run_blender):
+    """'Pose another rig' set to a meta-rig leaves the preset at its first item, the
+    generated rig's: the ERROR names the missing bone and the shipped preset whose bones
+    the rig has."""
+    result, _ = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        bpy.ops.preferences.addon_enable(module='rigify')
+        human = session.add_human()
+        bpy.ops.object.armature_human_metarig_add()
+        metarig = bpy.context.view_layer.objects.active
+        bpy.context.view_layer.objects.active = human
+        human.reachpose.retarget_rig = metarig
+        human.reachpose.retarget_preset = "rigify_fk"
+        try:
+            bpy.ops.reachpose.solve()
+        except RuntimeError as err:
+            session.emit({"error": str(err), "keyed": metarig.animation_data is not None})
+        else:
+            raise AssertionError("the generated rig's preset posed the meta-rig")
+        """
+    )
+    assert "spine_fk" in result["error"] and "preset rigify_metarig names this rig's bones" in result["error"], result
+    assert not result["keyed"]
