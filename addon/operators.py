@@ -101,7 +101,8 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         if self.key:
-            solving.key(rig, job, context.scene.frame_current)
+            # On the frame the targets were read at, a subframe included.
+            solving.key(rig, job, context.scene.frame_current + context.scene.frame_subframe)
         context.view_layer.update()
         _report_outcome(self, outcome)
         return {'FINISHED'}
@@ -243,7 +244,7 @@ class REACHPOSE_OT_reset_pose(bpy.types.Operator):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         if self.key:
-            rigmod.key_pose(rig, rig_data.specs, context.scene.frame_current)
+            rigmod.key_pose(rig, rig_data.specs, context.scene.frame_current + context.scene.frame_subframe)
         solving.record(rig, solving.Outcome("neutral", rig_data.model.neutral))
         return {'FINISHED'}
 

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import frames, skeleton
+from . import frames, rotation, skeleton
 
 FORMAT = "reachpose-retarget/1"
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -432,38 +432,20 @@ def target_model_to_world(target, preset: Preset, p_model) -> np.ndarray:
     return out[:3] / out[3]
 
 
-def _set_rotation(pose_bone, mode: str, basis: np.ndarray) -> None:
-    from mathutils import Matrix
-
-    rot = Matrix(basis.tolist())
-    pose_bone.rotation_mode = mode
-    if mode == 'QUATERNION':
-        pose_bone.rotation_quaternion = rot.to_quaternion()
-    elif mode == 'AXIS_ANGLE':
-        axis, angle = rot.to_quaternion().to_axis_angle()
-        pose_bone.rotation_axis_angle = (angle, *axis)
-    else:
-        pose_bone.rotation_euler = rot.to_euler(mode, pose_bone.rotation_euler)
-
-
-def _data_path(mode: str) -> str:
-    return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
-
-
 def apply_pose(target, preset: Preset, model, q) -> None:
     """Poses the target's mapped bones to posture q (rotations only; nothing else touched)."""
     check_bones(preset, target)
     bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones()), q)
     modes = {m.bone: m.rotation_mode for m in preset.dofs}
     for bone, basis in bases.items():
-        _set_rotation(target.pose.bones[bone], modes[bone], basis)
+        rotation.set_rotation(target.pose.bones[bone], modes[bone], basis)
     target[TARGET_Q_PROPERTY] = [float(v) for v in q]
 
 
-def key_pose(target, preset: Preset, frame: int) -> None:
+def key_pose(target, preset: Preset, frame: float) -> None:
     modes = {m.bone: m.rotation_mode for m in preset.dofs}
     for bone, mode in modes.items():
-        target.pose.bones[bone].keyframe_insert(_data_path(mode), frame=frame, group=bone)
+        target.pose.bones[bone].keyframe_insert(rotation.data_path(mode), frame=frame, group=bone)
 
 
 def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:

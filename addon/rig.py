@@ -15,7 +15,7 @@ from mathutils import Matrix, Vector
 
 import reachpose
 
-from . import frames, naming, skeleton
+from . import frames, naming, rotation, skeleton
 from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
 
 TARGET_SIZE = 0.03
@@ -358,11 +358,11 @@ def apply_pose(rig, rig_data: CompiledRig, q) -> None:
     for spec in specs:
         if spec.frame is None:
             continue
-        location, rotation, _scale = Matrix(bases[spec.name].tolist()).decompose()
         pose_bone = rig.pose.bones[spec.name]
-        pose_bone.rotation_mode = 'QUATERNION'
-        pose_bone.location = location
-        pose_bone.rotation_quaternion = rotation
+        pose_bone.location = Matrix(bases[spec.name].tolist()).to_translation()
+        # In the bone's own rotation mode (quaternion as built), so an animator's choice
+        # of Euler, and their Euler keys, keep working.
+        rotation.set_rotation(pose_bone, pose_bone.rotation_mode, bases[spec.name])
         pose_bone.scale = (1.0, 1.0, 1.0)
     rig[Q_PROPERTY] = [float(v) for v in q]
 
@@ -384,7 +384,9 @@ def constrained_bones(rig) -> list[str]:
     return [b.name for b in rig.pose.bones if any(c.enabled and c.influence > 0.0 for c in b.constraints)]
 
 
-def key_pose(rig, specs, frame: int) -> None:
+def key_pose(rig, specs, frame: float) -> None:
+    """Keys the posed bones' location and rotation (in each bone's rotation mode) on
+    `frame` (a subframe too)."""
     for pose_bone in posed_bones(rig, specs):
         pose_bone.keyframe_insert("location", frame=frame, group=pose_bone.name)
-        pose_bone.keyframe_insert("rotation_quaternion", frame=frame, group=pose_bone.name)
+        pose_bone.keyframe_insert(rotation.data_path(pose_bone.rotation_mode), frame=frame, group=pose_bone.name)

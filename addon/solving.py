@@ -213,7 +213,7 @@ def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.
     return solve_rig(rig, warm_start=warm_start, initial=initial)
 
 
-def key(rig, job: RetargetJob | None, frame: int) -> None:
+def key(rig, job: RetargetJob | None, frame: float) -> None:
     """Keys on `frame` what `solve` posed: the job's target bones, else the rig's."""
     if job is not None:
         retarget.key_pose(job.target, job.preset, frame)

@@ -137,3 +137,46 @@ def test_locked_joints_stay_put_one_hand_and_reset(run_blender):
                 assert (rig.matrix_world @ pose_bone.tail - rig.matrix_world @ Vector((x, -z, y))).length < 1e-5
         """
     )
+
+
+def test_bones_keep_their_rotation_mode_and_a_subframe_is_keyed_there(run_blender):
+    """A posed bone the animator set to Euler XYZ (with an Euler key of their own) stays
+    Euler: Solve writes and keys rotation_euler, the hands reach, and the animator's key
+    on another frame still poses the bone (it was switched to quaternions, leaving the
+    Euler F-curve dead). A solve at a subframe keys that subframe, where the targets were
+    read (it keyed the whole frame)."""
+    run_blender(
+        """
+        import math
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        forearm = next(pb for pb in rig.pose.bones if "forearm" in pb.name and "reachpose_frame" in pb.bone)
+        forearm.rotation_mode = 'XYZ'
+        scene.frame_set(70)
+        forearm.rotation_euler = (0.0, 0.6, 0.0)
+        forearm.keyframe_insert("rotation_euler", frame=70)
+        scene.frame_set(10)
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert forearm.rotation_mode == 'XYZ'
+        session.assert_reached(rig)
+        keys = session.keys(rig)
+        path = f'pose.bones["{forearm.name}"].rotation_euler'
+        assert all(10.0 in keys[f"{path}[{i}]"] and 70.0 in keys[f"{path}[{i}]"] for i in range(3)), keys.keys()
+        assert not any(k.startswith(f'pose.bones["{forearm.name}"].rotation_quaternion') for k in keys)
+        scene.frame_set(70)
+        assert abs(forearm.rotation_euler.y - 0.6) < 1e-6, tuple(forearm.rotation_euler)
+        scene.frame_set(10)
+        session.assert_reached(rig)
+
+        scene.frame_set(20, subframe=0.5)
+        session.place_paper_set(rig, 3)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        keys = session.keys(rig)
+        elbow = next(k for k in keys if k.startswith('pose.bones["') and k.endswith(".location[0]"))
+        assert 20.5 in keys[elbow] and 20.0 not in keys[elbow], sorted(keys[elbow])
+        session.assert_reached(rig)
+        """
+    )
