@@ -98,7 +98,7 @@ pub fn check_export_path(flag: &str, path: &Path, format: Format, force: bool) -
 
 /// Bad input if `model`'s names would clash in an export (checked before any solve).
 pub fn check_exportable(model: &Model) -> CliResult<()> {
-    reachpose_export::check_names(model, true).map_err(export_failed)
+    reachpose_export::check_names(model).map_err(export_failed)
 }
 
 /// Whether two paths name one file (an existing one, or lexically the same).

@@ -133,12 +133,12 @@ impl<'a> HumanExport<'a> {
     }
 
     fn check_names(&self) -> Result<(), ExportError> {
-        check_names(self.model, !self.targets.is_empty())
+        check_names(self.model)
     }
 }
 
 /// The names the exports give their nodes beside the frames' own (the one place they
-/// are spelt: the writers and [`check_names`] use these).
+/// are spelt).
 pub(crate) fn end_joint_name(effector: &str) -> String {
     format!("{effector}_end")
 }
@@ -151,10 +151,11 @@ pub(crate) fn body_node_name(model: &Model) -> String {
 
 /// Whether `model` can be exported: consumers find the joints and end points by name
 /// (three.js `getObjectByName`, USD joint tokens), so a model whose frame is named like
-/// another node of the export (a frame `tool_end` beside the end point of effector
-/// `tool`) cannot be. `markers`: whether target markers are written too.
-pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
-    let names = human_node_names(model, markers);
+/// an end point (a frame `tool_end` beside the end point of effector `tool`) cannot be.
+/// The export's other nodes (the root, the body, the target markers) take free names
+/// where a frame has theirs.
+pub fn check_names(model: &Model) -> Result<(), ExportError> {
+    let names = joint_names(model);
     let mut seen: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
     for (name, what) in &names {
         if let Some(first) = seen.insert(name, what) {
@@ -166,23 +167,6 @@ pub fn check_names(model: &Model, markers: bool) -> Result<(), ExportError> {
         }
     }
     Ok(())
-}
-
-/// The names of the nodes a human of `model` adds to a file, each with what it is: its
-/// root, its body, its joints and (with `markers`) its target markers.
-fn human_node_names(model: &Model, markers: bool) -> Vec<(String, String)> {
-    let mut names: Vec<(String, String)> = vec![
-        (skeleton::ROOT_JOINT.into(), "the human's root node".into()),
-        (body_node_name(model), "the body mesh's node".into()),
-    ];
-    names.extend(joint_names(model));
-    if markers {
-        for effector in model.effectors() {
-            let what = format!("the target marker of effector {:?}", effector.name);
-            names.push((marker_name(&effector.name), what));
-        }
-    }
-    names
 }
 
 /// The names the contract gives the human's joints (a frame's own, `<effector>_end`),

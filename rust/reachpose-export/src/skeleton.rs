@@ -7,9 +7,9 @@ use nalgebra::{IsometryMatrix3, Translation3, UnitQuaternion, Vector3};
 use reachpose::Model;
 use reachpose::kinematics;
 
-/// The name of the root joint (frame 0). The writers refuse a model with a frame of this
-/// name ([`crate::check_names`]: consumers find joints by name); [`Skeleton::new`] on its
-/// own gives such a model's root a suffixed name instead.
+/// The name of the root joint (frame 0); in a model with a frame of this name, the root
+/// takes it with underscores added until no frame has it (consumers find the frames'
+/// joints by name).
 pub const ROOT_JOINT: &str = "reachpose_root";
 
 /// One joint of the exported skeleton.
@@ -39,11 +39,10 @@ impl Skeleton {
     }
 
     pub fn new(model: &Model, postures: &[Vec<f64>]) -> Skeleton {
-        let root_name = if model.frame_index(ROOT_JOINT).is_some() {
-            format!("{ROOT_JOINT}_")
-        } else {
-            ROOT_JOINT.to_string()
-        };
+        let mut root_name = ROOT_JOINT.to_string();
+        while model.frame_index(&root_name).is_some() {
+            root_name.push('_');
+        }
         let mut joints = vec![Joint {
             name: root_name,
             parent: None,

@@ -330,6 +330,45 @@ fn every_node_name_is_the_exports_own() {
     names.dedup();
     assert_eq!(names.len(), count, "a node name given twice");
 
+    // Frames named as the export's root, body and markers: those take free names, and
+    // every frame's joint is found by its name (the export was refused).
+    let renamed = model
+        .to_json()
+        .replace("\"spine_1_lateral\"", "\"reachpose_root\"")
+        .replace("\"spine_1_flexion\"", "\"reachpose_root_\"")
+        .replace("\"right_palm\"", "\"target_right_hand\"")
+        .replace("\"left_palm\"", &format!("\"{}_body\"", model.name()));
+    let renamed = Model::from_json(&renamed).unwrap();
+    let out = glb(&HumanExport {
+        targets: &targets[..1],
+        ..HumanExport::new(&renamed, &posed[..1])
+    })
+    .unwrap();
+    let document = gltf::Gltf::from_slice(&out).unwrap().document;
+    let mut names: Vec<&str> = document.nodes().filter_map(|n| n.name()).collect();
+    let worlds = node_worlds(&document);
+    let frames = kinematics::frame_transforms(&renamed, &posed[0]);
+    for (frame, world) in renamed.frames().iter().zip(&frames) {
+        assert_eq!(
+            names.iter().filter(|&&n| n == frame.name).count(),
+            1,
+            "{}",
+            frame.name
+        );
+        assert_close(
+            &worlds[&frame.name],
+            &world.to_homogeneous(),
+            1e-5,
+            &frame.name,
+        );
+    }
+    assert!(names.contains(&"reachpose_root__"), "{names:?}");
+    let count = names.len();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), count, "a node name given twice");
+    assert!(usd(&HumanExport::new(&renamed, &posed[..1])).is_ok());
+
     // A model with a frame named as an effector's end node cannot be exported.
     let clashing = model
         .to_json()
