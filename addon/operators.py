@@ -6,6 +6,7 @@ import os
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
 from . import exporting, retarget, skeleton, solving
 from . import rig as rigmod
@@ -329,21 +330,19 @@ def _exporter_reason(err: RuntimeError) -> str:
     return lines[-1] if lines else "no reason given"
 
 
-class _ExportBase:
+class _ExportBase(ExportHelper):
     """What the glTF and USD export operators share; a subclass sets `extensions` and
-    `export(context, rig, filepath, whole_scene)`."""
+    `export(context, rig, filepath, whole_scene)`. ExportHelper gives `filepath` and the
+    file browser, with the .blend's name and the first extension filled in."""
 
     bl_options = {'REGISTER'}
+    # Several extensions are right for each format: execute checks the one given.
+    check_extension = None
 
-    filepath: StringProperty(name="File Path", subtype='FILE_PATH')
     whole_scene: BoolProperty(name="Whole Scene", default=False, description="Export every object, not just the rig and its children")
 
     # The file name extensions the exporter writes; a name without one gets the first.
     extensions: tuple[str, ...] = ()
-
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
 
     def execute(self, context):
         rig = _rig_or_report(self, context, edit=False)
@@ -381,6 +380,7 @@ class REACHPOSE_OT_export_gltf(_ExportBase, bpy.types.Operator):
     bl_label = "Export glTF"
     filter_glob: StringProperty(default="*.glb;*.gltf", options={'HIDDEN'})
     extensions = (".glb", ".gltf")
+    filename_ext = extensions[0]
 
     @staticmethod
     def export(context, rig, filepath, whole_scene):
@@ -394,6 +394,7 @@ class REACHPOSE_OT_export_usd(_ExportBase, bpy.types.Operator):
     bl_label = "Export USD"
     filter_glob: StringProperty(default="*.usd;*.usda;*.usdc;*.usdz", options={'HIDDEN'})
     extensions = (".usd", ".usda", ".usdc", ".usdz")
+    filename_ext = extensions[0]
 
     @staticmethod
     def export(context, rig, filepath, whole_scene):
