@@ -4,8 +4,7 @@ use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
-use rayon::prelude::*;
-use reachpose::{Model, Problem, Solution, SolveError, SolveOptions, Solver};
+use reachpose::{Model, Problem, Solver};
 
 use crate::convert::{
     count, effector_index, mapping_items, point_rows, solve_options, units_per_metre,
@@ -59,21 +58,6 @@ fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
                     None => problem,
                 })
         })
-        .collect()
-}
-
-/// Solves every problem on rayon's workers, each with its own solver (scratch).
-fn solve_rows(
-    model: &Model,
-    problems: &[Problem],
-    options: &SolveOptions,
-) -> Vec<std::result::Result<Solution, SolveError>> {
-    problems
-        .par_iter()
-        .map_init(
-            || Solver::new(model),
-            |solver, problem| solver.solve(problem, options),
-        )
         .collect()
 }
 
@@ -172,11 +156,11 @@ pub fn solve_batch<'py>(
     // The GIL is released for the whole batch: other Python threads run meanwhile.
     let results = py.detach(|| match threads {
         _ if follow => Ok(Solver::new(model).follow(&problems, &options).collect()),
-        None => Ok(solve_rows(model, &problems, &options)),
+        None => Ok(reachpose::solve_batch(model, &problems, &options)),
         Some(count) => rayon::ThreadPoolBuilder::new()
             .num_threads(useful_threads(count, row_count))
             .build()
-            .map(|pool| pool.install(|| solve_rows(model, &problems, &options)))
+            .map(|pool| pool.install(|| reachpose::solve_batch(model, &problems, &options)))
             .map_err(|error| Error::Threads(format!("cannot start {count} threads: {error}"))),
     })?;
 

@@ -471,6 +471,25 @@ pub fn solve(
     Solver::new(model).solve(problem, options)
 }
 
+/// Solves every problem of `problems` as [`solve`] does, each independently (from its own
+/// start or neutral, so an answer depends on its problem only), in parallel on rayon's
+/// current thread pool (run it inside `ThreadPool::install` to choose the threads), each
+/// worker with a [`Solver`] of its own; the answers in input order.
+pub fn solve_batch(
+    model: &Model,
+    problems: &[Problem],
+    options: &SolveOptions,
+) -> Vec<Result<Solution, SolveError>> {
+    use rayon::prelude::*;
+    problems
+        .par_iter()
+        .map_init(
+            || Solver::new(model),
+            |solver, problem| solver.solve(problem, options),
+        )
+        .collect()
+}
+
 /// A solver bound to a model, with its own scratch: one per thread.
 #[derive(Debug, Clone)]
 pub struct Solver<'m> {

@@ -242,3 +242,36 @@ fn a_posture_of_the_wrong_length_is_refused() {
         kinematics::forward_kinematics(&model, &mut ws, &model.neutral());
     }));
 }
+
+/// `solve_batch` answers each problem as `solve` does, in input order, on any thread
+/// pool; a bad problem is its own error and leaves the others answered.
+#[test]
+fn a_batch_answers_as_single_solves_in_input_order() {
+    let model = Model::default_model();
+    let right = model.effector_index("right_hand").unwrap();
+    let left = model.effector_index("left_hand").unwrap();
+    let mut rng = reachpose::sampling::Lcg(99);
+    let mut problems: Vec<Problem> = (0..12)
+        .map(|_| {
+            let q = rng.posture(&model);
+            reachpose::sampling::reachable_problem(&model, &q, &[right, left])
+        })
+        .collect();
+    problems[5] = Problem::new().with_target(right, [f64::NAN, 0.0, 0.0]);
+    let options = SolveOptions::default();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let answers = pool.install(|| reachpose::solve_batch(&model, &problems, &options));
+    assert_eq!(answers.len(), problems.len());
+    for (k, (problem, answer)) in problems.iter().zip(&answers).enumerate() {
+        match solve(&model, problem, &options) {
+            Ok(alone) => assert_eq!(answer.as_ref().unwrap().q, alone.q, "row {k}"),
+            Err(error) => {
+                assert_eq!(k, 5);
+                assert_eq!(answer.as_ref().unwrap_err().to_string(), error.to_string());
+            }
+        }
+    }
+}

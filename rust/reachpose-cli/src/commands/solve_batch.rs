@@ -10,8 +10,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use rayon::prelude::*;
-use reachpose::{Model, Problem, Solution, SolveOptions, Solver, Status};
+use reachpose::{Model, Problem, Solution, Solver, Status};
 use reachpose_export::HumanExport;
 
 use crate::args::{SolveBatchArgs, Unit};
@@ -58,7 +57,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     for (chunk_rows, chunk_problems) in rows.chunks(CHUNK_ROWS).zip(problems.chunks(CHUNK_ROWS)) {
         let started = Instant::now();
         let solutions: Vec<_> = match &pool {
-            Some(pool) => pool.install(|| solve_chunk(&model, chunk_problems, &options)),
+            Some(pool) => pool.install(|| reachpose::solve_batch(&model, chunk_problems, &options)),
             None => path.by_ref().take(chunk_problems.len()).collect(),
         };
         stats.solve_time += started.elapsed();
@@ -173,21 +172,6 @@ fn cached_index(
     let index = effector_index(model, name, field)?;
     *cache = Some(index);
     Ok(index)
-}
-
-/// Solves in parallel, answers in input order; a `Solver` (its scratch) per rayon job.
-fn solve_chunk(
-    model: &Model,
-    problems: &[Problem],
-    options: &SolveOptions,
-) -> Vec<Result<Solution, reachpose::SolveError>> {
-    problems
-        .par_iter()
-        .map_init(
-            || Solver::new(model),
-            |solver, problem| solver.solve(problem, options),
-        )
-        .collect()
 }
 
 /// Counts and per-solve times for the summary line.
