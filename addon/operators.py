@@ -151,6 +151,11 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
         outcome = solving.solve(self.rig, self.job, warm_start=True, initial=self.q)
+        if self.done > 0:
+            # The bake owns its range on the channels it keys: subframe keys there from
+            # before would pull the motion between its frames.
+            keyed, paths = solving.keyed(self.rig, self.job)
+            rigmod.remove_keys_between(keyed, paths, frame - 1, frame)
         solving.key(self.rig, self.job, frame)
         self.q = outcome.q
         if not outcome.reached:

@@ -442,6 +442,14 @@ def apply_pose(target, preset: Preset, model, q) -> None:
     target[TARGET_Q_PROPERTY] = [float(v) for v in q]
 
 
+def keyed_paths(target, preset: Preset) -> set[str]:
+    """The F-curve data paths key_pose keys on the target."""
+    from bpy.utils import escape_identifier
+
+    modes = {m.bone: m.rotation_mode for m in preset.dofs}
+    return {f'pose.bones["{escape_identifier(bone)}"].{rotation.data_path(mode)}' for bone, mode in modes.items()}
+
+
 def key_pose(target, preset: Preset, frame: float) -> None:
     modes = {m.bone: m.rotation_mode for m in preset.dofs}
     for bone, mode in modes.items():

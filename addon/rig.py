@@ -384,6 +384,36 @@ def constrained_bones(rig) -> list[str]:
     return [b.name for b in rig.pose.bones if any(c.enabled and c.influence > 0.0 for c in b.constraints)]
 
 
+def keyed_paths(rig, specs) -> set[str]:
+    """The F-curve data paths key_pose keys (location and the rotation of each posed bone,
+    in its rotation mode)."""
+    paths = set()
+    for pose_bone in posed_bones(rig, specs):
+        prefix = f'pose.bones["{bpy.utils.escape_identifier(pose_bone.name)}"].'
+        paths.add(prefix + "location")
+        paths.add(prefix + rotation.data_path(pose_bone.rotation_mode))
+    return paths
+
+
+def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
+    """Removes the keys strictly between frames `after` and `before` on `obj`'s F-curves
+    whose data path is in `paths` (a bake's subframe keys between two frames it keys)."""
+    from bpy_extras import anim_utils
+
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return
+    channelbag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    if channelbag is None:
+        return
+    for fcurve in channelbag.fcurves:
+        if fcurve.data_path not in paths:
+            continue
+        for point in [p for p in fcurve.keyframe_points if after < p.co[0] < before]:
+            fcurve.keyframe_points.remove(point, fast=True)
+        fcurve.update()
+
+
 def key_pose(rig, specs, frame: float) -> None:
     """Keys the posed bones' location and rotation (in each bone's rotation mode) on
     `frame` (a subframe too)."""

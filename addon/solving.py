@@ -213,6 +213,13 @@ def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.
     return solve_rig(rig, warm_start=warm_start, initial=initial)
 
 
+def keyed(rig, job: RetargetJob | None) -> tuple[object, set[str]]:
+    """The object `key` keys and the F-curve data paths it keys there."""
+    if job is not None:
+        return job.target, retarget.keyed_paths(job.target, job.preset)
+    return rig, rigmod.keyed_paths(rig, rigmod.compiled(rig).specs)
+
+
 def key(rig, job: RetargetJob | None, frame: float) -> None:
     """Keys on `frame` what `solve` posed: the job's target bones, else the rig's."""
     if job is not None:

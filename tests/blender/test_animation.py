@@ -180,3 +180,30 @@ def test_bones_keep_their_rotation_mode_and_a_subframe_is_keyed_there(run_blende
         session.assert_reached(rig)
         """
     )
+
+
+def test_a_bake_owns_its_range_on_the_channels_it_keys(run_blender):
+    """Keys of the posed bones between two baked frames (a subframe key from an earlier
+    take) are removed, so the motion between the bake's frames is its own; keys outside
+    the range, and inside it on other channels, stay."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        bone = next(pb for pb in rig.pose.bones if "reachpose_frame" in pb.bone)
+        bone.location = (0.0, 0.0, 0.05)
+        for frame in (3.5, 15.5, 30.0):
+            bone.keyframe_insert("location", frame=frame)
+        bone.keyframe_insert("scale", frame=15.5)
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.bake(frame_start=10, frame_end=20) == {'FINISHED'}
+        keys = session.keys(rig)
+        frames = sorted(keys[f'pose.bones["{bone.name}"].location[2]'])
+        assert frames == [3.5] + [float(f) for f in range(10, 21)] + [30.0], frames
+        assert 15.5 in keys[f'pose.bones["{bone.name}"].scale[0]']
+        scene.frame_set(15, subframe=0.5)
+        session.assert_reached(rig)
+        """
+    )
