@@ -1,8 +1,9 @@
 //! The batch input: a CSV file with the header `rx,ry,rz,lx,ly,lz`.
 //!
-//! The format is plain numbers, so it is read by splitting lines on commas (no quoting):
-//! every problem is reported with its physical line number. A hand's three cells all
-//! empty leave that hand free in that row; blank lines are skipped.
+//! Read by the `csv` crate (quoted cells, as spreadsheets and pandas write them, CRLF,
+//! a UTF-8 BOM), every cell trimmed; every problem is reported with the line its record
+//! starts on. A hand's three cells all empty leave that hand free in that row; blank
+//! lines are skipped.
 
 use crate::args::{Unit, parse_finite};
 
@@ -28,36 +29,94 @@ pub struct CsvError {
 /// Parses and validates the whole file; coordinates are converted from `unit` to metres.
 pub fn parse_batch(text: &str, unit: Unit) -> Result<Vec<BatchRow>, CsvError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = text.lines().enumerate().map(|(i, line)| (i + 1, line));
-    let Some((_, header)) = lines.next() else {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    // The lines records start on, from their byte offsets: the crate's own line numbers
+    // count the line breaks before a record (blank lines, a CRLF's \n) as its start.
+    let mut lines = LineCounter::new(text);
+    let mut records = reader.records().filter(|record| match record {
+        // A line of blanks is one empty cell.
+        Ok(record) => !(record.len() == 1 && record[0].is_empty()),
+        Err(_) => true,
+    });
+    let mut line_of = |position: Option<&csv::Position>| {
+        position.map_or(1, |p| {
+            lines.line_at(usize::try_from(p.byte()).unwrap_or(usize::MAX))
+        })
+    };
+    let failed = |error: csv::Error, line: usize| CsvError {
+        line,
+        reason: error.to_string(),
+    };
+    let Some(header) = records.next().transpose().map_err(|e| failed(e, 1))? else {
         return Err(CsvError {
             line: 1,
             reason: format!("empty file; expected the header {}", HEADER.join(",")),
         });
     };
-    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
-    if columns != HEADER {
+    if header.iter().ne(HEADER) {
         return Err(CsvError {
-            line: 1,
+            line: line_of(header.position()),
             reason: format!(
                 "header must be {} (found {:?})",
                 HEADER.join(","),
-                header.trim()
+                header.iter().collect::<Vec<_>>().join(",")
             ),
         });
     }
     let mut rows = Vec::new();
-    for (line, content) in lines {
-        if content.trim().is_empty() {
-            continue;
-        }
-        rows.push(parse_row(line, content, unit).map_err(|reason| CsvError { line, reason })?);
+    for record in records {
+        let record = match record {
+            Ok(record) => record,
+            Err(error) => {
+                let line = line_of(error.position());
+                return Err(failed(error, line));
+            }
+        };
+        let line = line_of(record.position());
+        rows.push(parse_row(line, &record, unit).map_err(|reason| CsvError { line, reason })?);
     }
     Ok(rows)
 }
 
-fn parse_row(line: usize, content: &str, unit: Unit) -> Result<BatchRow, String> {
-    let cells: Vec<&str> = content.split(',').map(str::trim).collect();
+/// The 1-based line of byte offsets into a text, asked in increasing order.
+struct LineCounter<'a> {
+    text: &'a [u8],
+    offset: usize,
+    line: usize,
+}
+
+impl<'a> LineCounter<'a> {
+    fn new(text: &'a str) -> LineCounter<'a> {
+        LineCounter {
+            text: text.as_bytes(),
+            offset: 0,
+            line: 1,
+        }
+    }
+
+    /// The line of the first byte from `offset` on that is not a line break or a blank.
+    fn line_at(&mut self, offset: usize) -> usize {
+        let mut offset = offset.clamp(self.offset, self.text.len());
+        while offset < self.text.len() && self.text[offset].is_ascii_whitespace() {
+            offset += 1;
+        }
+        // A line ends at \n, \r\n or a lone \r, as the reader takes them.
+        let passed = &self.text[self.offset..offset];
+        self.line += passed
+            .iter()
+            .enumerate()
+            .filter(|&(k, &b)| b == b'\n' || (b == b'\r' && passed.get(k + 1) != Some(&b'\n')))
+            .count();
+        self.offset = offset;
+        self.line
+    }
+}
+
+fn parse_row(line: usize, cells: &csv::StringRecord, unit: Unit) -> Result<BatchRow, String> {
     if cells.len() != HEADER.len() {
         return Err(format!(
             "expected {} fields ({}), found {}",
@@ -67,7 +126,7 @@ fn parse_row(line: usize, content: &str, unit: Unit) -> Result<BatchRow, String>
         ));
     }
     let mut values = [None; 6];
-    for ((value, cell), column) in values.iter_mut().zip(&cells).zip(HEADER) {
+    for ((value, cell), column) in values.iter_mut().zip(cells).zip(HEADER) {
         if !cell.is_empty() {
             *value = Some(parse_finite(cell).map_err(|reason| format!("{column} {reason}"))?);
         }
@@ -150,5 +209,30 @@ mod tests {
                 .1
                 .contains("both hands")
         );
+        // A quoted cell is one cell: a decimal comma is no number, not a seventh field.
+        let (line, why) = reason("rx,ry,rz,lx,ly,lz\n\n\"-0,4\",1,2,,,\n");
+        assert_eq!(line, 3);
+        assert!(why.contains("rx \"-0,4\""), "{why}");
+    }
+
+    #[test]
+    fn lines_end_as_the_reader_ends_them() {
+        let (line, _) = reason("rx,ry,rz,lx,ly,lz\r1,2,3,,,\r\r1,x,3,,,\r");
+        assert_eq!(line, 4);
+        let (line, _) = reason("rx,ry,rz,lx,ly,lz\r\n \r\n\r\n1,2,3,,\r\n");
+        assert_eq!(line, 4);
+    }
+
+    /// What spreadsheets and pandas' QUOTE_ALL write: every cell quoted, the header too.
+    #[test]
+    fn quoted_cells() {
+        let text = "\"rx\",\"ry\",\"rz\",\"lx\",\"ly\",\"lz\"\r\n\"-0.417\",\"-0.043\",\"0.387\",\"\",\"\",\"\"\r\n";
+        let rows = parse_batch(text, Unit::M).unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(
+            (rows[0].line, rows[0].right),
+            (2, Some([-0.417, -0.043, 0.387]))
+        );
+        assert_eq!(rows[0].left, None);
     }
 }
