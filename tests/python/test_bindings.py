@@ -790,8 +790,8 @@ def test_models_and_solutions_pickle_and_copy(model: reachpose.Model, paper_solu
                 for key, value in getattr(solution, name).items():
                     np.testing.assert_array_equal(getattr(restored, name)[key], value)
     deep = copy.deepcopy(paper_solution)
-    deep.q[0] += 1.0  # a deep copy's arrays are its own
-    assert deep.q[0] != paper_solution.q[0]
+    assert deep.q is not paper_solution.q  # a deep copy's arrays are its own (read-only too)
+    np.testing.assert_array_equal(deep.q, paper_solution.q)
 
 
 def test_complex_arrays_are_refused_not_cut_to_their_real_part(model: reachpose.Model) -> None:
@@ -852,3 +852,50 @@ def test_counts_too_large_for_64_bits_are_counts_not_overflow_errors(model: reac
         model.solve(right=RIGHT_M, starts=2.5)
     with pytest.raises(TypeError, match="threads must be an int"):
         reachpose.solve_batch(model, right=[RIGHT_M], threads="2")
+
+
+def test_a_solution_cannot_be_changed_from_outside(model: reachpose.Model, paper_solution: reachpose.Solution) -> None:
+    """Its q and reached points are read-only and its dicts are copies: `sol.q[:] = 0` or
+    `sol.errors[...] = 9` changed the solution itself (and what it pickled), leaving a q
+    that no longer belonged with its objective."""
+    import pickle
+
+    with pytest.raises(ValueError, match="read-only"):
+        paper_solution.q[0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        paper_solution.reached["right_hand"][0] = 1.0
+    errors = paper_solution.errors
+    errors["right_hand"] = 9.0
+    assert paper_solution.errors["right_hand"] < 1e-5
+    paper_solution.reached["right_hand"] = np.zeros(3)
+    assert np.linalg.norm(paper_solution.reached["right_hand"]) > 0.1
+    copy = paper_solution.q.copy()
+    copy[0] = 1.0  # a copy is the caller's to change
+    again = pickle.loads(pickle.dumps(paper_solution))
+    np.testing.assert_array_equal(again.q, paper_solution.q)
+    with pytest.raises(ValueError, match="read-only"):
+        again.q[0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        again.targets["left_hand"][0] = 1.0
+
+
+def test_options_are_checked_once_and_bools_are_no_numbers(model: reachpose.Model) -> None:
+    """A bad tolerance is the call's error even with no rows (it passed on zero rows, and
+    blamed 'row 0' otherwise); True is no tolerance, thread count or start count (it was
+    read as 1 m and as 1)."""
+    no_rows = np.zeros((0, 3))
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(reachpose.SolveError, match="tolerance") as caught:
+            reachpose.solve_batch(model, right=no_rows, tolerance=bad)
+        assert "row" not in str(caught.value)
+        with pytest.raises(reachpose.SolveError, match="tolerance"):
+            reachpose.solve_batch(model, right=[[-0.3, 0.1, 0.35]], tolerance=bad)
+    with pytest.raises(TypeError, match="tolerance"):
+        model.solve(right=(-0.3, 0.1, 0.35), tolerance=True)
+    with pytest.raises(TypeError, match="tolerance"):
+        model.solve(right=(-0.3, 0.1, 0.35), tolerance="0.01")
+    with pytest.raises(TypeError, match="starts"):
+        model.solve(right=(-0.3, 0.1, 0.35), starts=True)
+    with pytest.raises(TypeError, match="threads"):
+        reachpose.solve_batch(model, right=no_rows, threads=True)
+    assert model.solve(right=(-0.3, 0.1, 0.35), tolerance=1).status == "converged"  # an int is a number

@@ -7,7 +7,7 @@ use pyo3::types::{PyDict, PyString};
 use reachpose::{Model, Problem, Solver};
 
 use crate::convert::{
-    count, effector_index, mapping_items, point_rows, solve_options, units_per_metre,
+    count, effector_index, mapping_items, point_rows, real, solve_options, units_per_metre,
 };
 use crate::error::{Error, Result, input_error};
 use crate::model::{LEFT_HAND, PyModel, RIGHT_HAND};
@@ -94,14 +94,18 @@ pub fn solve_batch<'py>(
     threads: Option<&Bound<'py, PyAny>>,
     unit: &str,
     solver: Option<&str>,
-    tolerance: Option<f64>,
+    tolerance: Option<&Bound<'py, PyAny>>,
     starts: Option<&Bound<'py, PyAny>>,
     follow: bool,
     targets: Option<&Bound<'py, PyAny>>,
 ) -> Result<Bound<'py, PyDict>> {
     let model: &Model = &model.get().model;
     let per_metre = units_per_metre(unit)?;
-    let options = solve_options(tolerance, solver, count(starts, "starts")?)?;
+    let options = solve_options(
+        real(tolerance, "tolerance")?,
+        solver,
+        count(starts, "starts")?,
+    )?;
     let threads = match count(threads, "threads")? {
         None => None,
         Some(count) if follow && count > 1 => {

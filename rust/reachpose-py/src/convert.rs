@@ -162,7 +162,8 @@ pub fn solver_kind(name: Option<&str>) -> Result<SolverKind> {
         })
 }
 
-/// Solve options from the Python keywords; the engine validates the tolerance.
+/// Solve options from the Python keywords, checked (the engine's own checks) before
+/// any problem: a bad tolerance is the call's error, not a row's.
 pub fn solve_options(
     tolerance: Option<f64>,
     solver: Option<&str>,
@@ -179,12 +180,36 @@ pub fn solve_options(
             )));
         }
     };
-    Ok(SolveOptions {
+    let options = SolveOptions {
         tolerance: tolerance.unwrap_or(defaults.tolerance),
         solver: solver_kind(solver)?,
         starts,
         ..defaults
-    })
+    };
+    options.check()?;
+    Ok(options)
+}
+
+/// A real-number argument (`tolerance=`): any Python number but a bool (True is not 1 m
+/// of tolerance), else a TypeError.
+pub fn real(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<f64>> {
+    let Some(value) = value else {
+        return Ok(None);
+    };
+    let not_a_number = || -> Result<Option<f64>> {
+        Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "{argument} must be a number or None, not {}",
+            value.get_type().name()?
+        ))
+        .into())
+    };
+    if value.is_instance_of::<pyo3::types::PyBool>() {
+        return not_a_number();
+    }
+    match value.extract::<f64>() {
+        Ok(number) => Ok(Some(number)),
+        Err(_) => not_a_number(),
+    }
 }
 
 /// The index of end-effector `name`, or an error listing the model's end-effectors.
@@ -240,6 +265,12 @@ pub fn count(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<
     let Some(value) = value else {
         return Ok(None);
     };
+    if value.is_instance_of::<pyo3::types::PyBool>() {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "{argument} must be an int or None, not bool"
+        ))
+        .into());
+    }
     match value.extract::<i64>() {
         Ok(count) => Ok(Some(count)),
         Err(error) if error.is_instance_of::<pyo3::exceptions::PyOverflowError>(value.py()) => {

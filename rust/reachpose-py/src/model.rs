@@ -11,7 +11,8 @@ use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    count, effector_index, point, posture, solve_options, units_per_metre, vector, vector3_array,
+    count, effector_index, point, posture, real, solve_options, units_per_metre, vector,
+    vector3_array,
 };
 use crate::error::{Error, Result, input_error};
 use crate::solution::PySolution;
@@ -228,13 +229,17 @@ impl PyModel {
         initial: Option<&Bound<'_, PyAny>>,
         unit: &str,
         locked: Option<&Bound<'_, PyAny>>,
-        tolerance: Option<f64>,
+        tolerance: Option<&Bound<'_, PyAny>>,
         solver: Option<&str>,
         starts: Option<&Bound<'_, PyAny>>,
     ) -> Result<PySolution> {
         let model = &self.model;
         let per_metre = units_per_metre(unit)?;
-        let options = solve_options(tolerance, solver, count(starts, "starts")?)?;
+        let options = solve_options(
+            real(tolerance, "tolerance")?,
+            solver,
+            count(starts, "starts")?,
+        )?;
 
         let mut problem = Problem::new();
         let mut named: Vec<(usize, String)> = Vec::new();

@@ -9,26 +9,23 @@ use crate::convert::vector3_array;
 use crate::error::Result;
 
 /// A predicted posture. Distances are metres, angles radians, whatever unit the targets
-/// were given in.
+/// were given in. Immutable: its arrays are read-only and its dicts are handed out as
+/// copies, so `q` always belongs with `objective` and `errors`.
 #[pyclass(name = "Solution", module = "reachpose", frozen)]
 pub struct PySolution {
     /// "converged", "unreachable" or "not_converged".
     #[pyo3(get)]
     status: &'static str,
     /// Joint angles, radians, shape (dof_count,).
-    #[pyo3(get)]
     q: Py<PyArray1<f64>>,
     /// Joint displacement (the paper's eq. 9) at `q`.
     #[pyo3(get)]
     objective: f64,
     /// Miss distance, metres, per targeted end-effector.
-    #[pyo3(get)]
     errors: Py<PyDict>,
     /// Where each targeted end-effector is at `q`, metres, shape (3,).
-    #[pyo3(get)]
     reached: Py<PyDict>,
     /// Each targeted end-effector's target, metres, shape (3,).
-    #[pyo3(get)]
     targets: Py<PyDict>,
     #[pyo3(get)]
     iterations: usize,
@@ -44,6 +41,23 @@ pub struct PySolution {
     error_summary: Vec<(String, f64)>,
 }
 
+/// `array` made read-only (numpy's `setflags(write=False)`).
+fn read_only<'py>(array: Bound<'py, PyArray1<f64>>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let keywords = PyDict::new(array.py());
+    keywords.set_item("write", false)?;
+    array.call_method("setflags", (), Some(&keywords))?;
+    Ok(array)
+}
+
+/// A dict of read-only copies of the arrays of `points` (name -> (3,) array).
+fn read_only_points(points: &Bound<'_, PyDict>) -> PyResult<()> {
+    for (name, point) in points.iter() {
+        let array = point.cast::<PyArray1<f64>>()?.to_owned();
+        points.set_item(name, read_only(array)?)?;
+    }
+    Ok(())
+}
+
 impl PySolution {
     pub fn new(py: Python<'_>, model: &Model, solution: &Solution) -> Result<PySolution> {
         let errors = PyDict::new(py);
@@ -53,13 +67,13 @@ impl PySolution {
         for result in &solution.effectors {
             let name = &model.effectors()[result.effector].name;
             errors.set_item(name, result.error)?;
-            reached.set_item(name, vector3_array(py, &result.reached))?;
-            targets.set_item(name, vector3_array(py, &result.target))?;
+            reached.set_item(name, read_only(vector3_array(py, &result.reached))?)?;
+            targets.set_item(name, read_only(vector3_array(py, &result.target))?)?;
             error_summary.push((name.clone(), result.error));
         }
         Ok(PySolution {
             status: solution.status.as_str(),
-            q: PyArray1::from_vec(py, solution.q.clone()).unbind(),
+            q: read_only(PyArray1::from_vec(py, solution.q.clone()))?.unbind(),
             objective: solution.objective,
             errors: errors.unbind(),
             reached: reached.unbind(),
@@ -78,6 +92,32 @@ const STATUSES: [&str; 3] = ["converged", "unreachable", "not_converged"];
 
 #[pymethods]
 impl PySolution {
+    /// Joint angles, radians, shape (dof_count,), read-only.
+    #[getter]
+    fn q(&self, py: Python<'_>) -> Py<PyArray1<f64>> {
+        self.q.clone_ref(py)
+    }
+
+    /// Miss distance, metres, per targeted end-effector (a copy).
+    #[getter]
+    fn errors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.errors.bind(py).copy()
+    }
+
+    /// Where each targeted end-effector is at `q`, metres, shape (3,), read-only (a copy
+    /// of the dict).
+    #[getter]
+    fn reached<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.reached.bind(py).copy()
+    }
+
+    /// Each targeted end-effector's target, metres, shape (3,), read-only (a copy of the
+    /// dict).
+    #[getter]
+    fn targets<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.targets.bind(py).copy()
+    }
+
     /// Pickling (so a solution can come back from another process) and copying: the
     /// solution rebuilt from its fields by `Solution._restore`.
     fn __reduce__<'py>(
@@ -124,6 +164,11 @@ impl PySolution {
             .ok_or_else(|| {
                 pyo3::exceptions::PyValueError::new_err(format!("unknown status {status:?}"))
             })?;
+        // Unpickled arrays are writeable again.
+        let py = errors.py();
+        let q = read_only(q.into_bound(py))?.unbind();
+        read_only_points(reached.bind(py))?;
+        read_only_points(targets.bind(py))?;
         let error_summary = errors
             .iter()
             .map(|(name, error)| Ok((name.extract::<String>()?, error.extract::<f64>()?)))

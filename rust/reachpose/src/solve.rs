@@ -694,6 +694,30 @@ impl<'m> Solver<'m> {
     }
 }
 
+impl SolveOptions {
+    /// The options' part of [`check_problem`]: a tolerance that is positive, finite and
+    /// at least [`MIN_TOLERANCE`], `starts` and `max_evaluations` at least 1, a positive
+    /// `kkt_tolerance` (for a caller that checks them once, before any problem).
+    pub fn check(&self) -> Result<(), SolveError> {
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
+            return Err(SolveError::BadTolerance(self.tolerance));
+        }
+        if self.tolerance < MIN_TOLERANCE {
+            return Err(SolveError::ToleranceTooFine(self.tolerance));
+        }
+        if self.starts == 0 {
+            return Err(SolveError::NoStarts);
+        }
+        if self.max_evaluations == 0 {
+            return Err(SolveError::NoEvaluations);
+        }
+        if self.kkt_tolerance.is_nan() || self.kkt_tolerance <= 0.0 {
+            return Err(SolveError::BadKktTolerance(self.kkt_tolerance));
+        }
+        Ok(())
+    }
+}
+
 /// The largest target coordinate (m) a solve accepts: far beyond any reach, and small
 /// enough that squared distances cannot overflow (a target at 1e300 m made every miss
 /// infinite, and the answer and its reported error meaningless).
@@ -712,21 +736,7 @@ pub fn check_problem(
     problem: &Problem,
     options: &SolveOptions,
 ) -> Result<(), SolveError> {
-    if !(options.tolerance.is_finite() && options.tolerance > 0.0) {
-        return Err(SolveError::BadTolerance(options.tolerance));
-    }
-    if options.tolerance < MIN_TOLERANCE {
-        return Err(SolveError::ToleranceTooFine(options.tolerance));
-    }
-    if options.starts == 0 {
-        return Err(SolveError::NoStarts);
-    }
-    if options.max_evaluations == 0 {
-        return Err(SolveError::NoEvaluations);
-    }
-    if options.kkt_tolerance.is_nan() || options.kkt_tolerance <= 0.0 {
-        return Err(SolveError::BadKktTolerance(options.kkt_tolerance));
-    }
+    options.check()?;
     let count = model.effector_count();
     for (i, t) in problem.targets.iter().enumerate() {
         let Some(effector) = model.effectors().get(t.effector) else {

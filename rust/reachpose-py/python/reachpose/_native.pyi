@@ -149,25 +149,26 @@ class Model:
 
 @final
 class Solution:
-    """A predicted posture. Distances are metres, angles radians."""
+    """A predicted posture. Distances are metres, angles radians. Immutable: its arrays
+    are read-only (``sol.q.copy()`` to change one) and its dicts are copies."""
 
     @property
     def status(self) -> _Status: ...
     @property
     def q(self) -> npt.NDArray[np.float64]:
-        """Joint angles in radians, shape (dof_count,)."""
+        """Joint angles in radians, shape (dof_count,), read-only."""
     @property
     def objective(self) -> float:
         """Joint displacement (the paper's eq. 9) at ``q``."""
     @property
     def errors(self) -> dict[str, float]:
-        """Miss distance in metres, per targeted end-effector."""
+        """Miss distance in metres, per targeted end-effector (a copy)."""
     @property
     def reached(self) -> dict[str, npt.NDArray[np.float64]]:
-        """Where each targeted end-effector is at ``q``, metres, shape (3,)."""
+        """Where each targeted end-effector is at ``q``, metres, shape (3,), read-only."""
     @property
     def targets(self) -> dict[str, npt.NDArray[np.float64]]:
-        """Each targeted end-effector's target, metres, shape (3,)."""
+        """Each targeted end-effector's target, metres, shape (3,), read-only."""
     @property
     def iterations(self) -> int: ...
     @property
