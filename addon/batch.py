@@ -359,6 +359,79 @@ def await_scene_setup(pool: Pool, staging: Path) -> list[tuple[int, dict]]:
     return early
 
 
+class Dispatch:
+    """Hands the pending tasks to the workers as they ask, records their answers, and
+    fails what cannot run: the task a worker died on, and, once no worker can set the
+    scene up or the workers keep dying, the rest of the queue."""
+
+    def __init__(self, pool: Pool, queue_: list, records: dict, out: Path, bar, workers: int):
+        self.pool, self.queue, self.records, self.out, self.bar = pool, queue_, records, out, bar
+        self.max_deaths = max(3, workers)
+        self.deaths = 0
+
+    def run(self, early: list) -> None:
+        """Until every worker has ended; `early` are the events await_scene_setup saw."""
+        pool = self.pool
+        while any(not w.get("done") for w in pool.workers.values()):
+            wid, event = early.pop(0) if early else pool.events.get()
+            self.handle(wid, event)
+
+    def handle(self, wid: int, event: dict) -> None:
+        worker = self.pool.workers[wid]
+        kind = event.get("event")
+        if kind in ("ready", "result"):
+            if kind == "result":
+                task, record = worker["task"], event["record"]
+                self.records[task.index] = record
+                self.bar.set_postfix_str(f"{task.name}: {record['status']}", refresh=False)
+                self.bar.update(1)
+            worker["ready"] = True
+            self.pool.send(wid, self.queue.pop(0) if self.queue else None)
+        elif kind == "fatal":
+            worker["fatal"] = event["message"]
+        elif kind == "exit":
+            self.ended(wid, worker, event["code"])
+
+    def ended(self, wid: int, worker: dict, code: int) -> None:
+        worker["done"] = True
+        task, worker["task"] = worker["task"], None
+        alive = [w for w in self.pool.workers.values() if not w.get("done") and not w.get("fatal")]
+        if worker.get("fatal"):
+            # Its scene did not load (or the add-on did not). The other workers, which
+            # loaded it, go on with the queue; with none left, no task can run.
+            if task is not None:
+                self.fail(task, worker["fatal"])
+            if alive:
+                self.bar.write(f"worker {wid}: {one_line(worker['fatal'])}; the other workers go on", file=sys.stderr)
+            else:
+                self.fail_queue(worker["fatal"])
+            return
+        if task is not None:
+            self.fail(task, f"worker process ended (exit code {code}) during this task")
+        if code != 0:
+            self.deaths += 1
+            if self.queue and self.deaths <= self.max_deaths:
+                self.pool.spawn()
+            elif not alive:
+                self.fail_queue("not attempted: the worker processes keep dying")
+
+    def fail(self, task: bt.Task, reason: str) -> None:
+        record = failed_record(task, reason)
+        self.records[task.index] = record
+        self.bar.update(1)
+        try:
+            bt.write_atomic(bt.record_path(self.out, task), json.dumps(record))
+        except OSError as err:
+            # The failure is still this run's answer (summary.csv); only a later
+            # --resume loses it, and redoes the task, as it would anyway.
+            record["message"] += f" (its record could not be saved: {err.strerror})"
+
+    def fail_queue(self, reason: str) -> None:
+        for task in self.queue:
+            self.fail(task, reason)
+        self.queue.clear()
+
+
 def run(args) -> int:
     try:
         tasks = bt.read_tasks(args.tasks)
@@ -415,62 +488,7 @@ def run(args) -> int:
                 f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
                 file=sys.stderr,
             )
-        deaths = 0
-
-        def fail(task: bt.Task, reason: str) -> None:
-            record = failed_record(task, reason)
-            records[task.index] = record
-            bar.update(1)
-            try:
-                bt.write_atomic(bt.record_path(out, task), json.dumps(record))
-            except OSError as err:
-                # The failure is still this run's answer (summary.csv); only a later
-                # --resume loses it, and redoes the task, as it would anyway.
-                record["message"] += f" (its record could not be saved: {err.strerror})"
-
-        def next_event():
-            return early.pop(0) if early else pool.events.get()
-
-        while any(not w.get("done") for w in pool.workers.values()):
-            wid, event = next_event()
-            worker = pool.workers[wid]
-            kind = event.get("event")
-            if kind in ("ready", "result"):
-                if kind == "result":
-                    task, record = worker["task"], event["record"]
-                    records[task.index] = record
-                    bar.set_postfix_str(
-                        f"{task.name}: {record['status']}", refresh=False
-                    )
-                    bar.update(1)
-                worker["ready"] = True
-                pool.send(wid, queue_.pop(0) if queue_ else None)
-            elif kind == "fatal":
-                worker["fatal"] = event["message"]
-            elif kind == "exit":
-                worker["done"] = True
-                task, worker["task"] = worker["task"], None
-                if worker.get("fatal"):
-                    # The scene does not load (or the add-on does not): no task can run.
-                    for t in ([task] if task else []) + queue_:
-                        fail(t, worker["fatal"])
-                    queue_.clear()
-                    continue
-                if task is not None:
-                    fail(
-                        task,
-                        f"worker process ended (exit code {event['code']}) during this task",
-                    )
-                if event["code"] != 0:
-                    deaths += 1
-                    if queue_ and deaths <= max(3, args.workers):
-                        pool.spawn()
-                    elif queue_ and not any(
-                        not w.get("done") for w in pool.workers.values()
-                    ):
-                        for t in queue_:
-                            fail(t, "not attempted: the worker processes keep dying")
-                        queue_.clear()
+        Dispatch(pool, queue_, records, out, bar, args.workers).run(early)
     except KeyboardInterrupt:
         interrupted = True
     except RunError as err:

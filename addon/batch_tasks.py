@@ -139,8 +139,15 @@ def read_tasks(path: Path) -> list[Task]:
                 f"tasks file {path}: {hand} needs all of {x},{y},{z} (got {','.join(present)})"
             )
 
+    if not any(c in header for cols in HANDS.values() for c in cols):
+        raise TableError(
+            f"tasks file {path}: no target columns (rx,ry,rz / lx,ly,lz, or right_target / "
+            f"left_target), so no task could reach for anything"
+        )
+
     tasks: list[Task] = []
     seen_stems: dict[str, str] = {}
+    repeated: list[Task] = []
     while True:
         line_no = reader.line_num + 1  # where this row starts
         try:
@@ -170,11 +177,19 @@ def read_tasks(path: Path) -> list[Task]:
         if task.stem in seen_stems:
             task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
             task.stem = f"{task.stem}__line{line_no}"
+            repeated.append(task)
             continue
         seen_stems[task.stem] = name
         task.error = _parse_hands(task, line_no)
     if not tasks:
         raise TableError(f"tasks file {path} has a header but no tasks")
+    # A repeated name's record goes under a stem no other task has (a task may be named
+    # like it: 'x', 'x', 'x__line3'), so neither run nor --resume mixes their files.
+    taken = {t.stem for t in tasks if t not in repeated}
+    for task in repeated:
+        while task.stem in taken:
+            task.stem += "_"
+        taken.add(task.stem)
     return tasks
 
 

@@ -137,7 +137,8 @@ class Session:
         rigs = sorted(
             (o for o in view_layer.objects if rigmod.is_rig(o)), key=lambda o: o.name
         )
-        seat = bpy.data.objects.get("seat")
+        # The rendered scene's own seat (another scene of a .blend may have one too).
+        seat = bpy.context.scene.objects.get("seat")
         posture = "seated" if seat is not None else "standing"
         if rigs:
             # The scene's own human is posed as it is, with its own model.
@@ -394,6 +395,20 @@ class Session:
         rig.select_set(True)
         view_layer.objects.active = rig
         view_layer.update()
+        from mathutils import Vector
+
+        for hand, location in world.items():
+            # A scene's own human may hold its empties with constraints or drivers: the
+            # solve would reach where they hold them, not the task's target.
+            empty = self.rigmod.target_object(rig, hand)
+            held = empty.matrix_world.translation
+            if (held - Vector(location)).length > 1e-6 * max(1.0, Vector(location).length):
+                raise TaskError(
+                    f"{hand}: the target empty {empty.name!r} stays at {tuple(round(v, 4) for v in held)} "
+                    f"when the batch moves it to {tuple(round(v, 4) for v in location)} (its "
+                    f"constraints or drivers hold it): free it, or name the target object "
+                    f"in the task instead"
+                )
 
     def _solve(self, record: dict) -> None:
         """A cold solve with the add-on's own operator; its answer into the record."""

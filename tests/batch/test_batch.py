@@ -407,6 +407,7 @@ def test_bad_header_exit_2(tmp_path):
     ("table", "args", "says"),
     [
         ("name,rx,ry,rz,lx,ly,lz\n", (), "no tasks"),
+        ("name\na\nb\n", (), "no target columns"),
         ("name,rx,ry,rz,\na,0,0,0\n", (), "column 5 of the header has no name"),
         ("name,rx,ry,rz\na,-0.3,0.1,0.35\n", ("--resolution", "9000x10"), "from 1 to 8192"),
     ],
@@ -825,6 +826,16 @@ def test_numbers_are_plain_decimals(tmp_path):
         assert task.error is None and task.coords["right_hand"][0] == float(cell), (cell, task.error)
 
 
+def test_a_repeated_name_never_takes_another_tasks_file_name(tmp_path):
+    """'x', 'x', 'x__line3': the repeat's files went under x__line3, the third task's own
+    stem, so a --resume deleted a finished task's outputs."""
+    _, tasks = _read(tmp_path, "name,rx,ry,rz\nx,0,0,0\nx,0,0,0\nx__line3,0,0,0\nx__line3_,0,0,0\n")
+    stems = [t.stem for t in tasks]
+    assert len(set(stems)) == len(stems), stems
+    assert tasks[1].error and "repeats" in tasks[1].error
+    assert tasks[2].error is None and tasks[2].stem == "x__line3"
+
+
 def test_line_breaks_are_the_csv_modules(tmp_path):
     _, tasks = _read(
         tmp_path,
@@ -920,3 +931,77 @@ def test_a_target_object_blender_does_not_evaluate_is_a_failed_task(tmp_path):
     assert rows["on"]["status"] == "converged", rows["on"]
     assert rows["off"]["status"] == "failed", rows["off"]
     assert "'grip_off' is not evaluated" in rows["off"]["message"], rows["off"]["message"]
+
+
+def test_a_held_target_empty_fails_its_task(tmp_path):
+    """A scene's own human whose right empty a Copy Location constraint holds: the batch
+    moved the empty, the constraint put it back, and the task was 'converged' at the
+    constraint's point. Now the task fails naming the empty; a left-hand task still runs.
+"""
+    script = tmp_path / "held.py"
+    script.write_text(
+        "import bpy\n"
+        "bpy.ops.reachpose.add_human(model='m50')\n"
+        "rig = bpy.context.view_layer.objects.active\n"
+        "anchor = bpy.data.objects.new('anchor', None)\n"
+        "bpy.context.scene.collection.objects.link(anchor)\n"
+        "anchor.location = (-0.4, -0.3, 1.2)\n"
+        "rig.reachpose.target_right.constraints.new('COPY_LOCATION').target = anchor\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nright," + FRONT + "\nleft,,,,0.25,0.25,0.45\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    rows = {r["task"]: r for r in summary(out)}
+    assert rows["right"]["status"] == "failed", rows["right"]
+    assert "Human.target.right_hand" in rows["right"]["message"] and "constraints" in rows["right"]["message"]
+    assert rows["left"]["status"] == "converged", rows["left"]
+
+
+def test_a_seat_in_another_scene_of_the_file_seats_no_one(tmp_path):
+    """The seat is the rendered scene's: one in another scene of the file seated the human
+    at (5, 5, 5), where the rendered scene has no seat."""
+    script = tmp_path / "elsewhere.py"
+    script.write_text(
+        "import bpy\n"
+        "other = bpy.data.scenes.new('Other')\n"
+        "seat = bpy.data.objects.new('seat', None)\n"
+        "other.collection.objects.link(seat)\n"
+        "seat.location = (5.0, 5.0, 5.0)\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nreach," + FRONT + "\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out),
+                 "--resolution", "32x24", "--gltf")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    import pygltflib
+
+    gltf = pygltflib.GLTF2().load(str(out / "reach.glb"))
+    # Standing legs: nothing of the body is far forward (seated knees and feet are).
+    body = next(n for n in gltf.nodes if n.name == "Human.body")
+    forward = gltf.accessors[gltf.meshes[body.mesh].primitives[0].attributes.POSITION].max[2]
+    assert forward < 0.35, forward
+
+
+def test_a_worker_that_cannot_load_the_scene_leaves_the_queue_to_the_others(tmp_path):
+    """A scene script that loads in the first worker only: the second's failure failed
+    every task still queued (38 of 40), though the first worker was fine."""
+    claimed = tmp_path / "claimed"
+    script = tmp_path / "once.py"
+    script.write_text(
+        "import os, time\n"
+        "try:\n"
+        f"    os.close(os.open({str(claimed)!r}, os.O_CREAT | os.O_EXCL))\n"
+        "except FileExistsError:\n"
+        # Late, so that the first worker is answering tasks by then.
+        "    time.sleep(2.5)\n"
+        "    raise RuntimeError('this process cannot load the scene')\n"
+    )
+    rows = "".join(f"t{k},-0.25,0.25,{0.3 + 0.002 * k:.3f},,,\n" for k in range(80))
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\n" + rows)
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out),
+                 "--resolution", "32x24", "--workers", "2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [r["status"] for r in summary(out)] == ["converged"] * 80
+    assert "this process cannot load the scene" in proc.stderr and "the other workers go on" in proc.stderr
