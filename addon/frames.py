@@ -45,3 +45,9 @@ def model_point_to_world(rig_matrix_world: npt.ArrayLike, p_model: npt.ArrayLike
     p = m @ np.append(point_model_to_rig(p_model), 1.0)
     return p[:3] / p[3]
 
+
+def model_vector_to_world(rig_matrix_world: npt.ArrayLike, v_model: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """A model-frame displacement (a miss vector) in world space: the linear part of the
+    rig's matrix, so a scaled rig gives world lengths."""
+    m = np.asarray(rig_matrix_world, dtype=np.float64)
+    return m[:3, :3] @ point_model_to_rig(v_model)

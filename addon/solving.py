@@ -63,28 +63,34 @@ the rig's own bones). Single-precision bone matrices stay below 1e-5."""
 
 
 def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, float], str | None]:
-    """What the posed rig shows: each hand bone's tail to its empty, world distance (on a
-    scaled rig, the distance the user sees), and why, if the tails are not where the
-    solved posture puts them (None when they are)."""
+    """Each hand's miss as a world distance (on a scaled rig, the distance the user sees),
+    and why, if the posed hand bones' tails are not where the solved posture puts them
+    (None when they are). Where they are, the misses are the solve's own, carried to
+    world in double precision (the bones' matrices are single precision: 3e-7 m of
+    noise on a 5e-6 m miss); where not, the tails' own distances to the empties."""
     bpy.context.view_layer.update()
     tails = rigmod.effector_tails(rig, rig_data.specs)
     matrix = rigmod.model_frame_matrix(rig)
-    errors, off = {}, []
-    for name in targets:
-        empty = rigmod.target_empty(rig, name)
-        errors[name] = float(np.linalg.norm(tails[name] - np.array(empty.matrix_world.translation)))
-        solved = np.asarray(solution.reached[name], dtype=np.float64)
-        if np.linalg.norm(frames.world_point_to_model(matrix, tails[name]) - solved) > OFF_POSTURE:
+    solved, measured, off, moved = {}, {}, [], []
+    for name, target in targets.items():
+        reached = np.asarray(solution.reached[name], dtype=np.float64)
+        miss = reached - np.asarray(target, dtype=np.float64)
+        solved[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss)))
+        empty = np.array(rigmod.target_empty(rig, name).matrix_world.translation)
+        measured[name] = float(np.linalg.norm(tails[name] - empty))
+        if np.linalg.norm(frames.world_point_to_model(matrix, tails[name]) - reached) > OFF_POSTURE:
             off.append(name)
-    if not off:
-        return errors, None
-    constrained = rigmod.constrained_bones(rig)
-    cause = (
-        f"bone constraints pull the rig off the solved posture ({', '.join(constrained)})"
-        if constrained
-        else "the target empties move with the posed rig (parented to its bones?)"
-    )
-    return errors, f"'{rig.name}': the posed {' and '.join(off)} are not where the solve put them: {cause}"
+        if np.linalg.norm(frames.world_point_to_model(matrix, empty) - target) > OFF_POSTURE:
+            moved.append(name)
+    if not off and not moved:
+        return solved, None
+    causes = []
+    if off:
+        constrained = ", ".join(rigmod.constrained_bones(rig)) or "none found"
+        causes.append(f"the posed {' and '.join(off)} are not where the solve put them (bone constraints: {constrained})")
+    if moved:
+        causes.append(f"the target empties of {' and '.join(moved)} moved when the rig was posed (parented to its bones?)")
+    return measured, f"'{rig.name}': {'; '.join(causes)}"
 
 
 def prepare(rig):

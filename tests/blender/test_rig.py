@@ -488,16 +488,17 @@ def test_constraints_on_the_rigs_bones(run_blender):
         left.parent_bone = "palm.R"
         session.update()
         left.matrix_world = world
+        session.target(rig, "right_hand").location.z += 0.25  # the right palm moves, and the left empty with it
         assert bpy.ops.reachpose.solve() == {'FINISHED'}
         measured = session.effector_tail_misses(rig)
         assert abs(rig["reachpose_errors"]["left_hand"] - measured["left_hand"]) < 1e-5, measured
         session.emit({"spine": spine.name, "moved_mm": 1000 * measured["left_hand"]})
         """
     )
-    warnings = [line for line in output.splitlines() if "not where the solve put them" in line]
-    assert any(result["spine"] in line for line in warnings), output
-    if result["moved_mm"] > 0.1:
-        assert any("move with the posed rig" in line for line in warnings), output
+    warnings = [line for line in output.splitlines() if line.startswith("Warning")]
+    assert any("not where the solve put them" in line and result["spine"] in line for line in warnings), output
+    assert result["moved_mm"] > 10.0, result
+    assert any("moved when the rig was posed" in line for line in warnings), output
 
 
 def test_misses_are_world_distances_on_a_scaled_rig(run_blender):
