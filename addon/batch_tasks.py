@@ -193,6 +193,38 @@ def read_tasks(path: Path) -> list[Task]:
     return tasks
 
 
+def gltf_node_names(path: Path) -> list[str]:
+    """The node names of a glTF file (.glb or .gltf), as the file spells them (Blender
+    renames duplicates on import: a second ``dup`` becomes ``dup.001``). Nodes without a
+    name are left out."""
+    data = Path(path).read_bytes()
+    if data[:4] == b"glTF":
+        length = int.from_bytes(data[12:16], "little")
+        document = json.loads(data[20 : 20 + length].decode("utf-8"))
+    else:
+        document = json.loads(data.decode("utf-8-sig"))
+    return [node["name"] for node in document.get("nodes", []) if isinstance(node.get("name"), str)]
+
+
+def ambiguous_node(name: str, file_names: list[str]) -> str | None:
+    """Why a task's target `name` does not pick one node of a glTF scene whose nodes are
+    `file_names`, or None when it does: no node has it, several do, or Blender's renaming
+    of a duplicate (``dup`` -> ``dup.001``) may have given it to another node."""
+    count = file_names.count(name)
+    if count == 0:
+        return f"the scene file has no node named {name!r}"
+    if count > 1:
+        return f"the scene file has {count} nodes named {name!r}; give the target node a name of its own"
+    for duplicate in sorted({n for n in file_names if file_names.count(n) > 1}):
+        if re.fullmatch(re.escape(duplicate) + r"\.[0-9]{3,}", name):
+            return (
+                f"the scene file has several nodes named {duplicate!r}, which Blender renames "
+                f"{duplicate}.001, ... on import, so {name!r} may be another node; give the "
+                f"nodes names of their own"
+            )
+    return None
+
+
 def text_line(data: bytes, offset: int) -> int:
     return data.count(b"\n", 0, offset) + 1
 

@@ -104,6 +104,13 @@ class Session:
             if empty is not None:
                 batch_made.add(empty.name)
         self.scene_objects = {n: o for n, o in own.items() if n not in batch_made}
+        # A glTF scene's targets are its nodes, named as the file names them.
+        scene = config["scene"]
+        self.gltf_names = (
+            bt.gltf_node_names(Path(scene))
+            if scene and Path(scene).suffix.lower() in (".glb", ".gltf")
+            else None
+        )
         self.model_name = self._model_name(self.rig)
         self._body_material()
         self._camera(config["camera"])
@@ -355,6 +362,8 @@ class Session:
         for hand, p in task["coords"].items():
             world[hand] = tuple(self.frames.model_point_to_world(matrix, p))
         for hand, name in task["objects"].items():
+            if self.gltf_names is not None and (why := bt.ambiguous_node(name, self.gltf_names)):
+                raise TaskError(f"{hand}: {why}")
             obj = self.scene_objects.get(name)
             if obj is None:
                 raise TaskError(

@@ -6,6 +6,7 @@ sheets are copied to tests/out/batch for a look."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -1005,3 +1006,36 @@ def test_a_worker_that_cannot_load_the_scene_leaves_the_queue_to_the_others(tmp_
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert [r["status"] for r in summary(out)] == ["converged"] * 80
     assert "this process cannot load the scene" in proc.stderr and "the other workers go on" in proc.stderr
+
+
+def _glb(path: Path, document: dict) -> Path:
+    """A .glb of a JSON document alone (no binary chunk)."""
+    chunk = json.dumps(document).encode()
+    chunk += b" " * (-len(chunk) % 4)
+    header = b"glTF" + (2).to_bytes(4, "little") + (20 + len(chunk)).to_bytes(4, "little")
+    path.write_bytes(header + len(chunk).to_bytes(4, "little") + b"JSON" + chunk)
+    return path
+
+
+def test_glb_target_names_are_the_files_own(tmp_path):
+    """Blender renames a glTF scene's duplicate node names on import (dup, dup -> dup,
+    dup.001, and the file's own dup.001 -> dup.002): a task naming 'dup.001' was given the
+    second 'dup', and one naming 'dup' the first of two. Both now fail saying why; a
+    unique name is reached."""
+    nodes = [
+        {"name": "dup", "translation": [-0.25, 0.9, -0.45]},
+        {"name": "dup", "translation": [-0.2, 0.8, -0.4]},
+        {"name": "dup.001", "translation": [-0.3, 0.85, -0.45]},
+        {"name": "grip", "translation": [-0.25, 0.85, -0.45]},
+    ]
+    scene = _glb(tmp_path / "dups.glb", {
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1, 2, 3]}], "nodes": nodes,
+    })
+    tasks = _table(tmp_path, "name,right_target,left_target\ntwo,dup,\nrenamed,dup.001,\nunique,grip,\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    rows = {r["task"]: r for r in summary(out)}
+    assert rows["unique"]["status"] == "converged", rows["unique"]
+    assert rows["two"]["status"] == "failed" and "2 nodes named 'dup'" in rows["two"]["message"], rows["two"]
+    assert rows["renamed"]["status"] == "failed" and "may be another node" in rows["renamed"]["message"], rows["renamed"]
