@@ -173,7 +173,10 @@ class Session:
         if seat is not None:
             # The rig's origin is the model's frame 0, which the seat node marks.
             view_layer.update()
-            rig.matrix_world = seat_placement(seat.matrix_world)
+            # Placed by the seat, sized by the scene's units (add_human's scale).
+            from mathutils import Matrix
+
+            rig.matrix_world = seat_placement(seat.matrix_world) @ Matrix.Scale(rig.scale.x, 4)
         view_layer.update()
         return rig, posture
 
@@ -198,7 +201,9 @@ class Session:
         bpy = self.bpy
         mesh = bpy.data.meshes.new(f"reachpose_batch.target.{hand}")
         bm = bmesh.new()
-        bmesh.ops.create_uvsphere(bm, u_segments=16, v_segments=8, radius=SPHERE_RADIUS)
+        bmesh.ops.create_uvsphere(
+            bm, u_segments=16, v_segments=8, radius=SPHERE_RADIUS * self.rigmod.units_per_metre()
+        )
         bm.to_mesh(mesh)
         bm.free()
         mesh.shade_smooth()
@@ -232,6 +237,8 @@ class Session:
         look = Vector(self.frames.model_point_to_world(m, view["look"]))
         data = bpy.data.cameras.new("reachpose_batch.camera")
         data.lens = view["lens"]
+        per_metre = self.rigmod.units_per_metre()
+        data.clip_start, data.clip_end = 0.1 * per_metre, 100.0 * per_metre
         camera = bpy.data.objects.new("reachpose_batch.camera", data)
         scene.collection.objects.link(camera)
         camera.location = eye
@@ -264,7 +271,8 @@ class Session:
                 points.append(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
             finally:
                 evaluated.to_mesh_clear()
-        corners = SPHERE_RADIUS * np.array(
+        per_metre = self.rigmod.units_per_metre()
+        corners = SPHERE_RADIUS * per_metre * np.array(
             [[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float
         )
         for sphere in self.spheres.values():
@@ -275,7 +283,7 @@ class Session:
         w, h = self.config["size"]
         location, distance = bt.camera_fit(
             np.concatenate(points), camera.matrix_world, camera.data.sensor_width, camera.data.lens, w, h,
-            nearest=0.5,
+            nearest=0.5 * per_metre,
         )
         from mathutils import Vector
 

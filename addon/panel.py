@@ -78,8 +78,9 @@ class REACHPOSE_PT_posture(bpy.types.Panel):
         box = layout.box()
         box.label(text=f"Status: {settings.status or '-'}")
         row = box.row()
-        row.label(text=f"Right miss {1000 * settings.miss_right:.1f} mm")
-        row.label(text=f"Left miss {1000 * settings.miss_left:.1f} mm")
+        mm = 1000.0 / rigmod.units_per_metre(context.scene)  # the misses are held in scene units
+        row.label(text=f"Right miss {mm * settings.miss_right:.1f} mm")
+        row.label(text=f"Left miss {mm * settings.miss_left:.1f} mm")
 
         row = layout.row(align=True)
         row.operator("reachpose.export_gltf", icon='EXPORT')

@@ -19,7 +19,7 @@ from . import frames, naming, rotation, skeleton
 from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
 
 TARGET_SIZE = 0.03
-"""Display size (m) of the target empties' spheres."""
+"""Display size (m; scene units per units_per_metre) of the target empties' spheres."""
 
 
 class RigError(Exception):
@@ -41,6 +41,16 @@ def _compile(model_json: str) -> CompiledRig:
 def clear_cache() -> None:
     """Forgets the compiled models (unregister: no add-on state outlives it)."""
     _compile.cache_clear()
+
+
+def units_per_metre(scene=None) -> float:
+    """Blender units to the metre in `scene` (the context's): the inverse of its Unit Scale,
+    so a scene modelled in millimetres (Unit Scale 0.001) gets a life-size human, 1000
+    units tall per metre. The model, the engine and every miss reported stay in metres."""
+    settings = (scene or bpy.context.scene).unit_settings
+    if settings.system == 'NONE' or not settings.scale_length > 0.0:
+        return 1.0
+    return 1.0 / settings.scale_length
 
 
 def is_rig(obj) -> bool:
@@ -100,9 +110,13 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     rig = bpy.data.objects.new(name, armature)
     collection.objects.link(rig)
     rig.show_in_front = True
-    # The feet stand on the 3D cursor; frame 0 (the lumbosacral joint) is the origin.
+    # Life-size in the scene's units; the feet stand on the 3D cursor; frame 0 (the
+    # lumbosacral joint) is the origin.
+    per_metre = units_per_metre(context.scene)
+    rig.scale = (per_metre, per_metre, per_metre)
     vertices = frames.point_model_to_rig(body["positions"])
-    rig.location = Vector(context.scene.cursor.location) - Vector((0.0, 0.0, float(vertices[:, 2].min())))
+    feet = per_metre * float(vertices[:, 2].min())
+    rig.location = Vector(context.scene.cursor.location) - Vector((0.0, 0.0, feet))
     _make_bones(context, rig, model, specs)
 
     settings = rig.reachpose
@@ -174,7 +188,7 @@ def _add_targets(rig, collection, model) -> None:
             continue
         empty = bpy.data.objects.new(naming.target_name(rig.name, effector), None)
         empty.empty_display_type = 'SPHERE'
-        empty.empty_display_size = TARGET_SIZE
+        empty.empty_display_size = TARGET_SIZE * units_per_metre()
         empty.location = frames.model_point_to_world(matrix_world, hands[effector])
         collection.objects.link(empty)
         setattr(rig.reachpose, prop, empty)

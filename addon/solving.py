@@ -15,7 +15,7 @@ OBJECTIVE_PROPERTY = "reachpose_objective"
 """Custom property on the rig object: the last solve's objective (NaN after a reset)."""
 ERRORS_PROPERTY = "reachpose_errors"
 """Custom property on the rig object: the last solve's miss distance per effector (world
-distance in the scene, metres, double)."""
+distance in the scene, in metres whatever the scene's Unit Scale, double)."""
 RETARGET_WARNING_MISS = 0.01
 """World distance (m) of a retargeted rig's hand from its empty above which a converged solve
 is reported as a warning: what the preset maps differs from that rig's bones (an edited
@@ -63,7 +63,8 @@ the rig's own bones). Single-precision bone matrices stay below 1e-5."""
 
 
 def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, float], str | None]:
-    """Each hand's miss as a world distance (on a scaled rig, the distance the user sees),
+    """Each hand's miss as a world distance in metres (on a scaled rig, the distance the
+    user sees; scene units by the scene's Unit Scale),
     and why, if the posed hand bones' tails are not where the solved posture puts them
     (None when they are). Where they are, the misses are the solve's own, carried to
     world in double precision (the bones' matrices are single precision: 3e-7 m of
@@ -82,6 +83,9 @@ def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, floa
             off.append(name)
         if np.linalg.norm(frames.world_point_to_model(matrix, empty) - target) > OFF_POSTURE:
             moved.append(name)
+    per_metre = rigmod.units_per_metre()
+    solved = {name: miss / per_metre for name, miss in solved.items()}
+    measured = {name: miss / per_metre for name, miss in measured.items()}
     if not off and not moved:
         return solved, None
     causes = []
@@ -133,8 +137,10 @@ def record(rig, outcome: Outcome) -> None:
     per-effector misses as custom properties."""
     settings = rig.reachpose
     settings.status = outcome.status
-    settings.miss_right = outcome.errors.get("right_hand", 0.0)
-    settings.miss_left = outcome.errors.get("left_hand", 0.0)
+    # Length properties hold scene units (Blender shows them by the Unit Scale).
+    per_metre = rigmod.units_per_metre()
+    settings.miss_right = outcome.errors.get("right_hand", 0.0) * per_metre
+    settings.miss_left = outcome.errors.get("left_hand", 0.0) * per_metre
     # Full precision for scripts (the FloatProperties above are single precision).
     rig[OBJECTIVE_PROPERTY] = outcome.objective
     rig[ERRORS_PROPERTY] = {name: float(err) for name, err in outcome.errors.items()}
@@ -195,7 +201,11 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     # (the fitted model's answer is exact only where the rig's bones do what the preset maps).
     bpy.context.view_layer.update()
     tails = retarget.effector_points(job.target, job.preset)
-    errors = {e: float(np.linalg.norm(tails[e] - np.asarray(empties[e].matrix_world.translation))) for e in targets}
+    per_metre = rigmod.units_per_metre()
+    errors = {
+        e: float(np.linalg.norm(tails[e] - np.asarray(empties[e].matrix_world.translation))) / per_metre
+        for e in targets
+    }
     off_target = solution.status == "converged" and max(errors.values(), default=0.0) > RETARGET_WARNING_MISS
     message = solution.message
     if off_target:

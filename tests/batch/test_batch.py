@@ -1039,3 +1039,32 @@ def test_glb_target_names_are_the_files_own(tmp_path):
     assert rows["unique"]["status"] == "converged", rows["unique"]
     assert rows["two"]["status"] == "failed" and "2 nodes named 'dup'" in rows["two"]["message"], rows["two"]
     assert rows["renamed"]["status"] == "failed" and "may be another node" in rows["renamed"]["message"], rows["renamed"]
+
+
+def test_a_scene_in_millimetres(tmp_path):
+    """A scene of Unit Scale 0.001 (modelled in millimetres) seats a life-size human: the
+    table's metres are reached, a named grip 1,000 units per metre away is, the misses are
+    metres, and the render shows the human (it was 1.8 mm tall, out of sight)."""
+    script = tmp_path / "mm.py"
+    script.write_text(
+        "import bpy\n"
+        "bpy.context.scene.unit_settings.scale_length = 0.001\n"
+        "seat = bpy.data.objects.new('seat', None)\n"
+        "bpy.context.scene.collection.objects.link(seat)\n"
+        "seat.location = (1000.0, 200.0, 500.0)\n"
+        "grip = bpy.data.objects.new('grip', None)\n"
+        "bpy.context.scene.collection.objects.link(grip)\n"
+        # model (x, y, z) = (-0.25, 0.25, 0.45) m -> rig (x, -z, y), in millimetres from the seat
+        "grip.location = (1000.0 - 250.0, 200.0 - 450.0, 500.0 + 250.0)\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,right_target\ntable,-0.25,0.3,0.4,\nnamed,,,,grip\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", SIZE)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {r["task"]: r for r in summary(out)}
+    for name, target in (("table", [-0.25, 0.3, 0.4]), ("named", [-0.25, 0.25, 0.45])):
+        row = rows[name]
+        assert row["status"] == "converged", row
+        assert np.abs(target_of(row, "right") - target).max() < 1e-6, (name, target_of(row, "right"))
+        assert float(row["miss_right_m"]) < 1e-5, row
+        assert_not_blank(out / row["png"])

@@ -860,3 +860,41 @@ def test_hands_naming_an_effector_the_model_lacks_is_an_error(run_blender):
         assert rig.reachpose.status == "converged"
         """
     )
+
+
+def test_a_scene_in_millimetres_gets_a_life_size_human(run_blender):
+    """Unit Scale 0.001 (a CAD scene in millimetres): the human is built 1,000 units to the
+    metre (it was 1.8 units, 1.8 mm, tall), reaches the paper's set, and reports its misses
+    in metres (reachpose_errors, the warning's mm) and in scene units (the panel's Length
+    properties)."""
+    import re
+
+    result, output = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        bpy.context.scene.unit_settings.scale_length = 0.001
+        rig = session.add_human()
+        assert abs(rig.scale.x - 1000.0) < 1e-3, tuple(rig.scale)  # Unit Scale is single precision
+        model = session.model_of(rig)
+        for effector, p in model.forward(model.neutral).items():
+            bone = next(pb for pb in rig.pose.bones if pb.bone.get("reachpose_effector") == effector)
+            tail = rig.matrix_world @ bone.tail
+            assert (tail - __import__("mathutils").Vector(session.model_to_world(rig, p))).length < 1e-2, effector
+            assert (session.target(rig, effector).matrix_world.translation - tail).length < 1e-2
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig, scale=1000.0)  # 1 mm, in scene units
+        assert max(rig["reachpose_errors"].values()) < 1e-5, dict(rig["reachpose_errors"])
+        assert abs(rig.reachpose.miss_right - 1000.0 * rig["reachpose_errors"]["right_hand"]) < 1e-6
+        session.target(rig, "right_hand").location = session.model_to_world(rig, (-2.0, 0.3, 0.3))
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        world_units = session.effector_tail_misses(rig)["right_hand"]  # = millimetres here
+        assert abs(1000.0 * rig["reachpose_errors"]["right_hand"] - world_units) < 1e-2, world_units
+        session.emit({"mm": world_units})
+        """
+    )
+    reported = [float(m) for m in re.findall(r"miss right_hand ([0-9.]+) mm", output)]
+    assert reported and abs(reported[-1] - result["mm"]) < 0.2, (reported, result)
+    assert result["mm"] > 500.0, result
