@@ -129,9 +129,9 @@ pub struct SolveBatchArgs {
     pub threads: Option<u16>,
     /// Solve the rows in order as the frames of one motion, each from the previous row's
     /// answer: the postures follow one local optimum without jumping between optima, and
-    /// solve several times faster. On one thread; each answer then depends on the rows
-    /// before it.
-    #[arg(long, conflicts_with = "threads")]
+    /// solve several times faster. On one thread (`--threads` above 1 is refused); each
+    /// answer then depends on the rows before it.
+    #[arg(long)]
     pub follow: bool,
     /// Unit of the input coordinates; outputs are always in metres.
     #[arg(long, value_enum, default_value_t = Unit::M)]

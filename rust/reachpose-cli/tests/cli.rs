@@ -817,6 +817,25 @@ fn batch_follow_runs_on_one_thread() {
         message.contains("--follow") && message.contains("--threads"),
         "{message}"
     );
+    // One thread is what --follow runs on anyway (as Python's follow=True, threads=1).
+    let one = answered(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--follow",
+        "--threads",
+        "1",
+    ]);
+    let alone = answered(&["solve-batch", "--input", input.arg(), "--follow"]);
+    assert_eq!(q_lines(&one), q_lines(&alone));
+}
+
+/// The q arrays of JSON Lines output, line by line.
+fn q_lines(output: &str) -> Vec<Vec<f64>> {
+    output
+        .lines()
+        .map(|line| q_of(&serde_json::from_str(line).unwrap()))
+        .collect()
 }
 
 #[test]

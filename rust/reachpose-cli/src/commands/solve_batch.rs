@@ -126,7 +126,13 @@ fn refuse_outputs_on_input(args: &SolveBatchArgs) -> CliResult<()> {
 /// of one motion are solved in order on this thread.
 fn worker_pool(args: &SolveBatchArgs, row_count: usize) -> CliResult<Option<rayon::ThreadPool>> {
     if args.follow {
-        return Ok(None);
+        return match args.threads {
+            Some(threads) if threads > 1 => Err(CliError::bad_input(format!(
+                "--follow solves the rows in order on one thread; --threads {threads} cannot \
+                 be used with it (leave it out, or give 1)"
+            ))),
+            _ => Ok(None),
+        };
     }
     rayon::ThreadPoolBuilder::new()
         // 0 lets rayon use every core; more threads than rows would only wait.
