@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import urllib.parse
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -149,15 +150,33 @@ def output_settings(args) -> dict:
 
 
 def fingerprint(args) -> dict:
-    """What a finished task's outputs depend on besides its own row."""
+    """What a finished task's outputs depend on besides its own row: the settings and the
+    scene file's bytes, with a .gltf's buffers and images beside it (the files a scene
+    script reads or a .blend links are not known here: --overwrite after changing those)."""
     scene = None
     if args.scene is not None:
-        data = args.scene.read_bytes()
-        scene = {
-            "path": str(args.scene.resolve()),
-            "sha256": hashlib.sha256(data).hexdigest(),
-        }
+        digest = hashlib.sha256(args.scene.read_bytes())
+        for resource in gltf_resources(args.scene):
+            digest.update(resource.name.encode("utf-8", "surrogatepass"))
+            digest.update(resource.read_bytes() if resource.is_file() else b"<missing>")
+        scene = {"path": str(args.scene.resolve()), "sha256": digest.hexdigest()}
     return {"scene": scene, **output_settings(args)}
+
+
+def gltf_resources(scene: Path) -> list[Path]:
+    """The files beside a .gltf scene that it names (buffers, images; not data: URIs)."""
+    if scene.suffix.lower() != ".gltf":
+        return []
+    try:
+        document = json.loads(scene.read_text(encoding="utf-8-sig"))
+    except (OSError, ValueError):
+        return []  # the worker's import says what is wrong with it
+    uris = [item.get("uri") for key in ("buffers", "images") for item in document.get(key, [])]
+    return [
+        scene.parent / urllib.parse.unquote(uri)
+        for uri in uris
+        if isinstance(uri, str) and not uri.startswith("data:")
+    ]
 
 
 class Pool:

@@ -1068,3 +1068,21 @@ def test_a_scene_in_millimetres(tmp_path):
         assert np.abs(target_of(row, "right") - target).max() < 1e-6, (name, target_of(row, "right"))
         assert float(row["miss_right_m"]) < 1e-5, row
         assert_not_blank(out / row["png"])
+
+
+def test_a_gltf_scenes_buffers_are_part_of_the_fingerprint(tmp_path):
+    """--resume compared the .gltf's own bytes only: a changed .bin beside it (the cabin
+    moved, same JSON) kept the old results."""
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    scene = tmp_path / "scene.gltf"
+    scene.write_text(json.dumps({"asset": {"version": "2.0"}, "buffers": [{"uri": "scene%20data.bin", "byteLength": 4}]}))
+    (tmp_path / "scene data.bin").write_bytes(b"\0\0\0\0")
+    tasks = _table(tmp_path, "name,rx,ry,rz\nt," + FRONT[: FRONT.index(",,,")] + "\n")
+    args = batch_module.parse_args(["--tasks", str(tasks), "--out", str(tmp_path / "out"), "--scene", str(scene)])
+    before = batch_module.fingerprint(args)
+    (tmp_path / "scene data.bin").write_bytes(b"\0\0\0\1")
+    assert batch_module.fingerprint(args) != before
