@@ -110,7 +110,9 @@ def read_tasks(path: Path) -> list[Task]:
         ) from None
     # The csv module's own line handling (newline=""): a line break inside quotes stays
     # in the cell, and U+2028 and the like are no line breaks; line numbers are physical.
-    reader = csv.reader(io.StringIO(text, newline=""))
+    # strict: a quote left open is an error naming its row, not the rest of the file
+    # swallowed into one cell.
+    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
@@ -155,7 +157,8 @@ def read_tasks(path: Path) -> list[Task]:
         except StopIteration:
             break
         except csv.Error as err:
-            raise TableError(f"tasks file {path}, line {line_no}: {err}") from None
+            hint = " (a quote left open?)" if "end of data" in str(err) else ""
+            raise TableError(f"tasks file {path}, line {line_no}: {err}{hint}") from None
         if not any(c.strip() for c in cells):
             continue  # blank line
         index = len(tasks)

@@ -409,6 +409,7 @@ def test_bad_header_exit_2(tmp_path):
     [
         ("name,rx,ry,rz,lx,ly,lz\n", (), "no tasks"),
         ("name\na\nb\n", (), "no target columns"),
+        ('name,rx,ry,rz\nok,-0.3,0.1,0.35\n"open,-0.3,0.1,0.35\nlast,0,0,0\n', (), "line 3: unexpected end of data (a quote left open?)"),
         ("name,rx,ry,rz,\na,0,0,0\n", (), "column 5 of the header has no name"),
         ("name,rx,ry,rz\na,-0.3,0.1,0.35\n", ("--resolution", "9000x10"), "from 1 to 8192"),
     ],
