@@ -486,6 +486,15 @@ class Session:
             record["export_time_s"] = time.perf_counter() - start
 
 
+def _where(err: Exception) -> str:
+    """Where in a scene script `err` was raised ("scene.py line 12: "), if it was there;
+    the worker's log, which has the whole traceback, does not outlive a failed setup."""
+    for frame in reversed(traceback.extract_tb(err.__traceback__)):
+        if frame.name == "<module>" and not frame.filename.startswith(str(Path(__file__).parent)):
+            return f"{Path(frame.filename).name} line {frame.lineno}: "
+    return ""
+
+
 def main(config_path: Path, fd: int) -> int:
     pipe = os.fdopen(fd, "w", encoding="utf-8")
 
@@ -498,12 +507,7 @@ def main(config_path: Path, fd: int) -> int:
         session = Session(config)
     except Exception as err:  # noqa: BLE001 (any setup failure is reported to the driver)
         traceback.print_exc()
-        send(
-            {
-                "event": "fatal",
-                "message": f"scene setup failed: {type(err).__name__}: {err}",
-            }
-        )
+        send({"event": "fatal", "message": f"scene setup failed: {_where(err)}{type(err).__name__}: {err}"})
         return 3
     send({"event": "ready"})
     out = Path(config["out"])

@@ -761,8 +761,8 @@ def test_resume_keeps_finished_tasks_after_rows_move(tmp_path):
 @pytest.mark.parametrize("kind", ["raises", "corrupt"])
 def test_scene_that_does_not_load_is_a_run_error(tmp_path, kind):
     if kind == "raises":
-        scene = _table(tmp_path, "raise RuntimeError('the scene script broke')\n", "s.py")
-        message = "the scene script broke"
+        scene = _table(tmp_path, "import bpy\n\nraise RuntimeError('the scene script broke')\n", "s.py")
+        message = "s.py line 3: RuntimeError: the scene script broke"  # where, as the log is gone
     else:
         scene = tmp_path / "s.blend"
         scene.write_bytes(b"BLENDER-v500 not really a blend file" * 10)
