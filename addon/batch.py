@@ -539,11 +539,17 @@ def run(args) -> int:
         f"contact sheet {sheet}",
         file=sys.stderr,
     )
+    not_run = [task for task in failed if task.index not in records]
     for task in failed:
-        record = records.get(task.index)
-        status = record["status"] if record else "not run (interrupted)"
+        if task.index in records:
+            record = records[task.index]
+            message = one_line(record.get("message"))
+            print(f"  {task.name}: {record['status']}" + (f": {message}" if message else ""), file=sys.stderr)
+    if not_run:
         print(
-            f"  {task.name}: {status}: {one_line(record.get('message') if record else '')}",
+            f"  {len(not_run)} tasks not run (interrupted): {', '.join(t.name for t in not_run[:5])}"
+            + (", ..." if len(not_run) > 5 else "")
+            + "; --resume runs them",
             file=sys.stderr,
         )
     if interrupted:

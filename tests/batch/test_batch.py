@@ -1087,3 +1087,32 @@ def test_a_gltf_scenes_buffers_are_part_of_the_fingerprint(tmp_path):
     before = batch_module.fingerprint(args)
     (tmp_path / "scene data.bin").write_bytes(b"\0\0\0\1")
     assert batch_module.fingerprint(args) != before
+
+
+def test_an_interrupted_batch_says_once_what_it_did_not_run(tmp_path):
+    """Ctrl-C: exit 130, the summary written for what was answered, one line for the tasks
+    not run (there was a line per task, each ending in ': '), and --resume runs them."""
+    rows = "".join(f"t{k},-0.25,0.25,{0.3 + 0.002 * k:.3f},,,\n" for k in range(60))
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\n" + rows)
+    out = tmp_path / "out"
+    args = [sys.executable, str(BATCH), "--tasks", str(tasks), "--out", str(out), "--resolution", "32x24"]
+    proc = subprocess.Popen(
+        args, env=_env(tmp_path), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True,
+    )
+    try:
+        _wait_for_records(out, 3, proc)
+        os.killpg(proc.pid, signal.SIGINT)  # as the terminal's Ctrl-C does, to the whole group
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr[-3000:]
+    lines = [line for line in stderr.splitlines() if "not run (interrupted)" in line]
+    assert len(lines) == 1 and "--resume runs them" in lines[0], stderr[-3000:]
+    assert not any(line.rstrip().endswith(":") for line in stderr.splitlines()), stderr[-3000:]
+    resumed = subprocess.run(args + ["--resume"], check=False, capture_output=True, text=True,
+                             env=_env(tmp_path), cwd=tmp_path, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert [r["status"] for r in summary(out)] == ["converged"] * 60
