@@ -875,6 +875,9 @@ def test_a_solution_cannot_be_changed_from_outside(model: reachpose.Model, paper
     np.testing.assert_array_equal(again.q, paper_solution.q)
     with pytest.raises(ValueError, match="read-only"):
         again.q[0] = 1.0
+    for array in (paper_solution.q, again.q, again.reached["right_hand"]):
+        with pytest.raises(ValueError):  # nor made writeable again (an unpickled array could be)
+            array.setflags(write=True)
     with pytest.raises(ValueError, match="read-only"):
         again.targets["left_hand"][0] = 1.0
 

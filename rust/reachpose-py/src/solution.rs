@@ -1,6 +1,6 @@
 //! `reachpose.Solution`: one predicted posture, as Python values.
 
-use numpy::PyArray1;
+use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use reachpose::{Model, Solution};
@@ -49,13 +49,20 @@ fn read_only<'py>(array: Bound<'py, PyArray1<f64>>) -> PyResult<Bound<'py, PyArr
     Ok(array)
 }
 
-/// A dict of read-only copies of the arrays of `points` (name -> (3,) array).
-fn read_only_points(points: &Bound<'_, PyDict>) -> PyResult<()> {
+/// A read-only copy of `array` that owns no data numpy could make writeable again (as
+/// `PyArray1::from_vec`'s arrays do not; an unpickled array does).
+fn read_only_copy<'py>(array: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let values = array.cast::<PyArray1<f64>>()?.to_vec()?;
+    read_only(PyArray1::from_vec(array.py(), values))
+}
+
+/// A new dict of read-only copies of the arrays of `points` (name -> (3,) array).
+fn read_only_points<'py>(points: &Bound<'py, PyDict>) -> PyResult<Bound<'py, PyDict>> {
+    let copies = PyDict::new(points.py());
     for (name, point) in points.iter() {
-        let array = point.cast::<PyArray1<f64>>()?.to_owned();
-        points.set_item(name, read_only(array)?)?;
+        copies.set_item(name, read_only_copy(&point)?)?;
     }
-    Ok(())
+    Ok(copies)
 }
 
 impl PySolution {
@@ -164,11 +171,11 @@ impl PySolution {
             .ok_or_else(|| {
                 pyo3::exceptions::PyValueError::new_err(format!("unknown status {status:?}"))
             })?;
-        // Unpickled arrays are writeable again.
+        // Unpickled arrays own their data, which numpy lets a caller make writeable again.
         let py = errors.py();
-        let q = read_only(q.into_bound(py))?.unbind();
-        read_only_points(reached.bind(py))?;
-        read_only_points(targets.bind(py))?;
+        let q = read_only_copy(q.bind(py).as_any())?.unbind();
+        let reached = read_only_points(reached.bind(py))?.unbind();
+        let targets = read_only_points(targets.bind(py))?.unbind();
         let error_summary = errors
             .iter()
             .map(|(name, error)| Ok((name.extract::<String>()?, error.extract::<f64>()?)))
