@@ -355,10 +355,12 @@ def finished_and_pending(
 
 
 def await_scene_setup(pool: Pool, staging: Path) -> list[tuple[int, dict]]:
-    """Waits until the first worker has set up the scene: that is the run's check of
-    --scene, --camera and the seat. Returns the events seen meanwhile (to be handled
-    next); RunError when a worker reports the scene unusable or every worker ended."""
+    """Waits until a worker has set up the scene: that is the run's check of --scene,
+    --camera and the seat. Returns the events seen meanwhile (to be handled next; a
+    worker that failed meanwhile is one Dispatch counts out); RunError when every worker
+    ended without setting the scene up."""
     early: list[tuple[int, dict]] = []
+    fatal: dict[int, str] = {}
     while pool.workers:
         wid, event = pool.events.get()
         early.append((wid, event))
@@ -366,10 +368,14 @@ def await_scene_setup(pool: Pool, staging: Path) -> list[tuple[int, dict]]:
         if kind == "ready":
             break
         if kind == "fatal":
-            raise RunError(event["message"])
+            fatal[wid] = event["message"]
         if kind == "exit" and sum(
             e.get("event") == "exit" for _, e in early
         ) == len(pool.workers):
+            # Every worker has ended without setting the scene up (one that did would
+            # have said "ready" first): the scene is unusable.
+            if fatal:
+                raise RunError(next(iter(fatal.values())))
             tail = _worker_log_tail(staging / f"worker-{wid}.log")
             raise RunError(
                 f"the worker process ended (exit code {event['code']}) before the "

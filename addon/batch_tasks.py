@@ -15,6 +15,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -171,24 +172,28 @@ def read_tasks(path: Path) -> list[Task]:
             index, name or f"row_{line_no}", _stem(name or f"row_{line_no}"), row
         )
         tasks.append(task)
+        # Every row's files are its own, a refused row's record too (else a row refused for
+        # its cells and a good one of the same name shared a record, and --resume read
+        # the good one's answer as the refused row's).
+        if task.stem in seen_stems:
+            task.error = f"line {line_no}: task name {task.name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
+            task.stem = f"{task.stem}__line{line_no}"
+            repeated.append(task)
+            continue
+        seen_stems[task.stem] = task.name
         if len(cells) > len(header):
             task.error = f"line {line_no}: {len(cells)} cells for {len(header)} columns"
             continue
         if not name:
             task.error = f"line {line_no}: no task name"
             continue
-        if task.stem in seen_stems:
-            task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
-            task.stem = f"{task.stem}__line{line_no}"
-            repeated.append(task)
-            continue
-        seen_stems[task.stem] = name
         task.error = _parse_hands(task, line_no)
     if not tasks:
         raise TableError(f"tasks file {path} has a header but no tasks")
     # A repeated name's record goes under a stem no other task has (a task may be named
     # like it: 'x', 'x', 'x__line3'), so neither run nor --resume mixes their files.
-    taken = {t.stem for t in tasks if t not in repeated}
+    repeats = {id(t) for t in repeated}
+    taken = {t.stem for t in tasks if id(t) not in repeats}
     for task in repeated:
         while task.stem in taken:
             task.stem += "_"
@@ -209,16 +214,17 @@ def gltf_node_names(path: Path) -> list[str]:
     return [node["name"] for node in document.get("nodes", []) if isinstance(node.get("name"), str)]
 
 
-def ambiguous_node(name: str, file_names: list[str]) -> str | None:
-    """Why a task's target `name` does not pick one node of a glTF scene whose nodes are
-    `file_names`, or None when it does: no node has it, several do, or Blender's renaming
-    of a duplicate (``dup`` -> ``dup.001``) may have given it to another node."""
-    count = file_names.count(name)
+def ambiguous_node(name: str, node_counts: Mapping[str, int]) -> str | None:
+    """Why a task's target `name` does not pick one node of a glTF scene whose node names
+    are counted in `node_counts` (a Counter of gltf_node_names), or None when it does: no
+    node has it, several do, or Blender's renaming of a duplicate (``dup`` ->
+    ``dup.001``) may have given it to another node."""
+    count = node_counts.get(name, 0)
     if count == 0:
         return f"the scene file has no node named {name!r}"
     if count > 1:
         return f"the scene file has {count} nodes named {name!r}; give the target node a name of its own"
-    for duplicate in sorted({n for n in file_names if file_names.count(n) > 1}):
+    for duplicate in sorted(n for n, c in node_counts.items() if c > 1):
         if re.fullmatch(re.escape(duplicate) + r"\.[0-9]{3,}", name):
             return (
                 f"the scene file has several nodes named {duplicate!r}, which Blender renames "

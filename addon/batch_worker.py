@@ -9,6 +9,7 @@ the extension's own: ``reachpose.solve(warm_start=False)`` on the rig's target e
 
 from __future__ import annotations
 
+import collections
 import importlib.util
 import json
 import os
@@ -107,7 +108,7 @@ class Session:
         # A glTF scene's targets are its nodes, named as the file names them.
         scene = config["scene"]
         self.gltf_names = (
-            bt.gltf_node_names(Path(scene))
+            collections.Counter(bt.gltf_node_names(Path(scene)))
             if scene and Path(scene).suffix.lower() in (".glb", ".gltf")
             else None
         )
@@ -238,7 +239,8 @@ class Session:
         data = bpy.data.cameras.new("reachpose_batch.camera")
         data.lens = view["lens"]
         per_metre = self.rigmod.units_per_metre()
-        data.clip_start, data.clip_end = 0.1 * per_metre, 100.0 * per_metre
+        # Blender's camera defaults (0.1 to 1000 units), in metres.
+        data.clip_start, data.clip_end = 0.1 * per_metre, 1000.0 * per_metre
         camera = bpy.data.objects.new("reachpose_batch.camera", data)
         scene.collection.objects.link(camera)
         camera.location = eye

@@ -83,9 +83,11 @@ class _PostureAsAction:
         self.had_animation_data = anim is not None
         if anim is not None and anim.action is not None:
             return anim.action
+        # An action of our own, assigned before keying: left to itself, keying may add a
+        # slot to an action another datablock of the rig already has (its armature's).
+        self.action = bpy.data.actions.new(f"{self.rig.name} posture")
+        self.rig.animation_data_create().action = self.action
         rigmod.key_pose(self.rig, rigmod.compiled(self.rig).specs, self.context.scene.frame_current)
-        self.action = self.rig.animation_data.action
-        self.action.name = f"{self.rig.name} posture"
         return self.action
 
     def __exit__(self, *_exc) -> None:

@@ -836,6 +836,13 @@ def test_a_repeated_name_never_takes_another_tasks_file_name(tmp_path):
     assert len(set(stems)) == len(stems), stems
     assert tasks[1].error and "repeats" in tasks[1].error
     assert tasks[2].error is None and tasks[2].stem == "x__line3"
+    # A refused row's record is its own too: one refused for its cells and a good one of
+    # its name shared a stem (and --resume read the good one's answer as the refused
+    # row's), and so did a nameless row on line 2 and a task named row_2.
+    _, tasks = _read(tmp_path, "name,rx,ry,rz\n,0,0,0\ny,0,0,0,9\ny,0,0,0\nrow_2,0,0,0\n")
+    stems = [t.stem for t in tasks]
+    assert len(set(stems)) == len(stems), stems
+    assert all(t.error for t in tasks), [t.error for t in tasks]
 
 
 def test_line_breaks_are_the_csv_modules(tmp_path):
@@ -987,7 +994,8 @@ def test_a_seat_in_another_scene_of_the_file_seats_no_one(tmp_path):
 
 def test_a_worker_that_cannot_load_the_scene_leaves_the_queue_to_the_others(tmp_path):
     """A scene script that loads in the first worker only: the second's failure failed
-    every task still queued (38 of 40), though the first worker was fine."""
+    every task still queued (38 of 40), though the first worker was fine, or, when it came
+    before the first worker was ready, the whole run (exit 2)."""
     claimed = tmp_path / "claimed"
     script = tmp_path / "once.py"
     script.write_text(
@@ -995,8 +1003,6 @@ def test_a_worker_that_cannot_load_the_scene_leaves_the_queue_to_the_others(tmp_
         "try:\n"
         f"    os.close(os.open({str(claimed)!r}, os.O_CREAT | os.O_EXCL))\n"
         "except FileExistsError:\n"
-        # Late, so that the first worker is answering tasks by then.
-        "    time.sleep(2.5)\n"
         "    raise RuntimeError('this process cannot load the scene')\n"
     )
     rows = "".join(f"t{k},-0.25,0.25,{0.3 + 0.002 * k:.3f},,,\n" for k in range(80))
