@@ -220,8 +220,14 @@ def test_a_posture_solved_without_keys_is_exported(run_blender, tmp_path):
         session.update()
         posed = {{pb.name: list(rig.matrix_world @ pb.head) for pb in rig.pose.bones}}
         rest = {{b.name: list(rig.matrix_world @ b.head_local) for b in rig.data.bones}}
+        # An action on the armature data (a keyed custom property): keying the rig could
+        # add a slot to it, and the export then deleted it.
+        rig.data["glow"] = 1.0
+        rig.data.keyframe_insert('["glow"]', frame=1)
+        theirs = rig.data.animation_data.action
         assert bpy.ops.reachpose.export_gltf(filepath={str(path)!r}) == {{'FINISHED'}}
-        assert rig.animation_data is None and len(bpy.data.actions) == 0, list(bpy.data.actions)
+        assert rig.animation_data is None and list(bpy.data.actions) == [theirs], list(bpy.data.actions)
+        assert rig.data.animation_data.action == theirs
         session.emit({{"posed": posed, "rest": rest, "still": session.effector_tail_misses(rig)}})
         """
     )
