@@ -316,9 +316,10 @@ pub struct Dof {
 }
 
 impl Dof {
-    /// Whether its limits meet: a fixed joint, held at its one value by every solve.
+    /// Whether its limits meet (to within [`crate::solve::AT_LIMIT`], so that it would be
+    /// on both at once): a fixed joint, held where the start puts it by every solve.
     pub fn is_fixed(&self) -> bool {
-        self.lower == self.upper
+        self.upper - self.lower <= crate::solve::AT_LIMIT
     }
 }
 

@@ -412,8 +412,9 @@ fn huge_weights_do_not_overflow_the_variable_scale() {
     }
 }
 
-/// A DOF whose limits meet (lower = neutral = upper, which the model format allows) is
-/// a fixed joint: both solvers answer as if it were locked. It was a variable on both of
+/// A DOF whose limits meet (lower = neutral = upper, which the model format allows, or
+/// nearly, within the KKT check's AT_LIMIT) is a fixed joint: both solvers answer as if
+/// it were locked. It was a variable on both of
 /// its limits at once, whose multiplier the KKT check required to be >= 0: the
 /// reference answered not_converged and the fast solver not_converged or a far worse
 /// optimum (found by an outside audit on a 7-DOF arm).
@@ -426,11 +427,12 @@ fn a_dof_whose_limits_meet_is_a_fixed_joint() {
         model.dof_index("right_shoulder_flexion").unwrap(),
     ];
     let mut document: serde_json::Value = serde_json::from_str(&model.to_json()).unwrap();
-    for &i in &fixed {
+    // One exactly, one to round-off (limits converted from degrees, say).
+    for (&i, gap) in fixed.iter().zip([0.0, 1e-9]) {
         let dof = &mut document["dofs"][i];
-        let value = dof["neutral"].clone();
-        dof["lower"] = value.clone();
-        dof["upper"] = value;
+        let value = dof["neutral"].as_f64().unwrap();
+        dof["lower"] = value.into();
+        dof["upper"] = (value + gap).into();
     }
     let fixed_model = Model::from_json(&document.to_string()).unwrap();
     let mut rng = Lcg(2027);
