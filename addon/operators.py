@@ -341,13 +341,22 @@ class _ExportBase(ExportHelper):
     file browser, with the .blend's name and the first extension filled in."""
 
     bl_options = {'REGISTER'}
-    # Several extensions are right for each format: execute checks the one given.
+    # Several extensions are right for each format: `check` adds the first only to a name
+    # with none of them (so the browser's overwrite warning sees the file written).
     check_extension = None
 
     whole_scene: BoolProperty(name="Whole Scene", default=False, description="Export every object, not just the rig and its children")
 
     # The file name extensions the exporter writes; a name without one gets the first.
     extensions: tuple[str, ...] = ()
+
+    def check(self, context) -> bool:
+        """The file browser's check: a name without one of `extensions` gets the first."""
+        name = os.path.basename(self.filepath)
+        if not name or os.path.splitext(name)[1].lower() in self.extensions:
+            return False
+        self.filepath += self.extensions[0]
+        return True
 
     def execute(self, context):
         rig = _rig_or_report(self, context, edit=False)

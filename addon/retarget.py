@@ -444,10 +444,8 @@ def apply_pose(target, preset: Preset, model, q) -> None:
 
 def keyed_paths(target, preset: Preset) -> set[str]:
     """The F-curve data paths key_pose keys on the target."""
-    from bpy.utils import escape_identifier
-
     modes = {m.bone: m.rotation_mode for m in preset.dofs}
-    return {f'pose.bones["{escape_identifier(bone)}"].{rotation.data_path(mode)}' for bone, mode in modes.items()}
+    return {rotation.bone_path(bone, rotation.data_path(mode)) for bone, mode in modes.items()}
 
 
 def key_pose(target, preset: Preset, frame: float) -> None:

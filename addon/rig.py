@@ -394,8 +394,13 @@ def effector_tails(rig, specs) -> dict[str, np.ndarray]:
 
 
 def constrained_bones(rig) -> list[str]:
-    """The rig's bones with an enabled constraint (which can pull them off a posture)."""
-    return [b.name for b in rig.pose.bones if any(c.enabled and c.influence > 0.0 for c in b.constraints)]
+    """The rig's bones but the root with an enabled constraint: they can pull the posed
+    bones off a posture (the root's constraints carry the model frame instead)."""
+    return [
+        b.name
+        for b in rig.pose.bones
+        if b.name != naming.ROOT_BONE and any(c.enabled and c.influence > 0.0 for c in b.constraints)
+    ]
 
 
 def keyed_paths(rig, specs) -> set[str]:
@@ -403,9 +408,8 @@ def keyed_paths(rig, specs) -> set[str]:
     in its rotation mode)."""
     paths = set()
     for pose_bone in posed_bones(rig, specs):
-        prefix = f'pose.bones["{bpy.utils.escape_identifier(pose_bone.name)}"].'
-        paths.add(prefix + "location")
-        paths.add(prefix + rotation.data_path(pose_bone.rotation_mode))
+        paths.add(rotation.bone_path(pose_bone.name, "location"))
+        paths.add(rotation.bone_path(pose_bone.name, rotation.data_path(pose_bone.rotation_mode)))
     return paths
 
 

@@ -25,3 +25,10 @@ def set_rotation(pose_bone, mode: str, basis: np.ndarray) -> None:
 def data_path(mode: str) -> str:
     """The pose bone property a rotation in `mode` is keyed on."""
     return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+
+
+def bone_path(bone: str, prop: str) -> str:
+    """The F-curve data path of pose bone `bone`'s property `prop`."""
+    from bpy.utils import escape_identifier
+
+    return f'pose.bones["{escape_identifier(bone)}"].{prop}'

@@ -63,8 +63,8 @@ the rig's own bones). Single-precision bone matrices stay below 1e-5."""
 
 
 def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, float], str | None]:
-    """Each hand's miss as a world distance in metres (on a scaled rig, the distance the
-    user sees; scene units by the scene's Unit Scale),
+    """Each hand's miss in metres: the world distance the user sees (on a scaled rig, the
+    scaled distance; in a scene of another Unit Scale, converted from its units),
     and why, if the posed hand bones' tails are not where the solved posture puts them
     (None when they are). Where they are, the misses are the solve's own, carried to
     world in double precision (the bones' matrices are single precision: 3e-7 m of

@@ -1095,10 +1095,13 @@ fn every_solving_command_takes_the_solver_options() {
         "{loose} against {exact}"
     );
 
-    let report = answered(&["paper", "--tolerance", "0.05", "--starts", "1"]);
+    // At the default tolerance the misses read 0.0050 mm; within a 5 cm zone, centimetres.
+    let exact = answered(&["paper", "--starts", "1"]);
+    let loose = answered(&["paper", "--tolerance", "0.05", "--starts", "1"]);
+    assert!(exact.contains("R 0.0050"), "{exact}");
     assert!(
-        report.contains("set 1") || report.contains("Set 1"),
-        "{report}"
+        !loose.contains("R 0.0050") && loose.contains("converged"),
+        "{loose}"
     );
     let message = rejected(&["paper", "--starts", "0"]);
     assert!(message.contains("--starts"), "{message}");
