@@ -915,6 +915,15 @@ def test_target_names_are_the_scenes_own_objects(tmp_path):
         assert "among the scene's own objects" in rows[name]["message"]
 
 
+def _answers(tmp: Path, tasks: Path, scene: Path, returncode: int, *extra: str) -> dict[str, dict[str, str]]:
+    """A batch of `tasks` in `scene` at 32x24 into tmp/out, which must exit `returncode`:
+    its summary rows by task name."""
+    out = tmp / "out"
+    proc = batch(tmp, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--resolution", "32x24", *extra)
+    assert proc.returncode == returncode, proc.stderr[-3000:]
+    return {r["task"]: r for r in summary(out)}
+
+
 def test_a_target_object_blender_does_not_evaluate_is_a_failed_task(tmp_path):
     """A scene object disabled in viewports (or in an excluded collection) has no up-to-date
     world position: a scene script's grip there was read at the world origin and its task
@@ -933,10 +942,7 @@ def test_a_target_object_blender_does_not_evaluate_is_a_failed_task(tmp_path):
         "bpy.data.objects['grip_off'].hide_viewport = True\n"
     )
     tasks = _table(tmp_path, "name,right_target,left_target\non,grip_on,\noff,grip_off,\n")
-    out = tmp_path / "out"
-    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", "32x24")
-    assert proc.returncode == 1, proc.stderr[-3000:]
-    rows = {r["task"]: r for r in summary(out)}
+    rows = _answers(tmp_path, tasks, script, 1)
     assert rows["on"]["status"] == "converged", rows["on"]
     assert rows["off"]["status"] == "failed", rows["off"]
     assert "'grip_off' is not evaluated" in rows["off"]["message"], rows["off"]["message"]
@@ -958,10 +964,7 @@ def test_a_held_target_empty_fails_its_task(tmp_path):
         "rig.reachpose.target_right.constraints.new('COPY_LOCATION').target = anchor\n"
     )
     tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nright," + FRONT + "\nleft,,,,0.25,0.25,0.45\n")
-    out = tmp_path / "out"
-    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", "32x24")
-    assert proc.returncode == 1, proc.stderr[-3000:]
-    rows = {r["task"]: r for r in summary(out)}
+    rows = _answers(tmp_path, tasks, script, 1)
     assert rows["right"]["status"] == "failed", rows["right"]
     assert "Human.target.right_hand" in rows["right"]["message"] and "constraints" in rows["right"]["message"]
     assert rows["left"]["status"] == "converged", rows["left"]
@@ -1039,10 +1042,7 @@ def test_glb_target_names_are_the_files_own(tmp_path):
         "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1, 2, 3]}], "nodes": nodes,
     })
     tasks = _table(tmp_path, "name,right_target,left_target\ntwo,dup,\nrenamed,dup.001,\nunique,grip,\n")
-    out = tmp_path / "out"
-    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--resolution", "32x24")
-    assert proc.returncode == 1, proc.stderr[-3000:]
-    rows = {r["task"]: r for r in summary(out)}
+    rows = _answers(tmp_path, tasks, scene, 1)
     assert rows["unique"]["status"] == "converged", rows["unique"]
     assert rows["two"]["status"] == "failed" and "2 nodes named 'dup'" in rows["two"]["message"], rows["two"]
     assert rows["renamed"]["status"] == "failed" and "may be another node" in rows["renamed"]["message"], rows["renamed"]
