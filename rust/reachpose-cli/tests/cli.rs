@@ -1026,6 +1026,19 @@ fn pose_scene_refuses_a_scene_with_the_humans_names_or_a_cycle() {
     assert!(message.contains("already has a node"), "{message}");
     assert!(!twice.path().exists());
 
+    // Nor is the scene itself replaced, --force or not.
+    let before = std::fs::read(posed.path()).unwrap();
+    let message = rejected(&[
+        "pose-scene",
+        "--scene",
+        posed.arg(),
+        "--out",
+        posed.arg(),
+        "--force",
+    ]);
+    assert!(message.contains("is the --scene file"), "{message}");
+    assert_eq!(std::fs::read(posed.path()).unwrap(), before);
+
     let json = r#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"name":"seat","children":[1]},{"name":"target_right_hand","children":[0]},{"name":"target_left_hand"}]}"#;
     let json = format!("{json:width$}", width = json.len().div_ceil(4) * 4);
     let mut cyclic = b"glTF".to_vec();

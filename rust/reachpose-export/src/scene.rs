@@ -1,7 +1,7 @@
 //! Posing a human into an existing glTF binary scene: read the scene with the `gltf`
 //! crate, find named nodes' world transforms, and write the scene back with the human
-//! added. Everything in the input (nodes, meshes, materials, textures, the binary chunk)
-//! is kept as it was; the human's data is appended.
+//! added. Everything in the input (nodes, meshes, materials, textures, extensions, the
+//! binary chunk) is kept; the human's data is appended.
 
 use gltf_json as json;
 use nalgebra::{
@@ -23,16 +23,11 @@ pub struct Scene {
 impl Scene {
     /// Reads a .glb (self-contained: buffer 0 is its binary chunk).
     pub fn from_glb(bytes: &[u8]) -> Result<Scene, ExportError> {
-        let gltf::Gltf { document, blob } =
-            gltf::Gltf::from_slice(bytes).map_err(|e| ExportError::Scene(e.to_string()))?;
+        let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(bytes)
+            .map_err(|e| ExportError::Scene(e.to_string()))?;
         let root = document.into_json();
-        if root.buffers.first().is_some_and(|b| b.uri.is_some()) {
-            return Err(ExportError::Scene(
-                "buffer 0 refers to an external file; only self-contained .glb scenes can be \
-                 extended"
-                    .into(),
-            ));
-        }
+        check_valid(&root)?;
+        check_self_contained(&root)?;
         let parents = node_parents(&root)?;
         Ok(Scene {
             root,
@@ -50,7 +45,7 @@ impl Scene {
             .collect()
     }
 
-    /// The placement of the first node named `name`: its world position and orientation,
+    /// The placement of the node named `name` (see `node_named`): its world position and orientation,
     /// any scale of it or its parents taken out (a scene modelled in millimetres still
     /// seats a human of its own size). A sheared or mirrored node places nothing.
     pub fn node_world(&self, name: &str) -> Result<IsometryMatrix3<f64>, ExportError> {
@@ -59,19 +54,15 @@ impl Scene {
         })
     }
 
-    /// The world position of the first node named `name` (its origin; any transform).
+    /// The world position of the node named `name` (see `node_named`; its origin, under
+    /// any transform).
     pub fn node_world_position(&self, name: &str) -> Result<[f64; 3], ExportError> {
         let world = self.world_matrix(name)?;
         Ok([world[(0, 3)], world[(1, 3)], world[(2, 3)]])
     }
 
     fn world_matrix(&self, name: &str) -> Result<Matrix4<f64>, ExportError> {
-        let index = self
-            .root
-            .nodes
-            .iter()
-            .position(|n| n.name.as_deref() == Some(name))
-            .ok_or_else(|| ExportError::MissingNode(name.to_string()))?;
+        let index = self.node_named(name)?;
         let mut world = Matrix4::identity();
         let mut cursor = Some(index);
         while let Some(i) = cursor {
@@ -79,6 +70,50 @@ impl Scene {
             cursor = self.parents[i];
         }
         Ok(world)
+    }
+
+    /// The one node named `name` in the scene the human is posed into (the file's default
+    /// scene; every node when it has no scenes): a node of another scene is not there, and
+    /// a name two nodes share places nothing.
+    fn node_named(&self, name: &str) -> Result<usize, ExportError> {
+        let in_scene = self.nodes_in_posed_scene();
+        let named: Vec<usize> = (0..self.root.nodes.len())
+            .filter(|&i| self.root.nodes[i].name.as_deref() == Some(name))
+            .collect();
+        let here: Vec<usize> = named.iter().copied().filter(|&i| in_scene[i]).collect();
+        match here.as_slice() {
+            [index] => Ok(*index),
+            [] if !named.is_empty() => Err(ExportError::Scene(format!(
+                "node {name:?} is in another scene of the file than the one posed into"
+            ))),
+            [] => Err(ExportError::MissingNode(name.to_string())),
+            _ => Err(ExportError::Scene(format!(
+                "{} nodes are named {name:?}; the node to seat or reach for needs a name of its own",
+                here.len()
+            ))),
+        }
+    }
+
+    /// Per node: whether it is in the scene the human is added to (`with_human`).
+    fn nodes_in_posed_scene(&self) -> Vec<bool> {
+        let root = &self.root;
+        let scene = root.scene.map(|s| s.value()).or(if root.scenes.is_empty() {
+            None
+        } else {
+            Some(0)
+        });
+        let Some(scene) = scene.and_then(|s| root.scenes.get(s)) else {
+            return vec![true; root.nodes.len()];
+        };
+        let mut in_scene = vec![false; root.nodes.len()];
+        let mut stack: Vec<usize> = scene.nodes.iter().map(|n| n.value()).collect();
+        while let Some(i) = stack.pop() {
+            if i < in_scene.len() && !in_scene[i] {
+                in_scene[i] = true;
+                stack.extend(root.nodes[i].children.iter().flatten().map(|c| c.value()));
+            }
+        }
+        in_scene
     }
 
     /// Refuses a scene that already has a node named like a joint of a human of `model`
@@ -109,6 +144,51 @@ impl Scene {
         builder.root.scenes[scene].nodes.extend(added.scene_nodes);
         builder.finish()
     }
+}
+
+/// The glTF schema's checks (indices in range, required fields), but for two that
+/// refuse valid files the engine only carries along: an extension it does not read being
+/// required (Blender requires KHR_lights_punctual and KHR_texture_transform), and an
+/// accessor without a bufferView (Draco's, or zeros, which the schema allows).
+fn check_valid(root: &json::Root) -> Result<(), ExportError> {
+    use json::validation::{Error, Validate};
+    let mut problems = Vec::new();
+    root.validate(root, json::Path::new, &mut |path, error| {
+        let path = path().to_string();
+        let carried = (error == Error::Unsupported && path.starts_with("extensionsRequired"))
+            || (error == Error::Missing
+                && path.starts_with("accessors[")
+                && path.ends_with(".bufferView"));
+        if !carried {
+            problems.push(format!("{path}: {error}"));
+        }
+    });
+    match problems.first() {
+        None => Ok(()),
+        Some(first) => Err(ExportError::Scene(format!(
+            "invalid glTF: {first}{}",
+            match problems.len() {
+                1 => String::new(),
+                n => format!(" (and {} more)", n - 1),
+            }
+        ))),
+    }
+}
+
+/// Refuses buffers and images in files beside the .glb: the output, written elsewhere,
+/// would point at files that are not there (embedded `data:` URIs are fine).
+fn check_self_contained(root: &json::Root) -> Result<(), ExportError> {
+    let external = |uri: &Option<String>| uri.as_deref().is_some_and(|u| !u.starts_with("data:"));
+    let buffer = root.buffers.iter().position(|b| external(&b.uri));
+    let image = root.images.iter().position(|i| external(&i.uri));
+    let what = match (buffer, image) {
+        (Some(k), _) => format!("buffer {k}"),
+        (None, Some(k)) => format!("image {k}"),
+        (None, None) => return Ok(()),
+    };
+    Err(ExportError::Scene(format!(
+        "{what} refers to an external file; only self-contained .glb scenes can be extended"
+    )))
 }
 
 /// Per node, its parent. glTF nodes form trees: a node listed as a child twice or a

@@ -455,3 +455,105 @@ fn a_scene_that_already_has_the_humans_node_names_is_refused() {
         .unwrap_err();
     assert!(err.to_string().contains("frame \"right_palm\""), "{err}");
 }
+
+/// The JSON chunk of a .glb, parsed.
+fn json_of_glb(glb: &[u8]) -> serde_json::Value {
+    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    serde_json::from_slice(&glb[20..20 + length]).unwrap()
+}
+
+/// A scene's extensions are written back as they were, and the ones it requires (as
+/// Blender does KHR_lights_punctual and KHR_texture_transform) or an accessor without a
+/// bufferView (Draco's) do not refuse it: pose-scene dropped every extension object (an
+/// emissive strength of 7.5 came back as 1.0, the lights were gone) and refused files
+/// requiring any.
+#[test]
+fn a_scenes_extensions_are_kept() {
+    let input = r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1, 2, 3]}],
+        "extensionsUsed": ["KHR_lights_punctual", "KHR_materials_emissive_strength", "KHR_texture_transform", "VENDOR_thing", "KHR_draco_mesh_compression"],
+        "extensionsRequired": ["KHR_texture_transform", "KHR_draco_mesh_compression"],
+        "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point", "intensity": 40.0}]}, "VENDOR_thing": {"a": [1, 2]}},
+        "nodes": [{"name": "seat", "translation": [0.0, 0.5, 0.0]},
+                  {"name": "target_right_hand", "translation": [-0.3, 0.7, 0.35]},
+                  {"name": "lamp", "extensions": {"KHR_lights_punctual": {"light": 0}, "VENDOR_thing": {"b": true}}},
+                  {"name": "dash", "mesh": 0}],
+        "materials": [{"name": "glow", "emissiveFactor": [1.0, 1.0, 1.0],
+                       "emissiveTexture": {"index": 0, "extensions": {"KHR_texture_transform": {"scale": [2.0, 2.0]}}},
+                       "extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": 7.5}}}],
+        "textures": [{"source": 0}], "images": [{"uri": "data:image/png;base64,AAAA", "mimeType": "image/png"}],
+        "accessors": [{"componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "material": 0,
+                    "extensions": {"KHR_draco_mesh_compression": {"bufferView": 0, "attributes": {"POSITION": 0}}}}]}],
+        "buffers": [{"byteLength": 4}], "bufferViews": [{"buffer": 0, "byteLength": 4}]}"#;
+    let mut glb = glb_of_json(input);
+    // The binary chunk buffer 0 is.
+    glb.extend_from_slice(&4u32.to_le_bytes());
+    glb.extend_from_slice(b"BIN\0");
+    glb.extend_from_slice(&[1, 2, 3, 4]);
+    let total = glb.len() as u32;
+    glb[8..12].copy_from_slice(&total.to_le_bytes());
+    let model = Model::default_model();
+    let scene = Scene::from_glb(&glb).unwrap();
+    let seat = scene.node_world("seat").unwrap();
+    let out = scene
+        .with_human(&HumanExport {
+            placement: seat,
+            ..HumanExport::new(&model, &[model.neutral()])
+        })
+        .unwrap();
+    let before: serde_json::Value = serde_json::from_str(input).unwrap();
+    let after = json_of_glb(&out);
+    for pointer in [
+        "/extensions",
+        "/extensionsRequired",
+        "/nodes/2/extensions",
+        "/materials/0/extensions",
+        "/materials/0/emissiveTexture/extensions",
+        "/meshes/0/primitives/0/extensions",
+    ] {
+        assert_eq!(after.pointer(pointer), before.pointer(pointer), "{pointer}");
+    }
+    assert_eq!(after["extensionsUsed"], before["extensionsUsed"]);
+}
+
+/// Seat and targets are the posed scene's nodes: a `seat` of another scene of the file
+/// seated the human there (7.4 m from its targets), and of two nodes of one name the
+/// first was taken without a word. A buffer in a file beside the .glb is refused: the
+/// output, written elsewhere, pointed at nothing.
+#[test]
+fn seat_and_targets_are_the_posed_scenes_own_nodes() {
+    let two_scenes = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 1, "scenes": [{"nodes": [0]}, {"nodes": [1, 2, 3]}],
+            "nodes": [{"name": "seat", "translation": [5.0, 5.0, 5.0]},
+                      {"name": "seat", "translation": [0.0, 0.5, 0.0]},
+                      {"name": "grip"}, {"name": "grip"}]}"#,
+    );
+    let scene = Scene::from_glb(&two_scenes).unwrap();
+    let seat = scene.node_world("seat").unwrap();
+    assert!((seat.translation.vector - Vector3::new(0.0, 0.5, 0.0)).norm() < 1e-12);
+    let err = scene.node_world_position("grip").unwrap_err();
+    assert!(
+        err.to_string().contains("2 nodes are named \"grip\""),
+        "{err}"
+    );
+    let other = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 1, "scenes": [{"nodes": [0]}, {"nodes": [1]}],
+            "nodes": [{"name": "dash"}, {"name": "seat"}]}"#,
+    );
+    let err = Scene::from_glb(&other)
+        .unwrap()
+        .node_world_position("dash")
+        .unwrap_err();
+    assert!(err.to_string().contains("another scene"), "{err}");
+
+    let external = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+            "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 4}, {"byteLength": 8, "uri": "extra.bin"}]}"#,
+    );
+    let err = Scene::from_glb(&external).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("buffer 1 refers to an external file"),
+        "{err}"
+    );
+}

@@ -14,7 +14,7 @@ use crate::args::PoseSceneArgs;
 use crate::commands::{effector_index, solve_options};
 use crate::error::{CliError, CliResult};
 use crate::export::{
-    check_export_path, check_exportable, export_failed, marked_targets, provenance,
+    check_export_path, check_exportable, export_failed, marked_targets, provenance, same_file,
 };
 use crate::model_source::load_model;
 use crate::output::print_solution;
@@ -24,6 +24,13 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
     check_exportable(&model)?;
     check_export_path("--out", &args.out, Format::Glb, args.force)?;
+    if same_file(&args.out, &args.scene) {
+        // --force replaces an output, not the scene it is made from.
+        return Err(CliError::bad_input(format!(
+            "--out: {} is the --scene file; write the posed scene beside it",
+            args.out.display()
+        )));
+    }
     let bytes = std::fs::read(&args.scene).map_err(|e| {
         CliError::bad_input(format!(
             "--scene: cannot read {}: {e}",
