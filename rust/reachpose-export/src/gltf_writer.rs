@@ -434,6 +434,8 @@ fn add_markers(
             name: Some(name),
             mesh: Some(sphere_mesh),
             translation: Some(position.map(|v| v as f32)),
+            // Hidden where the first posture leaves that hand free (as the animation does).
+            scale: (!export.is_marked(0, e)).then_some([0.0; 3]),
             ..Default::default()
         });
         builder.add_child(root, node);
@@ -474,12 +476,18 @@ fn add_animation(
                             path: json::animation::Property,
                             values: Vec<f32>,
                             width: usize| {
+        // A marker shown or hidden switches at its row; everything else moves between rows.
+        let interpolation = if path == json::animation::Property::Scale {
+            json::animation::Interpolation::Step
+        } else {
+            json::animation::Interpolation::Linear
+        };
         let output = builder.floats(&values, width, None, false);
         samplers.push(json::animation::Sampler {
             extensions: None,
             extras: None,
             input,
-            interpolation: Valid(json::animation::Interpolation::Linear),
+            interpolation: Valid(interpolation),
             output,
         });
         channels.push(json::animation::Channel {
@@ -542,6 +550,13 @@ fn add_animation(
             translations,
             3,
         );
+        if (0..count).any(|k| !export.is_marked(k, *e)) {
+            // Hidden (scale 0) in the rows where that hand is free: no target shown there.
+            let scales = (0..count)
+                .flat_map(|k| [if export.is_marked(k, *e) { 1.0 } else { 0.0 }; 3])
+                .collect();
+            push_channel(builder, *node, json::animation::Property::Scale, scales, 3);
+        }
     }
     builder.root.push(json::Animation {
         extensions: None,

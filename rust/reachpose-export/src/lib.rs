@@ -264,8 +264,13 @@ impl HumanExport<'_> {
         effectors
     }
 
+    /// Whether effector `e` has a target in posture `k` (its marker is shown then only).
+    pub(crate) fn is_marked(&self, k: usize, e: usize) -> bool {
+        self.targets[k].iter().any(|(effector, _)| *effector == e)
+    }
+
     /// Where effector `e`'s marker is in posture `k`: its target, or on the hand when
-    /// that hand is free in this posture.
+    /// that hand is free in this posture (where the marker is hidden).
     pub(crate) fn marker_position(&self, skeleton: &Skeleton, k: usize, e: usize) -> [f64; 3] {
         self.targets[k]
             .iter()

@@ -143,19 +143,37 @@ fn body_prim(export: &HumanExport) -> String {
     )
 }
 
-/// The marker sphere of effector `e`, its position a time sample per posture.
+/// The marker sphere of effector `e`, its position a time sample per posture, invisible
+/// in the postures that leave that hand free.
 fn marker_prim(export: &HumanExport, skeleton: &Skeleton, e: usize) -> String {
-    let positions: Vec<String> = (0..export.postures.len())
+    let count = export.postures.len();
+    let positions: Vec<String> = (0..count)
         .map(|k| tuple(&export.marker_position(skeleton, k, e)))
         .collect();
+    let visibility = if (0..count).all(|k| export.is_marked(k, e)) {
+        String::new()
+    } else {
+        let shown: Vec<String> = (0..count)
+            .map(|k| {
+                let token = if export.is_marked(k, e) {
+                    "inherited"
+                } else {
+                    "invisible"
+                };
+                format!("\"{token}\"")
+            })
+            .collect();
+        held("token visibility", &shown, "        ")
+    };
     format!(
         "    def Sphere \"{}\"\n    {{\n        double radius = {}\n        \
-         color3f[] primvars:displayColor = [{}]\n{}        \
+         color3f[] primvars:displayColor = [{}]\n{}{}        \
          uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n\n",
         crate::marker_name(&export.model.effectors()[e].name),
         crate::MARKER_RADIUS,
         tuple(&crate::MARKER_COLOR),
         held("double3 xformOp:translate", &positions, "        "),
+        visibility,
     )
 }
 

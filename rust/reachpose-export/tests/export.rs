@@ -557,3 +557,60 @@ fn seat_and_targets_are_the_posed_scenes_own_nodes() {
         "{err}"
     );
 }
+
+/// A batch row that leaves a hand free hides that hand's marker there (glTF: scale 0,
+/// switched by a STEP channel; USD: invisible): it sat on the hanging hand, a red target
+/// where there was none.
+#[test]
+fn a_free_hands_marker_is_hidden_in_its_rows() {
+    let model = Model::default_model();
+    let (postures, mut targets) = paper_postures(&model);
+    targets[0].retain(|(effector, _)| *effector != 0); // row 0: the right hand free
+    let export = HumanExport {
+        targets: &targets,
+        ..HumanExport::new(&model, &postures)
+    };
+    let bytes = glb(&export).unwrap();
+    let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = gltf.blob.as_deref().unwrap();
+    let marker = gltf
+        .document
+        .nodes()
+        .find(|n| n.name() == Some("target_right_hand"))
+        .unwrap();
+    assert_eq!(
+        marker.transform().decomposed().2,
+        [0.0; 3],
+        "hidden in row 0"
+    );
+    let other = gltf
+        .document
+        .nodes()
+        .find(|n| n.name() == Some("target_left_hand"))
+        .unwrap();
+    assert_eq!(other.transform().decomposed().2, [1.0; 3]);
+    let animation = gltf.document.animations().next().unwrap();
+    let scales: Vec<gltf::animation::Channel> = animation
+        .channels()
+        .filter(|c| c.target().property() == gltf::animation::Property::Scale)
+        .collect();
+    assert_eq!(scales.len(), 1, "only the marker that is ever hidden");
+    assert_eq!(scales[0].target().node().index(), marker.index());
+    assert_eq!(
+        scales[0].sampler().interpolation(),
+        gltf::animation::Interpolation::Step
+    );
+    match scales[0].reader(|_| Some(blob)).read_outputs().unwrap() {
+        gltf::animation::util::ReadOutputs::Scales(s) => {
+            assert_eq!(s.collect::<Vec<_>>(), vec![[0.0; 3], [1.0; 3], [1.0; 3]]);
+        }
+        _ => panic!("not scales"),
+    }
+    let text = usd(&export).unwrap();
+    assert!(
+        text.contains("token visibility = \"invisible\"")
+            && text.contains("1: \"inherited\"")
+            && text.matches("token visibility").count() == 2,
+        "one marker with visibility, its default and its samples"
+    );
+}
