@@ -45,6 +45,9 @@ pub enum ExportError {
     Scene(String),
     #[error("the scene has no node named {0:?}")]
     MissingNode(String),
+    /// A node name that does not pick one node of the scene posed into.
+    #[error("{0}")]
+    NodeLookup(String),
     #[error(
         "node {node:?} is sheared or mirrored; a seat must be placed by a rotation and a translation (and any scale)"
     )]
@@ -269,13 +272,22 @@ impl HumanExport<'_> {
         self.targets[k].iter().any(|(effector, _)| *effector == e)
     }
 
-    /// Where effector `e`'s marker is in posture `k`: its target, or on the hand when
-    /// that hand is free in this posture (where the marker is hidden).
+    /// Where effector `e`'s marker is in posture `k`: its target; in a posture that
+    /// leaves that hand free (where the marker is hidden), the target of the nearest
+    /// earlier posture that has one, else of the nearest later one, so that the marker
+    /// does not slide between rows toward a hand no target is for; the hand itself when
+    /// no posture targets it.
     pub(crate) fn marker_position(&self, skeleton: &Skeleton, k: usize, e: usize) -> [f64; 3] {
-        self.targets[k]
-            .iter()
-            .find(|(effector, _)| *effector == e)
-            .map(|(_, p)| *p)
+        let target_in = |row: usize| {
+            self.targets[row]
+                .iter()
+                .find(|(effector, _)| *effector == e)
+                .map(|(_, p)| *p)
+        };
+        (0..=k)
+            .rev()
+            .chain(k + 1..self.targets.len())
+            .find_map(target_in)
             .unwrap_or_else(|| {
                 let joint = skeleton.joints.len() - self.model.effector_count() + e;
                 skeleton.world[k][joint].translation.vector.into()

@@ -83,26 +83,35 @@ impl Scene {
         let here: Vec<usize> = named.iter().copied().filter(|&i| in_scene[i]).collect();
         match here.as_slice() {
             [index] => Ok(*index),
-            [] if !named.is_empty() => Err(ExportError::Scene(format!(
-                "node {name:?} is in another scene of the file than the one posed into"
+            [] if !named.is_empty() => Err(ExportError::NodeLookup(format!(
+                "node {name:?} is not in the scene the human is posed into{}",
+                self.posed_scene()
+                    .map_or(String::new(), |s| format!(" (scene {s})"))
             ))),
             [] => Err(ExportError::MissingNode(name.to_string())),
-            _ => Err(ExportError::Scene(format!(
+            _ => Err(ExportError::NodeLookup(format!(
                 "{} nodes are named {name:?}; the node to seat or reach for needs a name of its own",
                 here.len()
             ))),
         }
     }
 
-    /// Per node: whether it is in the scene the human is added to (`with_human`).
+    /// The scene the human is added to (`with_human`): the default one, else the first;
+    /// None when the file has no scenes.
+    fn posed_scene(&self) -> Option<usize> {
+        let root = &self.root;
+        match root.scene {
+            Some(scene) => Some(scene.value()),
+            None if !root.scenes.is_empty() => Some(0),
+            None => None,
+        }
+    }
+
+    /// Per node: whether it is in the scene the human is added to (every node when the
+    /// file has no scenes).
     fn nodes_in_posed_scene(&self) -> Vec<bool> {
         let root = &self.root;
-        let scene = root.scene.map(|s| s.value()).or(if root.scenes.is_empty() {
-            None
-        } else {
-            Some(0)
-        });
-        let Some(scene) = scene.and_then(|s| root.scenes.get(s)) else {
+        let Some(scene) = self.posed_scene().and_then(|s| root.scenes.get(s)) else {
             return vec![true; root.nodes.len()];
         };
         let mut in_scene = vec![false; root.nodes.len()];
@@ -148,8 +157,9 @@ impl Scene {
 
 /// The glTF schema's checks (indices in range, required fields), but for two that
 /// refuse valid files the engine only carries along: an extension it does not read being
-/// required (Blender requires KHR_lights_punctual and KHR_texture_transform), and an
-/// accessor without a bufferView (Draco's, or zeros, which the schema allows).
+/// required (Blender requires KHR_lights_punctual and KHR_texture_transform), an
+/// accessor without a bufferView (Draco's, or zeros, which the schema allows) and a
+/// texture whose image only an extension gives (EXT_texture_webp, KHR_texture_basisu).
 fn check_valid(root: &json::Root) -> Result<(), ExportError> {
     use json::validation::{Error, Validate};
     let mut problems = Vec::new();
@@ -157,8 +167,8 @@ fn check_valid(root: &json::Root) -> Result<(), ExportError> {
         let path = path().to_string();
         let carried = (error == Error::Unsupported && path.starts_with("extensionsRequired"))
             || (error == Error::Missing
-                && path.starts_with("accessors[")
-                && path.ends_with(".bufferView"));
+                && ((path.starts_with("accessors[") && path.ends_with(".bufferView"))
+                    || (path.starts_with("textures[") && path.ends_with(".source"))));
         if !carried {
             problems.push(format!("{path}: {error}"));
         }
@@ -178,6 +188,14 @@ fn check_valid(root: &json::Root) -> Result<(), ExportError> {
 /// Refuses buffers and images in files beside the .glb: the output, written elsewhere,
 /// would point at files that are not there (embedded `data:` URIs are fine).
 fn check_self_contained(root: &json::Root) -> Result<(), ExportError> {
+    if root.buffers.first().is_some_and(|b| b.uri.is_some()) {
+        // The human's data goes into the binary chunk, which buffer 0 must be.
+        return Err(ExportError::Scene(
+            "buffer 0 is not the .glb's binary chunk (it has a uri); only self-contained .glb \
+             scenes can be extended"
+                .into(),
+        ));
+    }
     let external = |uri: &Option<String>| uri.as_deref().is_some_and(|u| !u.starts_with("data:"));
     let buffer = root.buffers.iter().position(|b| external(&b.uri));
     let image = root.images.iter().position(|i| external(&i.uri));

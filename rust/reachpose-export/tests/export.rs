@@ -544,7 +544,12 @@ fn seat_and_targets_are_the_posed_scenes_own_nodes() {
         .unwrap()
         .node_world_position("dash")
         .unwrap_err();
-    assert!(err.to_string().contains("another scene"), "{err}");
+    assert!(
+        err.to_string()
+            .contains("\"dash\" is not in the scene the human is posed into (scene 1)"),
+        "{err}"
+    );
+    assert!(!err.to_string().contains("not a readable"), "{err}");
 
     let external = glb_of_json(
         r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
@@ -556,6 +561,27 @@ fn seat_and_targets_are_the_posed_scenes_own_nodes() {
             .contains("buffer 1 refers to an external file"),
         "{err}"
     );
+    // Buffer 0 is the binary chunk the human's data is appended to: a data: uri there
+    // (valid glTF) made an output whose buffer 0 declared the chunk's length for 36 bytes.
+    let data_uri = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+            "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 3, "uri": "data:application/octet-stream;base64,AAAA"}]}"#,
+    );
+    let err = Scene::from_glb(&data_uri).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("buffer 0 is not the .glb's binary chunk"),
+        "{err}"
+    );
+    // A texture whose image only an extension gives (EXT_texture_webp without a fallback)
+    // is valid glTF, and read.
+    let webp = glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+            "nodes": [{"name": "seat"}], "extensionsUsed": ["EXT_texture_webp"], "extensionsRequired": ["EXT_texture_webp"],
+            "textures": [{"extensions": {"EXT_texture_webp": {"source": 0}}}],
+            "images": [{"uri": "data:image/webp;base64,AAAA", "mimeType": "image/webp"}]}"#,
+    );
+    assert!(Scene::from_glb(&webp).is_ok());
 }
 
 /// A batch row that leaves a hand free hides that hand's marker there (glTF: scale 0,
@@ -605,6 +631,24 @@ fn a_free_hands_marker_is_hidden_in_its_rows() {
             assert_eq!(s.collect::<Vec<_>>(), vec![[0.0; 3], [1.0; 3], [1.0; 3]]);
         }
         _ => panic!("not scales"),
+    }
+    // Where hidden, it waits at the next row's target: it does not slide from the hanging
+    // hand to the target between the rows.
+    let translation = animation
+        .channels()
+        .find(|c| {
+            c.target().node().index() == marker.index()
+                && c.target().property() == gltf::animation::Property::Translation
+        })
+        .unwrap();
+    match translation.reader(|_| Some(blob)).read_outputs().unwrap() {
+        gltf::animation::util::ReadOutputs::Translations(t) => {
+            let t: Vec<[f32; 3]> = t.collect();
+            assert_eq!(t[0], t[1], "row 0 (free) holds row 1's target");
+            let target = targets[1].iter().find(|(e, _)| *e == 0).unwrap().1;
+            assert!((t[1][0] as f64 - target[0]).abs() < 1e-6);
+        }
+        _ => panic!("not translations"),
     }
     let text = usd(&export).unwrap();
     assert!(
