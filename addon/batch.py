@@ -171,7 +171,15 @@ def gltf_resources(scene: Path) -> list[Path]:
         document = json.loads(scene.read_text(encoding="utf-8-sig"))
     except (OSError, ValueError):
         return []  # the worker's import says what is wrong with it
-    uris = [item.get("uri") for key in ("buffers", "images") for item in document.get(key, [])]
+    if not isinstance(document, dict):
+        return []
+    uris = [
+        item.get("uri")
+        for key in ("buffers", "images")
+        if isinstance(document.get(key), list)
+        for item in document[key]
+        if isinstance(item, dict)
+    ]
     return [
         scene.parent / urllib.parse.unquote(uri)
         for uri in uris

@@ -150,7 +150,7 @@ def read_tasks(path: Path) -> list[Task]:
 
     tasks: list[Task] = []
     seen_stems: dict[str, str] = {}
-    repeated: list[Task] = []
+    restemmed: list[Task] = []
     while True:
         line_no = reader.line_num + 1  # where this row starts
         try:
@@ -172,29 +172,28 @@ def read_tasks(path: Path) -> list[Task]:
             index, name or f"row_{line_no}", _stem(name or f"row_{line_no}"), row
         )
         tasks.append(task)
-        # Every row's files are its own, a refused row's record too (else a row refused for
-        # its cells and a good one of the same name shared a record, and --resume read
-        # the good one's answer as the refused row's).
-        if task.stem in seen_stems:
-            task.error = f"line {line_no}: task name {task.name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
-            task.stem = f"{task.stem}__line{line_no}"
-            repeated.append(task)
-            continue
-        seen_stems[task.stem] = task.name
+        # A refused row's record gets a stem of its own (below) and claims no name: a good
+        # row of that name is not refused for it, nor do their records mix (--resume read
+        # a good row's answer as a refused row's when they shared a stem).
         if len(cells) > len(header):
             task.error = f"line {line_no}: {len(cells)} cells for {len(header)} columns"
-            continue
-        if not name:
+        elif not name:
             task.error = f"line {line_no}: no task name"
+        elif task.stem in seen_stems:
+            task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
+        if task.error:
+            task.stem = f"{task.stem}__line{line_no}"
+            restemmed.append(task)
             continue
+        seen_stems[task.stem] = name
         task.error = _parse_hands(task, line_no)
     if not tasks:
         raise TableError(f"tasks file {path} has a header but no tasks")
-    # A repeated name's record goes under a stem no other task has (a task may be named
+    # A refused row's record goes under a stem no other task has (a task may be named
     # like it: 'x', 'x', 'x__line3'), so neither run nor --resume mixes their files.
-    repeats = {id(t) for t in repeated}
-    taken = {t.stem for t in tasks if id(t) not in repeats}
-    for task in repeated:
+    moved = {id(t) for t in restemmed}
+    taken = {t.stem for t in tasks if id(t) not in moved}
+    for task in restemmed:
         while task.stem in taken:
             task.stem += "_"
         taken.add(task.stem)

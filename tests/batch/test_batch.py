@@ -842,7 +842,8 @@ def test_a_repeated_name_never_takes_another_tasks_file_name(tmp_path):
     _, tasks = _read(tmp_path, "name,rx,ry,rz\n,0,0,0\ny,0,0,0,9\ny,0,0,0\nrow_2,0,0,0\n")
     stems = [t.stem for t in tasks]
     assert len(set(stems)) == len(stems), stems
-    assert all(t.error for t in tasks), [t.error for t in tasks]
+    # ...and the refused rows claim no name: the good 'y' and 'row_2' are answered.
+    assert [bool(t.error) for t in tasks] == [True, True, False, False], [t.error for t in tasks]
 
 
 def test_line_breaks_are_the_csv_modules(tmp_path):
@@ -1093,6 +1094,10 @@ def test_a_gltf_scenes_buffers_are_part_of_the_fingerprint(tmp_path):
     before = batch_module.fingerprint(args)
     (tmp_path / "scene data.bin").write_bytes(b"\0\0\0\1")
     assert batch_module.fingerprint(args) != before
+    # A .gltf that parses but is no glTF is the worker's to refuse (the driver crashed).
+    for odd in ('{"buffers": null}', '[1, 2]', '{"images": [1]}'):
+        scene.write_text(odd)
+        assert batch_module.fingerprint(args)["scene"]["sha256"]
 
 
 def test_an_interrupted_batch_says_once_what_it_did_not_run(tmp_path):
