@@ -94,6 +94,9 @@ class Session:
         self.properties = importlib.import_module(f"{ADDON_MODULE}.properties")
         self.solving = importlib.import_module(f"{ADDON_MODULE}.solving")
         self._load_scene(config["scene"])
+        # Blender units to the metre in the loaded scene (its Unit Scale): the spheres,
+        # the camera's clipping and fit are sized by it, as add_human sizes the human.
+        self.per_metre = self.rigmod.units_per_metre()
         self.scene = bpy.context.scene
         # Target names are looked up among the scene file's own objects only, never the
         # batch's (its rig and target empties, spheres, camera), which move per task.
@@ -203,7 +206,7 @@ class Session:
         mesh = bpy.data.meshes.new(f"reachpose_batch.target.{hand}")
         bm = bmesh.new()
         bmesh.ops.create_uvsphere(
-            bm, u_segments=16, v_segments=8, radius=SPHERE_RADIUS * self.rigmod.units_per_metre()
+            bm, u_segments=16, v_segments=8, radius=SPHERE_RADIUS * self.per_metre
         )
         bm.to_mesh(mesh)
         bm.free()
@@ -238,9 +241,8 @@ class Session:
         look = Vector(self.frames.model_point_to_world(m, view["look"]))
         data = bpy.data.cameras.new("reachpose_batch.camera")
         data.lens = view["lens"]
-        per_metre = self.rigmod.units_per_metre()
         # Blender's camera defaults (0.1 to 1000 units), in metres.
-        data.clip_start, data.clip_end = 0.1 * per_metre, 1000.0 * per_metre
+        data.clip_start, data.clip_end = 0.1 * self.per_metre, 1000.0 * self.per_metre
         camera = bpy.data.objects.new("reachpose_batch.camera", data)
         scene.collection.objects.link(camera)
         camera.location = eye
@@ -273,8 +275,7 @@ class Session:
                 points.append(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
             finally:
                 evaluated.to_mesh_clear()
-        per_metre = self.rigmod.units_per_metre()
-        corners = SPHERE_RADIUS * per_metre * np.array(
+        corners = SPHERE_RADIUS * self.per_metre * np.array(
             [[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float
         )
         for sphere in self.spheres.values():
@@ -285,7 +286,7 @@ class Session:
         w, h = self.config["size"]
         location, distance = bt.camera_fit(
             np.concatenate(points), camera.matrix_world, camera.data.sensor_width, camera.data.lens, w, h,
-            nearest=0.5 * per_metre,
+            nearest=0.5 * self.per_metre,
         )
         from mathutils import Vector
 

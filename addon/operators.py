@@ -141,6 +141,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.report({'ERROR'}, str(err))
             return False
         self.original_frame = scene.frame_current
+        self.keyed = solving.keyed(self.rig, self.job)  # what is keyed, and where
         self.frames = list(range(self.frame_start, self.frame_end + 1))
         self.done = 0
         self.q = None
@@ -154,8 +155,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         if self.done > 0:
             # The bake owns its range on the channels it keys: subframe keys there from
             # before would pull the motion between its frames.
-            keyed, paths = solving.keyed(self.rig, self.job)
-            rigmod.remove_keys_between(keyed, paths, frame - 1, frame)
+            rigmod.remove_keys_between(*self.keyed, frame - 1, frame)
         solving.key(self.rig, self.job, frame)
         self.q = outcome.q
         if not outcome.reached:

@@ -162,20 +162,24 @@ def check_model(preset: Preset, model) -> None:
 def check_bones(preset: Preset, target) -> None:
     if target is None or target.type != 'ARMATURE':
         raise RetargetError(f"retarget: {getattr(target, 'name', None)!r} is not an armature")
-    for bone in preset.bones():
-        if bone not in target.data.bones:
-            fitting = [name for name in preset_names() if name != preset.name and _has_bones(name, target)]
-            hint = f"; preset {' or '.join(fitting)} names this rig's bones" if fitting else ""
-            raise RetargetError(f"target rig '{target.name}' has no bone '{bone}' (named by preset {preset.name}){hint}")
+    bone = _missing_bone(preset, target)
+    if bone is not None:
+        fitting = [name for name in preset_names() if name != preset.name and _fits(name, target)]
+        hint = f"; preset {' or '.join(fitting)} names this rig's bones" if fitting else ""
+        raise RetargetError(f"target rig '{target.name}' has no bone '{bone}' (named by preset {preset.name}){hint}")
 
 
-def _has_bones(preset_name: str, target) -> bool:
-    """Whether every bone the shipped preset `preset_name` names is in `target`."""
+def _missing_bone(preset: Preset, target) -> str | None:
+    """The first bone `preset` names that `target` lacks, or None."""
+    return next((bone for bone in preset.bones() if bone not in target.data.bones), None)
+
+
+def _fits(preset_name: str, target) -> bool:
+    """Whether `target` has every bone the shipped preset `preset_name` names."""
     try:
-        preset = load_preset(preset_name)
+        return _missing_bone(load_preset(preset_name), target) is None
     except RetargetError:
         return False
-    return all(bone in target.data.bones for bone in preset.bones())
 
 
 # --- the mapping (numpy) ----------------------------------------------------------------
@@ -442,16 +446,19 @@ def apply_pose(target, preset: Preset, model, q) -> None:
     target[TARGET_Q_PROPERTY] = [float(v) for v in q]
 
 
+def _keyed_channels(preset: Preset) -> dict[str, str]:
+    """Bone -> the rotation property key_pose keys on it (its preset's rotation mode)."""
+    return {m.bone: rotation.data_path(m.rotation_mode) for m in preset.dofs}
+
+
 def keyed_paths(target, preset: Preset) -> set[str]:
     """The F-curve data paths key_pose keys on the target."""
-    modes = {m.bone: m.rotation_mode for m in preset.dofs}
-    return {rotation.bone_path(bone, rotation.data_path(mode)) for bone, mode in modes.items()}
+    return {rotation.bone_path(bone, prop) for bone, prop in _keyed_channels(preset).items()}
 
 
 def key_pose(target, preset: Preset, frame: float) -> None:
-    modes = {m.bone: m.rotation_mode for m in preset.dofs}
-    for bone, mode in modes.items():
-        target.pose.bones[bone].keyframe_insert(rotation.data_path(mode), frame=frame, group=bone)
+    for bone, prop in _keyed_channels(preset).items():
+        target.pose.bones[bone].keyframe_insert(prop, frame=frame, group=bone)
 
 
 def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:

@@ -403,14 +403,17 @@ def constrained_bones(rig) -> list[str]:
     ]
 
 
-def keyed_paths(rig, specs) -> set[str]:
-    """The F-curve data paths key_pose keys (location and the rotation of each posed bone,
-    in its rotation mode)."""
-    paths = set()
+def _keyed_channels(rig, specs):
+    """(pose bone, property) of every channel key_pose keys: each posed bone's location
+    and its rotation in its rotation mode."""
     for pose_bone in posed_bones(rig, specs):
-        paths.add(rotation.bone_path(pose_bone.name, "location"))
-        paths.add(rotation.bone_path(pose_bone.name, rotation.data_path(pose_bone.rotation_mode)))
-    return paths
+        yield pose_bone, "location"
+        yield pose_bone, rotation.data_path(pose_bone.rotation_mode)
+
+
+def keyed_paths(rig, specs) -> set[str]:
+    """The F-curve data paths key_pose keys."""
+    return {rotation.bone_path(pose_bone.name, prop) for pose_bone, prop in _keyed_channels(rig, specs)}
 
 
 def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
@@ -435,6 +438,5 @@ def remove_keys_between(obj, paths: set[str], after: float, before: float) -> No
 def key_pose(rig, specs, frame: float) -> None:
     """Keys the posed bones' location and rotation (in each bone's rotation mode) on
     `frame` (a subframe too)."""
-    for pose_bone in posed_bones(rig, specs):
-        pose_bone.keyframe_insert("location", frame=frame, group=pose_bone.name)
-        pose_bone.keyframe_insert(rotation.data_path(pose_bone.rotation_mode), frame=frame, group=pose_bone.name)
+    for pose_bone, prop in _keyed_channels(rig, specs):
+        pose_bone.keyframe_insert(prop, frame=frame, group=pose_bone.name)

@@ -29,7 +29,7 @@ class Outcome:
     status: str
     q: np.ndarray
     errors: dict[str, float] = field(default_factory=dict)
-    """Per effector: the world distance from the posed hand bone's tail to its target."""
+    """Per effector: the world distance (m) from the hand to its target (see posed_misses)."""
     message: str | None = None
     objective: float = float("nan")
     off_target: bool = False
@@ -72,20 +72,18 @@ def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, floa
     bpy.context.view_layer.update()
     tails = rigmod.effector_tails(rig, rig_data.specs)
     matrix = rigmod.model_frame_matrix(rig)
+    per_metre = rigmod.units_per_metre()
     solved, measured, off, moved = {}, {}, [], []
     for name, target in targets.items():
         reached = np.asarray(solution.reached[name], dtype=np.float64)
         miss = reached - np.asarray(target, dtype=np.float64)
-        solved[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss)))
+        solved[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss))) / per_metre
         empty = np.array(rigmod.target_empty(rig, name).matrix_world.translation)
-        measured[name] = float(np.linalg.norm(tails[name] - empty))
+        measured[name] = float(np.linalg.norm(tails[name] - empty)) / per_metre
         if np.linalg.norm(frames.world_point_to_model(matrix, tails[name]) - reached) > OFF_POSTURE:
             off.append(name)
         if np.linalg.norm(frames.world_point_to_model(matrix, empty) - target) > OFF_POSTURE:
             moved.append(name)
-    per_metre = rigmod.units_per_metre()
-    solved = {name: miss / per_metre for name, miss in solved.items()}
-    measured = {name: miss / per_metre for name, miss in measured.items()}
     if not off and not moved:
         return solved, None
     causes = []

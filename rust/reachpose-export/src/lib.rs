@@ -267,9 +267,17 @@ impl HumanExport<'_> {
         effectors
     }
 
+    /// Effector `e`'s target in posture `k`, if it has one there.
+    fn target_of(&self, k: usize, e: usize) -> Option<[f64; 3]> {
+        self.targets[k]
+            .iter()
+            .find(|(effector, _)| *effector == e)
+            .map(|(_, p)| *p)
+    }
+
     /// Whether effector `e` has a target in posture `k` (its marker is shown then only).
     pub(crate) fn is_marked(&self, k: usize, e: usize) -> bool {
-        self.targets[k].iter().any(|(effector, _)| *effector == e)
+        self.target_of(k, e).is_some()
     }
 
     /// Where effector `e`'s marker is in posture `k`: its target; in a posture that
@@ -278,16 +286,10 @@ impl HumanExport<'_> {
     /// does not slide between rows toward a hand no target is for; the hand itself when
     /// no posture targets it.
     pub(crate) fn marker_position(&self, skeleton: &Skeleton, k: usize, e: usize) -> [f64; 3] {
-        let target_in = |row: usize| {
-            self.targets[row]
-                .iter()
-                .find(|(effector, _)| *effector == e)
-                .map(|(_, p)| *p)
-        };
         (0..=k)
             .rev()
             .chain(k + 1..self.targets.len())
-            .find_map(target_in)
+            .find_map(|row| self.target_of(row, e))
             .unwrap_or_else(|| {
                 let joint = skeleton.joints.len() - self.model.effector_count() + e;
                 skeleton.world[k][joint].translation.vector.into()
