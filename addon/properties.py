@@ -24,6 +24,9 @@ EFFECTOR_PROPERTY = "reachpose_effector"
 """Custom property on a bone that ends at an end-effector: the effector's name."""
 FRAME_PROPERTY = "reachpose_frame"
 """Custom property on every bone that follows a model frame: the frame's name."""
+OFFSET_PROPERTY = "reachpose_offset"
+"""Custom property on a bone spanning a frame's fixed offset (parent origin to joint, moving
+with the parent): the name of the frame whose joint it leads to."""
 
 
 def _is_empty(_self, obj) -> bool:

@@ -16,7 +16,7 @@ from mathutils import Matrix, Vector
 import reachpose
 
 from . import frames, naming, rotation, skeleton
-from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
+from .properties import EFFECTOR_PROPERTY, FRAME_PROPERTY, MODEL_PROPERTY, OFFSET_PROPERTY, Q_PROPERTY, TARGET_PROPERTIES
 
 TARGET_SIZE = 0.03
 """Display size (m; scene units per units_per_metre) of the target empties' spheres."""
@@ -173,6 +173,8 @@ def _make_bones(context, rig, model, specs) -> None:
         pose_bone.rotation_mode = 'QUATERNION'
         if spec.frame is not None:
             bone[FRAME_PROPERTY] = model.frame_names[spec.frame]
+        if spec.offset_of is not None:
+            bone[OFFSET_PROPERTY] = model.frame_names[spec.offset_of]
         if spec.effector is not None:
             bone[EFFECTOR_PROPERTY] = spec.effector
             pose_bone[EFFECTOR_PROPERTY] = spec.effector

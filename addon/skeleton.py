@@ -1,15 +1,22 @@
 """The rig's skeleton derived from a reachpose model, and its poses: numpy only, no bpy.
 
-One bone per body segment. A segment is the link from a frame's parent origin to the
-frame's own origin; in Denavit-Hartenberg chains it is rigid in that frame, so the bone
-moves exactly as the frame does. Frames whose link has zero length (the extra axes of
-a multi-axis joint) get no bone of their own: their motion reaches the next segment's
-frame through forward kinematics. All positions come from ``frame_transforms(neutral)``:
-the model is the one source of the body.
+One bone per body segment, as ``Model.body_mesh()`` has one capsule per segment. A
+frame's segment runs from its joint (the origin of ``T_world(parent) * fixed``, on the
+joint's axis) to the frame's own origin; the Denavit-Hartenberg link between them is
+rigid in the frame, so the bone moves exactly as the frame does. A jointed frame whose
+``fixed`` offset moves its joint off the parent's origin (the sternoclavicular joint,
+set off from the spine top) has a second segment, the offset from the parent's origin
+to the joint, rigid in the parent: a bone of its own moving with the parent (one bone
+for both would turn about the joint and swing its head off the parent's origin).
+Frames whose link has zero length (the extra axes of a multi-axis joint) get no bone of
+their own: their motion reaches the next segment's frame through forward kinematics.
+All positions come from ``frame_transforms(neutral)``: the model is the one source of
+the body.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +45,9 @@ class BoneSpec:
     roll_axis: npt.NDArray[np.float64]
     """Armature-space direction the bone's z axis is turned towards."""
     effector: str | None
+    offset_of: int | None = None
+    """For an offset bone: the frame whose joint it leads to (it moves with that frame's
+    parent, ``frame``)."""
 
 
 def bone_specs(model) -> list[BoneSpec]:
@@ -51,18 +61,54 @@ def bone_specs(model) -> list[BoneSpec]:
         i = model.frame_names.index(frame)
         effectors_of_frame.setdefault(i, []).append((name, (world[i] @ np.append(point, 1.0))[:3]))
     skinned = {int(f) for f in np.unique(model.body_mesh()["vertex_frames"]) if f >= 0}
+    fixed = [np.array(frame.get("fixed", np.eye(4)), dtype=np.float64) for frame in json.loads(model.to_json())["frames"]]
 
     root_head = frames.point_model_to_rig([0.0, -_ROOT_LENGTH, 0.0])
     specs = [BoneSpec(naming.ROOT_BONE, None, None, root_head, np.zeros(3), np.array([0.0, -1.0, 0.0]), None)]
     bone_of_frame: dict[int, str] = {}
+
+    def nearest_bone(frame: int | None) -> str:
+        while frame is not None:
+            if frame in bone_of_frame:
+                return bone_of_frame[frame]
+            frame = parents[frame]
+        return naming.ROOT_BONE
+
+    def taken() -> set[str]:
+        return {spec.name for spec in specs}
+
     for i, name in enumerate(model.frame_names):
         parent = parents[i]
-        head = origins[parent] if parent is not None else np.zeros(3)
+        parent_world = world[parent] if parent is not None else np.eye(4)
+        start = parent_world[:3, 3]
+        joint = (parent_world @ fixed[i][:, 3])[:3]
+        # A jointless frame is rigid in its parent: one bone from the parent's origin.
+        head = joint if model.frame_dofs[i] is not None else start
         effectors = effectors_of_frame.get(i, [])
         effector = effectors[0] if effectors else None
         tail = effector[1] if effector else origins[i]
         has_segment = np.linalg.norm(tail - head) > _MIN_SEGMENT
-        if not has_segment and i not in skinned and effector is None:
+        has_bone = has_segment or i in skinned or effector is not None
+        parent_bone = nearest_bone(parent)
+        if np.linalg.norm(head - start) > _MIN_SEGMENT:
+            # A frame with no link of its own lends the offset its name (m50's clavicle
+            # protraction), so rigs saved before offsets had bones of their own still pose.
+            offset_bone = naming.free_bone_name(name + "_offset" if has_bone else name, taken())
+            specs.append(
+                BoneSpec(
+                    name=offset_bone,
+                    frame=parent,
+                    parent=parent_bone,
+                    head=frames.point_model_to_rig(start),
+                    tail=frames.point_model_to_rig(joint),
+                    roll_axis=frames.point_model_to_rig(parent_world[:3, 0]),
+                    effector=None,
+                    offset_of=i,
+                )
+            )
+            # This frame's bone, or its children's if it has none, hangs from the offset.
+            parent_bone = bone_of_frame[i] = offset_bone
+        if not has_bone:
             continue
         if not has_segment and effector is not None:
             # An effector on a frame with no link of its own: the bone's tail is the
@@ -71,14 +117,7 @@ def bone_specs(model) -> list[BoneSpec]:
             head = tail - _STUB_LENGTH * world[i, :3, 1]
         elif not has_segment:
             tail = head + _STUB_LENGTH * world[i, :3, 1]
-        parent_bone = naming.ROOT_BONE
-        ancestor = parent
-        while ancestor is not None:
-            if ancestor in bone_of_frame:
-                parent_bone = bone_of_frame[ancestor]
-                break
-            ancestor = parents[ancestor]
-        bone = naming.free_bone_name(name, {spec.name for spec in specs})
+        bone = naming.free_bone_name(name, taken())
         bone_of_frame[i] = bone
         specs.append(
             BoneSpec(
@@ -96,7 +135,7 @@ def bone_specs(model) -> list[BoneSpec]:
         for extra, point in effectors[1:]:
             specs.append(
                 BoneSpec(
-                    name=naming.free_bone_name(extra, {spec.name for spec in specs}),
+                    name=naming.free_bone_name(extra, taken()),
                     frame=i,
                     parent=bone,
                     head=frames.point_model_to_rig(point - _STUB_LENGTH * world[i, :3, 1]),
@@ -112,7 +151,7 @@ def frame_of_vertex_group(model, specs: list[BoneSpec]) -> dict[int, str]:
     """Body-mesh vertex frame (-1 = frame 0) -> the bone that skins it."""
     out = {-1: naming.ROOT_BONE}
     for spec in specs:
-        if spec.frame is not None:
+        if spec.frame is not None and spec.offset_of is None:
             out.setdefault(spec.frame, spec.name)  # the frame's own bone, not an effector's stub
     return out
 

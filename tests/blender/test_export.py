@@ -31,13 +31,16 @@ posed = {{pb.name: list(rig.matrix_world @ pb.head) for pb in rig.pose.bones}}
 rest = {{b.name: list(rig.matrix_world @ b.head_local) for b in rig.data.bones}}
 model = session.model_of(rig)
 neutral = model.frame_transforms(model.neutral)
-# The rest heads are the model's neutral frame origins (a parent frame's origin heads each bone).
+# The rest heads are the model's neutral frame origins: a frame's parent's origin heads its
+# bone (m50's joints sit on their parents' origins), and an offset bone (the clavicle's,
+# moving with the spine) starts at the origin of the frame it moves with.
 from mathutils import Vector
 for b in rig.data.bones:
     frame = b.get("reachpose_frame")
     if frame:
-        parent = model.frame_parents[model.frame_names.index(frame)]
-        x, y, z = neutral[parent, :3, 3] if parent is not None else (0.0, 0.0, 0.0)
+        i = model.frame_names.index(frame)
+        start = i if "reachpose_offset" in b else model.frame_parents[i]
+        x, y, z = neutral[start, :3, 3] if start is not None else (0.0, 0.0, 0.0)
         assert (b.head_local - Vector((x, -z, y))).length < 1e-6, b.name
 selected = [o.name for o in bpy.context.view_layer.objects if o.select_get()]
 result = bpy.ops.reachpose.{op}(filepath={path!r})

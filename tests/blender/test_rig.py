@@ -17,9 +17,10 @@ def test_add_human_builds_the_rig_from_the_model(run_blender):
         neutral = model.frame_transforms(model.neutral)
         origins = {name: neutral[i, :3, 3] for i, name in enumerate(model.frame_names)}
         assert rig.type == 'ARMATURE' and rig.reachpose.is_rig
-        # Rest pose = neutral: every frame-following bone ends at its frame's neutral origin.
+        # Rest pose = neutral: every frame-following bone ends at its frame's neutral origin,
+        # an offset bone (the clavicle's) at the joint it leads to, here that frame's origin.
         for bone in rig.data.bones:
-            frame = bone.get("reachpose_frame")
+            frame = bone.get("reachpose_offset", bone.get("reachpose_frame"))
             if frame is None:
                 continue
             x, y, z = origins[frame]
@@ -51,6 +52,64 @@ def test_add_human_builds_the_rig_from_the_model(run_blender):
         """
     )
     assert "shoulder_rotation.R" in result["bones"] and "root" in result["bones"]
+
+
+@pytest.mark.parametrize("offsets", [False, True])
+def test_posed_bones_stay_joined_and_move_with_their_frames(run_blender, offsets):
+    """In any posture each bone's head is where it joins its parent bone at rest, and each
+    bone moves rigidly with the model frame it is tagged with. A joint turns a bone about
+    its own axis: the clavicle's bone, which spans the fixed offset from the spine top to
+    the sternoclavicular joint, used to turn about that joint and swing its head up to
+    16 mm off the spine top. With offsets: m50 with a fixed offset also on a frame with a
+    link of its own (the upper arm's) and on the first frame (off frame 0's origin)."""
+    run_blender(
+        f"""
+        import json
+        import numpy as np
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        doc = json.loads(reachpose.Model.default().to_json())
+        if {offsets!r}:
+            for frame, offset in (("right_shoulder_rotation", [0.03, 0.02, 0.0]), (doc["frames"][0]["name"], [0.0, 0.05, 0.01])):
+                entry = next(f for f in doc["frames"] if f["name"] == frame)
+                entry["fixed"] = [[1, 0, 0, offset[0]], [0, 1, 0, offset[1]], [0, 0, 1, offset[2]], [0, 0, 0, 1]]
+        with open("model.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="model.json") == {{'FINISHED'}}
+        rig = bpy.context.view_layer.objects.active
+        offset_bones = {{b.name: b["reachpose_offset"] for b in rig.data.bones if "reachpose_offset" in b}}
+        expected = {{"clavicle_protraction.R", "clavicle_protraction.L"}}
+        if {offsets!r}:
+            expected |= {{"shoulder_rotation_offset.R", doc["frames"][0]["name"]}}  # no link of its own
+        assert set(offset_bones) == expected, offset_bones
+        rig_data = addon.rig.compiled(rig)
+        model = rig_data.model
+        lower, upper = np.array(model.dof_limits).T
+        to_rig = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]])
+        neutral = model.frame_transforms(model.neutral)
+        rest = {{b.name: np.array(b.matrix_local) for b in rig.data.bones}}
+        rng = np.random.default_rng(7)
+        postures = [lower, upper] + [rng.uniform(lower, upper) for _ in range(6)]
+        for q in postures:
+            addon.rig.apply_pose(rig, rig_data, q)
+            session.update()
+            frames = model.frame_transforms(q)
+            for b in rig.data.bones:
+                pose_bone = rig.pose.bones[b.name]
+                if b.parent is not None:
+                    parent = rig.pose.bones[b.parent.name]
+                    at_rest = b.parent.matrix_local.inverted() @ b.head_local
+                    posed = parent.matrix.inverted() @ pose_bone.head
+                    assert (posed - at_rest).length < 1e-6, (b.name, (posed - at_rest).length)
+                frame = b.get("reachpose_frame")
+                if frame is not None:
+                    i = model.frame_names.index(frame)
+                    motion = to_rig @ frames[i] @ np.linalg.inv(neutral[i]) @ np.linalg.inv(to_rig)
+                    expected = motion @ rest[b.name]
+                    assert np.abs(np.array(pose_bone.matrix) - expected).max() < 1e-5, b.name  # float32 matrices
+        """
+    )
 
 
 @pytest.mark.parametrize("model", ["m50", "f05", "m95"])
@@ -289,7 +348,7 @@ def test_add_human_from_a_model_file(run_blender):
         neutral = model.frame_transforms(model.neutral)
         origins = {name: neutral[i, :3, 3] for i, name in enumerate(model.frame_names)}
         for bone in rig.data.bones:
-            frame = bone.get("reachpose_frame")
+            frame = bone.get("reachpose_offset", bone.get("reachpose_frame"))
             if frame is not None:
                 x, y, z = origins[frame]
                 assert (bone.tail_local - Vector((x, -z, y))).length < 1e-6, bone.name
