@@ -200,17 +200,33 @@ def read_tasks(path: Path) -> list[Task]:
     return tasks
 
 
-def gltf_node_names(path: Path) -> list[str]:
-    """The node names of a glTF file (.glb or .gltf), as the file spells them (Blender
-    renames duplicates on import: a second ``dup`` becomes ``dup.001``). Nodes without a
-    name are left out."""
+def _gltf_nodes(path: Path) -> list[dict]:
+    """The node entries of a glTF file (.glb or .gltf)."""
     data = Path(path).read_bytes()
     if data[:4] == b"glTF":
         length = int.from_bytes(data[12:16], "little")
         document = json.loads(data[20 : 20 + length].decode("utf-8"))
     else:
         document = json.loads(data.decode("utf-8-sig"))
-    return [node["name"] for node in document.get("nodes", []) if isinstance(node.get("name"), str)]
+    return [node for node in document.get("nodes", []) if isinstance(node, dict)]
+
+
+def gltf_node_names(path: Path) -> list[str]:
+    """The node names of a glTF file, as the file spells them (Blender renames duplicates
+    on import: a second ``dup`` becomes ``dup.001``). Nodes without a name are left out."""
+    return [node["name"] for node in _gltf_nodes(path) if isinstance(node.get("name"), str)]
+
+
+def engine_human_roots(path: Path) -> list[str]:
+    """The nodes of a glTF file that root a human the engine wrote (``pose-scene``,
+    ``solve --gltf``): the engine puts its provenance, ``generator`` "reachpose ...", in
+    the root's extras."""
+    return [
+        str(node.get("name"))
+        for node in _gltf_nodes(path)
+        if isinstance(node.get("extras"), dict)
+        and str(node["extras"].get("generator", "")).startswith("reachpose ")
+    ]
 
 
 def ambiguous_node(name: str, node_counts: Mapping[str, int]) -> str | None:

@@ -729,6 +729,28 @@ def test_mirrored_seat_is_refused(tmp_path):
     assert not out.exists()
 
 
+CLI = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")).resolve() / "release" / "reachpose"
+
+
+@pytest.mark.parametrize("made_by", ["pose-scene", "solve"])
+def test_a_scene_that_holds_a_posed_human_is_refused(tmp_path, made_by):
+    """A glTF the engine posed a human into (pose-scene) or wrote one to (solve --gltf)
+    imports as a plain armature and mesh: the batch added its own human beside it, two
+    bodies in every render. Refused as pose-scene refuses a scene it posed before."""
+    scene = tmp_path / "posed.glb"
+    if made_by == "pose-scene":
+        command = [str(CLI), "pose-scene", "--scene", str(CABIN), "--out", str(scene)]
+    else:
+        command = [str(CLI), "solve", "--right", "-0.3,0.1,0.35", "--gltf", str(scene)]
+    subprocess.run(command, check=True, capture_output=True)
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nfront,{FRONT}\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "already holds a human" in proc.stderr and "reachpose_root" in proc.stderr, proc.stderr
+    assert not out.exists()
+
+
 def test_task_named_config_keeps_the_runs_config(tmp_path):
     tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nconfig,{FRONT}\nother,{FRONT}\n")
     args = ["--tasks", str(tasks), "--out", str(tmp_path / "out"), "--resolution", "32x24"]
