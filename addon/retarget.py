@@ -26,6 +26,7 @@ writing rotations, keying) are at the end.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 from dataclasses import dataclass
@@ -41,12 +42,14 @@ FITTED_PROPERTY = "reachpose_fitted_model"
 """Custom property on a target armature: the model fitted to its bones (JSON)."""
 FITTED_PRESET_PROPERTY = "reachpose_fitted_preset"
 """Custom property on a target armature: the preset the fitted model was made with."""
+FITTED_FROM_PROPERTY = "reachpose_fitted_from"
+"""Custom property on a target armature: a digest of what its fitted model was made from
+(the model, the preset, the target's rest bones); a fit made from anything else is stale."""
 TARGET_Q_PROPERTY = "reachpose_q"
 """Custom property on a target armature: the last posture applied through the preset (radians)."""
 DEFAULT_PRESET = "rigify_fk"
 """The preset used when neither the operator nor the rig's setting names one."""
 AXES = {"X": 0, "Y": 1, "Z": 2}
-ROTATION_MODES = {"QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}
 
 
 class RetargetError(Exception):
@@ -62,7 +65,6 @@ class DofMap:
     axis: int
     sign: float
     offset: float  # radians
-    rotation_mode: str
 
 
 @dataclass(frozen=True)
@@ -126,17 +128,12 @@ def parse_preset(data: dict, name: str = "preset") -> Preset:
         sign = need(entry, "sign", where, (int, float))
         if sign not in (1, -1):
             raise RetargetError(f"preset {name}: {where}.sign must be 1 or -1")
-        mode = need(entry, "rotation_mode", where, str)
-        if mode not in ROTATION_MODES:
-            raise RetargetError(f"preset {name}: {where}.rotation_mode {mode!r} is not a Blender rotation mode")
+        # A 'rotation_mode' (earlier presets carry one) is not read: a posed bone keeps
+        # its own.
         dofs.append(
             DofMap(dof, need(entry, "bone", where, str), AXES[axis], float(sign),
-                   np.radians(float(need(entry, "offset", where, (int, float)))), mode)
+                   np.radians(float(need(entry, "offset", where, (int, float)))))
         )
-    modes: dict[str, str] = {}
-    for m in dofs:
-        if modes.setdefault(m.bone, m.rotation_mode) != m.rotation_mode:
-            raise RetargetError(f"preset {name}: dofs on bone '{m.bone}' disagree on its rotation_mode")
     effectors = {}
     for effector, entry in need(data, "effectors", "the preset", dict).items():
         if need(entry, "tail", f"effectors.{effector}") is not True:
@@ -440,24 +437,26 @@ def apply_pose(target, preset: Preset, model, q) -> None:
     """Poses the target's mapped bones to posture q (rotations only; nothing else touched)."""
     check_bones(preset, target)
     bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones()), q)
-    modes = {m.bone: m.rotation_mode for m in preset.dofs}
     for bone, basis in bases.items():
-        rotation.set_rotation(target.pose.bones[bone], modes[bone], basis)
+        # In the bone's own rotation mode, as the human rig's bones: an animator's Euler
+        # bone stays Euler, and its Euler keys on other frames keep working.
+        pose_bone = target.pose.bones[bone]
+        rotation.set_rotation(pose_bone, pose_bone.rotation_mode, basis)
     target[TARGET_Q_PROPERTY] = [float(v) for v in q]
 
 
-def _keyed_channels(preset: Preset) -> dict[str, str]:
-    """Bone -> the rotation property key_pose keys on it (its preset's rotation mode)."""
-    return {m.bone: rotation.data_path(m.rotation_mode) for m in preset.dofs}
+def _keyed_channels(target, preset: Preset) -> dict[str, str]:
+    """Posed bone -> the rotation property key_pose keys on it (in its rotation mode)."""
+    return {bone: rotation.data_path(target.pose.bones[bone].rotation_mode) for bone in preset.posed_bones()}
 
 
 def keyed_paths(target, preset: Preset) -> set[str]:
     """The F-curve data paths key_pose keys on the target."""
-    return {rotation.bone_path(bone, prop) for bone, prop in _keyed_channels(preset).items()}
+    return {rotation.bone_path(bone, prop) for bone, prop in _keyed_channels(target, preset).items()}
 
 
 def key_pose(target, preset: Preset, frame: float) -> None:
-    for bone, prop in _keyed_channels(preset).items():
+    for bone, prop in _keyed_channels(target, preset).items():
         target.pose.bones[bone].keyframe_insert(prop, frame=frame, group=bone)
 
 
@@ -524,13 +523,29 @@ def fit(context, target, preset: Preset, model) -> str:
         raise RetargetError(f"the model fitted to '{target.name}' is invalid: {err}") from err
     target[FITTED_PROPERTY] = fitted
     target[FITTED_PRESET_PROPERTY] = preset.name
+    target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model)
     return fitted
 
 
-def fitted_model(target, preset: Preset):
-    """The model stored on the target by fit() for this preset, or None."""
+def fit_source(target, preset: Preset, model) -> str:
+    """A digest of what fitting `model` to `target` through `preset` reads: the model, the
+    preset and the rest pose of the bones it names (head, orientation, length)."""
+    digest = hashlib.sha256()
+    digest.update(model.to_json().encode())
+    digest.update(repr(preset).encode())
+    for name in preset.bones():
+        bone = target.data.bones[name]
+        rest = np.append(np.array(bone.matrix_local, dtype=np.float64).ravel(), bone.length)
+        digest.update(np.round(rest, 7).tobytes())
+    return digest.hexdigest()
+
+
+def fitted_model(target, preset: Preset, model):
+    """The model fit() stored on the target for `model` and this preset, or None when it
+    has none or the one it has was made from another model, preset or rest pose (another
+    human posed this rig, or its bones were edited since)."""
     import reachpose
 
-    if target.get(FITTED_PRESET_PROPERTY) != preset.name or FITTED_PROPERTY not in target:
+    if FITTED_PROPERTY not in target or target.get(FITTED_FROM_PROPERTY) != fit_source(target, preset, model):
         return None
     return reachpose.Model.from_json(target[FITTED_PROPERTY])

@@ -159,7 +159,8 @@ class RetargetJob:
 def prepare_retarget(context, rig, target_name: str | None = None, preset_name: str | None = None) -> RetargetJob | None:
     """The retarget job of a solve or bake: from the operator's names, else the rig's
     'Pose another rig' setting; None when neither asks for one. Fits (and stores) the
-    model on the target when it has no fit for this preset yet."""
+    rig's model on the target when the target has no fit of that model through this preset
+    to its bones as they are now."""
     settings = rig.reachpose
     if target_name:
         target = bpy.data.objects.get(target_name)
@@ -173,10 +174,11 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
     retarget.check_bones(preset, target)
     rigmod.check_editable(target, "rig to pose")
     rigmod.check_evaluated(target, "rig to pose")  # its matrix_world places its model frame
-    model = retarget.fitted_model(target, preset)
+    human_model = rigmod.compiled(rig).model
+    model = retarget.fitted_model(target, preset, human_model)
     if model is None:
-        retarget.fit(context, target, preset, rigmod.compiled(rig).model)
-        model = retarget.fitted_model(target, preset)
+        retarget.fit(context, target, preset, human_model)
+        model = retarget.fitted_model(target, preset, human_model)
     retarget.check_model(preset, model)
     rigmod.read_targets(rig, rigmod.compiled(rig).model)  # the empties exist
     return RetargetJob(rig, target, preset, model)

@@ -4,7 +4,7 @@
 
 Which bone each DOF drives is written here by hand; everything else is derived: the axis
 and sign from the model's joint axis at the neutral posture (armature space, frames.py),
-the rotation mode from the bone, and the offsets (the model's neutral posture on the
+and the offsets (the model's neutral posture on the
 rig: arms hanging straight down, elbow and wrist straight, the elbow bending in the
 sagittal plane) from the rig's rest pose by addon.retarget.solve_offsets.
 """
@@ -96,7 +96,6 @@ def make(preset: str, target, model) -> dict:
             "axis": "XYZ"[k],
             "sign": int(np.sign(a[k])),
             "offset": 0.0,
-            "rotation_mode": target.pose.bones[bone].rotation_mode,
         }
     # Offsets: arm bones to the model's neutral (hanging straight down).
     data = {

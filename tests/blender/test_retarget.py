@@ -28,7 +28,7 @@ preset_name = {preset!r}
 assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset=preset_name) == {{'FINISHED'}}
 assert retarget.FITTED_PROPERTY in target
 preset = retarget.load_preset(preset_name)
-fitted = retarget.fitted_model(target, preset)
+fitted = retarget.fitted_model(target, preset, session.model_of(human))
 result = {{"misses": {{}}, "fitted": fitted.name}}
 for number, frame in ((1, 1), (2, 5), (3, 9)):
     bpy.context.scene.frame_set(frame)
@@ -291,3 +291,110 @@ def test_the_wrong_preset_for_a_rig_names_the_one_that_fits(run_blender):
     )
     assert "spine_fk" in result["error"] and "preset rigify_metarig names this rig's bones" in result["error"], result
     assert not result["keyed"]
+
+
+def test_posing_keeps_each_bones_rotation_mode_and_its_keys(run_blender):
+    """An animator's meta-rig arm in Euler, keyed on frames 1 and 20: a solve on frame 10
+    switched those bones to the preset's quaternions, so their Euler keys stopped acting
+    and frame 20's hand moved 0.65 m. Now the bones stay Euler, keyed in Euler on frame 10,
+    and on frame 20 they turn as the animator keyed them."""
+    run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        bpy.ops.preferences.addon_enable(module='rigify')
+        human = session.add_human()
+        bpy.ops.object.armature_human_metarig_add()
+        target = bpy.context.view_layer.objects.active
+        bpy.ops.object.mode_set(mode='POSE')
+        euler = ("upper_arm.R", "forearm.R", "hand.R")
+        for frame, angles in ((1, (0.3, 0.1, 0.2)), (20, (-0.4, 0.2, 0.5))):
+            bpy.context.scene.frame_set(frame)
+            for name in euler:
+                pose_bone = target.pose.bones[name]
+                pose_bone.rotation_mode = 'XYZ'
+                pose_bone.rotation_euler = angles
+                pose_bone.keyframe_insert("rotation_euler", frame=frame)
+        bpy.ops.object.mode_set(mode='OBJECT')
+        bpy.context.scene.frame_set(20)
+        keyed = {name: np.array(target.pose.bones[name].matrix_basis) for name in euler}
+        bpy.context.view_layer.objects.active = human
+        bpy.context.scene.frame_set(10)
+        preset = retarget.load_preset("rigify_metarig")
+        for effector, p_cm in session.PAPER_SETS[1].items():
+            session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+        assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        assert all(target.pose.bones[name].rotation_mode == 'XYZ' for name in euler)
+        session.update()
+        tails = retarget.effector_points(target, preset)
+        miss = np.linalg.norm(tails["right_hand"] - np.array(session.target(human, "right_hand").matrix_world.translation))
+        assert miss < 1e-2, miss
+        keys = session.keys(target)
+        for name in euler:
+            assert set(keys[f'pose.bones["{name}"].rotation_euler[0]']) == {1.0, 10.0, 20.0}, name
+            assert not any(path.startswith(f'pose.bones["{name}"].rotation_quaternion') for path in keys), name
+        bpy.context.scene.frame_set(20)
+        for name in euler:
+            assert np.abs(np.array(target.pose.bones[name].matrix_basis) - keyed[name]).max() < 1e-5, name
+        """,
+        timeout=240,
+    )
+
+
+def test_a_fit_is_remade_for_another_model_or_edited_bones(run_blender):
+    """The fit stored on a rig is of one model to its bones as they were: a second human
+    whose right elbow bends at most 0.1 rad posed the same rig with the first human's fit
+    (the elbow bent 0.18 rad, 'converged'), and a forearm lengthened in edit mode kept the
+    old fit (the hand 5 cm off). Each now fits again."""
+    run_blender(
+        """
+        import json
+        import numpy as np
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        bpy.ops.preferences.addon_enable(module='rigify')
+        bpy.ops.object.armature_human_metarig_add()
+        target = bpy.context.view_layer.objects.active
+        preset = retarget.load_preset("rigify_metarig")
+        doc = json.loads(reachpose.Model.default().to_json())
+        doc["name"] = "stiff_elbow"
+        next(d for d in doc["dofs"] if d["name"] == "right_elbow_flexion")["upper"] = 0.1
+        with open("stiff.json", "w") as f:
+            json.dump(doc, f)
+        first = session.add_human()
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="stiff.json") == {'FINISHED'}
+        second = bpy.context.view_layer.objects.active
+        elbow = reachpose.Model.default().dof_names.index("right_elbow_flexion")
+
+        def pose(human, number):
+            bpy.context.view_layer.objects.active = human
+            for effector, p_cm in session.PAPER_SETS[number].items():
+                session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+            assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+            session.update()
+            tails = retarget.effector_points(target, preset)
+            return {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
+
+        pose(first, 1)
+        assert target[retarget.TARGET_Q_PROPERTY][elbow] > 0.15, target[retarget.TARGET_Q_PROPERTY][elbow]
+        pose(second, 1)
+        assert target[retarget.TARGET_Q_PROPERTY][elbow] <= 0.1 + 1e-9, target[retarget.TARGET_Q_PROPERTY][elbow]
+        assert json.loads(target[retarget.FITTED_PROPERTY])["name"].startswith("stiff_elbow"), target[retarget.FITTED_PROPERTY][:80]
+        bpy.context.view_layer.objects.active = target
+        bpy.ops.object.mode_set(mode='EDIT')
+        bones = target.data.edit_bones
+        stretch = (bones["forearm.R"].tail - bones["forearm.R"].head).normalized() * 0.05
+        for name in ("forearm.R", "hand.R"):
+            if name == "hand.R":
+                bones[name].head += stretch
+            bones[name].tail += stretch
+        bpy.ops.object.mode_set(mode='OBJECT')
+        misses = pose(first, 2)
+        assert max(misses.values()) < 1e-2, misses
+        """,
+        timeout=240,
+    )
