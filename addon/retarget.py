@@ -1,21 +1,23 @@
-"""Posing another armature (Rigify's meta-rig, the rig Rigify generates) through a
-mapping preset, and fitting the model's link lengths to that armature's bones.
+"""Posing another armature (Rigify's meta-rig, the rig Rigify generates, a Mixamo
+character) through a mapping preset, and fitting the model's link lengths to that
+armature's bones.
 
 A preset (``presets/*.json``, format ``reachpose-retarget/1``, see addon/README.md) maps
-every model DOF to a bone of the target, a rotation axis (X, Y or Z of the target's
-*armature* space, as carried by the bone's mapped parents), a sign and a neutral offset
+every model DOF to a bone of the target, a rotation axis (X, Y or Z of the target's body
+space, the armature's axes as ``body_axes`` finds them, carried by the bone's mapped
+parents), a sign and a neutral offset
 (degrees), and each end-effector to a bone whose tail it is. Several DOFs may drive one
 bone: they compose in the model's DOF order (a product of exponentials, as the model's
 own DH chain does), after the bone's neutral offsets:
 
     basis_b = Rest_b^-1 . C_b^-1 . R_motion_b(q) . R_offset_b . C_b . Rest_b
 
-(rotations only; ``Rest_b`` the bone's rest matrix, ``R_offset_b`` the product over the
+(rotations only; ``Rest_b`` the bone's rest matrix in body space, ``R_offset_b`` the product over the
 bone's DOFs of ``rot(axis, offset)``, ``C_b = R_offset_parent ... R_offset_root`` its
 mapped ancestors' offsets, ``R_motion_b`` the product of ``rot(axis, sign * q)``). So the
 offsets build the model's neutral posture root to tip, each turning its bone about the
-armature axes once its parents are in their neutral; the DOFs then turn it about the
-armature axes as the parents' motion carries them. The model's joint
+body axes once its parents are in their neutral; the DOFs then turn it about the body
+axes as the parents' motion carries them. The model's joint
 axes at q = 0 are the body's lateral, vertical and forward axes, so the mapping is exact
 when the target's joints sit where the fitted model's do; what is left is stated and
 measured in README.md.
@@ -45,6 +47,10 @@ FITTED_PRESET_PROPERTY = "reachpose_fitted_preset"
 FITTED_FROM_PROPERTY = "reachpose_fitted_from"
 """Custom property on a target armature: a digest of what its fitted model was made from
 (the model, the preset, the target's rest bones); a fit made from anything else is stale."""
+BODY_AXES_PROPERTY = "reachpose_body_axes"
+"""Custom property on a target armature, stored with its fit: body_axes, row-major."""
+METRES_PER_UNIT_PROPERTY = "reachpose_metres_per_unit"
+"""Custom property on a target armature, stored with its fit: metres_per_unit."""
 TARGET_Q_PROPERTY = "reachpose_q"
 """Custom property on a target armature: the last posture applied through the preset (radians)."""
 DEFAULT_PRESET = "rigify_fk"
@@ -391,13 +397,107 @@ def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights
 
 # --- bpy: reading the target, posing, keying, measuring ---------------------------------
 
-def rest_rotations(target, bones) -> dict[str, np.ndarray]:
-    return {b: np.array(target.data.bones[b].matrix_local)[:3, :3] for b in bones}
+def body_axes(target, preset: Preset, model) -> np.ndarray:
+    """The target's armature axes as the body's: the rotation (3x3) from its armature space
+    to body space, X the body's left, Y its back, Z up (the reachpose rig's armature
+    space), in which the axes a preset names lie. A signed permutation read from the rest
+    pose: up from the origin bone's head to the mean head of the bones mapped on the two
+    arms (the bones the hands hang from that are not both hands'), left from the right
+    arm's mean to the left's (the model's neutral hands say which hand is which). The
+    identity for a rig built Z-up facing -Y (Rigify's); a rig as Blender's FBX importer
+    brings Mixamo's is Y-up. A model with one hand: the identity."""
+    if len(preset.effectors) < 2:
+        return np.eye(3)
+    bones = target.data.bones
+    neutral = model.forward(model.neutral)
+    right, left = sorted(list(preset.effectors.items())[:2], key=lambda item: neutral[item[0]][0])
+
+    def chain(bone):
+        out = []
+        while bone is not None:
+            out.append(bone.name)
+            bone = bone.parent
+        return out
+
+    right_chain, left_chain = chain(bones[right[1]]), chain(bones[left[1]])
+    mapped = set(preset.posed_bones()) | {right[1], left[1]}
+
+    def arm_centre(own, other):
+        heads = [np.array(bones[b].head_local) for b in own if b in mapped and b not in other]
+        return np.mean(heads, axis=0)
+
+    right_centre, left_centre = arm_centre(right_chain, left_chain), arm_centre(left_chain, right_chain)
+    up = (right_centre + left_centre) / 2 - np.array(bones[preset.origin_bone].head_local)
+    leftward = left_centre - right_centre
+
+    def nearest_axis(v, what, taken=None):
+        v = v / max(np.linalg.norm(v), 1e-12)
+        order = [k for k in np.argsort(-np.abs(v)) if k != taken]
+        k = int(order[0])
+        off = float(np.degrees(np.arccos(min(1.0, abs(v[k])))))
+        if off > 35.0:
+            raise RetargetError(
+                f"target rig '{target.name}': its {what} is {off:.0f} degrees off every axis of "
+                f"its armature space; the preset's axes need a rig standing along them"
+            )
+        return k, float(np.sign(v[k]))
+
+    k_up, s_up = nearest_axis(up, "up (origin bone to the arms)")
+    k_left, s_left = nearest_axis(leftward, "left (right arm to left arm)", taken=k_up)
+    x, z = np.zeros(3), np.zeros(3)
+    x[k_left], z[k_up] = s_left, s_up
+    return np.stack([x, np.cross(z, x), z])
+
+
+def metres_per_unit(target) -> float:
+    """Metres to a unit of the target's armature space: its object's scale over the scene's
+    units to the metre. A rig as the FBX importer brings Mixamo's (bones in centimetres,
+    the object scaled 0.01) is fitted and solved in metres, as the engine's thresholds are."""
+    from . import rig
+
+    scale = abs(np.linalg.det(np.array(target.matrix_world)[:3, :3])) ** (1.0 / 3.0)
+    return float(scale) / rig.units_per_metre()
+
+
+@dataclass(frozen=True)
+class BodyFrame:
+    """How the target's armature space is the model frame's: body axes and units."""
+
+    axes: np.ndarray
+    metres_per_unit: float
+
+    def to_model(self, target, preset: Preset, p_armature) -> np.ndarray:
+        """An armature-space point in the target's model frame (metres; origin at the origin
+        bone's rest head)."""
+        body = self.axes @ (np.asarray(p_armature, dtype=np.float64) - origin_rest(target, preset))
+        return frames.point_rig_to_model(body) * self.metres_per_unit
+
+    def to_armature(self, target, preset: Preset, p_model) -> np.ndarray:
+        body = frames.point_model_to_rig(np.asarray(p_model, dtype=np.float64) / self.metres_per_unit)
+        return self.axes.T @ body + origin_rest(target, preset)
+
+
+def body_frame(target, preset: Preset, model) -> BodyFrame:
+    """The target's body frame as its rest pose and scale are now (fit stores it)."""
+    return BodyFrame(body_axes(target, preset, model), metres_per_unit(target))
+
+
+def stored_frame(target) -> BodyFrame:
+    """The body frame stored with the target's fit (armature axes and units before any)."""
+    axes = np.array(target.get(BODY_AXES_PROPERTY, np.eye(3).ravel().tolist()), dtype=np.float64).reshape(3, 3)
+    return BodyFrame(axes, float(target.get(METRES_PER_UNIT_PROPERTY, 1.0)))
+
+
+def rest_rotations(target, bones, axes: np.ndarray) -> dict[str, np.ndarray]:
+    """Each bone's rest rotation in body space (``axes`` from body_axes)."""
+    return {b: axes @ np.array(target.data.bones[b].matrix_local)[:3, :3] for b in bones}
 
 
 def origin_rest(target, preset: Preset) -> np.ndarray:
     """The target's lumbosacral equivalent (the origin bone's rest head), armature space."""
     return np.array(target.data.bones[preset.origin_bone].head_local)
+
+
 
 
 def carrier_motion(target, preset: Preset) -> np.ndarray:
@@ -420,23 +520,26 @@ def model_frame_matrix(target, preset: Preset) -> np.ndarray:
 
 def world_to_target_model(target, preset: Preset, p_world) -> np.ndarray:
     """A world point in the target's model frame: armature space as the posed origin parent
-    carries it, origin at the origin bone's rest head, model axes (frames.py)."""
+    carries it, origin at the origin bone's rest head, body axes as its fit found them,
+    then model axes (frames.py)."""
     m = model_frame_matrix(target, preset)
     p = np.linalg.solve(m, np.append(np.asarray(p_world, dtype=np.float64), 1.0))
-    return frames.point_rig_to_model(p[:3] / p[3] - origin_rest(target, preset))
+    return stored_frame(target).to_model(target, preset, p[:3] / p[3])
 
 
 def target_model_to_world(target, preset: Preset, p_model) -> np.ndarray:
-    p = frames.point_model_to_rig(p_model) + origin_rest(target, preset)
+    p = stored_frame(target).to_armature(target, preset, p_model)
     m = model_frame_matrix(target, preset)
     out = m @ np.append(p, 1.0)
     return out[:3] / out[3]
 
 
-def apply_pose(target, preset: Preset, model, q) -> None:
-    """Poses the target's mapped bones to posture q (rotations only; nothing else touched)."""
+def apply_pose(target, preset: Preset, model, q, axes: np.ndarray | None = None) -> None:
+    """Poses the target's mapped bones to posture q (rotations only; nothing else touched),
+    in the body axes of its fit (or `axes`)."""
     check_bones(preset, target)
-    bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones()), q)
+    axes = stored_frame(target).axes if axes is None else axes
+    bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones(), axes), q)
     for bone, basis in bases.items():
         # In the bone's own rotation mode, as the human rig's bones: an animator's Euler
         # bone stays Euler, and its Euler keys on other frames keep working.
@@ -470,18 +573,17 @@ def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:
     return out
 
 
-def _posed_points(target, preset: Preset, model, q, context) -> dict[tuple[str, str], np.ndarray]:
+def _posed_points(target, preset: Preset, model, q, context, frame: BodyFrame) -> dict[tuple[str, str], np.ndarray]:
     """Heads and tails of the preset's bones with the target posed at q, target model frame."""
-    apply_pose(target, preset, model, q)
+    apply_pose(target, preset, model, q, frame.axes)
     context.view_layer.update()
-    origin = origin_rest(target, preset)
     uncarry = np.linalg.inv(carrier_motion(target, preset))
     out = {}
     for bone in preset.bones():
         pb = target.pose.bones[bone]
         for end, point in (("head", pb.head), ("tail", pb.tail)):
             p = uncarry @ np.append(np.array(point), 1.0)
-            out[(bone, end)] = frames.point_rig_to_model(p[:3] - origin)
+            out[(bone, end)] = frame.to_model(target, preset, p[:3])
     return out
 
 
@@ -505,10 +607,11 @@ def fit(context, target, preset: Preset, model) -> str:
     check_model(preset, model)
     check_bones(preset, target)
     bones = preset.posed_bones()
+    frame = body_frame(target, preset, model)
     snap = _snapshot(target, bones)
     had_q = target.get(TARGET_Q_PROPERTY)
     try:
-        points = _posed_points(target, preset, model, model.neutral, context)
+        points = _posed_points(target, preset, model, model.neutral, context, frame)
     finally:
         _restore(target, bones, snap)
         if had_q is None:
@@ -523,6 +626,8 @@ def fit(context, target, preset: Preset, model) -> str:
         raise RetargetError(f"the model fitted to '{target.name}' is invalid: {err}") from err
     target[FITTED_PROPERTY] = fitted
     target[FITTED_PRESET_PROPERTY] = preset.name
+    target[BODY_AXES_PROPERTY] = frame.axes.ravel().tolist()
+    target[METRES_PER_UNIT_PROPERTY] = frame.metres_per_unit
     target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model)
     return fitted
 

@@ -1,10 +1,12 @@
-"""Authors addon/presets/rigify_metarig.json and rigify_fk.json from Rigify's own rigs.
+"""Authors addon/presets/rigify_metarig.json and rigify_fk.json from Rigify's own rigs, and
+mixamo.json from a Mixamo-style armature as Blender's FBX importer brings one in
+(tests/blender/mixamo_like.py: no Mixamo file ships here).
 
     .venv/bin/python tests/blender/make_retarget_presets.py
 
 Which bone each DOF drives is written here by hand; everything else is derived: the axis
-and sign from the model's joint axis at the neutral posture (armature space, frames.py),
-and the offsets (the model's neutral posture on the
+and sign from the model's joint axis at the neutral posture (body space: X left, Y back,
+Z up, which retarget.body_axes finds in the rig's armature space), and the offsets (the model's neutral posture on the
 rig: arms hanging straight down, elbow and wrist straight, the elbow bending in the
 sagittal plane) from the rig's rest pose by addon.retarget.solve_offsets.
 """
@@ -22,12 +24,14 @@ REPO = Path(__file__).resolve().parents[2]
 SPINE = {
     "rigify_metarig": {"spine_1": "spine.001", "spine_2": "spine.002", "spine_3": "spine.003", "spine_4": "spine.003"},
     "rigify_fk": {"spine_1": "spine_fk.002", "spine_2": "spine_fk.002", "spine_3": "spine_fk.003", "spine_4": "spine_fk.003"},
+    "mixamo": {"spine_1": "mixamorig:Spine", "spine_2": "mixamorig:Spine1", "spine_3": "mixamorig:Spine2", "spine_4": "mixamorig:Spine2"},
 }
 ARM = {
     "rigify_metarig": {"clavicle": "shoulder", "shoulder": "upper_arm", "elbow": "forearm", "forearm": "forearm", "wrist": "hand"},
     "rigify_fk": {"clavicle": "shoulder", "shoulder": "upper_arm_fk", "elbow": "forearm_fk", "forearm": "forearm_fk", "wrist": "hand_fk"},
+    "mixamo": {"clavicle": "Shoulder", "shoulder": "Arm", "elbow": "ForeArm", "forearm": "ForeArm", "wrist": "Hand"},
 }
-ORIGIN = {"rigify_metarig": "spine.001", "rigify_fk": "spine_fk.002"}
+ORIGIN = {"rigify_metarig": "spine.001", "rigify_fk": "spine_fk.002", "mixamo": "mixamorig:Spine"}
 DESCRIPTION = {
     "rigify_metarig": "Blender's Rigify human meta-rig (bpy.ops.object.armature_human_metarig_add()). "
     "The lumbosacral joint is the head of spine.001; spine_1 and spine_2 drive spine.001 and spine.002, "
@@ -36,14 +40,25 @@ DESCRIPTION = {
     "shoulder, upper_arm_fk, forearm_fk, hand_fk; set the arms' IK_FK to 1 to see the deform bones follow). "
     "The lumbosacral joint is the torso pivot, the head of spine_fk.002; spine_1 and spine_2 drive "
     "spine_fk.002, spine_3 and spine_4 spine_fk.003 (below the pivot Rigify's FK bones move the hips).",
+    "mixamo": "A character rigged by Mixamo's auto-rigger in its T-pose (mixamorig: bone names), as "
+    "Blender's FBX importer brings it in or Z-up. The lumbosacral joint is the head of mixamorig:Spine; "
+    "spine_1 drives Spine, spine_2 Spine1, spine_3 and spine_4 Spine2; the arms Shoulder, Arm, ForeArm "
+    "and Hand, the hand being the Hand bone's tail.",
 }
+
+
+def arm_bone(preset: str, part: str, side: str) -> str:
+    """The bone of an arm part ('shoulder', 'wrist', ...) on side 'right' or 'left'."""
+    if preset == "mixamo":
+        return f"mixamorig:{side.capitalize()}{ARM[preset][part]}"
+    return f"{ARM[preset][part]}.{'R' if side == 'right' else 'L'}"
 
 
 def bone_for(preset: str, dof: str) -> str:
     if dof.startswith("spine_"):
         return SPINE[preset]["_".join(dof.split("_")[:2])]
     side, part = dof.split("_")[0], dof.split("_")[1]
-    return f"{ARM[preset][part]}.{'R' if side == 'right' else 'L'}"
+    return arm_bone(preset, part, side)
 
 
 def joint_axes(model) -> dict[str, np.ndarray]:
@@ -105,13 +120,13 @@ def make(preset: str, target, model) -> dict:
         "origin": {"bone": ORIGIN[preset], "at": "head"},
         "dofs": entries,
         "effectors": {
-            "right_hand": {"bone": f"{ARM[preset]['wrist']}.R", "tail": True},
-            "left_hand": {"bone": f"{ARM[preset]['wrist']}.L", "tail": True},
+            "right_hand": {"bone": arm_bone(preset, "wrist", "right"), "tail": True},
+            "left_hand": {"bone": arm_bone(preset, "wrist", "left"), "tail": True},
         },
     }
     parsed = retarget.parse_preset(data, preset)
     chain = retarget.bone_chain(parsed, model)
-    rests = {b: np.array(target.data.bones[b].matrix_local)[:3, :3] for b in chain}
+    rests = retarget.rest_rotations(target, chain, retarget.body_axes(target, parsed, model))
     dofs_of = {b: [d for d in model.dof_names if entries[d]["bone"] == b] for b in chain}
     offsets: dict[str, np.ndarray] = {b: np.eye(3) for b in chain}
     residuals = {}
@@ -136,8 +151,8 @@ def make(preset: str, target, model) -> dict:
         return float(np.degrees(np.arccos(np.clip(-direction[2], -1, 1))))
 
     direction_only = (0.0, 1.0, 0.0)
-    for side in ("R", "L"):
-        upper, fore, hand = (f"{ARM[preset][p]}.{side}" for p in ("shoulder", "elbow", "wrist"))
+    for side in ("right", "left"):
+        upper, fore, hand = (arm_bone(preset, p, side) for p in ("shoulder", "elbow", "wrist"))
 
         def forearm_miss(roll):
             spin = retarget.axis_rotation(2, np.radians(roll))
@@ -167,6 +182,10 @@ def main() -> None:
     out = {"rigify_metarig": make("rigify_metarig", meta, model)}
     bpy.ops.pose.rigify_generate()
     out["rigify_fk"] = make("rigify_fk", bpy.context.view_layer.objects.active, model)
+    sys.path.insert(0, str(REPO / "tests" / "blender"))
+    import mixamo_like
+
+    out["mixamo"] = make("mixamo", mixamo_like.add(bpy.context), model)
     for name, data in out.items():
         path = REPO / "addon" / "presets" / f"{name}.json"
         path.parent.mkdir(exist_ok=True)

@@ -15,7 +15,9 @@ def switch_to_fk(target) -> None:
     bpy.context.scene.frame_set(bpy.context.scene.frame_current)
 
 
-def render_rig(target, human, path: str) -> None:
+def render_rig(target, human, path: str, frame=None) -> None:
+    """frame: the world matrix (unscaled, z up) the camera is placed in, by default the
+    target's own (a rig built z-up at scale 1)."""
     import bpy
     from mathutils import Vector
 
@@ -42,8 +44,9 @@ def render_rig(target, human, path: str) -> None:
         bpy.context.active_object.color = (0.9, 0.1, 0.1, 1.0)
     camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
     scene.collection.objects.link(camera)
-    centre = mw @ Vector((-0.1, -0.2, 1.2))
-    camera.location = mw @ Vector((2.6, -2.8, 1.5))
+    placed = mw if frame is None else frame
+    centre = placed @ Vector((-0.1, -0.2, 1.2))
+    camera.location = placed @ Vector((2.6, -2.8, 1.5))
     camera.rotation_euler = (centre - camera.location).to_track_quat('-Z', 'Y').to_euler()
     scene.camera = camera
     scene.render.engine = 'BLENDER_WORKBENCH'

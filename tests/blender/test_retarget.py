@@ -398,3 +398,100 @@ def test_a_fit_is_remade_for_another_model_or_edited_bones(run_blender):
         """,
         timeout=240,
     )
+
+
+MIXAMO_SESSION = """
+import numpy as np
+import session
+bpy, addon = session.start_from_source()
+from addon import retarget
+import mixamo_like
+human = session.add_human()
+target = mixamo_like.add(bpy.context, y_up={y_up}, arm_scale={arm_scale}, spine_scale={spine_scale}, roll={roll})
+target.location = (1.2, 0.4, 0.0)
+target.rotation_euler.z = 0.5   # turned about the world's vertical, on top of the FBX turn
+bpy.context.view_layer.update()
+bpy.context.view_layer.objects.active = human
+preset = retarget.load_preset("mixamo")
+# The bones the preset does not map (hips, legs, neck, head) keep their own pose.
+unmapped = {{b.name: np.array(b.matrix_basis) for b in target.pose.bones if b.name not in preset.posed_bones()}}
+result = {{"misses": {{}}, "status": {{}}, "axes": None}}
+for number, frame in ((1, 1), (2, 5), (3, 9)):
+    bpy.context.scene.frame_set(frame)
+    for effector, p_cm in session.PAPER_SETS[number].items():
+        # Fitted on the first solve; the targets sit where the paper puts them for this body.
+        if result["axes"] is None:
+            assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="mixamo") == {{'FINISHED'}}
+            result["axes"] = retarget.stored_frame(target).axes.tolist()
+        session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+    assert bpy.ops.reachpose.solve(target_rig=target.name, preset="mixamo") == {{'FINISHED'}}
+    session.update()
+    tails = retarget.effector_points(target, preset)
+    result["misses"][number] = {{e: float(1000 * np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}}
+    result["status"][number] = human.reachpose.status
+for name, matrix in unmapped.items():
+    assert np.abs(np.array(target.pose.bones[name].matrix_basis) - matrix).max() < 1e-9, name
+keyed = {{path.split('"')[1] for path in session.keys(target)}}
+assert keyed == set(preset.posed_bones()), keyed
+if {render!r}:
+    import math
+    from mathutils import Matrix, Vector
+    import render_helpers
+    bpy.context.scene.frame_set(9)
+    # The camera in the figure's own upright frame: its left is the body axes' X in world.
+    left = target.matrix_world.to_3x3() @ Vector(retarget.stored_frame(target).axes[0])
+    upright = Matrix.Translation(target.matrix_world.translation) @ Matrix.Rotation(math.atan2(left.y, left.x), 4, 'Z')
+    render_helpers.render_rig(target, human, {render!r}, frame=upright)
+session.emit(result)
+"""
+
+
+@pytest.mark.parametrize(
+    "y_up,arm_scale,spine_scale,roll",
+    [(True, 0.95, 1.05, 0.7), (False, 1.1, 1.0, -1.2)],
+    ids=["as-fbx-imports-it", "z-up-metres"],
+)
+def test_a_mixamo_rig_reaches_the_paper_sets(run_blender, out_dir, y_up, arm_scale, spine_scale, roll):
+    """The mixamo preset (authored on tests/blender/mixamo_like.py's default figure) on
+    Mixamo-style figures of other proportions and bone rolls: as Blender's FBX importer
+    brings one in (a Y-up armature in centimetres, the object turned and scaled 0.01), and
+    built Z-up in metres. The FBX one's axes used to be read as Z-up: a folded spine and
+    the hands 0.12 m off."""
+    render = str(out_dir / "mixamo_set3.png") if y_up else ""
+    result, _ = run_blender(
+        MIXAMO_SESSION.format(y_up=y_up, arm_scale=arm_scale, spine_scale=spine_scale, roll=roll, render=render),
+        timeout=240,
+    )
+    print(result)
+    expected_axes = [[1, 0, 0], [0, 0, -1], [0, 1, 0]] if y_up else [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    assert np.allclose(result["axes"], expected_axes), result["axes"]
+    for number, misses in result["misses"].items():
+        assert result["status"][number] == "converged", result
+        assert max(misses.values()) < BOUND_MM, (number, misses)
+
+
+def test_a_rig_standing_off_its_armature_axes_is_an_error(run_blender):
+    """The preset's axes are the body's, found among the armature's: a figure leaning 45
+    degrees in its own armature space has none to find, and fitting says so."""
+    _, output = run_blender(
+        """
+        import pytest
+        from mathutils import Matrix
+        import session
+        bpy, addon = session.start_from_source()
+        import mixamo_like
+        human = session.add_human()
+        target = mixamo_like.add(bpy.context, y_up=False)
+        bpy.context.view_layer.objects.active = target
+        bpy.ops.object.mode_set(mode='EDIT')
+        lean = Matrix.Rotation(0.8, 4, 'Y')
+        for bone in target.data.edit_bones:
+            bone.head, bone.tail = lean @ bone.head, lean @ bone.tail
+        bpy.ops.object.mode_set(mode='OBJECT')
+        bpy.context.view_layer.objects.active = human
+        with pytest.raises(RuntimeError, match="degrees off every axis"):
+            bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="mixamo")
+        assert "reachpose_fitted_model" not in target
+        """
+    )
+    assert "Error: target rig 'mixamo'" in output, output[-2000:]
