@@ -17,9 +17,10 @@ ERRORS_PROPERTY = "reachpose_errors"
 """Custom property on the rig object: the last solve's miss distance per effector (world
 distance in the scene, in metres whatever the scene's Unit Scale, double)."""
 RETARGET_WARNING_MISS = 0.01
-"""World distance (m) of a retargeted rig's hand from its empty above which a converged solve
-is reported as a warning: what the preset maps differs from that rig's bones (an edited
-rest pose, constraints). The presets' measured misses on Rigify's own rigs are below 6 mm."""
+"""World distance (m) of a life-size retargeted rig's hand from its empty above which a
+converged solve is reported as a warning (scaled with the rig's body): what the preset maps
+differs from that rig's bones (a rest pose other than the preset's, constraints). The
+presets' measured misses on Rigify's own rigs are below 6 mm."""
 
 
 @dataclass
@@ -206,17 +207,32 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
         e: float(np.linalg.norm(tails[e] - np.asarray(empties[e].matrix_world.translation))) / per_metre
         for e in targets
     }
-    off_target = solution.status == "converged" and max(errors.values(), default=0.0) > RETARGET_WARNING_MISS
+    # A rig scaled up misses by as much more (Rigify's spine: 5.8 mm at life size).
+    warning_miss = RETARGET_WARNING_MISS * _body_scale(job)
+    off_target = solution.status == "converged" and max(errors.values(), default=0.0) > warning_miss
     message = solution.message
     if off_target:
         message = (
             f"'{job.target.name}' posed through preset {job.preset.name} misses by more than "
-            f"{1000 * RETARGET_WARNING_MISS:.0f} mm: its bones differ from what the preset maps "
-            f"(an edited rest pose, constraints)"
+            f"{1000 * warning_miss:.0f} mm: its bones differ from what the preset maps "
+            f"(a rest pose other than the one the preset was made for, constraints)"
         )
     outcome = Outcome(solution.status, np.array(solution.q), errors, message, off_target=off_target)
     record(job.rig, outcome)
     return outcome
+
+
+def _body_scale(job: RetargetJob) -> float:
+    """The size of the body fitted to the target over the human's own (its neutral hands'
+    distances from the origin): 2 for a rig scaled 2 in the scene."""
+    human = rigmod.compiled(job.rig).model
+    fitted_hands, own_hands = job.model.forward(job.model.neutral), human.forward(human.neutral)
+    ratios = [
+        np.linalg.norm(fitted_hands[e]) / np.linalg.norm(own_hands[e])
+        for e in fitted_hands
+        if e in own_hands and np.linalg.norm(own_hands[e]) > 0.0
+    ]
+    return float(np.mean(ratios)) if ratios else 1.0
 
 
 # --- either kind -----------------------------------------------------------------------

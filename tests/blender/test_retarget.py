@@ -495,3 +495,33 @@ def test_a_rig_standing_off_its_armature_axes_is_an_error(run_blender):
         """
     )
     assert "Error: target rig 'mixamo'" in output, output[-2000:]
+
+
+def test_a_rig_scaled_up_is_held_to_its_own_size(run_blender):
+    """The meta-rig scaled 2: its spine's 5.8 mm at life size (set 3) is 11.6 mm, which
+    was warned of as bones that differ from the preset. The bound scales with the body."""
+    _, output = run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        bpy.ops.preferences.addon_enable(module='rigify')
+        human = session.add_human()
+        bpy.ops.object.armature_human_metarig_add()
+        target = bpy.context.view_layer.objects.active
+        target.scale = (2.0, 2.0, 2.0)
+        bpy.context.view_layer.update()
+        bpy.context.view_layer.objects.active = human
+        preset = retarget.load_preset("rigify_metarig")
+        assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        for effector, p_cm in session.PAPER_SETS[3].items():
+            session.target(human, effector).location = retarget.target_model_to_world(target, preset, 2.0 * np.array(p_cm) / 100.0)
+        assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        assert human.reachpose.status == "converged", human.reachpose.status
+        miss = max(dict(human["reachpose_errors"]).values())
+        assert 0.008 < miss < 0.02, miss
+        """,
+        timeout=240,
+    )
+    assert "Warning:" not in output, output[-2000:]
