@@ -52,7 +52,7 @@ caveat); emptied by unregister."""
 def _preset_items(_self, _context):
     from . import retarget
 
-    items = [(name, name, f"retarget preset presets/{name}.json") for name in retarget.preset_names()]
+    items = [(name, name, f"retarget preset {path}") for name, path in sorted(retarget.preset_paths().items())]
     if items != _preset_items_held:
         _preset_items_held[:] = items
     return _preset_items_held

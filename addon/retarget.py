@@ -95,14 +95,34 @@ class Preset:
         return list(dict.fromkeys(m.bone for m in self.dofs))
 
 
+def user_preset_dir() -> Path | None:
+    """The user's own presets: ``presets/`` in the extension's user folder (kept across
+    updates of the extension), or None when the add-on runs from a source tree."""
+    try:
+        import bpy
+
+        return Path(bpy.utils.extension_path_user(__package__, path="presets"))
+    except (ImportError, ValueError, KeyError):
+        return None
+
+
+def preset_paths() -> dict[str, Path]:
+    """Preset name -> file: the shipped ones, and the user's (which win on a shared name)."""
+    paths = {p.stem: p for p in PRESET_DIR.glob("*.json")}
+    user = user_preset_dir()
+    if user is not None and user.is_dir():
+        paths.update({p.stem: p for p in user.glob("*.json")})
+    return paths
+
+
 def preset_names() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.json"))
+    return sorted(preset_paths())
 
 
 def load_preset(name_or_path: str) -> Preset:
     path = Path(name_or_path)
     if not path.suffix:
-        path = PRESET_DIR / f"{name_or_path}.json"
+        path = preset_paths().get(name_or_path, PRESET_DIR / f"{name_or_path}.json")
     if not path.is_file():
         raise RetargetError(f"no retarget preset '{name_or_path}' (known: {', '.join(preset_names())})")
     try:
