@@ -38,6 +38,16 @@ def add_human(model: str = "m50"):
     return bpy.context.view_layer.objects.active
 
 
+def add_human_and_metarig():
+    """A human rig and Rigify's human meta-rig (the active object), Rigify enabled."""
+    import bpy
+
+    bpy.ops.preferences.addon_enable(module='rigify')
+    human = add_human()
+    bpy.ops.object.armature_human_metarig_add()
+    return human, bpy.context.view_layer.objects.active
+
+
 def model_of(rig):
     import reachpose
 

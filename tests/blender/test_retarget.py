@@ -14,10 +14,7 @@ import numpy as np
 import session
 bpy, addon = session.start_from_source()
 from addon import retarget
-bpy.ops.preferences.addon_enable(module='rigify')
-human = session.add_human()
-bpy.ops.object.armature_human_metarig_add()
-target = bpy.context.view_layer.objects.active
+human, target = session.add_human_and_metarig()
 target.location = (1.5, 0.3, 0.0)   # anywhere: the targets follow its lumbosacral joint
 if {generated}:
     bpy.ops.object.mode_set(mode='OBJECT')
@@ -84,10 +81,7 @@ def test_rigify_reaches_the_paper_sets(run_blender, out_dir, preset, generated):
 MISSING_BONE_SESSION = """
 import session
 bpy, addon = session.start_from_source()
-bpy.ops.preferences.addon_enable(module='rigify')
-human = session.add_human()
-bpy.ops.object.armature_human_metarig_add()
-target = bpy.context.view_layer.objects.active
+human, target = session.add_human_and_metarig()
 bpy.ops.object.mode_set(mode='EDIT')
 target.data.edit_bones["forearm.R"].name = "lower_arm.R"
 bpy.ops.object.mode_set(mode='OBJECT')
@@ -125,10 +119,7 @@ import numpy as np
 import session
 bpy, addon = session.start_from_source()
 from addon import retarget
-bpy.ops.preferences.addon_enable(module='rigify')
-human = session.add_human()
-bpy.ops.object.armature_human_metarig_add()
-target = bpy.context.view_layer.objects.active
+human, target = session.add_human_and_metarig()
 target.location = (1.5, 0.3, 0.0)
 preset_name, carrier = "rigify_metarig", "spine"
 if {generated}:
@@ -190,10 +181,7 @@ def test_a_rig_whose_bones_differ_from_the_preset_warns_with_its_own_misses(run_
         import session
         bpy, addon = session.start_from_source()
         from addon import retarget
-        bpy.ops.preferences.addon_enable(module='rigify')
-        human = session.add_human()
-        bpy.ops.object.armature_human_metarig_add()
-        target = bpy.context.view_layer.objects.active
+        human, target = session.add_human_and_metarig()
         bpy.ops.object.mode_set(mode='EDIT')
         bones = target.data.edit_bones
         pivot = bones["upper_arm.R"].head.copy()
@@ -232,10 +220,7 @@ def test_live_mode_poses_the_other_rig(run_blender):
         import session
         bpy, addon = session.start_from_source()
         from addon import retarget
-        bpy.ops.preferences.addon_enable(module='rigify')
-        human = session.add_human()
-        bpy.ops.object.armature_human_metarig_add()
-        target = bpy.context.view_layer.objects.active
+        human, target = session.add_human_and_metarig()
         target.location = (1.5, 0.3, 0.0)
         bpy.context.view_layer.objects.active = human
         human.reachpose.retarget_rig = target
@@ -274,10 +259,7 @@ def test_the_wrong_preset_for_a_rig_names_the_one_that_fits(run_blender):
         """
         import session
         bpy, addon = session.start_from_source()
-        bpy.ops.preferences.addon_enable(module='rigify')
-        human = session.add_human()
-        bpy.ops.object.armature_human_metarig_add()
-        metarig = bpy.context.view_layer.objects.active
+        human, metarig = session.add_human_and_metarig()
         bpy.context.view_layer.objects.active = human
         human.reachpose.retarget_rig = metarig
         human.reachpose.retarget_preset = "rigify_fk"
@@ -304,10 +286,7 @@ def test_posing_keeps_each_bones_rotation_mode_and_its_keys(run_blender):
         import session
         bpy, addon = session.start_from_source()
         from addon import retarget
-        bpy.ops.preferences.addon_enable(module='rigify')
-        human = session.add_human()
-        bpy.ops.object.armature_human_metarig_add()
-        target = bpy.context.view_layer.objects.active
+        human, target = session.add_human_and_metarig()
         bpy.ops.object.mode_set(mode='POSE')
         euler = ("upper_arm.R", "forearm.R", "hand.R")
         for frame, angles in ((1, (0.3, 0.1, 0.2)), (20, (-0.4, 0.2, 0.5))):
@@ -506,10 +485,7 @@ def test_a_rig_scaled_up_is_held_to_its_own_size(run_blender):
         import session
         bpy, addon = session.start_from_source()
         from addon import retarget
-        bpy.ops.preferences.addon_enable(module='rigify')
-        human = session.add_human()
-        bpy.ops.object.armature_human_metarig_add()
-        target = bpy.context.view_layer.objects.active
+        human, target = session.add_human_and_metarig()
         target.scale = (2.0, 2.0, 2.0)
         bpy.context.view_layer.update()
         bpy.context.view_layer.objects.active = human
