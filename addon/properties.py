@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zlib
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -43,16 +45,28 @@ def _live_changed(self, context) -> None:
     live.sync_handler()
 
 
-_preset_items_held: list[tuple[str, str, str]] = []
+_preset_items_held: list[tuple[str, str, str, str, int]] = []
 """The last items _preset_items returned. Blender keeps pointers to the strings of a
 dynamic enum's items, so Python must hold them (bpy.props.EnumProperty's documented
 caveat); emptied by unregister."""
+
+_PRESET_NUMBERS = {"rigify_fk": 0, "rigify_metarig": 1}
+"""A .blend stores an enum choice as its item's number: the presets that were the menu's
+first items keep theirs (rigify_fk, the default, is 0), and every other preset's number is
+its name's (so a preset added to the folder moves no one's choice)."""
+
+
+def preset_number(name: str) -> int:
+    return _PRESET_NUMBERS.get(name, 2 + zlib.crc32(name.encode()) % (2**31 - 3))
 
 
 def _preset_items(_self, _context):
     from . import retarget
 
-    items = [(name, name, f"retarget preset {path}") for name, path in sorted(retarget.preset_paths().items())]
+    items = [
+        (name, name, f"retarget preset {path}", 'NONE', preset_number(name))
+        for name, path in sorted(retarget.preset_paths().items())
+    ]
     if items != _preset_items_held:
         _preset_items_held[:] = items
     return _preset_items_held

@@ -42,11 +42,9 @@ FORMAT = "reachpose-retarget/1"
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 FITTED_PROPERTY = "reachpose_fitted_model"
 """Custom property on a target armature: the model fitted to its bones (JSON)."""
-FITTED_PRESET_PROPERTY = "reachpose_fitted_preset"
-"""Custom property on a target armature: the preset the fitted model was made with."""
 FITTED_FROM_PROPERTY = "reachpose_fitted_from"
 """Custom property on a target armature: a digest of what its fitted model was made from
-(the model, the preset, the target's rest bones); a fit made from anything else is stale."""
+(fit_source); a fit made from anything else is stale."""
 BODY_AXES_PROPERTY = "reachpose_body_axes"
 """Custom property on a target armature, stored with its fit: body_axes, row-major."""
 METRES_PER_UNIT_PROPERTY = "reachpose_metres_per_unit"
@@ -120,9 +118,8 @@ def preset_names() -> list[str]:
 
 
 def load_preset(name_or_path: str) -> Preset:
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = preset_paths().get(name_or_path, PRESET_DIR / f"{name_or_path}.json")
+    """A preset by its name (the shipped ones and the user's) or its file's path."""
+    path = preset_paths().get(name_or_path) or Path(name_or_path)
     if not path.is_file():
         raise RetargetError(f"no retarget preset '{name_or_path}' (known: {', '.join(preset_names())})")
     try:
@@ -332,12 +329,20 @@ def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], 
         scaled; any other link is set to the target's vector."""
         return dofs[i] is not None and not had_fixed[i]
 
+    # Frames an end-effector hangs from; the others (a model's hand with no effector, as a
+    # one-handed model's other arm) reach nothing and keep their links.
+    carrying = set()
+    for effector_frame in model.effector_frames:
+        i = names.index(effector_frame)
+        while i is not None and i not in carrying:
+            carrying.add(i)
+            i = parents[i]
     scale_of_frame = {}
     for i, frame in enumerate(doc["frames"]):
         p = parents[i]
         base = world[p] if p is not None else np.eye(4)
         v_model = world[i, :3, 3] - base[:3, 3]
-        if np.linalg.norm(v_model) < 1e-9:
+        if np.linalg.norm(v_model) < 1e-9 or (i not in points and i not in carrying):
             continue
         if i not in points:
             raise RetargetError(f"preset {preset.name}: cannot find the target point of model frame '{names[i]}'")
@@ -422,15 +427,18 @@ def body_axes(target, preset: Preset, model) -> np.ndarray:
     to body space, X the body's left, Y its back, Z up (the reachpose rig's armature
     space), in which the axes a preset names lie. A signed permutation read from the rest
     pose: up from the origin bone's head to the mean head of the bones mapped on the two
-    arms (the bones the hands hang from that are not both hands'), left from the right
-    arm's mean to the left's (the model's neutral hands say which hand is which). The
-    identity for a rig built Z-up facing -Y (Rigify's); a rig as Blender's FBX importer
-    brings Mixamo's is Y-up. A model with one hand: the identity."""
-    if len(preset.effectors) < 2:
-        return np.eye(3)
+    arms (those the hands hang from that are not both hands'), left from the right arm's
+    mean to the left's (the model's neutral hands say which hand is which); with one hand,
+    up along the origin bone and left toward (or away from) that arm. The identity for a
+    rig built Z-up facing -Y (Rigify's); a rig as Blender's FBX importer brings Mixamo's
+    is Y-up."""
     bones = target.data.bones
     neutral = model.forward(model.neutral)
-    right, left = sorted(list(preset.effectors.items())[:2], key=lambda item: neutral[item[0]][0])
+    hands = sorted(((e, b) for e, b in preset.effectors.items() if e in neutral), key=lambda h: neutral[h[0]][0])
+    if not hands:
+        return np.eye(3)
+    origin = np.array(bones[preset.origin_bone].head_local)
+    mapped = set(preset.posed_bones()) | {bone for _, bone in hands}
 
     def chain(bone):
         out = []
@@ -439,21 +447,26 @@ def body_axes(target, preset: Preset, model) -> np.ndarray:
             bone = bone.parent
         return out
 
-    right_chain, left_chain = chain(bones[right[1]]), chain(bones[left[1]])
-    mapped = set(preset.posed_bones()) | {right[1], left[1]}
+    def arm_centre(own, other=()):
+        return np.mean([np.array(bones[b].head_local) for b in own if b in mapped and b not in other], axis=0)
 
-    def arm_centre(own, other):
-        heads = [np.array(bones[b].head_local) for b in own if b in mapped and b not in other]
-        return np.mean(heads, axis=0)
-
-    right_centre, left_centre = arm_centre(right_chain, left_chain), arm_centre(left_chain, right_chain)
-    up = (right_centre + left_centre) / 2 - np.array(bones[preset.origin_bone].head_local)
-    leftward = left_centre - right_centre
+    if len(hands) >= 2:
+        (_, right), (_, left) = hands[0], hands[-1]
+        right_chain, left_chain = chain(bones[right]), chain(bones[left])
+        right_centre, left_centre = arm_centre(right_chain, left_chain), arm_centre(left_chain, right_chain)
+        up = (right_centre + left_centre) / 2 - origin
+        leftward = left_centre - right_centre
+    else:
+        (effector, bone), = hands
+        up = np.array(bones[preset.origin_bone].tail_local) - origin
+        leftward = (arm_centre(chain(bones[bone])) - origin) * (1.0 if neutral[effector][0] > 0 else -1.0)
 
     def nearest_axis(v, what, taken=None):
+        v = np.array(v, dtype=np.float64)
+        if taken is not None:
+            v[taken] = 0.0  # its part along up is not its own
         v = v / max(np.linalg.norm(v), 1e-12)
-        order = [k for k in np.argsort(-np.abs(v)) if k != taken]
-        k = int(order[0])
+        k = max((k for k in range(3) if k != taken), key=lambda k: abs(v[k]))
         off = float(np.degrees(np.arccos(min(1.0, abs(v[k])))))
         if off > 35.0:
             raise RetargetError(
@@ -472,7 +485,9 @@ def body_axes(target, preset: Preset, model) -> np.ndarray:
 def metres_per_unit(target) -> float:
     """Metres to a unit of the target's armature space: its object's scale over the scene's
     units to the metre. A rig as the FBX importer brings Mixamo's (bones in centimetres,
-    the object scaled 0.01) is fitted and solved in metres, as the engine's thresholds are."""
+    the object scaled 0.01) is fitted and solved in metres, as the engine's thresholds are.
+    A non-uniform scale counts by its mean (the cube root of its volume): the model frame
+    is armature space times one number, so targets and fit stay consistent either way."""
     from . import rig
 
     scale = abs(np.linalg.det(np.array(target.matrix_world)[:3, :3])) ** (1.0 / 3.0)
@@ -503,7 +518,8 @@ def body_frame(target, preset: Preset, model) -> BodyFrame:
 
 
 def stored_frame(target) -> BodyFrame:
-    """The body frame stored with the target's fit (armature axes and units before any)."""
+    """The body frame stored with the target's fit; before any fit, the armature's own axes
+    and units."""
     axes = np.array(target.get(BODY_AXES_PROPERTY, np.eye(3).ravel().tolist()), dtype=np.float64).reshape(3, 3)
     return BodyFrame(axes, float(target.get(METRES_PER_UNIT_PROPERTY, 1.0)))
 
@@ -516,8 +532,6 @@ def rest_rotations(target, bones, axes: np.ndarray) -> dict[str, np.ndarray]:
 def origin_rest(target, preset: Preset) -> np.ndarray:
     """The target's lumbosacral equivalent (the origin bone's rest head), armature space."""
     return np.array(target.data.bones[preset.origin_bone].head_local)
-
-
 
 
 def carrier_motion(target, preset: Preset) -> np.ndarray:
@@ -609,13 +623,12 @@ def _posed_points(target, preset: Preset, model, q, context, frame: BodyFrame) -
 
 def _snapshot(target, bones):
     pbs = [target.pose.bones[b] for b in bones]
-    return [(pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.rotation_euler), tuple(pb.rotation_axis_angle)) for pb in pbs]
+    return [(tuple(pb.rotation_quaternion), tuple(pb.rotation_euler), tuple(pb.rotation_axis_angle)) for pb in pbs]
 
 
 def _restore(target, bones, snap) -> None:
-    for b, (mode, quat, euler, aa) in zip(bones, snap):
+    for b, (quat, euler, aa) in zip(bones, snap):
         pb = target.pose.bones[b]
-        pb.rotation_mode = mode
         pb.rotation_quaternion, pb.rotation_euler, pb.rotation_axis_angle = quat, euler, aa
 
 
@@ -645,7 +658,6 @@ def fit(context, target, preset: Preset, model) -> str:
     except ValueError as err:
         raise RetargetError(f"the model fitted to '{target.name}' is invalid: {err}") from err
     target[FITTED_PROPERTY] = fitted
-    target[FITTED_PRESET_PROPERTY] = preset.name
     target[BODY_AXES_PROPERTY] = frame.axes.ravel().tolist()
     target[METRES_PER_UNIT_PROPERTY] = frame.metres_per_unit
     target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model)
@@ -654,10 +666,12 @@ def fit(context, target, preset: Preset, model) -> str:
 
 def fit_source(target, preset: Preset, model) -> str:
     """A digest of what fitting `model` to `target` through `preset` reads: the model, the
-    preset and the rest pose of the bones it names (head, orientation, length)."""
+    preset, the target's scale in the scene and the rest pose of the bones the preset names
+    (head, orientation, length)."""
     digest = hashlib.sha256()
     digest.update(model.to_json().encode())
     digest.update(repr(preset).encode())
+    digest.update(repr(round(metres_per_unit(target), 9)).encode())  # the object scaled since
     for name in preset.bones():
         bone = target.data.bones[name]
         rest = np.append(np.array(bone.matrix_local, dtype=np.float64).ravel(), bone.length)

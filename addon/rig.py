@@ -347,7 +347,10 @@ def read_targets(rig, model) -> dict[str, np.ndarray]:
 def check_bones(rig, specs) -> None:
     for spec in specs:
         if spec.name not in rig.pose.bones:
-            raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'")
+            # Rigs added by earlier builds had no bones for fixed offsets of frames with a
+            # link of their own (the built-in models have none such).
+            hint = "; it spans a fixed offset, which rigs added by earlier versions lack: add the human again" if spec.offset_of is not None else ""
+            raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'{hint}")
 
 
 def stored_q(rig, model) -> np.ndarray:

@@ -44,16 +44,21 @@ def test_installed_zip_registers_and_uses_its_own_wheel(tmp_path, run_blender):
         session.place_paper_set(rig, 1)
         assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
         session.assert_reached(rig)
-        # A preset of the user's own, in the extension's user folder, is one of the rig's.
+        # A preset of the user's own, in the extension's user folder, is one of the rig's,
+        # and moves no rig's choice (Blender stores the item's number): the menu starts on
+        # the default.
         import shutil
         retarget = sys.modules["bl_ext.user_default.reachpose.retarget"]
+        assert rig.reachpose.retarget_preset == retarget.DEFAULT_PRESET, rig.reachpose.retarget_preset
+        rig.reachpose.retarget_preset = "rigify_metarig"
         user_presets = retarget.user_preset_dir()
         assert user_presets is not None and str(user_presets).startswith(os.environ["BLENDER_USER_RESOURCES"]), user_presets
         user_presets.mkdir(parents=True)
-        shutil.copy(retarget.PRESET_DIR / "mixamo.json", user_presets / "my_rig.json")
-        rig.reachpose.retarget_preset = "my_rig"  # a TypeError unless the menu lists it
-        assert rig.reachpose.retarget_preset == "my_rig"
-        assert retarget.load_preset("my_rig").origin_bone == "mixamorig:Spine"
+        shutil.copy(retarget.PRESET_DIR / "mixamo.json", user_presets / "aaa_mine.v2.json")
+        assert rig.reachpose.retarget_preset == "rigify_metarig"
+        rig.reachpose.retarget_preset = "aaa_mine.v2"  # a TypeError unless the menu lists it
+        assert rig.reachpose.retarget_preset == "aaa_mine.v2"
+        assert retarget.load_preset("aaa_mine.v2").origin_bone == "mixamorig:Spine"
         session.emit({{"engine": reachpose.__file__, "rig": rig.name}})
         """
     )

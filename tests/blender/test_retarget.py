@@ -402,7 +402,11 @@ for number, frame in ((1, 1), (2, 5), (3, 9)):
         if result["axes"] is None:
             assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="mixamo") == {{'FINISHED'}}
             result["axes"] = retarget.stored_frame(target).axes.tolist()
-        session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+        world = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+        if number == 1:  # metres from the lumbosacral joint (Spine's head), not armature units
+            spine = np.array(target.matrix_world @ target.data.bones["mixamorig:Spine"].head_local)
+            assert abs(np.linalg.norm(world - spine) - np.linalg.norm(p_cm) / 100.0) < 1e-6
+        session.target(human, effector).location = world
     assert bpy.ops.reachpose.solve(target_rig=target.name, preset="mixamo") == {{'FINISHED'}}
     session.update()
     tails = retarget.effector_points(target, preset)
@@ -477,8 +481,9 @@ def test_a_rig_standing_off_its_armature_axes_is_an_error(run_blender):
 
 
 def test_a_rig_scaled_up_is_held_to_its_own_size(run_blender):
-    """The meta-rig scaled 2: its spine's 5.8 mm at life size (set 3) is 11.6 mm, which
-    was warned of as bones that differ from the preset. The bound scales with the body."""
+    """The meta-rig scaled 2 (after its fit): its spine's 5.8 mm at life size (set 3) is
+    11.6 mm, which was warned of as bones that differ from the preset. The bound scales
+    with the body, and the fit is made again at the new size."""
     _, output = run_blender(
         """
         import numpy as np
@@ -486,18 +491,57 @@ def test_a_rig_scaled_up_is_held_to_its_own_size(run_blender):
         bpy, addon = session.start_from_source()
         from addon import retarget
         human, target = session.add_human_and_metarig()
-        target.scale = (2.0, 2.0, 2.0)
-        bpy.context.view_layer.update()
         bpy.context.view_layer.objects.active = human
         preset = retarget.load_preset("rigify_metarig")
         assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
-        for effector, p_cm in session.PAPER_SETS[3].items():
-            session.target(human, effector).location = retarget.target_model_to_world(target, preset, 2.0 * np.array(p_cm) / 100.0)
+        # Scaled after its fit: the solve fits again, at the new size.
+        target.scale = (2.0, 2.0, 2.0)
+        bpy.context.view_layer.update()
+        from mathutils import Vector
+        origin = target.data.bones["spine.001"].head_local
+        for effector, (x, y, z) in session.PAPER_SETS[3].items():
+            # The paper's targets on the meta-rig's body, scaled with it (its matrix_world).
+            session.target(human, effector).location = target.matrix_world @ (origin + Vector((x, -z, y)) / 100.0)
         assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
         assert human.reachpose.status == "converged", human.reachpose.status
+        assert abs(target[retarget.METRES_PER_UNIT_PROPERTY] - 2.0) < 1e-6
         miss = max(dict(human["reachpose_errors"]).values())
         assert 0.008 < miss < 0.02, miss
         """,
         timeout=240,
     )
     assert "Warning:" not in output, output[-2000:]
+
+
+def test_a_one_hand_model_poses_a_mixamo_rig(run_blender):
+    """m50 with its right hand only, on a Mixamo rig as the FBX importer brings it in: the
+    body axes come from the spine and the one arm (fitting raised a KeyError)."""
+    result, _ = run_blender(
+        """
+        import json
+        import numpy as np
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        import mixamo_like
+        doc = json.loads(reachpose.Model.default().to_json())
+        doc["end_effectors"] = [e for e in doc["end_effectors"] if e["name"] == "right_hand"]
+        with open("right.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="right.json") == {'FINISHED'}
+        human = bpy.context.view_layer.objects.active
+        target = mixamo_like.add(bpy.context)
+        bpy.context.view_layer.objects.active = human
+        assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="mixamo") == {'FINISHED'}
+        preset = retarget.load_preset("mixamo")
+        session.target(human, "right_hand").location = retarget.target_model_to_world(
+            target, preset, np.array(session.PAPER_SETS[1]["right_hand"]) / 100.0)
+        assert bpy.ops.reachpose.solve(target_rig=target.name, preset="mixamo") == {'FINISHED'}
+        session.emit({"axes": retarget.stored_frame(target).axes.tolist(), "status": human.reachpose.status,
+                      "miss": dict(human["reachpose_errors"])["right_hand"]})
+        """,
+        timeout=240,
+    )
+    assert np.allclose(result["axes"], [[1, 0, 0], [0, 0, -1], [0, 1, 0]]), result
+    assert result["status"] == "converged" and result["miss"] < BOUND_MM / 1000, result

@@ -112,6 +112,33 @@ def test_posed_bones_stay_joined_and_move_with_their_frames(run_blender, offsets
     )
 
 
+def test_a_rig_without_its_offset_bone_says_to_add_the_human_again(run_blender):
+    """A rig added before offsets had bones of their own (here: that bone deleted) cannot be
+    posed; the error says why and what to do."""
+    _, output = run_blender(
+        """
+        import json
+        import pytest
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        doc = json.loads(reachpose.Model.default().to_json())
+        entry = next(f for f in doc["frames"] if f["name"] == "right_shoulder_rotation")
+        entry["fixed"] = [[1, 0, 0, 0.03], [0, 1, 0, 0.02], [0, 0, 1, 0], [0, 0, 0, 1]]
+        with open("model.json", "w") as f:
+            json.dump(doc, f)
+        assert bpy.ops.reachpose.add_human(model='FILE', filepath="model.json") == {'FINISHED'}
+        rig = bpy.context.view_layer.objects.active
+        bpy.ops.object.mode_set(mode='EDIT')
+        rig.data.edit_bones.remove(rig.data.edit_bones["shoulder_rotation_offset.R"])
+        bpy.ops.object.mode_set(mode='OBJECT')
+        with pytest.raises(RuntimeError, match="add the human again"):
+            bpy.ops.reachpose.solve()
+        """
+    )
+    assert "has no bone 'shoulder_rotation_offset.R'; it spans a fixed offset" in output, output[-2000:]
+
+
 @pytest.mark.parametrize("model", ["m50", "f05", "m95"])
 def test_paper_sets_are_reached_and_keyed(run_blender, model):
     run_blender(
