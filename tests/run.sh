@@ -23,7 +23,7 @@ tests/python/setup_env.sh
 # bpy 5.0.1 (Blender's Python module, CPython 3.11) pins numpy < 2, as Blender does; the
 # reachpose wheel is abi3 and runs on both.
 .venv/bin/python -m pip install --quiet --disable-pip-version-check \
-    "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0" "tqdm==4.70.1"
+    "bpy==5.0.1" "usd-core==26.11" "pygltflib==1.16.5" "pillow==13.0.0" "tqdm==4.70.1" "mypy==2.5.0"
 
 echo "== the Blender extension zip (dist/reachpose-<version>.zip)"
 .venv/bin/python addon/build.py

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -902,3 +904,10 @@ def test_options_are_checked_once_and_bools_are_no_numbers(model: reachpose.Mode
     with pytest.raises(TypeError, match="threads"):
         reachpose.solve_batch(model, right=no_rows, threads=True)
     assert model.solve(right=(-0.3, 0.1, 0.35), tolerance=1).status == "converged"  # an int is a number
+
+
+def test_the_type_stubs_match_the_module():
+    """mypy's stubtest: every name, signature and default in reachpose's .pyi is the
+    runtime module's (a method the stubs lacked, __copy__, had gone unnoticed)."""
+    proc = subprocess.run([sys.executable, "-m", "mypy.stubtest", "reachpose"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]

@@ -66,6 +66,10 @@ class Model:
         """Parses a ``reachpose-model/1`` document."""
     def to_json(self) -> str:
         """The model as pretty-printed ``reachpose-model/1`` JSON."""
+    def __copy__(self) -> Model:
+        """The model itself: it is immutable."""
+    def __deepcopy__(self, _memo: object) -> Model:
+        """The model itself: it is immutable."""
     @property
     def name(self) -> str: ...
     @property
