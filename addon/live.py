@@ -12,6 +12,7 @@ from . import retarget, solving
 # trigger the handler again) and unrelated edits do not re-solve.
 _last_targets: dict[str, tuple] = {}
 _busy = False
+_paused = False  # a bake is stepping the frames: it solves each one itself
 
 
 def _target_key(rig) -> tuple | None:
@@ -25,7 +26,7 @@ def _target_key(rig) -> tuple | None:
 @persistent
 def on_depsgraph_update(scene, depsgraph) -> None:
     global _busy
-    if _busy:
+    if _busy or _paused or not depsgraph.id_type_updated('OBJECT'):
         return
     _busy = True
     try:
@@ -46,30 +47,28 @@ def on_depsgraph_update(scene, depsgraph) -> None:
         _busy = False
 
 
-def _any_live() -> bool:
-    return any(rigmod.is_rig(obj) and obj.reachpose.live for obj in bpy.data.objects)
+def forget_targets() -> None:
+    """Forgets the targets last solved for when live mode is switched (the next move of an
+    empty, or the switch itself, solves afresh)."""
+    _last_targets.clear()
 
 
-def sync_handler() -> None:
-    """Installs the handler while some rig is live (and removes it otherwise)."""
-    handlers = bpy.app.handlers.depsgraph_update_post
-    installed = on_depsgraph_update in handlers
-    wanted = _any_live()
-    if wanted and not installed:
-        handlers.append(on_depsgraph_update)
-    elif not wanted and installed:
-        handlers.remove(on_depsgraph_update)
-    if not wanted:
-        _last_targets.clear()
+def pause(paused: bool) -> None:
+    """Live mode waits while a bake steps through the frames (it would solve each twice)."""
+    global _paused
+    _paused = paused
 
 
 @persistent
 def _on_load(_dummy) -> None:
     _last_targets.clear()
-    sync_handler()
 
 
 def register() -> None:
+    # Installed for as long as the add-on is: a rig can turn live without the switch being
+    # touched here (a file loaded, a rig appended, an undo, the add-on enabled after the
+    # file was open). Without a live rig the handler returns after one pass over the scene.
+    bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
     bpy.app.handlers.load_post.append(_on_load)
 
 

@@ -8,7 +8,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from . import exporting, retarget, skeleton, solving
+from . import exporting, live, retarget, skeleton, solving
 from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
@@ -182,6 +182,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
     def execute(self, context):
         if not self._begin(context):
             return {'CANCELLED'}
+        live.pause(True)
         try:
             while self.done < len(self.frames):
                 self._step(context)
@@ -190,6 +191,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             context.scene.frame_set(self.original_frame)
             return {'CANCELLED'}
+        finally:
+            live.pause(False)
         return self._finish(context)
 
     def invoke(self, context, event):
@@ -201,6 +204,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.timer = wm.event_timer_add(0.001, window=context.window)
         wm.progress_begin(0, len(self.frames))
         wm.modal_handler_add(self)
+        live.pause(True)
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
@@ -214,6 +218,11 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         except BAKE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             return self._end_modal(context, cancelled=True)
+        except ReferenceError:
+            # The rig (or the rig posed) was deleted, or undone, between two steps: the
+            # events in between are the user's.
+            self.report({'ERROR'}, f"bake stopped after {self.done} frames: its rig is gone")
+            return self._end_modal(context, cancelled=True, rig_gone=True)
         wm.progress_update(self.done)
         if context.area is not None:
             context.area.header_text_set(f"Baking reach: {self.done}/{len(self.frames)} (Esc to cancel)")
@@ -221,12 +230,16 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             return self._end_modal(context)
         return {'RUNNING_MODAL'}
 
-    def _end_modal(self, context, cancelled: bool = False):
+    def _end_modal(self, context, cancelled: bool = False, rig_gone: bool = False):
         wm = context.window_manager
         wm.event_timer_remove(self.timer)
         wm.progress_end()
+        live.pause(False)
         if context.area is not None:
             context.area.header_text_set(None)
+        if rig_gone:
+            context.scene.frame_set(self.original_frame)
+            return {'CANCELLED'}
         return self._finish(context, cancelled)
 
 
@@ -340,7 +353,7 @@ class _ExportBase(ExportHelper):
     `export(context, rig, filepath, whole_scene)`. ExportHelper gives `filepath` and the
     file browser, with the .blend's name and the first extension filled in."""
 
-    bl_options = {'REGISTER'}
+    bl_options = {'REGISTER', 'UNDO'}
     # Several extensions are right for each format: `check` adds the first only to a name
     # with none of them (so the browser's overwrite warning sees the file written).
     check_extension = None

@@ -42,7 +42,7 @@ def _is_armature(_self, obj) -> bool:
 def _live_changed(self, context) -> None:
     from . import live
 
-    live.sync_handler()
+    live.forget_targets()
 
 
 _preset_items_held: list[tuple[str, str, str, str, int]] = []

@@ -296,8 +296,13 @@ def check_evaluated(obj, what: str) -> None:
     """Raises RigError unless the view layer evaluates `obj`. Blender brings matrix_world up
     to date only for what it evaluates: an object disabled in viewports (itself or through a
     collection) or in a collection excluded from the view layer keeps the matrix it last had,
-    so a solve would reach where it was, not where it is, and report no miss."""
+    so a solve would reach where it was, not where it is, and report no miss. An armature
+    in Edit Mode has no evaluated pose to measure the hands on."""
     view_layer = bpy.context.view_layer
+    if not _in_a_scene(obj):
+        raise RigError(f"{what} '{obj.name}' is in no scene (deleted or unlinked from every collection)")
+    if obj.mode == 'EDIT':
+        raise RigError(f"{what} '{obj.name}' is in Edit Mode: leave it (Tab) to pose it")
     if not _enabled_in_viewport(obj, view_layer):
         raise RigError(
             f"{what} '{obj.name}' is not evaluated in view layer '{view_layer.name}' (it or its "
@@ -344,13 +349,31 @@ def read_targets(rig, model) -> dict[str, np.ndarray]:
     return targets
 
 
+# How far (armature units) a bone's rest head or tail may lie from where its model puts it:
+# float32 rounding, far below any edit.
+_REST_TOLERANCE = 1e-4
+
+
 def check_bones(rig, specs) -> None:
+    """Raises RigError unless the rig has every bone of its model, at rest where the model
+    puts it: the solve poses the bones by the model's frames in armature space, so a rig
+    whose transform was applied to its bones (Ctrl+A) or whose bones were edited would be
+    posed off its targets."""
     for spec in specs:
         if spec.name not in rig.pose.bones:
             # Rigs added by earlier builds had no bones for fixed offsets of frames with a
             # link of their own (the built-in models have none such).
             hint = "; it spans a fixed offset, which rigs added by earlier versions lack: add the human again" if spec.offset_of is not None else ""
             raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'{hint}")
+    for spec in specs:
+        bone = rig.data.bones[spec.name]
+        off = max(np.linalg.norm(np.array(bone.head_local) - spec.head), np.linalg.norm(np.array(bone.tail_local) - spec.tail))
+        if off > _REST_TOLERANCE:
+            raise RigError(
+                f"rig '{rig.name}': bone '{spec.name}' is {1000 * off:.1f} mm from where its model puts it "
+                f"at rest (a transform applied to the rig, Ctrl+A, or its bones edited): undo that, or "
+                f"add the human again; move, turn and scale the rig object instead"
+            )
 
 
 def stored_q(rig, model) -> np.ndarray:

@@ -97,6 +97,40 @@ def test_live_mode_re_poses_without_keying(run_blender):
     )
 
 
+def test_live_mode_follows_in_a_file_opened_before_the_add_on_and_after_an_append(run_blender):
+    """The live handler was installed only when Live was switched or a file loaded: a rig
+    saved live, in a file open before the add-on was enabled (or it was re-enabled, as an
+    update does), or appended from another file, showed Live on and did not follow."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        rig.reachpose.live = True
+        bpy.ops.wm.save_as_mainfile(filepath="live.blend")
+        addon.unregister()
+        bpy.ops.wm.open_mainfile(filepath="live.blend")
+        addon.register()
+        rig = bpy.data.objects["Human"]
+        session.place_paper_set(rig, 1)
+        session.update()
+        session.assert_reached(rig)
+        # Appended into a new file: rig, body and empties.
+        bpy.ops.wm.read_factory_settings(use_empty=True)  # the add-on stays registered
+        with bpy.data.libraries.load("live.blend") as (source, into):
+            into.objects = [name for name in source.objects if name.startswith("Human")]
+        for obj in into.objects:
+            bpy.context.scene.collection.objects.link(obj)
+        rig = bpy.data.objects["Human"]
+        assert rig.reachpose.live
+        session.update()  # the appended rig's world matrix, which the targets are placed by
+        session.place_paper_set(rig, 3)
+        session.update()
+        session.assert_reached(rig)
+        """
+    )
+
+
 def test_locked_joints_stay_put_one_hand_and_reset(run_blender):
     run_blender(
         """

@@ -112,6 +112,44 @@ def test_posed_bones_stay_joined_and_move_with_their_frames(run_blender, offsets
     )
 
 
+def test_a_rig_whose_transform_was_applied_or_in_edit_mode_is_an_error(run_blender):
+    """Applying the rig's transform (Ctrl+A) moves it into the bones' rest pose, which the
+    solve poses by the model: the hands landed 0.2-3 m off with 'converged' or
+    'unreachable'. In Edit Mode the pose is not evaluated: the misses read 0.5 m. Both
+    are now errors naming the cause, with nothing changed."""
+    _, output = run_blender(
+        """
+        import pytest
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        bpy.ops.object.mode_set(mode='EDIT')
+        with pytest.raises(RuntimeError, match="Edit Mode"):
+            bpy.ops.reachpose.solve()
+        bpy.ops.object.mode_set(mode='OBJECT')
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        for apply in ({"location": True, "rotation": False, "scale": False},
+                      {"location": False, "rotation": True, "scale": False},
+                      {"location": False, "rotation": False, "scale": True}):
+            bpy.ops.ed.undo_push()
+            human = session.add_human()
+            human.location, human.rotation_euler, human.scale = (0.5, 1.0, 0.2), (0.0, 0.0, 1.2), (2.0, 2.0, 2.0)
+            session.update()
+            session.place_paper_set(human, 1)
+            for obj in bpy.context.view_layer.objects:
+                obj.select_set(obj == human)
+            bpy.context.view_layer.objects.active = human
+            assert bpy.ops.object.transform_apply(**apply) == {'FINISHED'}
+            before = session.pose_snapshot(human)
+            with pytest.raises(RuntimeError, match="Ctrl.A"):
+                bpy.ops.reachpose.solve()
+            assert session.pose_snapshot(human) == before
+        """
+    )
+    assert "mm from where its model puts it" in output, output[-2000:]
+
+
 def test_a_rig_without_its_offset_bone_says_to_add_the_human_again(run_blender):
     """A rig added before offsets had bones of their own (here: that bone deleted) cannot be
     posed; the error says why and what to do."""
