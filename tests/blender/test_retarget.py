@@ -387,6 +387,15 @@ from addon import retarget
 import mixamo_like
 human = session.add_human()
 target = mixamo_like.add(bpy.context, y_up={y_up}, arm_scale={arm_scale}, spine_scale={spine_scale}, roll={roll})
+if {via_fbx}:
+    # Written to FBX and read back by Blender's importer, whose bones point and roll as it
+    # makes them.
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(obj == target)
+    assert bpy.ops.export_scene.fbx(filepath="figure.fbx", use_selection=True, add_leaf_bones=False, bake_anim=False) == {{'FINISHED'}}
+    bpy.data.objects.remove(target)
+    assert bpy.ops.import_scene.fbx(filepath="figure.fbx") == {{'FINISHED'}}
+    target = next(o for o in bpy.context.selected_objects if o.type == 'ARMATURE')
 target.location = (1.2, 0.4, 0.0)
 target.rotation_euler.z = 0.5   # turned about the world's vertical, on top of the FBX turn
 bpy.context.view_layer.update()
@@ -430,23 +439,23 @@ session.emit(result)
 
 
 @pytest.mark.parametrize(
-    "y_up,arm_scale,spine_scale,roll",
-    [(True, 0.95, 1.05, 0.7), (False, 1.1, 1.0, -1.2)],
-    ids=["as-fbx-imports-it", "z-up-metres"],
+    "y_up,arm_scale,spine_scale,roll,via_fbx",
+    [(True, 0.95, 1.05, 0.7, False), (False, 1.1, 1.0, -1.2, False), (False, 1.05, 1.0, 0.3, True)],
+    ids=["as-fbx-imports-mixamo", "z-up-metres", "through-blenders-fbx-importer"],
 )
-def test_a_mixamo_rig_reaches_the_paper_sets(run_blender, out_dir, y_up, arm_scale, spine_scale, roll):
+def test_a_mixamo_rig_reaches_the_paper_sets(run_blender, out_dir, y_up, arm_scale, spine_scale, roll, via_fbx):
     """The mixamo preset (authored on tests/blender/mixamo_like.py's default figure) on
     Mixamo-style figures of other proportions and bone rolls: as Blender's FBX importer
-    brings one in (a Y-up armature in centimetres, the object turned and scaled 0.01), and
-    built Z-up in metres. The FBX one's axes used to be read as Z-up: a folded spine and
-    the hands 0.12 m off."""
+    brings one from Mixamo in (a Y-up armature in centimetres, the object turned and scaled
+    0.01), built Z-up in metres, and one written to FBX and read back by the importer. The
+    first's axes used to be read as Z-up: a folded spine and the hands 0.12 m off."""
     render = str(out_dir / "mixamo_set3.png") if y_up else ""
     result, _ = run_blender(
-        MIXAMO_SESSION.format(y_up=y_up, arm_scale=arm_scale, spine_scale=spine_scale, roll=roll, render=render),
+        MIXAMO_SESSION.format(y_up=y_up, arm_scale=arm_scale, spine_scale=spine_scale, roll=roll, via_fbx=via_fbx, render=render),
         timeout=240,
     )
     print(result)
-    expected_axes = [[1, 0, 0], [0, 0, -1], [0, 1, 0]] if y_up else [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    expected_axes = [[1, 0, 0], [0, 0, -1], [0, 1, 0]] if y_up else [[1, 0, 0], [0, 1, 0], [0, 0, 1]]  # the importer makes it Z-up
     assert np.allclose(result["axes"], expected_axes), result["axes"]
     for number, misses in result["misses"].items():
         assert result["status"][number] == "converged", result
