@@ -222,7 +222,11 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             # The rig (or the rig posed) was deleted, or undone, between two steps: the
             # events in between are the user's.
             self.report({'ERROR'}, f"bake stopped after {self.done} frames: its rig is gone")
-            return self._end_modal(context, cancelled=True, rig_gone=True)
+            return self._end_modal(context, cancelled=True, summary=False)
+        except Exception:
+            # Blender would drop the operator without ending it: end it, then let it show.
+            self._end_modal(context, cancelled=True, summary=False)
+            raise
         wm.progress_update(self.done)
         if context.area is not None:
             context.area.header_text_set(f"Baking reach: {self.done}/{len(self.frames)} (Esc to cancel)")
@@ -230,14 +234,26 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             return self._end_modal(context)
         return {'RUNNING_MODAL'}
 
-    def _end_modal(self, context, cancelled: bool = False, rig_gone: bool = False):
+    def cancel(self, context):
+        # Blender ends a running modal operator this way (a file opened meanwhile, the
+        # window closed): its timer, progress and live mode's pause end with it.
+        self._stop(context)
+
+    def _stop(self, context) -> None:
+        """Ends the modal run's timer, progress and pause of live mode, once."""
+        if self.timer is None:
+            return
         wm = context.window_manager
         wm.event_timer_remove(self.timer)
+        self.timer = None
         wm.progress_end()
         live.pause(False)
         if context.area is not None:
             context.area.header_text_set(None)
-        if rig_gone:
+
+    def _end_modal(self, context, cancelled: bool = False, summary: bool = True):
+        self._stop(context)
+        if not summary:  # the rig may be gone: no report of its frames
             context.scene.frame_set(self.original_frame)
             return {'CANCELLED'}
         return self._finish(context, cancelled)

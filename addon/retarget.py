@@ -671,7 +671,8 @@ def fit_source(target, preset: Preset, model) -> str:
     digest = hashlib.sha256()
     digest.update(model.to_json().encode())
     digest.update(repr(preset).encode())
-    digest.update(repr(round(metres_per_unit(target), 9)).encode())  # the object scaled since
+    # The object scaled since (to 6 digits: a turn alone moves the float32 scale in the 8th).
+    digest.update(f"{metres_per_unit(target):.6g}".encode())
     for name in preset.bones():
         bone = target.data.bones[name]
         rest = np.append(np.array(bone.matrix_local, dtype=np.float64).ravel(), bone.length)

@@ -131,6 +131,68 @@ def test_live_mode_follows_in_a_file_opened_before_the_add_on_and_after_an_appen
     )
 
 
+def test_a_modal_bake_that_ends_early_lets_live_mode_follow_again(run_blender):
+    """A bake pauses live mode. A modal bake (driven on a stand-in: bpy has no window here)
+    that raised an unexpected error, or was ended by a file opened meanwhile, left it
+    paused for good: every live rig stopped following."""
+    run_blender(
+        """
+        import types
+        import pytest
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import live, operators
+
+        class WindowManager:
+            def event_timer_add(self, *args, **kwargs): return "timer"
+            def event_timer_remove(self, timer): pass
+            def progress_begin(self, *args): pass
+            def progress_update(self, *args): pass
+            def progress_end(self): pass
+            def modal_handler_add(self, operator): pass
+
+        Bake = operators.REACHPOSE_OT_bake
+        class StandIn:
+            locals().update({n: Bake.__dict__[n] for n in ("_begin", "_step", "_finish", "invoke", "modal", "cancel", "_stop", "_end_modal")})
+            def __init__(self):
+                self.frame_start, self.frame_end, self.target_rig, self.preset = 1, 5, "", ""
+                self.properties = types.SimpleNamespace(is_property_set=lambda name: True)
+            def report(self, kind, message): print("report", kind, message)
+
+        def context():
+            return types.SimpleNamespace(window="window", window_manager=WindowManager(), scene=bpy.context.scene,
+                                         view_layer=bpy.context.view_layer, area=None)
+
+        def follows(rig):
+            rig.reachpose.live = True
+            session.update()
+            q = list(rig["reachpose_q"])
+            session.target(rig, "right_hand").location.x += 0.05
+            session.update()
+            rig.reachpose.live = False
+            return list(rig["reachpose_q"]) != q
+
+        rig = session.add_human()
+        session.update()
+        assert follows(rig)
+        bake, c = StandIn(), context()
+        assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+        assert not follows(rig)  # paused while it runs
+        def broken_step(_context):
+            raise KeyError("a bug")
+        bake._step = broken_step
+        with pytest.raises(KeyError):
+            bake.modal(c, types.SimpleNamespace(type='TIMER'))
+        assert follows(rig)
+        bake = StandIn()
+        assert bake.invoke(context(), None) == {'RUNNING_MODAL'}
+        bpy.ops.wm.save_as_mainfile(filepath="mid_bake.blend")
+        bpy.ops.wm.open_mainfile(filepath="mid_bake.blend")  # Blender calls cancel(): here the load does
+        assert follows(bpy.data.objects["Human"])
+        """
+    )
+
+
 def test_locked_joints_stay_put_one_hand_and_reset(run_blender):
     run_blender(
         """
