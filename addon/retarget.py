@@ -31,7 +31,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,8 @@ BODY_AXES_PROPERTY = "reachpose_body_axes"
 """Custom property on a target armature, stored with its fit: body_axes, row-major."""
 METRES_PER_UNIT_PROPERTY = "reachpose_metres_per_unit"
 """Custom property on a target armature, stored with its fit: metres_per_unit."""
+FITTED_OFFSETS_PROPERTY = "reachpose_fitted_offsets"
+"""Custom property on a target armature, stored with its fit: neutral_offsets (JSON)."""
 TARGET_Q_PROPERTY = "reachpose_q"
 """Custom property on a target armature: the last posture applied through the preset (radians)."""
 DEFAULT_PRESET = "rigify_fk"
@@ -388,10 +390,12 @@ def fit_model_json(model, preset: Preset, neutral_points: dict[tuple[str, str], 
 
 # --- offsets: authoring helper (numpy) ---------------------------------------------------
 
-def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights=(1.0, 1.0, 1.0), iterations: int = 200) -> list[float]:
+def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights=(1.0, 1.0, 1.0), iterations: int = 200, start=None) -> list[float]:
     """Angles o (radians) with prod_k rot(axes[k], o_k) @ rest closest to the bone frame
     ``wanted`` (column-weighted: weights (0, 1, 0) ask only for the bone's direction, Y).
-    Gauss-Newton from a few starts; used to author presets' offsets from a rig's rest pose."""
+    Gauss-Newton from `start` (a preset's own angles, when fitting them to a rig much like
+    the one they were authored on) if that reaches ``wanted``, else from a grid of starts
+    (authoring a preset)."""
     w = np.asarray(weights)
 
     def residual(o):
@@ -403,21 +407,95 @@ def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights
     def wrap(o):
         return (np.asarray(o) + np.pi) % (2 * np.pi) - np.pi
 
-    found = []
-    grid = [0.0, 0.6, -0.6, 1.5, -1.5, 2.6, -2.6]
-    for start in itertools.product(grid, repeat=len(axes)):
-        o = np.array(start, dtype=np.float64)
+    def descend(first, stay_near=None):
+        """Gauss-Newton from `first`; with `stay_near`, each step also moves within the
+        directions the residual does not see toward it, so that the answer is the one
+        nearest it (a direction leaves one angle of three free)."""
+        o = np.array(first, dtype=np.float64)
         for _ in range(iterations):
             f = residual(o)
             jac = np.stack([(residual(o + h) - f) / 1e-7 for h in np.eye(len(o)) * 1e-7], axis=1)
-            step = np.linalg.lstsq(jac, -f, rcond=None)[0]
+            pinv = np.linalg.pinv(jac, rcond=1e-9)
+            step = -pinv @ f
+            if stay_near is not None:
+                step -= (np.eye(len(o)) - pinv @ jac) @ (o - stay_near)
             o = o + step
             if np.linalg.norm(step) < 1e-12:
                 break
+        return o
+
+    if start is not None:
+        o = descend(start, stay_near=np.array(start, dtype=np.float64))
+        if float(residual(o) @ residual(o)) < 1e-12:  # reached (1e-6 rad)
+            return [float(a) for a in wrap(o)]
+    found = []
+    grid = [0.0, 0.6, -0.6, 1.5, -1.5, 2.6, -2.6]
+    for first in itertools.product(grid, repeat=len(axes)):
+        o = descend(first)
         found.append((round(float(residual(o) @ residual(o)), 12), float(np.abs(wrap(o)).sum()), tuple(wrap(o))))
     # The best fit; among equally good ones the smallest turn (no bone flipped round).
     best = min(found)[2]
     return [float(a) for a in best]
+
+
+def neutral_frame(rest: np.ndarray) -> np.ndarray:
+    """An arm bone of the model's neutral posture: hanging straight down (body -Z), its X
+    along the body's X with the sign the swing down gives the rest pose's X."""
+    y = np.array([0.0, 0.0, -1.0])
+    x = np.array([1.0, 0.0, 0.0]) * np.sign(rest[0, 0] or 1.0)
+    ry = rest[:, 1]
+    axis = np.cross(ry, y)
+    angle = np.arccos(np.clip(ry @ y, -1, 1))
+    if np.linalg.norm(axis) > 1e-9:
+        k = axis / np.linalg.norm(axis)
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        swing = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+        x = np.array([1.0, 0.0, 0.0]) * np.sign((swing @ rest[:, 0])[0])
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+def neutral_offsets(preset: Preset, model, rests: dict[str, np.ndarray], from_preset: bool = True) -> dict[str, float]:
+    """The offsets (radians by DOF) that put each arm's upper arm, forearm and hand of the
+    target, from its rest pose (``rests``: body-space rest rotations), into the model's
+    neutral: hanging straight down (authoring: the upper arm's whole frame as
+    neutral_frame). The other bones keep the preset's offsets. Fitting computes them for the
+    target at hand, so a rest pose a degree or an A-pose away from the one the preset was
+    authored on is met (its offsets, the start from_preset, cost a centimetre per degree)."""
+    chain = bone_chain(preset, model)
+    dofs_of = {bone: [m for m in _ordered(preset, model) if m.bone == bone] for bone in chain}
+    turn: dict[str, np.ndarray] = {}
+    for bone, maps in dofs_of.items():
+        turn[bone] = np.eye(3)
+        for m in maps:
+            turn[bone] = turn[bone] @ axis_rotation(m.axis, m.offset)
+    offsets: dict[str, float] = {}
+
+    def carried(bone):
+        c = np.eye(3)
+        for a in chain[bone]:
+            c = turn[a] @ c
+        return c
+
+    def refit(bone, weights):
+        maps = dofs_of[bone]
+        start = [m.offset for m in maps] if from_preset else None
+        angles = solve_offsets([m.axis for m in maps], neutral_frame(rests[bone]), carried(bone) @ rests[bone], weights, start=start)
+        turn[bone] = np.eye(3)
+        for m, angle in zip(maps, angles):
+            offsets[m.dof] = angle
+            turn[bone] = turn[bone] @ axis_rotation(m.axis, angle)
+
+    for effector, hand in preset.effectors.items():
+        if effector not in model.effector_names or hand not in chain or len(chain[hand]) < 2:
+            continue
+        upper, fore = chain[hand][-2], chain[hand][-1]
+        # Authoring fixes the upper arm's turn about itself (its X along the body's); a fit
+        # moves its direction only, from the preset's angles, so the arm keeps the twist
+        # the preset gives it (a rig with other bone rolls is not twisted round).
+        refit(upper, (0.0, 1.0, 0.0) if from_preset else (1.0, 1.0, 1.0))
+        refit(fore, (0.0, 1.0, 0.0))
+        refit(hand, (0.0, 1.0, 0.0))
+    return offsets
 
 
 # --- bpy: reading the target, posing, keying, measuring ---------------------------------
@@ -496,10 +574,17 @@ def metres_per_unit(target) -> float:
 
 @dataclass(frozen=True)
 class BodyFrame:
-    """How the target's armature space is the model frame's: body axes and units."""
+    """How the target's armature is the model's: body axes, units, and the neutral offsets
+    fitted to its rest pose."""
 
     axes: np.ndarray
     metres_per_unit: float
+    offsets: dict = field(default_factory=dict)
+    """Radians by DOF name; the preset's own offset for a DOF not in it."""
+
+    def posing(self, preset: Preset) -> Preset:
+        """The preset with the offsets fitted to this target."""
+        return replace(preset, dofs=tuple(replace(m, offset=self.offsets.get(m.dof, m.offset)) for m in preset.dofs))
 
     def to_model(self, target, preset: Preset, p_armature) -> np.ndarray:
         """An armature-space point in the target's model frame (metres; origin at the origin
@@ -514,14 +599,17 @@ class BodyFrame:
 
 def body_frame(target, preset: Preset, model) -> BodyFrame:
     """The target's body frame as its rest pose and scale are now (fit stores it)."""
-    return BodyFrame(body_axes(target, preset, model), metres_per_unit(target))
+    axes = body_axes(target, preset, model)
+    rests = rest_rotations(target, bone_chain(preset, model), axes)
+    return BodyFrame(axes, metres_per_unit(target), neutral_offsets(preset, model, rests))
 
 
 def stored_frame(target) -> BodyFrame:
     """The body frame stored with the target's fit; before any fit, the armature's own axes
-    and units."""
+    and units and the preset's offsets."""
     axes = np.array(target.get(BODY_AXES_PROPERTY, np.eye(3).ravel().tolist()), dtype=np.float64).reshape(3, 3)
-    return BodyFrame(axes, float(target.get(METRES_PER_UNIT_PROPERTY, 1.0)))
+    offsets = json.loads(target.get(FITTED_OFFSETS_PROPERTY, "{}"))
+    return BodyFrame(axes, float(target.get(METRES_PER_UNIT_PROPERTY, 1.0)), offsets)
 
 
 def rest_rotations(target, bones, axes: np.ndarray) -> dict[str, np.ndarray]:
@@ -568,12 +656,13 @@ def target_model_to_world(target, preset: Preset, p_model) -> np.ndarray:
     return out[:3] / out[3]
 
 
-def apply_pose(target, preset: Preset, model, q, axes: np.ndarray | None = None) -> None:
+def apply_pose(target, preset: Preset, model, q, frame: BodyFrame | None = None) -> None:
     """Poses the target's mapped bones to posture q (rotations only; nothing else touched),
-    in the body axes of its fit (or `axes`)."""
+    in the body frame of its fit (or `frame`)."""
     check_bones(preset, target)
-    axes = stored_frame(target).axes if axes is None else axes
-    bases = bone_bases(preset, model, rest_rotations(target, preset.posed_bones(), axes), q)
+    frame = stored_frame(target) if frame is None else frame
+    rests = rest_rotations(target, preset.posed_bones(), frame.axes)
+    bases = bone_bases(frame.posing(preset), model, rests, q)
     for bone, basis in bases.items():
         # In the bone's own rotation mode, as the human rig's bones: an animator's Euler
         # bone stays Euler, and its Euler keys on other frames keep working.
@@ -609,7 +698,7 @@ def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:
 
 def _posed_points(target, preset: Preset, model, q, context, frame: BodyFrame) -> dict[tuple[str, str], np.ndarray]:
     """Heads and tails of the preset's bones with the target posed at q, target model frame."""
-    apply_pose(target, preset, model, q, frame.axes)
+    apply_pose(target, preset, model, q, frame)
     context.view_layer.update()
     uncarry = np.linalg.inv(carrier_motion(target, preset))
     out = {}
@@ -660,6 +749,7 @@ def fit(context, target, preset: Preset, model) -> str:
     target[FITTED_PROPERTY] = fitted
     target[BODY_AXES_PROPERTY] = frame.axes.ravel().tolist()
     target[METRES_PER_UNIT_PROPERTY] = frame.metres_per_unit
+    target[FITTED_OFFSETS_PROPERTY] = json.dumps(frame.offsets)
     target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model)
     return fitted
 

@@ -79,23 +79,6 @@ def joint_axes(model) -> dict[str, np.ndarray]:
     return axes
 
 
-def neutral_frame(rest: np.ndarray) -> np.ndarray:
-    """Bone hanging straight down (armature -Z), its X along the armature's X axis (sign
-    kept from the rest pose after the swing down)."""
-    y = np.array([0.0, 0.0, -1.0])
-    x = np.array([1.0, 0.0, 0.0]) * np.sign(rest[0, 0] or 1.0)
-    # The swing taking the rest Y to straight down, applied to the rest X, decides the sign.
-    ry = rest[:, 1]
-    axis = np.cross(ry, y)
-    angle = np.arccos(np.clip(ry @ y, -1, 1))
-    if np.linalg.norm(axis) > 1e-9:
-        k = axis / np.linalg.norm(axis)
-        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        swing = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
-        x = np.array([1.0, 0.0, 0.0]) * np.sign((swing @ rest[:, 0])[0])
-    return np.stack([x, y, np.cross(x, y)], axis=1)
-
-
 def make(preset: str, target, model) -> dict:
     from addon import retarget
 
@@ -112,7 +95,6 @@ def make(preset: str, target, model) -> dict:
             "sign": int(np.sign(a[k])),
             "offset": 0.0,
         }
-    # Offsets: arm bones to the model's neutral (hanging straight down).
     data = {
         "format": retarget.FORMAT,
         "model": "santos30",
@@ -127,43 +109,31 @@ def make(preset: str, target, model) -> dict:
     parsed = retarget.parse_preset(data, preset)
     chain = retarget.bone_chain(parsed, model)
     rests = retarget.rest_rotations(target, chain, retarget.body_axes(target, parsed, model))
-    dofs_of = {b: [d for d in model.dof_names if entries[d]["bone"] == b] for b in chain}
-    offsets: dict[str, np.ndarray] = {b: np.eye(3) for b in chain}
-    residuals = {}
+    # The offsets as a fit would find them on this rig, from a grid of starts.
+    for dof, angle in retarget.neutral_offsets(parsed, model, rests, from_preset=False).items():
+        entries[dof]["offset"] = round(float(np.degrees(angle)), 4)
+    written = retarget.parse_preset(data, preset)
 
-    def set_offsets(bone, wanted, weights):
-        axes = [retarget.AXES[entries[d]["axis"]] for d in dofs_of[bone]]
-        angles = retarget.solve_offsets(axes, wanted, carried(bone) @ rests[bone], weights)
+    def turn(bone):
         r = np.eye(3)
-        for d, a, angle in zip(dofs_of[bone], axes, angles):
-            entries[d]["offset"] = round(float(np.degrees(angle)), 4)
-            r = r @ retarget.axis_rotation(a, np.radians(entries[d]["offset"]))
-        offsets[bone] = r
-
-    def carried(bone):
-        c = np.eye(3)
-        for a in chain[bone]:
-            c = offsets[a] @ c
-        return c
+        for m in written.dofs:  # in the model's DOF order
+            if m.bone == bone:
+                r = r @ retarget.axis_rotation(m.axis, m.offset)
+        return r
 
     def down_residual(bone):
-        direction = (offsets[bone] @ carried(bone) @ rests[bone])[:, 1]
+        """Degrees from straight down of the bone at the model's neutral, offsets applied."""
+        carried = np.eye(3)
+        for a in chain[bone]:
+            carried = turn(a) @ carried
+        direction = (turn(bone) @ carried @ rests[bone])[:, 1]
         return float(np.degrees(np.arccos(np.clip(-direction[2], -1, 1))))
 
-    direction_only = (0.0, 1.0, 0.0)
+    residuals = {}
     for side in ("right", "left"):
-        upper, fore, hand = (arm_bone(preset, p, side) for p in ("shoulder", "elbow", "wrist"))
-
-        def forearm_miss(roll):
-            spin = retarget.axis_rotation(2, np.radians(roll))
-            set_offsets(upper, spin @ neutral_frame(rests[upper]), (1.0, 1.0, 1.0))
-            set_offsets(fore, neutral_frame(rests[fore]), direction_only)
-            return down_residual(fore)
-
-        forearm_miss(0.0)  # the forearm and hand are then straightened in armature axes
-        set_offsets(hand, neutral_frame(rests[hand]), direction_only)
-        for b in (upper, fore, hand):
-            residuals[b] = down_residual(b)
+        for part in ("shoulder", "elbow", "wrist"):
+            bone = arm_bone(preset, part, side)
+            residuals[bone] = down_residual(bone)
     print(preset, "neutral direction residuals (deg):", {b: round(v, 3) for b, v in residuals.items()})
     return data
 

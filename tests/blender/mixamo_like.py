@@ -27,9 +27,18 @@ _LEG = [("UpLeg", (9.0, 93.0, 0.0)), ("Leg", (9.0, 51.0, 1.0)), ("Foot", (9.0, 8
 _TOE_END = (9.0, 1.0, 18.0)
 
 
-def _layout(arm_scale: float, spine_scale: float):
+def _drop(point, shoulder, sign: float, degrees: float):
+    """`point` turned about the shoulder joint, in the frontal plane, by `degrees` down."""
+    a = np.radians(degrees) * -sign
+    c, s = np.cos(a), np.sin(a)
+    x, y = point[0] - shoulder[0], point[1] - shoulder[1]
+    return np.array((shoulder[0] + c * x - s * y, shoulder[1] + s * x + c * y, point[2]))
+
+
+def _layout(arm_scale: float, spine_scale: float, arm_drop: float = 0.0):
     """(name, parent, head, tail) in centimetres, Y up: the spine's heights above the hips
-    scaled by spine_scale, each arm's lengths from its clavicle by arm_scale."""
+    scaled by spine_scale, each arm's lengths from its clavicle by arm_scale, the arms
+    turned arm_drop degrees down from the T-pose about the shoulder (45: an A-pose)."""
     entries = []
     for name, parent, head in _BONES:
         x, y, z = head
@@ -43,6 +52,9 @@ def _layout(arm_scale: float, spine_scale: float):
                 base = point
             else:
                 point = base + (point - base) * arm_scale
+            if part not in ("Shoulder", "Arm"):
+                shoulder = next(e[2] for e in entries if e[0] == f"{side}Arm")
+                point = _drop(point, shoulder, sign, arm_drop)
             if part != "_tail":
                 entries.append([f"{side}{part}", parent, point])
                 parent = f"{side}{part}"
@@ -65,11 +77,12 @@ def _layout(arm_scale: float, spine_scale: float):
     return [(name, parent, heads[name], tails[name]) for name, parent, _ in entries if name]
 
 
-def add(context, name: str = "mixamo", y_up: bool = True, arm_scale: float = 1.0, spine_scale: float = 1.0, roll: float = 0.0):
+def add(context, name: str = "mixamo", y_up: bool = True, arm_scale: float = 1.0, spine_scale: float = 1.0, roll: float = 0.0, arm_drop: float = 0.0):
     """Adds the armature object and returns it. y_up: as the FBX importer makes it (Y-up
     armature space, the object turned 90 degrees about X and scaled 0.01); else Z-up
     armature space in metres, facing -Y (as Blender builds rigs). roll: every bone's roll
-    (radians): bone rolls differ between rigs and must not matter."""
+    (radians): bone rolls differ between rigs and must not matter. arm_drop: degrees the
+    arms rest below the T-pose."""
     import bpy
 
     armature = bpy.data.armatures.new(name)
@@ -80,7 +93,7 @@ def add(context, name: str = "mixamo", y_up: bool = True, arm_scale: float = 1.0
     context.view_layer.objects.active = rig
     rig.select_set(True)
     bpy.ops.object.mode_set(mode='EDIT')
-    for bone, parent, head, tail in _layout(arm_scale, spine_scale):
+    for bone, parent, head, tail in _layout(arm_scale, spine_scale, arm_drop):
         if not y_up:  # Y-up cm -> Blender's Z-up metres, facing -Y
             head, tail = np.array((head[0], -head[2], head[1])) / 100.0, np.array((tail[0], -tail[2], tail[1])) / 100.0
         edit = armature.edit_bones.new(PREFIX + bone)

@@ -169,11 +169,12 @@ def test_a_posed_pelvis_or_torso_carries_the_retarget_frame(run_blender, generat
         assert entry["reported_error"] < 1e-6, (number, entry)
 
 
-def test_a_rig_whose_bones_differ_from_the_preset_warns_with_its_own_misses(run_blender):
-    """A meta-rig whose right arm was lowered in edit mode (its rest pose is not the one the
-    preset's offsets were derived from): the fitted model converges, but the rig's right
-    hand lands 0.2-0.4 m from its empty. The solve reports that miss in a WARNING, not a
-    converged 0.0 mm."""
+def test_a_rest_pose_other_than_the_presets_is_fitted_and_a_constraint_warns(run_blender):
+    """A meta-rig whose right arm rests 29 degrees lower (an A-pose arm): the preset's
+    offsets, fixed angles for Rigify's own rest pose, left that hand 0.2-0.4 m off its
+    empty; the fit now finds the offsets for the rig's rest pose. A constraint that pulls
+    the forearm elsewhere still lands the hand off: the solve reports that miss in a
+    WARNING, not a converged 0.0 mm."""
     result, output = run_blender(
         """
         import numpy as np
@@ -193,20 +194,32 @@ def test_a_rig_whose_bones_differ_from_the_preset_warns_with_its_own_misses(run_
         bpy.context.view_layer.objects.active = human
         preset = retarget.load_preset("rigify_metarig")
         assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
-        for effector, p_cm in session.PAPER_SETS[1].items():
-            session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
-        assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
-        session.update()
-        tails = retarget.effector_points(target, preset)
-        misses = {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
-        session.emit({"misses": misses, "reported": dict(human["reachpose_errors"]), "status": human.reachpose.status})
+
+        def pose(number):
+            for effector, p_cm in session.PAPER_SETS[number].items():
+                session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
+            assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+            session.update()
+            tails = retarget.effector_points(target, preset)
+            return {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
+
+        fitted = {number: pose(number) for number in (1, 2, 3)}
+        pull = bpy.data.objects.new("pull", None)
+        bpy.context.scene.collection.objects.link(pull)
+        pull.location = (-2.0, 0.0, 0.0)
+        constraint = target.pose.bones["forearm.R"].constraints.new('DAMPED_TRACK')
+        constraint.target = pull
+        misses = pose(1)
+        session.emit({"fitted": fitted, "misses": misses, "reported": dict(human["reachpose_errors"]), "status": human.reachpose.status})
         """,
         timeout=240,
     )
+    for number, misses in result["fitted"].items():
+        assert max(misses.values()) < BOUND_MM / 1000, (number, misses)
     assert result["misses"]["right_hand"] > 0.1, result
     for effector, miss in result["misses"].items():
         assert abs(result["reported"][effector] - miss) < 1e-6, result
-    warning = next(line for line in output.splitlines() if line.startswith("Warning:"))
+    warning = [line for line in output.splitlines() if line.startswith("Warning:")][-1]
     assert f"right_hand {1000 * result['misses']['right_hand']:.1f} mm" in warning, warning
     assert "differ from what the preset maps" in warning, warning
 
@@ -386,7 +399,7 @@ bpy, addon = session.start_from_source()
 from addon import retarget
 import mixamo_like
 human = session.add_human()
-target = mixamo_like.add(bpy.context, y_up={y_up}, arm_scale={arm_scale}, spine_scale={spine_scale}, roll={roll})
+target = mixamo_like.add(bpy.context, y_up={y_up}, arm_scale={arm_scale}, spine_scale={spine_scale}, roll={roll}, arm_drop={arm_drop})
 if {via_fbx}:
     # Written to FBX and read back by Blender's importer, whose bones point and roll as it
     # makes them.
@@ -439,19 +452,28 @@ session.emit(result)
 
 
 @pytest.mark.parametrize(
-    "y_up,arm_scale,spine_scale,roll,via_fbx",
-    [(True, 0.95, 1.05, 0.7, False), (False, 1.1, 1.0, -1.2, False), (False, 1.05, 1.0, 0.3, True)],
-    ids=["as-fbx-imports-mixamo", "z-up-metres", "through-blenders-fbx-importer"],
+    "y_up,arm_scale,spine_scale,roll,via_fbx,arm_drop",
+    [
+        (True, 0.95, 1.05, 0.7, False, 0.0),
+        (False, 1.1, 1.0, -1.2, False, 0.0),
+        (False, 1.05, 1.0, 0.3, True, 0.0),
+        (True, 1.0, 1.0, 0.0, False, 1.2),
+        (True, 1.0, 0.95, 0.4, False, 45.0),
+    ],
+    ids=["as-fbx-imports-mixamo", "z-up-metres", "through-blenders-fbx-importer", "arms-1.2-degrees-down", "a-pose"],
 )
-def test_a_mixamo_rig_reaches_the_paper_sets(run_blender, out_dir, y_up, arm_scale, spine_scale, roll, via_fbx):
+def test_a_mixamo_rig_reaches_the_paper_sets(run_blender, out_dir, y_up, arm_scale, spine_scale, roll, via_fbx, arm_drop):
     """The mixamo preset (authored on tests/blender/mixamo_like.py's default figure) on
-    Mixamo-style figures of other proportions and bone rolls: as Blender's FBX importer
-    brings one from Mixamo in (a Y-up armature in centimetres, the object turned and scaled
-    0.01), built Z-up in metres, and one written to FBX and read back by the importer. The
-    first's axes used to be read as Z-up: a folded spine and the hands 0.12 m off."""
-    render = str(out_dir / "mixamo_set3.png") if y_up else ""
+    Mixamo-style figures of other proportions, bone rolls and rest poses: as Blender's FBX
+    importer brings one from Mixamo in (a Y-up armature in centimetres, the object turned
+    and scaled 0.01), built Z-up in metres, written to FBX and read back by the importer,
+    and with the arms resting 1.2 and 45 degrees (an A-pose) below the T-pose. The first's
+    axes used to be read as Z-up (a folded spine, the hands 0.12 m off); the preset's fixed
+    offsets left the hands 1 cm off for the arms 1.2 degrees down and 0.2 m for an A-pose,
+    where the fit now finds the offsets for the rig's own rest pose."""
+    render = str(out_dir / ("mixamo_apose_set3.png" if arm_drop > 10 else "mixamo_set3.png")) if y_up and arm_drop in (0.0, 45.0) else ""
     result, _ = run_blender(
-        MIXAMO_SESSION.format(y_up=y_up, arm_scale=arm_scale, spine_scale=spine_scale, roll=roll, via_fbx=via_fbx, render=render),
+        MIXAMO_SESSION.format(y_up=y_up, arm_scale=arm_scale, spine_scale=spine_scale, roll=roll, via_fbx=via_fbx, arm_drop=arm_drop, render=render),
         timeout=240,
     )
     print(result)
