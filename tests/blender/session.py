@@ -48,6 +48,23 @@ def add_human_and_metarig():
     return human, bpy.context.view_layer.objects.active
 
 
+def pose_other_rig_for_paper_set(human, other, preset_name: str, number: int) -> dict[str, float]:
+    """Places `human`'s empties at paper set `number` on `other` (through its fit), solves
+    through the preset, and returns each hand bone's miss (m, world)."""
+    import bpy
+    import numpy as np
+    from addon import retarget
+
+    preset = retarget.load_preset(preset_name)
+    bpy.context.view_layer.objects.active = human
+    for effector, p_cm in PAPER_SETS[number].items():
+        target(human, effector).location = retarget.target_model_to_world(other, preset, np.array(p_cm) / 100.0)
+    assert bpy.ops.reachpose.solve(target_rig=other.name, preset=preset_name) == {'FINISHED'}
+    update()
+    tails = retarget.effector_points(other, preset)
+    return {e: float(np.linalg.norm(tails[e] - np.array(target(human, e).matrix_world.translation))) for e in tails}
+
+
 def model_of(rig):
     import reachpose
 

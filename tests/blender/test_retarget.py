@@ -196,12 +196,7 @@ def test_a_rest_pose_other_than_the_presets_is_fitted_and_a_constraint_warns(run
         assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
 
         def pose(number):
-            for effector, p_cm in session.PAPER_SETS[number].items():
-                session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
-            assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
-            session.update()
-            tails = retarget.effector_points(target, preset)
-            return {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
+            return session.pose_other_rig_for_paper_set(human, target, "rigify_metarig", number)
 
         fitted = {number: pose(number) for number in (1, 2, 3)}
         pull = bpy.data.objects.new("pull", None)
@@ -363,13 +358,7 @@ def test_a_fit_is_remade_for_another_model_or_edited_bones(run_blender):
         elbow = reachpose.Model.default().dof_names.index("right_elbow_flexion")
 
         def pose(human, number):
-            bpy.context.view_layer.objects.active = human
-            for effector, p_cm in session.PAPER_SETS[number].items():
-                session.target(human, effector).location = retarget.target_model_to_world(target, preset, np.array(p_cm) / 100.0)
-            assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
-            session.update()
-            tails = retarget.effector_points(target, preset)
-            return {e: float(np.linalg.norm(tails[e] - np.array(session.target(human, e).matrix_world.translation))) for e in tails}
+            return session.pose_other_rig_for_paper_set(human, target, "rigify_metarig", number)
 
         pose(first, 1)
         assert target[retarget.TARGET_Q_PROPERTY][elbow] > 0.15, target[retarget.TARGET_Q_PROPERTY][elbow]
