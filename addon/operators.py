@@ -159,7 +159,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         solving.key(self.rig, self.job, frame)
         self.q = outcome.q
         if not outcome.reached:
-            self.unreached.append((frame, outcome.miss))
+            self.unreached.append((frame, outcome.miss, outcome.off_target))
         self.done += 1
 
     def _finish(self, context, cancelled: bool = False) -> set[str]:
@@ -170,11 +170,16 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.report({'WARNING'}, f"bake cancelled after {self.done} of {len(self.frames)} frames; {summary}")
             return {'CANCELLED'}
         if self.unreached:
-            worst = max(miss for _f, miss in self.unreached)
-            self.report(
-                {'WARNING'},
-                f"{summary}; {len(self.unreached)} frames out of reach (worst miss {1000 * worst:.1f} mm), closest postures keyed",
-            )
+            worst = max(miss for _f, miss, _off in self.unreached)
+            # A converged frame whose posed rig missed (a constraint, a retargeted rig's
+            # bones) was in reach: say which kind the frames were.
+            posed_off = sum(1 for _f, _miss, off in self.unreached if off)
+            kinds = []
+            if len(self.unreached) > posed_off:
+                kinds.append(f"{len(self.unreached) - posed_off} frames out of reach, closest postures keyed")
+            if posed_off:
+                kinds.append(f"{posed_off} frames whose posed hands are not where the solve put them")
+            self.report({'WARNING'}, f"{summary}; {'; '.join(kinds)} (worst miss {1000 * worst:.1f} mm)")
         else:
             self.report({'INFO'}, summary)
         return {'FINISHED'}

@@ -193,6 +193,28 @@ def test_a_modal_bake_that_ends_early_lets_live_mode_follow_again(run_blender):
     )
 
 
+def test_a_bakes_summary_tells_held_hands_from_unreachable_targets(run_blender):
+    """Frames that converged but whose posed hand a constraint holds elsewhere were summed
+    up as 'out of reach'."""
+    _, output = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        pull = bpy.data.objects.new("pull", None)
+        bpy.context.scene.collection.objects.link(pull)
+        pull.location = (-2.0, 0.0, 0.0)
+        forearm = next(b for b in rig.pose.bones if b.name.startswith("forearm") and b.name.endswith(".R"))
+        forearm.constraints.new('DAMPED_TRACK').target = pull
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=3) == {'FINISHED'}
+        """
+    )
+    summary = next(line for line in output.splitlines() if line.startswith("Warning: baked frames"))
+    assert "3 frames whose posed hands are not where the solve put them" in summary, summary
+    assert "out of reach" not in summary, summary
+
+
 def test_locked_joints_stay_put_one_hand_and_reset(run_blender):
     run_blender(
         """
