@@ -28,6 +28,7 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -332,6 +333,11 @@ def prepare_out(
     tmp.mkdir(parents=True, exist_ok=True)
     (state / bt.RECORDS_DIR).mkdir(exist_ok=True)
     _clear(tmp)  # whatever an interrupted run left half-written
+    # And a file it was replacing when it was killed: bt.write_atomic's temporary.
+    for folder in (out, state, state / bt.RECORDS_DIR):
+        for stale in folder.glob(".*.tmp-*"):
+            if re.fullmatch(r"\..+\.tmp-[0-9]+", stale.name) and stale.is_file():
+                stale.unlink()
     # A run killed outright left its staging folder (Blender's session temp folders)
     # in the system's temp folder: the path is noted here.
     note = state / "staging.txt"

@@ -751,6 +751,23 @@ def test_a_scene_that_holds_a_posed_human_is_refused(tmp_path, made_by):
     assert not out.exists()
 
 
+def test_resume_removes_the_temporaries_of_a_run_killed_while_writing(tmp_path):
+    """A batch killed while it replaced a record or summary.csv (write, then rename) left
+    the temporary, which --resume kept (seen once in test_resume_after_killed_worker_and_killed_batch)."""
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nfront,{FRONT}\n")
+    out = tmp_path / "out"
+    args = ["--tasks", str(tasks), "--out", str(out), "--resolution", "32x24"]
+    assert batch(tmp_path, *args).returncode == 0
+    stale = [out / ".summary.csv.tmp-4242", out / ".reachpose-batch" / "records" / ".front.json.tmp-4243"]
+    for path in stale:
+        path.write_text("half", encoding="utf-8")
+    kept = out / ".notes.tmp-kept"  # not a name the batch writes: left alone
+    kept.write_text("mine", encoding="utf-8")
+    assert batch(tmp_path, *args, "--resume").returncode == 0
+    assert not any(path.exists() for path in stale)
+    assert kept.read_text(encoding="utf-8") == "mine"
+
+
 def test_task_named_config_keeps_the_runs_config(tmp_path):
     tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nconfig,{FRONT}\nother,{FRONT}\n")
     args = ["--tasks", str(tasks), "--out", str(tmp_path / "out"), "--resolution", "32x24"]
