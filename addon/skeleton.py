@@ -50,6 +50,19 @@ class BoneSpec:
     parent, ``frame``)."""
 
 
+def joint_frames(model, q=None) -> npt.NDArray[np.float64]:
+    """Each frame's joint frame in posture q (neutral by default), shape (n_frames, 4, 4),
+    model frame 0: ``T_world(parent) * fixed``, whose origin is the joint and whose z the
+    joint's axis (the frame is that turned by its DH matrix)."""
+    world = model.frame_transforms(model.neutral if q is None else q)
+    docs = json.loads(model.to_json())["frames"]
+    out = np.empty_like(world)
+    for i, (parent, doc) in enumerate(zip(model.frame_parents, docs)):
+        base = world[parent] if parent is not None else np.eye(4)
+        out[i] = base @ np.array(doc.get("fixed", np.eye(4)), dtype=np.float64)
+    return out
+
+
 def bone_specs(model) -> list[BoneSpec]:
     """The bones of a model's rig, parents first."""
     world = model.frame_transforms(model.neutral)
@@ -61,7 +74,7 @@ def bone_specs(model) -> list[BoneSpec]:
         i = model.frame_names.index(frame)
         effectors_of_frame.setdefault(i, []).append((name, (world[i] @ np.append(point, 1.0))[:3]))
     skinned = {int(f) for f in np.unique(model.body_mesh()["vertex_frames"]) if f >= 0}
-    fixed = [np.array(frame.get("fixed", np.eye(4)), dtype=np.float64) for frame in json.loads(model.to_json())["frames"]]
+    joints = joint_frames(model)[:, :3, 3]
 
     root_head = frames.point_model_to_rig([0.0, -_ROOT_LENGTH, 0.0])
     specs = [BoneSpec(naming.ROOT_BONE, None, None, root_head, np.zeros(3), np.array([0.0, -1.0, 0.0]), None)]
@@ -81,7 +94,7 @@ def bone_specs(model) -> list[BoneSpec]:
         parent = parents[i]
         parent_world = world[parent] if parent is not None else np.eye(4)
         start = parent_world[:3, 3]
-        joint = (parent_world @ fixed[i][:, 3])[:3]
+        joint = joints[i]
         # A jointless frame is rigid in its parent: one bone from the parent's origin.
         head = joint if model.frame_dofs[i] is not None else start
         effectors = effectors_of_frame.get(i, [])

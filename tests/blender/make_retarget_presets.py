@@ -62,21 +62,15 @@ def bone_for(preset: str, dof: str) -> str:
 
 
 def joint_axes(model) -> dict[str, np.ndarray]:
-    """Each dof's joint axis at the neutral posture, armature space (the parent frame's z)."""
-    from addon import frames
+    """Each dof's joint axis at the neutral posture, armature space (its joint frame's z)."""
+    from addon import frames, skeleton
 
-    world = model.frame_transforms(model.neutral)
-    doc = json.loads(model.to_json())
-    axes = {}
-    for i, d in enumerate(model.frame_dofs):
-        if d is None:
-            continue
-        p = model.frame_parents[i]
-        # T(frame) = T(parent) * fixed * DH(theta + q, ...): the joint turns about fixed's z.
-        base = (world[p] if p is not None else np.eye(4)) @ np.array(doc["frames"][i].get("fixed", np.eye(4)))
-        z = base[:3, 2]
-        axes[model.dof_names[d]] = frames.point_model_to_rig(z)
-    return axes
+    joints = skeleton.joint_frames(model)
+    return {
+        model.dof_names[d]: frames.point_model_to_rig(joints[i, :3, 2])
+        for i, d in enumerate(model.frame_dofs)
+        if d is not None
+    }
 
 
 def make(preset: str, target, model) -> dict:

@@ -551,28 +551,24 @@ fn seat_and_targets_are_the_posed_scenes_own_nodes() {
     );
     assert!(!err.to_string().contains("not a readable"), "{err}");
 
-    let external = glb_of_json(
-        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
-            "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 4}, {"byteLength": 8, "uri": "extra.bin"}]}"#,
-    );
-    let err = Scene::from_glb(&external).unwrap_err();
-    assert!(
-        err.to_string()
-            .contains("buffer 1 refers to an external file"),
-        "{err}"
-    );
-    // Buffer 0 is the binary chunk the human's data is appended to: a data: uri there
-    // (valid glTF) made an output whose buffer 0 declared the chunk's length for 36 bytes.
-    let data_uri = glb_of_json(
-        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
-            "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 3, "uri": "data:application/octet-stream;base64,AAAA"}]}"#,
-    );
-    let err = Scene::from_glb(&data_uri).unwrap_err();
-    assert!(
-        err.to_string()
-            .contains("buffer 0 is not the .glb's binary chunk"),
-        "{err}"
-    );
+    let refused = [
+        (
+            r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+                "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 4}, {"byteLength": 8, "uri": "extra.bin"}]}"#,
+            "buffer 1 refers to an external file",
+        ),
+        // Buffer 0 is the binary chunk the human's data is appended to: a data: uri there
+        // (valid glTF) made an output whose buffer 0 declared the chunk's length for 36 bytes.
+        (
+            r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+                "nodes": [{"name": "seat"}], "buffers": [{"byteLength": 3, "uri": "data:application/octet-stream;base64,AAAA"}]}"#,
+            "buffer 0 is not the .glb's binary chunk",
+        ),
+    ];
+    for (json, needle) in refused {
+        let err = Scene::from_glb(&glb_of_json(json)).unwrap_err();
+        assert!(err.to_string().contains(needle), "{err}");
+    }
     // A texture whose image only an extension gives (EXT_texture_webp without a fallback)
     // is valid glTF, and read.
     let webp = glb_of_json(
