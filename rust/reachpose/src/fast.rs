@@ -136,8 +136,8 @@ const SETTLE_SLACK: f64 = 0.1;
 const BALL_ROUNDS: usize = 30;
 const BALL_DESCENT_ROUNDS: usize = 30;
 const BALL_REFUSALS: usize = 4;
-/// Designed cold starts (see `Context::designed_start`): every combination of the two
-/// hands' chains with their straightening DOFs (elbows) straight or bent.
+/// Designed cold starts (see `Context::designed_start`): every combination of the first
+/// two targeted chains with their straightening DOFs (elbows) straight or bent.
 const DESIGNED_STARTS: usize = 4;
 /// How far a designed start bends a DOF off the limit where it straightens its chain (a
 /// fraction of the range; measured on 10,000 random reachable targets, single start: 0.3
@@ -618,7 +618,7 @@ impl Context<'_> {
         // (Stopping once a few runs agree on the best objective was measured: it loses a
         // third of the gain, as several starts often share a poor optimum.)
         let mut runs = 1;
-        let varied = self.chains_with_straightening_dofs();
+        let varied = self.varied_chains();
         self.skip_duplicates = true;
         for k in 1..designed {
             if k & !varied != 0 {

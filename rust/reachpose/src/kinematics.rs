@@ -311,28 +311,46 @@ const STRAIGHT_ANGLE: f64 = 0.1;
 const MIN_LEVER: f64 = 0.02;
 
 /// Per DOF, the limit at which it straightens the chain of an end-effector it moves, if
-/// it has one: an elbow at full extension, where the joint before it, its axis and the
-/// hand are in a line across its axis with the other DOFs at neutral. The joint
-/// before it is the nearest one up the chain whose axis point is `MIN_LEVER` off this
-/// axis (for an elbow, the shoulder). From such a limit (a singular posture) local
-/// solvers tend to keep the arm straight, and the optimum often has it there: the fast
-/// solver starts both from it and from the joint bent into its range.
-pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<f64>> {
+/// it has one, and which effectors' chains it straightens there (bit e for effector e;
+/// effectors past the 64th are not looked at): an elbow at full extension, where the
+/// joint before it, its axis and the hand are in a line across its axis with the other
+/// DOFs at neutral. The joint before it is the nearest one up the chain whose axis point
+/// is `MIN_LEVER` off this axis (for an elbow, the shoulder). From such a limit (a
+/// singular posture) local solvers tend to keep the arm straight, and the optimum often
+/// has it there: the fast solver starts both from it and from the joint bent into its
+/// range, for the chains of the effectors that have targets.
+pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<Straightening>> {
     let mut ws = Workspace::new(model);
     let mut q = model.neutral();
     let mut limits = vec![None; model.dof_count()];
+    let effectors = model.effector_count().min(u64::BITS as usize);
     for (i, dof) in model.dofs().iter().enumerate() {
         for limit in [dof.lower, dof.upper] {
             q[i] = limit;
             forward_kinematics(model, &mut ws, &q);
-            if (0..model.effector_count()).any(|e| straightens(model, &ws, i, e)) {
-                limits[i] = Some(limit);
+            let straightened = (0..effectors)
+                .filter(|&e| straightens(model, &ws, i, e))
+                .fold(0u64, |mask, e| mask | 1 << e);
+            if straightened != 0 {
+                limits[i] = Some(Straightening {
+                    limit,
+                    effectors: straightened,
+                });
                 break;
             }
         }
         q[i] = dof.neutral;
     }
     limits
+}
+
+/// Where a DOF straightens effectors' chains (see [`straightening_limits`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Straightening {
+    /// The DOF's limit at which the chains are straight.
+    pub limit: f64,
+    /// Bit e set when effector e's chain is straight there.
+    pub effectors: u64,
 }
 
 /// Whether DOF `i`'s joint, the joint before it on effector `e`'s chain and the effector

@@ -396,9 +396,9 @@ pub struct Model {
     dofs: Vec<Dof>,
     frames: Vec<Frame>,
     effectors: Vec<Effector>,
-    /// Per DOF, the limit at which it straightens an effector's chain (see
+    /// Per DOF, the limit at which it straightens effectors' chains and which (see
     /// `kinematics::straightening_limits`): derived from the rest, once.
-    straightening: Vec<Option<f64>>,
+    straightening: Vec<Option<crate::kinematics::Straightening>>,
 }
 
 /// The built-in models, by name, embedded in the binary.
@@ -755,6 +755,11 @@ impl Model {
     /// The limit at which DOF `dof` straightens the chain of an effector it moves (an
     /// elbow at full extension), if it has one (None for an index out of range too).
     pub fn straightening_limit(&self, dof: usize) -> Option<f64> {
+        self.straightening(dof).map(|s| s.limit)
+    }
+
+    /// [`Self::straightening_limit`] with the effectors whose chains it straightens.
+    pub(crate) fn straightening(&self, dof: usize) -> Option<crate::kinematics::Straightening> {
         self.straightening.get(dof).copied().flatten()
     }
 

@@ -811,3 +811,44 @@ fn a_ball_of_decimetres_is_the_papers_ball_too() {
         narrower = fast.objective;
     }
 }
+
+/// m50 with a sternum point listed before the hands: an end-effector no target names.
+fn m50_with_a_sternum_effector_first() -> Model {
+    let mut file = Model::default_model().to_file();
+    let mut sternum = file.end_effectors[0].clone();
+    sternum.name = "sternum".into();
+    sternum.frame = "spine_4_twist".into();
+    file.end_effectors.insert(0, sternum);
+    Model::compile(&file).unwrap()
+}
+
+#[test]
+fn the_answer_does_not_depend_on_effectors_without_targets() {
+    // The designed starts vary the elbows of the effectors with targets. They used to
+    // look at every effector: a sternum point made a spine DOF an "elbow" (it
+    // straightens the sternum's chain) and, listed first, left the left elbow bent in
+    // every designed start; row 4 ended 2 % higher.
+    let plain = Model::default_model();
+    let with_sternum = m50_with_a_sternum_effector_first();
+    let mut rng = Lcg(31);
+    let postures: Vec<Vec<f64>> = (0..40).map(|_| rng.posture(&plain)).collect();
+    let (mut plain_solver, mut sternum_solver) = (Solver::new(&plain), Solver::new(&with_sternum));
+    for (row, q) in postures.iter().enumerate() {
+        let expected = plain_solver
+            .solve(&reachable_problem(&plain, q), &fast())
+            .unwrap();
+        let positions = kinematics::effector_positions(&plain, q);
+        let (right, left) = hands(&with_sternum);
+        let problem = Problem::new()
+            .with_target(right, positions[0].into())
+            .with_target(left, positions[1].into());
+        let answer = sternum_solver.solve(&problem, &fast()).unwrap();
+        assert_eq!(answer.status, expected.status, "row {row}");
+        assert!(
+            (answer.objective - expected.objective).abs() <= 1e-6 * expected.objective.max(1.0),
+            "row {row}: {} with a sternum effector, {} without",
+            answer.objective,
+            expected.objective
+        );
+    }
+}
