@@ -164,10 +164,12 @@ const _: () = assert!(crate::solve::DEFAULT_STARTS <= DESIGNED_STARTS + COLD_STA
 /// the 4-round approach on five seeds: 0.3 as close in agreement, slower on two of them;
 /// 0.2 0.2 % lower).
 const COLD_SPREAD: f64 = 0.5;
-/// Further spread postures (uniform within the limits: these converge more often) tried
-/// when no run has converged.
+/// Further spread postures tried when no run has converged: on a cold start the ones
+/// after its own (uniform within the limits: these converge more often), on a warm
+/// start the cold ones first.
 const SPREAD_STARTS: usize = 8;
-/// Starts of the least-miss phase beyond where the SQP stopped (neutral, then spread).
+/// Spread postures the least-miss phase tries beyond where the SQP stopped and neutral
+/// (the cold starts' own).
 const LEAST_MISS_STARTS: usize = 6;
 
 /// The approach phase (see `Context::approach`): it hands over to the SQP when every
@@ -197,7 +199,9 @@ const APPROACH_ROUNDS: usize = 4;
 /// shortened step brings the hands closer) is given up: its SQP would start far away,
 /// where each QP meets many bounds and falls back to first-order steps.
 const APPROACH_SHORTFALL: f64 = 5e-2;
-/// Hand rows the fixed-size scratch of the approach allows (16 hands).
+/// Hand rows the fixed-size scratch of the approach and of the second-order correction
+/// allows (16 targets). A problem with more targets goes to the SQP without an approach
+/// and without those corrections: solved, more slowly (no model has so many hands).
 const MAX_HAND_ROWS: usize = 48;
 /// An SQP run that has not brought the hands closer in this many iterations in a row
 /// stops: it is stuck (typically a trust region at its floor against limits and an
@@ -901,6 +905,9 @@ impl Context<'_> {
                     s.upper[a] = (dof.upper - q[i]).min(radius);
                 }
                 if self.settle {
+                    // The settle aims along the hands' multipliers at q: the KKT check's,
+                    // just computed (the last QP's were of the point before).
+                    s.next_multipliers[..m].copy_from_slice(&s.multipliers_kkt[..m]);
                     self.settle_into_ball(q);
                 }
                 return SqpEnd::Converged;
@@ -926,7 +933,7 @@ impl Context<'_> {
                 }
                 let (data, out) = s.qp_parts(nf, m);
                 let report = out.qp.solve(&data, out.step, out.next_multipliers);
-                qp_optimal = report.status == QpStatus::Optimal;
+                qp_optimal = report == QpStatus::Optimal;
                 qp_solved = true;
             }
 
@@ -1083,6 +1090,9 @@ impl Context<'_> {
     fn second_order_correction(&mut self, trial: &mut [f64]) -> bool {
         let nf = self.free.len();
         let m = 3 * self.targets.len();
+        if m > MAX_HAND_ROWS {
+            return false;
+        }
         let s = &mut *self.scratch;
         let off = |a: usize| s.qp.working[a] == Bound::Free;
         let mut largest: f64 = 0.0;
@@ -1104,9 +1114,6 @@ impl Context<'_> {
             return false;
         }
         let mut y = [0.0; MAX_HAND_ROWS];
-        if m > y.len() {
-            return false;
-        }
         y[..m].copy_from_slice(&s.trial_residual[..m]);
         qp::cholesky_solve(&s.small[..m * m], m, &s.small_reciprocal, &mut y[..m]);
         for a in 0..nf {
@@ -1125,8 +1132,11 @@ impl Context<'_> {
         true
     }
 
-    /// Least-squares multipliers at the current point: min |g + A' lambda| over the DOFs
-    /// off their limits (zero when that is singular). Uses the gathered Jacobian rows.
+    /// Least-squares multipliers at the current point, min |g + A' lambda| over every
+    /// free DOF (zero when that is singular), for the first Hessian of a run. Uses the
+    /// gathered Jacobian rows. (Over the DOFs off their limits only, as the KKT check
+    /// takes them, measured alike: 99.51 / 99.56 / 99.47 % of the rows of seeds 12345 /
+    /// 777 / 2024 within 1e-4 of the reference or lower, against 99.49 / 99.59 / 99.46 %.)
     fn estimate_multipliers(&mut self) {
         let nf = self.free.len();
         let m = 3 * self.targets.len();

@@ -196,7 +196,9 @@ impl Problem {
     }
     /// Starts the solve from posture `q` (one value per DOF; clamped into the limits), a
     /// warm start: the answer is then the local optimum nearest `q`, as for the next
-    /// frame of a motion (see also [`Solver::follow`]).
+    /// frame of a motion (see also [`Solver::follow`]). A start whose free DOFs are all
+    /// at neutral is the cold start itself: the fast solver then tries its several
+    /// starts, as without one.
     pub fn with_initial(mut self, q: Vec<f64>) -> Problem {
         self.initial = Some(q);
         self

@@ -21,7 +21,10 @@ impl Context<'_> {
     /// Jacobians already at q; when the normal equations are singular, the oracle decides
     /// if `oracle`, else the answer is no. (Its own copy of the Jacobian rows: the QP's
     /// may be the last iterate's, which a move into the tolerance ball still uses.)
+    /// Leaves the hands' multipliers at q in `multipliers_kkt`, zero where they are not
+    /// known (a hand out of tolerance, singular normal equations).
     pub(super) fn kkt_holds_within(&mut self, q: &[f64], tolerance: f64, oracle: bool) -> bool {
+        self.scratch.multipliers_kkt.fill(0.0);
         if self.largest_target_miss() > self.options.tolerance {
             return false;
         }
@@ -53,7 +56,6 @@ impl Context<'_> {
         {
             *masked = if s.kkt_side[a] == 0 { *value } else { 0.0 };
         }
-        s.multipliers_kkt.iter_mut().for_each(|v| *v = 0.0);
         if off_count > 0 {
             let mut largest: f64 = 0.0;
             for r in 0..m {
@@ -68,7 +70,8 @@ impl Context<'_> {
                 || !qp::cholesky_in_place(&mut s.small[..m * m], m, &mut s.small_reciprocal)
                 || (0..m).any(|r| s.small[r * m + r].powi(2) < 1e-14 * largest)
             {
-                return oracle && self.kkt_holds_by_oracle(q);
+                s.multipliers_kkt.fill(0.0);
+                return oracle && self.kkt_holds_by_oracle(q, tolerance);
             }
             qp::cholesky_solve(
                 &s.small[..m * m],
@@ -93,10 +96,11 @@ impl Context<'_> {
         stationarity / reference <= tolerance && min_multiplier / reference >= -tolerance
     }
 
-    /// `solve::kkt_residuals` (allocates): for the rare rank-deficient case.
-    fn kkt_holds_by_oracle(&mut self, q: &[f64]) -> bool {
+    /// `solve::kkt_residuals` (allocates) at relative tolerance `tolerance`: for the rare
+    /// rank-deficient case.
+    fn kkt_holds_by_oracle(&mut self, q: &[f64], tolerance: f64) -> bool {
         let problem = Problem::over_free(self.model, self.targets, self.free);
         let report = kkt_residuals(self.model, self.ws, &problem, q);
-        report.holds(self.options.kkt_tolerance, self.options.tolerance)
+        report.holds(tolerance, self.options.tolerance)
     }
 }

@@ -36,22 +36,9 @@ pub(crate) enum Bound {
 pub(crate) enum QpStatus {
     /// The working set's multipliers have the right signs: the QP's solution.
     Optimal,
-    /// Working-set changes ran out; the step is bound-feasible but not optimal.
+    /// Working-set changes ran out, or S could not be factorised (data that is not
+    /// finite): the step is bound-feasible but not optimal.
     IterationLimit,
-}
-
-/// Outcome of one QP solve beyond the step and multipliers written by [`Qp::solve`].
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct QpReport {
-    pub status: QpStatus,
-}
-
-impl Default for QpReport {
-    fn default() -> Self {
-        QpReport {
-            status: QpStatus::Optimal,
-        }
-    }
 }
 
 /// The problem data of one QP (all slices of the sizes given).
@@ -76,8 +63,6 @@ pub(crate) struct QpData<'a> {
 pub(crate) struct Qp {
     /// Per variable; kept between solves as the next solve's starting working set.
     pub working: Vec<Bound>,
-    /// The last solve's report.
-    pub last: QpReport,
     /// Capacity: variables and equality rows.
     n: usize,
     m: usize,
@@ -116,6 +101,10 @@ pub(crate) struct Qp {
     /// The working-set rows a primal-dual round frees (see `primal_dual_rounds`).
     removals: Vec<usize>,
 }
+
+/// The largest shift of the fallback diagonal (relative to its largest entry) that
+/// `Qp::factorise` tries before it gives K up as not finite.
+const MAX_SHIFT: f64 = 1e12;
 
 /// Relative regularisation of the equality rows in S: the QP's hand equations become a
 /// stiff quadratic penalty (A d - b = delta lambda), so the QP stays solvable when they
@@ -174,7 +163,7 @@ impl Qp {
     /// Solves the QP, writing the step into `step` (n) and the equality multipliers into
     /// `multipliers` (m), with the convention `H d + g + A' multipliers - nu_lower +
     /// nu_upper = 0`. Bounds must satisfy lower <= 0 <= upper (d = 0 is bound-feasible).
-    pub fn solve(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpReport {
+    pub fn solve(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpStatus {
         let (n, m) = (data.n, data.m);
         self.resize(n, m);
         self.factorise(data);
@@ -189,7 +178,7 @@ impl Qp {
         data: &QpData,
         step: &mut [f64],
         multipliers: &mut [f64],
-    ) -> QpReport {
+    ) -> QpStatus {
         self.active_set(data, step, multipliers)
     }
 
@@ -225,7 +214,7 @@ impl Qp {
     }
 
     /// The primal active-set iterations from the stored working set.
-    fn active_set(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpReport {
+    fn active_set(&mut self, data: &QpData, step: &mut [f64], multipliers: &mut [f64]) -> QpStatus {
         let (n, m) = (data.n, data.m);
         // z = L^-1 (g - sigma A'b): the sigma A'A term of K comes with this linear term,
         // so K's QP has H's solution and multipliers on {A d = b}.
@@ -257,16 +246,15 @@ impl Qp {
         if self.primal_dual_rounds(data, multiplier_tolerance) {
             step[..n].copy_from_slice(&self.current[..n]);
             multipliers[..m].copy_from_slice(&self.mu[..m]);
-            self.last = QpReport {
-                status: QpStatus::Optimal,
-            };
-            return self.last;
+            return QpStatus::Optimal;
         }
         let max_changes = 4 * n + 10;
         let mut changes = 0;
         let mut status = QpStatus::IterationLimit;
         while changes <= max_changes {
-            self.solve_working_set(data);
+            if !self.solve_working_set(data) {
+                break;
+            }
             // Walk from the current point toward the candidate until a bound blocks.
             let mut alpha = 1.0;
             let mut blocking = None;
@@ -333,9 +321,7 @@ impl Qp {
         }
         step[..n].copy_from_slice(&self.current[..n]);
         multipliers[..m].copy_from_slice(&self.mu[..m]);
-        let report = QpReport { status };
-        self.last = report;
-        report
+        status
     }
 
     /// Primal-dual active-set rounds (Hintermueller, Ito and Kunisch 2002) from the
@@ -350,7 +336,9 @@ impl Qp {
     fn primal_dual_rounds(&mut self, data: &QpData, multiplier_tolerance: f64) -> bool {
         let (n, m) = (data.n, data.m);
         for _ in 0..PRIMAL_DUAL_ROUNDS {
-            self.solve_working_set(data);
+            if !self.solve_working_set(data) {
+                return false;
+            }
             self.removals.clear();
             for (k, &i) in self.fixed.iter().enumerate() {
                 let nu = self.mu[m + k];
@@ -499,6 +487,19 @@ impl Qp {
             } else {
                 shift * 10.0
             };
+            if !(shift.is_finite() && shift <= MAX_SHIFT * max_diagonal.max(1.0)) {
+                // Only data that is not finite gets here: K = I keeps the solve finite
+                // (its step is then NaN, and the SQP refuses a NaN step).
+                sigma = 0.0;
+                shift = 1.0;
+                for i in 0..n {
+                    let row = &mut self.factor[i * n..i * n + i + 1];
+                    row.fill(0.0);
+                    row[i] = 1.0;
+                    self.factor_reciprocal[i] = 1.0;
+                }
+                break;
+            }
         }
         self.fallback_used = use_fallback;
         self.sigma = sigma;
@@ -547,7 +548,9 @@ impl Qp {
 
     /// The minimiser of the QP with the working-set variables fixed at their bounds and
     /// the others free of bounds, into `self.candidate`; multipliers into `self.mu`.
-    fn solve_working_set(&mut self, data: &QpData) {
+    /// Returns false, with no candidate written and no multipliers in `self.mu`, when S
+    /// cannot be factorised even regularised (rows that are not finite).
+    fn solve_working_set(&mut self, data: &QpData) -> bool {
         let (n, m) = (data.n, data.m);
         let stride = m + n;
         let k = m + self.fixed.len();
@@ -581,7 +584,10 @@ impl Qp {
                         .copy_from_slice(&self.schur[r * stride..r * stride + r + 1]);
                     factor[r * stride + r] += self.delta.max(1e-12);
                 }
-                let _ = cholesky_rows(factor, stride, reciprocal, 0, k);
+                if !cholesky_rows(factor, stride, reciprocal, 0, k) {
+                    self.factored = 0;
+                    return false;
+                }
             }
             self.factored = k;
         }
@@ -616,6 +622,7 @@ impl Qp {
                 data.upper[i]
             };
         }
+        true
     }
 }
 
@@ -623,6 +630,8 @@ impl Qp {
 /// of dependent additions (the compiler may not reassociate floating point), which made
 /// the factorisations latency-bound.
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    debug_assert_eq!(a.len(), b.len(), "dot of slices of different lengths");
+    // (Slicing both to the shorter length lets the loops below go unchecked.)
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
     let mut partial = [0.0; 4];
@@ -831,7 +840,7 @@ mod tests {
         let mut step = [0.0; 3];
         let mut lambda = [0.0];
         let report = qp.solve(&data, &mut step, &mut lambda);
-        assert_eq!(report.status, QpStatus::Optimal);
+        assert_eq!(report, QpStatus::Optimal);
         // Without the bound: d = 1/3 each. With d0 <= 0.1: d1 = d2 = 0.45.
         assert!((step[0] - 0.1).abs() < 1e-9, "{step:?}");
         assert!((step[1] - 0.45).abs() < 1e-9, "{step:?}");
@@ -847,9 +856,35 @@ mod tests {
             ..data
         };
         let report = qp.solve(&data, &mut step, &mut lambda);
-        assert_eq!(report.status, QpStatus::Optimal);
+        assert_eq!(report, QpStatus::Optimal);
         for v in step {
             assert!((v - 1.0 / 3.0).abs() < 1e-9, "{step:?}");
         }
+    }
+
+    #[test]
+    fn a_hessian_that_is_not_finite_ends_the_solve() {
+        // An infinite curvature (an overflowed multiplier) made every K, shifted ever more,
+        // fail to factorise: the solve never returned.
+        let hessian = [f64::INFINITY, 0.0, 0.0, 1.0];
+        let data = QpData {
+            n: 2,
+            m: 1,
+            hessian: &hessian,
+            gradient: &[1.0, 1.0],
+            constraints: &[1.0, 1.0],
+            rhs: &[0.5],
+            lower: &[-1.0; 2],
+            upper: &[1.0; 2],
+            fallback_diagonal: &[1.0; 2],
+        };
+        let mut qp = Qp::default();
+        qp.resize(2, 1);
+        let (mut step, mut lambda) = ([0.0; 2], [0.0]);
+        qp.solve(&data, &mut step, &mut lambda);
+        assert!(
+            step.iter().all(|d| d.is_nan() || d.abs() <= 1.0),
+            "{step:?}"
+        );
     }
 }
