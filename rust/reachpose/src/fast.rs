@@ -13,8 +13,8 @@
 //! the Maratos effect) makes it converge from far away.
 //!
 //! Each SQP run starts with an approach phase (`Context::approach`): first-order steps —
-//! the same QP with the objective's diagonal Hessian and the limits by clamping, one
-//! m x m solve each, halved until the hands come closer — until the hands are within
+//! the same QP with the objective's diagonal Hessian and the limits by clamping, in at
+//! most `APPROACH_ROUNDS` m x m solves each, halved until the hands come closer — until the hands are within
 //! 1 cm (5 cm for a warm start). Far from the targets the SQP's QPs cannot meet the
 //! linearised hand equations within the limits, and each would cost many working-set
 //! changes.
@@ -43,8 +43,8 @@
 //! that run fails.
 //!
 //! If the SQP cannot reach the targets, a least-miss phase minimises
-//! sum_e |x_e - t_e|^2 + eps f(q) within the limits by projected Newton (exact Hessian
-//! again), from where the SQP stopped, neutral and fixed spread postures, and once more
+//! sum_e |x_e - t_e|^2 + eps f(q) within the limits by Levenberg-Marquardt steps (the
+//! exact Hessian again, each step an active-set QP), from where the SQP stopped, neutral and fixed spread postures, and once more
 //! from the closest of those with the DOFs left straight on their limit (the elbows)
 //! bent off it: the least total miss and, among the postures achieving it, (nearly)
 //! the least displacement. The starts are compared once their miss has settled; only the
@@ -132,7 +132,7 @@ const SETTLE_RADIUS: f64 = 1e-3;
 /// from its aim before a second-order correction puts it back.
 const SETTLE_SLACK: f64 = 0.1;
 /// At most this many rounds of `Context::widen_into_ball`, of the descent after them,
-/// and rounds of that descent taken back in a row.
+/// and rounds of that descent taken back in a row (the descent ends at the one after).
 const BALL_ROUNDS: usize = 30;
 const BALL_DESCENT_ROUNDS: usize = 30;
 const BALL_REFUSALS: usize = 4;
@@ -493,6 +493,12 @@ fn hand_vector(values: &[f64], t: usize) -> Vector3<f64> {
 enum SqpEnd {
     Converged,
     Stopped(&'static str),
+}
+
+/// The objective's curvature along `dof` at `value` (2 w, the weight of that side),
+/// at least 2e-6: the diagonal of the first-order steps, positive for a DOF of weight 0.
+fn objective_curvature(dof: &crate::model::Dof, value: f64) -> f64 {
+    2.0 * weight_at(dof, value).max(1e-6)
 }
 
 /// `value` within the DOF's limits, on a limit if within `SNAP` of it.
@@ -924,7 +930,7 @@ impl Context<'_> {
                 for (a, &i) in self.free.iter().enumerate() {
                     let dof = &self.model.dofs()[i];
                     s.gradient[a] = s.full_gradient[i];
-                    s.diagonal[a] = 2.0 * weight_at(dof, q[i]).max(1e-6);
+                    s.diagonal[a] = objective_curvature(dof, q[i]);
                     s.lower[a] = (dof.lower - q[i]).max(-radius);
                     s.upper[a] = (dof.upper - q[i]).min(radius);
                 }
@@ -937,7 +943,8 @@ impl Context<'_> {
                 qp_solved = true;
             }
 
-            // Stationarity of the current point with the QP's multipliers is H d.
+            // Stationarity of the current point with the QP's multipliers is H d (D d when
+            // the QP fell back to the diagonal): a cheap test before the KKT check.
             let s = &mut *self.scratch;
             for (a, hd) in s.hessian_step.iter_mut().enumerate() {
                 *hd = qp::dot(&s.hessian[a * nf..(a + 1) * nf], &s.step);

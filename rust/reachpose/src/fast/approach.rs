@@ -3,10 +3,10 @@
 
 use super::{
     APPROACH_HALVINGS, APPROACH_MAX_STEP, APPROACH_ROUNDS, APPROACH_STEPS, Context,
-    DUPLICATE_DISTANCE, MAX_HAND_ROWS, qp, snap_to_limits,
+    DUPLICATE_DISTANCE, MAX_HAND_ROWS, objective_curvature, qp, snap_to_limits,
 };
 use crate::kinematics::effector_jacobians;
-use crate::measure::{joint_displacement_with_gradient, weight_at};
+use crate::measure::joint_displacement_with_gradient;
 
 /// How an approach step states the hands' reach (see [`Context::approach_step`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -186,7 +186,7 @@ impl Context<'_> {
         };
         // The diagonal's inverse (in `correction`, unused here) and the clamping state.
         for (a, &i) in self.free.iter().enumerate() {
-            s.diagonal[a] = 2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6);
+            s.diagonal[a] = objective_curvature(&self.model.dofs()[i], q[i]);
             s.correction[a] = 1.0 / s.diagonal[a];
             s.gradient[a] = s.full_gradient[i];
             s.clamped[a] = false;

@@ -9,10 +9,9 @@ use nalgebra::Vector3;
 use super::qp;
 use super::{
     BALL_DESCENT_ROUNDS, BALL_REFUSALS, BALL_ROUNDS, Context, INTERNAL_TOLERANCE_FRACTION,
-    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, hand_vector,
+    SETTLE_RADIUS, SETTLE_SLACK, SqpEnd, hand_vector, objective_curvature,
 };
 use crate::kinematics::{effector_jacobians, forward_kinematics};
-use crate::measure::weight_at;
 
 /// One hand's aim in [`Context::widen_into_ball`]: a point at distance `at` from its
 /// target along `direction` (where the hand is), and the next round's; then its state in
@@ -306,7 +305,7 @@ impl Context<'_> {
                         value += s.scaled_rows[(3 * t + axis) * nf + a] * aim.moving[axis];
                     }
                 }
-                s.correction[a] = value / (2.0 * weight_at(&self.model.dofs()[i], q[i]).max(1e-6));
+                s.correction[a] = value / objective_curvature(&self.model.dofs()[i], q[i]);
             }
             let mut largest: f64 = 0.0;
             for (t, aim) in aims.iter_mut().enumerate() {

@@ -5,8 +5,8 @@
 //! ```
 //!
 //! with n variables (the free DOFs, about 30) and m equality rows (three per hand, about
-//! 6). The bounds are handled by a primal active set warm-started from the previous
-//! call's working set.
+//! 6). The bounds are handled by a primal active set warm-started from the working set
+//! the caller leaves in `Qp::working` (the SQP puts there the limits its point is on).
 //!
 //! Schur-complement method: K = H + sigma A'A (+ a shift if needed) is factorised once
 //! per solve, K = L L'. A working set adds rows e_i' d = bound_i to the equality rows
@@ -171,8 +171,8 @@ impl Qp {
         self.active_set(data, step, multipliers)
     }
 
-    /// As [`Self::solve`] for the same H, A and bounds as the last solve but new g and b
-    /// (the factorisations are reused; the active set starts from the last one).
+    /// As [`Self::solve`] for the same H and A as the last solve but new g, b and bounds
+    /// (the factorisations are reused; the active set starts from `Qp::working`).
     pub fn resolve(
         &mut self,
         data: &QpData,
