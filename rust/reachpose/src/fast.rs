@@ -547,7 +547,7 @@ impl Context<'_> {
                 }
             }
             self.evaluate(&q);
-            let status = if self.max_miss() <= tolerance {
+            let status = if self.largest_aim_miss() <= tolerance {
                 Status::Converged
             } else {
                 Status::Unreachable
@@ -569,7 +569,7 @@ impl Context<'_> {
             // Hands within a wide aim at neutral: nothing lowers the objective below
             // neutral's (and the runs would end on the balls, not inside them).
             self.evaluate(start);
-            if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance {
+            if self.largest_aim_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance {
                 return self.outcome(Status::Converged, start.to_vec(), None);
             }
         }
@@ -734,8 +734,9 @@ impl Context<'_> {
         }
     }
 
-    /// The largest hand miss of the last [`Self::evaluate`].
-    fn max_miss(&self) -> f64 {
+    /// The largest distance from a hand to its aim (`scratch.goals`: its target, or a
+    /// point of its tolerance ball) in the last [`Self::evaluate`].
+    fn largest_aim_miss(&self) -> f64 {
         self.scratch
             .residual
             .chunks_exact(3)
@@ -764,9 +765,10 @@ impl Context<'_> {
         self.scratch.residual.iter().map(|r| r * r).sum()
     }
 
-    fn largest_miss_at(&mut self, q: &[f64]) -> f64 {
+    /// [`Self::largest_aim_miss`] at q (evaluated there).
+    fn largest_aim_miss_at(&mut self, q: &[f64]) -> f64 {
         self.evaluate(q);
-        self.max_miss()
+        self.largest_aim_miss()
     }
 
     /// Fills `scratch.hessian` (over the free DOFs) with diag(2 w(q)) +
@@ -849,7 +851,7 @@ impl Context<'_> {
     /// an optimum an earlier run converged to (on every free DOF): it is heading there.
     fn joins_an_optimum(&mut self, q: &[f64]) -> bool {
         self.skip_duplicates
-            && self.max_miss() <= JOIN_MISS
+            && self.largest_aim_miss() <= JOIN_MISS
             && self.scratch.optima.has_near(q, JOIN_DISTANCE)
     }
 
@@ -861,7 +863,7 @@ impl Context<'_> {
         if self.approach(q) {
             return SqpEnd::Stopped("it joined an earlier run");
         }
-        if self.skip_duplicates && self.max_miss() > APPROACH_SHORTFALL {
+        if self.skip_duplicates && self.largest_aim_miss() > APPROACH_SHORTFALL {
             return SqpEnd::Stopped("its approach stopped short");
         }
         effector_jacobians(self.model, self.ws);
@@ -896,7 +898,7 @@ impl Context<'_> {
             // move into the tolerance ball then uses the last QP's H and A, with the
             // gradient and bounds of this point.
             if qp_solved
-                && self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance
+                && self.largest_aim_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance
                 && self.kkt_holds_within(
                     q,
                     STATIONARITY_FRACTION * self.options.kkt_tolerance,
@@ -952,7 +954,7 @@ impl Context<'_> {
             let scale = s.full_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
             let stationarity = s.hessian_step.iter().fold(0.0f64, |a, hd| a.max(hd.abs()));
             let step_size = s.step.iter().fold(0.0f64, |a, d| a.max(d.abs()));
-            let feasible = self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance;
+            let feasible = self.largest_aim_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance;
             if feasible
                 && (stationarity <= STATIONARITY_FRACTION * self.options.kkt_tolerance * scale
                     || step_size <= 1e-13)

@@ -64,7 +64,7 @@ impl Context<'_> {
                 break;
             }
             paths.push(q);
-            if self.max_miss() <= self.approach_miss {
+            if self.largest_aim_miss() <= self.approach_miss {
                 break;
             }
             self.iterations += 1;

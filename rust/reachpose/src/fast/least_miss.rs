@@ -53,7 +53,7 @@ impl Context<'_> {
         let goal = INTERNAL_TOLERANCE_FRACTION * self.options.tolerance;
         let mut closest_miss = self.least_miss(closest, LeastMiss::Miss);
         let mut k = 0;
-        while self.largest_miss_at(closest) > goal && k <= LEAST_MISS_STARTS {
+        while self.largest_aim_miss_at(closest) > goal && k <= LEAST_MISS_STARTS {
             self.start_posture(k, start, q);
             k += 1;
             let miss = self.least_miss(q, LeastMiss::Miss);
@@ -62,13 +62,13 @@ impl Context<'_> {
                 closest_miss = miss;
             }
         }
-        if self.largest_miss_at(closest) > goal
+        if self.largest_aim_miss_at(closest) > goal
             && self.bent_off_straight_limits(closest, q)
             && self.least_miss(q, LeastMiss::Miss) < closest_miss
         {
             closest.copy_from_slice(q);
         }
-        self.largest_miss_at(closest) <= goal
+        self.largest_aim_miss_at(closest) <= goal
     }
 
     /// The SQP again from `closest`, a posture that reaches the targets (into `q`). When
@@ -190,7 +190,7 @@ impl Context<'_> {
             if ratio > 1e-2 {
                 q.copy_from_slice(&trial);
                 value = trial_value;
-                if self.max_miss() <= INTERNAL_TOLERANCE_FRACTION * self.options.tolerance {
+                if self.largest_aim_miss() <= INTERNAL_TOLERANCE_FRACTION * self.options.tolerance {
                     // Every hand there: the targets are reachable, and the SQP takes over
                     // from here (the displacement term only picks among unreachable
                     // postures).
