@@ -27,6 +27,15 @@ pub const RIGID_TOLERANCE: f64 = 1e-6;
 /// body, and squaring them in forward kinematics and its misses overflowed.
 pub const MAX_LENGTH: f64 = crate::solve::MAX_TARGET_COORDINATE;
 
+/// The largest angle (radians) a model may hold in a limit, a neutral value, `theta` or
+/// `alpha`: 16 turns, past any joint. Limits of 1e308 made a range overflow to infinity
+/// and the solvers' postures NaN.
+pub const MAX_ANGLE: f64 = 100.0;
+
+/// The largest weight of eq. 9. Weights are relative (scaling all of them changes no
+/// optimum); one of 1e308 overflowed twice itself, and the fast solver's QP never ended.
+pub const MAX_WEIGHT: f64 = 1e12;
+
 /// What is wrong with a model file. Every variant names the part of the file at fault.
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -71,6 +80,26 @@ pub enum ModelError {
         /// Where it is, e.g. `frame "forearm" field a`.
         field: String,
         /// The length, metres.
+        value: f64,
+    },
+    /// An angle (a limit, `neutral`, `theta`, `alpha`) beyond [`MAX_ANGLE`].
+    #[error(
+        "{field} is {value:e} rad, beyond the {MAX_ANGLE} rad (16 turns) a joint angle may have"
+    )]
+    AngleTooLarge {
+        /// Where it is, e.g. `dof "elbow" field upper`.
+        field: String,
+        /// The angle, radians.
+        value: f64,
+    },
+    /// A weight above [`MAX_WEIGHT`].
+    #[error(
+        "{field} is {value:e}, above the largest weight {MAX_WEIGHT:e} (weights are relative: scale them all down)"
+    )]
+    WeightTooLarge {
+        /// Where it is, e.g. `dof "elbow" field weight_pos`.
+        field: String,
+        /// The weight.
         value: f64,
     },
     /// A DOF's `lower` is above its `upper`.
@@ -490,6 +519,24 @@ impl Model {
             ] {
                 check_finite(|| format!("dof {:?} field {field}", spec.name), value)?;
             }
+            for (field, value) in [
+                ("lower", spec.lower),
+                ("upper", spec.upper),
+                ("neutral", spec.neutral),
+            ] {
+                check_angle(|| format!("dof {:?} field {field}", spec.name), value)?;
+            }
+            for (field, value) in [
+                ("weight_neg", spec.weight_neg),
+                ("weight_pos", spec.weight_pos),
+            ] {
+                if value > MAX_WEIGHT {
+                    return Err(ModelError::WeightTooLarge {
+                        field: format!("dof {:?} field {field}", spec.name),
+                        value,
+                    });
+                }
+            }
             if spec.lower > spec.upper {
                 return Err(ModelError::LimitsReversed {
                     dof: spec.name.clone(),
@@ -562,6 +609,9 @@ impl Model {
             }
             for (field, value) in [("d", spec.d), ("a", spec.a)] {
                 check_length(|| format!("frame {:?} field {field}", spec.name), value)?;
+            }
+            for (field, value) in [("theta", spec.theta), ("alpha", spec.alpha)] {
+                check_angle(|| format!("frame {:?} field {field}", spec.name), value)?;
             }
             let fixed = match &spec.fixed {
                 None => IsometryMatrix3::identity(),
@@ -845,6 +895,17 @@ fn check_length(field: impl FnOnce() -> String, value: f64) -> Result<(), ModelE
         Ok(())
     } else {
         Err(ModelError::TooLong {
+            field: field(),
+            value,
+        })
+    }
+}
+
+fn check_angle(field: impl FnOnce() -> String, value: f64) -> Result<(), ModelError> {
+    if value.abs() <= MAX_ANGLE {
+        Ok(())
+    } else {
+        Err(ModelError::AngleTooLarge {
             field: field(),
             value,
         })

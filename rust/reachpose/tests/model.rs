@@ -439,3 +439,42 @@ fn lengths_beyond_any_reach_name_the_field() {
     file.frames[2].a = 1e5;
     assert!(Model::compile(&file).is_ok());
 }
+
+/// Limits of 1e308 made a DOF's range overflow to infinity: the solvers answered NaN
+/// postures, the reference `unreachable` after 23,000 evaluations. A weight of 1e308
+/// (2 w overflows) had the fast solver's QP shift its Hessian for ever. Both are refused,
+/// naming the field.
+#[test]
+fn angles_and_weights_beyond_any_body_name_the_field() {
+    type Corruption = Box<dyn Fn(&mut ModelFile)>;
+    let angles: Vec<(Corruption, &str)> = vec![
+        (
+            Box::new(|f| {
+                f.dofs[9].lower = -1e308;
+                f.dofs[9].upper = 1e308;
+            }),
+            "dof \"spine_4_lateral\" field lower",
+        ),
+        (Box::new(|f| f.dofs[3].upper = 101.0), "field upper"),
+        (Box::new(|f| f.frames[4].theta = -1e9), "field theta"),
+        (Box::new(|f| f.frames[4].alpha = 200.0), "field alpha"),
+    ];
+    for (corrupt, field) in angles {
+        let mut file = default_file();
+        corrupt(&mut file);
+        let err = compile_err(&file);
+        assert!(matches!(err, ModelError::AngleTooLarge { .. }), "{err}");
+        assert!(err.to_string().contains(field), "{err} lacks {field}");
+    }
+    let mut file = default_file();
+    file.dofs[16].weight_neg = 1e308;
+    let err = compile_err(&file);
+    assert!(matches!(err, ModelError::WeightTooLarge { .. }), "{err}");
+    assert!(err.to_string().contains("field weight_neg"), "{err}");
+    // A joint of several turns and a heavy weight are still a model.
+    let mut file = default_file();
+    file.dofs[3].lower = -20.0;
+    file.dofs[3].upper = 20.0;
+    file.dofs[16].weight_pos = 1e9;
+    assert!(Model::compile(&file).is_ok());
+}
