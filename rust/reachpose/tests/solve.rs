@@ -390,12 +390,13 @@ fn bad_input_is_an_error_naming_what_is_wrong() {
 /// Weights above about 1e154: the reference solver's variable scale, the square root of
 /// the product of a DOF's two weights, overflowed to infinity, made every scaled variable
 /// NaN and panicked in the KKT check's SVD ("Singular value was NaN", exit 1 in the CLI).
+/// Such weights are now refused (`MAX_WEIGHT`); the largest allowed one solves.
 #[test]
 fn huge_weights_do_not_overflow_the_variable_scale() {
     let arm = r#"{"format": "reachpose-model/1", "name": "heavy_arm",
         "dofs": [
           {"name": "shoulder", "lower": -3, "upper": 3, "neutral": 0,
-           "weight_neg": 1e200, "weight_pos": 1e200},
+           "weight_neg": 1e12, "weight_pos": 1e12},
           {"name": "elbow", "lower": -3, "upper": 3, "neutral": 0.5,
            "weight_neg": 1, "weight_pos": 2}],
         "frames": [
@@ -403,13 +404,22 @@ fn huge_weights_do_not_overflow_the_variable_scale() {
           {"name": "forearm", "parent": "upper_arm", "theta": 0, "d": 0, "a": 0.25, "alpha": 0, "dof": 1}],
         "end_effectors": [{"name": "hand", "frame": "forearm", "point": [0, 0, 0]}]}"#;
     let model = Model::from_json(arm).unwrap();
-    for target in [[0.2, 0.3, 0.0], [2.0, 2.0, 0.0]] {
-        let problem = Problem::new().with_target(0, target);
-        let solution = solve(&model, &problem, &options()).unwrap();
-        assert!(solution.q.iter().all(|v| v.is_finite()), "{solution:?}");
-        assert!(model.within_limits(&solution.q));
-        assert!(solution.objective.is_finite() && solution.effectors[0].error.is_finite());
+    for solver in [SolverKind::Fast, SolverKind::Reference] {
+        for target in [[0.2, 0.3, 0.0], [2.0, 2.0, 0.0]] {
+            let problem = Problem::new().with_target(0, target);
+            let options = SolveOptions {
+                solver,
+                ..options()
+            };
+            let solution = solve(&model, &problem, &options).unwrap();
+            assert!(solution.q.iter().all(|v| v.is_finite()), "{solution:?}");
+            assert!(model.within_limits(&solution.q));
+            assert!(solution.objective.is_finite() && solution.effectors[0].error.is_finite());
+        }
     }
+    let heavier = arm.replacen("1e12", "1e200", 1);
+    let err = Model::from_json(&heavier).unwrap_err();
+    assert!(err.to_string().contains("weight_neg"), "{err}");
 }
 
 /// A DOF whose limits meet (lower = neutral = upper, which the model format allows, or
