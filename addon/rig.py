@@ -444,23 +444,35 @@ def keyed_paths(rig, specs) -> set[str]:
     return {rotation.bone_path(pose_bone.name, prop) for pose_bone, prop in _keyed_channels(rig, specs)}
 
 
+def action_fcurves(anim) -> list:
+    """The F-curves of the action `anim` (an object's animation_data) plays: those of its
+    slot from Blender 4.4 on (slotted actions), else the action's own (4.2, 4.3: no slots,
+    and no channelbag helper)."""
+    if not hasattr(anim, "action_slot"):
+        return list(anim.action.fcurves)
+    from bpy_extras import anim_utils
+
+    channelbag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
+    return list(channelbag.fcurves) if channelbag is not None else []
+
+
 def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
     """Removes the keys strictly between frames `after` and `before` on `obj`'s F-curves
     whose data path is in `paths` (a bake's subframe keys between two frames it keys)."""
-    from bpy_extras import anim_utils
-
     anim = obj.animation_data
     if anim is None or anim.action is None:
         return
-    channelbag = anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot)
-    if channelbag is None:
-        return
-    for fcurve in channelbag.fcurves:
+    for fcurve in action_fcurves(anim):
         if fcurve.data_path not in paths:
             continue
-        for point in [p for p in fcurve.keyframe_points if after < p.co[0] < before]:
-            fcurve.keyframe_points.remove(point, fast=True)
-        fcurve.update()
+        points = fcurve.keyframe_points
+        doomed = [i for i, point in enumerate(points) if after < point.co[0] < before]
+        # By index, last first: a removal shifts the keys after it, so a key object taken
+        # before it would point at its neighbour (or past the end).
+        for i in reversed(doomed):
+            points.remove(points[i], fast=True)
+        if doomed:
+            fcurve.update()
 
 
 def key_pose(rig, specs, frame: float) -> None:

@@ -325,3 +325,56 @@ def test_a_bake_owns_its_range_on_the_channels_it_keys(run_blender):
         session.assert_reached(rig)
         """
     )
+
+
+def test_a_bake_removes_the_keys_between_its_frames_and_no_others(run_blender):
+    """The subframe keys were removed through key objects taken before the first removal,
+    which then pointed at the wrong keys: keys at 1.25, 1.5, 1.75, 50, 60 baked over 1..2
+    came out 1, 1.5, 2, 50 (the key at 60, outside the range, deleted; 1.5 kept)."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        bones = [pb for pb in rig.pose.bones if "reachpose_frame" in pb.bone][1:4]
+        inside = (1.25, 1.5, 1.75, 2.5, 2.75)
+        for n, pose_bone in enumerate(bones):
+            outside = (0.25 * (n + 1), 40.0 + n, 60.0)
+            for frame in sorted((*inside, *outside)):
+                pose_bone.keyframe_insert("rotation_quaternion", frame=frame)
+                pose_bone.keyframe_insert("location", frame=frame)
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=3) == {'FINISHED'}
+        keys = session.keys(rig)
+        for n, pose_bone in enumerate(bones):
+            for prop, size in (("rotation_quaternion", 4), ("location", 3)):
+                for i in range(size):
+                    frames = sorted(keys[f'pose.bones["{pose_bone.name}"].{prop}[{i}]'])
+                    assert frames == [0.25 * (n + 1), 1.0, 2.0, 3.0, 40.0 + n, 60.0], (pose_bone.name, prop, i, frames)
+        """
+    )
+
+
+def test_keys_are_removed_from_an_action_without_slots(run_blender):
+    """Blender 4.2 and 4.3 have no slotted actions (no action_slot, no channelbag helper):
+    the F-curves are the action's own. A stand-in animation data without action_slot,
+    holding the real F-curves, takes that path."""
+    run_blender(
+        """
+        import types
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import rig as rigmod
+        rig = session.add_human()
+        pose_bone = next(pb for pb in rig.pose.bones if "reachpose_frame" in pb.bone)
+        for frame in (1.0, 1.5, 2.0, 5.0):
+            pose_bone.keyframe_insert("location", frame=frame)
+        path = f'pose.bones["{pose_bone.name}"].location'
+        old_style = types.SimpleNamespace(
+            animation_data=types.SimpleNamespace(action=types.SimpleNamespace(fcurves=session.channelbag(rig).fcurves))
+        )
+        rigmod.remove_keys_between(old_style, {path}, 1.0, 2.0)
+        keys = session.keys(rig)
+        assert all(sorted(keys[f"{path}[{i}]"]) == [1.0, 2.0, 5.0] for i in range(3)), keys
+        """
+    )
