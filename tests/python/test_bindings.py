@@ -911,3 +911,44 @@ def test_the_type_stubs_match_the_module():
     runtime module's (a method the stubs lacked, __copy__, had gone unnoticed)."""
     proc = subprocess.run([sys.executable, "-m", "mypy.stubtest", "reachpose"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    ("right", "expected"),
+    [
+        (["-0.41", "-0.04", "0.38"], "got strings"),
+        ([True, False, True], "got bools"),
+        (np.array(["2020-01-01"] * 3, "datetime64[D]"), "got dtype datetime64"),
+        (np.zeros(3, dtype=[("x", "f8")]), "got dtype"),
+        (np.ma.masked_array(RIGHT_M, mask=[0, 1, 0]), "got a masked array"),
+        ([None, -0.04, 0.38], "got None where a number belongs"),
+    ],
+)
+def test_values_numpy_would_turn_into_numbers_are_refused(
+    model: reachpose.Model, right: Any, expected: str
+) -> None:
+    """numpy.asarray(..., dtype=float64) reads '0.3' as 0.3, True as 1, a date as days
+    since 1970, None as NaN and a masked array without its mask: each was solved (a date
+    as a target 18 km away, a masked coordinate as its hidden value)."""
+    with pytest.raises(ValueError, match=f"right must be an array of real numbers; {expected}"):
+        model.solve(right=right)
+    rows = np.array([RIGHT_M, RIGHT_M], dtype=object)
+    rows[1, 0] = None
+    with pytest.raises(ValueError, match="None where a number belongs"):
+        reachpose.solve_batch(model, right=rows)
+    # Numbers of other types still are numbers.
+    assert model.solve(right=np.array(RIGHT_M, dtype=np.float32)).status == "converged"
+    assert model.solve(right=np.array(RIGHT_M, dtype=object)).status == "converged"
+
+
+def test_numpy_bools_and_overlarge_ints_are_named(model: reachpose.Model) -> None:
+    """numpy.bool_(True) is no Python bool, and was read as a tolerance of 1 m and as one
+    start; an int too large for a float was a TypeError saying it was no number."""
+    with pytest.raises(TypeError, match="tolerance must be a number"):
+        model.solve(right=RIGHT_M, tolerance=np.bool_(True))
+    with pytest.raises(TypeError, match="starts must be an int"):
+        model.solve(right=RIGHT_M, starts=np.bool_(True))
+    with pytest.raises(ValueError, match="tolerance is an int too large"):
+        model.solve(right=RIGHT_M, tolerance=10**400)
+    with pytest.raises(ValueError, match=r"locked: dof index 10+ is out of range \(the model has 30 dofs\)"):
+        model.solve(right=RIGHT_M, locked=[10**30])

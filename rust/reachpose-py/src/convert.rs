@@ -9,8 +9,11 @@ use reachpose::{Model, SolveOptions, SolverKind};
 
 use crate::error::{Result, input_error};
 
-/// `value` as a float64 array, converted as `numpy.asarray(value, dtype=numpy.float64)`
-/// does, so lists, tuples and arrays of any real dtype are all accepted.
+/// `value` as a float64 array: lists, tuples and arrays of integers and floats, as
+/// `numpy.asarray(value, dtype=numpy.float64)` converts them. Values that numpy would
+/// also turn into numbers but are none are refused: strings ('0.3'), bools, None (NaN),
+/// datetimes, complex numbers (their real part), records, and masked arrays (the mask
+/// would be lost).
 pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f64>> {
     let py = value.py();
     let numpy = py.import("numpy")?;
@@ -19,23 +22,49 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
             "{argument} must be an array of real numbers ({error})"
         ))
     };
-    // numpy casts a complex array to float64 by dropping the imaginary part, with only a
-    // warning (complex Python numbers it refuses itself).
-    if let Ok(dtype) = value.getattr("dtype")
-        && dtype
-            .getattr("kind")
-            .and_then(|kind| kind.extract::<String>())
-            .is_ok_and(|kind| kind == "c")
-    {
-        return Err(input_error(format!(
-            "{argument} must be an array of real numbers; got complex numbers (dtype {dtype})"
-        )));
+    let refused = |what: String| {
+        input_error(format!(
+            "{argument} must be an array of real numbers; got {what}"
+        ))
+    };
+    if value.is_instance(&numpy.getattr("ma")?.getattr("MaskedArray")?)? {
+        return Err(refused(
+            "a masked array (its mask would be lost: fill it, e.g. with NaN)".into(),
+        ));
+    }
+    let plain = numpy
+        .getattr("asarray")?
+        .call1((value,))
+        .map_err(not_real)?;
+    let dtype = plain.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    match kind.as_str() {
+        "f" | "i" | "u" => {}
+        "O" => {
+            // Python objects: numbers are fine (Fraction, Decimal, a mix of int and float
+            // in a ragged-looking list), None, bools and strings are not.
+            for item in plain.call_method0("ravel")?.try_iter()? {
+                let item = item?;
+                if item.is_none() {
+                    return Err(refused("None where a number belongs".into()));
+                }
+                if item.is_instance_of::<pyo3::types::PyBool>()
+                    || item.is_instance_of::<pyo3::types::PyString>()
+                {
+                    return Err(refused(format!("a {}", item.get_type().name()?)));
+                }
+            }
+        }
+        "b" => return Err(refused("bools".into())),
+        "c" => return Err(refused(format!("complex numbers (dtype {dtype})"))),
+        "U" | "S" => return Err(refused("strings".into())),
+        _ => return Err(refused(format!("dtype {dtype}"))),
     }
     let keywords = PyDict::new(py);
     keywords.set_item("dtype", numpy.getattr("float64")?)?;
     let converted = numpy
         .getattr("asarray")?
-        .call((value,), Some(&keywords))
+        .call((plain,), Some(&keywords))
         .map_err(not_real)?;
     let array = converted.cast_into::<PyArrayDyn<f64>>().map_err(|_| {
         input_error(format!(
@@ -190,8 +219,14 @@ pub fn solve_options(
     Ok(options)
 }
 
+/// Whether `value` is a bool, Python's or numpy's (`numpy.bool_` is no int subclass).
+fn is_bool(value: &Bound<'_, PyAny>) -> Result<bool> {
+    Ok(value.is_instance_of::<pyo3::types::PyBool>()
+        || value.is_instance(&value.py().import("numpy")?.getattr("bool_")?)?)
+}
+
 /// A real-number argument (`tolerance=`): any Python number but a bool (True is not 1 m
-/// of tolerance), else a TypeError.
+/// of tolerance), else a TypeError; an int too large for a float is bad input.
 pub fn real(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<f64>> {
     let Some(value) = value else {
         return Ok(None);
@@ -203,11 +238,16 @@ pub fn real(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<f
         ))
         .into())
     };
-    if value.is_instance_of::<pyo3::types::PyBool>() {
+    if is_bool(value)? {
         return not_a_number();
     }
     match value.extract::<f64>() {
         Ok(number) => Ok(Some(number)),
+        Err(error) if error.is_instance_of::<pyo3::exceptions::PyOverflowError>(value.py()) => {
+            Err(input_error(format!(
+                "{argument} is an int too large to be a finite number"
+            )))
+        }
         Err(_) => not_a_number(),
     }
 }
@@ -265,7 +305,7 @@ pub fn count(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<
     let Some(value) = value else {
         return Ok(None);
     };
-    if value.is_instance_of::<pyo3::types::PyBool>() {
+    if is_bool(value)? {
         return Err(pyo3::exceptions::PyTypeError::new_err(format!(
             "{argument} must be an int or None, not bool"
         ))

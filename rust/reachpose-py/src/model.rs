@@ -360,6 +360,11 @@ fn locked_dofs(model: &Model, locked: &Bound<'_, PyAny>) -> Result<Vec<usize>> {
             let index = usize::try_from(index)
                 .map_err(|_| input_error(format!("locked: dof index {index} is negative")))?;
             dofs.push(index);
+        } else if item.is_instance_of::<pyo3::types::PyInt>() {
+            return Err(input_error(format!(
+                "locked: dof index {item} is out of range (the model has {} dofs)",
+                model.dof_count()
+            )));
         } else {
             return Err(not_a_list());
         }
