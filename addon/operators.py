@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import traceback
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
@@ -109,6 +110,10 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class _BakeObjectGone(Exception):
+    """The rig a modal bake poses is no longer in the file (undone or deleted meanwhile)."""
+
+
 class REACHPOSE_OT_bake(bpy.types.Operator):
     """Solve and key every frame of a range, each warm-started from the previous one"""
 
@@ -130,37 +135,61 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         if self.frame_end < self.frame_start:
             self.report({'ERROR'}, f"bake range {self.frame_start}..{self.frame_end} is empty")
             return False
-        self.rig = _rig_or_report(self, context)
-        if self.rig is None:
+        rig = _rig_or_report(self, context)
+        if rig is None:
             return False
         try:
-            self.job = solving.prepare_retarget(context, self.rig, self.target_rig, self.preset)
-            if self.job is None:
-                solving.prepare(self.rig)
+            job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
+            if job is None:
+                solving.prepare(rig)
         except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return False
+        # Names, not the objects: between two modal steps the user may undo, which
+        # replaces the objects (a Python reference to the old one would dangle).
+        self.rig_name = rig.name
+        self.target_name = job.target.name if job is not None else None
+        self.retarget = (job.preset, job.model) if job is not None else None
+        self.keyed_paths = solving.keyed(rig, job)[1]
         self.original_frame = scene.frame_current
-        self.keyed = solving.keyed(self.rig, self.job)  # what is keyed, and where
         self.frames = list(range(self.frame_start, self.frame_end + 1))
         self.done = 0
         self.q = None
         self.unreached: list[tuple[int, float]] = []
         return True
 
+    def _look_up(self):
+        """(rig, retarget job or None) for this step, found again by name."""
+        rig = bpy.data.objects.get(self.rig_name)
+        if not rigmod.is_rig(rig):
+            raise _BakeObjectGone(f"rig '{self.rig_name}' is gone (deleted, or undone)")
+        if self.retarget is None:
+            return rig, None
+        target = bpy.data.objects.get(self.target_name)
+        if target is None:
+            raise _BakeObjectGone(f"rig to pose '{self.target_name}' is gone (deleted, or undone)")
+        return rig, solving.RetargetJob(rig, target, *self.retarget)
+
     def _step(self, context) -> None:
+        rig, job = self._look_up()
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
-        outcome = solving.solve(self.rig, self.job, warm_start=True, initial=self.q)
+        outcome = solving.solve(rig, job, warm_start=True, initial=self.q)
         if self.done > 0:
             # The bake owns its range on the channels it keys: subframe keys there from
             # before would pull the motion between its frames.
-            rigmod.remove_keys_between(*self.keyed, frame - 1, frame)
-        solving.key(self.rig, self.job, frame)
+            rigmod.remove_keys_between(job.target if job else rig, self.keyed_paths, frame - 1, frame)
+        solving.key(rig, job, frame)
         self.q = outcome.q
         if not outcome.reached:
             self.unreached.append((frame, outcome.miss, outcome.off_target))
         self.done += 1
+
+    def _ended(self) -> set[str]:
+        """What a bake that stopped early returns: FINISHED once it keyed a frame, so
+        Blender pushes an undo step for those keys (after CANCELLED, Ctrl+Z would undo
+        the user's previous action along with them)."""
+        return {'FINISHED'} if self.done else {'CANCELLED'}
 
     def _finish(self, context, cancelled: bool = False) -> set[str]:
         context.scene.frame_set(self.original_frame)
@@ -168,7 +197,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         summary = f"baked frames {self.frame_start}..{last_baked}"
         if cancelled:
             self.report({'WARNING'}, f"bake cancelled after {self.done} of {len(self.frames)} frames; {summary}")
-            return {'CANCELLED'}
+            return self._ended()
         if self.unreached:
             worst = max(miss for _f, miss, _off in self.unreached)
             # A converged frame whose posed rig missed (a constraint, a retargeted rig's
@@ -195,7 +224,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         except BAKE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             context.scene.frame_set(self.original_frame)
-            return {'CANCELLED'}
+            return self._ended()
         finally:
             live.pause(False)
         return self._finish(context)
@@ -216,6 +245,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         wm = context.window_manager
         if event.type == 'ESC':
             return self._end_modal(context, cancelled=True)
+        if event.type in {'Z', 'Y'} and (event.ctrl or event.oskey):
+            return {'RUNNING_MODAL'}  # no undo or redo under a running bake
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         try:
@@ -223,15 +254,16 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         except BAKE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             return self._end_modal(context, cancelled=True)
-        except ReferenceError:
-            # The rig (or the rig posed) was deleted, or undone, between two steps: the
-            # events in between are the user's.
-            self.report({'ERROR'}, f"bake stopped after {self.done} frames: its rig is gone")
+        except _BakeObjectGone as err:
+            # Undone or deleted between two steps (the Edit menu's Undo still gets there).
+            self.report({'ERROR'}, f"bake stopped after {self.done} frames: {err}")
             return self._end_modal(context, cancelled=True, summary=False)
-        except Exception:
-            # Blender would drop the operator without ending it: end it, then let it show.
-            self._end_modal(context, cancelled=True, summary=False)
-            raise
+        except Exception as err:
+            # A bug: Blender would drop the operator without ending it, and the frames
+            # keyed would get no undo step. End it, report it, and keep the traceback.
+            traceback.print_exc()
+            self.report({'ERROR'}, f"bake stopped after {self.done} frames by an internal error: {type(err).__name__}: {err}")
+            return self._end_modal(context, cancelled=True, summary=False)
         wm.progress_update(self.done)
         if context.area is not None:
             context.area.header_text_set(f"Baking reach: {self.done}/{len(self.frames)} (Esc to cancel)")
@@ -260,7 +292,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self._stop(context)
         if not summary:  # the rig may be gone: no report of its frames
             context.scene.frame_set(self.original_frame)
-            return {'CANCELLED'}
+            return self._ended()
         return self._finish(context, cancelled)
 
 

@@ -164,3 +164,65 @@ def pose_snapshot(rig) -> list[list[float]]:
 def emit(result) -> None:
     print("RESULT " + json.dumps(result), flush=True)
 
+
+
+class _WindowManager:
+    """What a modal bake calls on the window manager, doing nothing (bpy has no window)."""
+
+    def event_timer_add(self, *args, **kwargs):
+        return "timer"
+
+    def event_timer_remove(self, timer):
+        pass
+
+    def progress_begin(self, *args):
+        pass
+
+    def progress_update(self, *args):
+        pass
+
+    def progress_end(self):
+        pass
+
+    def modal_handler_add(self, operator):
+        pass
+
+
+def bake_context():
+    """A context for a stand-in bake as a window gives one (made afresh after a load: it
+    holds the current scene)."""
+    import types
+
+    import bpy
+
+    return types.SimpleNamespace(window="window", window_manager=_WindowManager(), scene=bpy.context.scene,
+                                 view_layer=bpy.context.view_layer, area=None)
+
+
+def bake_stand_in(frame_start: int = 1, frame_end: int = 5):
+    """The bake operator's methods on a plain object, so a test can drive invoke and modal
+    (bpy runs no modal operators without a window); reports are printed and kept in
+    `reports`."""
+    import inspect
+    import types
+
+    from addon import operators
+
+    methods = {n: f for n, f in vars(operators.REACHPOSE_OT_bake).items() if inspect.isfunction(f)}
+
+    def init(self):
+        self.frame_start, self.frame_end, self.target_rig, self.preset = frame_start, frame_end, "", ""
+        self.properties = types.SimpleNamespace(is_property_set=lambda name: True)
+        self.reports = []
+
+    def report(self, kind, message):
+        print("report", kind, message)
+        self.reports.append((set(kind), message))
+
+    return type("BakeStandIn", (), {**methods, "__init__": init, "report": report})()
+
+
+def event(kind: str, ctrl: bool = False, shift: bool = False):
+    import types
+
+    return types.SimpleNamespace(type=kind, value='PRESS', ctrl=ctrl, shift=shift, oskey=False, alt=False)

@@ -133,35 +133,12 @@ def test_live_mode_follows_in_a_file_opened_before_the_add_on_and_after_an_appen
 
 def test_a_modal_bake_that_ends_early_lets_live_mode_follow_again(run_blender):
     """A bake pauses live mode. A modal bake (driven on a stand-in: bpy has no window here)
-    that raised an unexpected error, or was ended by a file opened meanwhile, left it
-    paused for good: every live rig stopped following."""
+    that raised an unexpected error (now an ERROR report), or was ended by a file opened
+    meanwhile, left it paused for good: every live rig stopped following."""
     run_blender(
         """
-        import types
-        import pytest
         import session
         bpy, addon = session.start_from_source()
-        from addon import live, operators
-
-        class WindowManager:
-            def event_timer_add(self, *args, **kwargs): return "timer"
-            def event_timer_remove(self, timer): pass
-            def progress_begin(self, *args): pass
-            def progress_update(self, *args): pass
-            def progress_end(self): pass
-            def modal_handler_add(self, operator): pass
-
-        Bake = operators.REACHPOSE_OT_bake
-        class StandIn:
-            locals().update({n: Bake.__dict__[n] for n in ("_begin", "_step", "_finish", "invoke", "modal", "cancel", "_stop", "_end_modal")})
-            def __init__(self):
-                self.frame_start, self.frame_end, self.target_rig, self.preset = 1, 5, "", ""
-                self.properties = types.SimpleNamespace(is_property_set=lambda name: True)
-            def report(self, kind, message): print("report", kind, message)
-
-        def context():
-            return types.SimpleNamespace(window="window", window_manager=WindowManager(), scene=bpy.context.scene,
-                                         view_layer=bpy.context.view_layer, area=None)
 
         def follows(rig):
             rig.reachpose.live = True
@@ -175,17 +152,17 @@ def test_a_modal_bake_that_ends_early_lets_live_mode_follow_again(run_blender):
         rig = session.add_human()
         session.update()
         assert follows(rig)
-        bake, c = StandIn(), context()
+        bake, c = session.bake_stand_in(), session.bake_context()
         assert bake.invoke(c, None) == {'RUNNING_MODAL'}
         assert not follows(rig)  # paused while it runs
         def broken_step(_context):
             raise KeyError("a bug")
         bake._step = broken_step
-        with pytest.raises(KeyError):
-            bake.modal(c, types.SimpleNamespace(type='TIMER'))
+        assert bake.modal(c, session.event('TIMER')) == {'CANCELLED'}
+        assert "internal error: KeyError" in bake.reports[-1][1]
         assert follows(rig)
-        bake = StandIn()
-        assert bake.invoke(context(), None) == {'RUNNING_MODAL'}
+        bake = session.bake_stand_in()
+        assert bake.invoke(session.bake_context(), None) == {'RUNNING_MODAL'}
         bpy.ops.wm.save_as_mainfile(filepath="mid_bake.blend")
         bpy.ops.wm.open_mainfile(filepath="mid_bake.blend")  # Blender calls cancel(): here the load does
         assert follows(bpy.data.objects["Human"])
@@ -376,5 +353,75 @@ def test_keys_are_removed_from_an_action_without_slots(run_blender):
         rigmod.remove_keys_between(old_style, {path}, 1.0, 2.0)
         keys = session.keys(rig)
         assert all(sorted(keys[f"{path}[{i}]"]) == [1.0, 2.0, 5.0] for i in range(3)), keys
+        """
+    )
+
+
+def test_a_bake_that_stops_after_keying_frames_finishes_so_its_keys_get_an_undo_step(run_blender):
+    """A bake stopped early (Esc, an error on a frame, its rig gone) returned CANCELLED
+    after keying frames: Blender pushed no undo step for those keys, so Ctrl+Z reverted
+    them with the user's previous action. Stopped before its first frame, it is still
+    CANCELLED. The modal bake held the rig object across events, which an undo replaces:
+    it finds the rig by name on every step (a file reloaded mid-bake stands in for the
+    undo, which bpy cannot run without a window), and takes no Ctrl+Z while it runs."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+
+        def keyed_frames():
+            return sorted({f for k in session.keys(bpy.data.objects["Human"]).values() for f in k})
+
+        # Esc after two frames, and before any.
+        bake, c = session.bake_stand_in(1, 5), session.bake_context()
+        assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+        for _ in range(2):
+            assert bake.modal(c, session.event('TIMER')) == {'RUNNING_MODAL'}
+        assert bake.modal(c, session.event('Z', ctrl=True)) == {'RUNNING_MODAL'}  # not passed on
+        assert bake.modal(c, session.event('Z', ctrl=True, shift=True)) == {'RUNNING_MODAL'}
+        assert bake.modal(c, session.event('Z')) == {'PASS_THROUGH'}
+        assert bake.modal(c, session.event('ESC')) == {'FINISHED'}
+        assert keyed_frames() == [1.0, 2.0]
+        bake = session.bake_stand_in(1, 5)
+        assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+        assert bake.modal(c, session.event('ESC')) == {'CANCELLED'}
+
+        # An error on frame 3, synchronously and modally; on frame 1.
+        real_solve = addon.solving.solve
+        def failing_on(frame):
+            def solve(*args, **kwargs):
+                if bpy.context.scene.frame_current == frame:
+                    raise addon.retarget.RetargetError("a bone went")
+                return real_solve(*args, **kwargs)
+            return solve
+        addon.solving.solve = failing_on(13)
+        bake = session.bake_stand_in(11, 15)
+        assert bake.execute(c) == {'FINISHED'}
+        assert ({'ERROR'}, "frame 13: a bone went") in bake.reports
+        assert keyed_frames() == [1.0, 2.0, 11.0, 12.0]
+        bake = session.bake_stand_in(21, 25)
+        assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+        addon.solving.solve = failing_on(23)
+        results = [bake.modal(c, session.event('TIMER')) for _ in range(3)]
+        assert results == [{'RUNNING_MODAL'}, {'RUNNING_MODAL'}, {'FINISHED'}], results
+        addon.solving.solve = failing_on(31)
+        assert session.bake_stand_in(31, 35).execute(c) == {'CANCELLED'}
+        addon.solving.solve = real_solve
+
+        # The rig replaced by one of its name (a reload, as an undo does), then deleted.
+        bake = session.bake_stand_in(41, 45)
+        assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+        assert bake.modal(c, session.event('TIMER')) == {'RUNNING_MODAL'}
+        bpy.ops.wm.save_as_mainfile(filepath="mid_bake.blend")
+        bpy.ops.wm.open_mainfile(filepath="mid_bake.blend")
+        c = session.bake_context()
+        assert bake.modal(c, session.event('TIMER')) == {'RUNNING_MODAL'}, bake.reports
+        assert 42.0 in keyed_frames()
+        bpy.data.objects.remove(bpy.data.objects["Human"])
+        assert bake.modal(c, session.event('TIMER')) == {'FINISHED'}
+        assert ({'ERROR'}, "bake stopped after 2 frames: rig 'Human' is gone (deleted, or undone)") in bake.reports
+        assert c.scene.frame_current == 1  # the user's frame, restored
         """
     )
