@@ -723,11 +723,17 @@ def _restore(target, bones, snap) -> None:
 
 def fit(context, target, preset: Preset, model) -> str:
     """Fits the model to the target's bones and stores it on the target; the target's pose
-    is left as it was. Returns the fitted model JSON."""
+    is left as it was. Returns the fitted model JSON. RigError for a target the view layer
+    does not evaluate (see rig.check_evaluated)."""
     import reachpose
+
+    from . import rig
 
     check_model(preset, model)
     check_bones(preset, target)
+    # The fit measures the target posed at neutral: a rig Blender does not evaluate keeps
+    # its old pose and matrices, and would be fitted to those (nothing in fit_source shows it).
+    rig.check_evaluated(target, "rig to fit", view_layer=context.view_layer)
     bones = preset.posed_bones()
     frame = body_frame(target, preset, model)
     snap = _snapshot(target, bones)

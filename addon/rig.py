@@ -292,13 +292,14 @@ def _enabled_in_viewport(obj, view_layer) -> bool:
     return reached(view_layer.layer_collection)
 
 
-def check_evaluated(obj, what: str, in_a_scene: bool = False) -> None:
+def check_evaluated(obj, what: str, in_a_scene: bool = False, view_layer=None) -> None:
     """Raises RigError unless the view layer evaluates `obj`. Blender brings matrix_world up
     to date only for what it evaluates: an object disabled in viewports (itself or through a
     collection) or in a collection excluded from the view layer keeps the matrix it last had,
     so a solve would reach where it was, not where it is, and report no miss. An armature
-    in Edit Mode has no evaluated pose to measure the hands on."""
-    view_layer = bpy.context.view_layer
+    in Edit Mode has no evaluated pose to measure the hands on. `view_layer`: the context's
+    by default."""
+    view_layer = view_layer or bpy.context.view_layer
     if not in_a_scene and not _in_a_scene(obj):  # (users_scene takes time in big files)
         raise RigError(f"{what} '{obj.name}' is in no scene (deleted or unlinked from every collection)")
     if obj.mode == 'EDIT':

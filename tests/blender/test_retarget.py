@@ -565,3 +565,41 @@ def test_a_one_hand_model_poses_a_mixamo_rig(run_blender):
     )
     assert np.allclose(result["axes"], [[1, 0, 0], [0, 0, -1], [0, 1, 0]]), result
     assert result["status"] == "converged" and result["miss"] < BOUND_MM / 1000, result
+
+
+def test_fitting_a_rig_blender_does_not_evaluate_is_an_error(run_blender):
+    """Fit to Rig measured a rig hidden in viewports (or in Edit Mode) on its stale pose:
+    a fit 0.62 m off, stored and then reused by Solve (its digest does not see it). It is
+    refused as Solve refuses such a rig, with nothing stored."""
+    run_blender(
+        """
+        import json
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        import mixamo_like
+        human = session.add_human()
+        target = mixamo_like.add(bpy.context, "mixamo")
+        session.update()
+
+        def fit():
+            bpy.context.view_layer.objects.active = human
+            try:
+                return bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="mixamo")
+            except RuntimeError as err:
+                return str(err)
+
+        target.hide_viewport = True
+        message = fit()
+        assert "rig to fit 'mixamo' is not evaluated in view layer" in message, message
+        assert retarget.FITTED_PROPERTY not in target
+        target.hide_viewport = False
+        assert fit() == {'FINISHED'}
+        good = target[retarget.FITTED_PROPERTY]
+        bpy.context.view_layer.objects.active = target
+        bpy.ops.object.mode_set(mode='EDIT')
+        message = fit()
+        assert "rig to fit 'mixamo' is in Edit Mode" in message, message
+        assert target[retarget.FITTED_PROPERTY] == good
+        """
+    )
