@@ -504,10 +504,13 @@ impl Model {
             });
         }
 
+        // Names to indices in hash maps: a model of 50,000 frames took 9 s to check
+        // with a search per name.
+        let mut dof_names = std::collections::HashSet::with_capacity(file.dofs.len());
         let mut dofs = Vec::with_capacity(file.dofs.len());
-        for (i, spec) in file.dofs.iter().enumerate() {
+        for spec in &file.dofs {
             check_identifier("dof", &spec.name)?;
-            if file.dofs[..i].iter().any(|d| d.name == spec.name) {
+            if !dof_names.insert(spec.name.as_str()) {
                 return Err(duplicate("dof", &spec.name));
             }
             for (field, value) in [
@@ -575,23 +578,24 @@ impl Model {
             });
         }
 
+        let mut frame_indices = std::collections::HashMap::with_capacity(file.frames.len());
         let mut frames: Vec<Frame> = Vec::with_capacity(file.frames.len());
         for (i, spec) in file.frames.iter().enumerate() {
             check_identifier("frame", &spec.name)?;
-            if file.frames[..i].iter().any(|f| f.name == spec.name) {
+            if frame_indices.insert(spec.name.as_str(), i).is_some() {
                 return Err(duplicate("frame", &spec.name));
             }
             let parent = match &spec.parent {
                 None => None,
-                Some(parent) => match file.frames.iter().position(|f| &f.name == parent) {
-                    Some(p) if p < i => Some(p),
-                    Some(_) => {
+                Some(parent) => match frame_indices.get(parent.as_str()) {
+                    Some(&p) if p < i => Some(p),
+                    _ if file.frames[i..].iter().any(|f| &f.name == parent) => {
                         return Err(ModelError::ParentAfterChild {
                             frame: spec.name.clone(),
                             parent: parent.clone(),
                         });
                     }
-                    None => {
+                    _ => {
                         return Err(ModelError::UnknownParent {
                             frame: spec.name.clone(),
                             parent: parent.clone(),
@@ -658,9 +662,10 @@ impl Model {
         }
 
         let mut effectors: Vec<Effector> = Vec::with_capacity(file.end_effectors.len());
-        for (i, spec) in file.end_effectors.iter().enumerate() {
+        let mut effector_names = std::collections::HashSet::with_capacity(file.end_effectors.len());
+        for spec in &file.end_effectors {
             check_identifier("end-effector", &spec.name)?;
-            if file.end_effectors[..i].iter().any(|e| e.name == spec.name) {
+            if !effector_names.insert(spec.name.as_str()) {
                 return Err(duplicate("end-effector", &spec.name));
             }
             for (axis, value) in ["x", "y", "z"].iter().zip(spec.point) {
@@ -668,9 +673,9 @@ impl Model {
                 check_finite(field, value)?;
                 check_length(field, value)?;
             }
-            let frame = frames
-                .iter()
-                .position(|f| f.name == spec.frame)
+            let frame = frame_indices
+                .get(spec.frame.as_str())
+                .copied()
                 .ok_or_else(|| ModelError::UnknownEffectorFrame {
                     effector: spec.name.clone(),
                     frame: spec.frame.clone(),
