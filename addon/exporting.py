@@ -83,6 +83,14 @@ class _PostureAsAction:
         self.had_animation_data = anim is not None
         if anim is not None and anim.action is not None:
             return anim.action
+        # Checked before anything is made: RigError for an invalid stored model.
+        specs = rigmod.compiled(self.rig).specs
+        missing = next((s.name for s in specs if s.frame is not None and s.name not in self.rig.pose.bones), None)
+        if missing is not None:
+            raise ExportError(
+                f"rig '{self.rig.name}' has no bone '{missing}' to key its posture on (renamed or "
+                f"deleted): name it back, or add the human again"
+            )
         # An action of our own, assigned before keying: left to itself, keying may add a
         # slot to an action another datablock of the rig already has (its armature's).
         self.action = bpy.data.actions.new(f"{self.rig.name} posture")

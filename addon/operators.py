@@ -440,7 +440,7 @@ class _ExportBase(ExportHelper):
             return {'CANCELLED'}
         try:
             result = self.export(context, rig, filepath, self.whole_scene)
-        except exporting.ExportError as err:
+        except (exporting.ExportError, rigmod.RigError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         except RuntimeError as err:  # the exporter's own error report

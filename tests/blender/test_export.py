@@ -347,3 +347,47 @@ def test_export_paths_without_or_with_a_wrong_extension_and_exporter_failures(ru
     for name in ("gltf_folder", "usd_folder"):
         assert "failed: " in result[name] and "Traceback" not in result[name], result[name]
     assert not any((tmp_path / n).exists() for n in ("pose.glb", "pose.usda", "pose.txt", "pose.glb.glb"))
+
+
+def test_a_renamed_bone_or_an_invalid_model_is_an_export_error_not_a_traceback(run_blender, tmp_path):
+    """A rig with no action is keyed for the glTF export from its stored model: a bone
+    renamed since raised KeyError, an invalid stored model RigError, each a traceback out
+    of the operator. Each is an ERROR naming it, with no file written, nothing left
+    behind, and the user's selection as it was."""
+    path = tmp_path / "posture.glb"
+    run_blender(
+        f"""
+        import os
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve(key=False) == {{'FINISHED'}}
+        selected = sorted(o.name for o in bpy.context.selected_objects)
+
+        def export():
+            bpy.context.view_layer.objects.active = rig
+            try:
+                bpy.ops.reachpose.export_gltf(filepath={str(path)!r})
+            except RuntimeError as err:
+                return str(err)
+            raise AssertionError("exported")
+
+        bone = next(b for b in rig.data.bones if "reachpose_frame" in b)
+        name = bone.name
+        bone.name = "renamed"
+        message = export()
+        assert f"rig 'Human' has no bone '{{name}}' to key its posture on" in message, message
+        assert "Traceback" not in message, message
+        bone.name = name
+        model = rig["reachpose_model"]
+        rig["reachpose_model"] = '{{"format": "reachpose-model/1"}}'
+        message = export()
+        assert "rig 'Human': stored model is invalid" in message, message
+        assert "Traceback" not in message, message
+        rig["reachpose_model"] = model
+        assert not os.path.exists({str(path)!r})
+        assert rig.animation_data is None and len(bpy.data.actions) == 0
+        assert sorted(o.name for o in bpy.context.selected_objects) == selected
+        """
+    )
