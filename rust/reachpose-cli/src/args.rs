@@ -301,13 +301,27 @@ pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
 
 /// Parses one finite number; the error completes a sentence naming the field.
 pub fn parse_finite(text: &str) -> Result<f64, String> {
+    let (cut, length) = shown(text);
     let value: f64 = text
         .parse()
-        .map_err(|_| format!("{text:?} is not a number"))?;
+        .map_err(|_| format!("{cut:?}{length} is not a number"))?;
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(format!("is not a finite number ({text})"))
+        Err(format!("is not a finite number ({cut}{length})"))
+    }
+}
+
+/// `text` for a message: its first 40 characters and, when it is longer, its length
+/// (" (N characters)"); a cell of megabytes made a message of megabytes.
+fn shown(text: &str) -> (&str, String) {
+    const SHOWN: usize = 40;
+    match text.char_indices().nth(SHOWN) {
+        None => (text, String::new()),
+        Some((end, _)) => (
+            &text[..end],
+            format!("... ({} characters)", text.chars().count()),
+        ),
     }
 }
 

@@ -118,8 +118,15 @@ impl<'a> LineCounter<'a> {
 
 fn parse_row(line: usize, cells: &csv::StringRecord, unit: Unit) -> Result<BatchRow, String> {
     if cells.len() != HEADER.len() {
+        // A number holds no comma or line break: a cell that does is the rest of the
+        // file after a quote that was never closed.
+        let unclosed = if cells.iter().any(|cell| cell.contains([',', '\n', '\r'])) {
+            "; a quote (\") opened on this line is not closed"
+        } else {
+            ""
+        };
         return Err(format!(
-            "expected {} fields ({}), found {}",
+            "expected {} fields ({}), found {}{unclosed}",
             HEADER.len(),
             HEADER.join(","),
             cells.len()

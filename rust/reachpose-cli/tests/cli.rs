@@ -656,6 +656,25 @@ fn batch_input_problems_name_the_line() {
     assert!(message.contains(missing.arg()), "{message}");
 }
 
+/// A quote never closed read as one field of the rest of the file ("found 1"), and a
+/// cell of megabytes was quoted whole in the message.
+#[test]
+fn batch_input_messages_point_at_an_open_quote_and_cut_long_cells() {
+    let input = TempPath::with_contents("quote.csv", "rx,ry,rz,lx,ly,lz\n\"-0.3,0.1,0.35,,,\n");
+    let message = rejected(&["solve-batch", "--input", input.arg()]);
+    assert!(
+        message.contains("line 2") && message.contains("not closed"),
+        "{message}"
+    );
+    for cell in ["1".repeat(100_000), "x".repeat(100_000)] {
+        let csv = format!("rx,ry,rz,lx,ly,lz\n{cell},0.1,0.35,,,\n");
+        let input = TempPath::with_contents("long.csv", &csv);
+        let message = rejected(&["solve-batch", "--input", input.arg()]);
+        assert!(message.len() < 300, "{} characters", message.len());
+        assert!(message.contains("(100000 characters)"), "{message}");
+    }
+}
+
 // --------------------------------------------------------------------------------------
 // paper
 // --------------------------------------------------------------------------------------
