@@ -341,6 +341,11 @@ def test_python_exports_match_fk(out):
     with pytest.raises(ValueError, match=r"targets\[\"right_hand\"\] has a coordinate beyond 1e6 m"):
         reachpose.export_gltf(model, first.q, out / "far.glb", targets={"right_hand": (1e300, 0, 0)})
     assert not (out / "far.glb").exists()
+    # A directory is no file to write, overwrite or not (it was "exists; pass
+    # overwrite=True", and then "Is a directory").
+    for overwrite in (False, True):
+        with pytest.raises(OSError, match="is a directory; give the path of a file"):
+            reachpose.export_gltf(model, first.q, out, overwrite=overwrite)
     reachpose.export_gltf(model, second.q, glb, overwrite=True)
     assert np.abs(node_worlds(glb)["right_palm"][:3, 3] - model.forward(second.q)["right_hand"]).max() < 1e-5
 

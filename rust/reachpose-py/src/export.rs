@@ -105,6 +105,13 @@ fn legs(name: &str) -> Result<BodyPosture> {
 
 fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
     let shown = path.display().to_string();
+    if path.is_dir() {
+        // Not "exists; pass overwrite=True", which then failed as "Is a directory".
+        return Err(Error::Write {
+            path: shown,
+            message: "it is a directory; give the path of a file".into(),
+        });
+    }
     if path.exists() && !overwrite {
         return Err(Error::Exists(shown));
     }
