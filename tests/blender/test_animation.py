@@ -425,3 +425,72 @@ def test_a_bake_that_stops_after_keying_frames_finishes_so_its_keys_get_an_undo_
         assert c.scene.frame_current == 1  # the user's frame, restored
         """
     )
+
+
+def test_a_bone_turning_through_180_degrees_is_keyed_the_short_way(run_blender):
+    """A quaternion was written as to_quaternion() gives it, w >= 0 always: a bone turning
+    through 180 degrees between two baked frames got keys of opposite signs, and Blender
+    interpolated between them the long way round (a near-full spin between two frames).
+    Each key now has the sign nearest the bone's previous rotation, in quaternion and in
+    axis-angle mode. The bake's solve is scripted here to turn the right upper arm
+    (flexion 150, abduction 90 degrees) from -90 to 70 degrees of rotation, within the
+    model's limits, which takes that bone's rotation through 180 degrees."""
+    run_blender(
+        """
+        import math
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from mathutils import Quaternion, Vector
+        from addon import rig as rigmod, solving
+        rig = session.add_human()
+        model = session.model_of(rig)
+        dof = {name: i for i, name in enumerate(model.dof_names)}
+        path = {}
+        for n, frame in enumerate(list(range(1, 18)) + list(range(101, 118))):
+            q = np.array(model.neutral)
+            q[dof["right_shoulder_flexion"]], q[dof["right_shoulder_abduction"]] = np.radians(150), np.radians(90)
+            q[dof["right_shoulder_rotation"]] = np.radians(-90 + 10 * (n % 17))
+            path[frame] = q
+
+        def scripted_solve(rig, job, *, warm_start=True, initial=None):
+            q = path[bpy.context.scene.frame_current]
+            rigmod.apply_pose(rig, rigmod.compiled(rig), q)
+            return solving.Outcome("converged", q)
+
+        solving.solve = scripted_solve
+        bone = rig.pose.bones["shoulder_rotation.R"]
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=17) == {'FINISHED'}
+        # Played back, the bone passes 180 degrees the short way: between two frames it
+        # is nearer each than they are to each other (the long way passes far from both).
+        keys = session.keys(rig)
+
+        def keyed(prop, frames):
+            return [[keys[f'pose.bones["{bone.name}"].{prop}[{i}]'][float(f)] for i in range(4)] for f in frames]
+
+        def turn(a, b):  # the angle between two rotations, whatever the quaternions' signs
+            return 2 * math.acos(min(1.0, abs(a.normalized().dot(b.normalized()))))
+
+        quaternions = [Quaternion(k) for k in keyed("rotation_quaternion", range(1, 18))]
+        for k, frame in enumerate(range(1, 17)):
+            bpy.context.scene.frame_set(frame, subframe=0.5)
+            half = Quaternion(bone.rotation_quaternion)
+            step = turn(quaternions[k], quaternions[k + 1])
+            assert max(turn(quaternions[k + i], half) for i in (0, 1)) < step, (frame, step, tuple(half))
+
+        bone.rotation_mode = 'AXIS_ANGLE'
+        assert bpy.ops.reachpose.bake(frame_start=101, frame_end=117) == {'FINISHED'}
+        keys = session.keys(rig)
+        # (By hand: Quaternion(axis, angle) wraps the angle into [-pi, pi].)
+        axis_angles = [
+            Quaternion((math.cos(k[0] / 2), *(math.sin(k[0] / 2) * Vector(k[1:]).normalized())))
+            for k in keyed("rotation_axis_angle", range(101, 118))
+        ]
+        for keyed_rotations in (quaternions, axis_angles):
+            # The turn is there: the same rotations as to_quaternion gives them flip sign.
+            canonical = [q if q.w >= 0 else -q for q in keyed_rotations]
+            assert min(a.dot(b) for a, b in zip(canonical, canonical[1:])) < 0
+            dots = [a.dot(b) for a, b in zip(keyed_rotations, keyed_rotations[1:])]
+            assert min(dots) > 0.9, dots
+        """
+    )
