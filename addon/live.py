@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import traceback
+from types import SimpleNamespace
+
 import bpy
 from bpy.app.handlers import persistent
 
@@ -11,6 +14,7 @@ from . import retarget, solving
 # Rig name -> the target positions last solved for, so our own pose updates (which
 # trigger the handler again) and unrelated edits do not re-solve.
 _last_targets: dict[str, tuple] = {}
+_printed: set[tuple[str, str]] = set()  # (rig name, error) pairs printed once
 _busy = False
 _pauses = 0  # bakes stepping the frames: each solves every frame itself
 # (scene name, number of objects in the file, the scene's live rigs' names): the handler
@@ -19,9 +23,9 @@ _pauses = 0  # bakes stepping the frames: each solves every frame itself
 _live_cache: tuple[str, int, list[str]] | None = None
 
 
-def _target_key(rig) -> tuple | None:
+def _target_key(rig, view_layer) -> tuple | None:
     try:
-        targets = rigmod.read_targets(rig, rigmod.compiled(rig).model)
+        targets = rigmod.read_targets(rig, rigmod.compiled(rig).model, view_layer)
     except (rigmod.RigError, ValueError):
         return None
     return tuple((name, tuple(round(float(v), 7) for v in p)) for name, p in sorted(targets.items()))
@@ -40,34 +44,73 @@ def _live_rigs(scene) -> list:
     return [rig for rig in rigs if rigmod.is_rig(rig) and rig.reachpose.live]
 
 
-@persistent
-def on_depsgraph_update(scene, depsgraph) -> None:
+def _follow(scene, depsgraph) -> None:
+    """Re-solves every live rig of `scene` whose targets moved, in that scene and its
+    depsgraph's view layer (the handler's, which need not be the context's)."""
     global _busy
-    if _busy or _pauses or not depsgraph.id_type_updated('OBJECT'):
+    if _busy or _pauses:
         return
     _busy = True
     try:
+        where = SimpleNamespace(scene=scene, view_layer=depsgraph.view_layer)
         for obj in _live_rigs(scene):
-            key = _target_key(obj)
-            if key is None or _last_targets.get(obj.name) == key:
-                continue
-            _last_targets[obj.name] = key
             try:
+                key = _target_key(obj, where.view_layer)
+                if key is None or _last_targets.get(obj.name) == key:
+                    continue
+                _last_targets[obj.name] = key
                 # The rig's "Pose another rig" setting, as Solve and Bake read it.
-                job = solving.prepare_retarget(bpy.context, obj)
-                solving.solve(obj, job, warm_start=True)
-            except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
-                obj.reachpose.status = f"error: {err}"
+                job = solving.prepare_retarget(where, obj)
+                solving.solve(obj, job, warm_start=True, context=where)
+            except Exception as err:  # noqa: BLE001 (a handler's exception is a traceback on every update)
+                _report(obj, err)
     finally:
         _busy = False
 
 
+def _report(rig, err: Exception) -> None:
+    """Shows why a live rig did not follow in its status, and prints it once (a bug's with
+    its traceback): the handler runs on every update."""
+    expected = isinstance(err, (rigmod.RigError, retarget.RetargetError, ValueError))
+    message = str(err) if expected else f"{type(err).__name__}: {err}"
+    try:
+        rig.reachpose.status = f"error: {message}"
+    except (AttributeError, ReferenceError, TypeError):
+        pass  # a rig that cannot be written (linked): the console has it
+    if (rig.name, message) not in _printed:
+        _printed.add((rig.name, message))
+        print(f"reachpose live mode: '{rig.name}': {message}")
+        if not expected:
+            traceback.print_exception(err)
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph) -> None:
+    if depsgraph.id_type_updated('OBJECT'):
+        _follow(scene, depsgraph)
+
+
+def _rendering() -> bool:
+    return bpy.app.is_job_running('RENDER')
+
+
+@persistent
+def on_frame_change(scene, depsgraph) -> None:
+    # A target moved by its animation, a driver or a constraint: a frame change sends no
+    # depsgraph update. Not in a render, which shows the rig as it is keyed. (A bake's
+    # frames: it pauses live mode.)
+    if not _rendering():
+        _follow(scene, depsgraph)
+
+
 def forget_targets() -> None:
-    """Forgets the live rigs and the targets last solved for (live mode switched, a file
-    loaded, an undo): the next move of an empty, or the switch itself, solves afresh."""
+    """Forgets the live rigs, the targets last solved for and the errors printed (live mode
+    switched, a file loaded, an undo): the next move of an empty, or the switch itself,
+    solves afresh."""
     global _live_cache
     _live_cache = None
     _last_targets.clear()
+    _printed.clear()
 
 
 def pause(paused: bool) -> None:
@@ -89,26 +132,35 @@ def _on_undo(_scene, _dummy=None) -> None:
     forget_targets()
 
 
+def _handlers():
+    app = bpy.app.handlers
+    return (
+        (app.depsgraph_update_post, on_depsgraph_update),
+        (app.frame_change_post, on_frame_change),
+        (app.load_post, _on_load),
+        (app.undo_post, _on_undo),
+        (app.redo_post, _on_undo),
+    )
+
+
+def _same(handler, fn) -> bool:
+    """The same handler, also as a reloaded module's copy (an add-on disabled and enabled)."""
+    return getattr(handler, "__module__", None) == fn.__module__ and getattr(handler, "__qualname__", None) == fn.__qualname__
+
+
 def register() -> None:
     # Installed for as long as the add-on is: a rig can turn live without the switch being
     # touched here (a file loaded, a rig appended, an undo, the add-on enabled after the
     # file was open). Without a live rig the handler returns after one pass over the scene.
-    bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
-    bpy.app.handlers.load_post.append(_on_load)
-    bpy.app.handlers.undo_post.append(_on_undo)
-    bpy.app.handlers.redo_post.append(_on_undo)
+    for handlers, fn in _handlers():
+        if not any(_same(h, fn) for h in handlers):
+            handlers.append(fn)
 
 
 def unregister() -> None:
     global _pauses
-    app = bpy.app.handlers
-    for handlers, fn in (
-        (app.depsgraph_update_post, on_depsgraph_update),
-        (app.load_post, _on_load),
-        (app.undo_post, _on_undo),
-        (app.redo_post, _on_undo),
-    ):
-        while fn in handlers:
-            handlers.remove(fn)
+    for handlers, fn in _handlers():
+        for handler in [h for h in handlers if _same(h, fn)]:
+            handlers.remove(handler)
     _pauses = 0
     forget_targets()

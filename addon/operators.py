@@ -98,7 +98,7 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         context.view_layer.update()  # targets moved by script need their world matrices
         try:
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
-            outcome = solving.solve(rig, job, warm_start=self.warm_start)
+            outcome = solving.solve(rig, job, warm_start=self.warm_start, context=context)
         except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
@@ -141,7 +141,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         try:
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
             if job is None:
-                solving.prepare(rig)
+                solving.prepare(rig, context)
         except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
             self.report({'ERROR'}, str(err))
             return False
@@ -174,7 +174,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         rig, job = self._look_up()
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
-        outcome = solving.solve(rig, job, warm_start=True, initial=self.q)
+        outcome = solving.solve(rig, job, warm_start=True, initial=self.q, context=context)
         if self.done > 0:
             # The bake owns its range on the channels it keys: subframe keys there from
             # before would pull the motion between its frames.
@@ -317,7 +317,7 @@ class REACHPOSE_OT_reset_pose(bpy.types.Operator):
             return {'CANCELLED'}
         if self.key:
             rigmod.key_pose(rig, rig_data.specs, context.scene.frame_current + context.scene.frame_subframe)
-        solving.record(rig, solving.Outcome("neutral", rig_data.model.neutral))
+        solving.record(rig, solving.Outcome("neutral", rig_data.model.neutral), context.scene)
         return {'FINISHED'}
 
 

@@ -560,16 +560,17 @@ def body_axes(target, preset: Preset, model) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z])
 
 
-def metres_per_unit(target) -> float:
+def metres_per_unit(target, scene=None) -> float:
     """Metres to a unit of the target's armature space: its object's scale over the scene's
     units to the metre. A rig as the FBX importer brings Mixamo's (bones in centimetres,
     the object scaled 0.01) is fitted and solved in metres, as the engine's thresholds are.
     A non-uniform scale counts by its mean (the cube root of its volume): the model frame
-    is armature space times one number, so targets and fit stay consistent either way."""
+    is armature space times one number, so targets and fit stay consistent either way.
+    `scene`: the context's by default."""
     from . import rig
 
     scale = abs(np.linalg.det(np.array(target.matrix_world)[:3, :3])) ** (1.0 / 3.0)
-    return float(scale) / rig.units_per_metre()
+    return float(scale) / rig.units_per_metre(scene)
 
 
 @dataclass(frozen=True)
@@ -597,11 +598,11 @@ class BodyFrame:
         return self.axes.T @ body + origin_rest(target, preset)
 
 
-def body_frame(target, preset: Preset, model) -> BodyFrame:
-    """The target's body frame as its rest pose and scale are now (fit stores it)."""
+def body_frame(target, preset: Preset, model, scene=None) -> BodyFrame:
+    """The target's body frame as its rest pose and scale (in `scene`) are now (fit stores it)."""
     axes = body_axes(target, preset, model)
     rests = rest_rotations(target, bone_chain(preset, model), axes)
-    return BodyFrame(axes, metres_per_unit(target), neutral_offsets(preset, model, rests))
+    return BodyFrame(axes, metres_per_unit(target, scene), neutral_offsets(preset, model, rests))
 
 
 def stored_frame(target) -> BodyFrame:
@@ -735,7 +736,7 @@ def fit(context, target, preset: Preset, model) -> str:
     # its old pose and matrices, and would be fitted to those (nothing in fit_source shows it).
     rig.check_evaluated(target, "rig to fit", view_layer=context.view_layer)
     bones = preset.posed_bones()
-    frame = body_frame(target, preset, model)
+    frame = body_frame(target, preset, model, context.scene)
     snap = _snapshot(target, bones)
     had_q = target.get(TARGET_Q_PROPERTY)
     try:
@@ -756,19 +757,19 @@ def fit(context, target, preset: Preset, model) -> str:
     target[BODY_AXES_PROPERTY] = frame.axes.ravel().tolist()
     target[METRES_PER_UNIT_PROPERTY] = frame.metres_per_unit
     target[FITTED_OFFSETS_PROPERTY] = json.dumps(frame.offsets)
-    target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model)
+    target[FITTED_FROM_PROPERTY] = fit_source(target, preset, model, context.scene)
     return fitted
 
 
-def fit_source(target, preset: Preset, model) -> str:
+def fit_source(target, preset: Preset, model, scene=None) -> str:
     """A digest of what fitting `model` to `target` through `preset` reads: the model, the
-    preset, the target's scale in the scene and the rest pose of the bones the preset names
-    (head, orientation, length)."""
+    preset, the target's scale in `scene` (the context's by default) and the rest pose of
+    the bones the preset names (head, orientation, length)."""
     digest = hashlib.sha256()
     digest.update(model.to_json().encode())
     digest.update(repr(preset).encode())
     # The object scaled since (to 6 digits: a turn alone moves the float32 scale in the 8th).
-    digest.update(f"{metres_per_unit(target):.6g}".encode())
+    digest.update(f"{metres_per_unit(target, scene):.6g}".encode())
     for name in preset.bones():
         bone = target.data.bones[name]
         rest = np.append(np.array(bone.matrix_local, dtype=np.float64).ravel(), bone.length)
@@ -776,12 +777,12 @@ def fit_source(target, preset: Preset, model) -> str:
     return digest.hexdigest()
 
 
-def fitted_model(target, preset: Preset, model):
+def fitted_model(target, preset: Preset, model, scene=None):
     """The model fit() stored on the target for `model` and this preset, or None when it
     has none or the one it has was made from another model, preset or rest pose (another
     human posed this rig, or its bones were edited since)."""
     import reachpose
 
-    if FITTED_PROPERTY not in target or target.get(FITTED_FROM_PROPERTY) != fit_source(target, preset, model):
+    if FITTED_PROPERTY not in target or target.get(FITTED_FROM_PROPERTY) != fit_source(target, preset, model, scene):
         return None
     return reachpose.Model.from_json(target[FITTED_PROPERTY])

@@ -323,18 +323,20 @@ def check_editable(obj, what: str) -> None:
         )
 
 
-def target_empty(rig, effector: str):
-    """The target empty of an effector, checked: RigError if it is missing or not evaluated."""
+def target_empty(rig, effector: str, view_layer=None):
+    """The target empty of an effector, checked: RigError if it is missing or not evaluated
+    (in `view_layer`, the context's by default)."""
     obj = target_object(rig, effector)
     if obj is None:
         raise missing_target_error(rig, effector)
-    check_evaluated(obj, f"target empty of {effector}", in_a_scene=True)  # target_object found it in one
+    # (target_object found it in a scene)
+    check_evaluated(obj, f"target empty of {effector}", in_a_scene=True, view_layer=view_layer)
     return obj
 
 
-def read_targets(rig, model) -> dict[str, np.ndarray]:
+def read_targets(rig, model, view_layer=None) -> dict[str, np.ndarray]:
     """Each wanted effector's target in the model frame (world -> rig object -> posed
-    root -> model)."""
+    root -> model); the empties checked as target_empty does."""
     matrix_world = model_frame_matrix(rig)
     wanted = wanted_effectors(rig, model)
     if not wanted:
@@ -345,7 +347,7 @@ def read_targets(rig, model) -> dict[str, np.ndarray]:
         )
     targets = {}
     for effector in wanted:
-        obj = target_empty(rig, effector)
+        obj = target_empty(rig, effector, view_layer)
         targets[effector] = frames.world_point_to_model(matrix_world, obj.matrix_world.translation)
     return targets
 

@@ -63,23 +63,23 @@ after they are posed (a constraint) or the targets move with them (an empty pare
 the rig's own bones). Single-precision bone matrices stay below 1e-5."""
 
 
-def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, float], str | None]:
+def posed_misses(rig, rig_data, solution, targets: dict, context) -> tuple[dict[str, float], str | None]:
     """Each hand's miss in metres: the world distance the user sees (on a scaled rig, the
     scaled distance; in a scene of another Unit Scale, converted from its units),
     and why, if the posed hand bones' tails are not where the solved posture puts them
     (None when they are). Where they are, the misses are the solve's own, carried to
     world in double precision (the bones' matrices are single precision: 3e-7 m of
     noise on a 5e-6 m miss); where not, the tails' own distances to the empties."""
-    bpy.context.view_layer.update()
+    context.view_layer.update()
     tails = rigmod.effector_tails(rig, rig_data.specs)
     matrix = rigmod.model_frame_matrix(rig)
-    per_metre = rigmod.units_per_metre()
+    per_metre = rigmod.units_per_metre(context.scene)
     solved, measured, off, moved = {}, {}, [], []
     for name, target in targets.items():
         reached = np.asarray(solution.reached[name], dtype=np.float64)
         miss = reached - np.asarray(target, dtype=np.float64)
         solved[name] = float(np.linalg.norm(frames.model_vector_to_world(matrix, miss))) / per_metre
-        empty = np.array(rigmod.target_empty(rig, name).matrix_world.translation)
+        empty = np.array(rigmod.target_empty(rig, name, context.view_layer).matrix_world.translation)
         measured[name] = float(np.linalg.norm(tails[name] - empty)) / per_metre
         if np.linalg.norm(frames.world_point_to_model(matrix, tails[name]) - reached) > OFF_POSTURE:
             off.append(name)
@@ -96,21 +96,23 @@ def posed_misses(rig, rig_data, solution, targets: dict) -> tuple[dict[str, floa
     return measured, f"'{rig.name}': {'; '.join(causes)}"
 
 
-def prepare(rig):
+def prepare(rig, context=None):
     """Everything a solve needs from the scene, checked before anything changes."""
+    view_layer = (context or bpy.context).view_layer
     rig_data = rigmod.compiled(rig)
     rigmod.check_bones(rig, rig_data.specs)
-    rigmod.check_evaluated(rig, "rig")  # its matrix_world places the model frame
-    targets = rigmod.read_targets(rig, rig_data.model)
+    rigmod.check_evaluated(rig, "rig", view_layer=view_layer)  # its matrix_world places the model frame
+    targets = rigmod.read_targets(rig, rig_data.model, view_layer)
     return rig_data, targets
 
 
-def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
     """Solves the rig for its target empties and poses it (no keys).
 
     Raises RigError (missing empty or bone; nothing changed) or ValueError from the engine.
     """
-    rig_data, targets = prepare(rig)
+    context = context or bpy.context
+    rig_data, targets = prepare(rig, context)
     model = rig_data.model
     locked = locked_dofs(rig)
     if initial is None and (warm_start or locked):
@@ -118,7 +120,7 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
     rigmod.apply_pose(rig, rig_data, solution.q)
-    errors, off_posture = posed_misses(rig, rig_data, solution, targets)
+    errors, off_posture = posed_misses(rig, rig_data, solution, targets, context)
     outcome = Outcome(
         solution.status,
         np.array(solution.q),
@@ -127,17 +129,18 @@ def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None
         float(solution.objective),
         off_target=off_posture is not None,
     )
-    record(rig, outcome)
+    record(rig, outcome, context.scene)
     return outcome
 
 
-def record(rig, outcome: Outcome) -> None:
-    """Stores the outcome on the rig: status and misses for the panel, objective and
-    per-effector misses as custom properties."""
+def record(rig, outcome: Outcome, scene=None) -> None:
+    """Stores the outcome on the rig: status and misses for the panel (in the units of
+    `scene`, the context's by default), objective and per-effector misses as custom
+    properties."""
     settings = rig.reachpose
     settings.status = outcome.status
     # Length properties hold scene units (Blender shows them by the Unit Scale).
-    per_metre = rigmod.units_per_metre()
+    per_metre = rigmod.units_per_metre(scene)
     settings.miss_right = outcome.errors.get("right_hand", 0.0) * per_metre
     settings.miss_left = outcome.errors.get("left_hand", 0.0) * per_metre
     # Full precision for scripts (the FloatProperties above are single precision).
@@ -174,23 +177,25 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
     preset = retarget.load_preset(preset_name or settings.retarget_preset or retarget.DEFAULT_PRESET)
     retarget.check_bones(preset, target)
     rigmod.check_editable(target, "rig to pose")
-    rigmod.check_evaluated(target, "rig to pose")  # its matrix_world places its model frame
+    # Its matrix_world places its model frame.
+    rigmod.check_evaluated(target, "rig to pose", view_layer=context.view_layer)
     human_model = rigmod.compiled(rig).model
-    model = retarget.fitted_model(target, preset, human_model)
+    model = retarget.fitted_model(target, preset, human_model, context.scene)
     if model is None:
         retarget.fit(context, target, preset, human_model)
-        model = retarget.fitted_model(target, preset, human_model)
+        model = retarget.fitted_model(target, preset, human_model, context.scene)
     retarget.check_model(preset, model)
-    rigmod.read_targets(rig, rigmod.compiled(rig).model)  # the empties exist
+    rigmod.read_targets(rig, rigmod.compiled(rig).model, context.view_layer)  # the empties exist
     return RetargetJob(rig, target, preset, model)
 
 
-def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
     """Solves the fitted model for the rig's empties (in the target's frame), poses the target."""
+    context = context or bpy.context
     model = job.model
     targets, empties = {}, {}
     for effector in rigmod.wanted_effectors(job.rig, model):
-        empties[effector] = rigmod.target_empty(job.rig, effector)
+        empties[effector] = rigmod.target_empty(job.rig, effector, context.view_layer)
         targets[effector] = retarget.world_to_target_model(job.target, job.preset, empties[effector].matrix_world.translation)
     locked = locked_dofs(job.rig)
     if initial is None and (warm_start or locked):
@@ -200,9 +205,9 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
     retarget.apply_pose(job.target, job.preset, model, solution.q)
     # The misses are the posed rig's own: its hand bones' tails to the empties, in the scene
     # (the fitted model's answer is exact only where the rig's bones do what the preset maps).
-    bpy.context.view_layer.update()
+    context.view_layer.update()
     tails = retarget.effector_points(job.target, job.preset)
-    per_metre = rigmod.units_per_metre()
+    per_metre = rigmod.units_per_metre(context.scene)
     errors = {
         e: float(np.linalg.norm(tails[e] - np.asarray(empties[e].matrix_world.translation))) / per_metre
         for e in targets
@@ -218,7 +223,7 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
             f"(a rest pose other than the one the preset was made for, constraints)"
         )
     outcome = Outcome(solution.status, np.array(solution.q), errors, message, off_target=off_target)
-    record(job.rig, outcome)
+    record(job.rig, outcome, context.scene)
     return outcome
 
 
@@ -237,12 +242,14 @@ def _body_scale(job: RetargetJob) -> float:
 
 # --- either kind -----------------------------------------------------------------------
 
-def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.ndarray | None = None) -> Outcome:
+def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
     """The solve of a solve or bake step: of the retarget job when there is one (see
-    prepare_retarget), else of the rig itself."""
+    prepare_retarget), else of the rig itself. `context`: anything with the `scene` and
+    `view_layer` to read, check and update (bpy.context by default; live mode's handlers
+    pass the scene they were called for)."""
     if job is not None:
-        return solve_retarget(job, warm_start=warm_start, initial=initial)
-    return solve_rig(rig, warm_start=warm_start, initial=initial)
+        return solve_retarget(job, warm_start=warm_start, initial=initial, context=context)
+    return solve_rig(rig, warm_start=warm_start, initial=initial, context=context)
 
 
 def keyed(rig, job: RetargetJob | None) -> tuple[object, set[str]]:

@@ -494,3 +494,93 @@ def test_a_bone_turning_through_180_degrees_is_keyed_the_short_way(run_blender):
             assert min(dots) > 0.9, dots
         """
     )
+
+
+def test_live_mode_follows_targets_their_animation_moves(run_blender):
+    """Live mode re-solved on depsgraph updates only, which a frame change does not send:
+    targets moved by their keys (or a driver, a constraint) were not followed. A frame
+    change now re-solves too, but not in a render, and a bake's frames are solved once
+    (the bake pauses live mode). The handlers are installed once, and removed."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import live, solving
+        scene = bpy.context.scene
+        rig = session.add_human()
+        for frame, number in ((1, 1), (10, 3)):
+            scene.frame_set(frame)
+            session.place_paper_set(rig, number)
+            for effector in ("right_hand", "left_hand"):
+                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        scene.frame_set(1)
+        rig.reachpose.live = True
+        session.update()
+        for frame in range(2, 11):
+            scene.frame_set(frame)
+            session.assert_reached(rig)
+        assert session.keys(rig) == {}
+
+        real_solve, calls = solving.solve, []
+        def counting_solve(*args, **kwargs):
+            calls.append(scene.frame_current)
+            return real_solve(*args, **kwargs)
+        solving.solve = counting_solve
+        live._rendering = lambda: True
+        scene.frame_set(3)
+        assert calls == []  # a render's frames are left as keyed
+        live._rendering = lambda: bpy.app.is_job_running('RENDER')
+        assert bpy.ops.reachpose.bake(frame_start=4, frame_end=6) == {'FINISHED'}
+        # Once per frame baked; then live mode follows on the frame restored after it.
+        assert calls == [4, 5, 6, 3], calls
+        solving.solve = real_solve
+
+        live.register()  # again: nothing added
+        app = bpy.app.handlers
+        def installed():
+            return [sum(h.__name__ == fn for h in handlers) for handlers, fn in
+                    ((app.frame_change_post, "on_frame_change"), (app.depsgraph_update_post, "on_depsgraph_update"))]
+        assert installed() == [1, 1], installed()
+        addon.unregister()
+        assert installed() == [0, 0], installed()
+        """
+    )
+
+
+def test_live_mode_solves_in_its_own_scene_and_reports_any_error_once(run_blender):
+    """Live mode's handler read and checked the context's view layer and scene, not the
+    ones it was called for: a live rig in another scene than the window's was 'not
+    evaluated' and never followed. An error other than the add-on's own (a bug) was a
+    traceback on every update: it goes into the rig's status and is printed once."""
+    _, output = run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import solving
+        rig = session.add_human()
+        other = bpy.data.scenes.new("Other")
+        for obj in [rig, *rig.children, session.target(rig, "right_hand"), session.target(rig, "left_hand")]:
+            other.collection.objects.link(obj)
+            bpy.context.scene.collection.objects.unlink(obj)
+        other.unit_settings.system, other.unit_settings.scale_length = 'METRIC', 0.5
+        rig.reachpose.live = True
+        layer = other.view_layers[0]
+        layer.update()
+        session.place_paper_set(rig, 1)
+        layer.update()
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        misses = session.effector_tail_misses(rig)  # world distances, scene units
+        assert max(misses.values()) < 1e-3, misses
+        assert abs(rig.reachpose.miss_right - misses["right_hand"]) < 1e-6  # in the scene's units
+
+        def buggy_solve(*args, **kwargs):
+            raise KeyError("a bug")
+        solving.solve = buggy_solve
+        for step in range(3):
+            session.target(rig, "right_hand").location.x += 0.01
+            layer.update()
+        assert rig.reachpose.status == "error: KeyError: 'a bug'", rig.reachpose.status
+        """
+    )
+    assert output.count("reachpose live mode: 'Human': KeyError: 'a bug'") == 1, output
+    assert output.count("Traceback") == 1, output
