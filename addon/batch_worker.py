@@ -102,6 +102,9 @@ class Session:
         # batch's (its rig and target empties, spheres, camera), which move per task.
         own = {o.name: o for o in bpy.data.objects}
         self.rig, self.posture = self._find_or_add_human()
+        # The posture the scene was saved with: every task's solve starts from it (see _solve).
+        saved = self.rig.get(self.properties.Q_PROPERTY)
+        self.saved_q = None if saved is None else [float(v) for v in saved]
         batch_made = {self.rig.name, *(c.name for c in self.rig.children)}
         for hand in SPHERE_COLOURS:
             empty = self.rigmod.target_object(self.rig, hand)
@@ -439,6 +442,13 @@ class Session:
     def _solve(self, record: dict) -> None:
         """A cold solve with the add-on's own operator; its answer into the record."""
         bpy, rig, rigmod = self.bpy, self.rig, self.rigmod
+        # With locked joints even a cold solve starts from the rig's stored posture (the
+        # locks hold its angles): the scene's own, not the one the previous task left, so
+        # no answer depends on row order or on which worker took it.
+        if self.saved_q is None:
+            rig.pop(self.properties.Q_PROPERTY, None)
+        else:
+            rig[self.properties.Q_PROPERTY] = self.saved_q
         start = time.perf_counter()
         try:
             bpy.ops.reachpose.solve(warm_start=False)

@@ -1166,3 +1166,46 @@ def test_an_interrupted_batch_says_once_what_it_did_not_run(tmp_path):
                              env=_env(tmp_path), cwd=tmp_path, timeout=240)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert [r["status"] for r in summary(out)] == ["converged"] * 60
+
+
+def test_locked_joints_start_every_task_from_the_scenes_posture(tmp_path):
+    """With locked joints even a cold solve starts from the rig's stored posture (the locks
+    hold its angles), and each task left its answer there for the next: answers depended
+    on row order and on the worker split. Every task starts from the posture the scene
+    was saved with, so each row is the engine's solve from it, in either row order."""
+    blend = tmp_path / "locked.blend"
+    saved = tmp_path / "saved.json"
+    script = tmp_path / "make.py"
+    script.write_text(
+        "import json, sys, bpy\n"
+        f"sys.path.insert(0, {str(REPO)!r}); sys.path.insert(0, {str(REPO / 'tests' / 'blender')!r})\n"
+        "bpy.ops.wm.read_factory_settings(use_empty=True)\n"
+        "import addon, session\naddon.register()\n"
+        "bpy.ops.reachpose.add_human(model='m50')\n"
+        "rig = bpy.context.view_layer.objects.active\n"
+        "session.place_paper_set(rig, 3)\n"
+        "assert bpy.ops.reachpose.solve() == {'FINISHED'}\n"  # a bent spine, then held
+        "assert bpy.ops.reachpose.lock_dofs(group='SPINE', lock=True) == {'FINISHED'}\n"
+        f"json.dump({{'q': list(rig['reachpose_q']), 'locked': [d.name for d in rig.reachpose.dofs if d.locked]}}, open({str(saved)!r}, 'w'))\n"
+        f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n"
+    )
+    made = subprocess.run(
+        [sys.executable, str(script)], check=False, capture_output=True, text=True,
+        env=_env(tmp_path), cwd=tmp_path, timeout=120,
+    )
+    assert made.returncode == 0, made.stderr[-3000:]
+    start = json.loads(saved.read_text())
+    assert start["locked"] and np.abs(np.array(start["q"])).max() > 0.01
+    lines = PAPER.read_text().splitlines()
+    tables = {"forward": PAPER, "reversed": _table(tmp_path, "\n".join([lines[0], *reversed(lines[1:])]) + "\n")}
+    model = reachpose.Model.builtin("m50")
+    answers = {}
+    for order, table in tables.items():
+        out = tmp_path / f"out_{order}"
+        proc = batch(tmp_path, "--tasks", str(table), "--scene", str(blend), "--out", str(out), "--resolution", SIZE)
+        assert proc.returncode == 0, proc.stderr[-4000:]
+        for r in summary(out):
+            sol = model.solve(right=target_of(r, "right"), left=target_of(r, "left"), initial=start["q"], locked=start["locked"])
+            assert np.abs(q_of(r, model) - sol.q).max() < 1e-9, (order, r["task"])
+            answers.setdefault(r["task"], []).append(q_of(r, model))
+    assert all(np.array_equal(a, b) for a, b in answers.values())
