@@ -379,6 +379,23 @@ def check_bones(rig, specs) -> None:
             )
 
 
+# How far from 1 a posed bone's scale may be: float32 rounding, far below a scale anyone set.
+_SCALE_TOLERANCE = 1e-6
+
+
+def check_unscaled(rig, specs) -> None:
+    """Raises RigError for a posed bone with a pose scale: posing writes location and
+    rotation only (an animator's scale is theirs), and a scaled bone would carry the hands
+    off where the solve put them."""
+    for pose_bone in posed_bones(rig, specs):
+        if max(abs(s - 1.0) for s in pose_bone.scale) > _SCALE_TOLERANCE:
+            scale = ", ".join(f"{s:.4g}" for s in pose_bone.scale)
+            raise RigError(
+                f"rig '{rig.name}': bone '{pose_bone.name}' is scaled ({scale}) in its pose, which "
+                f"would leave the hands off their targets: clear its scale (Alt+S in Pose Mode)"
+            )
+
+
 def stored_q(rig, model) -> np.ndarray:
     q = np.asarray(rig.get(Q_PROPERTY, []), dtype=np.float64)
     return q if q.shape == (model.dof_count,) else np.array(model.neutral)
@@ -391,9 +408,11 @@ def posed_bones(rig, specs):
 
 
 def apply_pose(rig, rig_data: CompiledRig, q) -> None:
-    """Poses the bones to posture q from the engine's frame transforms; does not key."""
+    """Poses the bones to posture q from the engine's frame transforms (location and
+    rotation; nothing else changes); does not key."""
     specs = rig_data.specs
     check_bones(rig, specs)
+    check_unscaled(rig, specs)
     bones = []
     for spec in specs:
         parent = rig.data.bones[spec.name].parent
@@ -408,7 +427,6 @@ def apply_pose(rig, rig_data: CompiledRig, q) -> None:
         # In the bone's own rotation mode (quaternion as built), so an animator's choice
         # of Euler, and their Euler keys, keep working.
         rotation.set_rotation(pose_bone, pose_bone.rotation_mode, bases[spec.name])
-        pose_bone.scale = (1.0, 1.0, 1.0)
     rig[Q_PROPERTY] = [float(v) for v in q]
 
 

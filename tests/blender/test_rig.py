@@ -1022,3 +1022,37 @@ def test_a_scene_in_millimetres_gets_a_life_size_human(run_blender):
     reported = [float(m) for m in re.findall(r"miss right_hand ([0-9.]+) mm", output)]
     assert reported and abs(reported[-1] - result["mm"]) < 0.2, (reported, result)
     assert result["mm"] > 500.0, result
+
+
+def test_a_rig_with_a_scaled_bone_is_refused_and_its_scale_kept(run_blender):
+    """Posing reset every posed bone's scale to 1 without a word (the contract: nothing
+    else changes). A bone scaled in its pose is refused by solve and reset, with an ERROR
+    naming it and saying to clear its scale, and the scale, pose and keys stay as they
+    were (scaled, the bone would carry the hands off their targets)."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        from mathutils import Vector
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        forearm = next(pb for pb in rig.pose.bones if pb.name.startswith("forearm") and pb.name.endswith(".R"))
+        forearm.scale = (1.0, 1.2, 1.0)
+        before = session.pose_snapshot(rig)
+        for op in (bpy.ops.reachpose.solve, bpy.ops.reachpose.reset_pose, lambda: bpy.ops.reachpose.bake(frame_start=1, frame_end=2)):
+            try:
+                op()
+            except RuntimeError as err:
+                message = str(err)
+            else:
+                raise AssertionError("posed")
+            assert f"bone '{forearm.name}' is scaled (1, 1.2, 1) in its pose" in message, message
+            assert "clear its scale (Alt+S" in message, message
+            assert (forearm.scale - Vector((1.0, 1.2, 1.0))).length < 1e-6, tuple(forearm.scale)
+            assert session.pose_snapshot(rig) == before
+            assert session.keys(rig) == {}
+        forearm.scale = (1.0, 1.0, 1.0)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        session.assert_reached(rig)
+        """
+    )
