@@ -120,15 +120,37 @@ def preset_names() -> list[str]:
 
 
 def load_preset(name_or_path: str) -> Preset:
-    """A preset by its name (the shipped ones and the user's) or its file's path."""
-    path = preset_paths().get(name_or_path) or Path(name_or_path)
+    """A preset by its name (the shipped ones and the user's) or its file's path (``//``
+    relative to the .blend, as Blender writes paths). Every problem with the file is a
+    RetargetError naming it."""
+    path = preset_paths().get(name_or_path) or Path(_absolute(name_or_path))
     if not path.is_file():
         raise RetargetError(f"no retarget preset '{name_or_path}' (known: {', '.join(preset_names())})")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise RetargetError(f"preset {path}: cannot be read: {err.strerror or err}") from err
+    except UnicodeDecodeError as err:
+        raise RetargetError(f"preset {path}: not UTF-8 text: {err}") from err
     except json.JSONDecodeError as err:
-        raise RetargetError(f"preset {path.name}: not JSON: {err}") from err
+        raise RetargetError(f"preset {path}: not JSON: {err}") from err
+    if not isinstance(data, dict):
+        raise RetargetError(f"preset {path}: not a JSON object (the file holds {_json_kind(data)})")
     return parse_preset(data, path.stem)
+
+
+def _json_kind(value) -> str:
+    kinds = {list: "an array", str: "a string", bool: "a boolean", int: "a number", float: "a number"}
+    return kinds.get(type(value), "null")
+
+
+def _absolute(path: str) -> str:
+    """Blender's ``//`` (relative to the .blend) resolved; any other path as it is."""
+    try:
+        import bpy
+    except ImportError:
+        return path
+    return bpy.path.abspath(path)
 
 
 def parse_preset(data: dict, name: str = "preset") -> Preset:
@@ -140,6 +162,8 @@ def parse_preset(data: dict, name: str = "preset") -> Preset:
             raise RetargetError(f"preset {name}: {where}.{key} must be {getattr(kind, '__name__', kind)}")
         return value
 
+    if not isinstance(data, dict):
+        raise RetargetError(f"preset {name}: not a JSON object")
     if data.get("format") != FORMAT:
         raise RetargetError(f"preset {name}: 'format' must be '{FORMAT}', not {data.get('format')!r}")
     model = need(data, "model", "the preset", str)

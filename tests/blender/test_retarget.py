@@ -603,3 +603,60 @@ def test_fitting_a_rig_blender_does_not_evaluate_is_an_error(run_blender):
         assert target[retarget.FITTED_PROPERTY] == good
         """
     )
+
+
+def test_every_preset_problem_is_an_error_naming_the_file(run_blender):
+    """A preset file holding JSON that is no object raised AttributeError, one that could
+    not be read raised OSError (caught by Fit to Rig only, a traceback from Solve and
+    Bake), one that is not UTF-8 an error naming no file; and a '//' path, as Blender
+    writes one relative to the .blend, was read from the root folder. Each problem is an
+    ERROR naming the file, from fit, solve and bake; a '//' path is the .blend's."""
+    run_blender(
+        """
+        import os
+        import pathlib
+        import shutil
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        import mixamo_like
+        human = session.add_human()
+        target = mixamo_like.add(bpy.context, "mixamo")
+        session.update()
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath("scene.blend"))
+        os.mkdir("mine")
+        shutil.copy(retarget.PRESET_DIR / "mixamo.json", "mine/mixamo_copy.json")
+        shutil.copy(retarget.PRESET_DIR / "mixamo.json", "unreadable.json")
+        pathlib.Path("array.json").write_text("[1, 2]")
+        pathlib.Path("latin1.json").write_bytes(b'{"format": "\\xe9"}')
+        # Running as root, no file mode makes a file unreadable: its read fails here instead.
+        read_text = pathlib.Path.read_text
+        def failing_read_text(self, *args, **kwargs):
+            if self.name == "unreadable.json":
+                raise PermissionError(13, "Permission denied", str(self))
+            return read_text(self, *args, **kwargs)
+        pathlib.Path.read_text = failing_read_text
+
+        def run(op, preset):
+            bpy.context.view_layer.objects.active = human
+            try:
+                if op == "fit":
+                    return bpy.ops.reachpose.fit_to_rig(rig=target.name, preset=preset)
+                if op == "solve":
+                    return bpy.ops.reachpose.solve(target_rig=target.name, preset=preset)
+                return bpy.ops.reachpose.bake(frame_start=1, frame_end=2, target_rig=target.name, preset=preset)
+            except RuntimeError as err:
+                return str(err)
+
+        for name, says in (("array.json", "not a JSON object (the file holds an array)"),
+                           ("latin1.json", "not UTF-8 text"),
+                           ("unreadable.json", "cannot be read: Permission denied")):
+            for op in ("fit", "solve", "bake"):
+                message = run(op, os.path.abspath(name))
+                assert f"preset {os.path.abspath(name)}: {says}" in message, (op, message)
+                assert "Traceback" not in message, message
+        assert retarget.FITTED_PROPERTY not in target
+        for op in ("fit", "solve", "bake"):
+            assert run(op, "//mine/mixamo_copy.json") == {'FINISHED'}, op
+        """
+    )
