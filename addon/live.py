@@ -9,7 +9,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import rig as rigmod
-from . import retarget, solving
+from . import solving
 
 # Rig name -> the target positions last solved for, so our own pose updates (which
 # trigger the handler again) and unrelated edits do not re-solve.
@@ -26,7 +26,7 @@ _live_cache: tuple[str, int, list[str]] | None = None
 def _target_key(rig, view_layer) -> tuple | None:
     try:
         targets = rigmod.read_targets(rig, rigmod.compiled(rig).model, view_layer)
-    except (rigmod.RigError, ValueError):
+    except solving.SOLVE_ERRORS:
         return None
     return tuple((name, tuple(round(float(v), 7) for v in p)) for name, p in sorted(targets.items()))
 
@@ -71,7 +71,7 @@ def _follow(scene, depsgraph) -> None:
 def _report(rig, err: Exception) -> None:
     """Shows why a live rig did not follow in its status, and prints it once (a bug's with
     its traceback): the handler runs on every update."""
-    expected = isinstance(err, (rigmod.RigError, retarget.RetargetError, ValueError))
+    expected = isinstance(err, solving.SOLVE_ERRORS)
     message = str(err) if expected else f"{type(err).__name__}: {err}"
     try:
         rig.reachpose.status = f"error: {message}"

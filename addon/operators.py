@@ -13,10 +13,6 @@ from . import exporting, live, retarget, skeleton, solving
 from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
-# What a frame of a bake may raise for bad input: the rig's or the empties' state, a
-# retarget preset that no longer fits the rig posed (a bone deleted mid-bake), a solve
-# the engine refuses. Reported as an ERROR naming the frame, never a traceback.
-BAKE_ERRORS = (rigmod.RigError, retarget.RetargetError, ValueError)
 
 
 def _rig_or_report(op, context, edit: bool = True):
@@ -99,7 +95,7 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         try:
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
             outcome = solving.solve(rig, job, warm_start=self.warm_start, context=context)
-        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
+        except solving.SOLVE_ERRORS as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         if self.key:
@@ -142,7 +138,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
             if job is None:
                 solving.prepare(rig, context)
-        except (rigmod.RigError, retarget.RetargetError, ValueError) as err:
+        except solving.SOLVE_ERRORS as err:
             self.report({'ERROR'}, str(err))
             return False
         # Names, not the objects: between two modal steps the user may undo, which
@@ -151,7 +147,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.target_name = job.target.name if job is not None else None
         self.retarget = (job.preset, job.model) if job is not None else None
         self.keyed_paths = solving.keyed(rig, job)[1]
-        self.original_frame = scene.frame_current
+        self.original_frame = (scene.frame_current, scene.frame_subframe)
         self.frames = list(range(self.frame_start, self.frame_end + 1))
         self.done = 0
         self.q = None
@@ -185,6 +181,10 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.unreached.append((frame, outcome.miss, outcome.off_target))
         self.done += 1
 
+    def _restore_frame(self, context) -> None:
+        frame, subframe = self.original_frame
+        context.scene.frame_set(frame, subframe=subframe)
+
     def _ended(self) -> set[str]:
         """What a bake that stopped early returns: FINISHED once it keyed a frame, so
         Blender pushes an undo step for those keys (after CANCELLED, Ctrl+Z would undo
@@ -192,7 +192,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         return {'FINISHED'} if self.done else {'CANCELLED'}
 
     def _finish(self, context, cancelled: bool = False) -> set[str]:
-        context.scene.frame_set(self.original_frame)
+        self._restore_frame(context)
         last_baked = self.frames[self.done - 1] if self.done else self.frame_start - 1
         summary = f"baked frames {self.frame_start}..{last_baked}"
         if cancelled:
@@ -221,9 +221,9 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             while self.done < len(self.frames):
                 self._step(context)
                 print(f"reachpose bake: frame {self.frames[self.done - 1]} ({self.done}/{len(self.frames)})", flush=True)
-        except BAKE_ERRORS as err:
+        except solving.SOLVE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
-            context.scene.frame_set(self.original_frame)
+            self._restore_frame(context)
             return self._ended()
         finally:
             live.pause(False)
@@ -251,7 +251,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             return {'PASS_THROUGH'}
         try:
             self._step(context)
-        except BAKE_ERRORS as err:
+        except solving.SOLVE_ERRORS as err:
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             return self._end_modal(context, cancelled=True)
         except _BakeObjectGone as err:
@@ -291,7 +291,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
     def _end_modal(self, context, cancelled: bool = False, summary: bool = True):
         self._stop(context)
         if not summary:  # the rig may be gone: no report of its frames
-            context.scene.frame_set(self.original_frame)
+            self._restore_frame(context)
             return self._ended()
         return self._finish(context, cancelled)
 
@@ -387,7 +387,7 @@ class REACHPOSE_OT_fit_to_rig(bpy.types.Operator):
             model = rigmod.compiled(human).model if human is not None else _scene_model(context)
             rigmod.check_editable(target, "rig to fit")
             retarget.fit(context, target, preset, model)
-        except (rigmod.RigError, retarget.RetargetError, ValueError, OSError) as err:
+        except (*solving.SOLVE_ERRORS, OSError) as err:  # OSError: the scene's Model File
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         self.report({'INFO'}, f"fitted {model.name} to '{target.name}' through {preset.name}")

@@ -231,19 +231,24 @@ def _find_target(rig, effector: str):
         return pointed, ""
     name = naming.target_name(rig.name, effector)
     named = bpy.data.objects.get(name)
-    if _in_a_scene(named):
+    # By name only an empty, as the pointers' poll takes: a mesh that happens to carry
+    # the name is not a target.
+    if _in_a_scene(named) and named.type == 'EMPTY':
         return named, ""
-    gone = [obj.name for obj in (pointed, named) if obj is not None and obj.name in bpy.data.objects]
+    gone = [obj.name for obj in (pointed, named) if obj is not None and obj.name in bpy.data.objects and not _in_a_scene(obj)]
     if gone:
         why = f"'{gone[0]}' is in no scene (deleted or unlinked from every collection)"
+    elif named is not None:
+        why = f"no pointer, and '{name}' is a {named.type.lower()} object, not an empty"
     else:
         why = f"no pointer and no object named '{name}'"
     return None, why
 
 
 def target_object(rig, effector: str):
-    """The target empty of an effector: by pointer first, by name as fallback; an object
-    that is in no scene counts as missing."""
+    """The target empty of an effector: by pointer first, by name as fallback (an empty
+    only, the pointers' rule; a script may point them at any object); an object that is in
+    no scene counts as missing."""
     return _find_target(rig, effector)[0]
 
 

@@ -16,6 +16,10 @@ OBJECTIVE_PROPERTY = "reachpose_objective"
 ERRORS_PROPERTY = "reachpose_errors"
 """Custom property on the rig object: the last solve's miss distance per effector (world
 distance in the scene, in metres whatever the scene's Unit Scale, double)."""
+SOLVE_ERRORS = (rigmod.RigError, retarget.RetargetError, ValueError)
+"""What preparing or running a solve raises for bad input: the rig's or the empties' state,
+a retarget preset that does not fit the rig posed (or a bone deleted mid-bake), a solve the
+engine refuses. The operators and live mode report these, never as a traceback."""
 RETARGET_WARNING_MISS = 0.01
 """World distance (m) of a life-size retargeted rig's hand from its empty above which a
 converged solve is reported as a warning (scaled with the rig's body): what the preset maps

@@ -584,3 +584,19 @@ def test_live_mode_solves_in_its_own_scene_and_reports_any_error_once(run_blende
     )
     assert output.count("reachpose live mode: 'Human': KeyError: 'a bug'") == 1, output
     assert output.count("Traceback") == 1, output
+
+
+def test_a_bake_gives_back_the_users_subframe(run_blender):
+    """A bake restored the frame it started on but not its subframe."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        scene.frame_set(17, subframe=0.25)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=2) == {'FINISHED'}
+        assert (scene.frame_current, scene.frame_subframe) == (17, 0.25), (scene.frame_current, scene.frame_subframe)
+        """
+    )

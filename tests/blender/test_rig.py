@@ -1056,3 +1056,31 @@ def test_a_rig_with_a_scaled_bone_is_refused_and_its_scale_kept(run_blender):
         session.assert_reached(rig)
         """
     )
+
+
+def test_an_object_found_by_name_must_be_an_empty_as_the_pointers_picker_takes(run_blender):
+    """The target pointers' picker takes empties only, but the lookup by name took any
+    object: a mesh named like a target (with the rig's pointer cleared) was solved for.
+    By name it is now no target, and the error says why."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        empty = session.target(rig, "right_hand")
+        rig.reachpose.target_right = None
+        empty.name = "the old target"
+        mesh = bpy.data.objects.new("Human.target.right_hand", bpy.data.meshes.new("sphere"))
+        bpy.context.scene.collection.objects.link(mesh)
+        bpy.context.view_layer.objects.active = rig
+        try:
+            bpy.ops.reachpose.solve()
+        except RuntimeError as err:
+            message = str(err)
+        else:
+            raise AssertionError("solved for a mesh")
+        assert "target empty of right_hand is missing (no pointer, and 'Human.target.right_hand' is a mesh object, not an empty)" in message, message
+        rig.reachpose.target_right = empty
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        """
+    )
