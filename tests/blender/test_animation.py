@@ -453,7 +453,7 @@ def test_a_bone_turning_through_180_degrees_is_keyed_the_short_way(run_blender):
             q[dof["right_shoulder_rotation"]] = np.radians(-90 + 10 * (n % 17))
             path[frame] = q
 
-        def scripted_solve(rig, job, *, warm_start=True, initial=None):
+        def scripted_solve(rig, job, **_how):
             q = path[bpy.context.scene.frame_current]
             rigmod.apply_pose(rig, rigmod.compiled(rig), q)
             return solving.Outcome("converged", q)
