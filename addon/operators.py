@@ -14,7 +14,6 @@ from . import rig as rigmod
 from .properties import MODEL_ITEMS
 
 
-
 def _rig_or_report(op, context, edit: bool = True):
     """The active rig, or None with an ERROR report; with `edit`, also None for a rig that
     cannot be changed (linked from a library)."""
