@@ -1168,3 +1168,101 @@ fn paper_shifts_are_the_shared_dofs_of_any_model() {
         "{text}"
     );
 }
+
+// --------------------------------------------------------------------------------------
+// Found by a fuzz audit of the exports
+// --------------------------------------------------------------------------------------
+
+const CABIN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../scenes/vehicle_interior/cabin.glb"
+);
+
+/// The shipped cabin's JSON chunk, parsed, and its BIN chunk.
+fn cabin_parts() -> (Value, Vec<u8>) {
+    let glb = std::fs::read(CABIN).unwrap();
+    let json_length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let json = serde_json::from_slice(&glb[20..20 + json_length]).unwrap();
+    let bin_start = 20 + json_length;
+    let bin_length = u32::from_le_bytes(glb[bin_start..bin_start + 4].try_into().unwrap()) as usize;
+    let bin = glb[bin_start + 8..bin_start + 8 + bin_length].to_vec();
+    (json, bin)
+}
+
+/// A .glb file of `json` and, if given, a BIN chunk of `bin`.
+fn glb_file(tag: &str, json: &Value, bin: Option<&[u8]>) -> TempPath {
+    let mut text = json.to_string().into_bytes();
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let mut glb = b"glTF".to_vec();
+    glb.extend_from_slice(&2u32.to_le_bytes());
+    glb.extend_from_slice(&0u32.to_le_bytes()); // the total, set below
+    glb.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"JSON");
+    glb.extend_from_slice(&text);
+    if let Some(bin) = bin {
+        let mut bin = bin.to_vec();
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        glb.extend_from_slice(b"BIN\0");
+        glb.extend_from_slice(&bin);
+    }
+    let total = glb.len() as u32;
+    glb[8..12].copy_from_slice(&total.to_le_bytes());
+    let file = TempPath::new(tag);
+    std::fs::write(file.path(), glb).unwrap();
+    file
+}
+
+/// `pose-scene` of `scene` is bad input; returns the message.
+fn scene_rejected(scene: &TempPath) -> String {
+    let out = TempPath::new("posed.glb");
+    let message = rejected(&["pose-scene", "--scene", scene.arg(), "--out", out.arg()]);
+    assert!(!out.path().exists(), "nothing written for {message}");
+    message
+}
+
+/// A POSITION accessor out of range panicked inside gltf-json's validation (exit 1,
+/// "index out of bounds ... mesh.rs:151"), with no accessors at all as well: bad input,
+/// naming the index.
+#[test]
+fn a_scene_position_accessor_out_of_range_is_bad_input() {
+    let (json, bin) = cabin_parts();
+    let mut beyond = json.clone();
+    beyond["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = Value::from(999);
+    let message = scene_rejected(&glb_file("accessor-999.glb", &beyond, Some(&bin)));
+    assert!(
+        message.contains("meshes[0].primitives[0].attributes.POSITION is accessor 999"),
+        "{message}"
+    );
+    let mut none = json;
+    none["accessors"] = Value::Array(Vec::new());
+    let message = scene_rejected(&glb_file("no-accessors.glb", &none, Some(&bin)));
+    assert!(message.contains("POSITION is accessor 0"), "{message}");
+    assert!(message.contains("has 0 accessors"), "{message}");
+}
+
+/// A buffer 0 longer than the BIN chunk, or without one, was accepted: the scene's
+/// views then read the human's data appended there.
+#[test]
+fn a_scene_whose_binary_chunk_is_short_or_missing_is_bad_input() {
+    let (json, bin) = cabin_parts();
+    let declared = json["buffers"][0]["byteLength"].as_u64().unwrap();
+    let message = scene_rejected(&glb_file("no-bin.glb", &json, None));
+    assert!(
+        message.contains(&format!(
+            "buffer 0 declares {declared} bytes, the .glb has no BIN chunk"
+        )),
+        "{message}"
+    );
+    let message = scene_rejected(&glb_file("short-bin.glb", &json, Some(&bin[..100])));
+    assert!(
+        message.contains(&format!(
+            "buffer 0 declares {declared} bytes, the .glb's BIN chunk has 100"
+        )),
+        "{message}"
+    );
+}

@@ -28,12 +28,10 @@ impl Scene {
         let root = document.into_json();
         check_valid(&root)?;
         check_self_contained(&root)?;
+        let bin = blob.unwrap_or_default();
+        check_binary_chunk(&root, &bin)?;
         let parents = node_parents(&root)?;
-        Ok(Scene {
-            root,
-            bin: blob.unwrap_or_default(),
-            parents,
-        })
+        Ok(Scene { root, bin, parents })
     }
 
     /// The names of the scene's nodes, in node order (unnamed nodes are skipped).
@@ -162,6 +160,7 @@ impl Scene {
 /// texture whose image only an extension gives (EXT_texture_webp, KHR_texture_basisu).
 fn check_valid(root: &json::Root) -> Result<(), ExportError> {
     use json::validation::{Error, Validate};
+    check_position_accessors(root)?;
     let mut problems = Vec::new();
     root.validate(root, json::Path::new, &mut |path, error| {
         let path = path().to_string();
@@ -183,6 +182,47 @@ fn check_valid(root: &json::Root) -> Result<(), ExportError> {
             }
         ))),
     }
+}
+
+/// Refuses a primitive whose POSITION accessor does not exist: gltf-json 1.4.1's
+/// validation reads that accessor without checking its index (it panicked; the one
+/// index its validation takes unchecked, all others it reports).
+fn check_position_accessors(root: &json::Root) -> Result<(), ExportError> {
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let position = json::validation::Checked::Valid(json::mesh::Semantic::Positions);
+            if let Some(accessor) = primitive.attributes.get(&position)
+                && accessor.value() >= root.accessors.len()
+            {
+                return Err(ExportError::Scene(format!(
+                    "invalid glTF: meshes[{m}].primitives[{p}].attributes.POSITION is accessor \
+                     {}, but the file has {} accessors",
+                    accessor.value(),
+                    root.accessors.len()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a buffer 0 longer than the binary chunk it is: its views would read past the
+/// chunk's end, into the human's data appended there.
+fn check_binary_chunk(root: &json::Root, bin: &[u8]) -> Result<(), ExportError> {
+    let Some(buffer) = root.buffers.first() else {
+        return Ok(());
+    };
+    let declared = buffer.byte_length.0;
+    if declared > bin.len() as u64 {
+        let chunk = match bin.len() {
+            0 => "the .glb has no BIN chunk".to_string(),
+            n => format!("the .glb's BIN chunk has {n}"),
+        };
+        return Err(ExportError::Scene(format!(
+            "buffer 0 declares {declared} bytes, {chunk}"
+        )));
+    }
+    Ok(())
 }
 
 /// Refuses buffers and images in files beside the .glb: the output, written elsewhere,
