@@ -1,7 +1,8 @@
-//! Posing a human into an existing glTF binary scene: read the scene with the `gltf`
-//! crate, find named nodes' world transforms, and write the scene back with the human
-//! added. Everything in the input (nodes, meshes, materials, textures, extensions, the
-//! binary chunk) is kept; the human's data is appended.
+//! Posing a human into an existing glTF binary scene: read the scene with `gltf-json`,
+//! find named nodes' world transforms, and write the scene back with the human added.
+//! Everything in the input (nodes, meshes, materials, textures, extensions, the binary
+//! chunk) is kept, and a scene with JSON gltf-json cannot keep is refused; the human's
+//! data is appended.
 
 use gltf_json as json;
 use nalgebra::{
@@ -22,11 +23,21 @@ pub struct Scene {
 
 impl Scene {
     /// Reads a .glb (self-contained: buffer 0 is its binary chunk).
+    /// Refused when the typed document would drop any of its JSON (see `first_dropped`).
     pub fn from_glb(bytes: &[u8]) -> Result<Scene, ExportError> {
-        let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(bytes)
-            .map_err(|e| ExportError::Scene(e.to_string()))?;
-        let root = document.into_json();
+        let unreadable = |e: &dyn std::fmt::Display| ExportError::Scene(e.to_string());
+        let (json_chunk, blob) = if bytes.starts_with(b"glTF") {
+            let glb = gltf::binary::Glb::from_slice(bytes).map_err(|e| unreadable(&e))?;
+            (glb.json.into_owned(), glb.bin.map(|b| b.into_owned()))
+        } else {
+            (bytes.to_vec(), None)
+        };
+        let input: serde_json::Value =
+            serde_json::from_slice(&json_chunk).map_err(|e| unreadable(&e))?;
+        check_animation_targets(&input)?;
+        let root = json::Root::from_slice(&json_chunk).map_err(|e| unreadable(&e))?;
         check_valid(&root)?;
+        check_nothing_dropped(&input, &root)?;
         check_self_contained(&root)?;
         let bin = blob.unwrap_or_default();
         check_binary_chunk(&root, &bin)?;
@@ -181,6 +192,95 @@ fn check_valid(root: &json::Root) -> Result<(), ExportError> {
                 n => format!(" (and {} more)", n - 1),
             }
         ))),
+    }
+}
+
+/// Refuses an animation channel that targets no node (KHR_animation_pointer's, which
+/// animate materials, cameras, ...): gltf-json requires the node, and would say only
+/// "missing field `node`".
+fn check_animation_targets(input: &serde_json::Value) -> Result<(), ExportError> {
+    let animations = input.get("animations").and_then(|a| a.as_array());
+    for (a, animation) in animations.into_iter().flatten().enumerate() {
+        let channels = animation.get("channels").and_then(|c| c.as_array());
+        for (c, channel) in channels.into_iter().flatten().enumerate() {
+            if channel
+                .get("target")
+                .is_some_and(|t| t.get("node").is_none())
+            {
+                return Err(ExportError::Scene(format!(
+                    "animations[{a}].channels[{c}] animates no node (a KHR_animation_pointer \
+                     target?); only animations of nodes can be carried along"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a scene whose JSON holds anything the typed document does not: gltf-json
+/// 1.4.1 has no room for unknown top-level properties, nor extensions on `asset`, on
+/// animation channels, targets and samplers or in `accessor.sparse`, and would drop
+/// them silently on writing.
+fn check_nothing_dropped(input: &serde_json::Value, root: &json::Root) -> Result<(), ExportError> {
+    let kept = serde_json::to_value(root).map_err(|e| ExportError::Internal(e.to_string()))?;
+    match first_dropped(input, &kept, String::new()) {
+        None => Ok(()),
+        Some(path) => Err(ExportError::Scene(format!(
+            "{path} would be lost: the glTF library the engine writes with has no place for \
+             it (remove it to pose into this scene)"
+        ))),
+    }
+}
+
+/// The JSON path of the first entry of `input` that `kept` lost or changed, if any.
+/// Numbers are compared as numbers only (the schema's 32-bit floats round); an entry
+/// gltf-json leaves out as the schema's default (a null, an empty array, `mode` 4,
+/// `normalized` false) loses nothing. An empty object may mean something (an extension
+/// such as KHR_materials_unlit is one).
+fn first_dropped(
+    input: &serde_json::Value,
+    kept: &serde_json::Value,
+    path: String,
+) -> Option<String> {
+    use serde_json::Value;
+    let is_default = |key: &str, value: &Value| match value {
+        Value::Null => true,
+        Value::Array(items) => items.is_empty(),
+        _ => (key == "mode" && value == 4) || (key == "normalized" && value == false),
+    };
+    match (input, kept) {
+        (Value::Object(entries), Value::Object(kept_entries)) => {
+            entries.iter().find_map(|(key, value)| {
+                let here = if path.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{path}.{key}")
+                };
+                match kept_entries.get(key) {
+                    Some(kept_value) => first_dropped(value, kept_value, here),
+                    None if is_default(key, value) => None,
+                    // Name the extension lost, not the map of them.
+                    None if key == "extensions" => match value {
+                        Value::Object(extensions) => extensions
+                            .keys()
+                            .next()
+                            .map(|name| format!("{here}.{name}")),
+                        _ => Some(here),
+                    },
+                    None => Some(here),
+                }
+            })
+        }
+        (Value::Array(items), Value::Array(kept_items)) if items.len() == kept_items.len() => items
+            .iter()
+            .zip(kept_items)
+            .enumerate()
+            .find_map(|(i, (item, kept_item))| {
+                first_dropped(item, kept_item, format!("{path}[{i}]"))
+            }),
+        (Value::Number(_), Value::Number(_)) => None,
+        _ if input == kept => None,
+        _ => Some(path),
     }
 }
 

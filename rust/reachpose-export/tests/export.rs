@@ -654,3 +654,87 @@ fn a_free_hands_marker_is_hidden_in_its_rows() {
         "one marker with visibility, its default and its samples"
     );
 }
+
+/// JSON the typed document has no room for was dropped without a word (unknown
+/// top-level properties, extensions on `asset`, on animation samplers and in
+/// `accessor.sparse`), though the README promised every entry kept: such a scene is
+/// refused, naming the first entry that would be lost. So is an animation of something
+/// else than a node (KHR_animation_pointer), which gltf-json refused as "missing field
+/// `node`".
+#[test]
+fn a_scene_entry_that_would_be_lost_is_refused_naming_it() {
+    use serde_json::json;
+    // A seat, a target and an animation of the target, over 8 bytes of BIN chunk.
+    let base = json!({
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"name": "seat"}, {"name": "target_right_hand", "translation": [-0.3, 0.1, 0.35]}],
+        "buffers": [{"byteLength": 8}], "bufferViews": [{"buffer": 0, "byteLength": 8}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 1, "type": "SCALAR", "min": [0], "max": [0]},
+            {"bufferView": 0, "byteOffset": 4, "componentType": 5126, "count": 1, "type": "SCALAR",
+             "normalized": false},
+            {"componentType": 5126, "count": 1, "type": "VEC3", "min": [0, 0, 0], "max": [0, 0, 0]}
+        ],
+        "animations": [{"channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}],
+                        "samplers": [{"input": 0, "output": 1}]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 2}, "mode": 4}]}]
+    });
+    let glb = |json: &serde_json::Value| {
+        let mut glb = glb_of_json(&json.to_string());
+        glb.extend_from_slice(&8u32.to_le_bytes());
+        glb.extend_from_slice(b"BIN\0");
+        glb.extend_from_slice(&[0; 8]);
+        let total = glb.len() as u32;
+        glb[8..12].copy_from_slice(&total.to_le_bytes());
+        glb
+    };
+    // Entries left out as the schema's defaults lose nothing: the base passes.
+    Scene::from_glb(&glb(&base)).unwrap();
+    let with = |pointer: &str, value: serde_json::Value| {
+        let mut json = base.clone();
+        *json.pointer_mut(pointer).unwrap() = value;
+        json
+    };
+    let mut top_level = base.clone();
+    top_level["EXT_top_level"] = json!({"a": 1});
+    let cases = [
+        (
+            with(
+                "/asset",
+                json!({"version": "2.0", "extensions": {"EXT_x": {"a": 1}}}),
+            ),
+            "asset.extensions.EXT_x would be lost",
+        ),
+        (top_level, "EXT_top_level would be lost"),
+        (
+            with(
+                "/animations/0/samplers/0",
+                json!({"input": 0, "output": 1, "extensions": {"EXT_s": {}}}),
+            ),
+            "animations[0].samplers[0].extensions.EXT_s would be lost",
+        ),
+        (
+            with(
+                "/accessors/1",
+                json!({"componentType": 5126, "count": 2, "type": "SCALAR",
+                       "sparse": {"count": 1, "indices": {"bufferView": 0, "componentType": 5125},
+                                  "values": {"bufferView": 0}, "extensions": {"EXT_sp": {"b": 2}}}}),
+            ),
+            "accessors[1].sparse.extensions.EXT_sp would be lost",
+        ),
+        (
+            with(
+                "/animations/0/channels/0/target",
+                json!({"path": "pointer",
+                       "extensions": {"KHR_animation_pointer": {"pointer": "/nodes/1/translation"}}}),
+            ),
+            "animations[0].channels[0] animates no node (a KHR_animation_pointer target?)",
+        ),
+    ];
+    for (json, needle) in cases {
+        let Err(err) = Scene::from_glb(&glb(&json)) else {
+            panic!("accepted: {needle}");
+        };
+        assert!(err.to_string().contains(needle), "{needle}: {err}");
+    }
+}
