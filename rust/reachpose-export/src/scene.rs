@@ -152,12 +152,22 @@ impl Scene {
     pub fn with_human(self, export: &HumanExport) -> Result<Vec<u8>, ExportError> {
         export.validate()?;
         self.check_human_names(export.model)?;
+        // A file without scenes shows nothing of its own in a viewer once the human's
+        // scene is added, unless that scene lists its nodes too.
+        let parentless: Vec<json::Index<json::Node>> = (0..self.parents.len())
+            .filter(|&i| self.parents[i].is_none())
+            .map(|i| json::Index::new(i as u32))
+            .collect();
         let mut builder = Builder::extend(self.root, self.bin);
         let added = add_human(&mut builder, export);
         let scene = match builder.root.scene {
             Some(scene) => scene.value(),
-            None if !builder.root.scenes.is_empty() => 0,
-            None => builder.push_default_scene(None, Vec::new()).value(),
+            None if !builder.root.scenes.is_empty() => {
+                // Scene 0 is the one posed into: the default, so viewers show the human.
+                builder.root.scene = Some(json::Index::new(0));
+                0
+            }
+            None => builder.push_default_scene(None, parentless).value(),
         };
         builder.root.scenes[scene].nodes.extend(added.scene_nodes);
         builder.finish()

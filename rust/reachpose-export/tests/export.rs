@@ -738,3 +738,37 @@ fn a_scene_entry_that_would_be_lost_is_refused_naming_it() {
         assert!(err.to_string().contains(needle), "{needle}: {err}");
     }
 }
+
+/// A scene without `scenes` got one holding the human only: its own nodes were in no
+/// scene, invisible in viewers. The added scene lists every parentless node of the file
+/// beside the human's, and a file with scenes but no default one gets scene 0 (the one
+/// posed into) as its default.
+#[test]
+fn a_file_without_scenes_keeps_its_nodes_in_the_scene_made_for_the_human() {
+    let model = Model::default_model();
+    let postures = vec![model.neutral()];
+    let nodes = r#""nodes": [{"name": "seat", "translation": [0.0, 0.5, 0.0]},
+                             {"name": "dash", "children": [2]}, {"name": "knob"}]"#;
+    for json in [
+        format!(r#"{{"asset": {{"version": "2.0"}}, {nodes}}}"#),
+        format!(r#"{{"asset": {{"version": "2.0"}}, "scenes": [{{"nodes": [0, 1]}}], {nodes}}}"#),
+    ] {
+        let scene = Scene::from_glb(&glb_of_json(&json)).unwrap();
+        let seat = scene.node_world("seat").unwrap();
+        let out = scene
+            .with_human(&HumanExport {
+                placement: seat,
+                ..HumanExport::new(&model, &postures)
+            })
+            .unwrap();
+        let gltf = gltf::Gltf::from_slice(&out).unwrap();
+        let worlds = node_worlds(&gltf.document);
+        for name in ["seat", "dash", "knob", "reachpose_root", "right_palm"] {
+            assert!(
+                worlds.contains_key(name),
+                "{name} in no default scene: {json}"
+            );
+        }
+        assert_eq!(gltf.document.scenes().count(), 1);
+    }
+}
