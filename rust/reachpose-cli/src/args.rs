@@ -292,10 +292,11 @@ pub fn parse_placement(text: &str) -> Result<[f64; 7], String> {
     for (i, part) in parts.iter().enumerate() {
         out[i] = parse_finite(part).map_err(|reason| format!("{} {reason}", names[i]))?;
     }
-    let norm = out[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
-    if norm < 1e-9 {
-        return Err("the quaternion QX,QY,QZ,QW is zero".into());
-    }
+    let Some(rotation) = reachpose_export::unit_quaternion([out[3], out[4], out[5], out[6]]) else {
+        return Err("the quaternion QX,QY,QZ,QW is zero (its norm is below 1e-6)".into());
+    };
+    // Normalised here, where huge components cannot overflow the norm.
+    out[3..].copy_from_slice(&[rotation.i, rotation.j, rotation.k, rotation.w]);
     Ok(out)
 }
 

@@ -1266,3 +1266,83 @@ fn a_scene_whose_binary_chunk_is_short_or_missing_is_bad_input() {
         "{message}"
     );
 }
+
+/// The JSON chunk of the .glb file at `path`, parsed.
+fn glb_json(path: &Path) -> Value {
+    let glb = std::fs::read(path).unwrap();
+    let length = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    serde_json::from_slice(&glb[20..20 + length]).unwrap()
+}
+
+/// `--seat-transform 0,0,0,1e308,1e308,0,0` overflowed the quaternion's norm to
+/// infinity: every component became 0, the targets were taken at the origin and the
+/// root's rotation written was no unit quaternion. It is normalised as the half-turn
+/// about (1, 1, 0) it is; a quaternion of norm below 1e-6 is refused.
+#[test]
+fn a_seat_transform_of_huge_components_is_normalised() {
+    let huge = TempPath::new("huge-quaternion.glb");
+    answered(&[
+        "pose-scene",
+        "--scene",
+        CABIN,
+        "--out",
+        huge.arg(),
+        "--seat-transform",
+        "0,0,0,1e308,1e308,0,0",
+    ]);
+    let small = TempPath::new("small-quaternion.glb");
+    answered(&[
+        "pose-scene",
+        "--scene",
+        CABIN,
+        "--out",
+        small.arg(),
+        "--seat-transform",
+        "0,0,0,1,1,0,0",
+    ]);
+    let root_rotation = |path: &Path| -> Vec<f64> {
+        let json = glb_json(path);
+        let root = json["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|n| n["name"] == "reachpose_root")
+            .unwrap()
+            .clone();
+        root["rotation"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    for (got, want) in root_rotation(huge.path())
+        .iter()
+        .zip([half, half, 0.0, 0.0])
+    {
+        assert!(
+            (got - want).abs() < 1e-6,
+            "{:?}",
+            root_rotation(huge.path())
+        );
+    }
+    assert_eq!(
+        std::fs::read(huge.path()).unwrap(),
+        std::fs::read(small.path()).unwrap()
+    );
+    let out = TempPath::new("tiny-quaternion.glb");
+    let message = rejected(&[
+        "pose-scene",
+        "--scene",
+        CABIN,
+        "--out",
+        out.arg(),
+        "--seat-transform",
+        "0,0,0,1e-7,0,0,0",
+    ]);
+    assert!(
+        message.contains("the quaternion QX,QY,QZ,QW is zero"),
+        "{message}"
+    );
+}

@@ -14,7 +14,7 @@ mod scene;
 mod skeleton;
 mod usd_writer;
 
-use nalgebra::IsometryMatrix3;
+use nalgebra::{IsometryMatrix3, Quaternion, UnitQuaternion};
 use reachpose::Model;
 use reachpose::body::{BodyMesh, BodyPosture, capsule_mesh};
 use thiserror::Error;
@@ -65,8 +65,34 @@ pub enum ExportError {
          before?): consumers find the human's nodes by name"
     )]
     SceneNameClash { name: String, what: String },
+    #[error(
+        "node {node}'s rotation {rotation:?} is no rotation: a quaternion's norm must not be \
+         below 1e-6"
+    )]
+    NoRotation { node: String, rotation: [f32; 4] },
     #[error("internal export error: {0}")]
     Internal(String),
+}
+
+/// The rotation of quaternion `[x, y, z, w]`: None when a component is not finite or
+/// the norm is below 1e-6 (zero, or too small to have a direction). Divided by its
+/// largest component before the norm is taken, so that components near f64::MAX do not
+/// overflow it (a norm of infinity made every component 0).
+pub fn unit_quaternion(xyzw: [f64; 4]) -> Option<UnitQuaternion<f64>> {
+    if !xyzw.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let largest = xyzw.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if largest == 0.0 {
+        return None;
+    }
+    let scaled = xyzw.map(|v| v / largest);
+    let norm = scaled.iter().map(|v| v * v).sum::<f64>().sqrt(); // between 1 and 2
+    if largest * norm < 1e-6 {
+        return None;
+    }
+    let [x, y, z, w] = scaled.map(|v| v / norm);
+    Some(UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)))
 }
 
 /// The targets marked in one posture: (effector index, target in frame 0) pairs.

@@ -5,9 +5,7 @@
 //! data is appended.
 
 use gltf_json as json;
-use nalgebra::{
-    IsometryMatrix3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion,
-};
+use nalgebra::{IsometryMatrix3, Matrix3, Matrix4, Rotation3, Translation3};
 
 use crate::gltf_writer::{Builder, add_human};
 use crate::{ExportError, HumanExport};
@@ -75,7 +73,15 @@ impl Scene {
         let mut world = Matrix4::identity();
         let mut cursor = Some(index);
         while let Some(i) = cursor {
-            world = local_matrix(&self.root.nodes[i]) * world;
+            let node = &self.root.nodes[i];
+            let local = local_matrix(node).ok_or_else(|| ExportError::NoRotation {
+                node: match node.name.as_deref() {
+                    Some(name) => format!("{name:?}"),
+                    None => format!("{i} (unnamed)"),
+                },
+                rotation: node.rotation.map_or([0.0; 4], |r| r.0),
+            })?;
+            world = local * world;
             cursor = self.parents[i];
         }
         Ok(world)
@@ -401,9 +407,11 @@ fn node_parents(root: &json::Root) -> Result<Vec<Option<usize>>, ExportError> {
     Ok(parents)
 }
 
-fn local_matrix(node: &json::Node) -> Matrix4<f64> {
+/// The node's transform relative to its parent; None when its rotation is no rotation
+/// (a zero quaternion normalised to NaN).
+fn local_matrix(node: &json::Node) -> Option<Matrix4<f64>> {
     if let Some(m) = node.matrix {
-        return Matrix4::from_column_slice(&m.map(f64::from));
+        return Some(Matrix4::from_column_slice(&m.map(f64::from)));
     }
     let t = node.translation.unwrap_or([0.0; 3]).map(f64::from);
     let r = node
@@ -412,7 +420,7 @@ fn local_matrix(node: &json::Node) -> Matrix4<f64> {
         .unwrap_or([0.0, 0.0, 0.0, 1.0])
         .map(f64::from);
     let s = node.scale.unwrap_or([1.0; 3]).map(f64::from);
-    let rotation = UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2]));
+    let rotation = crate::unit_quaternion(r)?;
     let mut m = rotation.to_homogeneous();
     for c in 0..3 {
         for row in 0..3 {
@@ -422,7 +430,7 @@ fn local_matrix(node: &json::Node) -> Matrix4<f64> {
     m[(0, 3)] = t[0];
     m[(1, 3)] = t[1];
     m[(2, 3)] = t[2];
-    m
+    Some(m)
 }
 
 /// The rotation and translation of `m` with the scale of its columns taken out; None

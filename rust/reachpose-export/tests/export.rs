@@ -772,3 +772,26 @@ fn a_file_without_scenes_keeps_its_nodes_in_the_scene_made_for_the_human() {
         assert_eq!(gltf.document.scenes().count(), 1);
     }
 }
+
+/// A zero rotation quaternion normalised to NaN: a seat was then refused as "sheared or
+/// mirrored", a target as "x is not a finite number (NaN)", neither naming the node.
+#[test]
+fn a_node_whose_rotation_is_zero_is_refused_naming_it() {
+    let scene = Scene::from_glb(&glb_of_json(
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+            "nodes": [{"name": "seat", "rotation": [0, 0, 0, 0]},
+                      {"name": "rail", "rotation": [0, 0, 1e-9, 0], "children": [2]},
+                      {"name": "target_right_hand", "translation": [-0.3, 0.1, 0.35]}]}"#,
+    ))
+    .unwrap();
+    let err = scene.node_world("seat").unwrap_err().to_string();
+    assert!(
+        err.contains("node \"seat\"'s rotation [0.0, 0.0, 0.0, 0.0] is no rotation"),
+        "{err}"
+    );
+    let err = scene
+        .node_world_position("target_right_hand")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("node \"rail\"'s rotation"), "{err}");
+}

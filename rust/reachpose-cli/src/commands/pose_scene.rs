@@ -69,7 +69,8 @@ fn scene_error(path: &Path) -> impl Fn(ExportError) -> CliError + Copy + '_ {
     move |e| CliError::bad_input(format!("--scene {}: {e}", path.display()))
 }
 
-/// `--seat-transform X,Y,Z,QX,QY,QZ,QW` as a rigid transform (the quaternion normalised).
+/// `--seat-transform X,Y,Z,QX,QY,QZ,QW` as a rigid transform (the quaternion normalised
+/// already, by `parse_placement`).
 fn rigid_transform(p: [f64; 7]) -> IsometryMatrix3<f64> {
     IsometryMatrix3::from_parts(
         Translation3::new(p[0], p[1], p[2]),
