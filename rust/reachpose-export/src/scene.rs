@@ -434,7 +434,10 @@ fn local_matrix(node: &json::Node) -> Option<Matrix4<f64>> {
 }
 
 /// The rotation and translation of `m` with the scale of its columns taken out; None
-/// when the columns are not orthogonal (shear), degenerate or mirrored.
+/// when the columns are not orthogonal (shear), degenerate or mirrored. Columns that are
+/// orthogonal only to 1e-4 (f32 rounding of a file's matrix) give the nearest rotation:
+/// targets are taken into frame 0 by its inverse and the root node gets its quaternion,
+/// which disagreed by up to 0.03 mm when they were the matrix as it was.
 fn placement(m: &Matrix4<f64>) -> Option<IsometryMatrix3<f64>> {
     let mut r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
     for mut column in r.column_iter_mut() {
@@ -448,8 +451,12 @@ fn placement(m: &Matrix4<f64>) -> Option<IsometryMatrix3<f64>> {
     if !orthonormal || r.determinant() <= 0.0 {
         return None;
     }
+    // The nearest rotation (in the Frobenius norm): U V^T of the SVD, proper as the
+    // determinant is positive and the columns nearly orthonormal.
+    let svd = r.svd(true, true);
+    let nearest = svd.u? * svd.v_t?;
     Some(IsometryMatrix3::from_parts(
         Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-        Rotation3::from_matrix_unchecked(r),
+        Rotation3::from_matrix_unchecked(nearest),
     ))
 }

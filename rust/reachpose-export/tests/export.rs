@@ -795,3 +795,58 @@ fn a_node_whose_rotation_is_zero_is_refused_naming_it() {
         .to_string();
     assert!(err.contains("node \"rail\"'s rotation"), "{err}");
 }
+
+/// A seat whose rotation is orthonormal only to 1e-4 (accepted so) gave the targets the
+/// inverse of that matrix and the root node the quaternion of another: the hands ended
+/// 0.03 mm from the scene's target nodes while the solve reported them reached. Both now
+/// use the nearest rotation.
+#[test]
+fn a_nearly_orthonormal_seat_places_hands_on_the_scenes_targets() {
+    let model = Model::default_model();
+    let rotation = nalgebra::Rotation3::from_euler_angles(0.2, 0.9, -0.4);
+    let mut seat = Matrix4::identity();
+    seat.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(rotation.matrix());
+    seat[(1, 0)] += 9e-5;
+    seat[(0, 3)] = 1.0;
+    seat[(1, 3)] = 0.5;
+    let target = rotation * nalgebra::Point3::new(-0.3, 0.1, 0.35) + Vector3::new(1.0, 0.5, 0.0);
+    let json = format!(
+        r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0, 1]}}],
+            "nodes": [{{"name": "seat", "matrix": {:?}}},
+                      {{"name": "target_right_hand", "translation": {:?}}}]}}"#,
+        seat.as_slice()
+            .iter()
+            .map(|&v| v as f32)
+            .collect::<Vec<_>>(),
+        [target.x as f32, target.y as f32, target.z as f32],
+    );
+    let scene = Scene::from_glb(&glb_of_json(&json)).unwrap();
+    let placement = scene.node_world("seat").unwrap();
+    let world_target = scene.node_world_position("target_right_hand").unwrap();
+    let in_frame0 = placement.inverse() * nalgebra::Point3::from(world_target);
+    let problem = Problem::new().with_target(0, in_frame0.coords.into());
+    let solution = solve(&model, &problem, &SolveOptions::default()).unwrap();
+    assert_eq!(solution.status.as_str(), "converged");
+    // The miss the solve reports, as the scene should show it.
+    let reported_miss = placement.rotation * (solution.effectors[0].reached - in_frame0.coords);
+    let postures = vec![solution.q];
+    let out = scene
+        .with_human(&HumanExport {
+            placement,
+            ..HumanExport::new(&model, &postures)
+        })
+        .unwrap();
+    let worlds = node_worlds(&gltf::Gltf::from_slice(&out).unwrap().document);
+    let hand = worlds["right_hand_end"]
+        .fixed_view::<3, 1>(0, 3)
+        .into_owned();
+    let target = worlds["target_right_hand"]
+        .fixed_view::<3, 1>(0, 3)
+        .into_owned();
+    let disagreement = (hand - target - reported_miss).norm();
+    assert!(
+        disagreement < 2e-6,
+        "the hand is {disagreement} m from where the solve put it beside the scene's target"
+    );
+}
