@@ -101,12 +101,28 @@ pub fn check_exportable(model: &Model) -> CliResult<()> {
     reachpose_export::check_names(model).map_err(export_failed)
 }
 
-/// Whether two paths name one file (an existing one, or lexically the same).
+/// Whether two paths name one file, existing or not: `t/../t/x` is `t/x`, and so is a
+/// path through a link to `t` (`std::path::absolute` resolves neither, and two outputs
+/// on one new file were written one over the other).
 pub fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
+    match (resolved(a), resolved(b)) {
+        (Some(a), Some(b)) => a == b,
         _ => std::path::absolute(a).ok() == std::path::absolute(b).ok(),
     }
+}
+
+/// `path` canonicalised, or, for a file that does not exist yet, its folder canonicalised
+/// with its file name joined on; None when neither exists.
+fn resolved(path: &Path) -> Option<PathBuf> {
+    if let Ok(existing) = path.canonicalize() {
+        return Some(existing);
+    }
+    let name = path.file_name()?;
+    let folder = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    Some(folder.canonicalize().ok()?.join(name))
 }
 
 /// The targets of each problem, as the exporters mark them.

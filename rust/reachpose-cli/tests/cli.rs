@@ -1346,3 +1346,33 @@ fn a_seat_transform_of_huge_components_is_normalised() {
         "{message}"
     );
 }
+
+/// Two outputs on one new file through `..` or a linked folder were not seen as one
+/// (`std::path::absolute` resolves neither): `solve-batch --output t/x.out --gltf
+/// t/../t/x.out` exited 0 with the JSON Lines overwritten by the glTF.
+#[test]
+fn two_outputs_on_one_new_file_by_other_paths_are_bad_input() {
+    let folder = TempPath::new("outputs");
+    std::fs::create_dir(folder.path()).unwrap();
+    let link = TempPath::new("outputs-link");
+    std::os::unix::fs::symlink(folder.path(), link.path()).unwrap();
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    let output = folder.path().join("x.out");
+    let folder_name = folder.path().file_name().unwrap().to_str().unwrap();
+    let dotted = folder.path().join("..").join(folder_name).join("x.out");
+    let linked = link.path().join("x.out");
+    for other in [&dotted, &linked] {
+        let message = rejected(&[
+            "solve-batch",
+            "--input",
+            input.arg(),
+            "--output",
+            output.to_str().unwrap(),
+            "--gltf",
+            other.to_str().unwrap(),
+        ]);
+        assert!(message.contains("is also the --output file"), "{message}");
+        assert!(!output.exists(), "nothing written");
+    }
+    std::fs::remove_dir(folder.path()).unwrap();
+}
