@@ -55,6 +55,13 @@ impl CliError {
     }
 }
 
+/// Writes `line` to stderr, ignoring a failure: with stderr gone (a closed pipe) there is
+/// no one left to tell, and `eprintln!` would panic (inside the panic hook: an abort).
+pub fn report(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
 /// `text` with its line breaks (and the blanks around them) folded into single spaces.
 pub fn single_line(text: &str) -> String {
     text.lines()

@@ -20,7 +20,7 @@ use clap::Parser;
 use clap::error::ErrorKind;
 
 use args::{Cli, Command};
-use error::{BAD_INPUT, CliResult, INTERNAL_FAILURE, single_line};
+use error::{BAD_INPUT, CliResult, INTERNAL_FAILURE, report, single_line};
 
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
@@ -44,16 +44,16 @@ fn main() -> ExitCode {
             .map(|s| s.to_string())
             .or_else(|| info.payload().downcast_ref::<String>().cloned())
             .unwrap_or_else(|| "unknown panic".to_string());
-        eprintln!(
+        report(&format!(
             "error: internal failure (a bug in reachpose): {}{location}",
             single_line(&payload)
-        );
+        ));
     }));
     match panic::catch_unwind(AssertUnwindSafe(|| run(&cli))) {
         Ok(Ok(())) => ExitCode::SUCCESS,
         Ok(Err(error @ error::CliError::OutputClosed)) => ExitCode::from(error.exit_code()),
         Ok(Err(error)) => {
-            eprintln!("{}", error.one_line());
+            report(&error.one_line());
             ExitCode::from(error.exit_code())
         }
         // The hook has already printed the message.
@@ -91,6 +91,6 @@ fn clap_error(error: clap::Error) -> ExitCode {
         ErrorKind::InvalidValue | ErrorKind::ValueValidation => "",
         _ => " (see --help)",
     };
-    eprintln!("{}{hint}", single_line(first));
+    report(&format!("{}{hint}", single_line(first)));
     ExitCode::from(BAD_INPUT)
 }

@@ -1376,3 +1376,53 @@ fn two_outputs_on_one_new_file_by_other_paths_are_bad_input() {
     }
     std::fs::remove_dir(folder.path()).unwrap();
 }
+
+/// `reachpose args` with stderr or stdout a socket whose reader is gone, as a closed
+/// pipe is: writes fail with EPIPE.
+fn with_closed(args: &[&str], stderr_closed: bool) -> Output {
+    use std::os::unix::net::UnixStream;
+    use std::process::Stdio;
+    let (ours, theirs) = UnixStream::pair().unwrap();
+    drop(ours);
+    let closed = Stdio::from(std::os::fd::OwnedFd::from(theirs));
+    let mut command = Command::new(env!("CARGO_BIN_EXE_reachpose"));
+    command.args(args);
+    if stderr_closed {
+        command.stdout(Stdio::null()).stderr(closed);
+    } else {
+        command.stdout(closed).stderr(Stdio::piped());
+    }
+    command.output().unwrap()
+}
+
+/// With stderr a closed pipe, `eprintln!` panicked on EPIPE and the panic hook's own
+/// `eprintln!` panicked again: SIGABRT. The exit code is the one the run earned; with
+/// stdout closed the run ends quietly (exit 1: not every answer was delivered).
+#[test]
+fn a_closed_stderr_or_stdout_ends_the_run_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    let output = TempPath::new("out.jsonl");
+    for (args, code) in [
+        (vec!["solve"], 2),
+        (vec!["solve", "--bogus"], 2),
+        (
+            vec![
+                "solve-batch",
+                "--input",
+                input.arg(),
+                "--output",
+                output.arg(),
+            ],
+            0,
+        ),
+    ] {
+        let status = with_closed(&args, true).status;
+        assert_eq!(status.signal(), None, "{args:?}: killed by a signal");
+        assert_eq!(status.code(), Some(code), "{args:?}");
+    }
+    let result = with_closed(&["solve", "--right=-0.3,0.1,0.35", "--json"], false);
+    assert_eq!(result.status.signal(), None);
+    assert_eq!(result.status.code(), Some(1));
+    assert_eq!(stderr(&result), "", "quiet");
+}

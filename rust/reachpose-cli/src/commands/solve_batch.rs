@@ -86,7 +86,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
             ..HumanExport::new(&model, &postures)
         })?;
     }
-    eprintln!("{}", stats.summary());
+    crate::error::report(&stats.summary());
     Ok(())
 }
 
