@@ -502,25 +502,18 @@ fn add_animation(
             extras: None,
         });
     };
+    let local_rotations = skeleton.local_rotations();
     for (j, joint) in skeleton.joints.iter().enumerate() {
         if joint.parent.is_none() {
             continue; // the root stays where it is placed
         }
         let mut translations = Vec::with_capacity(3 * count);
         let mut rotations = Vec::with_capacity(4 * count);
-        let mut previous: Option<[f32; 4]> = None;
-        for local in &skeleton.local {
-            let (t, mut r) = translation_rotation(&local[j]);
-            // Keep consecutive quaternions in one hemisphere so interpolation takes the
-            // short way.
-            if let Some(p) = previous {
-                if p.iter().zip(&r).map(|(a, b)| a * b).sum::<f32>() < 0.0 {
-                    r = r.map(|v| -v);
-                }
-            }
-            previous = Some(r);
-            translations.extend(t);
-            rotations.extend(r);
+        for (local, local_rotation) in skeleton.local.iter().zip(&local_rotations) {
+            let t = local[j].translation.vector;
+            let r = local_rotation[j];
+            translations.extend([t.x, t.y, t.z].map(|v| v as f32));
+            rotations.extend([r.i, r.j, r.k, r.w].map(|v| v as f32));
         }
         push_channel(
             builder,

@@ -93,6 +93,28 @@ impl Skeleton {
         }
     }
 
+    /// Per posture, per joint: the local rotation, each in the hemisphere of the same
+    /// joint's in the posture before, so that interpolation between postures takes the
+    /// short way (glTF's slerp as much as Blender's curve per component of USD's).
+    pub fn local_rotations(&self) -> Vec<Vec<UnitQuaternion<f64>>> {
+        let mut rotations: Vec<Vec<UnitQuaternion<f64>>> = Vec::with_capacity(self.local.len());
+        for local in &self.local {
+            let mut row: Vec<UnitQuaternion<f64>> = local
+                .iter()
+                .map(|t| UnitQuaternion::from_rotation_matrix(&t.rotation))
+                .collect();
+            if let Some(previous) = rotations.last() {
+                for (q, p) in row.iter_mut().zip(previous) {
+                    if q.coords.dot(&p.coords) < 0.0 {
+                        *q = UnitQuaternion::new_unchecked(-q.into_inner());
+                    }
+                }
+            }
+            rotations.push(row);
+        }
+        rotations
+    }
+
     /// Index of the joint a body-mesh vertex is bound to (`None` = frame 0 = the root).
     pub fn vertex_joint(frame: Option<usize>) -> usize {
         frame.map(Skeleton::frame_joint).unwrap_or(0)

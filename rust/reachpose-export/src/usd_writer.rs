@@ -6,7 +6,7 @@
 //! SkelAnimation (one time sample per posture, 24 per second) and the body mesh bound with
 //! SkelBindingAPI. USD matrices use row vectors: a transform is written transposed.
 
-use nalgebra::{IsometryMatrix3, UnitQuaternion};
+use nalgebra::IsometryMatrix3;
 use reachpose::body::body_mesh;
 
 use crate::skeleton::Skeleton;
@@ -93,11 +93,15 @@ fn animation_prim(skeleton: &Skeleton, joints: &str) -> String {
             .collect()
     };
     let translations = rows(&|m| tuple(m.translation.vector.as_slice()));
-    let rotations = rows(&|m| {
-        let q = UnitQuaternion::from_rotation_matrix(&m.rotation);
-        // USD writes quaternions real part first.
-        tuple(&[q.w, q.i, q.j, q.k])
-    });
+    let rotations: Vec<String> = skeleton
+        .local_rotations()
+        .iter()
+        .map(|row| {
+            // USD writes quaternions real part first.
+            let cells: Vec<String> = row.iter().map(|q| tuple(&[q.w, q.i, q.j, q.k])).collect();
+            format!("[{}]", cells.join(", "))
+        })
+        .collect();
     let scales = vec!["(1, 1, 1)"; skeleton.joints.len()].join(", ");
     format!(
         "        def SkelAnimation \"Postures\"\n        {{\n            uniform token[] joints = {joints}\n{}{}            \

@@ -850,3 +850,57 @@ fn a_nearly_orthonormal_seat_places_hands_on_the_scenes_targets() {
         "the hand is {disagreement} m from where the solve put it beside the scene's target"
     );
 }
+
+/// Per time sample, the quaternions of attribute `declaration`'s samples in a .usda text
+/// (each (w, x, y, z)).
+fn usd_quaternion_samples(usda: &str, declaration: &str) -> Vec<Vec<[f64; 4]>> {
+    let header = format!("{declaration}.timeSamples = {{");
+    let start = usda.find(&header).expect("the attribute has time samples") + header.len();
+    usda[start..]
+        .lines()
+        .skip(1)
+        .take_while(|line| line.trim() != "}")
+        .map(|line| {
+            let values = line.split_once(": ").unwrap().1;
+            let numbers: Vec<f64> = values
+                .split(|c: char| "()[], ".contains(c))
+                .filter(|t| !t.is_empty())
+                .map(|t| t.parse().unwrap())
+                .collect();
+            numbers
+                .chunks(4)
+                .map(|q| [q[0], q[1], q[2], q[3]])
+                .collect()
+        })
+        .collect()
+}
+
+/// USD rotations flipped hemisphere between samples where glTF's did not (Blender makes
+/// a curve per component, so a flip turned the joint the long way round between two
+/// rows): both writers take the rotations, kept continuous, from the skeleton.
+#[test]
+fn usd_rotations_stay_in_one_hemisphere_between_samples() {
+    let model = Model::default_model();
+    // Every DOF swept from its lower to its upper limit.
+    let mut postures = Vec::new();
+    for (d, dof) in model.dofs().iter().enumerate() {
+        for step in 0..=12 {
+            let mut q = model.neutral();
+            q[d] = dof.lower + (dof.upper - dof.lower) * step as f64 / 12.0;
+            postures.push(q);
+        }
+    }
+    let text = usd(&HumanExport::new(&model, &postures)).unwrap();
+    let samples = usd_quaternion_samples(&text, "quatf[] rotations");
+    assert_eq!(samples.len(), postures.len());
+    for k in 1..samples.len() {
+        for (j, (q, p)) in samples[k].iter().zip(&samples[k - 1]).enumerate() {
+            let dot: f64 = q.iter().zip(p).map(|(a, b)| a * b).sum();
+            assert!(
+                dot >= 0.0,
+                "joint {j} flips between samples {} and {k}",
+                k - 1
+            );
+        }
+    }
+}
