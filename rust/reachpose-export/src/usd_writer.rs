@@ -127,15 +127,28 @@ fn body_prim(export: &HumanExport) -> String {
         .iter()
         .map(|f| Skeleton::vertex_joint(*f).to_string())
         .collect();
+    // The bind pose's bounds: without an authored extent a viewer computes none (or
+    // frames the wrong box).
+    let mut lower = [f64::INFINITY; 3];
+    let mut upper = [f64::NEG_INFINITY; 3];
+    for p in &body.positions {
+        for c in 0..3 {
+            lower[c] = lower[c].min(p[c]);
+            upper[c] = upper[c].max(p[c]);
+        }
+    }
     format!(
         "    def Mesh \"Body\" (\n        prepend apiSchemas = [\"SkelBindingAPI\"]\n    )\n    {{\n        \
-         uniform token subdivisionScheme = \"none\"\n        point3f[] points = [{}]\n        \
+         uniform token subdivisionScheme = \"none\"\n        float3[] extent = [{}, {}]\n        \
+         point3f[] points = [{}]\n        \
          normal3f[] normals = [{}] (\n            interpolation = \"vertex\"\n        )\n        \
          int[] faceVertexCounts = [{}]\n        int[] faceVertexIndices = [{}]\n        \
          color3f[] primvars:displayColor = [{}]\n        \
          int[] primvars:skel:jointIndices = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
          float[] primvars:skel:jointWeights = [{}] (\n            elementSize = 1\n            interpolation = \"vertex\"\n        )\n        \
          matrix4d primvars:skel:geomBindTransform = {}\n        rel skel:skeleton = </{ROOT_PRIM}/Skeleton>\n    }}\n\n",
+        tuple(&lower),
+        tuple(&upper),
         points.join(", "),
         normals.join(", "),
         vec!["3"; body.triangles.len()].join(", "),
@@ -171,10 +184,14 @@ fn marker_prim(export: &HumanExport, skeleton: &Skeleton, e: usize) -> String {
     };
     format!(
         "    def Sphere \"{}\"\n    {{\n        double radius = {}\n        \
+         float3[] extent = [{}, {}]\n        \
          color3f[] primvars:displayColor = [{}]\n{}{}        \
          uniform token[] xformOpOrder = [\"xformOp:translate\"]\n    }}\n\n",
         crate::marker_name(&export.model.effectors()[e].name),
         crate::MARKER_RADIUS,
+        // The schema's fallback extent is that of its fallback radius, 1 m.
+        tuple(&[-crate::MARKER_RADIUS; 3]),
+        tuple(&[crate::MARKER_RADIUS; 3]),
         tuple(&crate::MARKER_COLOR),
         held("double3 xformOp:translate", &positions, "        "),
         visibility,

@@ -904,3 +904,52 @@ fn usd_rotations_stay_in_one_hemisphere_between_samples() {
         }
     }
 }
+
+/// The numbers of attribute `attribute`'s line in the prim that `prim` (its `def` line)
+/// opens, in a .usda text.
+fn usd_numbers(usda: &str, prim: &str, attribute: &str) -> Vec<f64> {
+    let start = usda.find(prim).expect("the prim is there");
+    let line = usda[start..]
+        .lines()
+        .take_while(|line| !line.starts_with("    }"))
+        .find(|line| line.trim_start().starts_with(attribute))
+        .unwrap_or_else(|| panic!("{prim} has no {attribute}"));
+    line.split_once(" = ")
+        .unwrap()
+        .1
+        .split(|c: char| "()[], ".contains(c))
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse().unwrap())
+        .collect()
+}
+
+/// The marker spheres had no extent (the schema's fallback is that of a 1 m sphere,
+/// where theirs are 15 mm) and the body mesh none: a viewer framed or culled by wrong
+/// boxes. Both are authored: ±radius, and the bind pose's bounds.
+#[test]
+fn usd_spheres_and_body_have_their_extent() {
+    let model = Model::default_model();
+    let (postures, targets) = paper_postures(&model);
+    let text = usd(&HumanExport {
+        targets: &targets,
+        ..HumanExport::new(&model, &postures)
+    })
+    .unwrap();
+    let r = 0.015;
+    for marker in ["target_right_hand", "target_left_hand"] {
+        let extent = usd_numbers(
+            &text,
+            &format!("def Sphere \"{marker}\""),
+            "float3[] extent",
+        );
+        assert_eq!(extent, [-r, -r, -r, r, r, r], "{marker}");
+    }
+    let extent = usd_numbers(&text, "def Mesh \"Body\"", "float3[] extent");
+    let points = usd_numbers(&text, "def Mesh \"Body\"", "point3f[] points");
+    for c in 0..3 {
+        let values = points.iter().skip(c).step_by(3);
+        let lower = values.clone().fold(f64::INFINITY, |m, &v| m.min(v));
+        let upper = values.fold(f64::NEG_INFINITY, |m, &v| m.max(v));
+        assert_eq!([extent[c], extent[3 + c]], [lower, upper], "axis {c}");
+    }
+}
