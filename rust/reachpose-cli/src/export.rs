@@ -172,9 +172,10 @@ pub fn provenance<'a>(
 
 pub fn export_failed(error: reachpose_export::ExportError) -> CliError {
     match error {
-        // The model's names: the user's input.
+        // The model's names and size: the user's input.
         reachpose_export::ExportError::NameClash { .. }
-        | reachpose_export::ExportError::SceneNameClash { .. } => {
+        | reachpose_export::ExportError::SceneNameClash { .. }
+        | reachpose_export::ExportError::TooManyJoints { .. } => {
             CliError::bad_input(format!("cannot export: {error}"))
         }
         _ => CliError::internal(format!("cannot export: {error}")),

@@ -174,6 +174,7 @@ impl Builder {
         if let Some(joints) = skin_joints {
             let bytes: Vec<u8> = joints
                 .iter()
+                // Fits: check_names refuses models of more joints.
                 .flat_map(|&j| [j as u16, 0, 0, 0])
                 .flat_map(|v| v.to_le_bytes())
                 .collect();

@@ -70,6 +70,11 @@ pub enum ExportError {
          below 1e-6"
     )]
     NoRotation { node: String, rotation: [f32; 4] },
+    #[error(
+        "the model would export {joints} joints; glTF's JOINTS_0 holds joint indices up to \
+         65,535"
+    )]
+    TooManyJoints { joints: usize },
     #[error("internal export error: {0}")]
     Internal(String),
 }
@@ -183,8 +188,15 @@ pub(crate) fn body_node_name(model: &Model) -> String {
 /// an end point (a frame `tool_end` beside the end point of effector `tool`) cannot be.
 /// The export's other nodes (the root, the body, the target markers) take free names
 /// where a frame has theirs.
+/// So is a model of more joints than glTF's 16-bit JOINTS_0 indices can name (they
+/// wrapped past 65,535 without a word).
 pub fn check_names(model: &Model) -> Result<(), ExportError> {
     let names = joint_names(model);
+    // The root joint beside the frames' and end points'.
+    let joints = names.len() + 1;
+    if joints > usize::from(u16::MAX) + 1 {
+        return Err(ExportError::TooManyJoints { joints });
+    }
     let mut seen: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
     for (name, what) in &names {
         if let Some(first) = seen.insert(name, what) {

@@ -953,3 +953,32 @@ fn usd_spheres_and_body_have_their_extent() {
         assert_eq!([extent[c], extent[3 + c]], [lower, upper], "axis {c}");
     }
 }
+
+/// glTF's JOINTS_0 indices are 16-bit: a model of more joints had its indices wrapped
+/// past 65,535 (skinning vertices to the wrong joints without a word). It is refused.
+#[test]
+fn a_model_of_more_joints_than_joints_0_holds_is_refused() {
+    let mut document: serde_json::Value =
+        serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    let end_points = document["end_effectors"].as_array().unwrap().len();
+    let frames = document["frames"].as_array_mut().unwrap();
+    let parent = frames[0]["name"].clone();
+    // Joints: the root, one per frame, one per end point; 65,536 fit, one more is made.
+    let extra = 65_536 - end_points - frames.len();
+    for k in 0..extra {
+        frames.push(serde_json::json!({
+            "name": format!("extra_{k}"), "parent": parent,
+            "fixed": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+            "theta": 0.0, "d": 0.0, "a": 0.0, "alpha": 0.0, "dof": null
+        }));
+    }
+    let model = Model::from_json(&document.to_string()).unwrap();
+    let postures = vec![model.neutral()];
+    let Err(err) = glb(&HumanExport::new(&model, &postures)) else {
+        panic!("exported");
+    };
+    assert!(
+        err.to_string().contains("would export 65537 joints"),
+        "{err}"
+    );
+}
