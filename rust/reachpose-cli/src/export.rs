@@ -1,6 +1,7 @@
 //! `--gltf`, `--usd`, `paper --out` and `pose-scene`: files written by the engine through
 //! `reachpose-export`. No existing file is replaced unless `--force` says so; every file
-//! is written through `output_file`, so a failure leaves nothing half-written.
+//! is written through `output_file::Outputs`, so a failure leaves nothing half-written
+//! and no file of a run beside another's.
 
 use std::path::{Path, PathBuf};
 
@@ -10,7 +11,7 @@ use reachpose::{Model, Problem, Solution, SolverKind};
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
 use crate::error::{CliError, CliResult};
-use crate::output_file::{check_writable, write_replacing};
+use crate::output_file::{Outputs, check_writable};
 
 #[derive(Debug, Args)]
 pub struct ExportArgs {
@@ -73,15 +74,15 @@ impl ExportArgs {
         Ok(())
     }
 
-    /// Writes `export` to the files `--gltf` and `--usd` name, if any.
-    pub fn write(&self, export: &HumanExport) -> CliResult<()> {
+    /// Adds `export`, as the files `--gltf` and `--usd` name (if any), to `outputs`.
+    pub fn add_to(&self, outputs: &mut Outputs, export: &HumanExport) -> CliResult<()> {
         if let Some(path) = &self.gltf {
             let bytes = reachpose_export::glb(export).map_err(export_failed)?;
-            write_replacing("--gltf", path, &bytes)?;
+            outputs.add("--gltf", path, &bytes)?;
         }
         if let Some(path) = &self.usd {
             let text = reachpose_export::usd(export).map_err(export_failed)?;
-            write_replacing("--usd", path, text.as_bytes())?;
+            outputs.add("--usd", path, text.as_bytes())?;
         }
         Ok(())
     }

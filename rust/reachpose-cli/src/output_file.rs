@@ -69,15 +69,24 @@ impl ReplacingFile {
         })
     }
 
+    /// Flushes the file to disk, the target still untouched: a failed write shows here.
+    pub fn complete(&mut self) -> CliResult<()> {
+        let target = self.target.display();
+        let failed = |e: std::io::Error| CliError::internal(format!("cannot write {target}: {e}"));
+        self.writer.flush().map_err(failed)?;
+        if self.temp_path.is_some() {
+            self.writer.get_ref().sync_all().map_err(failed)?;
+        }
+        Ok(())
+    }
+
     /// Flushes the file to disk and renames it over the target.
     pub fn persist(mut self) -> CliResult<()> {
-        let failed = |e: std::io::Error| {
-            CliError::internal(format!("cannot write {}: {e}", self.target.display()))
-        };
-        self.writer.flush().map_err(failed)?;
+        self.complete()?;
         if let Some(temp_path) = &self.temp_path {
-            self.writer.get_ref().sync_all().map_err(failed)?;
-            std::fs::rename(temp_path, &self.target).map_err(failed)?;
+            std::fs::rename(temp_path, &self.target).map_err(|e| {
+                CliError::internal(format!("cannot write {}: {e}", self.target.display()))
+            })?;
         }
         self.persisted = true;
         Ok(())
@@ -90,6 +99,36 @@ impl Drop for ReplacingFile {
             // Best effort: the run has already failed and says why.
             let _ = std::fs::remove_file(temp_path);
         }
+    }
+}
+
+/// The output files of one run: each written completely to its temporary file as it
+/// comes, all renamed over their targets together at the end, so that a run failing
+/// partway (a full disk, an export that cannot be built) leaves no target replaced,
+/// rather than some files from this run beside others from the run before.
+#[derive(Default)]
+pub struct Outputs {
+    files: Vec<ReplacingFile>,
+}
+
+impl Outputs {
+    /// Writes `bytes` as the whole of `path`'s temporary file.
+    pub fn add(&mut self, flag: &str, path: &Path, bytes: &[u8]) -> CliResult<()> {
+        let mut file = ReplacingFile::create(flag, path)?;
+        file.write_all(bytes)?;
+        self.add_file(file)
+    }
+
+    /// Adds a file written already.
+    pub fn add_file(&mut self, mut file: ReplacingFile) -> CliResult<()> {
+        file.complete()?;
+        self.files.push(file);
+        Ok(())
+    }
+
+    /// Renames every file over its target.
+    pub fn persist(self) -> CliResult<()> {
+        self.files.into_iter().try_for_each(ReplacingFile::persist)
     }
 }
 

@@ -1426,3 +1426,58 @@ fn a_closed_stderr_or_stdout_ends_the_run_quietly() {
     assert_eq!(result.status.code(), Some(1));
     assert_eq!(stderr(&result), "", "quiet");
 }
+
+/// A command of several outputs wrote and renamed them one by one: one failing partway
+/// (here the disk full, /dev/full) left files of this run beside those of the last.
+/// Every file is written first and all are renamed at the end: nothing is replaced.
+#[test]
+fn a_run_failing_partway_replaces_none_of_its_outputs() {
+    let glb = TempPath::new("partway.glb");
+    let output = reachpose(&[
+        "solve",
+        "--right=-0.3,0.1,0.35",
+        "--gltf",
+        glb.arg(),
+        "--usd",
+        "/dev/full",
+        "--force",
+    ]);
+    assert_eq!(output.status.code(), Some(1), "{}", stderr(&output));
+    assert!(stderr(&output).contains("/dev/full"), "{}", stderr(&output));
+    assert!(
+        !glb.path().exists(),
+        "the --gltf file of a failed run was written"
+    );
+
+    let input = TempPath::with_contents("rows.csv", BATCH_CSV);
+    let lines = TempPath::with_contents("partway.jsonl", "kept\n");
+    let output = reachpose(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        lines.arg(),
+        "--gltf",
+        glb.arg(),
+        "--usd",
+        "/dev/full",
+        "--force",
+    ]);
+    assert_eq!(output.status.code(), Some(1), "{}", stderr(&output));
+    assert_eq!(std::fs::read_to_string(lines.path()).unwrap(), "kept\n");
+    assert!(!glb.path().exists());
+
+    // paper --out: the last of its twelve files cannot be written.
+    let folder = TempPath::new("paper-partway");
+    std::fs::create_dir(folder.path()).unwrap();
+    std::os::unix::fs::symlink("/dev/full", folder.path().join("set3_single.usda")).unwrap();
+    let output = reachpose(&["paper", "--out", folder.arg(), "--force", "--starts", "1"]);
+    assert_eq!(output.status.code(), Some(1), "{}", stderr(&output));
+    let written: Vec<_> = std::fs::read_dir(folder.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(written, ["set3_single.usda"], "only the link is there");
+    std::fs::remove_file(folder.path().join("set3_single.usda")).unwrap();
+    std::fs::remove_dir(folder.path()).unwrap();
+}

@@ -16,7 +16,7 @@ use crate::error::{CliError, CliResult};
 use crate::export::{check_exportable, export_failed, provenance};
 use crate::model_source::load_model;
 use crate::output::{Table, format_point, print_stdout};
-use crate::output_file::{check_writable, write_replacing};
+use crate::output_file::{Outputs, check_writable};
 
 struct Experiment {
     set: TargetSet,
@@ -241,6 +241,7 @@ fn write_files(
     force: bool,
 ) -> CliResult<()> {
     let mut paths = output_paths(directory).into_iter();
+    let mut outputs = Outputs::default();
     for experiment in experiments {
         for solution in [&experiment.dual, &experiment.single] {
             let postures = [solution.q.clone()];
@@ -261,9 +262,9 @@ fn write_files(
             for bytes in [glb, usda.into_bytes()] {
                 let path = paths.next().expect("one path per file");
                 check_writable("--out", &path, force)?;
-                write_replacing("--out", &path, &bytes)?;
+                outputs.add("--out", &path, &bytes)?;
             }
         }
     }
-    Ok(())
+    outputs.persist()
 }

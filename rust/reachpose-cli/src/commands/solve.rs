@@ -9,6 +9,7 @@ use crate::error::{CliError, CliResult};
 use crate::export::{marked_targets, provenance};
 use crate::model_source::load_model;
 use crate::output::print_solution;
+use crate::output_file::Outputs;
 
 pub fn run(args: &SolveArgs) -> CliResult<()> {
     let model = load_model(&args.model.source)?;
@@ -20,12 +21,17 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let postures = [solution.q.clone()];
     let targets = marked_targets([&problem]);
-    args.export.write(&HumanExport {
-        targets: &targets,
-        body_posture: args.export.legs.into(),
-        provenance: provenance(&model, options.solver, [&solution]),
-        ..HumanExport::new(&model, &postures)
-    })?;
+    let mut outputs = Outputs::default();
+    args.export.add_to(
+        &mut outputs,
+        &HumanExport {
+            targets: &targets,
+            body_posture: args.export.legs.into(),
+            provenance: provenance(&model, options.solver, [&solution]),
+            ..HumanExport::new(&model, &postures)
+        },
+    )?;
+    outputs.persist()?;
     print_solution(&model, options.solver, &solution, args.json)
 }
 

@@ -20,7 +20,7 @@ use crate::error::{CliError, CliResult};
 use crate::export::{marked_targets, provenance, same_file};
 use crate::model_source::load_model;
 use crate::output::SolutionDocument;
-use crate::output_file::ReplacingFile;
+use crate::output_file::{Outputs, ReplacingFile};
 
 /// Rows solved between writes: bounds the memory held for answers on a large input
 /// while giving every thread plenty of rows to balance.
@@ -74,18 +74,24 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
             }
         }
     }
-    sink.finish()?;
+    // The JSON Lines and the exports are replaced together, once all are written.
+    let mut outputs = Outputs::default();
+    sink.finish(&mut outputs)?;
     if exporting {
         // One keyframe per row, row k at k/24 s.
         let postures: Vec<Vec<f64>> = exported.iter().map(|s| s.q.clone()).collect();
         let targets = marked_targets(&problems);
-        args.export.write(&HumanExport {
-            targets: &targets,
-            body_posture: args.export.legs.into(),
-            provenance: provenance(&model, options.solver, &exported),
-            ..HumanExport::new(&model, &postures)
-        })?;
+        args.export.add_to(
+            &mut outputs,
+            &HumanExport {
+                targets: &targets,
+                body_posture: args.export.legs.into(),
+                provenance: provenance(&model, options.solver, &exported),
+                ..HumanExport::new(&model, &postures)
+            },
+        )?;
     }
+    outputs.persist()?;
     crate::error::report(&stats.summary());
     Ok(())
 }
@@ -269,10 +275,11 @@ impl Sink {
         }
     }
 
-    fn finish(self) -> CliResult<()> {
+    /// Flushes stdout, or adds the file to the `outputs` persisted together.
+    fn finish(self, outputs: &mut Outputs) -> CliResult<()> {
         match self {
             Sink::Stdout(mut w) => w.flush().map_err(|e| CliError::stdout_write(&e)),
-            Sink::File(f) => f.persist(),
+            Sink::File(f) => outputs.add_file(f),
         }
     }
 }
