@@ -27,6 +27,13 @@ impl ReplacingFile {
     /// Opens the temporary file for `target` (`flag` names the option in errors). Bad
     /// input if `target` is a directory or its directory cannot be written to.
     pub fn create(flag: &str, target: &Path) -> CliResult<ReplacingFile> {
+        // Through a symbolic link to the file it names: renaming over the link replaced
+        // the link with a file and left the file it named as it was.
+        let resolved = match std::fs::symlink_metadata(target) {
+            Ok(meta) if meta.file_type().is_symlink() => std::fs::canonicalize(target).ok(),
+            _ => None,
+        };
+        let target = resolved.as_deref().unwrap_or(target);
         let shown = target.display();
         if target.is_dir() {
             return Err(CliError::bad_input(format!(
@@ -53,6 +60,11 @@ impl ReplacingFile {
             .create_new(true)
             .open(&temp_path)
             .map_err(cannot_write)?;
+        // A file replaced keeps its permissions (a script made executable, a file others
+        // may read), as one written in place would.
+        if let Ok(meta) = std::fs::metadata(target) {
+            let _ = file.set_permissions(meta.permissions());
+        }
         Ok(ReplacingFile {
             target: target.to_path_buf(),
             temp_path: Some(temp_path),

@@ -1481,3 +1481,33 @@ fn a_run_failing_partway_replaces_none_of_its_outputs() {
     std::fs::remove_file(folder.path().join("set3_single.usda")).unwrap();
     std::fs::remove_dir(folder.path()).unwrap();
 }
+
+/// An output path that is a symbolic link: the rename replaced the link with a new file
+/// and left the file it named as it was. A file replaced also lost its permissions.
+#[test]
+fn an_output_through_a_symbolic_link_replaces_the_file_it_names_and_keeps_its_mode() {
+    use std::os::unix::fs::PermissionsExt;
+    let input = TempPath::with_contents("link.csv", "rx,ry,rz,lx,ly,lz\n-0.3,0.1,0.35,,,\n");
+    let real = TempPath::with_contents("real.jsonl", "previous results\n");
+    std::fs::set_permissions(real.path(), std::fs::Permissions::from_mode(0o640)).unwrap();
+    let link = TempPath::new("link.jsonl");
+    std::os::unix::fs::symlink(real.path(), link.path()).unwrap();
+    answered(&[
+        "solve-batch",
+        "--input",
+        input.arg(),
+        "--output",
+        link.arg(),
+    ]);
+    assert!(
+        std::fs::symlink_metadata(link.path())
+            .unwrap()
+            .file_type()
+            .is_symlink(),
+        "the link was replaced"
+    );
+    let written = std::fs::read_to_string(real.path()).unwrap();
+    assert!(written.contains("\"status\":\"converged\""), "{written}");
+    let mode = std::fs::metadata(real.path()).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o640);
+}
