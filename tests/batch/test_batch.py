@@ -1209,3 +1209,26 @@ def test_locked_joints_start_every_task_from_the_scenes_posture(tmp_path):
             assert np.abs(q_of(r, model) - sol.q).max() < 1e-9, (order, r["task"])
             answers.setdefault(r["task"], []).append(q_of(r, model))
     assert all(np.array_equal(a, b) for a, b in answers.values())
+
+
+def test_a_posture_off_its_targets_says_so_in_the_summary(tmp_path):
+    """A scene's own human whose forearm a Damped Track pulls after posing: the solve's
+    Outcome says the posed hand is not where the solve put it, but the record took the
+    status alone and an empty message, so summary.csv showed a plain 'converged'. Now the
+    message says it is posed off its targets (the left hand, free of it, says nothing)."""
+    script = tmp_path / "pulled.py"
+    script.write_text(
+        "import bpy\n"
+        "bpy.ops.reachpose.add_human(model='m50')\n"
+        "rig = bpy.context.view_layer.objects.active\n"
+        "pull = bpy.data.objects.new('pull', None)\n"
+        "bpy.context.scene.collection.objects.link(pull)\n"
+        "pull.location = (-2.0, 0.0, 0.0)\n"
+        "forearm = next(b for b in rig.pose.bones if b.name.startswith('forearm') and b.name.endswith('.R'))\n"
+        "forearm.constraints.new('DAMPED_TRACK').target = pull\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nright," + FRONT + "\nleft,,,,0.25,0.25,0.45\n")
+    rows = _answers(tmp_path, tasks, script, 0)
+    message = rows["right"]["message"]
+    assert "posed off its targets" in message and "bone constraints: forearm" in message, rows["right"]
+    assert rows["left"]["status"] == "converged" and rows["left"]["message"] == "", rows["left"]
