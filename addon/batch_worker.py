@@ -163,6 +163,20 @@ class Session:
         if rigs:
             # The scene's own human is posed as it is, with its own model.
             rig = rigs[0]
+            settings = rig.reachpose
+            if settings.retarget_rig is not None:
+                # Its solve would pose that armature and leave the human's own posture
+                # (what the batch records, renders and exports) as it was.
+                raise ValueError(
+                    f"the scene's reachpose human {rig.name!r} poses another rig "
+                    f"({settings.retarget_rig.name!r}, its 'Pose another rig' setting), which "
+                    f"the batch does not record, render or export: clear that setting and save "
+                    f"the scene again"
+                )
+            if settings.live:
+                # Live mode would warm-solve each task as its targets move, before the batch's
+                # own cold solve: off for the session (the scene file is not saved).
+                settings.live = False
             have = self._model_name(rig)
             wanted = self.config["model"]
             if wanted is not None and wanted != have:

@@ -1232,3 +1232,24 @@ def test_a_posture_off_its_targets_says_so_in_the_summary(tmp_path):
     message = rows["right"]["message"]
     assert "posed off its targets" in message and "bone constraints: forearm" in message, rows["right"]
     assert rows["left"]["status"] == "converged" and rows["left"]["message"] == "", rows["left"]
+
+
+def test_a_scene_human_that_poses_another_rig_is_refused(tmp_path):
+    """A scene's own human with 'Pose another rig' set: its solve poses that armature and
+    leaves the human's stored posture as it was, which the batch recorded, rendered and
+    exported as every task's answer. Now the scene is refused (exit 2, nothing written)."""
+    script = tmp_path / "retarget.py"
+    script.write_text(
+        "import bpy\n"
+        "bpy.ops.reachpose.add_human(model='m50')\n"
+        "rig = bpy.context.view_layer.objects.active\n"
+        "other = bpy.data.objects.new('other_rig', bpy.data.armatures.new('other_rig'))\n"
+        "bpy.context.scene.collection.objects.link(other)\n"
+        "rig.reachpose.retarget_rig = other\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nright," + FRONT + "\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "poses another rig" in proc.stderr and "'other_rig'" in proc.stderr, proc.stderr[-3000:]
+    assert not out.exists()
