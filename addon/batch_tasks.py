@@ -15,6 +15,7 @@ import json
 import math
 import os
 import re
+import unicodedata
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,19 @@ RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
 
 RESERVED_STEMS = {"summary", "contact_sheet"}
 """File names of the batch's own outputs, which a task's files must not take."""
+WINDOWS_DEVICES = {"con", "prn", "aux", "nul"} | {f"{p}{n}" for p in ("com", "lpt") for n in range(1, 10)}
+"""Names Windows keeps for its devices in any folder, in any case and with any extension
+(``nul.png`` is the device): a task's stem must not start with one."""
+
+
+def file_key(stem: str) -> str:
+    """What a file system that ignores case or normalises Unicode (Windows, macOS) sees of a
+    stem: two stems of one key share a file there."""
+    return unicodedata.normalize("NFC", unicodedata.normalize("NFC", stem).casefold())
+
+
+def _reserved(stem: str) -> bool:
+    return stem.lower() in RESERVED_STEMS or stem.split(".")[0].lower() in WINDOWS_DEVICES
 STATE_DIR = ".reachpose-batch"
 """The run's own files (config, logs, temporary files), inside the output folder."""
 RECORDS_DIR = "records"
@@ -89,9 +103,17 @@ def _stem(name: str) -> str:
     the whole name, so different names never share a stem (``日本`` and ``中国``, ``a b``
     and ``a_b``, two long names that start alike)."""
     stem = re.sub(r"[^\w.-]+", "_", name).strip("._-")
-    if stem == name and stem.lower() not in RESERVED_STEMS and len(stem.encode("utf-8")) <= MAX_STEM_BYTES:
+    if stem == name and not _reserved(stem) and len(stem.encode("utf-8")) <= MAX_STEM_BYTES:
         return stem
+    return _hashed_stem(name, stem)
+
+
+def _hashed_stem(name: str, stem: str | None = None) -> str:
+    """The name's safe characters, cut, and a short hash of the whole name."""
+    stem = re.sub(r"[^\w.-]+", "_", name).strip("._-") if stem is None else stem
     keep = stem.encode("utf-8")[: MAX_STEM_BYTES - 9].decode("utf-8", "ignore").rstrip("._-")
+    if keep.split(".")[0].lower() in WINDOWS_DEVICES:
+        keep = f"_{keep}"  # 'nul.x-1a2b3c4d.png' is the device still
     return f"{keep or 'task'}-{_short_hash(name)}"
 
 
@@ -179,24 +201,29 @@ def read_tasks(path: Path) -> list[Task]:
             task.error = f"line {line_no}: {len(cells)} cells for {len(header)} columns"
         elif not name:
             task.error = f"line {line_no}: no task name"
-        elif task.stem in seen_stems:
-            task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[task.stem]!r}"
+        elif file_key(task.stem) in seen_stems:
+            if seen_stems[file_key(task.stem)] != name:
+                # Another name of the same file on a file system that ignores case or
+                # normalises Unicode ('Reach' and 'reach'): the later one gets a hashed stem.
+                task.stem = _hashed_stem(name)
+            if file_key(task.stem) in seen_stems:
+                task.error = f"line {line_no}: task name {name!r} repeats (or makes the same file name as) {seen_stems[file_key(task.stem)]!r}"
         if task.error:
             task.stem = f"{task.stem}__line{line_no}"
             restemmed.append(task)
             continue
-        seen_stems[task.stem] = name
+        seen_stems[file_key(task.stem)] = name
         task.error = _parse_hands(task, line_no)
     if not tasks:
         raise TableError(f"tasks file {path} has a header but no tasks")
     # A refused row's record goes under a stem no other task has (a task may be named
     # like it: 'x', 'x', 'x__line3'), so neither run nor --resume mixes their files.
     moved = {id(t) for t in restemmed}
-    taken = {t.stem for t in tasks if id(t) not in moved}
+    taken = {file_key(t.stem) for t in tasks if id(t) not in moved}
     for task in restemmed:
-        while task.stem in taken:
+        while file_key(task.stem) in taken:
             task.stem += "_"
-        taken.add(task.stem)
+        taken.add(file_key(task.stem))
     return tasks
 
 

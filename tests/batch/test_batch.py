@@ -1253,3 +1253,23 @@ def test_a_scene_human_that_poses_another_rig_is_refused(tmp_path):
     assert proc.returncode == 2, proc.stderr[-3000:]
     assert "poses another rig" in proc.stderr and "'other_rig'" in proc.stderr, proc.stderr[-3000:]
     assert not out.exists()
+
+
+def test_names_of_one_file_on_windows_or_macos_get_files_of_their_own(tmp_path):
+    """'Reach' and 'reach' (or 'é' composed and decomposed) had stems of their own that a
+    file system ignoring case or normalising Unicode takes for one file; and 'CON', 'nul'
+    or 'com1.x' are Windows devices. Now the later of such names gets a hashed stem, and a
+    device name one too."""
+    decomposed = "e\u0301"
+    text = f"name,rx,ry,rz\nReach,0,0,0\nreach,0,0,0\n\u00e9,0,0,0\n{decomposed},0,0,0\nCON,0,0,0\nnul,0,0,0\ncom1.x,0,0,0\nLpt9,0,0,0\nREACH,0,0,0\n"
+    bt, tasks = _read(tmp_path, text)
+    assert all(t.error is None for t in tasks), [t.error for t in tasks]
+    keys = [bt.file_key(t.stem) for t in tasks]
+    assert len(set(keys)) == len(keys), [t.stem for t in tasks]
+    assert tasks[0].stem == "Reach" and tasks[1].stem.startswith("reach-")
+    assert tasks[2].stem == "\u00e9" and tasks[3].stem != decomposed
+    for task in tasks[4:8]:
+        assert task.stem.split(".")[0].split("-")[0].lower() not in {"con", "nul", "com1", "lpt9"}, task.stem
+    # A true repeat is still refused.
+    _, tasks = _read(tmp_path, "name,rx,ry,rz\nx,0,0,0\nx,0,0,0\n")
+    assert tasks[1].error and "repeats" in tasks[1].error
