@@ -275,12 +275,13 @@ def _clear(folder: Path) -> None:
             stale.unlink()
 
 
-def failed_record(task: bt.Task, reason: str) -> dict:
+def failed_record(task: bt.Task, reason: str, model: str = "") -> dict:
     return {
         "task": task.name,
         "index": task.index,
         "status": bt.FAILED,
         "message": reason,
+        "model": model,
         "fingerprint": task.fingerprint,
         "row": task.row,
         "files": {},
@@ -455,7 +456,10 @@ class Dispatch:
                 self.fail_queue("not attempted: the worker processes keep dying")
 
     def fail(self, task: bt.Task, reason: str) -> None:
-        record = failed_record(task, reason)
+        # The scene's human's model, as the workers' records name it (every worker poses
+        # the same one); before any record, the --model asked for.
+        model = next((r["model"] for r in self.records.values() if r.get("model")), None)
+        record = failed_record(task, reason, model or task.fingerprint.get("model") or "")
         self.records[task.index] = record
         self.bar.update(1)
         try:

@@ -336,11 +336,12 @@ def load_record(out: Path, task: Task) -> dict | None:
 
 
 def is_complete(record: dict | None, out: Path, fingerprint: dict) -> bool:
-    """A finished task: answered (or an honest not_converged), same inputs and settings,
-    and every output file it lists present."""
+    """A finished task: answered (converged or unreachable; a not_converged or failed one
+    is tried again, it may be answered after a fix), same inputs and settings, and every
+    output file it lists present."""
     if (
         record is None
-        or record.get("status") == FAILED
+        or record.get("status") not in ANSWERED
         or record.get("fingerprint") != fingerprint
     ):
         return False

@@ -246,11 +246,13 @@ class Session:
         bpy, scene = self.bpy, self.scene
         self.fit_camera = None
         if name:
-            obj = bpy.data.objects.get(name)
+            # The rendered scene's own (another scene of a .blend may have one of that name).
+            obj = scene.objects.get(name)
             if obj is None or obj.type != "CAMERA":
-                cameras = sorted(o.name for o in bpy.data.objects if o.type == "CAMERA")
+                cameras = sorted(o.name for o in scene.objects if o.type == "CAMERA")
                 raise ValueError(
-                    f"--camera {name!r}: no camera object of that name (cameras: {cameras or 'none'})"
+                    f"--camera {name!r}: no camera object of that name in scene "
+                    f"{scene.name!r} (its cameras: {cameras or 'none'})"
                 )
             scene.camera = obj
             return
@@ -266,6 +268,7 @@ class Session:
         data.lens = view["lens"]
         # Blender's camera defaults (0.1 to 1000 units), in metres.
         data.clip_start, data.clip_end = 0.1 * self.per_metre, 1000.0 * self.per_metre
+        self.base_clip_end = data.clip_end
         camera = bpy.data.objects.new("reachpose_batch.camera", data)
         scene.collection.objects.link(camera)
         camera.location = eye
@@ -314,7 +317,8 @@ class Session:
         from mathutils import Vector
 
         camera.location = Vector(location)
-        camera.data.clip_end = max(camera.data.clip_end, distance * 4)
+        # From this task alone (not grown by the tasks this worker ran before it).
+        camera.data.clip_end = max(self.base_clip_end, distance * 4)
         self.bpy.context.view_layer.update()
 
     def _render_settings(self) -> None:

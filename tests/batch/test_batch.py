@@ -1273,3 +1273,30 @@ def test_names_of_one_file_on_windows_or_macos_get_files_of_their_own(tmp_path):
     # A true repeat is still refused.
     _, tasks = _read(tmp_path, "name,rx,ry,rz\nx,0,0,0\nx,0,0,0\n")
     assert tasks[1].error and "repeats" in tasks[1].error
+
+
+def test_resume_tries_a_not_converged_task_again(tmp_path):
+    """is_complete took a not_converged record for finished, so --resume never retried it
+    while the run counted it a failure: every resumed run exited 1 for good."""
+    bt, _ = _read(tmp_path, "name,rx,ry,rz\nx,0,0,0\n")
+    for status, done in (("converged", True), ("unreachable", True), ("not_converged", False), ("failed", False)):
+        record = {"status": status, "fingerprint": {"a": 1}, "files": {}}
+        assert bt.is_complete(record, tmp_path, {"a": 1}) is done, status
+
+
+def test_camera_of_another_scene_is_refused(tmp_path):
+    """--camera looked in every scene of the file: a camera of another scene was accepted
+    (and rendered from); now only the rendered scene's own cameras count."""
+    script = tmp_path / "two_scenes.py"
+    script.write_text(
+        "import bpy\n"
+        "other = bpy.data.scenes.new('other')\n"
+        "cam = bpy.data.objects.new('elsewhere', bpy.data.cameras.new('elsewhere'))\n"
+        "other.collection.objects.link(cam)\n"
+    )
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\nright," + FRONT + "\n")
+    out = tmp_path / "out"
+    proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(script), "--camera", "elsewhere",
+                 "--out", str(out), "--resolution", "32x24")
+    assert proc.returncode == 2 and "'elsewhere'" in proc.stderr and "no camera object" in proc.stderr, proc.stderr[-3000:]
+    assert not out.exists()
