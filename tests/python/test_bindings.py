@@ -952,3 +952,45 @@ def test_numpy_bools_and_overlarge_ints_are_named(model: reachpose.Model) -> Non
         model.solve(right=RIGHT_M, tolerance=10**400)
     with pytest.raises(ValueError, match=r"locked: dof index 10+ is out of range \(the model has 30 dofs\)"):
         model.solve(right=RIGHT_M, locked=[10**30])
+
+
+def test_solve_batch_stops_at_ctrl_c_and_checks_every_row_first(model: reachpose.Model) -> None:
+    """One call solved the whole batch with the GIL released: Ctrl-C raised
+    KeyboardInterrupt only once every row was solved (after the call, on the next line).
+    A bad row was found only after the rows before it were solved, and raised as a plain
+    ReachposeError where Model.solve raises SolveError."""
+    import signal
+    import traceback
+
+    rng = np.random.default_rng(7)
+    rows = np.array(RIGHT_M) + rng.uniform(-0.05, 0.05, size=(20_000, 3))
+    sender = threading.Timer(0.2, lambda: signal.raise_signal(signal.SIGINT))
+    sender.start()
+    try:
+        result = reachpose.solve_batch(model, right=rows, threads=1)  # the line interrupted
+        lines = len(result["q"])
+    except KeyboardInterrupt as interrupt:
+        here = sys._getframe().f_code.co_name
+        frames = [f for f in traceback.extract_tb(interrupt.__traceback__) if f.name == here]
+        assert frames and "the line interrupted" in (frames[-1].line or ""), frames
+    else:
+        pytest.fail(f"no KeyboardInterrupt ({lines} rows)")
+    finally:
+        sender.cancel()
+    with pytest.raises(reachpose.SolveError, match=r"^row 3: target for \"right_hand\": y = 1e300 m"):
+        reachpose.solve_batch(model, right=np.array([RIGHT_M] * 3 + [(0.3, 1e300, 0.3)]))
+
+
+def test_a_solution_cannot_be_changed_through_its_pickled_fields(paper_solution: reachpose.Solution) -> None:
+    """__reduce__ handed out the solution's own dicts: changing them changed the solution."""
+    before = paper_solution.errors
+    fields = paper_solution.__reduce__()[1]
+    fields[3]["right_hand"] = 123.0
+    fields[4]["bogus"] = 1.0
+    assert paper_solution.errors == before
+    assert "bogus" not in paper_solution.reached
+    # And the dict a restore is given stays the caller's.
+    fields = paper_solution.__reduce__()[1]
+    restored = type(paper_solution)._restore(*fields)
+    fields[3]["right_hand"] = 5.0
+    assert restored.errors == before

@@ -77,6 +77,9 @@ fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
 ///     answer then depends on the rows before it.
 /// unit, solver, tolerance, starts: as for Model.solve.
 ///
+/// Every row is checked before any is solved: a bad one raises SolveError naming it
+/// ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a chunk of rows.
+///
 /// Returns a dict of numpy arrays: q (N, dof_count), status (N,) of str, objective
 /// (N,), errors (N, n_effectors) in effector order, metres, NaN for a free hand, and
 /// iterations (N,).
@@ -157,16 +160,57 @@ pub fn solve_batch<'py>(
     let hands: Vec<HandTargets> = hands.into_iter().map(|(_, hand)| hand).collect();
     let problems = row_problems(&hands, row_count);
 
-    // The GIL is released for the whole batch: other Python threads run meanwhile.
-    let results = py.detach(|| match threads {
-        _ if follow => Ok(Solver::new(model).follow(&problems, &options).collect()),
-        None => Ok(reachpose::solve_batch(model, &problems, &options)),
-        Some(count) => rayon::ThreadPoolBuilder::new()
-            .num_threads(useful_threads(count, row_count))
-            .build()
-            .map(|pool| pool.install(|| reachpose::solve_batch(model, &problems, &options)))
-            .map_err(|error| Error::Threads(format!("cannot start {count} threads: {error}"))),
-    })?;
+    // Every row is checked before any is solved: a bad row is the call's error (a
+    // SolveError, as from Model.solve), found before minutes of solving, not after.
+    for (row, problem) in problems.iter().enumerate() {
+        reachpose::solve::check_problem(model, problem, &options).map_err(|error| {
+            Error::Python(crate::error::SolveError::new_err(format!(
+                "row {row}: {error}"
+            )))
+        })?;
+    }
+    let pool = match threads {
+        Some(count) if !follow => Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(useful_threads(count, row_count))
+                .build()
+                .map_err(|error| {
+                    Error::Threads(format!("cannot start {count} threads: {error}"))
+                })?,
+        ),
+        _ => None,
+    };
+    // Solved in chunks, the GIL released for each (other Python threads run meanwhile)
+    // and Ctrl-C looked at between them: one call for the whole batch let a
+    // KeyboardInterrupt through only once every row was solved.
+    let workers = pool.as_ref().map_or_else(
+        rayon::current_num_threads,
+        rayon::ThreadPool::current_num_threads,
+    );
+    let chunk_rows = if follow {
+        CHUNK_ROWS
+    } else {
+        CHUNK_ROWS * workers.max(1)
+    };
+    let mut results = Vec::with_capacity(row_count);
+    if follow {
+        let mut solver = Solver::new(model);
+        let mut frames = solver.follow(&problems, &options);
+        while results.len() < row_count {
+            let chunk: Vec<_> = py.detach(|| frames.by_ref().take(chunk_rows).collect());
+            results.extend(chunk);
+            py.check_signals()?;
+        }
+    } else {
+        for chunk in problems.chunks(chunk_rows) {
+            let solved = py.detach(|| match &pool {
+                Some(pool) => pool.install(|| reachpose::solve_batch(model, chunk, &options)),
+                None => reachpose::solve_batch(model, chunk, &options),
+            });
+            results.extend(solved);
+            py.check_signals()?;
+        }
+    }
 
     let dof_count = model.dof_count();
     let effector_count = model.effector_count();
@@ -176,9 +220,13 @@ pub fn solve_batch<'py>(
     let mut iterations = Vec::with_capacity(row_count);
     let mut status = Vec::with_capacity(row_count);
     for (row, result) in results.into_iter().enumerate() {
-        // The inputs were checked above, so an engine error here is unexpected: say
-        // which row it came from.
-        let solution = result.map_err(|error| input_error(format!("row {row}: {error}")))?;
+        // Every row was checked above, so an engine error here is unexpected: say which
+        // row it came from.
+        let solution = result.map_err(|error| {
+            Error::Python(crate::error::SolveError::new_err(format!(
+                "row {row}: {error}"
+            )))
+        })?;
         for (column, value) in solution.q.iter().enumerate() {
             q[(row, column)] = *value;
         }
@@ -202,6 +250,10 @@ pub fn solve_batch<'py>(
     output.set_item("iterations", PyArray1::from_vec(py, iterations))?;
     Ok(output)
 }
+
+/// Rows solved per worker thread between two looks at Ctrl-C (a cold row takes 0.1-1 ms,
+/// so a chunk well under a second).
+const CHUNK_ROWS: usize = 256;
 
 /// At most one thread per row, and four per core: more would only wait (a pool of many
 /// thousands of idle threads starves the machine).

@@ -1,7 +1,7 @@
 //! `reachpose.export_gltf` / `reachpose.export_usd`: postures written by the engine's
 //! exporters (`reachpose-export`), the same files the CLI's `--gltf` / `--usd` write.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use pyo3::prelude::*;
 use reachpose::Model;
@@ -103,7 +103,7 @@ fn legs(name: &str) -> Result<BodyPosture> {
     })
 }
 
-fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
+fn write(path: &Path, bytes: &[u8], overwrite: bool) -> Result<()> {
     let shown = path.display().to_string();
     if path.is_dir() {
         // Not "exists; pass overwrite=True", which then failed as "Is a directory".
@@ -115,17 +115,32 @@ fn write(path: &PathBuf, bytes: &[u8], overwrite: bool) -> Result<()> {
     if path.exists() && !overwrite {
         return Err(Error::Exists(shown));
     }
-    std::fs::write(path, bytes).map_err(|e| Error::Write {
-        path: shown,
+    // Written beside it and renamed over it: a failed write (a full disk) leaves the file
+    // that was there, not half of the new one.
+    let failed = |e: std::io::Error| Error::Write {
+        path: shown.clone(),
         message: e.to_string(),
-    })
+    };
+    let name = path.file_name().ok_or_else(|| Error::Write {
+        path: shown.clone(),
+        message: "it does not name a file".into(),
+    })?;
+    let mut temp_name = std::ffi::OsString::from(".");
+    temp_name.push(name);
+    temp_name.push(format!(".{}.tmp", std::process::id()));
+    let temp = path.with_file_name(temp_name);
+    let written = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temp);
+    }
+    written.map_err(failed)
 }
 
 /// Checks the arguments, builds the export and writes it in `format`.
 fn export_to(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
-    path: &PathBuf,
+    path: &Path,
     format: Format,
     targets: Option<&Bound<'_, PyAny>>,
     legs_name: &str,
@@ -145,12 +160,15 @@ fn export_to(
         }),
         ..HumanExport::new(&model.model, &postures)
     };
-    let bytes = match format {
-        Format::Glb => reachpose_export::glb(&export),
-        Format::UsdText => reachpose_export::usd(&export).map(String::into_bytes),
-    }
-    .map_err(|e| input_error(e.to_string()))?;
-    write(path, &bytes, overwrite)
+    // Built and written with the GIL released: thousands of postures take a second.
+    q.py().detach(|| {
+        let bytes = match format {
+            Format::Glb => reachpose_export::glb(&export),
+            Format::UsdText => reachpose_export::usd(&export).map(String::into_bytes),
+        }
+        .map_err(|e| input_error(e.to_string()))?;
+        write(path, &bytes, overwrite)
+    })
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), an animation at 24 per second — as glTF

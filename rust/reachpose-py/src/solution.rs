@@ -136,9 +136,10 @@ impl PySolution {
             this.status,
             this.q.clone_ref(py),
             this.objective,
-            this.errors.clone_ref(py),
-            this.reached.clone_ref(py),
-            this.targets.clone_ref(py),
+            // Copies: the fields' own dicts, handed out, could be changed through them.
+            this.errors.bind(py).copy()?,
+            this.reached.bind(py).copy()?,
+            this.targets.bind(py).copy()?,
             this.iterations,
             this.evaluations,
             this.solve_time_us,
@@ -184,7 +185,8 @@ impl PySolution {
             status,
             q,
             objective,
-            errors: errors.unbind(),
+            // Its own copy: the caller's dict stays the caller's.
+            errors: errors.copy()?.unbind(),
             reached,
             targets,
             iterations,

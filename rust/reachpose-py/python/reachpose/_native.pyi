@@ -222,6 +222,9 @@ def solve_batch(
         optima, several times faster, on one thread (threads must be None or 1); each
         answer then depends on the rows before it.
     unit, solver, tolerance, starts: as for ``Model.solve``.
+
+    Every row is checked before any is solved: a bad one raises SolveError naming it
+    ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a chunk of rows.
     """
 
 _Legs: TypeAlias = Literal["standing", "seated"]
