@@ -467,30 +467,17 @@ class Session:
             rig.pop(self.properties.Q_PROPERTY, None)
         else:
             rig[self.properties.Q_PROPERTY] = self.saved_q
-        # The operator reports its Outcome but returns only {'FINISHED'}: the Outcome (the
-        # solver's message, a posture off its targets) is caught on its way out of
-        # solving.solve, the operator's own call, so the record keeps what the panel says.
-        outcomes = []
-        solve = self.solving.solve
-
-        def keep_outcome(*args, **kwargs):
-            outcomes.append(solve(*args, **kwargs))
-            return outcomes[-1]
-
         start = time.perf_counter()
-        self.solving.solve = keep_outcome
         try:
             bpy.ops.reachpose.solve(warm_start=False)
         except RuntimeError as err:
             raise TaskError(f"reachpose.solve: {str(err).strip()}") from err
-        finally:
-            self.solving.solve = solve
         record["solve_time_s"] = time.perf_counter() - start
-        if not outcomes:
-            raise TaskError("reachpose.solve returned no answer")
-        outcome = outcomes[-1]
-        message = outcome.message or ""
-        if outcome.off_target:
+        # The operator returns only {'FINISHED'}; solving.record() keeps the outcome on the
+        # rig: the solver's message and whether the posed hands are off its answer.
+        message = str(rig.get(self.solving.MESSAGE_PROPERTY, ""))
+        off_target = bool(rig.get(self.solving.OFF_TARGET_PROPERTY, False))
+        if off_target:
             # Posed off its targets (bone constraints move the hands after posing, an empty
             # moves with the rig): the render and exports do not show the solve's answer.
             message = f"posed off its targets: {message}"
@@ -499,9 +486,9 @@ class Session:
             rig, model
         )  # what the solve saw, through the add-on's own path
         record.update(
-            status=outcome.status,
+            status=rig.reachpose.status,
             message=message,
-            off_target=bool(outcome.off_target),
+            off_target=off_target,
             objective=float(rig[self.solving.OBJECTIVE_PROPERTY]),
             errors={k: float(v) for k, v in rig[self.solving.ERRORS_PROPERTY].items()},
             targets={k: [float(x) for x in v] for k, v in targets.items()},

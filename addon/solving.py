@@ -16,6 +16,13 @@ OBJECTIVE_PROPERTY = "reachpose_objective"
 ERRORS_PROPERTY = "reachpose_errors"
 """Custom property on the rig object: the last solve's miss distance per effector (world
 distance in the scene, in metres whatever the scene's Unit Scale, double)."""
+MESSAGE_PROPERTY = "reachpose_message"
+"""Custom property on the rig object: the last solve's message (why it did not converge,
+that the posed hands are off its answer; empty when there is none): the operators return
+only {'FINISHED'}."""
+OFF_TARGET_PROPERTY = "reachpose_off_target"
+"""Custom property on the rig object: whether the last solve's posed hands are off its
+answer (a bone constraint, a retargeted rig's bones)."""
 SOLVE_ERRORS = (rigmod.RigError, retarget.RetargetError, ValueError)
 """What preparing or running a solve raises for bad input: the rig's or the empties' state,
 a retarget preset that does not fit the rig posed (or a bone deleted mid-bake), a solve the
@@ -151,6 +158,8 @@ def record(rig, outcome: Outcome, scene=None) -> None:
     # Full precision for scripts (the FloatProperties above are single precision).
     rig[OBJECTIVE_PROPERTY] = outcome.objective
     rig[ERRORS_PROPERTY] = {name: float(err) for name, err in outcome.errors.items()}
+    rig[MESSAGE_PROPERTY] = outcome.message or ""
+    rig[OFF_TARGET_PROPERTY] = bool(outcome.off_target)
 
 
 # --- posing another armature through a retarget preset ---------------------------------
