@@ -49,8 +49,12 @@ SUMMARY = "summary.csv"
 CONTACT_SHEET = "contact_sheet.png"
 # Pixels per side a render may have (Blender cannot allocate much larger ones headless).
 MAX_RESOLUTION = 8192
-# Contact sheet tiles are at least this wide, so that their labels fit.
+# Contact sheet tiles are at least this wide, so that their labels fit (unless there are
+# so many that MAX_SHEET_WIDTH leaves less).
 MIN_TILE_WIDTH = 160
+# The widest contact sheet (pixels): beyond it the tiles shrink. Tiles at the render's
+# size made a sheet of 1 GB for 1,000 tasks of 640x480 and 10 GB for 10,000.
+MAX_SHEET_WIDTH = 8192
 TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
 # Name prefix of the run's staging folder in the system's temp folder.
 STAGING_PREFIX = "reachpose-batch-"
@@ -724,9 +728,11 @@ def contact_sheet(
     n = max(len(tasks), 1)
     cols = max(1, min(n, math.ceil(math.sqrt(n * 4 / 3))))
     rows = math.ceil(n / cols)
-    # Tiles at the render's size, but wide enough to read a label under each.
+    # Tiles at the render's size, but wide enough to read a label under each, and no
+    # wider than MAX_SHEET_WIDTH allows for the columns (many tasks: smaller tiles).
     scale = max(1.0, MIN_TILE_WIDTH / size[0])
-    w, h = round(size[0] * scale), max(1, round(size[1] * scale))
+    scale = min(scale, MAX_SHEET_WIDTH / (cols * size[0]))
+    w, h = max(1, round(size[0] * scale)), max(1, round(size[1] * scale))
     font_size = max(10, min(24, w // 16))
     label_h = font_size * 2 + 6
     fonts = LabelFonts(font_size)

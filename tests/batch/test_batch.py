@@ -322,6 +322,22 @@ def test_contact_sheet_of_tiny_renders_is_readable(tmp_path):
     assert w >= 160 and h >= 120  # the tile scaled up, its label under it
 
 
+def test_the_contact_sheet_of_many_tasks_stays_within_its_width(tmp_path):
+    """Tiles at the render's size made a sheet of about 1 GB for 1,000 tasks of 640x480
+    (10 GB for 10,000), at the end of a long batch."""
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+        import batch_tasks
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    tasks = [batch_tasks.Task(i, f"t{i}", f"t{i}", {"name": f"t{i}"}) for i in range(3000)]
+    path = batch_module.contact_sheet(tmp_path, tasks, {}, (640, 480))
+    w, h = Image.open(path).size
+    assert w <= batch_module.MAX_SHEET_WIDTH, (w, h)
+    assert h <= 2 * batch_module.MAX_SHEET_WIDTH, (w, h)
+
+
 def test_no_stale_outputs_after_resume_or_overwrite(tmp_path):
     tasks = tmp_path / "t.csv"
     tasks.write_text("name,rx,ry,rz\na,-0.3,0.1,0.35\nb,-0.25,0.2,0.3\n")
