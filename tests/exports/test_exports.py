@@ -312,6 +312,10 @@ def test_python_exports_match_fk(out):
     reachpose.export_usd(model, qs, usda, legs="seated")
     (report,) = validate([glb])
     assert report["errors"] == 0 and report["warnings"] == 0, report
+    # Provenance as the CLI's, less what only a solve knows (it held generator and model).
+    provenance = glb_chunks(glb)[0]["asset"]["extras"]
+    assert provenance["model"] == model.name and provenance["units"].startswith("metres")
+    assert np.allclose(provenance["postures"][0]["targets"]["right_hand"], right)
     worlds = node_worlds(glb)
     for name, transform in zip(model.frame_names, model.frame_transforms(first.q)):
         assert np.abs(worlds[name] - transform).max() < 1e-5, name

@@ -166,7 +166,7 @@ pub fn provenance<'a>(
         "generator": format!("reachpose {}", env!("CARGO_PKG_VERSION")),
         "model": model.name(),
         "solver": solver.as_str(),
-        "units": "metres, radians; frame 0: x left, y up, z forward",
+        "units": reachpose_export::PROVENANCE_UNITS,
         "postures": rows,
     })
 }

@@ -25,6 +25,9 @@ pub use skeleton::{Joint, ROOT_JOINT, Skeleton};
 /// Postures per second of exported animations: glTF keyframe times and USD time codes.
 pub const FPS: f32 = 24.0;
 
+/// The units and frame an export's provenance states (`HumanExport::provenance`).
+pub const PROVENANCE_UNITS: &str = "metres, radians; frame 0: x left, y up, z forward";
+
 /// What cannot be exported, and why.
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq, Error)]

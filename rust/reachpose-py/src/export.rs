@@ -136,6 +136,34 @@ fn write(path: &Path, bytes: &[u8], overwrite: bool) -> Result<()> {
     written.map_err(failed)
 }
 
+/// What an export from Python records of where it came from: as the CLI's, but with the
+/// targets given as markers (the postures are given, not solved here: no solver, no
+/// statuses).
+fn provenance(model: &Model, count: usize, marks: &[MarkedTargets]) -> serde_json::Value {
+    let postures: Vec<serde_json::Value> = (0..count)
+        .map(|k| {
+            let targets: serde_json::Map<String, serde_json::Value> = marks
+                .get(k)
+                .into_iter()
+                .flatten()
+                .map(|(effector, point)| {
+                    (
+                        model.effectors()[*effector].name.clone(),
+                        serde_json::json!(point),
+                    )
+                })
+                .collect();
+            serde_json::json!({ "targets": targets })
+        })
+        .collect();
+    serde_json::json!({
+        "generator": format!("reachpose {} (Python)", env!("CARGO_PKG_VERSION")),
+        "model": model.name(),
+        "units": reachpose_export::PROVENANCE_UNITS,
+        "postures": postures,
+    })
+}
+
 /// Checks the arguments, builds the export and writes it in `format`.
 fn export_to(
     model: &PyModel,
@@ -154,10 +182,7 @@ fn export_to(
     let export = HumanExport {
         targets: &marks,
         body_posture: legs(legs_name)?,
-        provenance: serde_json::json!({
-            "generator": format!("reachpose {} (Python)", env!("CARGO_PKG_VERSION")),
-            "model": model.model.name(),
-        }),
+        provenance: provenance(&model.model, postures.len(), &marks),
         ..HumanExport::new(&model.model, &postures)
     };
     // Built and written with the GIL released: thousands of postures take a second.
