@@ -27,13 +27,8 @@ impl ReplacingFile {
     /// Opens the temporary file for `target` (`flag` names the option in errors). Bad
     /// input if `target` is a directory or its directory cannot be written to.
     pub fn create(flag: &str, target: &Path) -> CliResult<ReplacingFile> {
-        // Through a symbolic link to the file it names: renaming over the link replaced
-        // the link with a file and left the file it named as it was.
-        let resolved = match std::fs::symlink_metadata(target) {
-            Ok(meta) if meta.file_type().is_symlink() => std::fs::canonicalize(target).ok(),
-            _ => None,
-        };
-        let target = resolved.as_deref().unwrap_or(target);
+        let resolved = reachpose_export::replace::through_link(target);
+        let target = resolved.as_path();
         let shown = target.display();
         if target.is_dir() {
             return Err(CliError::bad_input(format!(
@@ -60,11 +55,7 @@ impl ReplacingFile {
             .create_new(true)
             .open(&temp_path)
             .map_err(cannot_write)?;
-        // A file replaced keeps its permissions (a script made executable, a file others
-        // may read), as one written in place would.
-        if let Ok(meta) = std::fs::metadata(target) {
-            let _ = file.set_permissions(meta.permissions());
-        }
+        reachpose_export::replace::keep_permissions(&file, target);
         Ok(ReplacingFile {
             target: target.to_path_buf(),
             temp_path: Some(temp_path),
@@ -184,15 +175,7 @@ pub fn is_special_file(path: &Path) -> bool {
 
 /// The temporary file beside `path` that an output is written to before it is renamed.
 fn temp_path_beside(flag: &str, path: &Path) -> CliResult<PathBuf> {
-    let directory = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
+    reachpose_export::replace::temp_path_beside(path).ok_or_else(|| {
         CliError::bad_input(format!("{flag}: {} does not name a file", path.display()))
-    })?;
-    let mut temp_name = std::ffi::OsString::from(".");
-    temp_name.push(name);
-    temp_name.push(format!(".{}.tmp", std::process::id()));
-    Ok(directory.join(temp_name))
+    })
 }

@@ -10,6 +10,7 @@
 
 pub mod cabin;
 mod gltf_writer;
+pub mod replace;
 mod scene;
 mod skeleton;
 mod usd_writer;

@@ -115,25 +115,12 @@ fn write(path: &Path, bytes: &[u8], overwrite: bool) -> Result<()> {
     if path.exists() && !overwrite {
         return Err(Error::Exists(shown));
     }
-    // Written beside it and renamed over it: a failed write (a full disk) leaves the file
-    // that was there, not half of the new one.
-    let failed = |e: std::io::Error| Error::Write {
-        path: shown.clone(),
+    // Replaced only once complete: a failed write (a full disk) leaves the file that was
+    // there, not half of the new one.
+    reachpose_export::replace::replace_with(path, bytes).map_err(|e| Error::Write {
+        path: shown,
         message: e.to_string(),
-    };
-    let name = path.file_name().ok_or_else(|| Error::Write {
-        path: shown.clone(),
-        message: "it does not name a file".into(),
-    })?;
-    let mut temp_name = std::ffi::OsString::from(".");
-    temp_name.push(name);
-    temp_name.push(format!(".{}.tmp", std::process::id()));
-    let temp = path.with_file_name(temp_name);
-    let written = std::fs::write(&temp, bytes).and_then(|()| std::fs::rename(&temp, path));
-    if written.is_err() {
-        let _ = std::fs::remove_file(&temp);
-    }
-    written.map_err(failed)
+    })
 }
 
 /// What an export from Python records of where it came from: as the CLI's, but with the

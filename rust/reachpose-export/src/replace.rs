@@ -1,0 +1,62 @@
+//! Output files replaced only once complete: written to a temporary file beside the
+//! target and renamed over it, so a failed write (a full disk) leaves the file that was
+//! there, not half of the new one. The CLI streams into such a file
+//! (`output_file::ReplacingFile`); Python's exports write theirs whole ([`replace_with`]).
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+/// `target`, or the file it names when it is a symbolic link: renaming over the link
+/// replaced the link with a file and left the file it named as it was.
+pub fn through_link(target: &Path) -> PathBuf {
+    match std::fs::symlink_metadata(target) {
+        Ok(meta) if meta.file_type().is_symlink() => {
+            std::fs::canonicalize(target).unwrap_or_else(|_| target.to_path_buf())
+        }
+        _ => target.to_path_buf(),
+    }
+}
+
+/// The temporary file beside `path` (`.<name>.<pid>.tmp`), or None when `path` names
+/// no file.
+pub fn temp_path_beside(path: &Path) -> Option<PathBuf> {
+    let directory = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let mut temp_name = std::ffi::OsString::from(".");
+    temp_name.push(path.file_name()?);
+    temp_name.push(format!(".{}.tmp", std::process::id()));
+    Some(directory.join(temp_name))
+}
+
+/// Gives `temp` the permissions of the file it will replace, if there is one (a file
+/// others may read keeps that, as one written in place would).
+pub fn keep_permissions(temp: &File, target: &Path) {
+    if let Ok(meta) = std::fs::metadata(target) {
+        let _ = temp.set_permissions(meta.permissions());
+    }
+}
+
+/// Replaces `path` (through a link) with `bytes`, written beside it and renamed over it.
+pub fn replace_with(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let target = through_link(path);
+    let temp = temp_path_beside(&target).ok_or_else(|| {
+        std::io::Error::new(std::io::ErrorKind::InvalidInput, "it does not name a file")
+    })?;
+    let written = File::options()
+        .write(true)
+        .create_new(true)
+        .open(&temp)
+        .and_then(|mut file| {
+            keep_permissions(&file, &target);
+            file.write_all(bytes)?;
+            file.sync_all()
+        })
+        .and_then(|()| std::fs::rename(&temp, &target));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temp);
+    }
+    written
+}
