@@ -1,5 +1,5 @@
 """The picture docs/follow_vs_cold.png: the two neighbouring frames of a smooth motion
-where cold solves jump the most, solved cold and with follow=True (README, "Following a
+where cold solves jump the most, solved cold and with follow=True (docs/solvers.md, "Following a
 path"). Run from the repository root with the test virtualenv:
 `.venv/bin/python docs/follow_vs_cold.py [OUT.png]`."""
 

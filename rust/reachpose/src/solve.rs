@@ -33,7 +33,7 @@ pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 pub const MIN_TOLERANCE: f64 = 1e-12;
 
 /// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
-/// 4 of its 6 spread ones; 10 runs them all. (README, "Fewer starts": since the first run
+/// 4 of its 6 spread ones; 10 runs them all. (docs/solvers.md, "Fewer starts": since the first run
 /// approaches as the reference does, 8 starts agree with the reference at least as
 /// often as 10 did before on nearly every set measured, for 8 % fewer instructions; 6
 /// would save 19 %, but one-hand problems fell below 99 %.)
@@ -577,7 +577,7 @@ impl<'m> Solver<'m> {
     /// Solves `frames` in order as the frames of one motion, lazily: each frame after the
     /// first starts from the previous frame's answer (a warm start), so the postures
     /// follow one local optimum continuously. Solved cold, neighbouring frames may each
-    /// find a different local optimum and the pose jumps between them (README,
+    /// find a different local optimum and the pose jumps between them (docs/solvers.md,
     /// "Following a path"); warm solves are also several times cheaper. The first frame
     /// starts as it says (neutral unless it has an `initial`); the later frames' own
     /// `initial` is replaced by the previous answer. A frame that is bad input yields its
