@@ -23,6 +23,8 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
+import importlib.metadata
+import importlib.util
 import io
 import json
 import math
@@ -35,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import tomllib
 import urllib.parse
 from pathlib import Path
 
@@ -155,9 +158,10 @@ def output_settings(args) -> dict:
 
 
 def fingerprint(args) -> dict:
-    """What a finished task's outputs depend on besides its own row: the settings and the
-    scene file's bytes, with a .gltf's buffers and images beside it (the files a scene
-    script reads or a .blend links are not known here: --overwrite after changing those)."""
+    """What a finished task's outputs depend on besides its own row: the settings, the
+    software (see `software`) and the scene file's bytes, with a .gltf's buffers and
+    images beside it (the files a scene script reads or a .blend links are not known
+    here: --overwrite after changing those)."""
     scene = None
     if args.scene is not None:
         digest = hashlib.sha256(args.scene.read_bytes())
@@ -165,7 +169,40 @@ def fingerprint(args) -> dict:
             digest.update(resource.name.encode("utf-8", "surrogatepass"))
             digest.update(resource.read_bytes() if resource.is_file() else b"<missing>")
         scene = {"path": str(args.scene.resolve()), "sha256": digest.hexdigest()}
-    return {"scene": scene, **output_settings(args)}
+    return {"scene": scene, "software": software(), **output_settings(args)}
+
+
+def software() -> dict:
+    """The versions a task's answer depends on: the engine, this add-on and Blender, each
+    with the digest of its files where a rebuild keeps the version (a wheel built anew,
+    an edited add-on), so that --resume after an upgrade runs the tasks again. Found
+    without importing them (importing bpy takes a second); a missing one is None, and
+    the workers report it."""
+
+    def installed(package: str) -> str | None:
+        try:
+            return importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    def digest(paths) -> str:
+        files = hashlib.sha256()
+        for path in sorted(paths):
+            files.update(path.name.encode("utf-8", "surrogatepass") + b"\0" + path.read_bytes())
+        return files.hexdigest()
+
+    spec = importlib.util.find_spec("reachpose")
+    engine = None
+    if spec is not None and spec.submodule_search_locations:
+        package = Path(list(spec.submodule_search_locations)[0])
+        engine = {"version": installed("reachpose"), "sha256": digest(package.glob("_native*"))}
+    addon_files = [*HERE.glob("*.py"), *HERE.glob("presets/*.json"), HERE / "blender_manifest.toml"]
+    manifest = tomllib.loads((HERE / "blender_manifest.toml").read_text(encoding="utf-8"))
+    return {
+        "reachpose": engine,
+        "addon": {"version": manifest.get("version"), "sha256": digest(addon_files)},
+        "bpy": installed("bpy"),
+    }
 
 
 def gltf_resources(scene: Path) -> list[Path]:
@@ -664,8 +701,6 @@ class LabelFonts:
         self.size, self.ImageFont = size, ImageFont
         self.paths: list[Path | None] = [None]  # Pillow's default
         try:
-            import importlib.util
-
             spec = importlib.util.find_spec("bpy")
             if spec is not None and spec.origin:
                 fonts = sorted(Path(spec.origin).parent.glob("*/datafiles/fonts/*"))

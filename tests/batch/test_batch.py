@@ -1155,6 +1155,41 @@ def test_a_gltf_scenes_buffers_are_part_of_the_fingerprint(tmp_path):
         assert batch_module.fingerprint(args)["scene"]["sha256"]
 
 
+def test_the_fingerprint_holds_the_software(tmp_path):
+    """--resume kept the answers of an older engine, add-on or Blender: the fingerprint
+    held the settings and the scene only. Now each one's version is in it, and a digest
+    of the files a rebuild changes without a new version (the native library, the
+    add-on's own files)."""
+    import importlib.metadata
+    import tomllib
+
+    copy = tmp_path / "addon"
+    shutil.copytree(REPO / "addon", copy, ignore=shutil.ignore_patterns("__pycache__", "wheels"))
+    held = {name: sys.modules.pop(name, None) for name in ("batch", "batch_tasks")}
+    sys.path.insert(0, str(copy))
+    try:
+        import batch as batch_module
+    finally:
+        sys.path.remove(str(copy))
+        for name, module in held.items():  # the other tests import the repository's own
+            sys.modules.pop(name, None)
+            if module is not None:
+                sys.modules[name] = module
+    assert Path(batch_module.__file__).parent == copy
+    tasks = _table(tmp_path, "name,rx,ry,rz\nt," + FRONT[: FRONT.index(",,,")] + "\n")
+    args = batch_module.parse_args(["--tasks", str(tasks), "--out", str(tmp_path / "out")])
+    before = batch_module.fingerprint(args)["software"]
+    manifest = tomllib.loads((copy / "blender_manifest.toml").read_text())
+    assert before["reachpose"]["version"] == reachpose.__version__
+    assert before["addon"]["version"] == manifest["version"]
+    assert before["bpy"] == importlib.metadata.version("bpy")
+    preset = copy / "presets" / "mixamo.json"
+    preset.write_text(preset.read_text() + "\n")
+    after = batch_module.fingerprint(args)["software"]
+    assert after["addon"]["sha256"] != before["addon"]["sha256"]
+    assert after["reachpose"] == before["reachpose"] and after["bpy"] == before["bpy"]
+
+
 def test_an_interrupted_batch_says_once_what_it_did_not_run(tmp_path):
     """Ctrl-C: exit 130, the summary written for what was answered, one line for the tasks
     not run (there was a line per task, each ending in ': '), and --resume runs them."""
