@@ -44,7 +44,8 @@ CAMERAS = {
 def seat_placement(matrix):
     """The seat's world position and orientation with its scale taken out (as the
     engine's pose-scene places a human): the human keeps its own size, whatever the
-    seat node's scale. A sheared, degenerate or mirrored seat is refused (ValueError)."""
+    seat node's scale. A sheared, degenerate or mirrored seat is refused (ValueError);
+    one orthogonal to 1e-4 gives its nearest rotation."""
     import numpy as np
     from mathutils import Matrix
 
@@ -59,8 +60,11 @@ def seat_placement(matrix):
             "the 'seat' object is sheared or mirrored; a seat must be placed by a "
             "rotation and a translation (and any scale)"
         )
+    # The nearest rotation (U V^T of the SVD), as pose-scene takes it: a seat orthogonal
+    # only to 1e-4 (a file's single-precision matrix) would shear the human a little.
+    u, _, vt = np.linalg.svd(r)
     placed = np.eye(4)
-    placed[:3, :3], placed[:3, 3] = r, m[:3, 3]
+    placed[:3, :3], placed[:3, 3] = u @ vt, m[:3, 3]
     return Matrix(placed.tolist())
 
 

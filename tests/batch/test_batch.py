@@ -734,6 +734,37 @@ def test_seat_scale_does_not_scale_the_human(tmp_path):
     assert float(row["miss_right_m"]) < 1e-4
 
 
+def test_a_nearly_orthogonal_seat_places_the_human_by_a_rotation():
+    """A seat orthogonal only to 1e-4 (a file's single-precision matrix) placed the rig
+    by its columns as they were, a slight shear of the human; pose-scene takes the
+    nearest rotation, and so does the batch now."""
+    code = f"""
+import sys, json
+import numpy as np
+import bpy  # mathutils
+sys.path.insert(0, {str(REPO / "addon")!r})
+import batch_worker
+rng = np.random.default_rng(5)
+worst, moved = 0.0, 0.0
+for _ in range(50):
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rotation *= np.sign(np.linalg.det(rotation))
+    seat = np.eye(4)
+    seat[:3, :3] = (rotation + rng.uniform(-4e-5, 4e-5, (3, 3))) * 2.5
+    seat[:3, 3] = rng.normal(size=3)
+    placed = np.array(batch_worker.seat_placement(seat.tolist()))
+    r = placed[:3, :3]
+    worst = max(worst, float(np.abs(r.T @ r - np.eye(3)).max()), abs(float(np.linalg.det(r)) - 1.0))
+    moved = max(moved, float(np.abs(r - rotation).max()), float(np.abs(placed[:3, 3] - seat[:3, 3]).max()))
+print(json.dumps([worst, moved]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    worst, moved = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert worst < 1e-6, worst  # Blender's matrices are single precision
+    assert moved < 1e-4, moved  # and it is the seat's own orientation and position
+
+
 def test_mirrored_seat_is_refused(tmp_path):
     tasks = _table(tmp_path, "name,right_target\ncup,cup\n")
     out = tmp_path / "out"
