@@ -29,6 +29,9 @@ NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re
 """A coordinate: plain decimal or scientific notation; none of float()'s Python-only forms
 (``1_0``, ``nan``, ``inf``, non-ASCII digits)."""
 ANSWERED = {"converged", "unreachable"}
+# The add-on rig's model property (properties.MODEL_PROPERTY; that module needs bpy),
+# which the add-on's glTF export writes into the armature node's extras.
+MODEL_EXTRA = "reachpose_model"
 """Statuses that answer a task; anything else (``not_converged``, ``failed``) does not."""
 FAILED = "failed"
 RENDER_ENGINES = {"workbench": "BLENDER_WORKBENCH", "cycles": "CYCLES"}
@@ -244,15 +247,16 @@ def gltf_node_names(path: Path) -> list[str]:
     return [node["name"] for node in _gltf_nodes(path) if isinstance(node.get("name"), str)]
 
 
-def engine_human_roots(path: Path) -> list[str]:
-    """The nodes of a glTF file that root a human the engine wrote (``pose-scene``,
-    ``solve --gltf``): the engine puts its provenance, ``generator`` "reachpose ...", in
-    the root's extras."""
+def human_roots(path: Path) -> list[str]:
+    """The nodes of a glTF file that root a human reachpose wrote: the engine's
+    (``pose-scene``, ``solve --gltf``) has its provenance, ``generator`` "reachpose ...",
+    in the root's extras; the add-on's export has the rig's model (``reachpose_model``)
+    in the armature's."""
     return [
         str(node.get("name"))
         for node in _gltf_nodes(path)
-        if isinstance(node.get("extras"), dict)
-        and str(node["extras"].get("generator", "")).startswith("reachpose ")
+        if isinstance(extras := node.get("extras"), dict)
+        and (str(extras.get("generator", "")).startswith("reachpose ") or MODEL_EXTRA in extras)
     ]
 
 

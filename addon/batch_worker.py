@@ -139,10 +139,10 @@ class Session:
         if suffix == ".blend":
             bpy.ops.wm.open_mainfile(filepath=scene, load_ui=False)
         elif suffix in (".glb", ".gltf"):
-            if humans := bt.engine_human_roots(Path(scene)):
+            if humans := bt.human_roots(Path(scene)):
                 # It imports as a plain armature and mesh, which the batch cannot pose.
                 raise ValueError(
-                    f"the scene already holds a human the engine posed (node {humans[0]!r}); "
+                    f"the scene already holds a human reachpose wrote (node {humans[0]!r}); "
                     f"the batch would add a second: give it the scene the human was posed into"
                 )
             bpy.ops.import_scene.gltf(filepath=scene)

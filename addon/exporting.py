@@ -131,6 +131,9 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
             export_def_bones=False,
             export_leaf_bone=False,
             export_optimize_animation_size=False,  # keep every keyed frame
+            # The rig's model and posture, and each bone's frame, as node extras: the file
+            # says which body it holds (the batch recognises it in a scene).
+            export_extras=True,
             export_cameras=whole_scene,
             export_lights=whole_scene,
         )

@@ -779,22 +779,31 @@ def test_mirrored_seat_is_refused(tmp_path):
 CLI = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")).resolve() / "release" / "reachpose"
 
 
-@pytest.mark.parametrize("made_by", ["pose-scene", "solve"])
+@pytest.mark.parametrize("made_by", ["pose-scene", "solve", "add-on"])
 def test_a_scene_that_holds_a_posed_human_is_refused(tmp_path, made_by):
-    """A glTF the engine posed a human into (pose-scene) or wrote one to (solve --gltf)
-    imports as a plain armature and mesh: the batch added its own human beside it, two
-    bodies in every render. Refused as pose-scene refuses a scene it posed before."""
+    """A glTF the engine posed a human into (pose-scene) or wrote one to (solve --gltf),
+    or the add-on exported, imports as a plain armature and mesh: the batch added its own
+    human beside it, two bodies in every render. Refused as pose-scene refuses a scene it
+    posed before."""
     scene = tmp_path / "posed.glb"
     if made_by == "pose-scene":
         command = [str(CLI), "pose-scene", "--scene", str(CABIN), "--out", str(scene)]
-    else:
+    elif made_by == "solve":
         command = [str(CLI), "solve", "--right", "-0.3,0.1,0.35", "--gltf", str(scene)]
-    subprocess.run(command, check=True, capture_output=True)
+    else:
+        code = (
+            f"import sys, bpy; sys.path.insert(0, {str(REPO / 'tests' / 'blender')!r}); import session; "
+            f"session.start_from_source(); session.add_human(); "
+            f"assert bpy.ops.reachpose.export_gltf(filepath={str(scene)!r}) == {{'FINISHED'}}"
+        )
+        command = [sys.executable, "-c", code]
+    subprocess.run(command, check=True, capture_output=True, env=_env(tmp_path))
     tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nfront,{FRONT}\n")
     out = tmp_path / "out"
     proc = batch(tmp_path, "--tasks", str(tasks), "--scene", str(scene), "--out", str(out), "--resolution", "32x24")
     assert proc.returncode == 2, proc.stderr[-3000:]
-    assert "already holds a human" in proc.stderr and "reachpose_root" in proc.stderr, proc.stderr
+    root = "Human" if made_by == "add-on" else "reachpose_root"
+    assert "already holds a human" in proc.stderr and repr(root) in proc.stderr, proc.stderr
     assert not out.exists()
 
 

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pygltflib
 import pytest
+import reachpose
 
 KEYED_FRAME = 10
 FPS = 24
@@ -128,6 +129,13 @@ def test_gltf_keeps_skin_animation_and_the_neutral_bind_pose(run_blender, out_di
         name = gltf.nodes[j].name
         bind = np.linalg.inv(ibm[k])[:3, 3]
         assert np.linalg.norm(bind - blender_to_gltf(result["rest"][name])) < 1e-3, name
+    # The file says which body it holds: the rig's model, whole, in the armature's extras,
+    # and each bone's model frame (a bone a segment: the frame it ends at) in its own.
+    (armature,) = [n for n in gltf.nodes if isinstance(n.extras, dict) and "reachpose_model" in n.extras]
+    model = reachpose.Model.from_json(armature.extras["reachpose_model"])
+    assert model.to_json() == reachpose.Model.default().to_json()
+    frames = {gltf.nodes[j].extras.get("reachpose_frame") for j in gltf.skins[0].joints} - {None}
+    assert frames <= set(model.frame_names) and {"right_palm", "left_palm"} <= frames
 
 
 def test_usd_keeps_skel_animation_and_the_neutral_bind_pose(run_blender, out_dir):
