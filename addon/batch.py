@@ -49,7 +49,6 @@ import batch_tasks as bt
 
 SCENE_SUFFIXES = {".blend", ".glb", ".gltf", ".py"}
 SUMMARY = "summary.csv"
-CONTACT_SHEET = "contact_sheet.png"
 # Pixels per side a render may have (Blender cannot allocate much larger ones headless).
 MAX_RESOLUTION = 8192
 # Contact sheet tiles are at least this wide, so that their labels fit (unless there are
@@ -58,6 +57,9 @@ MIN_TILE_WIDTH = 160
 # The widest contact sheet (pixels): beyond it the tiles shrink. Tiles at the render's
 # size made a sheet of 1 GB for 1,000 tasks of 640x480 and 10 GB for 10,000.
 MAX_SHEET_WIDTH = 8192
+# Tasks a contact sheet shows; a larger batch gets pages (contact_sheet_2.png, ...), so
+# that its tiles keep their size: one sheet of 10,000 tasks had tiles 70 pixels wide.
+TILES_PER_SHEET = 100
 TIMING_COLUMNS = ("solve_time_s", "render_time_s", "export_time_s")
 # Name prefix of the run's staging folder in the system's temp folder.
 STAGING_PREFIX = "reachpose-batch-"
@@ -594,14 +596,15 @@ def run(args) -> int:
         return 130  # interrupted while the scene loaded: nothing written
 
     write_summary(out, tasks, records)
-    sheet = contact_sheet(out, tasks, records, args.size)
+    sheets = contact_sheets(out, tasks, records, args.size)
     answered = sum(1 for r in records.values() if r["status"] in bt.ANSWERED)
     failed = [
         t for t in tasks if records.get(t.index, {}).get("status") not in bt.ANSWERED
     ]
     print(
         f"{answered} of {len(tasks)} tasks answered ({skipped} resumed); summary {out / SUMMARY}; "
-        f"contact sheet {sheet}",
+        f"contact sheet {sheets[0]}"
+        + (f" and {len(sheets) - 1} more pages (contact_sheet_2.png, ...)" if len(sheets) > 1 else ""),
         file=sys.stderr,
     )
     not_run = [task for task in failed if task.index not in records]
@@ -755,19 +758,37 @@ class LabelFonts:
         return self._font(None)[0], plain
 
 
-def contact_sheet(
+def contact_sheets(
     out: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]
+) -> list[Path]:
+    """The contact sheet's pages, TILES_PER_SHEET tasks each, in task order:
+    contact_sheet.png, then contact_sheet_2.png, ...; the pages an earlier, larger run
+    left beyond them are removed."""
+    pages = [tasks[k : k + TILES_PER_SHEET] for k in range(0, len(tasks), TILES_PER_SHEET)] or [[]]
+    paths = [contact_sheet(out / bt.contact_sheet_name(number), page, records, size)
+             for number, page in enumerate(pages, start=1)]
+    for old in out.glob("contact_sheet_*.png"):
+        number = bt.contact_sheet_number(old.name)
+        if number is not None and number > len(pages):
+            old.unlink()
+    return paths
+
+
+def contact_sheet(
+    path: Path, tasks: list[bt.Task], records: dict[int, dict], size: tuple[int, int]
 ) -> Path:
+    """One page: a tile per task (its render, or a cross where it has none), its name and
+    status beneath."""
     from PIL import Image, ImageDraw
 
+    out = path.parent  # the tasks' renders are beside it
     n = max(len(tasks), 1)
     cols = max(1, min(n, math.ceil(math.sqrt(n * 4 / 3))))
     rows = math.ceil(n / cols)
     # Tiles at the render's size, but wide enough to read a label under each, and no
     # wider than MAX_SHEET_WIDTH allows for the columns (many tasks: smaller tiles).
-    scale = max(1.0, MIN_TILE_WIDTH / size[0])
-    scale = min(scale, MAX_SHEET_WIDTH / (cols * size[0]))
-    w, h = max(1, round(size[0] * scale)), max(1, round(size[1] * scale))
+    w = max(1, min(max(size[0], MIN_TILE_WIDTH), MAX_SHEET_WIDTH // cols))
+    h = max(1, round(size[1] * w / size[0]))
     font_size = max(10, min(24, w // 16))
     label_h = font_size * 2 + 6
     fonts = LabelFonts(font_size)
@@ -796,7 +817,6 @@ def contact_sheet(
             fill=colours.get(status, (200, 0, 0)),
             font=font,
         )
-    path = out / CONTACT_SHEET
     buffer = io.BytesIO()
     sheet.save(buffer, format="PNG")
     bt.write_atomic(path, buffer.getvalue())

@@ -51,7 +51,24 @@ def file_key(stem: str) -> str:
 
 
 def _reserved(stem: str) -> bool:
-    return stem.lower() in RESERVED_STEMS or stem.split(".")[0].lower() in WINDOWS_DEVICES
+    return (
+        stem.lower() in RESERVED_STEMS
+        or contact_sheet_number(stem.lower() + ".png") is not None
+        or stem.split(".")[0].lower() in WINDOWS_DEVICES
+    )
+
+
+def contact_sheet_name(number: int) -> str:
+    """Page `number` (from 1) of the contact sheet."""
+    return "contact_sheet.png" if number == 1 else f"contact_sheet_{number}.png"
+
+
+def contact_sheet_number(file_name: str) -> int | None:
+    """The page number of a contact sheet's file name, or None for any other name."""
+    if file_name == "contact_sheet.png":
+        return 1
+    match = re.fullmatch(r"contact_sheet_([1-9][0-9]*)\.png", file_name)
+    return int(match.group(1)) if match else None
 STATE_DIR = ".reachpose-batch"
 """The run's own files (config, logs, temporary files), inside the output folder."""
 RECORDS_DIR = "records"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import shutil
 import signal
@@ -322,20 +323,42 @@ def test_contact_sheet_of_tiny_renders_is_readable(tmp_path):
     assert w >= 160 and h >= 120  # the tile scaled up, its label under it
 
 
-def test_the_contact_sheet_of_many_tasks_stays_within_its_width(tmp_path):
+def test_the_contact_sheet_of_many_tasks_has_pages_of_readable_tiles(tmp_path):
     """Tiles at the render's size made a sheet of about 1 GB for 1,000 tasks of 640x480
-    (10 GB for 10,000), at the end of a long batch."""
+    (10 GB for 10,000); then, within 8192 pixels, one sheet of 10,000 tasks had tiles 70
+    pixels wide. Now a page holds TILES_PER_SHEET tasks, its tiles at least
+    MIN_TILE_WIDTH wide, and a later, smaller run removes the pages it does not fill."""
     sys.path.insert(0, str(REPO / "addon"))
     try:
         import batch as batch_module
         import batch_tasks
     finally:
         sys.path.remove(str(REPO / "addon"))
-    tasks = [batch_tasks.Task(i, f"t{i}", f"t{i}", {"name": f"t{i}"}) for i in range(3000)]
-    path = batch_module.contact_sheet(tmp_path, tasks, {}, (640, 480))
-    w, h = Image.open(path).size
-    assert w <= batch_module.MAX_SHEET_WIDTH, (w, h)
-    assert h <= 2 * batch_module.MAX_SHEET_WIDTH, (w, h)
+    per_page = batch_module.TILES_PER_SHEET
+
+    def tasks(count: int) -> list:
+        return [batch_tasks.Task(i, f"t{i}", f"t{i}", {"name": f"t{i}"}) for i in range(count)]
+
+    paths = batch_module.contact_sheets(tmp_path, tasks(2 * per_page + 7), {}, (64, 48))
+    assert [p.name for p in paths] == ["contact_sheet.png", "contact_sheet_2.png", "contact_sheet_3.png"]
+    columns = math.ceil(math.sqrt(per_page * 4 / 3))
+    for path in paths[:2]:
+        w, _ = Image.open(path).size
+        assert w == columns * batch_module.MIN_TILE_WIDTH, (path.name, w)
+    w, _ = Image.open(paths[2]).size  # 7 tasks: 4 columns
+    assert w == math.ceil(math.sqrt(7 * 4 / 3)) * batch_module.MIN_TILE_WIDTH, w
+    # A run of fewer tasks leaves no page of the earlier one behind.
+    again = batch_module.contact_sheets(tmp_path, tasks(per_page), {}, (64, 48))
+    assert [p.name for p in again] == ["contact_sheet.png"]
+    assert sorted(p.name for p in tmp_path.glob("contact_sheet*")) == ["contact_sheet.png"]
+    # Large renders still make a page no wider than MAX_SHEET_WIDTH.
+    big = tmp_path / "big"
+    big.mkdir()
+    (page,) = batch_module.contact_sheets(big, tasks(per_page), {}, (1920, 1080))
+    assert Image.open(page).size[0] <= batch_module.MAX_SHEET_WIDTH
+    # And no task's files take a page's name.
+    assert batch_tasks._reserved("contact_sheet_2") and batch_tasks._reserved("Contact_Sheet_12")
+    assert not batch_tasks._reserved("contact_sheet_2b")
 
 
 def test_no_stale_outputs_after_resume_or_overwrite(tmp_path):
