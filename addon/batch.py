@@ -4,7 +4,7 @@ optionally exports glTF/USD, and writes summary.csv and a contact sheet.
 
     python addon/batch.py --tasks TASKS.csv --out DIR [--scene SCENE]
         [--render workbench|cycles] [--resolution WxH] [--camera NAME] [--gltf] [--usd]
-        [--workers N] [--resume | --overwrite] [--model m50|f05|m95]
+        [--workers N] [--task-timeout SECONDS] [--resume | --overwrite] [--model m50|f05|m95]
 
 Needs a Python with the `bpy` module (PyPI bpy 5.0.x) and the `reachpose` wheel, e.g.
 the repository's .venv. Every posture comes from the extension's own operators
@@ -37,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 import tomllib
 import urllib.parse
 from pathlib import Path
@@ -92,6 +93,14 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         "--workers", type=int, default=1, help="bpy processes (default 1)"
     )
     parser.add_argument(
+        "--task-timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="fail a task that takes longer (its worker is stopped and another started); "
+        "default: no limit",
+    )
+    parser.add_argument(
         "--model",
         choices=("m50", "f05", "m95"),
         default=None,
@@ -121,6 +130,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         )
     if args.workers < 1:
         parser.error(f"--workers must be at least 1, got {args.workers}")
+    if args.task_timeout is not None and not (0 < args.task_timeout < math.inf):
+        parser.error(f"--task-timeout must be a positive number of seconds, got {args.task_timeout}")
     if not args.tasks.is_file():
         parser.error(f"no such tasks file: {args.tasks}")
     if args.scene is not None:
@@ -289,7 +300,7 @@ class Pool:
 
     def send(self, wid: int, task: bt.Task | None) -> None:
         worker = self.workers[wid]
-        worker["task"] = task
+        worker["task"], worker["sent"] = task, time.monotonic()
         try:
             worker["proc"].stdin.write(
                 (json.dumps(task.to_json() if task else None) + "\n").encode()
@@ -444,11 +455,18 @@ def await_scene_setup(pool: Pool, staging: Path) -> list[tuple[int, dict]]:
 
 class Dispatch:
     """Hands the pending tasks to the workers as they ask, records their answers, and
-    fails what cannot run: the task a worker died on, and, once no worker can set the
-    scene up or the workers keep dying, the rest of the queue."""
+    fails what cannot run: the task a worker died on or that took longer than the
+    task timeout (its worker is stopped), and, once no worker can set the scene up or
+    the workers keep dying, the rest of the queue."""
 
-    def __init__(self, pool: Pool, queue_: list, records: dict, out: Path, bar, workers: int):
+    def __init__(
+        self, pool: Pool, queue_: list, records: dict, out: Path, bar, workers: int,
+        task_timeout: float | None = None,
+    ):
         self.pool, self.queue, self.records, self.out, self.bar = pool, queue_, records, out, bar
+        self.task_timeout = task_timeout
+        # Deaths in a row: a long batch survives a crash now and then, not a worker
+        # that cannot run at all.
         self.max_deaths = max(3, workers)
         self.deaths = 0
 
@@ -456,8 +474,35 @@ class Dispatch:
         """Until every worker has ended; `early` are the events await_scene_setup saw."""
         pool = self.pool
         while any(not w.get("done") for w in pool.workers.values()):
-            wid, event = early.pop(0) if early else pool.events.get()
+            if early:
+                wid, event = early.pop(0)
+            else:
+                try:
+                    wid, event = pool.events.get(timeout=self.until_overdue())
+                except queue.Empty:
+                    self.stop_overdue()
+                    continue
             self.handle(wid, event)
+
+    def busy(self) -> list[dict]:
+        """The workers running a task (not those stopped for the timeout, ending)."""
+        return [
+            w for w in self.pool.workers.values()
+            if w["task"] is not None and not w.get("done") and not w.get("overdue")
+        ]
+
+    def until_overdue(self) -> float | None:
+        """Seconds until the first running task is past the timeout (None: no limit)."""
+        if self.task_timeout is None or not self.busy():
+            return None
+        first = min(w["sent"] for w in self.busy())
+        return max(0.01, first + self.task_timeout - time.monotonic())
+
+    def stop_overdue(self) -> None:
+        for worker in self.busy():
+            if time.monotonic() - worker["sent"] >= self.task_timeout:
+                worker["overdue"] = True
+                worker["proc"].kill()  # its exit event follows: see ended()
 
     def handle(self, wid: int, event: dict) -> None:
         worker = self.pool.workers[wid]
@@ -465,6 +510,7 @@ class Dispatch:
         if kind in ("ready", "result"):
             if kind == "result":
                 task, record = worker["task"], event["record"]
+                self.deaths = 0
                 self.records[task.index] = record
                 self.bar.set_postfix_str(f"{task.name}: {record['status']}", refresh=False)
                 self.bar.update(1)
@@ -488,6 +534,12 @@ class Dispatch:
                 self.bar.write(f"worker {wid}: {one_line(worker['fatal'])}; the other workers go on", file=sys.stderr)
             else:
                 self.fail_queue(worker["fatal"])
+            return
+        if worker.get("overdue"):
+            # Stopped for taking too long: the task failed, not the worker.
+            self.fail(task, f"took longer than --task-timeout {self.task_timeout:g} s (its worker was stopped)")
+            if self.queue:
+                self.pool.spawn()
             return
         if task is not None:
             self.fail(task, f"worker process ended (exit code {code}) during this task")
@@ -574,7 +626,7 @@ def run(args) -> int:
                 f"resume: {skipped} of {len(tasks)} tasks already complete, skipped",
                 file=sys.stderr,
             )
-        Dispatch(pool, queue_, records, out, bar, args.workers).run(early)
+        Dispatch(pool, queue_, records, out, bar, args.workers, args.task_timeout).run(early)
     except KeyboardInterrupt:
         interrupted = True
     except RunError as err:

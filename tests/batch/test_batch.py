@@ -595,6 +595,77 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
     assert again.returncode == 0 and "12 of 12 tasks already complete" in again.stderr
 
 
+# A scene script whose renders misbehave on cue: the render_pre handler sleeps (SLOW_RENDER
+# seconds) or ends the worker process on every other render (CRASH_EVERY_OTHER, a
+# counter file the workers share).
+MISBEHAVING_SCENE = """
+import os, time
+from pathlib import Path
+import bpy
+
+def misbehave(*_args):
+    if os.environ.get("SLOW_RENDER"):
+        time.sleep(float(os.environ["SLOW_RENDER"]))
+    if os.environ.get("CRASH_EVERY_OTHER"):
+        counter = Path(os.environ["CRASH_EVERY_OTHER"])
+        count = int(counter.read_text()) if counter.exists() else 0
+        counter.write_text(str(count + 1))
+        if count % 2 == 0:
+            os._exit(3)
+
+bpy.app.handlers.render_pre.append(misbehave)
+"""
+
+
+def _misbehaving_batch(tmp_path: Path, count: int, env: dict, *extra: str) -> subprocess.CompletedProcess:
+    scene = tmp_path / "misbehaving.py"
+    scene.write_text(MISBEHAVING_SCENE)
+    rows = "".join(f"t{k},-0.25,0.25,{0.40 + 0.01 * k:.2f},,,\n" for k in range(count))
+    tasks = _table(tmp_path, "name,rx,ry,rz,lx,ly,lz\n" + rows)
+    return subprocess.run(
+        [sys.executable, str(BATCH), "--tasks", str(tasks), "--out", str(tmp_path / "out"),
+         "--scene", str(scene), "--resolution", "32x24", *extra],
+        check=False, capture_output=True, text=True, timeout=240, env={**_env(tmp_path), **env}, cwd=tmp_path,
+    )
+
+
+def test_a_task_over_the_timeout_fails_and_the_batch_goes_on(tmp_path):
+    """A task that hangs (a render that never ends) held the batch for ever; with
+    --task-timeout its worker is stopped, the task fails saying so, and the next task
+    runs on a new worker."""
+    proc = _misbehaving_batch(tmp_path, 2, {"SLOW_RENDER": "600"}, "--task-timeout", "1.5")
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    rows = summary(tmp_path / "out")
+    assert [r["status"] for r in rows] == ["failed", "failed"], rows
+    assert all("took longer than --task-timeout 1.5 s" in r["message"] for r in rows), rows
+    # Without the slow renders the same limit stops nothing.
+    shutil.rmtree(tmp_path / "out")
+    proc = _misbehaving_batch(tmp_path, 2, {}, "--task-timeout", "60")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [r["status"] for r in summary(tmp_path / "out")] == ["converged", "converged"]
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "soon"])
+def test_a_task_timeout_that_is_no_positive_number_is_refused(tmp_path, value):
+    tasks = _table(tmp_path, f"name,rx,ry,rz,lx,ly,lz\nfront,{FRONT}\n")
+    proc = batch(tmp_path, "--tasks", str(tasks), "--out", str(tmp_path / "out"), "--task-timeout", value)
+    assert proc.returncode == 2 and "--task-timeout" in proc.stderr, proc.stderr[-2000:]
+    assert not (tmp_path / "out").exists()
+
+
+def test_workers_that_die_now_and_then_do_not_stop_a_long_batch(tmp_path):
+    """The worker deaths that end a batch were counted over the whole run, so three
+    crashes in a batch of any length failed the rest of its tasks; now it takes that
+    many in a row. Here every other render ends its worker: half the tasks fail with
+    their worker, the others are answered."""
+    counter = tmp_path / "renders"
+    proc = _misbehaving_batch(tmp_path, 8, {"CRASH_EVERY_OTHER": str(counter)})
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    statuses = [r["status"] for r in summary(tmp_path / "out")]
+    assert statuses == ["failed", "converged"] * 4, statuses
+    assert "keep dying" not in proc.stderr
+
+
 # --- other scenes: a scene script with its cameras, a .blend with its own human ----------------
 
 
