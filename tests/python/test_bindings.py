@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -620,14 +621,13 @@ def test_solve_batch_bad_input_raises(
         reachpose.solve_batch(model, **arguments)
 
 
-def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
-    """A Python thread keeps running while a single-threaded batch solves."""
-    target = np.array(PAPER_TARGETS_CM[2][0]) / 100
-    # The batch must last long enough to tell: it grows until it takes 0.2 s (the solver
-    # gets faster; the machine may be busy).
-    count = 150
+def _ticks_in_the_middle(call: Callable[[int], Any]) -> tuple[int, float]:
+    """How often another Python thread ran in the middle half of `call(size)`, its size
+    grown until the call lasts 0.2 s (the code gets faster; the machine may be busy);
+    returns the ticks and the call's duration. A call that held the GIL allows none: the
+    interpreter could switch threads only before it began or after it ended."""
+    size = 150
     while True:
-        rows = np.tile(target, (count, 1))
         ticks: list[float] = []
         stop = threading.Event()
 
@@ -640,21 +640,45 @@ def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
         counter.start()
         try:
             started = time.perf_counter()
-            batch = reachpose.solve_batch(model, right=rows, threads=1)
+            call(size)
             finished = time.perf_counter()
         finally:
             stop.set()
             counter.join()
         duration = finished - started
-        if duration > 0.2 or count >= 150 * 4**4:
+        if duration > 0.2 or size >= 150 * 4**4:
             break
-        count *= 4
-    assert (batch["status"] == "converged").all()
-    # Ticks in the middle half of the call: impossible if the call held the GIL (the
-    # interpreter could switch threads only before the call began or after it ended).
+        size *= 4
     middle = [t for t in ticks if started + duration / 4 < t < finished - duration / 4]
-    assert duration > 0.05, f"the batch of {count} was too quick to tell"
-    assert len(middle) >= 5, f"{len(middle)} ticks in the middle of a {duration:.3f} s batch"
+    assert duration > 0.05, f"a call of size {size} was too quick to tell"
+    return len(middle), duration
+
+
+def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
+    """A Python thread keeps running while a single-threaded batch solves."""
+    target = np.array(PAPER_TARGETS_CM[2][0]) / 100
+
+    def solve(count: int) -> None:
+        batch = reachpose.solve_batch(model, right=np.tile(target, (count, 1)), threads=1)
+        assert (batch["status"] == "converged").all()
+
+    ticks, duration = _ticks_in_the_middle(solve)
+    assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s batch"
+
+
+@pytest.mark.parametrize("export", ["export_gltf", "export_usd"])
+def test_exports_release_the_gil(model: reachpose.Model, tmp_path: Path, export: str) -> None:
+    """A Python thread keeps running while an animation of many postures is written (the
+    release had no test)."""
+    suffix = ".glb" if export == "export_gltf" else ".usda"
+
+    def write(count: int) -> None:
+        path = tmp_path / f"poses_{count}{suffix}"
+        getattr(reachpose, export)(model, np.tile(model.neutral, (count * 20, 1)), str(path))
+        assert path.stat().st_size > 0
+
+    ticks, duration = _ticks_in_the_middle(write)
+    assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s export"
 
 
 # ---------------------------------------------------------------------------------------
