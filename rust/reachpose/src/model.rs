@@ -19,7 +19,8 @@ pub const IDENTITY_ROWS: [[f64; 4]; 4] = [
     [0.0, 0.0, 0.0, 1.0],
 ];
 
-/// How far from rigid a `fixed` transform may be (orthonormality of its rotation block).
+/// How far from rigid a `fixed` transform may be: the largest entry of its difference
+/// from the nearest rigid transform (so a rotation written to six decimals is rigid).
 pub const RIGID_TOLERANCE: f64 = 1e-6;
 
 /// The longest length (metres) a model may hold in `d`, `a`, a `fixed` translation or an
@@ -151,6 +152,12 @@ pub enum ModelError {
         frame: String,
         /// Its parent's name.
         parent: String,
+    },
+    /// A frame names itself as its parent.
+    #[error("frame {frame:?} is its own parent")]
+    OwnParent {
+        /// The frame's name.
+        frame: String,
     },
     /// A frame's `dof` is not an index into `dofs`.
     #[error("frame {frame:?}: dof index {dof} is out of range (the model has {dof_count} dofs)")]
@@ -468,7 +475,21 @@ impl Model {
     /// (A leading byte-order mark, which some editors write, is skipped.)
     pub fn from_json(text: &str) -> Result<Model, ModelError> {
         let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-        let file: ModelFile = serde_json::from_str(text).map_err(|e| {
+        // Through serde_path_to_error, so that an error names the field (`frames[3]:
+        // missing field `theta``), not only a line and column of a one-line file.
+        let mut reader = serde_json::Deserializer::from_str(text);
+        let parsed = serde_path_to_error::deserialize::<_, ModelFile>(&mut reader)
+            .map_err(|e| (e.path().to_string(), e.into_inner()))
+            .and_then(|file| match reader.end() {
+                Ok(()) => Ok(file),
+                Err(e) => Err((".".to_string(), e)),
+            });
+        let file = parsed.map_err(|(path, e)| {
+            let message = if path == "." {
+                e.to_string()
+            } else {
+                format!("{path}: {e}")
+            };
             // JSON has no NaN or infinity: say so where the parser stopped at one.
             let at = text
                 .lines()
@@ -477,9 +498,9 @@ impl Model {
             let non_finite = ["NaN", "Infinity", "-Infinity", "inf", "nan"];
             match at {
                 Some(rest) if non_finite.iter().any(|t| rest.starts_with(t)) => ModelError::Parse(
-                    format!("{e}: a number must be finite (JSON has no NaN or Infinity)"),
+                    format!("{message}: a number must be finite (JSON has no NaN or Infinity)"),
                 ),
-                _ => ModelError::Parse(e.to_string()),
+                _ => ModelError::Parse(message),
             }
         })?;
         Model::compile(&file)
@@ -589,6 +610,11 @@ impl Model {
                 None => None,
                 Some(parent) => match frame_indices.get(parent.as_str()) {
                     Some(&p) if p < i => Some(p),
+                    _ if parent == &spec.name => {
+                        return Err(ModelError::OwnParent {
+                            frame: spec.name.clone(),
+                        });
+                    }
                     _ if file.frames[i..].iter().any(|f| &f.name == parent) => {
                         return Err(ModelError::ParentAfterChild {
                             frame: spec.name.clone(),
@@ -860,17 +886,30 @@ fn rigid_from_rows(frame: &str, rows: &[[f64; 4]; 4]) -> Result<IsometryMatrix3<
         frame: frame.to_string(),
         reason,
     };
-    if rows[3] != [0.0, 0.0, 0.0, 1.0] {
+    let last_row_off = rows[3]
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .fold(0.0f64, |worst, (v, e)| worst.max((v - e).abs()));
+    if last_row_off > RIGID_TOLERANCE {
         return Err(not_rigid(format!(
             "last row is {:?}, expected [0, 0, 0, 1]",
             rows[3]
         )));
     }
     let rotation = Matrix3::from_fn(|r, c| rows[r][c]);
-    let orthonormality = (rotation.transpose() * rotation - Matrix3::identity()).amax();
-    if orthonormality > RIGID_TOLERANCE {
+    // Entry by entry from the nearest rotation (U V^T of the SVD): |R^T R - I| is about
+    // twice that, and refused rotations written to six decimals.
+    let svd = rotation.svd(true, true);
+    let nearest = match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => u * v_t,
+        _ => return Err(not_rigid("rotation block has no SVD".into())),
+    };
+    let off_rigid = (rotation - nearest).amax();
+    // (NaN entries were refused above, so the comparison is total.)
+    if off_rigid > RIGID_TOLERANCE {
         return Err(not_rigid(format!(
-            "rotation block is not orthonormal (|R^T R - I| = {orthonormality:.3e})"
+            "rotation block is not orthonormal: {off_rigid:.3e} from the nearest rotation \
+             (at most {RIGID_TOLERANCE:e})"
         )));
     }
     if rotation.determinant() < 0.0 {

@@ -167,14 +167,32 @@ fn parse_errors_name_the_field() {
 
     let text = VARIANT.replacen("\"upper\": ", "\"upper_limit\": ", 1);
     let err = Model::from_json(&text).unwrap_err().to_string();
-    assert!(err.contains("upper"), "{err}");
+    assert!(err.contains("dofs[0].upper_limit: unknown field"), "{err}");
 
     let err = Model::from_json("{\"format\": ").unwrap_err();
     assert!(matches!(err, ModelError::Parse(_)));
 
     // JSON cannot spell NaN; an overflowing number is rejected by the parser.
     let text = VARIANT.replacen("\"lower\": -0.16", "\"lower\": -1e999", 1);
-    assert!(Model::from_json(&text).is_err());
+    let err = Model::from_json(&text).unwrap_err().to_string();
+    assert!(
+        err.contains("dofs[0].lower") && err.contains("out of range"),
+        "{err}"
+    );
+
+    // A file on one line (as json.dump writes it): the error names the entry and field,
+    // not only a column (it had said "missing field `theta` at line 1 column 335").
+    let mut value: serde_json::Value = serde_json::from_str(VARIANT).unwrap();
+    value["frames"][2].as_object_mut().unwrap().remove("theta");
+    value["frames"][4]["dof"] = serde_json::json!(-1);
+    let one_line = serde_json::to_string(&value).unwrap();
+    let err = Model::from_json(&one_line).unwrap_err().to_string();
+    assert!(err.contains("frames[2]: missing field `theta`"), "{err}");
+    value["frames"][2]["theta"] = serde_json::json!(0.0);
+    let err = Model::from_json(&serde_json::to_string(&value).unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("frames[4].dof: invalid value"), "{err}");
 }
 
 #[test]
@@ -197,6 +215,18 @@ fn unknown_parent_names_the_frame() {
         }
     );
     assert!(err.to_string().contains("no_such_frame"));
+}
+
+#[test]
+fn a_frame_that_is_its_own_parent_is_named_so() {
+    let mut file = default_file();
+    file.frames[3].parent = Some(file.frames[3].name.clone());
+    assert_eq!(
+        compile_err(&file),
+        ModelError::OwnParent {
+            frame: file.frames[3].name.clone()
+        }
+    );
 }
 
 #[test]
@@ -340,11 +370,27 @@ fn fixed_transforms_must_be_rigid() {
     projective[3][0] = 0.5;
     let mut nearly = reachpose::model::IDENTITY_ROWS;
     nearly[0][1] = 5e-7; // within the 1e-6 tolerance
+    let mut last_row_nearly = reachpose::model::IDENTITY_ROWS;
+    last_row_nearly[3][3] = 1.0 + 1e-10;
+    let mut sheared = reachpose::model::IDENTITY_ROWS;
+    sheared[0][1] = 3e-6;
+    // A rotation about z written to six decimals, as a user's file holds it: |R^T R - I|
+    // is 1.4e-6 and had refused it, though each entry is within 5e-7 of the rotation.
+    let (s, c) = 0.64189f64.sin_cos();
+    let round = |v: f64| (v * 1e6).round() / 1e6;
+    let mut six_decimals = reachpose::model::IDENTITY_ROWS;
+    six_decimals[0][0] = round(c);
+    six_decimals[0][1] = round(-s);
+    six_decimals[1][0] = round(s);
+    six_decimals[1][1] = round(c);
     for (rows, ok) in [
         (scaled, false),
         (reflection, false),
         (projective, false),
+        (sheared, false),
         (nearly, true),
+        (last_row_nearly, true),
+        (six_decimals, true),
     ] {
         let mut file = default_file();
         file.frames[4].fixed = Some(rows);
@@ -372,7 +418,18 @@ fn effector_frames_must_exist() {
 fn empty_models_are_rejected() {
     let mut file = default_file();
     file.end_effectors.clear();
-    assert!(matches!(compile_err(&file), ModelError::Empty { .. }));
+    assert_eq!(
+        compile_err(&file),
+        ModelError::Empty {
+            what: "end_effectors"
+        }
+    );
+    let mut file = default_file();
+    file.frames.clear();
+    assert_eq!(compile_err(&file), ModelError::Empty { what: "frames" });
+    let mut file = default_file();
+    file.dofs.clear();
+    assert_eq!(compile_err(&file), ModelError::Empty { what: "dofs" });
 }
 
 #[test]
