@@ -197,6 +197,51 @@ pub fn capsule_mesh(a: [f64; 3], b: [f64; 3], radius: f64) -> BodyMesh {
     mesh
 }
 
+/// Whether `frame` is `of` or one of its ancestors.
+fn is_ancestor_or_self(model: &Model, frame: usize, of: usize) -> bool {
+    let mut cursor = Some(of);
+    while let Some(c) = cursor {
+        if c == frame {
+            return true;
+        }
+        cursor = model.frames()[c].parent;
+    }
+    false
+}
+
+/// The top of the trunk (the frame the neck and head follow): where the effectors'
+/// chains part, the deepest frame every effector depends on. When they do not part (one
+/// hand, or a palm and a fingertip on one arm) the trunk ends at the deepest frame above
+/// them where the frame tree branches (where the other arm hangs, effector or not); a
+/// serial chain has no trunk. (Every frame of one hand's chain had been "shared by every
+/// effector", and the head sat on the palm.)
+fn trunk_top(model: &Model) -> Option<usize> {
+    let effector_frames: Vec<usize> = model.effectors().iter().map(|e| e.frame).collect();
+    let common = (0..model.frame_count()).rev().find(|&f| {
+        effector_frames
+            .iter()
+            .all(|&e| is_ancestor_or_self(model, f, e))
+    })?;
+    if !effector_frames.contains(&common) {
+        return Some(common);
+    }
+    let children = |f: usize| {
+        model
+            .frames()
+            .iter()
+            .filter(|c| c.parent == Some(f))
+            .count()
+    };
+    let mut cursor = model.frames()[common].parent;
+    while let Some(c) = cursor {
+        if children(c) >= 2 {
+            return Some(c);
+        }
+        cursor = model.frames()[c].parent;
+    }
+    None
+}
+
 /// The body mesh of `model` in the neutral posture, legs in `posture`.
 pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
     let rest = kinematics::frame_transforms(model, &model.neutral());
@@ -204,24 +249,15 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
         Some(f) => rest[f].translation.vector,
         None => Vector3::zeros(),
     };
-    // The trunk: frames every end-effector depends on (their supports' common frames).
-    let shared = |frame: usize| {
-        model.effectors().iter().all(|e| {
-            let mut cursor = Some(e.frame);
-            while let Some(c) = cursor {
-                if c == frame {
-                    return true;
-                }
-                cursor = model.frames()[c].parent;
-            }
-            false
-        })
-    };
-    let trunk_top = (0..model.frame_count()).rev().find(|&f| shared(f));
+    let trunk_top = trunk_top(model);
     let trunk_height = trunk_top.map(|f| origin(Some(f)).y).unwrap_or(0.0);
     let stature = (trunk_height / TRUNK_FRACTION).clamp(1.2, 2.2);
     let scale = stature / REFERENCE_STATURE;
-    let is_trunk = |frame: Option<usize>| frame.is_none_or(shared);
+    let is_trunk = |frame: Option<usize>| match (frame, trunk_top) {
+        (None, _) => true,
+        (Some(f), Some(top)) => is_ancestor_or_self(model, f, top),
+        (Some(_), None) => false,
+    };
     let limb_radius = |length: f64| (0.15 * length).clamp(0.03, 0.055) * scale.sqrt();
 
     let mut mesh = BodyMesh::default();

@@ -137,3 +137,52 @@ fn triangle_area(positions: &[[f64; 3]], t: &[u32; 3]) -> f64 {
     let [a, b, c] = t.map(|v| nalgebra::Vector3::from(positions[v as usize]));
     0.5 * (b - a).cross(&(c - a)).norm()
 }
+
+/// The head follows the top of the trunk, also on a model whose effectors lie on one
+/// chain: with one hand, every frame of that hand's chain had counted as the trunk, and
+/// the head was skinned to the palm (found by an outside review). A serial chain, which
+/// has no trunk, gets no head.
+#[test]
+fn the_head_sits_on_the_trunk_whatever_the_effectors() {
+    let head_frame = |model: &Model| {
+        let mesh = body_mesh(model, BodyPosture::Standing);
+        mesh.parts
+            .iter()
+            .find(|p| p.name == "head")
+            .map(|p| model.frames()[p.frame.unwrap()].name.clone())
+    };
+    let m50 = Model::default_model();
+    let both = head_frame(&m50).unwrap();
+    assert!(both.starts_with("spine_"), "{both}");
+    for keep in ["right_hand", "left_hand"] {
+        let mut file = m50.to_file();
+        file.end_effectors.retain(|e| e.name == keep);
+        let one_hand = Model::compile(&file).unwrap();
+        assert_eq!(
+            head_frame(&one_hand).as_deref(),
+            Some(both.as_str()),
+            "{keep} only"
+        );
+        // And every part is as on the two-handed body (the arm a limb, not trunk-thick;
+        // the stature from the trunk's height), less the free hand's fingers.
+        let one = body_mesh(&one_hand, BodyPosture::Standing);
+        let two = body_mesh(&m50, BodyPosture::Standing);
+        for part in &one.parts {
+            let same = two.parts.iter().find(|p| p.name == part.name).unwrap();
+            let range = |p: &reachpose::body::BodyPart, m: &reachpose::body::BodyMesh| {
+                m.positions[p.vertices.start as usize..p.vertices.end as usize].to_vec()
+            };
+            assert_eq!(range(part, &one), range(same, &two), "{}", part.name);
+        }
+        assert_eq!(one.parts.len() + 1, two.parts.len());
+    }
+    let arm = r#"{"format": "reachpose-model/1", "name": "arm",
+        "dofs": [
+          {"name": "shoulder", "lower": -3, "upper": 3, "neutral": 0, "weight_neg": 1, "weight_pos": 1},
+          {"name": "elbow", "lower": 0, "upper": 2.5, "neutral": 0.3, "weight_neg": 1, "weight_pos": 1}],
+        "frames": [
+          {"name": "upper_arm", "parent": null, "theta": 0, "d": 0, "a": 0.3, "alpha": 0, "dof": 0},
+          {"name": "forearm", "parent": "upper_arm", "theta": 0, "d": 0, "a": 0.25, "alpha": 0, "dof": 1}],
+        "end_effectors": [{"name": "hand", "frame": "forearm", "point": [0, 0, 0]}]}"#;
+    assert_eq!(head_frame(&Model::from_json(arm).unwrap()), None);
+}
