@@ -951,7 +951,10 @@ impl Context<'_> {
             for (a, hd) in s.hessian_step.iter_mut().enumerate() {
                 *hd = qp::dot(&s.hessian[a * nf..(a + 1) * nf], &s.step);
             }
-            let scale = s.full_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
+            let scale = s
+                .full_gradient
+                .iter()
+                .fold(self.model.weight_unit(), |a, g| a.max(g.abs()));
             let stationarity = s.hessian_step.iter().fold(0.0f64, |a, hd| a.max(hd.abs()));
             let step_size = s.step.iter().fold(0.0f64, |a, d| a.max(d.abs()));
             let feasible = self.largest_aim_miss() <= INTERNAL_TOLERANCE_FRACTION * tolerance;

@@ -435,6 +435,8 @@ pub struct Model {
     /// Per DOF, the limit at which it straightens effectors' chains and which (see
     /// `kinematics::straightening_limits`): derived from the rest, once.
     straightening: Vec<Option<crate::kinematics::Straightening>>,
+    /// See [`Model::weight_unit`].
+    weight_unit: f64,
 }
 
 /// The built-in models, by name, embedded in the binary.
@@ -464,6 +466,15 @@ impl Model {
                 known: Model::builtin_names().join(", "),
             })?;
         Model::from_json(text)
+    }
+
+    /// The smallest positive weight of a DOF that moves (1 when none has one; 1 for the
+    /// built-in models): the unit the solvers measure the objective's gradient in where it
+    /// is small, so that a model with every weight multiplied by k has the same answers.
+    /// (A floor of 1 in the KKT check's reference made it absolute for light weights: at
+    /// weights times 1e-6 it accepted any posture that reaches.)
+    pub fn weight_unit(&self) -> f64 {
+        self.weight_unit
     }
 
     /// The names of the built-in models; the first is the default.
@@ -732,8 +743,19 @@ impl Model {
             frames,
             effectors,
             straightening: Vec::new(),
+            weight_unit: 1.0,
         };
         model.straightening = crate::kinematics::straightening_limits(&model);
+        model.weight_unit = model
+            .dofs
+            .iter()
+            .filter(|d| !d.is_fixed())
+            .flat_map(|d| [d.weight_neg, d.weight_pos])
+            .filter(|&w| w > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        if !model.weight_unit.is_finite() {
+            model.weight_unit = 1.0;
+        }
         Ok(model)
     }
 

@@ -386,7 +386,9 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
     let n = model.dof_count();
     let mut grad_f = vec![0.0; n];
     joint_displacement_with_gradient(model, q, &mut grad_f);
-    let reference = grad_f.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+    let reference = grad_f
+        .iter()
+        .fold(model.weight_unit(), |m, g| m.max(g.abs()));
 
     let mut off_limits = Vec::new();
     let mut at_lower = Vec::new();
@@ -532,13 +534,15 @@ where
     }
 }
 
-/// Per-DOF variable scale: z = s (q - neutral) with s = sqrt of the DOF's typical weight,
-/// so the objective is close to |z|^2.
+/// Per-DOF variable scale: z = s (q - neutral) with s = sqrt of the DOF's typical weight
+/// in the model's [`Model::weight_unit`], so the objective SLSQP sees (f in that unit,
+/// see `Evaluator::objective`) is close to |z|^2 whatever the weights' scale (with
+/// weights times 1e-4 it had answered `unreachable` for a target m50 reaches).
 fn variable_scale(model: &Model, dof: usize) -> f64 {
     let d = &model.dofs()[dof];
     // The geometric mean of the two weights, as a product of square roots: the product
     // itself overflows for weights above 1e154.
-    let typical = d.weight_neg.sqrt() * d.weight_pos.sqrt();
+    let typical = d.weight_neg.sqrt() * d.weight_pos.sqrt() / model.weight_unit();
     if typical > 1e-6 { typical.sqrt() } else { 1.0 }
 }
 
@@ -871,14 +875,16 @@ impl<'a> Evaluator<'a> {
         }
     }
 
+    /// The objective in the model's weight unit (see `variable_scale`).
     fn objective(&mut self, z: &[f64], grad: Option<&mut [f64]>) -> f64 {
         self.update(z);
+        let unit = self.model.weight_unit();
         let value = joint_displacement_with_gradient(self.model, &self.q, &mut self.gradient);
         if let Some(g) = grad {
             let gradient = &self.gradient;
-            self.chain_to_z(|i| gradient[i], g);
+            self.chain_to_z(|i| gradient[i] / unit, g);
         }
-        value
+        value / unit
     }
 
     fn miss(&self, target: usize) -> Vector3<f64> {

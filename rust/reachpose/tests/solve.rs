@@ -172,11 +172,12 @@ proptest! {
             .collect();
         let problem = reachable_problem(&model, &q, &effectors);
         let solution = solve(&model, &problem, &options()).unwrap();
-        prop_assert_ne!(solution.status, Status::Unreachable);
+        // The reference ends not_converged on about 0.2 % of random reachable rows
+        // (random_reachable_targets_converge counts them); none of these 24 cases is one.
+        // (Accepting any status but unreachable, this passed with every solve failed.)
+        prop_assert_eq!(solution.status, Status::Converged, "{:?}", solution.message);
         prop_assert!(model.within_limits(&solution.q));
-        if solution.status == Status::Converged {
-            prop_assert!(solution.max_error() <= 1e-5);
-        }
+        prop_assert!(solution.max_error() <= 1e-5);
     }
 }
 
@@ -198,6 +199,82 @@ fn the_kkt_check_can_fail() {
     // And a posture at the neutral misses the target.
     let kkt = kkt_residuals(&model, &mut ws, &problem, &model.neutral());
     assert!(!kkt.holds(1e-3, 1e-5));
+    // A DOF on a limit the objective pulls it away from: the left (free) elbow on its
+    // upper limit. Stationarity holds on the DOFs off their limits; the limit's
+    // multiplier has the wrong sign. (No test failed with the sign condition deleted.)
+    let elbow = model.dof_index("left_elbow_flexion").unwrap();
+    q = solution.q.clone();
+    q[elbow] = model.dofs()[elbow].upper;
+    let kkt = kkt_residuals(&model, &mut ws, &problem, &q);
+    assert!(kkt.max_miss <= 1e-5 && kkt.stationarity < 1e-6, "{kkt:?}");
+    assert!(kkt.min_limit_multiplier < -1e-3, "{kkt:?}");
+    assert!(!kkt.holds(1e-3, 1e-5), "{kkt:?}");
+}
+
+/// Weights are relative: a model with every weight multiplied by k has the same optima.
+/// The KKT check's reference had a floor of 1 (with weights times 1e-6 it accepted any
+/// posture that reaches), and the reference solver's variables were scaled by the
+/// weights themselves (with weights times 1e-4 it answered `unreachable`, 11 cm short,
+/// for a target m50 reaches; found by an outside review).
+#[test]
+fn scaling_every_weight_changes_no_answer() {
+    let m50 = Model::default_model();
+    let scaled = |factor: f64| {
+        let mut file = m50.to_file();
+        for d in &mut file.dofs {
+            d.weight_neg *= factor;
+            d.weight_pos *= factor;
+        }
+        Model::compile(&file).unwrap()
+    };
+    // Random postures reach their own hands but are no optima, at any weight scale.
+    let light = scaled(1e-6);
+    let mut rng = Lcg(5);
+    let mut ws = Workspace::new(&m50);
+    for _ in 0..20 {
+        let q = rng.posture(&m50);
+        let problem = reachable_problem(&m50, &q, &[0, 1]);
+        for model in [&m50, &light] {
+            let kkt = kkt_residuals(model, &mut ws, &problem, &q);
+            assert!(!kkt.holds(1e-3, 1e-5), "{kkt:?}");
+        }
+    }
+    let (r, l) = hands(&m50);
+    let row = Problem::new()
+        .with_target(r, [-0.6180, -0.2142, 0.5812])
+        .with_target(l, [0.0525, 0.3624, 0.0200]);
+    let mut problems = vec![row];
+    problems.extend(TARGET_SETS.iter().map(|set| set.problem(r, l)));
+    for factor in [1e-4, 1e3] {
+        let model = scaled(factor);
+        assert_eq!(model.weight_unit(), factor);
+        for solver in [SolverKind::Reference, SolverKind::Fast] {
+            let options = SolveOptions {
+                solver,
+                ..options()
+            };
+            for problem in &problems {
+                let base = solve(&m50, problem, &options).unwrap();
+                let other = solve(&model, problem, &options).unwrap();
+                assert_eq!(
+                    base.status,
+                    Status::Converged,
+                    "{solver:?} {:?}",
+                    base.message
+                );
+                assert_eq!(
+                    other.status, base.status,
+                    "{solver:?} x{factor}: {:?}",
+                    other.message
+                );
+                let relative = (other.objective / factor - base.objective).abs() / base.objective;
+                assert!(
+                    relative < 1e-4,
+                    "{solver:?} x{factor}: objective {relative:.2e} apart"
+                );
+            }
+        }
+    }
 }
 
 #[test]

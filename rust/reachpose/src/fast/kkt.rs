@@ -32,7 +32,10 @@ impl Context<'_> {
         let m = 3 * self.targets.len();
         let s = &mut *self.scratch;
         joint_displacement_with_gradient(self.model, q, &mut s.kkt_gradient);
-        let reference = s.kkt_gradient.iter().fold(1.0f64, |a, g| a.max(g.abs()));
+        let reference = s
+            .kkt_gradient
+            .iter()
+            .fold(self.model.weight_unit(), |a, g| a.max(g.abs()));
         // Limit state of each free DOF: 0 off its limits, -1 at the lower, 1 at the upper.
         let mut off_count = 0;
         for (a, &i) in self.free.iter().enumerate() {

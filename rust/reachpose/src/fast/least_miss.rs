@@ -213,8 +213,9 @@ impl Context<'_> {
         self.squared_miss().sqrt()
     }
 
-    /// The factor on the displacement's weight: 1, or less for a model whose free DOFs
-    /// weigh more than `TUNED_LARGEST_WEIGHT`, so that the miss still comes first.
+    /// The factor on the displacement's weight: `TUNED_LARGEST_WEIGHT` over the heaviest
+    /// free DOF's weight, so that the miss still comes first on heavier models and the
+    /// displacement still counts on lighter ones (1 for the built-ins).
     fn displacement_weight_scale(&self) -> f64 {
         let heaviest = self
             .free
@@ -224,7 +225,11 @@ impl Context<'_> {
                 dof.weight_neg.max(dof.weight_pos)
             })
             .fold(0.0, f64::max);
-        (TUNED_LARGEST_WEIGHT / heaviest).min(1.0)
+        if heaviest > 0.0 {
+            TUNED_LARGEST_WEIGHT / heaviest
+        } else {
+            1.0
+        }
     }
 
     /// sum |r|^2 + eps f at q (the residual of the last evaluation).
