@@ -21,7 +21,7 @@ pub enum BodyPosture {
     #[default]
     Standing,
     /// A driver's: thighs forward, shanks forward and down, feet on pedals; the heels
-    /// 0.19 of stature below the hips, so that the feet rest on a car's floor with the
+    /// 0.15 of stature below the hips (0.27 m for m50), so that the feet rest on a car's floor with the
     /// H-point (the hip) about 0.3 m above it (a chair's seat is higher: there they
     /// reach forward above the floor).
     Seated,

@@ -80,6 +80,8 @@ use crate::kinematics::{
 };
 use crate::measure::{joint_displacement_with_gradient, weight_at};
 use crate::model::Model;
+// The fraction of the tolerance both solvers aim inside.
+use crate::solve::INTERNAL_TOLERANCE_FRACTION;
 use crate::solve::{Outcome, SolveOptions, Status, Target};
 
 use approach::ApproachForm;
@@ -92,9 +94,6 @@ use qp::{Bound, Qp, QpData, QpStatus};
 const MAX_SQP_ITERATIONS: usize = 150;
 /// Iteration budget of one least-miss run.
 const MAX_LEAST_MISS_ITERATIONS: usize = 1000;
-/// The fraction of the tolerance the SQP aims inside (as the reference does), so that
-/// an accepted hand is within tolerance with room to spare.
-const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
 /// The SQP's own stationarity test, relative to `options.kkt_tolerance`: tighter than
 /// the final check so that the final check passes the first time.
 const STATIONARITY_FRACTION: f64 = 1e-2;

@@ -59,7 +59,7 @@ pub fn shoulder_box_problem(rng: &mut Lcg, right: usize, left: usize) -> Problem
 
 /// The frames of a smooth dual-arm motion: both hands moving once around closed loops
 /// from where they start, `right` and `left` as (effector index, start in m), the right
-/// hand up to 15 cm from its start and the left up to 10 cm, `frames` to the loop (see
+/// hand up to 30 cm from its start and the left up to 20 cm, `frames` to the loop (see
 /// `Solver::follow`).
 pub fn hand_loops(
     right: (usize, [f64; 3]),

@@ -550,9 +550,9 @@ fn variable_scale(model: &Model, dof: usize) -> f64 {
 /// least-squares subproblem better than metres.
 const CONSTRAINT_SCALE: f64 = 100.0;
 
-/// The fraction of the tolerance the solver aims inside, so a converged hand is within
+/// The fraction of the tolerance the solvers aim inside, so a converged hand is within
 /// tolerance with room for rounding.
-const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
+pub(crate) const INTERNAL_TOLERANCE_FRACTION: f64 = 0.5;
 
 impl<'m> Solver<'m> {
     /// A solver for `model`, with scratch sized for it. A solver answers for its model
@@ -1145,14 +1145,11 @@ impl<'e> Phases<'e> {
             neutral[i] = ev.model.dofs()[i].neutral;
         }
         let mut starts = vec![stopped.to_vec(), neutral];
-        let mut seed = 0x5EED_u64;
+        let mut rng = crate::sampling::Lcg(0x5EED);
         for _ in 0..SPREAD_STARTS {
             let mut q = start.to_vec();
             for &i in ev.free {
-                seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                let u = rng.next_unit();
                 let d = &ev.model.dofs()[i];
                 q[i] = d.lower + (0.25 + 0.5 * u) * (d.upper - d.lower);
             }
