@@ -410,17 +410,31 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
     let rows = 3 * problem.targets.len();
     let jacobian_row =
         |r: usize, i: usize| ws.jacobian(problem.targets[r / 3].effector)[(r % 3, i)];
-    let mu = if rows == 0 || off_limits.is_empty() {
-        DVector::zeros(rows)
+    // The hand multipliers by least squares over the DOFs off their limits. When those
+    // do not determine them (fewer such DOFs than hand rows, or a singular arm), the
+    // limits' multipliers decide: see `bounded_kkt_fit`.
+    let (mu, determined) = if rows == 0 {
+        (DVector::zeros(0), true)
+    } else if off_limits.is_empty() {
+        (DVector::zeros(rows), false)
     } else {
         let a = DMatrix::from_fn(off_limits.len(), rows, |k, r| {
             jacobian_row(r, off_limits[k])
         });
         let rhs = DVector::from_fn(off_limits.len(), |k, _| -grad_f[off_limits[k]]);
-        a.svd(true, true)
+        let svd = a.svd(true, true);
+        let rank = svd.rank(1e-9 * svd.singular_values.max().max(f64::MIN_POSITIVE));
+        let mu = svd
             .solve(&rhs, 1e-12)
-            .unwrap_or_else(|_| DVector::zeros(rows))
+            .unwrap_or_else(|_| DVector::zeros(rows));
+        (mu, rank == rows)
     };
+    let max_miss = problem
+        .targets
+        .iter()
+        .map(|t| (ws.effector_position(t.effector) - t.position).norm())
+        .fold(0.0, f64::max);
+    let active_limits = at_lower.len() + at_upper.len();
     let lagrangian_gradient =
         |i: usize| grad_f[i] + (0..rows).map(|r| mu[r] * jacobian_row(r, i)).sum::<f64>();
     let stationarity = off_limits
@@ -433,17 +447,113 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
         .map(|&i| lagrangian_gradient(i))
         .chain(at_upper.iter().map(|&i| -lagrangian_gradient(i)))
         .fold(0.0, f64::min);
-    let max_miss = problem
-        .targets
-        .iter()
-        .map(|t| (ws.effector_position(t.effector) - t.position).norm())
-        .fold(0.0, f64::max);
+    if !determined && active_limits > 0 {
+        let limits: Vec<(usize, f64)> = at_lower
+            .iter()
+            .map(|&i| (i, 1.0))
+            .chain(at_upper.iter().map(|&i| (i, -1.0)))
+            .collect();
+        let residual = bounded_kkt_fit(&grad_f, &off_limits, &limits, rows, &jacobian_row);
+        // Kept where it comes closer than the least-squares multipliers do.
+        if residual < stationarity.max(-min_limit_multiplier) {
+            return KktReport {
+                stationarity: residual / reference,
+                min_limit_multiplier: 0.0,
+                max_miss,
+                active_limits,
+            };
+        }
+    }
     KktReport {
         stationarity: stationarity / reference,
         min_limit_multiplier: min_limit_multiplier / reference,
         max_miss,
-        active_limits: at_lower.len() + at_upper.len(),
+        active_limits,
     }
+}
+
+/// The KKT residual where the DOFs off their limits leave the hand multipliers mu free:
+/// min |grad f + J' mu - s lambda| over mu and lambda >= 0 (s_k = 1 at a lower limit,
+/// -1 at an upper; `limits` are (DOF, s)), over the free DOFs, by Lawson and Hanson's
+/// active-set NNLS with mu unconstrained. Returns the largest residual. (With the
+/// multipliers fitted over no rows, a posture with every DOF on a limit, the only one
+/// that reaches, had failed the check: found by an outside review on a two-link arm.)
+fn bounded_kkt_fit(
+    grad_f: &[f64],
+    off_limits: &[usize],
+    limits: &[(usize, f64)],
+    rows: usize,
+    jacobian_row: impl Fn(usize, usize) -> f64,
+) -> f64 {
+    // Equations: one per free DOF; unknowns: mu (rows), then one lambda per limit.
+    let dofs: Vec<usize> = off_limits
+        .iter()
+        .copied()
+        .chain(limits.iter().map(|l| l.0))
+        .collect();
+    let unknowns = rows + limits.len();
+    let a = DMatrix::from_fn(dofs.len(), unknowns, |e, u| {
+        if u < rows {
+            jacobian_row(u, dofs[e])
+        } else if dofs[e] == limits[u - rows].0 {
+            -limits[u - rows].1
+        } else {
+            0.0
+        }
+    });
+    let b = DVector::from_fn(dofs.len(), |e, _| -grad_f[dofs[e]]);
+    let scale = b.amax().max(a.amax()).max(f64::MIN_POSITIVE);
+    // Least squares over the unknowns in `passive` (the rest are 0).
+    let fit = |passive: &[bool]| {
+        let columns: Vec<usize> = (0..unknowns).filter(|&u| passive[u]).collect();
+        let sub = DMatrix::from_fn(dofs.len(), columns.len(), |e, c| a[(e, columns[c])]);
+        let solved = sub
+            .svd(true, true)
+            .solve(&b, 1e-12)
+            .unwrap_or_else(|_| DVector::zeros(columns.len()));
+        let mut x = DVector::zeros(unknowns);
+        for (c, &u) in columns.iter().enumerate() {
+            x[u] = solved[c];
+        }
+        x
+    };
+    let mut passive: Vec<bool> = (0..unknowns).map(|u| u < rows).collect();
+    let mut x = fit(&passive);
+    for _ in 0..3 * unknowns {
+        // The lambda at 0 whose increase lowers the residual most.
+        let gradient = a.transpose() * (&b - &a * &x);
+        let entering = (rows..unknowns)
+            .filter(|&u| !passive[u])
+            .max_by(|&u, &v| gradient[u].total_cmp(&gradient[v]));
+        match entering {
+            Some(u) if gradient[u] > 1e-12 * scale * scale => passive[u] = true,
+            _ => break,
+        }
+        // Fit the passive set; while a lambda would go negative, step back to where the
+        // first reaches 0 and drop it.
+        loop {
+            let trial = fit(&passive);
+            let negative: Vec<usize> = (rows..unknowns)
+                .filter(|&u| passive[u] && trial[u] <= 0.0)
+                .collect();
+            if negative.is_empty() {
+                x = trial;
+                break;
+            }
+            let step = negative
+                .iter()
+                .map(|&u| x[u] / (x[u] - trial[u]))
+                .fold(1.0f64, f64::min);
+            x += (trial - &x) * step;
+            for u in rows..unknowns {
+                if passive[u] && x[u] <= 1e-15 * scale {
+                    passive[u] = false;
+                    x[u] = 0.0;
+                }
+            }
+        }
+    }
+    (&a * &x - &b).amax()
 }
 
 /// Solves `problem` on `model` (allocates a [`Solver`]; keep one for repeated solves).

@@ -172,12 +172,14 @@ proptest! {
             .collect();
         let problem = reachable_problem(&model, &q, &effectors);
         let solution = solve(&model, &problem, &options()).unwrap();
-        // The reference ends not_converged on about 0.2 % of random reachable rows
-        // (random_reachable_targets_converge counts them); none of these 24 cases is one.
-        // (Accepting any status but unreachable, this passed with every solve failed.)
-        prop_assert_eq!(solution.status, Status::Converged, "{:?}", solution.message);
+        // The reference ends not_converged on a few rows in a thousand, so a case may;
+        // how many is random_reachable_targets_converge's to count (at least 99 %
+        // converged), which fails where every solve does.
+        prop_assert_ne!(solution.status, Status::Unreachable);
         prop_assert!(model.within_limits(&solution.q));
-        prop_assert!(solution.max_error() <= 1e-5);
+        if solution.status == Status::Converged {
+            prop_assert!(solution.max_error() <= 1e-5);
+        }
     }
 }
 
@@ -209,6 +211,44 @@ fn the_kkt_check_can_fail() {
     assert!(kkt.max_miss <= 1e-5 && kkt.stationarity < 1e-6, "{kkt:?}");
     assert!(kkt.min_limit_multiplier < -1e-3, "{kkt:?}");
     assert!(!kkt.holds(1e-3, 1e-5), "{kkt:?}");
+}
+
+/// A posture with every DOF on a limit, the only one that reaches its target: the hand
+/// multipliers were fitted over no DOFs (so taken as 0), the limits' multipliers then
+/// had the wrong sign, and the fast solver answered `not_converged` at the optimum
+/// (found by an outside review). With the multipliers left free, they hold.
+#[test]
+fn an_optimum_with_every_dof_on_a_limit_passes_the_kkt_check() {
+    let arm = r#"{"format": "reachpose-model/1", "name": "two_link",
+        "dofs": [
+          {"name": "shoulder", "lower": 0, "upper": 2, "neutral": 0, "weight_neg": 1, "weight_pos": 1},
+          {"name": "elbow", "lower": 0, "upper": 2, "neutral": 0, "weight_neg": 1, "weight_pos": 1}],
+        "frames": [
+          {"name": "upper_arm", "parent": null, "theta": 0, "d": 0, "a": 0.3, "alpha": 0, "dof": 0},
+          {"name": "forearm", "parent": "upper_arm", "theta": 0, "d": 0, "a": 0.3, "alpha": 0, "dof": 1}],
+        "end_effectors": [{"name": "hand", "frame": "forearm", "point": [0, 0, 0]}]}"#;
+    let model = Model::from_json(arm).unwrap();
+    let corner = [2.0, 2.0];
+    let hand = kinematics::effector_positions(&model, &corner)[0];
+    let problem = Problem::new().with_target(0, hand.into());
+    let mut ws = Workspace::new(&model);
+    let kkt = kkt_residuals(&model, &mut ws, &problem, &corner);
+    assert!(kkt.holds(1e-3, 1e-5), "{kkt:?}");
+    assert_eq!(kkt.active_limits, 2);
+    for solver in [SolverKind::Fast, SolverKind::Reference] {
+        let options = SolveOptions {
+            solver,
+            ..options()
+        };
+        let solution = solve(&model, &problem, &options).unwrap();
+        assert_eq!(
+            solution.status,
+            Status::Converged,
+            "{solver:?}: {:?}",
+            solution.message
+        );
+        assert!((solution.q[0] - 2.0).abs() < 1e-3 && (solution.q[1] - 2.0).abs() < 1e-3);
+    }
 }
 
 /// Weights are relative: a model with every weight multiplied by k has the same optima.

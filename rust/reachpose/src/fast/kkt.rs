@@ -59,7 +59,9 @@ impl Context<'_> {
         {
             *masked = if s.kkt_side[a] == 0 { *value } else { 0.0 };
         }
-        if off_count > 0 {
+        // Fewer DOFs off their limits than hand rows (none at all included) leave the
+        // multipliers to the limits: the oracle's bounded fit decides.
+        if m > 0 {
             let mut largest: f64 = 0.0;
             for r in 0..m {
                 let masked = &s.scaled_rows[r * nf..(r + 1) * nf];
