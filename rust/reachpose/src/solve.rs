@@ -453,7 +453,7 @@ pub fn kkt_residuals(model: &Model, ws: &mut Workspace, problem: &Problem, q: &[
             .map(|&i| (i, 1.0))
             .chain(at_upper.iter().map(|&i| (i, -1.0)))
             .collect();
-        let residual = bounded_kkt_fit(&grad_f, &off_limits, &limits, rows, &jacobian_row);
+        let residual = bounded_kkt_fit(&grad_f, &off_limits, &limits, rows, jacobian_row);
         // Kept where it comes closer than the least-squares multipliers do.
         if residual < stationarity.max(-min_limit_multiplier) {
             return KktReport {
