@@ -1018,3 +1018,48 @@ def test_a_solution_cannot_be_changed_through_its_pickled_fields(paper_solution:
     restored = type(paper_solution)._restore(*fields)
     fields[3]["right_hand"] = 5.0
     assert restored.errors == before
+
+
+# ---------------------------------------------------------------------------------------
+# Found by an outside mutation audit: behaviours no test had held
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_bool_among_numbers_in_a_point_is_refused(model: reachpose.Model) -> None:
+    """numpy reads (True, 0.1, 0.35) as float64 [1.0, 0.1, 0.35]: the bool check saw only
+    all-bool lists and object arrays, and such a point was solved, True as 1 m."""
+    for right in (
+        (True, -0.043, 0.387),
+        [-0.3, 0.1, np.True_],
+        np.array([-0.417, True, 0.387], dtype=object),
+    ):
+        with pytest.raises(ValueError, match="bool"):
+            model.solve(right=right)
+    with pytest.raises(ValueError, match="bool"):
+        reachpose.solve_batch(model, right=[RIGHT_M, (-0.3, False, 0.35)])
+
+
+def test_solution_targets_are_read_only(model: reachpose.Model) -> None:
+    """Solution.targets' arrays were writeable, and shared by every copy of the dict."""
+    sol = model.solve(right=RIGHT_M)
+    with pytest.raises(ValueError, match="read-only"):
+        sol.targets["right_hand"][0] = 5.0
+    assert sol.targets["right_hand"][0] == pytest.approx(RIGHT_M[0])
+
+
+def test_export_marker_row_with_one_nan_is_refused(model: reachpose.Model, tmp_path: Path) -> None:
+    """A marker row (0.1, NaN, 0.3) is bad input, not "no marker" (all-NaN is)."""
+    postures = np.stack([model.neutral, model.neutral])
+    rows = np.array([RIGHT_M, (0.1, np.nan, 0.3)])
+    with pytest.raises(ValueError, match=r"non-finite"):
+        reachpose.export_gltf(model, postures, tmp_path / "m.glb", targets={"right_hand": rows})
+    assert not (tmp_path / "m.glb").exists()
+
+
+def test_export_of_postures_with_a_nan_names_row_and_dof(model: reachpose.Model, tmp_path: Path) -> None:
+    """The (N, n) postures' finiteness check (only the (n,) one was tested)."""
+    bad = np.array(model.neutral, dtype=float)
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match=r"q\[1, 3\] \(dof \"spine_2_lateral\"\)"):
+        reachpose.export_usd(model, np.stack([model.neutral, bad]), tmp_path / "n.usda")
+    assert not (tmp_path / "n.usda").exists()

@@ -32,6 +32,21 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
             "a masked array (its mask would be lost: fill it, e.g. with NaN)".into(),
         ));
     }
+    if !value.is_instance(&numpy.getattr("ndarray")?)? {
+        // numpy.asarray((True, 0.1, 0.35)) is float64 [1.0, 0.1, 0.35]: a bool among
+        // numbers is seen only in the items themselves.
+        let keywords = PyDict::new(py);
+        keywords.set_item("dtype", "object")?;
+        if let Ok(items) = numpy.getattr("asarray")?.call((value,), Some(&keywords)) {
+            let numpy_bool = numpy.getattr("bool_")?;
+            for item in items.call_method0("ravel")?.try_iter()? {
+                let item = item?;
+                if item.is_instance_of::<pyo3::types::PyBool>() || item.is_instance(&numpy_bool)? {
+                    return Err(refused(format!("bools ({item} among the values)")));
+                }
+            }
+        }
+    }
     let plain = numpy
         .getattr("asarray")?
         .call1((value,))
