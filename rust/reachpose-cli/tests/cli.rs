@@ -1511,3 +1511,44 @@ fn an_output_through_a_symbolic_link_replaces_the_file_it_names_and_keeps_its_mo
     let mode = std::fs::metadata(real.path()).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o640);
 }
+
+const CABIN_SCENE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../scenes/vehicle_interior/cabin.glb"
+);
+
+/// pose-scene does not replace an existing --out without --force (no test had held it:
+/// found by an outside mutation audit).
+#[test]
+fn pose_scene_refuses_an_existing_out_without_force() {
+    let out = TempPath::with_contents("posed-kept.glb", "precious");
+    let message = rejected(&["pose-scene", "--scene", CABIN_SCENE, "--out", out.arg()]);
+    assert!(message.contains("--force"), "{message}");
+    assert_eq!(std::fs::read_to_string(out.path()).unwrap(), "precious");
+    answered(&[
+        "pose-scene",
+        "--scene",
+        CABIN_SCENE,
+        "--out",
+        out.arg(),
+        "--force",
+    ]);
+    assert_eq!(&std::fs::read(out.path()).unwrap()[..4], b"glTF");
+}
+
+/// paper --out on existing files is refused before anything is solved or printed (the
+/// README's promise; a check moved after the solves had passed every test).
+#[test]
+fn paper_out_on_existing_files_is_refused_before_the_table() {
+    let folder = TempPath::new("paper-existing");
+    std::fs::create_dir(folder.path()).unwrap();
+    std::fs::write(folder.path().join("set1_dual.glb"), "kept").unwrap();
+    let message = rejected(&["paper", "--out", folder.arg(), "--starts", "1"]);
+    assert!(message.contains("--force"), "{message}");
+    assert_eq!(
+        std::fs::read_to_string(folder.path().join("set1_dual.glb")).unwrap(),
+        "kept"
+    );
+    std::fs::remove_file(folder.path().join("set1_dual.glb")).unwrap();
+    std::fs::remove_dir(folder.path()).unwrap();
+}
