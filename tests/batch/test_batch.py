@@ -661,8 +661,10 @@ def test_workers_that_die_now_and_then_do_not_stop_a_long_batch(tmp_path):
     counter = tmp_path / "renders"
     proc = _misbehaving_batch(tmp_path, 8, {"CRASH_EVERY_OTHER": str(counter)})
     assert proc.returncode == 1, proc.stderr[-3000:]
-    statuses = [r["status"] for r in summary(tmp_path / "out")]
+    rows = summary(tmp_path / "out")
+    statuses = [r["status"] for r in rows]
     assert statuses == ["failed", "converged"] * 4, statuses
+    assert all("worker process ended (exit code 3) during this task" in r["message"] for r in rows[::2]), rows
     assert "keep dying" not in proc.stderr
 
 
@@ -1485,3 +1487,63 @@ def test_camera_of_another_scene_is_refused(tmp_path):
                  "--out", str(out), "--resolution", "32x24")
     assert proc.returncode == 2 and "'elsewhere'" in proc.stderr and "no camera object" in proc.stderr, proc.stderr[-3000:]
     assert not out.exists()
+
+
+# --- found by an outside mutation audit: behaviours no test had held -------------------------
+
+
+def _two_tasks(tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("name,rx,ry,rz,lx,ly,lz\na,-0.3,0.1,0.35,0.3,0.1,0.35\nb,-0.25,0.2,0.3,,,\n")
+    return tasks
+
+
+def test_summary_left_miss_is_the_left_hands(tmp_path):
+    """Each hand's miss is its own: miss_left_m was checked as < 1e-4 only, which the
+    right hand's miss meets too."""
+    out = tmp_path / "out"
+    assert batch(tmp_path, "--tasks", str(PAPER), "--out", str(out), "--resolution", "32x24").returncode == 0
+    model = reachpose.Model.default()
+    for r in summary(out):
+        right = np.array([float(r[f"target_right_{a}_m"]) for a in "xyz"])
+        left = np.array([float(r[f"target_left_{a}_m"]) for a in "xyz"])
+        sol = model.solve(right=right, left=left)
+        assert abs(float(r["miss_left_m"]) - sol.errors["left_hand"]) < 1e-12, r["task"]
+        assert abs(float(r["miss_right_m"]) - sol.errors["right_hand"]) < 1e-12, r["task"]
+
+
+def test_resume_redoes_a_task_whose_render_was_deleted(tmp_path):
+    """--resume redoes a finished task whose output file is gone (no test had deleted one)."""
+    tasks = _two_tasks(tmp_path)
+    out = tmp_path / "out"
+    common = ("--tasks", str(tasks), "--out", str(out), "--resolution", "32x24")
+    assert batch(tmp_path, *common).returncode == 0
+    (out / "a.png").unlink()
+    proc = batch(tmp_path, *common, "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "1 of 2 tasks already complete" in proc.stderr
+    assert (out / "a.png").is_file()
+
+
+def test_contact_sheet_tiles_are_the_renders(tmp_path):
+    """The tiles are the renders: the sheet was checked by its size only, and one showing
+    no render passed."""
+    tasks = _two_tasks(tmp_path)
+    out = tmp_path / "out"
+    assert batch(tmp_path, "--tasks", str(tasks), "--out", str(out), "--resolution", "160x120").returncode == 0
+    sheet = image(out / "contact_sheet.png")
+    for i, name in enumerate(("a", "b")):
+        tile = sheet[0:120, i * 160:(i + 1) * 160]
+        assert np.abs(tile - image(out / f"{name}.png")).mean() < 2.0, name
+
+
+def test_a_free_hands_sphere_is_not_rendered(tmp_path):
+    """A free hand's target sphere is hidden: a one-hand task renders the same after a
+    two-hand task as alone."""
+    both_then_one = _two_tasks(tmp_path)
+    one = tmp_path / "one.csv"
+    one.write_text("name,rx,ry,rz,lx,ly,lz\nb,-0.25,0.2,0.3,,,\n")
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert batch(tmp_path, "--tasks", str(both_then_one), "--out", str(a), "--resolution", SIZE).returncode == 0
+    assert batch(tmp_path, "--tasks", str(one), "--out", str(b), "--resolution", SIZE).returncode == 0
+    assert np.abs(image(a / "b.png") - image(b / "b.png")).max() < 8.0
