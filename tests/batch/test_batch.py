@@ -535,18 +535,24 @@ def test_resume_after_killed_worker_and_killed_batch(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert not (out / "summary.csv").exists() or len(summary(out)) == 12
+    # Killed before its end, the batch wrote no summary (an "or all 12 rows" here could
+    # not fail).
+    assert not (out / "summary.csv").exists()
 
     import json
 
-    done = {}
+    done, failed = {}, []
     for path in _records(out):
         record = json.loads(path.read_text())
         if record["status"] in ANSWERED:
             done[record["task"]] = {
                 f: (out / f).stat().st_mtime_ns for f in record["files"].values()
             }
+        elif record["status"] == "failed":
+            failed.append(record["message"])
     assert 2 <= len(done) < 12, done
+    # The task the killed worker had in hand is failed, saying why (and --resume redoes it).
+    assert any("worker process ended (exit code -9) during this task" in m for m in failed), failed
     # Finished outputs are whole files (each was written under a temporary name, then renamed).
     for files in done.values():
         for name in files:
