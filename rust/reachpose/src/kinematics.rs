@@ -24,7 +24,7 @@
 //! assert!(kinematics::check_posture(&model, &q[..3]).is_err());
 //! ```
 
-use nalgebra::{IsometryMatrix3, Matrix3, Matrix3xX, Point3, Rotation3, Vector3};
+use nalgebra::{IsometryMatrix3, Matrix3, Matrix3xX, Point3, Rotation3, Unit, Vector3};
 use wide::f64x4;
 
 use crate::model::Model;
@@ -320,28 +320,48 @@ const MIN_LEVER: f64 = 0.02;
 /// has it there: the fast solver starts both from it and from the joint bent into its
 /// range, for the chains of the effectors that have targets.
 pub(crate) fn straightening_limits(model: &Model) -> Vec<Option<Straightening>> {
+    // One pass of forward kinematics at neutral: turning DOF i alone turns everything past
+    // its joint about its axis, and moves nothing before it, so the hand at a limit is
+    // the neutral hand turned by (limit - neutral). (A pass per DOF and limit made
+    // compiling a 16,000-frame chain take 14 s.)
     let mut ws = Workspace::new(model);
-    let mut q = model.neutral();
-    let mut limits = vec![None; model.dof_count()];
-    let effectors = model.effector_count().min(u64::BITS as usize);
-    for (i, dof) in model.dofs().iter().enumerate() {
-        for limit in [dof.lower, dof.upper] {
-            q[i] = limit;
-            forward_kinematics(model, &mut ws, &q);
-            let straightened = (0..effectors)
-                .filter(|&e| straightens(model, &ws, i, e))
-                .fold(0u64, |mask, e| mask | 1 << e);
-            if straightened != 0 {
-                limits[i] = Some(Straightening {
-                    limit,
-                    effectors: straightened,
-                });
-                break;
+    forward_kinematics(model, &mut ws, &model.neutral());
+    let mut at_lower = vec![0u64; model.dof_count()];
+    let mut at_upper = vec![0u64; model.dof_count()];
+    for e in 0..model.effector_count().min(u64::BITS as usize) {
+        for (at, &i) in model.effectors()[e].chain.iter().enumerate() {
+            let dof = &model.dofs()[i];
+            let (axis, origin) = (ws.joint_axes[i], ws.joint_origins[i]);
+            let turned = |limit: f64| {
+                let turn =
+                    Rotation3::from_axis_angle(&Unit::new_unchecked(axis), limit - dof.neutral);
+                origin + turn * (ws.effector_positions[e] - origin)
+            };
+            if straightens(model, &ws, e, at, turned(dof.lower)) {
+                at_lower[i] |= 1 << e;
+            }
+            if straightens(model, &ws, e, at, turned(dof.upper)) {
+                at_upper[i] |= 1 << e;
             }
         }
-        q[i] = dof.neutral;
     }
-    limits
+    // The lower limit first, where both straighten some chain.
+    (0..model.dof_count())
+        .map(|i| {
+            let dof = &model.dofs()[i];
+            match (at_lower[i], at_upper[i]) {
+                (0, 0) => None,
+                (0, mask) => Some(Straightening {
+                    limit: dof.upper,
+                    effectors: mask,
+                }),
+                (mask, _) => Some(Straightening {
+                    limit: dof.lower,
+                    effectors: mask,
+                }),
+            }
+        })
+        .collect()
 }
 
 /// Where a DOF straightens effectors' chains (see [`straightening_limits`]).
@@ -353,21 +373,18 @@ pub(crate) struct Straightening {
     pub effectors: u64,
 }
 
-/// Whether DOF `i`'s joint, the joint before it on effector `e`'s chain and the effector
-/// are in a line across the joint's axis, in the posture of the last
-/// [`forward_kinematics`] (see [`straightening_limits`]).
-fn straightens(model: &Model, ws: &Workspace, i: usize, e: usize) -> bool {
+/// Whether the joint at position `at` of effector `e`'s chain, the joint before it and
+/// the effector, at `hand`, are in a line across the joint's axis, the joints where the
+/// last [`forward_kinematics`] put them (see [`straightening_limits`]).
+fn straightens(model: &Model, ws: &Workspace, e: usize, at: usize, hand: Vector3<f64>) -> bool {
     let chain = &model.effectors()[e].chain;
-    let Some(at) = chain.iter().position(|&k| k == i) else {
-        return false;
-    };
+    let i = chain[at];
     let (axis, origin) = (ws.joint_axes[i], ws.joint_origins[i]);
     // Seen along the axis: offsets from it, projected on its normal plane.
     let off_axis = |p: Vector3<f64>| {
         let offset = p - origin;
         offset - axis * axis.dot(&offset)
     };
-    let hand = ws.effector_positions[e];
     let before = chain[..at]
         .iter()
         .rev()
