@@ -338,6 +338,36 @@ fn unreachable_targets_give_the_closest_posture() {
         let d = (hand - nalgebra::Vector3::from(far)).norm();
         assert!(d >= miss - 1e-6, "a random posture misses by {d} < {miss}");
     }
+    // The least miss is the fast solver's too (another method, from other starts; a band
+    // and random postures alone had let answers 13 cm short pass), and among the
+    // closest postures the least displaced: the free arm stays at neutral.
+    let fast = solve(
+        &model,
+        &problem,
+        &SolveOptions {
+            solver: SolverKind::Fast,
+            ..options()
+        },
+    )
+    .unwrap();
+    assert_eq!(fast.status, Status::Unreachable);
+    assert!(
+        (fast.effectors[0].error - miss).abs() < 1e-4,
+        "{} against {miss}",
+        fast.effectors[0].error
+    );
+    for answer in [&solution, &fast] {
+        for (i, dof) in model.dofs().iter().enumerate() {
+            if dof.name.starts_with("left_") {
+                assert!(
+                    (answer.q[i] - dof.neutral).abs() < 1e-5,
+                    "{} at {}",
+                    dof.name,
+                    answer.q[i]
+                );
+            }
+        }
+    }
     // One unreachable hand does not stop the other from reaching.
     let problem = problem.with_target(l, TARGET_SETS[0].left());
     let solution = solve(&model, &problem, &options()).unwrap();
