@@ -538,203 +538,9 @@ impl Model {
 
         // Names to indices in hash maps: a model of 50,000 frames took 9 s to check
         // with a search per name.
-        let mut dof_names = std::collections::HashSet::with_capacity(file.dofs.len());
-        let mut dofs = Vec::with_capacity(file.dofs.len());
-        for spec in &file.dofs {
-            check_identifier("dof", &spec.name)?;
-            if !dof_names.insert(spec.name.as_str()) {
-                return Err(duplicate("dof", &spec.name));
-            }
-            for (field, value) in [
-                ("lower", spec.lower),
-                ("upper", spec.upper),
-                ("neutral", spec.neutral),
-                ("weight_neg", spec.weight_neg),
-                ("weight_pos", spec.weight_pos),
-            ] {
-                check_finite(|| format!("dof {:?} field {field}", spec.name), value)?;
-            }
-            for (field, value) in [
-                ("lower", spec.lower),
-                ("upper", spec.upper),
-                ("neutral", spec.neutral),
-            ] {
-                check_angle(|| format!("dof {:?} field {field}", spec.name), value)?;
-            }
-            for (field, value) in [
-                ("weight_neg", spec.weight_neg),
-                ("weight_pos", spec.weight_pos),
-            ] {
-                if value > MAX_WEIGHT {
-                    return Err(ModelError::WeightTooLarge {
-                        field: format!("dof {:?} field {field}", spec.name),
-                        value,
-                    });
-                }
-            }
-            if spec.lower > spec.upper {
-                return Err(ModelError::LimitsReversed {
-                    dof: spec.name.clone(),
-                    lower: spec.lower,
-                    upper: spec.upper,
-                });
-            }
-            if spec.neutral < spec.lower || spec.neutral > spec.upper {
-                return Err(ModelError::NeutralOutsideLimits {
-                    dof: spec.name.clone(),
-                    neutral: spec.neutral,
-                    lower: spec.lower,
-                    upper: spec.upper,
-                });
-            }
-            for (field, value) in [
-                ("weight_neg", spec.weight_neg),
-                ("weight_pos", spec.weight_pos),
-            ] {
-                if value < 0.0 {
-                    return Err(ModelError::NegativeWeight {
-                        dof: spec.name.clone(),
-                        field,
-                        value,
-                    });
-                }
-            }
-            dofs.push(Dof {
-                name: spec.name.clone(),
-                lower: spec.lower,
-                upper: spec.upper,
-                neutral: spec.neutral,
-                weight_neg: spec.weight_neg,
-                weight_pos: spec.weight_pos,
-                frame: usize::MAX,
-            });
-        }
-
-        let mut frame_indices = std::collections::HashMap::with_capacity(file.frames.len());
-        let mut frames: Vec<Frame> = Vec::with_capacity(file.frames.len());
-        for (i, spec) in file.frames.iter().enumerate() {
-            check_identifier("frame", &spec.name)?;
-            if frame_indices.insert(spec.name.as_str(), i).is_some() {
-                return Err(duplicate("frame", &spec.name));
-            }
-            let parent = match &spec.parent {
-                None => None,
-                Some(parent) => match frame_indices.get(parent.as_str()) {
-                    Some(&p) if p < i => Some(p),
-                    _ if parent == &spec.name => {
-                        return Err(ModelError::OwnParent {
-                            frame: spec.name.clone(),
-                        });
-                    }
-                    _ if file.frames[i..].iter().any(|f| &f.name == parent) => {
-                        return Err(ModelError::ParentAfterChild {
-                            frame: spec.name.clone(),
-                            parent: parent.clone(),
-                        });
-                    }
-                    _ => {
-                        return Err(ModelError::UnknownParent {
-                            frame: spec.name.clone(),
-                            parent: parent.clone(),
-                        });
-                    }
-                },
-            };
-            for (field, value) in [
-                ("theta", spec.theta),
-                ("d", spec.d),
-                ("a", spec.a),
-                ("alpha", spec.alpha),
-            ] {
-                check_finite(|| format!("frame {:?} field {field}", spec.name), value)?;
-            }
-            for (field, value) in [("d", spec.d), ("a", spec.a)] {
-                check_length(|| format!("frame {:?} field {field}", spec.name), value)?;
-            }
-            for (field, value) in [("theta", spec.theta), ("alpha", spec.alpha)] {
-                check_angle(|| format!("frame {:?} field {field}", spec.name), value)?;
-            }
-            let fixed = match &spec.fixed {
-                None => IsometryMatrix3::identity(),
-                Some(rows) => rigid_from_rows(&spec.name, rows)?,
-            };
-            if let Some(dof) = spec.dof {
-                let Some(driven) = dofs.get_mut(dof) else {
-                    return Err(ModelError::DofOutOfRange {
-                        frame: spec.name.clone(),
-                        dof,
-                        dof_count: file.dofs.len(),
-                    });
-                };
-                if driven.frame != usize::MAX {
-                    return Err(ModelError::DofDrivenTwice {
-                        dof: driven.name.clone(),
-                        first: file.frames[driven.frame].name.clone(),
-                        second: spec.name.clone(),
-                    });
-                }
-                driven.frame = i;
-            }
-            let dh = Dh {
-                theta: spec.theta,
-                d: spec.d,
-                a: spec.a,
-                alpha: spec.alpha,
-            };
-            frames.push(Frame {
-                name: spec.name.clone(),
-                parent,
-                fixed,
-                dh,
-                dof: spec.dof,
-                dh_tail: dh.tail(),
-                fixed_given: spec.fixed.is_some(),
-                fixed_is_identity: fixed == IsometryMatrix3::identity(),
-            });
-        }
-        if let Some(unused) = dofs.iter().find(|d| d.frame == usize::MAX) {
-            return Err(ModelError::DofUnused {
-                dof: unused.name.clone(),
-            });
-        }
-
-        let mut effectors: Vec<Effector> = Vec::with_capacity(file.end_effectors.len());
-        let mut effector_names = std::collections::HashSet::with_capacity(file.end_effectors.len());
-        for spec in &file.end_effectors {
-            check_identifier("end-effector", &spec.name)?;
-            if !effector_names.insert(spec.name.as_str()) {
-                return Err(duplicate("end-effector", &spec.name));
-            }
-            for (axis, value) in ["x", "y", "z"].iter().zip(spec.point) {
-                let field = || format!("end-effector {:?} point {axis}", spec.name);
-                check_finite(field, value)?;
-                check_length(field, value)?;
-            }
-            let frame = frame_indices
-                .get(spec.frame.as_str())
-                .copied()
-                .ok_or_else(|| ModelError::UnknownEffectorFrame {
-                    effector: spec.name.clone(),
-                    frame: spec.frame.clone(),
-                })?;
-            let mut support = Vec::new();
-            let mut cursor = Some(frame);
-            while let Some(f) = cursor {
-                if let Some(dof) = frames[f].dof {
-                    support.push(dof);
-                }
-                cursor = frames[f].parent;
-            }
-            let chain: Vec<usize> = support.iter().rev().copied().collect();
-            support.sort_unstable();
-            effectors.push(Effector {
-                name: spec.name.clone(),
-                frame,
-                point: Vector3::from(spec.point),
-                support,
-                chain,
-            });
-        }
+        let mut dofs = compile_dofs(&file.dofs)?;
+        let (frames, frame_indices) = compile_frames(&file.frames, &mut dofs)?;
+        let effectors = compile_effectors(&file.end_effectors, &frames, &frame_indices)?;
 
         let mut model = Model {
             name: file.name.clone(),
@@ -746,16 +552,7 @@ impl Model {
             weight_unit: 1.0,
         };
         model.straightening = crate::kinematics::straightening_limits(&model);
-        model.weight_unit = model
-            .dofs
-            .iter()
-            .filter(|d| !d.is_fixed())
-            .flat_map(|d| [d.weight_neg, d.weight_pos])
-            .filter(|&w| w > 0.0)
-            .fold(f64::INFINITY, f64::min);
-        if !model.weight_unit.is_finite() {
-            model.weight_unit = 1.0;
-        }
+        model.weight_unit = lightest_weight(&model.dofs);
         Ok(model)
     }
 
@@ -877,6 +674,238 @@ impl Model {
                 .zip(&self.dofs)
                 .all(|(v, d)| *v >= d.lower && *v <= d.upper)
     }
+}
+
+/// The DOFs of a model file, checked one by one (their `frame` is set by
+/// [`compile_frames`]).
+fn compile_dofs(specs: &[DofSpec]) -> Result<Vec<Dof>, ModelError> {
+    let mut dof_names = std::collections::HashSet::with_capacity(specs.len());
+    let mut dofs = Vec::with_capacity(specs.len());
+    for spec in specs {
+        check_identifier("dof", &spec.name)?;
+        if !dof_names.insert(spec.name.as_str()) {
+            return Err(duplicate("dof", &spec.name));
+        }
+        for (field, value) in [
+            ("lower", spec.lower),
+            ("upper", spec.upper),
+            ("neutral", spec.neutral),
+            ("weight_neg", spec.weight_neg),
+            ("weight_pos", spec.weight_pos),
+        ] {
+            check_finite(|| format!("dof {:?} field {field}", spec.name), value)?;
+        }
+        for (field, value) in [
+            ("lower", spec.lower),
+            ("upper", spec.upper),
+            ("neutral", spec.neutral),
+        ] {
+            check_angle(|| format!("dof {:?} field {field}", spec.name), value)?;
+        }
+        for (field, value) in [
+            ("weight_neg", spec.weight_neg),
+            ("weight_pos", spec.weight_pos),
+        ] {
+            if value > MAX_WEIGHT {
+                return Err(ModelError::WeightTooLarge {
+                    field: format!("dof {:?} field {field}", spec.name),
+                    value,
+                });
+            }
+        }
+        if spec.lower > spec.upper {
+            return Err(ModelError::LimitsReversed {
+                dof: spec.name.clone(),
+                lower: spec.lower,
+                upper: spec.upper,
+            });
+        }
+        if spec.neutral < spec.lower || spec.neutral > spec.upper {
+            return Err(ModelError::NeutralOutsideLimits {
+                dof: spec.name.clone(),
+                neutral: spec.neutral,
+                lower: spec.lower,
+                upper: spec.upper,
+            });
+        }
+        for (field, value) in [
+            ("weight_neg", spec.weight_neg),
+            ("weight_pos", spec.weight_pos),
+        ] {
+            if value < 0.0 {
+                return Err(ModelError::NegativeWeight {
+                    dof: spec.name.clone(),
+                    field,
+                    value,
+                });
+            }
+        }
+        dofs.push(Dof {
+            name: spec.name.clone(),
+            lower: spec.lower,
+            upper: spec.upper,
+            neutral: spec.neutral,
+            weight_neg: spec.weight_neg,
+            weight_pos: spec.weight_pos,
+            frame: usize::MAX,
+        });
+    }
+    Ok(dofs)
+}
+
+/// The frames of a model file, each after its parent, and the index of each name; sets
+/// the frame of each DOF, every one of which a frame must drive.
+fn compile_frames<'f>(
+    specs: &'f [FrameSpec],
+    dofs: &mut [Dof],
+) -> Result<(Vec<Frame>, std::collections::HashMap<&'f str, usize>), ModelError> {
+    let dof_count = dofs.len();
+    let mut frame_indices = std::collections::HashMap::with_capacity(specs.len());
+    let mut frames: Vec<Frame> = Vec::with_capacity(specs.len());
+    for (i, spec) in specs.iter().enumerate() {
+        check_identifier("frame", &spec.name)?;
+        if frame_indices.insert(spec.name.as_str(), i).is_some() {
+            return Err(duplicate("frame", &spec.name));
+        }
+        let parent = match &spec.parent {
+            None => None,
+            Some(parent) => match frame_indices.get(parent.as_str()) {
+                Some(&p) if p < i => Some(p),
+                _ if parent == &spec.name => {
+                    return Err(ModelError::OwnParent {
+                        frame: spec.name.clone(),
+                    });
+                }
+                _ if specs[i..].iter().any(|f| &f.name == parent) => {
+                    return Err(ModelError::ParentAfterChild {
+                        frame: spec.name.clone(),
+                        parent: parent.clone(),
+                    });
+                }
+                _ => {
+                    return Err(ModelError::UnknownParent {
+                        frame: spec.name.clone(),
+                        parent: parent.clone(),
+                    });
+                }
+            },
+        };
+        for (field, value) in [
+            ("theta", spec.theta),
+            ("d", spec.d),
+            ("a", spec.a),
+            ("alpha", spec.alpha),
+        ] {
+            check_finite(|| format!("frame {:?} field {field}", spec.name), value)?;
+        }
+        for (field, value) in [("d", spec.d), ("a", spec.a)] {
+            check_length(|| format!("frame {:?} field {field}", spec.name), value)?;
+        }
+        for (field, value) in [("theta", spec.theta), ("alpha", spec.alpha)] {
+            check_angle(|| format!("frame {:?} field {field}", spec.name), value)?;
+        }
+        let fixed = match &spec.fixed {
+            None => IsometryMatrix3::identity(),
+            Some(rows) => rigid_from_rows(&spec.name, rows)?,
+        };
+        if let Some(dof) = spec.dof {
+            let Some(driven) = dofs.get_mut(dof) else {
+                return Err(ModelError::DofOutOfRange {
+                    frame: spec.name.clone(),
+                    dof,
+                    dof_count,
+                });
+            };
+            if driven.frame != usize::MAX {
+                return Err(ModelError::DofDrivenTwice {
+                    dof: driven.name.clone(),
+                    first: specs[driven.frame].name.clone(),
+                    second: spec.name.clone(),
+                });
+            }
+            driven.frame = i;
+        }
+        let dh = Dh {
+            theta: spec.theta,
+            d: spec.d,
+            a: spec.a,
+            alpha: spec.alpha,
+        };
+        frames.push(Frame {
+            name: spec.name.clone(),
+            parent,
+            fixed,
+            dh,
+            dof: spec.dof,
+            dh_tail: dh.tail(),
+            fixed_given: spec.fixed.is_some(),
+            fixed_is_identity: fixed == IsometryMatrix3::identity(),
+        });
+    }
+    if let Some(unused) = dofs.iter().find(|d| d.frame == usize::MAX) {
+        return Err(ModelError::DofUnused {
+            dof: unused.name.clone(),
+        });
+    }
+    Ok((frames, frame_indices))
+}
+
+/// The end-effectors of a model file, each with the DOFs that move it.
+fn compile_effectors(
+    specs: &[EffectorSpec],
+    frames: &[Frame],
+    frame_indices: &std::collections::HashMap<&str, usize>,
+) -> Result<Vec<Effector>, ModelError> {
+    let mut effectors: Vec<Effector> = Vec::with_capacity(specs.len());
+    let mut effector_names = std::collections::HashSet::with_capacity(specs.len());
+    for spec in specs {
+        check_identifier("end-effector", &spec.name)?;
+        if !effector_names.insert(spec.name.as_str()) {
+            return Err(duplicate("end-effector", &spec.name));
+        }
+        for (axis, value) in ["x", "y", "z"].iter().zip(spec.point) {
+            let field = || format!("end-effector {:?} point {axis}", spec.name);
+            check_finite(field, value)?;
+            check_length(field, value)?;
+        }
+        let frame = frame_indices
+            .get(spec.frame.as_str())
+            .copied()
+            .ok_or_else(|| ModelError::UnknownEffectorFrame {
+                effector: spec.name.clone(),
+                frame: spec.frame.clone(),
+            })?;
+        let mut support = Vec::new();
+        let mut cursor = Some(frame);
+        while let Some(f) = cursor {
+            if let Some(dof) = frames[f].dof {
+                support.push(dof);
+            }
+            cursor = frames[f].parent;
+        }
+        let chain: Vec<usize> = support.iter().rev().copied().collect();
+        support.sort_unstable();
+        effectors.push(Effector {
+            name: spec.name.clone(),
+            frame,
+            point: Vector3::from(spec.point),
+            support,
+            chain,
+        });
+    }
+    Ok(effectors)
+}
+
+/// The smallest positive weight of a DOF that moves, 1 when none has one (see
+/// [`Model::weight_unit`]).
+fn lightest_weight(dofs: &[Dof]) -> f64 {
+    let lightest = dofs
+        .iter()
+        .filter(|d| !d.is_fixed())
+        .flat_map(|d| [d.weight_neg, d.weight_pos])
+        .filter(|&w| w > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if lightest.is_finite() { lightest } else { 1.0 }
 }
 
 /// Rotation about z by `angle` as a rigid transform.
