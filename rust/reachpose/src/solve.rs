@@ -1207,7 +1207,9 @@ impl<'e> Phases<'e> {
                 break;
             }
         }
-        if self.max_miss(&closest) <= tolerance * INTERNAL_TOLERANCE_FRACTION {
+        // Within the tolerance, not only within the aim: `unreachable` says some target
+        // cannot be reached (found by an outside review; no input seen to end there).
+        if self.max_miss(&closest) <= tolerance {
             // Reachable after all: the first phase lost its way. Start again from there.
             let (q, restart_stop) = self.minimize_displacement(&closest);
             if self.max_miss(&q) <= tolerance {
