@@ -27,6 +27,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(error) => return clap_error(error),
     };
+    remove_temporaries_on_interrupt();
     // A panic is a bug, never the user's fault: say so on one line and exit 1. Several
     // worker threads may panic; the first one's message is the one line.
     static PANICKED: AtomicBool = AtomicBool::new(false);
@@ -59,6 +60,23 @@ fn main() -> ExitCode {
         // The hook has already printed the message.
         Err(_) => ExitCode::from(INTERNAL_FAILURE),
     }
+}
+
+/// On SIGINT, SIGTERM or SIGHUP: remove the temporary files being written and end as
+/// the signal would have (exit 128 + its number), every target as it was.
+fn remove_temporaries_on_interrupt() {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    // Without the handler thread the signal ends the process as before, only untidily.
+    let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP]) else {
+        return;
+    };
+    std::thread::spawn(move || {
+        if let Some(signal) = signals.forever().next() {
+            output_file::remove_temporaries();
+            report("error: interrupted; every output file is as it was");
+            std::process::exit(128 + signal);
+        }
+    });
 }
 
 fn run(cli: &Cli) -> CliResult<()> {

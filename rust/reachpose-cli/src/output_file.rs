@@ -10,8 +10,37 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use crate::error::{CliError, CliResult};
+
+/// The temporary files being written, for [`remove_temporaries`] on an interrupt.
+static TEMPORARIES: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn register(path: &Path) {
+    if let Ok(mut list) = TEMPORARIES.lock() {
+        list.push(path.to_path_buf());
+    }
+}
+
+fn unregister(path: &Path) {
+    if let Ok(mut list) = TEMPORARIES.lock() {
+        list.retain(|p| p != path);
+    }
+}
+
+/// Removes every temporary file still being written (the process is about to end on
+/// SIGINT, SIGTERM or SIGHUP, which run no destructor): an interrupted `solve-batch`
+/// left its hidden temporary beside `--output`. Its target is untouched either way.
+pub fn remove_temporaries() {
+    // A poisoned lock still holds the list: a panic elsewhere does not stop the cleanup.
+    let list = TEMPORARIES
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    for path in list.iter() {
+        let _ = std::fs::remove_file(path);
+    }
+}
 
 /// A file being written for `target`. Dropped before [`ReplacingFile::persist`], it is
 /// removed and the target is untouched.
@@ -56,6 +85,7 @@ impl ReplacingFile {
             .open(&temp_path)
             .map_err(cannot_write)?;
         reachpose_export::replace::keep_permissions(&file, target);
+        register(&temp_path);
         Ok(ReplacingFile {
             target: target.to_path_buf(),
             temp_path: Some(temp_path),
@@ -90,6 +120,7 @@ impl ReplacingFile {
             std::fs::rename(temp_path, &self.target).map_err(|e| {
                 CliError::internal(format!("cannot write {}: {e}", self.target.display()))
             })?;
+            unregister(temp_path);
         }
         self.persisted = true;
         Ok(())
@@ -101,6 +132,7 @@ impl Drop for ReplacingFile {
         if let (false, Some(temp_path)) = (self.persisted, &self.temp_path) {
             // Best effort: the run has already failed and says why.
             let _ = std::fs::remove_file(temp_path);
+            unregister(temp_path);
         }
     }
 }

@@ -147,6 +147,10 @@ impl TempPath {
 
 impl Drop for TempPath {
     fn drop(&mut self) {
+        // A folder too (with what a failed test left in it).
+        if self.0.is_dir() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
         let _ = std::fs::remove_file(&self.0);
     }
 }
@@ -1551,4 +1555,61 @@ fn paper_out_on_existing_files_is_refused_before_the_table() {
     );
     std::fs::remove_file(folder.path().join("set1_dual.glb")).unwrap();
     std::fs::remove_dir(folder.path()).unwrap();
+}
+
+/// An interrupted solve-batch (SIGINT, as Ctrl-C sends; SIGTERM) removes its temporary
+/// file, keeps the output it was to replace, and ends as the signal would (128 + its
+/// number). It left the hidden temporary beside --output.
+#[test]
+fn an_interrupted_solve_batch_leaves_no_temporary_and_the_output_as_it_was() {
+    use std::os::unix::process::ExitStatusExt;
+    let folder = TempPath::new("interrupted");
+    std::fs::create_dir(folder.path()).unwrap();
+    let input = folder.path().join("rows.csv");
+    let row = "-0.417,-0.043,0.387,0.391,-0.044,0.401\n";
+    std::fs::write(
+        &input,
+        format!("rx,ry,rz,lx,ly,lz\n{}", row.repeat(400_000)),
+    )
+    .unwrap();
+    let output = folder.path().join("out.jsonl");
+    for (signal, name) in [(2, "INT"), (15, "TERM")] {
+        std::fs::write(&output, "kept").unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_reachpose"))
+            .args(["solve-batch", "--input", input.to_str().unwrap(), "--force"])
+            .args(["--output", output.to_str().unwrap(), "--threads", "1"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Until its temporary file is there (the rows checked, the solving begun).
+        let temporaries = || {
+            std::fs::read_dir(folder.path())
+                .unwrap()
+                .filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .file_name()
+                        .to_string_lossy()
+                        .contains(".tmp")
+                })
+                .count()
+        };
+        let started = std::time::Instant::now();
+        while temporaries() == 0 && started.elapsed().as_secs() < 60 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        assert_eq!(temporaries(), 1, "no temporary file appeared");
+        let sent = Command::new("kill")
+            .args([&format!("-{name}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let finished = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&finished.stderr);
+        assert_eq!(finished.status.code(), Some(128 + signal), "{stderr}");
+        assert!(finished.status.signal().is_none());
+        assert!(stderr.contains("interrupted"), "{stderr}");
+        assert_eq!(temporaries(), 0, "the temporary file was left");
+        assert_eq!(std::fs::read_to_string(&output).unwrap(), "kept");
+    }
 }
