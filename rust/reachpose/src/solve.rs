@@ -109,10 +109,11 @@ pub struct SolveOptions {
     /// Reach tolerance in metres (default 1e-5, 0.01 mm): a target counts as reached when
     /// the hand is within this distance of it.
     pub tolerance: f64,
-    /// Budget of function evaluations per solver phase (default 3000, at least 1): per
-    /// SLSQP run for the reference solver, per SQP or least-miss run for the fast one. A
-    /// solve whose budget runs out before it has an answer is `not_converged`, with a
-    /// message saying so.
+    /// The reference solver's budget of function evaluations per SLSQP run (default 3000,
+    /// at least 1; a solve runs several: its phases, constraint forms and least-miss
+    /// starts). A solve whose budget runs out before it has an answer is `not_converged`,
+    /// with a message saying so. The fast solver has limits of its own (150 SQP iterations
+    /// a run, 1,000 least-miss steps) and does not read it.
     pub max_evaluations: usize,
     /// Which solver answers (default [`SolverKind::Fast`]).
     pub solver: SolverKind,
