@@ -68,16 +68,21 @@ def compiled(rig) -> CompiledRig:
 
 
 def active_rig(context):
-    """The active object if it is a reachpose rig, else the rig whose body mesh or target
-    empty is active (so dragging a target keeps the panel and operators on its rig)."""
+    """The active object if it is a reachpose rig, else the rig whose target empty or body
+    mesh is active (so dragging a target keeps the panel and operators on its rig).
+
+    A target first: one human's empty may be parented to another human (a box one carries
+    and the other reaches for), and its parent was taken, solving the wrong human. Rigs
+    of the whole scene: one in an excluded collection is found, and the operator's check
+    names it, where "no active rig" did not."""
     obj = context.view_layer.objects.active
     if obj is None or is_rig(obj):
         return obj
-    if is_rig(obj.parent):
-        return obj.parent
-    for candidate in context.view_layer.objects:
+    for candidate in context.scene.objects:
         if is_rig(candidate) and any(target_object(candidate, e) == obj for e in TARGET_PROPERTIES):
             return candidate
+    if is_rig(obj.parent):
+        return obj.parent
     return None
 
 

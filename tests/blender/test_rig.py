@@ -1084,3 +1084,50 @@ def test_an_object_found_by_name_must_be_an_empty_as_the_pointers_picker_takes(r
         assert bpy.ops.reachpose.solve() == {'FINISHED'}
         """
     )
+
+
+def test_a_target_empty_is_its_own_humans_whoever_it_is_parented_to(run_blender):
+    """One human's target empty parented to another human (a box one carries and the
+    other reaches for): selecting it and solving solved the parent's human, reporting its
+    misses, and left its own unposed (a first-time user's audit). And with the rig in an
+    excluded collection, its active target gave "no active reachpose rig", not the rig's
+    name."""
+    run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        scene, view_layer = bpy.context.scene, bpy.context.view_layer
+        carrier = session.add_human()
+        scene.cursor.location = (1.0, 0.0, 0.0)
+        reacher = session.add_human("f05")
+        box = session.target(reacher, "right_hand")
+        world = box.matrix_world.copy()
+        box.parent = carrier
+        box.matrix_world = world
+        view_layer.update()
+        box.matrix_world.translation = (0.75, -0.4, 1.2)
+        view_layer.update()
+        view_layer.objects.active = box
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert np.abs(np.array(carrier["reachpose_q"])).max() == 0.0  # still neutral
+        assert np.abs(np.array(reacher["reachpose_q"])).max() > 0.05
+        assert reacher.reachpose.status == "converged", reacher.reachpose.status
+        session.assert_reached(reacher)
+
+        # The reacher's rig in an excluded collection, its target active.
+        hidden = bpy.data.collections.new("Hidden")
+        scene.collection.children.link(hidden)
+        for collection in list(reacher.users_collection):
+            collection.objects.unlink(reacher)
+        hidden.objects.link(reacher)
+        view_layer.layer_collection.children["Hidden"].exclude = True
+        view_layer.objects.active = session.target(reacher, "left_hand")
+        try:
+            bpy.ops.reachpose.solve()
+        except RuntimeError as err:
+            assert f"'{reacher.name}'" in str(err) and "not evaluated" in str(err), err
+        else:
+            raise AssertionError("solved a rig in an excluded collection")
+        """
+    )
