@@ -15,6 +15,29 @@ def _objects_to_export(rig) -> list:
     return objects
 
 
+def _parents(obj) -> list:
+    """The objects `obj` hangs from, nearest first."""
+    chain = []
+    while obj.parent is not None:
+        obj = obj.parent
+        chain.append(obj)
+    return chain
+
+
+def check_bones(rig) -> None:
+    """ExportError when a bone the model poses is gone (renamed or deleted): the file would
+    have a skeleton short of it (Blender's exporter even adds a made-up bone for its
+    vertex group) while its extras describe the whole model. RigError for an invalid
+    stored model."""
+    specs = rigmod.compiled(rig).specs
+    missing = next((s.name for s in specs if s.frame is not None and s.name not in rig.pose.bones), None)
+    if missing is not None:
+        raise ExportError(
+            f"rig '{rig.name}' has no bone '{missing}' (renamed or deleted): name it back, or "
+            f"add the human again"
+        )
+
+
 class ExportError(Exception):
     """An object to export that the exporters would leave out; the message names it."""
 
@@ -83,14 +106,6 @@ class _PostureAsAction:
         self.had_animation_data = anim is not None
         if anim is not None and anim.action is not None:
             return anim.action
-        # Checked before anything is made: RigError for an invalid stored model.
-        specs = rigmod.compiled(self.rig).specs
-        missing = next((s.name for s in specs if s.frame is not None and s.name not in self.rig.pose.bones), None)
-        if missing is not None:
-            raise ExportError(
-                f"rig '{self.rig.name}' has no bone '{missing}' to key its posture on (renamed or "
-                f"deleted): name it back, or add the human again"
-            )
         # An action of our own, assigned before keying: left to itself, keying may add a
         # slot to an action another datablock of the rig already has (its armature's).
         self.action = bpy.data.actions.new(f"{self.rig.name} posture")
@@ -112,9 +127,14 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
     mode would add every stored action the armature can play, and NLA tracks, as
     animations of their own; 'ACTIVE_ACTIONS' takes the assigned actions alone, merged
     into one animation, which for the rig and its children is the rig's keyed action.)
-    A rig with no action is exported with its current posture as a one-frame animation."""
+    A rig with no action is exported with its current posture as a one-frame animation.
+    A rig hanging from other objects (a car, a cart) is exported with them: the glTF
+    exporter writes the transforms and motion of exported objects only, and the human
+    stood still where Blender showed it moving (USD writes a parent's transforms)."""
+    check_bones(rig)
     fmt = 'GLTF_SEPARATE' if filepath.lower().endswith(".gltf") else 'GLB'
-    with _Selection(context, _objects_to_export(rig)), _PostureAsAction(context, rig) as action:
+    objects = _objects_to_export(rig) + _parents(rig)
+    with _Selection(context, objects), _PostureAsAction(context, rig) as action:
         return bpy.ops.export_scene.gltf(
             filepath=filepath,
             export_format=fmt,
@@ -140,6 +160,7 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
 
 
 def export_usd(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
+    check_bones(rig)
     with _Selection(context, _objects_to_export(rig)):
         return bpy.ops.wm.usd_export(
             filepath=filepath,

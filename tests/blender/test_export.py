@@ -385,8 +385,25 @@ def test_a_renamed_bone_or_an_invalid_model_is_an_export_error_not_a_traceback(r
         name = bone.name
         bone.name = "renamed"
         message = export()
-        assert f"rig 'Human' has no bone '{{name}}' to key its posture on" in message, message
+        assert f"rig 'Human' has no bone '{{name}}' (renamed or deleted)" in message, message
         assert "Traceback" not in message, message
+        # Keyed (an action of its own), and to USD too: both had written a skeleton short
+        # of the bone (glTF with a made-up one for its vertex group), extras of the whole
+        # model, and FINISHED (a first-time user's audit).
+        bone.name = name
+        assert bpy.ops.reachpose.solve() == {{'FINISHED'}}
+        bone.name = "renamed"
+        for operator, suffix in ((bpy.ops.reachpose.export_gltf, ".glb"), (bpy.ops.reachpose.export_usd, ".usda")):
+            try:
+                operator(filepath={str(path)!r}[:-4] + "_keyed" + suffix)
+            except RuntimeError as err:
+                assert f"has no bone '{{name}}'" in str(err), err
+            else:
+                raise AssertionError("exported a rig short of a bone")
+            assert not os.path.exists({str(path)!r}[:-4] + "_keyed" + suffix)
+        rig.animation_data_clear()
+        for action in list(bpy.data.actions):
+            bpy.data.actions.remove(action)
         bone.name = name
         model = rig["reachpose_model"]
         rig["reachpose_model"] = '{{"format": "reachpose-model/1"}}'
@@ -399,3 +416,44 @@ def test_a_renamed_bone_or_an_invalid_model_is_an_export_error_not_a_traceback(r
         assert sorted(o.name for o in bpy.context.selected_objects) == selected
         """
     )
+
+
+def test_a_rig_on_a_moving_parent_moves_in_the_gltf(run_blender, tmp_path):
+    """A human in a moving cart: the glTF export of the rig and its children wrote the rig
+    standing still (the exporter writes the motion of exported objects only), its joints
+    up to 0.6 m from where Blender showed them, while USD had them right (a first-time
+    user's audit). The rig's parents are exported with it, and the joints follow."""
+    path = tmp_path / "cart.glb"
+    result, _ = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        cart = bpy.data.objects.new("cart", None)
+        scene.collection.objects.link(cart)
+        rig = session.add_human()
+        rig.parent = cart
+        for frame, x, turn in ((1, 0.0, 0.0), (11, 0.3, 0.25), (21, 0.6, 0.5)):
+            cart.location = (x, 0.0, 0.0)
+            cart.rotation_euler = (0.0, 0.0, turn)
+            cart.keyframe_insert("location", frame=frame)
+            cart.keyframe_insert("rotation_euler", frame=frame)
+        scene.frame_set(1)
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=21) == {{'FINISHED'}}
+        posed = {{}}
+        for frame in (1, 11, 21):
+            scene.frame_set(frame)
+            posed[frame] = {{pb.name: list(rig.matrix_world @ pb.head) for pb in rig.pose.bones}}
+        bpy.context.view_layer.objects.active = rig
+        assert bpy.ops.reachpose.export_gltf(filepath={str(path)!r}) == {{'FINISHED'}}
+        session.emit({{"posed": posed, "fps": scene.render.fps / scene.render.fps_base}})
+        """
+    )
+    gltf = pygltflib.GLTF2().load(str(path))
+    blob = gltf.binary_blob()
+    joints = {gltf.nodes[j].name for j in gltf.skins[0].joints}
+    for frame, bones in result["posed"].items():
+        positions = _world_positions(gltf, blob, int(frame) / result["fps"])  # frame f at f / fps
+        worst = max(np.linalg.norm(positions[n] - blender_to_gltf(bones[n])) for n in joints)
+        assert worst < 1e-3, (frame, worst)
