@@ -406,6 +406,29 @@ def check_unscaled(rig, specs) -> None:
             )
 
 
+def check_placement(rig) -> None:
+    """Raises RigError for a rig placed by other than a rotation, a translation and a scale
+    along its own axes: flattened (a zero scale: a raw "Singular matrix" before), mirrored
+    (a negative scale: its right hand reached the right target across its chest) or
+    sheared (a parent scaled unevenly across a rotation: a distorted body). As pose-scene
+    and the batch refuse such a seat."""
+    linear = np.array(rig.matrix_world, dtype=np.float64)[:3, :3]
+    lengths = np.linalg.norm(linear, axis=0)
+    if not np.all(np.isfinite(linear)) or lengths.min() <= 1e-9 * max(lengths.max(), 1e-300):
+        raise RigError(f"rig '{rig.name}' has a zero scale (or its parent has): give it a scale on every axis")
+    if np.linalg.det(linear) < 0.0:
+        raise RigError(
+            f"rig '{rig.name}' is mirrored (a negative scale, its own or a parent's): its left and "
+            f"right would swap; give it a positive scale"
+        )
+    axes = linear / lengths
+    if np.abs(axes.T @ axes - np.eye(3)).max() > 1e-4:
+        raise RigError(
+            f"rig '{rig.name}' is sheared (a parent scaled unevenly across a rotation): its body "
+            f"would be distorted; scale the parent evenly or unparent the rig"
+        )
+
+
 def stored_q(rig, model) -> np.ndarray:
     q = np.asarray(rig.get(Q_PROPERTY, []), dtype=np.float64)
     return q if q.shape == (model.dof_count,) else np.array(model.neutral)

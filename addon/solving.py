@@ -114,6 +114,7 @@ def prepare(rig, context=None):
     rigmod.check_bones(rig, rig_data.specs)
     rigmod.check_unscaled(rig, rig_data.specs)
     rigmod.check_evaluated(rig, "rig", view_layer=view_layer)  # its matrix_world places the model frame
+    rigmod.check_placement(rig)
     targets = rigmod.read_targets(rig, rig_data.model, view_layer)
     return rig_data, targets
 

@@ -1131,3 +1131,53 @@ def test_a_target_empty_is_its_own_humans_whoever_it_is_parented_to(run_blender)
             raise AssertionError("solved a rig in an excluded collection")
         """
     )
+
+
+def test_a_flattened_mirrored_or_sheared_rig_is_an_error_and_a_stretched_one_is_posed(run_blender):
+    """A zero scale on one axis gave a bare "Singular matrix"; a mirrored rig (scale x -1)
+    reached its right target with its right hand across the chest, and a sheared one (a
+    parent scaled unevenly across a rotation) with a distorted body, both reported
+    converged (a first-time user's audit). Each is now an ERROR naming the rig, with
+    nothing posed; a scale along the rig's own axes is still posed, the hands reached."""
+    run_blender(
+        """
+        import math
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.place_paper_set(rig, 1)
+        parent = bpy.data.objects.new("platform", None)
+        scene.collection.objects.link(parent)
+
+        def refused(says):
+            before = session.pose_snapshot(rig)
+            session.update()
+            bpy.context.view_layer.objects.active = rig
+            try:
+                bpy.ops.reachpose.solve()
+            except RuntimeError as err:
+                assert f"rig '{rig.name}'" in str(err) and says in str(err), err
+            else:
+                raise AssertionError(f"posed a rig that is {says}")
+            assert session.pose_snapshot(rig) == before
+
+        rig.scale = (1.0, 0.0, 1.0)
+        refused("zero scale")
+        rig.scale = (-1.0, 1.0, 1.0)
+        refused("mirrored")
+        rig.scale = (1.0, 1.0, 1.0)
+        rig.parent = parent
+        parent.rotation_euler = (0.0, 0.0, math.radians(30))
+        parent.scale = (1.0, 1.4, 0.8)
+        rig.rotation_euler = (0.0, 0.0, math.radians(20))
+        refused("sheared")
+        parent.scale = (1.0, 1.0, 1.0)
+        rig.scale = (1.0, 1.3, 0.9)  # along the rig's own axes: stretched, not sheared
+        session.update()
+        session.place_paper_set(rig, 1)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert rig.reachpose.status == "converged", rig.reachpose.status
+        session.assert_reached(rig, scale=1.3)
+        """
+    )
