@@ -421,8 +421,8 @@ def test_fewer_starts_answer_sooner_and_never_lower(model: reachpose.Model) -> N
 def test_forward_rejects_bad_postures(model: reachpose.Model) -> None:
     with pytest.raises(ValueError, match=r'q has 29 values; model "santos30_m50" has 30 dofs'):
         model.forward(np.zeros(29))
-    with pytest.raises(ValueError, match=r"q must be one-dimensional; got shape \(1, 30\)"):
-        model.forward(np.zeros((1, 30)))
+    with pytest.raises(ValueError, match=r"q must be one posture \(n,\) or postures \(N, n\); got 3 dimensions"):
+        model.forward(np.zeros((1, 1, 30)))
     q = model.neutral.copy()
     q[7] = np.inf
     with pytest.raises(
@@ -1063,3 +1063,59 @@ def test_export_of_postures_with_a_nan_names_row_and_dof(model: reachpose.Model,
     with pytest.raises(ValueError, match=r"q\[1, 3\] \(dof \"spine_2_lateral\"\)"):
         reachpose.export_usd(model, np.stack([model.neutral, bad]), tmp_path / "n.usda")
     assert not (tmp_path / "n.usda").exists()
+
+
+# ---------------------------------------------------------------------------------------
+# Found by a first-time user's audit
+# ---------------------------------------------------------------------------------------
+
+
+def test_export_targets_take_a_unit_as_solve_does(model: reachpose.Model, tmp_path: Path) -> None:
+    """Targets in centimetres, as the README's solve example gives them, were taken as
+    metres by the exports: the markers landed 100 times too far."""
+    pygltflib = pytest.importorskip("pygltflib")
+    sol = model.solve(right=RIGHT_CM, unit="cm")
+    for unit, scale in (("cm", 100.0), ("mm", 1000.0), ("m", 1.0)):
+        path = tmp_path / f"marker_{unit}.glb"
+        target = np.array(RIGHT_M) * scale
+        reachpose.export_gltf(model, sol.q, path, targets={"right_hand": target}, unit=unit)
+        gltf = pygltflib.GLTF2().load(str(path))
+        (marker,) = [n for n in gltf.nodes if n.name == "target_right_hand"]
+        assert np.allclose(marker.translation, RIGHT_M, atol=1e-6), (unit, marker.translation)
+    with pytest.raises(ValueError, match="unit"):
+        reachpose.export_usd(model, sol.q, tmp_path / "x.usda", targets={"right_hand": RIGHT_M}, unit="inch")
+
+
+def test_forward_and_frame_transforms_take_many_postures(model: reachpose.Model) -> None:
+    """One posture at a time made checking a batch a loop; (N, n) postures give (N, 3)
+    points and (N, n_frames, 4, 4) transforms, each row that posture's."""
+    rng = np.random.default_rng(3)
+    limits = np.array(model.dof_limits)
+    postures = limits[:, 0] + rng.random((5, model.dof_count)) * (limits[:, 1] - limits[:, 0])
+    many = model.forward(postures)
+    transforms = model.frame_transforms(postures)
+    assert transforms.shape == (5, len(model.frame_names), 4, 4)
+    for k, q in enumerate(postures):
+        for name, points in many.items():
+            assert points.shape == (5, 3)
+            assert np.array_equal(points[k], model.forward(q)[name])
+        assert np.array_equal(transforms[k], model.frame_transforms(q))
+    assert model.frame_transforms(postures[0]).shape == (len(model.frame_names), 4, 4)
+    bad = postures.copy()
+    bad[2, 4] = np.nan
+    with pytest.raises(ValueError, match=r"q\[2, 4\]"):
+        model.forward(bad)
+    with pytest.raises(ValueError, match="shape"):
+        model.frame_transforms(postures[:, :-1])
+
+
+@pytest.mark.parametrize("readme", ["README.md", "rust/reachpose-py/README.md"])
+def test_the_readmes_python_examples_run(readme: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Python blocks of the READMEs, as a user pastes them (one had used names it
+    never defined: right_path, other_model, tool_points)."""
+    text = (Path(__file__).resolve().parents[2] / readme).read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert blocks, readme
+    monkeypatch.chdir(tmp_path)  # the examples write their exports here
+    for block in blocks:
+        exec(compile(block, readme, "exec"), {})

@@ -8,12 +8,12 @@ use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
-use crate::convert::{effector_index, float_array, mapping_items, posture};
+use crate::convert::{effector_index, float_array, mapping_items, posture, units_per_metre};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
 
 /// One posture `(n,)` or a sequence `(N, n)` of them.
-fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
+pub(crate) fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
     let array = float_array(value, "q")?;
     match array.ndim() {
         1 => Ok(vec![posture(model, value, "q")?]),
@@ -46,11 +46,13 @@ fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
     }
 }
 
-/// `targets={name: (3,) or (N, 3)}` as the markers of each posture (NaN rows: none).
+/// `targets={name: (3,) or (N, 3)}` in a unit of `per_metre` to the metre, as the markers
+/// of each posture in metres (NaN rows: none).
 fn marked(
     model: &Model,
     targets: Option<&Bound<'_, PyAny>>,
     count: usize,
+    per_metre: f64,
 ) -> Result<Vec<MarkedTargets>> {
     let mut rows: Vec<MarkedTargets> = vec![Vec::new(); count];
     if targets.is_none() {
@@ -63,12 +65,13 @@ fn marked(
         let argument = format!("targets[{name:?}]");
         let effector = effector_index(model, &name, &argument)?;
         let array = float_array(&value, &argument)?;
+        let metres = |x: f64, y: f64, z: f64| [x / per_metre, y / per_metre, z / per_metre];
         let points: Vec<[f64; 3]> = match array.shape() {
-            [3] => vec![[array[[0]], array[[1]], array[[2]]]; count],
+            [3] => vec![metres(array[[0]], array[[1]], array[[2]]); count],
             [n, 3] if *n == count => array
                 .rows()
                 .into_iter()
-                .map(|r| [r[0], r[1], r[2]])
+                .map(|r| metres(r[0], r[1], r[2]))
                 .collect(),
             shape => {
                 return Err(input_error(format!(
@@ -151,24 +154,32 @@ fn provenance(model: &Model, count: usize, marks: &[MarkedTargets]) -> serde_jso
     })
 }
 
+/// The keyword arguments both exports take.
+struct ExportArguments<'a, 'py> {
+    targets: Option<&'a Bound<'py, PyAny>>,
+    unit: &'a str,
+    legs: &'a str,
+    overwrite: bool,
+}
+
 /// Checks the arguments, builds the export and writes it in `format`.
 fn export_to(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: &Path,
     format: Format,
-    targets: Option<&Bound<'_, PyAny>>,
-    legs_name: &str,
-    overwrite: bool,
+    arguments: ExportArguments<'_, '_>,
 ) -> Result<()> {
     if let Some(problem) = reachpose_export::extension_problem(path, format) {
         return Err(input_error(problem));
     }
+    let per_metre = units_per_metre(arguments.unit)?;
     let postures = postures(&model.model, q)?;
-    let marks = marked(&model.model, targets, postures.len())?;
+    let marks = marked(&model.model, arguments.targets, postures.len(), per_metre)?;
+    let overwrite = arguments.overwrite;
     let export = HumanExport {
         targets: &marks,
-        body_posture: legs(legs_name)?,
+        body_posture: legs(arguments.legs)?,
         provenance: provenance(&model.model, postures.len(), &marks),
         ..HumanExport::new(&model.model, &postures)
     };
@@ -184,31 +195,56 @@ fn export_to(
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), an animation at 24 per second — as glTF
-/// binary at `path`; `targets` ({effector: (3,) or (N, 3)}) are shown as markers.
+/// binary at `path`; `targets` ({effector: (3,) or (N, 3)}, in `unit`: "m", "cm" or
+/// "mm") are shown as markers.
 #[pyfunction]
-#[pyo3(signature = (model, q, path, *, targets=None, legs="standing", overwrite=false))]
+#[pyo3(signature = (model, q, path, *, targets=None, unit="m", legs="standing", overwrite=false))]
 pub fn export_gltf(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: PathBuf,
     targets: Option<&Bound<'_, PyAny>>,
+    unit: &str,
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    export_to(model, q, &path, Format::Glb, targets, legs, overwrite)
+    export_to(
+        model,
+        q,
+        &path,
+        Format::Glb,
+        ExportArguments {
+            targets,
+            unit,
+            legs,
+            overwrite,
+        },
+    )
 }
 
 /// Writes posture `q` (n,) — or postures (N, n), one time sample each at 24 per second —
 /// as USD text with UsdSkel at `path`; `targets` as in `export_gltf`.
 #[pyfunction]
-#[pyo3(signature = (model, q, path, *, targets=None, legs="standing", overwrite=false))]
+#[pyo3(signature = (model, q, path, *, targets=None, unit="m", legs="standing", overwrite=false))]
 pub fn export_usd(
     model: &PyModel,
     q: &Bound<'_, PyAny>,
     path: PathBuf,
     targets: Option<&Bound<'_, PyAny>>,
+    unit: &str,
     legs: &str,
     overwrite: bool,
 ) -> Result<()> {
-    export_to(model, q, &path, Format::UsdText, targets, legs, overwrite)
+    export_to(
+        model,
+        q,
+        &path,
+        Format::UsdText,
+        ExportArguments {
+            targets,
+            unit,
+            legs,
+            overwrite,
+        },
+    )
 }

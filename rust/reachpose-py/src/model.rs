@@ -3,16 +3,16 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use numpy::ndarray::{Array2, Array3};
-use numpy::{PyArray1, PyArray2, PyArray3};
+use numpy::ndarray::{Array2, Array4};
+use numpy::{PyArray1, PyArray2, PyArrayDyn};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyMapping};
 use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    count, effector_index, point, posture, real, solve_options, units_per_metre, vector,
-    vector3_array,
+    count, effector_index, float_array, point, posture, real, solve_options, units_per_metre,
+    vector, vector3_array,
 };
 use crate::error::{Error, Result, input_error};
 use crate::solution::PySolution;
@@ -173,30 +173,66 @@ impl PyModel {
         self.model.frames().iter().map(|f| f.dof).collect()
     }
 
-    /// End-effector positions (metres, frame 0) of posture `q`, by effector name.
+    /// End-effector positions (metres, frame 0) of posture `q`, by effector name: shape
+    /// (3,) each; for postures `q` of shape (N, dof_count), shape (N, 3) each.
     fn forward<'py>(&self, py: Python<'py>, q: &Bound<'py, PyAny>) -> Result<Bound<'py, PyDict>> {
-        let q = posture(&self.model, q, "q")?;
-        let positions = kinematics::effector_positions(&self.model, &q);
         let result = PyDict::new(py);
-        for (effector, position) in self.model.effectors().iter().zip(&positions) {
-            result.set_item(&effector.name, vector3_array(py, position))?;
+        if float_array(q, "q")?.ndim() == 1 {
+            let q = posture(&self.model, q, "q")?;
+            let positions = kinematics::effector_positions(&self.model, &q);
+            for (effector, position) in self.model.effectors().iter().zip(&positions) {
+                result.set_item(&effector.name, vector3_array(py, position))?;
+            }
+            return Ok(result);
+        }
+        let postures = crate::export::postures(&self.model, q)?;
+        let mut ws = kinematics::Workspace::new(&self.model);
+        let mut rows = vec![Array2::<f64>::zeros((postures.len(), 3)); self.model.effector_count()];
+        for (k, posture) in postures.iter().enumerate() {
+            kinematics::forward_kinematics(&self.model, &mut ws, posture);
+            for (e, row) in rows.iter_mut().enumerate() {
+                let p = ws.effector_position(e);
+                row.row_mut(k)
+                    .assign(&numpy::ndarray::arr1(&[p.x, p.y, p.z]));
+            }
+        }
+        for (effector, row) in self.model.effectors().iter().zip(rows) {
+            result.set_item(&effector.name, PyArray2::from_owned_array(py, row))?;
         }
         Ok(result)
     }
 
     /// World transforms (4x4, metres) of every frame for posture `q`, in `frame_names`
-    /// order: shape (n_frames, 4, 4).
+    /// order: shape (n_frames, 4, 4); for postures `q` of shape (N, dof_count), shape
+    /// (N, n_frames, 4, 4).
     fn frame_transforms<'py>(
         &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
-    ) -> Result<Bound<'py, PyArray3<f64>>> {
-        let q = posture(&self.model, q, "q")?;
-        let transforms = kinematics::frame_transforms(&self.model, &q);
-        let matrices = Array3::from_shape_fn((transforms.len(), 4, 4), |(f, row, column)| {
-            transforms[f].to_homogeneous()[(row, column)]
-        });
-        Ok(PyArray3::from_owned_array(py, matrices))
+    ) -> Result<Bound<'py, PyArrayDyn<f64>>> {
+        let single = float_array(q, "q")?.ndim() == 1;
+        let postures = crate::export::postures(&self.model, q)?;
+        let frames = self.model.frame_count();
+        let mut ws = kinematics::Workspace::new(&self.model);
+        let mut matrices = Array4::<f64>::zeros((postures.len(), frames, 4, 4));
+        for (k, posture) in postures.iter().enumerate() {
+            kinematics::forward_kinematics(&self.model, &mut ws, posture);
+            for f in 0..frames {
+                let homogeneous = ws.frame_transforms()[f].to_homogeneous();
+                for row in 0..4 {
+                    for column in 0..4 {
+                        matrices[(k, f, row, column)] = homogeneous[(row, column)];
+                    }
+                }
+            }
+        }
+        let matrices = matrices.into_dyn();
+        let matrices = if single {
+            matrices.index_axis_move(numpy::ndarray::Axis(0), 0)
+        } else {
+            matrices
+        };
+        Ok(PyArrayDyn::from_owned_array(py, matrices))
     }
 
     /// Predicts the posture that reaches the targets.

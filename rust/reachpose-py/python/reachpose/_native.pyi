@@ -103,10 +103,12 @@ class Model:
         """The dof (index into ``dof_names``) each frame's joint is, or None."""
     def forward(self, q: _ArrayLike) -> dict[str, npt.NDArray[np.float64]]:
         """End-effector positions (metres, frame 0, shape (3,)) of posture ``q``
-        (radians, shape (dof_count,)), by effector name."""
+        (radians, shape (dof_count,)), by effector name; of postures ``q`` of shape
+        (N, dof_count), shape (N, 3) each."""
     def frame_transforms(self, q: _ArrayLike) -> npt.NDArray[np.float64]:
         """World transforms of every frame for posture ``q``: shape (n_frames, 4, 4),
-        in ``frame_names`` order, translations in metres."""
+        in ``frame_names`` order, translations in metres; for postures ``q`` of shape
+        (N, dof_count), shape (N, n_frames, 4, 4)."""
     def solve(
         self,
         right: _ArrayLike | None = None,
@@ -235,13 +237,15 @@ def export_gltf(
     path: str | PathLike[str],
     *,
     targets: Mapping[str, _ArrayLike] | None = None,
+    unit: _Unit = "m",
     legs: _Legs = "standing",
     overwrite: bool = False,
 ) -> None:
     """Writes posture q (n,) -- or postures (N, n), an animation at 24 per second -- as a
     glTF binary: one joint node per model frame, ``<effector>_end`` nodes, the body mesh
     skinned with the neutral posture as bind pose, ``targets`` ({effector: (3,) or (N, 3)},
-    metres) as markers. An existing ``path`` raises FileExistsError unless ``overwrite``.
+    in ``unit``) as markers. An existing ``path`` raises FileExistsError unless
+    ``overwrite``.
     """
 
 def export_usd(
@@ -250,6 +254,7 @@ def export_usd(
     path: str | PathLike[str],
     *,
     targets: Mapping[str, _ArrayLike] | None = None,
+    unit: _Unit = "m",
     legs: _Legs = "standing",
     overwrite: bool = False,
 ) -> None:
