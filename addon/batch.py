@@ -4,7 +4,7 @@ optionally exports glTF/USD, and writes summary.csv and a contact sheet.
 
     python addon/batch.py --tasks TASKS.csv --out DIR [--scene SCENE]
         [--render workbench|cycles] [--resolution WxH] [--camera NAME] [--gltf] [--usd]
-        [--workers N] [--task-timeout SECONDS] [--resume | --overwrite] [--model m50|f05|m95]
+        [--workers N] [--task-timeout SECONDS] [--resume | --overwrite] [--model NAME]
 
 Needs a Python with the `bpy` module (PyPI bpy 5.0.x) and the `reachpose` wheel, e.g.
 the repository's .venv. Every posture comes from the extension's own operators
@@ -102,7 +102,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     )
     parser.add_argument(
         "--model",
-        choices=("m50", "f05", "m95"),
+        choices=builtin_models(),
         default=None,
         help="body model of the added human (default m50); a scene with its own "
         "reachpose human is posed with that human's model, and refuses a different --model",
@@ -155,6 +155,16 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 # --- the driving process ------------------------------------------------------------------
+
+
+def builtin_models() -> list[str] | None:
+    """The engine's built-in models (`--model` choices); None without the engine, whose
+    absence the workers report."""
+    try:
+        import reachpose  # noqa: PLC0415 - only for the argument's choices
+    except ImportError:
+        return None
+    return list(reachpose.Model.builtin_names())
 
 
 def output_settings(args) -> dict:
