@@ -468,11 +468,11 @@ impl Model {
         Model::from_json(text)
     }
 
-    /// The smallest positive weight of a DOF that moves (1 when none has one; 1 for the
-    /// built-in models): the unit the solvers measure the objective's gradient in where it
-    /// is small, so that a model with every weight multiplied by k has the same answers.
-    /// (A floor of 1 in the KKT check's reference made it absolute for light weights: at
-    /// weights times 1e-6 it accepted any posture that reaches.)
+    /// The median positive weight of the DOFs that move (1 when none has one; 1 for the
+    /// built-in models): the unit the solvers measure the objective and its gradient in
+    /// where they are small, so that a model with every weight multiplied by k has the same
+    /// answers. (A floor of 1 in the KKT check's reference made it absolute for light
+    /// weights: at weights times 1e-6 it accepted any posture that reaches.)
     pub fn weight_unit(&self) -> f64 {
         self.weight_unit
     }
@@ -552,7 +552,7 @@ impl Model {
             weight_unit: 1.0,
         };
         model.straightening = crate::kinematics::straightening_limits(&model);
-        model.weight_unit = lightest_weight(&model.dofs);
+        model.weight_unit = median_weight(&model.dofs);
         Ok(model)
     }
 
@@ -896,16 +896,22 @@ fn compile_effectors(
     Ok(effectors)
 }
 
-/// The smallest positive weight of a DOF that moves, 1 when none has one (see
-/// [`Model::weight_unit`]).
-fn lightest_weight(dofs: &[Dof]) -> f64 {
-    let lightest = dofs
+/// The median positive weight of the DOFs that move, 1 when none has one (see
+/// [`Model::weight_unit`]). The median, not the lightest: one light DOF (a wrist at
+/// 1e-4) rescaled every other variable of the reference solver a hundredfold, and it
+/// stopped short on 15 of 200 random rows (found reviewing the change).
+fn median_weight(dofs: &[Dof]) -> f64 {
+    let mut weights: Vec<f64> = dofs
         .iter()
         .filter(|d| !d.is_fixed())
         .flat_map(|d| [d.weight_neg, d.weight_pos])
         .filter(|&w| w > 0.0)
-        .fold(f64::INFINITY, f64::min);
-    if lightest.is_finite() { lightest } else { 1.0 }
+        .collect();
+    if weights.is_empty() {
+        return 1.0;
+    }
+    weights.sort_by(f64::total_cmp);
+    weights[(weights.len() - 1) / 2]
 }
 
 /// Rotation about z by `angle` as a rigid transform.

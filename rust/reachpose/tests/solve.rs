@@ -213,6 +213,36 @@ fn the_kkt_check_can_fail() {
     assert!(!kkt.holds(1e-3, 1e-5), "{kkt:?}");
 }
 
+/// One light DOF does not rescale the rest: a weight unit taken as the lightest weight
+/// (a right wrist at 1e-4) scaled every other variable of the reference solver a
+/// hundredfold, and it ended not_converged on 15 of 200 random reachable rows, where m50
+/// converges on all (found reviewing the change). The unit is the median weight.
+#[test]
+fn one_light_dof_leaves_the_reference_solver_as_it_was() {
+    let mut file = Model::default_model().to_file();
+    for d in file
+        .dofs
+        .iter_mut()
+        .filter(|d| d.name.starts_with("right_wrist"))
+    {
+        d.weight_neg *= 1e-4;
+        d.weight_pos *= 1e-4;
+    }
+    let model = Model::compile(&file).unwrap();
+    assert_eq!(model.weight_unit(), 1.0);
+    let mut rng = Lcg(77);
+    let mut solver = Solver::new(&model);
+    let mut failed = 0;
+    for _ in 0..100 {
+        let q = rng.posture(&model);
+        let problem = reachable_problem(&model, &q, &[0, 1]);
+        if solver.solve(&problem, &options()).unwrap().status != Status::Converged {
+            failed += 1;
+        }
+    }
+    assert!(failed <= 1, "{failed} of 100 reachable rows not converged");
+}
+
 /// A posture with every DOF on a limit, the only one that reaches its target: the hand
 /// multipliers were fitted over no DOFs (so taken as 0), the limits' multipliers then
 /// had the wrong sign, and the fast solver answered `not_converged` at the optimum
@@ -285,6 +315,35 @@ fn scaling_every_weight_changes_no_answer() {
         .with_target(l, [0.0525, 0.3624, 0.0200]);
     let mut problems = vec![row];
     problems.extend(TARGET_SETS.iter().map(|set| set.problem(r, l)));
+    // One hand out of reach, the other reachable: the reachable one stays within the
+    // tolerance, also with the heavy DOFs locked (a least-miss displacement weight grown
+    // with the free DOFs' lightness had pulled it 70 µm off; found reviewing the change).
+    let heavy: Vec<usize> = (0..m50.dof_count())
+        .filter(|&i| {
+            let name = &m50.dofs()[i].name;
+            name.starts_with("spine")
+                || name.contains("clavicle")
+                || name.contains("shoulder_rotation")
+        })
+        .collect();
+    for factor in [1.0, 1e-4, 1e3] {
+        let model = scaled(factor);
+        for locked in [vec![], heavy.clone()] {
+            let problem = Problem::new()
+                .with_target(r, [-1.5, 0.3, 0.4])
+                .with_target(l, [0.3, 0.25, 0.35])
+                .with_locked(locked.clone());
+            let solution = solve(&model, &problem, &SolveOptions::default()).unwrap();
+            assert_eq!(solution.status, Status::Unreachable);
+            let left = solution.effectors.iter().find(|e| e.effector == l).unwrap();
+            assert!(
+                left.error <= 1e-5,
+                "x{factor}, {} locked: left misses by {:.2e}",
+                locked.len(),
+                left.error
+            );
+        }
+    }
     for factor in [1e-4, 1e3] {
         let model = scaled(factor);
         assert_eq!(model.weight_unit(), factor);

@@ -213,9 +213,10 @@ impl Context<'_> {
         self.squared_miss().sqrt()
     }
 
-    /// The factor on the displacement's weight: `TUNED_LARGEST_WEIGHT` over the heaviest
-    /// free DOF's weight, so that the miss still comes first on heavier models and the
-    /// displacement still counts on lighter ones (1 for the built-ins).
+    /// The factor on the displacement's weight: 1 in the model's weight unit, or less for
+    /// free DOFs heavier than `TUNED_LARGEST_WEIGHT` units, so that the miss still comes
+    /// first (1 for the built-ins). Never more: with the heavy DOFs locked, a larger factor
+    /// pulled the reachable hand 70 µm off its target.
     fn displacement_weight_scale(&self) -> f64 {
         let heaviest = self
             .free
@@ -225,10 +226,11 @@ impl Context<'_> {
                 dof.weight_neg.max(dof.weight_pos)
             })
             .fold(0.0, f64::max);
+        let unit = self.model.weight_unit();
         if heaviest > 0.0 {
-            TUNED_LARGEST_WEIGHT / heaviest
+            (TUNED_LARGEST_WEIGHT / heaviest).min(1.0 / unit)
         } else {
-            1.0
+            1.0 / unit
         }
     }
 
