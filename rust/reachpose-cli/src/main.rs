@@ -62,21 +62,44 @@ fn main() -> ExitCode {
     }
 }
 
-/// On SIGINT, SIGTERM or SIGHUP: remove the temporary files being written and end as
-/// the signal would have (exit 128 + its number), every target as it was.
+/// On SIGINT, SIGTERM or SIGHUP: remove the temporary files being written, say so, and
+/// end by the signal itself (so that a calling shell script stops too; an exit status of
+/// 130 had let it go on). A signal the process was started ignoring (`nohup`, a
+/// background job's Ctrl-C) stays ignored.
 fn remove_temporaries_on_interrupt() {
     use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let watched: Vec<i32> = [SIGINT, SIGTERM, SIGHUP]
+        .into_iter()
+        .filter(|&signal| !ignored(signal))
+        .collect();
     // Without the handler thread the signal ends the process as before, only untidily.
-    let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP]) else {
+    let Ok(mut signals) = signal_hook::iterator::Signals::new(&watched) else {
         return;
     };
     std::thread::spawn(move || {
         if let Some(signal) = signals.forever().next() {
-            output_file::remove_temporaries();
-            report("error: interrupted; every output file is as it was");
+            let removed = output_file::remove_temporaries();
+            report(if removed > 0 {
+                "error: interrupted; the unfinished output files were removed and the files \
+                 they were to replace are as they were"
+            } else {
+                "error: interrupted"
+            });
+            let _ = signal_hook::low_level::emulate_default_handler(signal);
             std::process::exit(128 + signal);
         }
     });
+}
+
+/// Whether `signal` is set to be ignored (as `nohup` sets SIGHUP).
+fn ignored(signal: i32) -> bool {
+    // SAFETY: sigaction with a null new action only reads the current one into `current`,
+    // a zeroed sigaction owned by this frame.
+    unsafe {
+        let mut current: libc::sigaction = std::mem::zeroed();
+        libc::sigaction(signal, std::ptr::null(), &mut current) == 0
+            && current.sa_sigaction == libc::SIG_IGN
+    }
 }
 
 fn run(cli: &Cli) -> CliResult<()> {

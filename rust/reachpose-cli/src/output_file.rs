@@ -16,6 +16,10 @@ use crate::error::{CliError, CliResult};
 
 /// The temporary files being written, for [`remove_temporaries`] on an interrupt.
 static TEMPORARIES: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+/// Held while a run's files are renamed over their targets, so that an interrupt comes
+/// before the first rename or after the last, never between two (which had left a new
+/// .glb beside an old .usda).
+static RENAMING: Mutex<()> = Mutex::new(());
 
 fn register(path: &Path) {
     if let Ok(mut list) = TEMPORARIES.lock() {
@@ -29,17 +33,23 @@ fn unregister(path: &Path) {
     }
 }
 
-/// Removes every temporary file still being written (the process is about to end on
-/// SIGINT, SIGTERM or SIGHUP, which run no destructor): an interrupted `solve-batch`
-/// left its hidden temporary beside `--output`. Its target is untouched either way.
-pub fn remove_temporaries() {
-    // A poisoned lock still holds the list: a panic elsewhere does not stop the cleanup.
+/// Removes every temporary file still being written, once no rename is under way (the
+/// process is about to end on SIGINT, SIGTERM or SIGHUP, which run no destructor: an
+/// interrupted `solve-batch` left its hidden temporary beside `--output`). Returns how
+/// many it removed: their targets are as they were. The renaming lock stays held, so
+/// that no rename starts after.
+pub fn remove_temporaries() -> usize {
+    // Poisoned locks still guard: a panic elsewhere does not stop the cleanup.
+    let renaming = RENAMING
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    std::mem::forget(renaming);
     let list = TEMPORARIES
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
-    for path in list.iter() {
-        let _ = std::fs::remove_file(path);
-    }
+    list.iter()
+        .filter(|path| std::fs::remove_file(path).is_ok())
+        .count()
 }
 
 /// A file being written for `target`. Dropped before [`ReplacingFile::persist`], it is
@@ -114,7 +124,15 @@ impl ReplacingFile {
     }
 
     /// Flushes the file to disk and renames it over the target.
-    pub fn persist(mut self) -> CliResult<()> {
+    pub fn persist(self) -> CliResult<()> {
+        let _renaming = RENAMING
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        self.persist_renaming()
+    }
+
+    /// [`Self::persist`], the renaming lock held by the caller.
+    fn persist_renaming(mut self) -> CliResult<()> {
         self.complete()?;
         if let Some(temp_path) = &self.temp_path {
             std::fs::rename(temp_path, &self.target).map_err(|e| {
@@ -161,9 +179,14 @@ impl Outputs {
         Ok(())
     }
 
-    /// Renames every file over its target.
+    /// Renames every file over its target, an interrupt never between two.
     pub fn persist(self) -> CliResult<()> {
-        self.files.into_iter().try_for_each(ReplacingFile::persist)
+        let _renaming = RENAMING
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        self.files
+            .into_iter()
+            .try_for_each(ReplacingFile::persist_renaming)
     }
 }
 

@@ -1558,8 +1558,9 @@ fn paper_out_on_existing_files_is_refused_before_the_table() {
 }
 
 /// An interrupted solve-batch (SIGINT, as Ctrl-C sends; SIGTERM) removes its temporary
-/// file, keeps the output it was to replace, and ends as the signal would (128 + its
-/// number). It left the hidden temporary beside --output.
+/// file, keeps the output it was to replace, says so, and dies by the signal (so that a
+/// calling script stops too). It left the hidden temporary beside --output. A signal it
+/// was started ignoring (SIGHUP under nohup) stays ignored.
 #[test]
 fn an_interrupted_solve_batch_leaves_no_temporary_and_the_output_as_it_was() {
     use std::os::unix::process::ExitStatusExt;
@@ -1573,42 +1574,64 @@ fn an_interrupted_solve_batch_leaves_no_temporary_and_the_output_as_it_was() {
     )
     .unwrap();
     let output = folder.path().join("out.jsonl");
-    for (signal, name) in [(2, "INT"), (15, "TERM")] {
+    let temporaries = || {
+        std::fs::read_dir(folder.path())
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .contains(".tmp")
+            })
+            .count()
+    };
+    let send = |name: &str, pid: u32| {
+        let sent = Command::new("kill")
+            .args([&format!("-{name}"), &pid.to_string()])
+            .status();
+        assert!(sent.unwrap().success());
+    };
+    // `trap '' HUP` starts it with SIGHUP ignored, as nohup does.
+    for (signal, name, ignoring_hup) in [(2, "INT", false), (15, "TERM", false), (15, "TERM", true)]
+    {
         std::fs::write(&output, "kept").unwrap();
-        let child = Command::new(env!("CARGO_BIN_EXE_reachpose"))
-            .args(["solve-batch", "--input", input.to_str().unwrap(), "--force"])
-            .args(["--output", output.to_str().unwrap(), "--threads", "1"])
+        let command = format!(
+            "{} exec '{}' solve-batch --input '{}' --output '{}' --force --threads 1",
+            if ignoring_hup { "trap '' HUP;" } else { "" },
+            env!("CARGO_BIN_EXE_reachpose"),
+            input.display(),
+            output.display()
+        );
+        let child = Command::new("sh")
+            .args(["-c", &command])
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
         // Until its temporary file is there (the rows checked, the solving begun).
-        let temporaries = || {
-            std::fs::read_dir(folder.path())
-                .unwrap()
-                .filter(|e| {
-                    e.as_ref()
-                        .unwrap()
-                        .file_name()
-                        .to_string_lossy()
-                        .contains(".tmp")
-                })
-                .count()
-        };
         let started = std::time::Instant::now();
         while temporaries() == 0 && started.elapsed().as_secs() < 60 {
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
         assert_eq!(temporaries(), 1, "no temporary file appeared");
-        let sent = Command::new("kill")
-            .args([&format!("-{name}"), &child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success());
+        if ignoring_hup {
+            send("HUP", child.id());
+            std::thread::sleep(std::time::Duration::from_millis(300));
+            assert_eq!(temporaries(), 1, "an ignored SIGHUP ended the run");
+        }
+        send(name, child.id());
         let finished = child.wait_with_output().unwrap();
         let stderr = String::from_utf8_lossy(&finished.stderr);
-        assert_eq!(finished.status.code(), Some(128 + signal), "{stderr}");
-        assert!(finished.status.signal().is_none());
-        assert!(stderr.contains("interrupted"), "{stderr}");
+        assert_eq!(
+            finished.status.signal(),
+            Some(signal),
+            "{:?}: {stderr}",
+            finished.status
+        );
+        assert!(
+            stderr.contains("error: interrupted; the unfinished output files were removed"),
+            "{stderr}"
+        );
         assert_eq!(temporaries(), 0, "the temporary file was left");
         assert_eq!(std::fs::read_to_string(&output).unwrap(), "kept");
     }
