@@ -525,6 +525,11 @@ class Dispatch:
                 self.bar.set_postfix_str(f"{task.name}: {record['status']}", refresh=False)
                 self.bar.update(1)
             worker["ready"] = True
+            if worker.get("overdue"):
+                # Its answer came as it was being stopped: kept, and no next task for it
+                # (the next had been failed as "took longer" without ever running).
+                worker["task"] = None
+                return
             self.pool.send(wid, self.queue.pop(0) if self.queue else None)
         elif kind == "fatal":
             worker["fatal"] = event["message"]
@@ -547,7 +552,8 @@ class Dispatch:
             return
         if worker.get("overdue"):
             # Stopped for taking too long: the task failed, not the worker.
-            self.fail(task, f"took longer than --task-timeout {self.task_timeout:g} s (its worker was stopped)")
+            if task is not None:
+                self.fail(task, f"took longer than --task-timeout {self.task_timeout:g} s (its worker was stopped)")
             if self.queue:
                 self.pool.spawn()
             return

@@ -1553,3 +1553,58 @@ def test_a_free_hands_sphere_is_not_rendered(tmp_path):
     assert batch(tmp_path, "--tasks", str(both_then_one), "--out", str(a), "--resolution", SIZE).returncode == 0
     assert batch(tmp_path, "--tasks", str(one), "--out", str(b), "--resolution", SIZE).returncode == 0
     assert np.abs(image(a / "b.png") - image(b / "b.png")).max() < 8.0
+
+
+def test_an_answer_that_comes_as_its_worker_is_stopped_is_kept(tmp_path):
+    """--task-timeout stopped a worker just as its answer came: the answer was recorded,
+    the next task handed to the stopped worker and then failed as "took longer" without
+    ever running (with the queue empty, the driver crashed on fail(None)). Found reviewing
+    the change; the dispatcher is driven here with a stand-in pool."""
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+        import batch_tasks
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+
+    class Worker:
+        def kill(self):
+            pass
+
+    class Pool:
+        def __init__(self):
+            self.workers = {0: {"proc": Worker(), "task": None}}
+            self.spawned = []
+
+        def send(self, wid, task):
+            self.workers[wid]["task"], self.workers[wid]["sent"] = task, time.monotonic()
+
+        def spawn(self):
+            self.spawned.append(len(self.workers))
+            self.workers[len(self.workers)] = {"proc": Worker(), "task": None}
+
+    class Bar:
+        def update(self, _n):
+            pass
+
+        def set_postfix_str(self, *_args, **_kwargs):
+            pass
+
+        def write(self, *_args, **_kwargs):
+            pass
+
+    out = tmp_path / "out"
+    (out / batch_tasks.STATE_DIR / batch_tasks.RECORDS_DIR).mkdir(parents=True)
+    for queued in (["b"], []):
+        tasks = [batch_tasks.Task(i, n, n, {}) for i, n in enumerate(["a", *queued])]
+        pool = Pool()
+        dispatch = batch_module.Dispatch(pool, tasks[1:], {}, out, Bar(), 1, task_timeout=0.01)
+        pool.send(0, tasks[0])
+        time.sleep(0.02)
+        dispatch.stop_overdue()  # the wait timed out: the worker is stopped ...
+        dispatch.handle(0, {"event": "result", "record": {"status": "converged"}})  # ... as task a answers
+        dispatch.handle(0, {"event": "exit", "code": -9})
+        assert dispatch.records[0]["status"] == "converged"
+        assert 1 not in dispatch.records  # b never ran: still queued, for a new worker
+        assert dispatch.queue == tasks[1:]
+        assert pool.spawned == ([1] if queued else [])
