@@ -24,6 +24,19 @@ def _parents(obj) -> list:
     return chain
 
 
+def gltf_parents(context, rig) -> tuple[list, list]:
+    """The rig's parents the glTF export takes (nearest first, up to the first the view
+    layer cannot select: excluded or in a collection disabled in viewports), and those
+    it leaves out, whose motion the file then lacks (as it did before parents were
+    exported; an excluded parent had made the export an error)."""
+    parents = _parents(rig)
+    view_layer = context.view_layer
+    for k, parent in enumerate(parents):
+        if parent.name not in view_layer.objects or any(c.hide_viewport for c in parent.users_collection):
+            return parents[:k], parents[k:]
+    return parents, []
+
+
 def check_bones(rig) -> None:
     """ExportError when a bone the model poses is gone (renamed or deleted): the file would
     have a skeleton short of it (Blender's exporter even adds a made-up bone for its
@@ -133,7 +146,7 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
     stood still where Blender showed it moving (USD writes a parent's transforms)."""
     check_bones(rig)
     fmt = 'GLTF_SEPARATE' if filepath.lower().endswith(".gltf") else 'GLB'
-    objects = _objects_to_export(rig) + _parents(rig)
+    objects = _objects_to_export(rig) + gltf_parents(context, rig)[0]
     with _Selection(context, objects), _PostureAsAction(context, rig) as action:
         return bpy.ops.export_scene.gltf(
             filepath=filepath,

@@ -448,8 +448,20 @@ class _ExportBase(ExportHelper):
         if 'FINISHED' not in result:
             self.report({'ERROR'}, f"export to {filepath} failed")
             return {'CANCELLED'}
-        self.report({'INFO'}, f"exported {filepath}")
+        left_out = self.parents_left_out(context, rig) if not self.whole_scene else []
+        if left_out:
+            self.report(
+                {'WARNING'},
+                f"exported {filepath}; '{left_out[0].name}', which the rig hangs from, cannot be "
+                f"selected in this view layer, so the file has the rig without its motion",
+            )
+        else:
+            self.report({'INFO'}, f"exported {filepath}")
         return {'FINISHED'}
+
+    @staticmethod
+    def parents_left_out(context, rig) -> list:
+        return []
 
 
 class REACHPOSE_OT_export_gltf(_ExportBase, bpy.types.Operator):
@@ -464,6 +476,10 @@ class REACHPOSE_OT_export_gltf(_ExportBase, bpy.types.Operator):
     @staticmethod
     def export(context, rig, filepath, whole_scene):
         return exporting.export_gltf(context, rig, filepath, whole_scene)
+
+    @staticmethod
+    def parents_left_out(context, rig) -> list:
+        return exporting.gltf_parents(context, rig)[1]
 
 
 class REACHPOSE_OT_export_usd(_ExportBase, bpy.types.Operator):

@@ -424,7 +424,7 @@ def test_a_rig_on_a_moving_parent_moves_in_the_gltf(run_blender, tmp_path):
     up to 0.6 m from where Blender showed them, while USD had them right (a first-time
     user's audit). The rig's parents are exported with it, and the joints follow."""
     path = tmp_path / "cart.glb"
-    result, _ = run_blender(
+    result, output = run_blender(
         f"""
         import session
         bpy, addon = session.start_from_source()
@@ -448,8 +448,19 @@ def test_a_rig_on_a_moving_parent_moves_in_the_gltf(run_blender, tmp_path):
         bpy.context.view_layer.objects.active = rig
         assert bpy.ops.reachpose.export_gltf(filepath={str(path)!r}) == {{'FINISHED'}}
         session.emit({{"posed": posed, "fps": scene.render.fps / scene.render.fps_base}})
+        # A parent the view layer cannot select (an excluded collection) is left out, with
+        # a warning, as before parents were exported (it had made the export an error).
+        vehicles = bpy.data.collections.new("Vehicles")
+        scene.collection.children.link(vehicles)
+        scene.collection.objects.unlink(cart)
+        vehicles.objects.link(cart)
+        bpy.context.view_layer.layer_collection.children["Vehicles"].exclude = True
+        bpy.context.view_layer.objects.active = rig
+        assert bpy.ops.reachpose.export_gltf(filepath={str(path.with_name("left_out.glb"))!r}) == {{'FINISHED'}}
         """
     )
+    assert (tmp_path / "left_out.glb").stat().st_size > 1000
+    assert "'cart', which the rig hangs from, cannot be selected in this view layer" in output, output[-3000:]
     gltf = pygltflib.GLTF2().load(str(path))
     blob = gltf.binary_blob()
     joints = {gltf.nodes[j].name for j in gltf.skins[0].joints}
