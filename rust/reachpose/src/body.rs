@@ -210,11 +210,13 @@ fn is_ancestor_or_self(model: &Model, frame: usize, of: usize) -> bool {
 }
 
 /// The top of the trunk (the frame the neck and head follow): where the effectors'
-/// chains part, the deepest frame every effector depends on. When they do not part (one
-/// hand, or a palm and a fingertip on one arm) the trunk ends at the deepest frame above
-/// them where the frame tree branches (where the other arm hangs, effector or not); a
-/// serial chain has no trunk. (Every frame of one hand's chain had been "shared by every
-/// effector", and the head sat on the palm.)
+/// chains part into limbs, the deepest frame every effector depends on. Limbs: at least
+/// two of its branches hold an effector and, below it, a joint that straightens that
+/// effector's chain (an elbow; or, in a model with none, a DOF at all). When they do not
+/// part so (one hand; a palm and a fingertip; fingertips under one palm) the trunk ends
+/// at the deepest frame above where the frame tree branches (where the other arm hangs,
+/// effector or not); a serial chain has no trunk. (Every frame of one hand's chain had
+/// been "shared by every effector", and the head sat on the palm.)
 fn trunk_top(model: &Model) -> Option<usize> {
     let effector_frames: Vec<usize> = model.effectors().iter().map(|e| e.frame).collect();
     let common = (0..model.frame_count()).rev().find(|&f| {
@@ -222,10 +224,27 @@ fn trunk_top(model: &Model) -> Option<usize> {
             .iter()
             .all(|&e| is_ancestor_or_self(model, f, e))
     })?;
-    if !effector_frames.contains(&common) {
+    let has_elbows = (0..model.dof_count()).any(|i| model.straightening_limit(i).is_some());
+    let children: Vec<usize> = (0..model.frame_count())
+        .filter(|&c| model.frames()[c].parent == Some(common))
+        .collect();
+    // A branch is a limb if an effector in it has a limb joint in the branch too.
+    let limbs = children
+        .iter()
+        .filter(|&&child| {
+            model.effectors().iter().any(|e| {
+                is_ancestor_or_self(model, child, e.frame)
+                    && e.chain.iter().any(|&d| {
+                        (!has_elbows || model.straightening_limit(d).is_some())
+                            && is_ancestor_or_self(model, child, model.dofs()[d].frame)
+                    })
+            })
+        })
+        .count();
+    if limbs >= 2 {
         return Some(common);
     }
-    let children = |f: usize| {
+    let branches = |f: usize| {
         model
             .frames()
             .iter()
@@ -234,7 +253,7 @@ fn trunk_top(model: &Model) -> Option<usize> {
     };
     let mut cursor = model.frames()[common].parent;
     while let Some(c) = cursor {
-        if children(c) >= 2 {
+        if branches(c) >= 2 {
             return Some(c);
         }
         cursor = model.frames()[c].parent;

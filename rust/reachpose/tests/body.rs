@@ -176,6 +176,37 @@ fn the_head_sits_on_the_trunk_whatever_the_effectors() {
         }
         assert_eq!(one.parts.len() + 1, two.parts.len());
     }
+    // Two fingertips on fixed frames under the right palm, no left hand: the effectors
+    // part at the palm, but not into limbs (found reviewing the change: the head was on
+    // the palm again).
+    let mut file = m50.to_file();
+    file.end_effectors.clear();
+    for (name, x) in [("index_tip", 0.02), ("thumb_tip", -0.02)] {
+        let mut fixed = reachpose::model::IDENTITY_ROWS;
+        fixed[0][3] = x;
+        fixed[1][3] = -0.08;
+        file.frames.push(reachpose::model::FrameSpec {
+            name: name.into(),
+            parent: Some("right_palm".into()),
+            fixed: Some(fixed),
+            theta: 0.0,
+            d: 0.0,
+            a: 0.0,
+            alpha: 0.0,
+            dof: None,
+        });
+        file.end_effectors.push(reachpose::model::EffectorSpec {
+            name: name.into(),
+            frame: name.into(),
+            point: [0.0, 0.0, 0.0],
+        });
+    }
+    let fingertips = Model::compile(&file).unwrap();
+    assert_eq!(
+        head_frame(&fingertips).as_deref(),
+        Some(both.as_str()),
+        "fingertips"
+    );
     let arm = r#"{"format": "reachpose-model/1", "name": "arm",
         "dofs": [
           {"name": "shoulder", "lower": -3, "upper": 3, "neutral": 0, "weight_neg": 1, "weight_pos": 1},
