@@ -32,20 +32,11 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
             "a masked array (its mask would be lost: fill it, e.g. with NaN)".into(),
         ));
     }
-    if !value.is_instance(&numpy.getattr("ndarray")?)? {
-        // numpy.asarray((True, 0.1, 0.35)) is float64 [1.0, 0.1, 0.35]: a bool among
-        // numbers is seen only in the items themselves.
-        let keywords = PyDict::new(py);
-        keywords.set_item("dtype", "object")?;
-        if let Ok(items) = numpy.getattr("asarray")?.call((value,), Some(&keywords)) {
-            let numpy_bool = numpy.getattr("bool_")?;
-            for item in items.call_method0("ravel")?.try_iter()? {
-                let item = item?;
-                if item.is_instance_of::<pyo3::types::PyBool>() || item.is_instance(&numpy_bool)? {
-                    return Err(refused(format!("bools ({item} among the values)")));
-                }
-            }
-        }
+    // numpy.asarray((True, 0.1, 0.35)) is float64 [1.0, 0.1, 0.35]: a bool among numbers
+    // is seen only in the items themselves (walked here, not in Python: a numpy object
+    // array of every item made list input eight times slower).
+    if let Some(found) = bool_in(value, &numpy.getattr("bool_")?, 0)? {
+        return Err(refused(format!("bools ({found} among the values)")));
     }
     let plain = numpy
         .getattr("asarray")?
@@ -94,6 +85,35 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
         .into_owned())
 }
 
+/// The first bool (Python's or numpy's) in `value` or in the lists and tuples it nests.
+fn bool_in(
+    value: &Bound<'_, PyAny>,
+    numpy_bool: &Bound<'_, PyAny>,
+    depth: usize,
+) -> PyResult<Option<String>> {
+    if value.is_instance_of::<pyo3::types::PyBool>() || value.is_instance(numpy_bool)? {
+        return Ok(Some(value.to_string()));
+    }
+    // Deeper than any point, row or posture array nests.
+    if depth >= 8 {
+        return Ok(None);
+    }
+    if let Ok(list) = value.cast::<pyo3::types::PyList>() {
+        for item in list.iter() {
+            if let Some(found) = bool_in(&item, numpy_bool, depth + 1)? {
+                return Ok(Some(found));
+            }
+        }
+    } else if let Ok(tuple) = value.cast::<pyo3::types::PyTuple>() {
+        for item in tuple.iter() {
+            if let Some(found) = bool_in(&item, numpy_bool, depth + 1)? {
+                return Ok(Some(found));
+            }
+        }
+    }
+    Ok(None)
+}
+
 fn shape_text(shape: &[usize]) -> String {
     match shape {
         [n] => format!("({n},)"),
@@ -134,7 +154,11 @@ pub fn vector(value: &Bound<'_, PyAny>, argument: &str) -> Result<Vec<f64>> {
 
 /// A posture: one finite angle (radians) per dof of `model`.
 pub fn posture(model: &Model, value: &Bound<'_, PyAny>, argument: &str) -> Result<Vec<f64>> {
-    let q = vector(value, argument)?;
+    checked_posture(model, vector(value, argument)?, argument)
+}
+
+/// `q` if it is a posture of `model`: one finite angle per dof.
+pub fn checked_posture(model: &Model, q: Vec<f64>, argument: &str) -> Result<Vec<f64>> {
     if q.len() != model.dof_count() {
         return Err(input_error(format!(
             "{argument} has {} values; model {:?} has {} dofs",

@@ -8,15 +8,27 @@ use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
-use crate::convert::{effector_index, float_array, mapping_items, posture, units_per_metre};
+use numpy::ndarray::ArrayD;
+
+use crate::convert::{
+    checked_posture, effector_index, float_array, mapping_items, units_per_metre,
+};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
 
 /// One posture `(n,)` or a sequence `(N, n)` of them.
-pub(crate) fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
-    let array = float_array(value, "q")?;
+fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
+    postures_of(model, float_array(value, "q")?)
+}
+
+/// [`postures`] of an array converted already.
+pub(crate) fn postures_of(model: &Model, array: ArrayD<f64>) -> Result<Vec<Vec<f64>>> {
     match array.ndim() {
-        1 => Ok(vec![posture(model, value, "q")?]),
+        1 => Ok(vec![checked_posture(
+            model,
+            array.iter().copied().collect(),
+            "q",
+        )?]),
         2 => {
             let rows: Vec<Vec<f64>> = array.rows().into_iter().map(|r| r.to_vec()).collect();
             for (k, row) in rows.iter().enumerate() {

@@ -11,8 +11,8 @@ use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    count, effector_index, float_array, point, posture, real, solve_options, units_per_metre,
-    vector, vector3_array,
+    checked_posture, count, effector_index, float_array, point, real, solve_options,
+    units_per_metre, vector, vector3_array,
 };
 use crate::error::{Error, Result, input_error};
 use crate::solution::PySolution;
@@ -177,15 +177,16 @@ impl PyModel {
     /// (3,) each; for postures `q` of shape (N, dof_count), shape (N, 3) each.
     fn forward<'py>(&self, py: Python<'py>, q: &Bound<'py, PyAny>) -> Result<Bound<'py, PyDict>> {
         let result = PyDict::new(py);
-        if float_array(q, "q")?.ndim() == 1 {
-            let q = posture(&self.model, q, "q")?;
+        let array = float_array(q, "q")?;
+        if array.ndim() == 1 {
+            let q = checked_posture(&self.model, array.iter().copied().collect(), "q")?;
             let positions = kinematics::effector_positions(&self.model, &q);
             for (effector, position) in self.model.effectors().iter().zip(&positions) {
                 result.set_item(&effector.name, vector3_array(py, position))?;
             }
             return Ok(result);
         }
-        let postures = crate::export::postures(&self.model, q)?;
+        let postures = crate::export::postures_of(&self.model, array)?;
         let mut ws = kinematics::Workspace::new(&self.model);
         let mut rows = vec![Array2::<f64>::zeros((postures.len(), 3)); self.model.effector_count()];
         for (k, posture) in postures.iter().enumerate() {
@@ -210,8 +211,9 @@ impl PyModel {
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
     ) -> Result<Bound<'py, PyArrayDyn<f64>>> {
-        let single = float_array(q, "q")?.ndim() == 1;
-        let postures = crate::export::postures(&self.model, q)?;
+        let array = float_array(q, "q")?;
+        let single = array.ndim() == 1;
+        let postures = crate::export::postures_of(&self.model, array)?;
         let frames = self.model.frame_count();
         let mut ws = kinematics::Workspace::new(&self.model);
         let mut matrices = Array4::<f64>::zeros((postures.len(), frames, 4, 4));
