@@ -78,6 +78,9 @@ def active_rig(context):
     obj = context.view_layer.objects.active
     if obj is None or is_rig(obj):
         return obj
+    if obj.type != 'EMPTY' and is_rig(obj.parent):
+        # The rig's body mesh (targets are empties): no scan of the scene on every redraw.
+        return obj.parent
     for candidate in context.scene.objects:
         if is_rig(candidate) and any(target_object(candidate, e) == obj for e in TARGET_PROPERTIES):
             return candidate
