@@ -541,11 +541,27 @@ fn bounded_kkt_fit(
                 x = trial;
                 break;
             }
-            let step = negative
+            // The first to reach 0 leaves (set to 0 outright, whatever the rounding, so
+            // that every round drops one and the loop ends), with any others at 0.
+            let (first, step) = negative
                 .iter()
-                .map(|&u| x[u] / (x[u] - trial[u]))
-                .fold(1.0f64, f64::min);
+                .map(|&u| {
+                    // x >= 0 >= trial: the fraction of the way from x to trial where it is 0.
+                    let gap = x[u] - trial[u];
+                    (
+                        u,
+                        if gap > 0.0 {
+                            (x[u] / gap).min(1.0)
+                        } else {
+                            0.0
+                        },
+                    )
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("negative is not empty");
             x += (trial - &x) * step;
+            x[first] = 0.0;
+            passive[first] = false;
             for u in rows..unknowns {
                 if passive[u] && x[u] <= 1e-15 * scale {
                     passive[u] = false;
