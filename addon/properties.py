@@ -5,6 +5,7 @@ from __future__ import annotations
 import zlib
 
 import bpy
+import reachpose
 from bpy.props import (
     BoolProperty,
     CollectionProperty,
@@ -121,13 +122,18 @@ class ReachposeRig(bpy.types.PropertyGroup):
     )
 
 
+# Short names for the panel; a built-in model the engine adds later is offered too, its
+# model name as its description.
+_BODIES = {
+    'm50': "50th-percentile adult male",
+    'f05': "5th-percentile adult female",
+    'm95': "95th-percentile adult male",
+}
 MODEL_ITEMS = [
-    ('m50', "m50", "50th-percentile adult male"),
-    ('f05', "f05", "5th-percentile adult female"),
-    ('m95', "m95", "95th-percentile adult male"),
-    ('FILE', "From File", "A reachpose-model/1 file (Model File)"),
-]
-"""The bodies Add Human offers: the built-in models, or a model file."""
+    (name, name, _BODIES.get(name) or reachpose.Model.builtin(name).name)
+    for name in reachpose.Model.builtin_names()
+] + [('FILE', "From File", "A reachpose-model/1 file (Model File)")]
+"""The bodies Add Human offers: the engine's built-in models, or a model file."""
 
 
 class ReachposeScene(bpy.types.PropertyGroup):
