@@ -1105,8 +1105,15 @@ def test_forward_and_frame_transforms_take_many_postures(model: reachpose.Model)
     bad[2, 4] = np.nan
     with pytest.raises(ValueError, match=r"q\[2, 4\]"):
         model.forward(bad)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(ValueError, match=r"q must have shape \(N, 30\); got shape \(5, 29\)"):
         model.frame_transforms(postures[:, :-1])
+    # No postures: empty results, as numpy's own batch functions give; an export of none
+    # is refused.
+    none = np.zeros((0, model.dof_count))
+    assert all(points.shape == (0, 3) for points in model.forward(none).values())
+    assert model.frame_transforms(none).shape == (0, len(model.frame_names), 4, 4)
+    with pytest.raises(ValueError, match="q has no postures"):
+        reachpose.export_usd(model, none, "never.usda")
 
 
 @pytest.mark.parametrize("readme", ["README.md", "rust/reachpose-py/README.md"])

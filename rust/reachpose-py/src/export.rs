@@ -16,12 +16,18 @@ use crate::convert::{
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
 
-/// One posture `(n,)` or a sequence `(N, n)` of them.
+/// One posture `(n,)` or a sequence `(N, n)` of them, at least one: an export of none
+/// is refused.
 fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
-    postures_of(model, float_array(value, "q")?)
+    let postures = postures_of(model, float_array(value, "q")?)?;
+    if postures.is_empty() {
+        return Err(input_error("q has no postures"));
+    }
+    Ok(postures)
 }
 
-/// [`postures`] of an array converted already.
+/// One posture `(n,)` or a sequence `(N, n)` of them (N may be 0), of an array converted
+/// already.
 pub(crate) fn postures_of(model: &Model, array: ArrayD<f64>) -> Result<Vec<Vec<f64>>> {
     match array.ndim() {
         1 => Ok(vec![checked_posture(
@@ -29,25 +35,21 @@ pub(crate) fn postures_of(model: &Model, array: ArrayD<f64>) -> Result<Vec<Vec<f
             array.iter().copied().collect(),
             "q",
         )?]),
+        2 if array.shape()[1] != model.dof_count() => Err(input_error(format!(
+            "q must have shape (N, {}); got shape ({}, {})",
+            model.dof_count(),
+            array.shape()[0],
+            array.shape()[1]
+        ))),
         2 => {
             let rows: Vec<Vec<f64>> = array.rows().into_iter().map(|r| r.to_vec()).collect();
             for (k, row) in rows.iter().enumerate() {
-                if row.len() != model.dof_count() {
-                    return Err(input_error(format!(
-                        "q must have shape (N, {}); row {k} has {} values",
-                        model.dof_count(),
-                        row.len()
-                    )));
-                }
                 if let Some(i) = row.iter().position(|v| !v.is_finite()) {
                     return Err(input_error(format!(
                         "q[{k}, {i}] (dof {:?}) is not a finite number",
                         model.dofs()[i].name
                     )));
                 }
-            }
-            if rows.is_empty() {
-                return Err(input_error("q has no postures"));
             }
             Ok(rows)
         }
