@@ -529,7 +529,10 @@ def test_solve_batch_thread_count_does_not_change_answers(model: reachpose.Model
     one = reachpose.solve_batch(model, right=right, left=left, threads=1)
     two = reachpose.solve_batch(model, right=right, left=left, threads=2)
     every_core = reachpose.solve_batch(model, right=right, left=left)
-    for other in (two, every_core):
+    # Pools are kept between calls, a few sizes: sizes in turn, and one again after the
+    # first was let go, answer as one thread does.
+    kept = [reachpose.solve_batch(model, right=right, left=left, threads=n) for n in (3, 4, 5, 6, 2)]
+    for other in (two, every_core, *kept):
         for key in ("q", "objective", "errors", "iterations"):
             np.testing.assert_array_equal(other[key], one[key])
         assert list(other["status"]) == list(one["status"])

@@ -1,5 +1,7 @@
 //! `reachpose.solve_batch`: many target sets, solved in parallel without the GIL.
 
+use std::sync::{Arc, Mutex};
+
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
@@ -169,24 +171,24 @@ pub fn solve_batch<'py>(
             )))
         })?;
     }
+    // threads=N: a pool of that many kept between calls, or this thread alone for one.
     let pool = match threads {
-        Some(count) if !follow => Some(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(useful_threads(count, row_count))
-                .build()
-                .map_err(|error| {
-                    Error::Threads(format!("cannot start {count} threads: {error}"))
-                })?,
-        ),
-        _ => None,
+        Some(count) if !follow => match useful_threads(count, row_count) {
+            1 => Workers::This,
+            useful => Workers::Pool(pool_of(useful).map_err(|error| {
+                Error::Threads(format!("cannot start {count} threads: {error}"))
+            })?),
+        },
+        _ => Workers::Global,
     };
     // Solved in chunks, the GIL released for each (other Python threads run meanwhile)
     // and Ctrl-C looked at between them: one call for the whole batch let a
     // KeyboardInterrupt through only once every row was solved.
-    let workers = pool.as_ref().map_or_else(
-        rayon::current_num_threads,
-        rayon::ThreadPool::current_num_threads,
-    );
+    let workers = match &pool {
+        Workers::Global => rayon::current_num_threads(),
+        Workers::Pool(pool) => pool.current_num_threads(),
+        Workers::This => 1,
+    };
     let chunk_rows = if follow {
         CHUNK_ROWS
     } else {
@@ -204,8 +206,14 @@ pub fn solve_batch<'py>(
     } else {
         for chunk in problems.chunks(chunk_rows) {
             let solved = py.detach(|| match &pool {
-                Some(pool) => pool.install(|| reachpose::solve_batch(model, chunk, &options)),
-                None => reachpose::solve_batch(model, chunk, &options),
+                Workers::Pool(pool) => {
+                    pool.install(|| reachpose::solve_batch(model, chunk, &options))
+                }
+                Workers::Global => reachpose::solve_batch(model, chunk, &options),
+                Workers::This => {
+                    let mut solver = Solver::new(model);
+                    chunk.iter().map(|p| solver.solve(p, &options)).collect()
+                }
             });
             results.extend(solved);
             py.check_signals()?;
@@ -249,6 +257,40 @@ pub fn solve_batch<'py>(
     output.set_item("errors", PyArray2::from_owned_array(py, errors))?;
     output.set_item("iterations", PyArray1::from_vec(py, iterations))?;
     Ok(output)
+}
+
+/// Where a batch's rows are solved.
+enum Workers {
+    /// Rayon's global pool: every core (threads=None).
+    Global,
+    /// A pool of the size asked for.
+    Pool(Arc<rayon::ThreadPool>),
+    /// The calling thread alone (threads=1, or one row).
+    This,
+}
+
+/// A pool of `threads` threads, kept between calls (a few sizes): building one each call
+/// took about 0.7 ms, ten times a one-row solve.
+fn pool_of(
+    threads: usize,
+) -> std::result::Result<Arc<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
+    static POOLS: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>> = Mutex::new(Vec::new());
+    let mut pools = POOLS
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some((_, pool)) = pools.iter().find(|(size, _)| *size == threads) {
+        return Ok(Arc::clone(pool));
+    }
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?,
+    );
+    if pools.len() >= 4 {
+        pools.remove(0); // its threads end once no batch holds it
+    }
+    pools.push((threads, Arc::clone(&pool)));
+    Ok(pool)
 }
 
 /// Rows solved per worker thread between two looks at Ctrl-C (a cold row takes 0.1-1 ms,
