@@ -38,17 +38,10 @@ def gltf_parents(context, rig) -> tuple[list, list]:
 
 
 def check_bones(rig) -> None:
-    """ExportError when a bone the model poses is gone (renamed or deleted): the file would
-    have a skeleton short of it (Blender's exporter even adds a made-up bone for its
-    vertex group) while its extras describe the whole model. RigError for an invalid
-    stored model."""
-    specs = rigmod.compiled(rig).specs
-    missing = next((s.name for s in specs if s.frame is not None and s.name not in rig.pose.bones), None)
-    if missing is not None:
-        raise ExportError(
-            f"rig '{rig.name}' has no bone '{missing}' (renamed or deleted): name it back, or "
-            f"add the human again"
-        )
+    """RigError when a bone of the model is gone (renamed or deleted): the file would have
+    a skeleton short of it (Blender's exporter even adds a made-up bone for its vertex
+    group) while its extras describe the whole model; or for an invalid stored model."""
+    rigmod.check_bones_present(rig, rigmod.compiled(rig).specs)
 
 
 class ExportError(Exception):

@@ -370,17 +370,26 @@ def read_targets(rig, model, view_layer=None) -> dict[str, np.ndarray]:
 _REST_TOLERANCE = 1e-4
 
 
+def check_bones_present(rig, specs) -> None:
+    """Raises RigError unless the rig has every bone of its model (the exports check this
+    much: a file short of a bone, with extras describing the whole model)."""
+    for spec in specs:
+        if spec.name not in rig.pose.bones:
+            # Rigs added by earlier builds had no bones for fixed offsets of frames with a
+            # link of their own (the built-in models have none such).
+            if spec.offset_of is not None:
+                hint = "; it spans a fixed offset, which rigs added by earlier versions lack: add the human again"
+            else:
+                hint = " (renamed or deleted): name it back, or add the human again"
+            raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'{hint}")
+
+
 def check_bones(rig, specs) -> None:
     """Raises RigError unless the rig has every bone of its model, at rest where the model
     puts it: the solve poses the bones by the model's frames in armature space, so a rig
     whose transform was applied to its bones (Ctrl+A) or whose bones were edited would be
     posed off its targets."""
-    for spec in specs:
-        if spec.name not in rig.pose.bones:
-            # Rigs added by earlier builds had no bones for fixed offsets of frames with a
-            # link of their own (the built-in models have none such).
-            hint = "; it spans a fixed offset, which rigs added by earlier versions lack: add the human again" if spec.offset_of is not None else ""
-            raise RigError(f"rig '{rig.name}' has no bone '{spec.name}'{hint}")
+    check_bones_present(rig, specs)
     for spec in specs:
         bone = rig.data.bones[spec.name]
         off = max(np.linalg.norm(np.array(bone.head_local) - spec.head), np.linalg.norm(np.array(bone.tail_local) - spec.tail))
