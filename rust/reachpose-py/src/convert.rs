@@ -176,6 +176,40 @@ pub fn checked_posture(model: &Model, q: Vec<f64>, argument: &str) -> Result<Vec
     Ok(q)
 }
 
+/// One posture `(n,)` or a sequence `(N, n)` of them (N may be 0), of an array converted
+/// already.
+pub fn posture_rows(model: &Model, array: ArrayD<f64>) -> Result<Vec<Vec<f64>>> {
+    match array.ndim() {
+        1 => Ok(vec![checked_posture(
+            model,
+            array.iter().copied().collect(),
+            "q",
+        )?]),
+        2 if array.shape()[1] != model.dof_count() => Err(input_error(format!(
+            "q must have shape (N, {}); got shape ({}, {})",
+            model.dof_count(),
+            array.shape()[0],
+            array.shape()[1]
+        ))),
+        2 => {
+            let rows: Vec<Vec<f64>> = array.rows().into_iter().map(|r| r.to_vec()).collect();
+            for (k, row) in rows.iter().enumerate() {
+                if let Some(i) = row.iter().position(|v| !v.is_finite()) {
+                    return Err(input_error(format!(
+                        "q[{k}, {i}] (dof {:?}) is not a finite number",
+                        model.dofs()[i].name
+                    )));
+                }
+            }
+            Ok(rows)
+        }
+        _ => Err(input_error(format!(
+            "q must be one posture (n,) or postures (N, n); got {} dimensions",
+            array.ndim()
+        ))),
+    }
+}
+
 /// Rows of points, shape `(N, 3)`, in metres (see [`point`]); non-finite values are kept for the
 /// caller to interpret (a row of NaN is a free hand in `solve_batch`).
 pub fn point_rows(

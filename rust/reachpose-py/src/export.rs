@@ -8,56 +8,18 @@ use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
-use numpy::ndarray::ArrayD;
-
-use crate::convert::{
-    checked_posture, effector_index, float_array, mapping_items, units_per_metre,
-};
+use crate::convert::{effector_index, float_array, mapping_items, posture_rows, units_per_metre};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
 
 /// One posture `(n,)` or a sequence `(N, n)` of them, at least one: an export of none
 /// is refused.
 fn postures(model: &Model, value: &Bound<'_, PyAny>) -> Result<Vec<Vec<f64>>> {
-    let postures = postures_of(model, float_array(value, "q")?)?;
+    let postures = posture_rows(model, float_array(value, "q")?)?;
     if postures.is_empty() {
         return Err(input_error("q has no postures"));
     }
     Ok(postures)
-}
-
-/// One posture `(n,)` or a sequence `(N, n)` of them (N may be 0), of an array converted
-/// already.
-pub(crate) fn postures_of(model: &Model, array: ArrayD<f64>) -> Result<Vec<Vec<f64>>> {
-    match array.ndim() {
-        1 => Ok(vec![checked_posture(
-            model,
-            array.iter().copied().collect(),
-            "q",
-        )?]),
-        2 if array.shape()[1] != model.dof_count() => Err(input_error(format!(
-            "q must have shape (N, {}); got shape ({}, {})",
-            model.dof_count(),
-            array.shape()[0],
-            array.shape()[1]
-        ))),
-        2 => {
-            let rows: Vec<Vec<f64>> = array.rows().into_iter().map(|r| r.to_vec()).collect();
-            for (k, row) in rows.iter().enumerate() {
-                if let Some(i) = row.iter().position(|v| !v.is_finite()) {
-                    return Err(input_error(format!(
-                        "q[{k}, {i}] (dof {:?}) is not a finite number",
-                        model.dofs()[i].name
-                    )));
-                }
-            }
-            Ok(rows)
-        }
-        _ => Err(input_error(format!(
-            "q must be one posture (n,) or postures (N, n); got {} dimensions",
-            array.ndim()
-        ))),
-    }
 }
 
 /// `targets={name: (3,) or (N, 3)}` in a unit of `per_metre` to the metre, as the markers

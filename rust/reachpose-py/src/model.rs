@@ -11,7 +11,7 @@ use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    checked_posture, count, effector_index, float_array, point, real, solve_options,
+    checked_posture, count, effector_index, float_array, point, posture_rows, real, solve_options,
     units_per_metre, vector, vector3_array,
 };
 use crate::error::{Error, Result, input_error};
@@ -186,7 +186,7 @@ impl PyModel {
             }
             return Ok(result);
         }
-        let postures = crate::export::postures_of(&self.model, array)?;
+        let postures = posture_rows(&self.model, array)?;
         let mut ws = kinematics::Workspace::new(&self.model);
         let mut rows = vec![Array2::<f64>::zeros((postures.len(), 3)); self.model.effector_count()];
         for (k, posture) in postures.iter().enumerate() {
@@ -213,7 +213,7 @@ impl PyModel {
     ) -> Result<Bound<'py, PyArrayDyn<f64>>> {
         let array = float_array(q, "q")?;
         let single = array.ndim() == 1;
-        let postures = crate::export::postures_of(&self.model, array)?;
+        let postures = posture_rows(&self.model, array)?;
         let frames = self.model.frame_count();
         let mut ws = kinematics::Workspace::new(&self.model);
         let mut matrices = Array4::<f64>::zeros((postures.len(), frames, 4, 4));
