@@ -62,6 +62,17 @@ def batch(tmp: Path, *args: str, timeout: float = 240.0) -> subprocess.Completed
     )
 
 
+def _addon_modules():
+    """addon/batch.py and addon/batch_tasks.py imported (the driver's own modules: no bpy)."""
+    sys.path.insert(0, str(REPO / "addon"))
+    try:
+        import batch as batch_module
+        import batch_tasks
+    finally:
+        sys.path.remove(str(REPO / "addon"))
+    return batch_module, batch_tasks
+
+
 def summary(out: Path) -> list[dict[str, str]]:
     with open(out / "summary.csv", newline="") as f:
         return list(csv.DictReader(f))
@@ -328,12 +339,7 @@ def test_the_contact_sheet_of_many_tasks_has_pages_of_readable_tiles(tmp_path):
     (10 GB for 10,000); then, within 8192 pixels, one sheet of 10,000 tasks had tiles 70
     pixels wide. Now a page holds TILES_PER_SHEET tasks, its tiles at least
     MIN_TILE_WIDTH wide, and a later, smaller run removes the pages it does not fill."""
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch as batch_module
-        import batch_tasks
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    batch_module, batch_tasks = _addon_modules()
     per_page = batch_module.TILES_PER_SHEET
 
     def tasks(count: int) -> list:
@@ -989,12 +995,7 @@ def test_tasks_file_not_utf8_exit_2(tmp_path):
 
 
 def test_summary_messages_are_one_line(tmp_path):
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch as batch_module
-        import batch_tasks
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    batch_module, batch_tasks = _addon_modules()
     task = batch_tasks.Task(0, "a", "a", {"name": "a"})
     record = {"status": "failed", "message": "first\nsecond\r\nthird\u2028fourth"}
     batch_module.write_summary(tmp_path, [task], {0: record})
@@ -1004,11 +1005,7 @@ def test_summary_messages_are_one_line(tmp_path):
 
 
 def _read(tmp: Path, text: str):
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch_tasks
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    _, batch_tasks = _addon_modules()
     return batch_tasks, batch_tasks.read_tasks(_table(tmp, text))
 
 
@@ -1067,11 +1064,7 @@ def test_non_latin_names_get_their_own_files_and_labels(tmp_path):
     pngs = [r["png"] for r in rows]
     assert len(set(pngs)) == 4 and pngs[:2] == ["日本.png", "中国.png"] and pngs[3] == "a_b.png"
     # The contact sheet's labels: a font with those glyphs, not empty boxes.
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch as batch_module
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    batch_module, _ = _addon_modules()
     fonts = batch_module.LabelFonts(16)
     font, text = fonts.pick("日本")
     assert text == "日本"
@@ -1278,11 +1271,7 @@ def test_a_scene_in_millimetres(tmp_path):
 def test_a_gltf_scenes_buffers_are_part_of_the_fingerprint(tmp_path):
     """--resume compared the .gltf's own bytes only: a changed .bin beside it (the cabin
     moved, same JSON) kept the old results."""
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch as batch_module
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    batch_module, _ = _addon_modules()
     scene = tmp_path / "scene.gltf"
     scene.write_text(json.dumps({"asset": {"version": "2.0"}, "buffers": [{"uri": "scene%20data.bin", "byteLength": 4}]}))
     (tmp_path / "scene data.bin").write_bytes(b"\0\0\0\0")
@@ -1560,12 +1549,7 @@ def test_an_answer_that_comes_as_its_worker_is_stopped_is_kept(tmp_path):
     the next task handed to the stopped worker and then failed as "took longer" without
     ever running (with the queue empty, the driver crashed on fail(None)). Found reviewing
     the change; the dispatcher is driven here with a stand-in pool."""
-    sys.path.insert(0, str(REPO / "addon"))
-    try:
-        import batch as batch_module
-        import batch_tasks
-    finally:
-        sys.path.remove(str(REPO / "addon"))
+    batch_module, batch_tasks = _addon_modules()
 
     class Worker:
         def kill(self):
