@@ -238,6 +238,22 @@ def axis_rotation(axis: int, angle: float) -> np.ndarray:
     return r
 
 
+def _turned(axes, angles) -> np.ndarray:
+    """prod_k axis_rotation(axes[k], angles[k])."""
+    r = np.eye(3)
+    for a, angle in zip(axes, angles):
+        r = r @ axis_rotation(a, angle)
+    return r
+
+
+def _axis_generator(axis: int) -> np.ndarray:
+    """d/da axis_rotation(axis, a) = G @ axis_rotation(axis, a): the cross-product matrix of the unit axis."""
+    g = np.zeros((3, 3))
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    g[i, j], g[j, i] = -1.0, 1.0
+    return g
+
+
 def _ordered(preset: Preset, model) -> list[DofMap]:
     order = {d: i for i, d in enumerate(model.dof_names)}
     return sorted(preset.dofs, key=lambda m: order[m.dof])
@@ -420,26 +436,37 @@ def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights
     Gauss-Newton from `start` (a preset's own angles, when fitting them to a rig much like
     the one they were authored on) if that reaches ``wanted``, else from a grid of starts
     (authoring a preset)."""
-    w = np.asarray(weights)
+    w = np.asarray(weights, dtype=np.float64)
+    generators = [_axis_generator(a) for a in axes]
 
     def residual(o):
-        r = np.eye(3)
-        for a, angle in zip(axes, o):
-            r = r @ axis_rotation(a, angle)
-        return ((r @ rest - wanted) * w).ravel()
+        return ((_turned(axes, o) @ rest - wanted) * w).ravel()
+
+    def jacobian(o):
+        """Exact: turning angle k turns all that follows it about its axis carried through
+        the turns before it. (Finite differences put noise of about 1e-7 where a
+        direction-only fit has a true zero singular value, and pinv's steps along it
+        diverged, which sent every fit of a rig to the grid of starts: seconds a bone.)"""
+        moved = _turned(axes, o) @ rest
+        before = np.eye(3)
+        columns = []
+        for generator, a, angle in zip(generators, axes, o):
+            columns.append(((before @ generator @ before.T @ moved) * w).ravel())
+            before = before @ axis_rotation(a, angle)
+        return np.stack(columns, axis=1)
 
     def wrap(o):
         return (np.asarray(o) + np.pi) % (2 * np.pi) - np.pi
 
-    def descend(first, stay_near=None):
+    def descend(first, stay_near=None, rcond=1e-9):
         """Gauss-Newton from `first`; with `stay_near`, each step also moves within the
         directions the residual does not see toward it, so that the answer is the one
         nearest it (a direction leaves one angle of three free)."""
         o = np.array(first, dtype=np.float64)
         for _ in range(iterations):
             f = residual(o)
-            jac = np.stack([(residual(o + h) - f) / 1e-7 for h in np.eye(len(o)) * 1e-7], axis=1)
-            pinv = np.linalg.pinv(jac, rcond=1e-9)
+            jac = jacobian(o)
+            pinv = np.linalg.pinv(jac, rcond=rcond)
             step = -pinv @ f
             if stay_near is not None:
                 step -= (np.eye(len(o)) - pinv @ jac) @ (o - stay_near)
@@ -455,10 +482,17 @@ def solve_offsets(axes: list[int], wanted: np.ndarray, rest: np.ndarray, weights
     found = []
     grid = [0.0, 0.6, -0.6, 1.5, -1.5, 2.6, -2.6]
     for first in itertools.product(grid, repeat=len(axes)):
-        o = descend(first)
-        found.append((round(float(residual(o) @ residual(o)), 12), float(np.abs(wrap(o)).sum()), tuple(wrap(o))))
-    # The best fit; among equally good ones the smallest turn (no bone flipped round).
-    best = min(found)[2]
+        o = wrap(descend(first))
+        found.append((float(residual(o) @ residual(o)), float(np.abs(o).sum()), tuple(o)))
+    # The best fit; among fits as good (to rounding: a rest pose in gimbal lock has a line
+    # of them) the smallest turn, so that no bone is flipped round.
+    least = min(f[0] for f in found)
+    best = min((f for f in found if f[0] <= least + 1e-12), key=lambda f: f[1])[2]
+    # Along such a line, the point nearest no turn (its directions as the rig's float32
+    # rest pose blurs them: singular values below 1e-6 of the largest).
+    nearest = wrap(descend(best, stay_near=np.zeros(len(axes)), rcond=1e-6))
+    if float(residual(nearest) @ residual(nearest)) <= least + 1e-12 and np.abs(nearest).sum() < np.abs(best).sum():
+        best = nearest
     return [float(a) for a in best]
 
 

@@ -2,7 +2,9 @@
 mixamo.json from a Mixamo-style armature as Blender's FBX importer brings one in
 (tests/blender/mixamo_like.py: no Mixamo file ships here).
 
-    .venv/bin/python tests/blender/make_retarget_presets.py
+    .venv/bin/python tests/blender/make_retarget_presets.py [FOLDER]
+
+(FOLDER: where to write them instead; the tests compare such a copy with the shipped ones.)
 
 Which bone each DOF drives is written here by hand; everything else is derived: the axis
 and sign from the model's joint axis at the neutral posture (body space: X left, Y back,
@@ -105,7 +107,7 @@ def make(preset: str, target, model) -> dict:
     rests = retarget.rest_rotations(target, chain, retarget.body_axes(target, parsed, model))
     # The offsets as a fit would find them on this rig, from a grid of starts.
     for dof, angle in retarget.neutral_offsets(parsed, model, rests, from_preset=False).items():
-        entries[dof]["offset"] = round(float(np.degrees(angle)), 4)
+        entries[dof]["offset"] = round(float(np.degrees(angle)), 4) + 0.0  # no -0.0
     written = retarget.parse_preset(data, preset)
 
     def turn(bone):
@@ -132,7 +134,7 @@ def make(preset: str, target, model) -> dict:
     return data
 
 
-def main() -> None:
+def main(folder: Path = REPO / "addon" / "presets") -> None:
     import bpy
 
     sys.path.insert(0, str(REPO))
@@ -151,11 +153,11 @@ def main() -> None:
 
     out["mixamo"] = make("mixamo", mixamo_like.add(bpy.context), model)
     for name, data in out.items():
-        path = REPO / "addon" / "presets" / f"{name}.json"
-        path.parent.mkdir(exist_ok=True)
+        path = folder / f"{name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(data, indent=1) + "\n")
         print("wrote", path)
 
 
 if __name__ == "__main__":
-    main()
+    main(*(Path(arg) for arg in sys.argv[1:2]))

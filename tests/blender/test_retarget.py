@@ -660,3 +660,56 @@ def test_every_preset_problem_is_an_error_naming_the_file(run_blender):
             assert run(op, "//mine/mixamo_copy.json") == {'FINISHED'}, op
         """
     )
+
+
+def test_the_shipped_presets_are_what_their_authoring_script_writes(run_blender, tmp_path):
+    """One source for the presets' numbers: tests/blender/make_retarget_presets.py, run
+    again, writes the files shipped in addon/presets byte for byte."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    run_blender(
+        f"""
+        import sys
+        from pathlib import Path
+        import make_retarget_presets
+        make_retarget_presets.main(Path({str(tmp_path / "written")!r}))
+        """,
+        timeout=240,
+    )
+    shipped = sorted((repo / "addon" / "presets").glob("*.json"))
+    assert shipped, "no presets shipped"
+    for path in shipped:
+        assert (tmp_path / "written" / path.name).read_text() == path.read_text(), path.name
+
+
+def test_a_fit_to_the_rig_a_preset_was_authored_on_keeps_its_offsets(run_blender):
+    """Fitting starts from the preset's angles and keeps the nearest ones that hang the arm
+    down: on the very rig the preset was authored on, those are its own (to its 4 decimals
+    of a degree). A finite-difference Jacobian had sent each upper arm's fit to a grid of
+    343 starts (about 6 s an arm), which turned it by up to 1 degree."""
+    result, _ = run_blender(
+        """
+        import numpy as np
+        import reachpose
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        import mixamo_like
+        model = reachpose.Model.default()
+        bpy.ops.preferences.addon_enable(module='rigify')
+        bpy.ops.object.armature_human_metarig_add()
+        rigs = {"rigify_metarig": bpy.context.view_layer.objects.active, "mixamo": mixamo_like.add(bpy.context)}
+        turned = {}
+        for name, rig in rigs.items():
+            preset = retarget.load_preset(name)
+            offsets = retarget.body_frame(rig, preset, model).offsets
+            assert offsets, name
+            turned[name] = {dof: abs(angle - next(m.offset for m in preset.dofs if m.dof == dof))
+                            for dof, angle in offsets.items()}
+        session.emit(turned)
+        """,
+        timeout=240,
+    )
+    for name, turned in result.items():
+        assert max(turned.values()) < np.radians(1e-4), (name, turned)
