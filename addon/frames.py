@@ -17,6 +17,20 @@ MODEL_TO_RIG = np.array(
 RIG_TO_MODEL = MODEL_TO_RIG.T.copy()
 
 
+def rigid_inverse(m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The inverse of rigid 4x4 transform(s), shape (..., 4, 4): bones' rest matrices, the
+    engine's frame transforms. By the transpose, not np.linalg.inv, whose LAPACK call in
+    numpy's threaded OpenBLAS took 16-100 us for one 4x4 on a busy machine (against 3 us
+    here), 30 of them on every solve, live update and baked frame."""
+    m = np.asarray(m, dtype=np.float64)
+    rotation_t = np.swapaxes(m[..., :3, :3], -1, -2)
+    out = np.zeros(m.shape)
+    out[..., :3, :3] = rotation_t
+    out[..., :3, 3] = -(rotation_t @ m[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def point_model_to_rig(p: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Model-frame point(s), shape (..., 3), to armature space."""
     return np.asarray(p, dtype=np.float64) @ MODEL_TO_RIG[:3, :3].T

@@ -145,7 +145,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.rig_name = rig.name
         self.target_name = job.target.name if job is not None else None
         self.retarget = (job.preset, job.model) if job is not None else None
-        self.keyed_paths = solving.keyed(rig, job)[1]
+        keyed_object, self.keyed_paths = solving.keyed(rig, job)
+        self.subframe_steps = rigmod.subframe_keys(keyed_object, self.keyed_paths, self.frame_start, self.frame_end)
         self.original_frame = (scene.frame_current, scene.frame_subframe)
         self.frames = list(range(self.frame_start, self.frame_end + 1))
         self.done = 0
@@ -170,17 +171,22 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         frame = self.frames[self.done]
         context.scene.frame_set(frame)
         outcome = solving.solve(rig, job, warm_start=True, initial=self.q, context=context)
-        if self.done > 0:
+        if self.done > 0 and frame in self.subframe_steps:
             # The bake owns its range on the channels it keys: subframe keys there from
             # before would pull the motion between its frames.
             rigmod.remove_keys_between(job.target if job else rig, self.keyed_paths, frame - 1, frame)
-        solving.key(rig, job, frame)
+        solving.key(rig, job, frame, fast=True)
         self.q = outcome.q
         if not outcome.reached:
             self.unreached.append((frame, outcome.miss, outcome.off_target))
         self.done += 1
 
     def _restore_frame(self, context) -> None:
+        """Every end of a bake: its keys' curves made whole (see rig.key_channels), then
+        the frame it started on."""
+        keyed = bpy.data.objects.get(self.target_name or self.rig_name)
+        if keyed is not None:
+            rigmod.update_keyed_curves(keyed, self.keyed_paths)
         frame, subframe = self.original_frame
         context.scene.frame_set(frame, subframe=subframe)
 

@@ -690,7 +690,7 @@ def carrier_motion(target, preset: Preset) -> np.ndarray:
     parent = target.pose.bones[preset.origin_bone].parent
     if parent is None:
         return np.eye(4)
-    return np.array(parent.matrix) @ np.linalg.inv(np.array(parent.bone.matrix_local))
+    return np.array(parent.matrix) @ frames.rigid_inverse(np.array(parent.bone.matrix_local))
 
 
 def model_frame_matrix(target, preset: Preset) -> np.ndarray:
@@ -730,19 +730,14 @@ def apply_pose(target, preset: Preset, model, q, frame: BodyFrame | None = None)
     target[TARGET_Q_PROPERTY] = [float(v) for v in q]
 
 
-def _keyed_channels(target, preset: Preset) -> dict[str, str]:
-    """Posed bone -> the rotation property key_pose keys on it (in its rotation mode)."""
-    return {bone: rotation.data_path(target.pose.bones[bone].rotation_mode) for bone in preset.posed_bones()}
+def keyed_channels(target, preset: Preset) -> list[tuple[str, str]]:
+    """(posed bone, the rotation property a retargeted solve keys on it, in its rotation mode)."""
+    return [(bone, rotation.data_path(target.pose.bones[bone].rotation_mode)) for bone in preset.posed_bones()]
 
 
 def keyed_paths(target, preset: Preset) -> set[str]:
-    """The F-curve data paths key_pose keys on the target."""
-    return {rotation.bone_path(bone, prop) for bone, prop in _keyed_channels(target, preset).items()}
-
-
-def key_pose(target, preset: Preset, frame: float) -> None:
-    for bone, prop in _keyed_channels(target, preset).items():
-        target.pose.bones[bone].keyframe_insert(prop, frame=frame, group=bone)
+    """The F-curve data paths a retargeted solve keys on the target."""
+    return {rotation.bone_path(bone, prop) for bone, prop in keyed_channels(target, preset)}
 
 
 def effector_points(target, preset: Preset) -> dict[str, np.ndarray]:

@@ -283,7 +283,7 @@ def model_frame_matrix(rig) -> np.ndarray:
     root = rig.pose.bones.get(naming.ROOT_BONE)
     if root is None:
         raise RigError(f"rig '{rig.name}' has no bone '{naming.ROOT_BONE}'")
-    motion = np.array(root.matrix) @ np.linalg.inv(np.array(root.bone.matrix_local))
+    motion = np.array(root.matrix) @ frames.rigid_inverse(np.array(root.bone.matrix_local))
     return np.array(rig.matrix_world) @ motion
 
 
@@ -522,6 +522,28 @@ def action_fcurves(anim) -> list:
     return list(channelbag.fcurves) if channelbag is not None else []
 
 
+def subframe_keys(obj, paths: set[str], first: int, last: int) -> set[int]:
+    """The frames f in first+1..last with a key strictly between f - 1 and f on `obj`'s
+    F-curves whose data path is in `paths`: where a bake from `first` to `last` has keys
+    of an earlier take to remove (remove_keys_between), found once, not every frame."""
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return set()
+    steps: set[int] = set()
+    for fcurve in action_fcurves(anim):
+        if fcurve.data_path in paths:
+            times = _key_times(fcurve)
+            inside = times[(times > first) & (times < last) & (times != np.floor(times))]
+            steps.update(int(t) + 1 for t in np.floor(inside))
+    return steps
+
+
+def _key_times(fcurve) -> np.ndarray:
+    co = np.empty(2 * len(fcurve.keyframe_points))
+    fcurve.keyframe_points.foreach_get("co", co)
+    return co[0::2]
+
+
 def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
     """Removes the keys strictly between frames `after` and `before` on `obj`'s F-curves
     whose data path is in `paths` (a bake's subframe keys between two frames it keys)."""
@@ -531,18 +553,60 @@ def remove_keys_between(obj, paths: set[str], after: float, before: float) -> No
     for fcurve in action_fcurves(anim):
         if fcurve.data_path not in paths:
             continue
+        times = _key_times(fcurve)
+        doomed = np.flatnonzero((times > after) & (times < before))
         points = fcurve.keyframe_points
-        doomed = [i for i, point in enumerate(points) if after < point.co[0] < before]
         # By index, last first: a removal shifts the keys after it, so a key object taken
         # before it would point at its neighbour (or past the end).
-        for i in reversed(doomed):
+        for i in reversed(doomed.tolist()):
             points.remove(points[i], fast=True)
-        if doomed:
+        if doomed.size:
             fcurve.update()
+
+
+def key_channels(obj, channels, frame: float, fast: bool = False) -> None:
+    """Keys each (pose bone name, property) of `channels` on `obj` at `frame`.
+
+    fast (a bake): into the F-curves the channels already have, without Blender
+    recalculating a curve's handles on every key, as keyframe_insert does (a bake of N
+    frames took time in N^2: 62 ms a frame after 1,400 frames); `update_keyed_curves`
+    recalculates each once at the end. A channel with no F-curve yet, or an action in the
+    NLA's tweak mode (whose frames keyframe_insert maps to the strip's), goes through
+    keyframe_insert."""
+    anim = obj.animation_data
+    curves = {}
+    if fast and anim is not None and anim.action is not None and not anim.use_tweak_mode:
+        curves = {(fcurve.data_path, fcurve.array_index): fcurve for fcurve in action_fcurves(anim)}
+    for bone, prop in channels:
+        pose_bone = obj.pose.bones[bone]
+        if curves:
+            path = rotation.bone_path(bone, prop)
+            values = getattr(pose_bone, prop)
+            found = [curves.get((path, i)) for i in range(len(values))]
+            if all(fcurve is not None for fcurve in found):
+                for fcurve, value in zip(found, values):
+                    fcurve.keyframe_points.insert(frame, value, options={'FAST'})
+                continue
+        pose_bone.keyframe_insert(prop, frame=frame, group=bone)
+
+
+def update_keyed_curves(obj, paths: set[str]) -> None:
+    """Sorts and recalculates the handles of `obj`'s F-curves whose data path is in
+    `paths` (after key_channels(fast=True))."""
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return
+    for fcurve in action_fcurves(anim):
+        if fcurve.data_path in paths:
+            fcurve.update()
+
+
+def keyed_channels(rig, specs) -> list[tuple[str, str]]:
+    """(bone name, property) of every channel key_pose keys."""
+    return [(pose_bone.name, prop) for pose_bone, prop in _keyed_channels(rig, specs)]
 
 
 def key_pose(rig, specs, frame: float) -> None:
     """Keys the posed bones' location and rotation (in each bone's rotation mode) on
     `frame` (a subframe too)."""
-    for pose_bone, prop in _keyed_channels(rig, specs):
-        pose_bone.keyframe_insert(prop, frame=frame, group=pose_bone.name)
+    key_channels(rig, keyed_channels(rig, specs), frame)

@@ -184,7 +184,7 @@ def pose_bases(
     """
     neutral = model.frame_transforms(model.neutral)
     posed = model.frame_transforms(np.asarray(q, dtype=np.float64))
-    motion = frames.transform_model_to_rig(posed @ np.linalg.inv(neutral))
+    motion = frames.transform_model_to_rig(posed @ frames.rigid_inverse(neutral))
     armature_pose: dict[str, npt.NDArray[np.float64]] = {}
     bases: dict[str, npt.NDArray[np.float64]] = {}
     for name, frame, parent in bones:
@@ -192,10 +192,10 @@ def pose_bases(
         pose_b = motion[frame] @ rest_b if frame is not None else rest_b
         armature_pose[name] = pose_b
         if parent is None:
-            local = np.linalg.inv(rest_b) @ pose_b
+            local = frames.rigid_inverse(rest_b) @ pose_b
         else:
             # Blender: pose_b = pose_parent @ (rest_parent^-1 @ rest_b) @ basis.
-            local = np.linalg.inv(rest_b) @ rest[parent] @ np.linalg.inv(armature_pose[parent]) @ pose_b
+            local = frames.rigid_inverse(rest_b) @ rest[parent] @ frames.rigid_inverse(armature_pose[parent]) @ pose_b
         bases[name] = local
     return bases
 

@@ -274,9 +274,10 @@ def keyed(rig, job: RetargetJob | None) -> tuple[object, set[str]]:
     return rig, rigmod.keyed_paths(rig, rigmod.compiled(rig).specs)
 
 
-def key(rig, job: RetargetJob | None, frame: float) -> None:
-    """Keys on `frame` what `solve` posed: the job's target bones, else the rig's."""
+def key(rig, job: RetargetJob | None, frame: float, fast: bool = False) -> None:
+    """Keys on `frame` what `solve` posed: the job's target bones, else the rig's (fast: a
+    bake's, see rig.key_channels)."""
     if job is not None:
-        retarget.key_pose(job.target, job.preset, frame)
+        rigmod.key_channels(job.target, retarget.keyed_channels(job.target, job.preset), frame, fast)
     else:
-        rigmod.key_pose(rig, rigmod.compiled(rig).specs, frame)
+        rigmod.key_channels(rig, rigmod.keyed_channels(rig, rigmod.compiled(rig).specs), frame, fast)

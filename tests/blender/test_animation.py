@@ -41,6 +41,70 @@ def test_bake_keys_every_frame_follows_the_targets_and_leaves_other_keys(run_ble
     assert "reachpose bake: frame 10 (10/10)" in output
 
 
+def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
+    """A bake inserts its keys without Blender recalculating each curve on every key (that
+    made a bake's time grow with the square of its frames) and makes the curves whole at
+    its end: its keys, handles and interpolation are those of the same bake keyed by
+    keyframe_insert, over a finished bake, one stopped by Esc and an earlier take."""
+    run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import solving
+        scene = bpy.context.scene
+        rigs = [session.add_human(), session.add_human()]
+        for rig in rigs:
+            for frame, number in ((1, 1), (40, 3)):
+                scene.frame_set(frame)
+                session.place_paper_set(rig, number)
+                for effector in ("right_hand", "left_hand"):
+                    session.target(rig, effector).keyframe_insert("location", frame=frame)
+        fast_key = solving.key
+
+        def bake_both(frame_start, frame_end, steps=None):
+            for rig, fast in zip(rigs, (True, False)):
+                solving.key = fast_key if fast else (lambda r, j, f, fast=False: fast_key(r, j, f, fast=False))
+                bpy.context.view_layer.objects.active = rig
+                if steps is None:
+                    assert bpy.ops.reachpose.bake(frame_start=frame_start, frame_end=frame_end) == {'FINISHED'}
+                else:
+                    bake, c = session.bake_stand_in(frame_start, frame_end), session.bake_context()
+                    assert bake.invoke(c, None) == {'RUNNING_MODAL'}
+                    for _ in range(steps):
+                        assert bake.modal(c, session.event('TIMER')) == {'RUNNING_MODAL'}
+                    assert bake.modal(c, session.event('ESC')) == {'FINISHED'}
+            solving.key = fast_key
+
+        def curves(rig):
+            out = {}
+            for fc in session.channelbag(rig).fcurves:
+                n = len(fc.keyframe_points)
+                parts = []
+                for attribute in ("co", "handle_left", "handle_right"):
+                    values = np.empty(2 * n)
+                    fc.keyframe_points.foreach_get(attribute, values)
+                    parts.append(values)
+                kinds = [(k.interpolation, k.handle_left_type, k.handle_right_type, k.type) for k in fc.keyframe_points]
+                out[(fc.data_path, fc.array_index)] = (np.concatenate(parts), kinds)
+            return out
+
+        def assert_same():
+            fast, slow = curves(rigs[0]), curves(rigs[1])
+            assert fast.keys() == slow.keys() and fast
+            for channel in fast:
+                assert np.array_equal(fast[channel][0], slow[channel][0]), channel
+                assert fast[channel][1] == slow[channel][1], channel
+
+        bake_both(1, 40)
+        assert_same()
+        bake_both(5, 30, steps=12)   # over the first take, stopped after frame 16
+        assert_same()
+        """,
+        timeout=240,
+    )
+
+
 def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
     # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
     # escaped the bake as a traceback and left the scene on the failing frame.
