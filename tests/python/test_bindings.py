@@ -6,6 +6,7 @@ Set up with tests/python/setup_env.sh, then run `.venv/bin/python -m pytest test
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -1006,6 +1007,58 @@ def test_solve_batch_stops_at_ctrl_c_and_checks_every_row_first(model: reachpose
         sender.cancel()
     with pytest.raises(reachpose.SolveError, match=r"^row 3: target for \"right_hand\": y = 1e300 m"):
         reachpose.solve_batch(model, right=np.array([RIGHT_M] * 3 + [(0.3, 1e300, 0.3)]))
+
+
+def test_ctrl_c_stops_a_parallel_batch_within_its_rows_not_at_its_end(model: reachpose.Model) -> None:
+    """The batch looked at Ctrl-C between chunks of 256 rows per worker: a parallel batch
+    of fewer rows ran to its end first, and with the reference solver (a few ms a row) or
+    more threads a KeyboardInterrupt took seconds. It now stops the
+    rows not begun: an interrupt a tenth of the way in ends the call well before the
+    whole batch (timed in this test, on this machine) would."""
+    import signal
+
+    rows = np.array(RIGHT_M) + np.random.default_rng(5).uniform(-0.05, 0.05, size=(500, 3))
+    started = time.perf_counter()
+    whole = reachpose.solve_batch(model, right=rows, threads=2, solver="reference")
+    whole_time = time.perf_counter() - started
+    assert (whole["status"] == "converged").all()
+    sender = threading.Timer(0.1 * whole_time, lambda: signal.raise_signal(signal.SIGINT))
+    started = time.perf_counter()
+    sender.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            reachpose.solve_batch(model, right=rows, threads=2, solver="reference")
+    finally:
+        sender.cancel()
+    interrupted_time = time.perf_counter() - started
+    assert interrupted_time < 0.5 * whole_time, (interrupted_time, whole_time)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork here")
+def test_a_child_forked_after_a_batch_solves_its_own(model: reachpose.Model) -> None:
+    """After the parent's solve_batch (threads=None used rayon's global pool, threads=N a
+    cached one), a child forked from it (multiprocessing's default on Linux) waited for
+    ever on pool threads that fork had not copied. The child now builds its own."""
+    rows = np.array([RIGHT_M] * 8)
+    expected = reachpose.solve_batch(model, right=rows)["q"]
+    reachpose.solve_batch(model, right=rows, threads=2)
+    child = os.fork()
+    if child == 0:  # pragma: no cover - the child reports by its exit code
+        try:
+            ok = all(np.array_equal(reachpose.solve_batch(model, right=rows, threads=t)["q"], expected) for t in (None, 2))
+            os._exit(0 if ok else 3)
+        finally:
+            os._exit(4)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(child, os.WNOHANG)
+        if done:
+            assert os.waitstatus_to_exitcode(status) == 0, status
+            return
+        time.sleep(0.05)
+    os.kill(child, 9)
+    os.waitpid(child, 0)
+    pytest.fail("the forked child's solve_batch did not return in 60 s")
 
 
 def test_a_solution_cannot_be_changed_through_its_pickled_fields(paper_solution: reachpose.Solution) -> None:

@@ -1,9 +1,12 @@
 //! `reachpose.solve_batch`: many target sets, solved in parallel without the GIL.
 
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
 
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2};
+use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 use reachpose::{Model, Problem, Solver};
@@ -80,7 +83,8 @@ fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
 /// unit, solver, tolerance, starts: as for Model.solve.
 ///
 /// Every row is checked before any is solved: a bad one raises SolveError naming it
-/// ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a chunk of rows.
+/// ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a row (rows begun
+/// end first).
 ///
 /// Returns a dict of numpy arrays: q (N, dof_count), status (N,) of str, objective
 /// (N,), errors (N, n_effectors) in effector order, metres, NaN for a free hand, and
@@ -172,53 +176,39 @@ pub fn solve_batch<'py>(
         })?;
     }
     // threads=N: a pool of that many kept between calls, or this thread alone for one.
-    let pool = match threads {
-        Some(count) if !follow => match useful_threads(count, row_count) {
+    let workers = match threads {
+        _ if follow => Workers::This,
+        requested => match useful_threads(requested, row_count) {
             1 => Workers::This,
             useful => Workers::Pool(pool_of(useful).map_err(|error| {
-                Error::Threads(format!("cannot start {count} threads: {error}"))
+                Error::Threads(format!("cannot start {useful} threads: {error}"))
             })?),
         },
-        _ => Workers::Global,
     };
-    // Solved in chunks, the GIL released for each (other Python threads run meanwhile)
-    // and Ctrl-C looked at between them: one call for the whole batch let a
-    // KeyboardInterrupt through only once every row was solved.
-    let workers = match &pool {
-        Workers::Global => rayon::current_num_threads(),
-        Workers::Pool(pool) => pool.current_num_threads(),
-        Workers::This => 1,
-    };
-    let chunk_rows = if follow {
-        CHUNK_ROWS
-    } else {
-        CHUNK_ROWS * workers.max(1)
-    };
-    let mut results = Vec::with_capacity(row_count);
-    if follow {
-        let mut solver = Solver::new(model);
-        let mut frames = solver.follow(&problems, &options);
-        while results.len() < row_count {
-            let chunk: Vec<_> = py.detach(|| frames.by_ref().take(chunk_rows).collect());
-            results.extend(chunk);
-            py.check_signals()?;
-        }
-    } else {
-        for chunk in problems.chunks(chunk_rows) {
-            let solved = py.detach(|| match &pool {
-                Workers::Pool(pool) => {
-                    pool.install(|| reachpose::solve_batch(model, chunk, &options))
+    // The GIL released while the rows are solved (other Python threads run meanwhile),
+    // and Ctrl-C looked at every 50 ms: the batch stops within a row.
+    let results = match workers {
+        Workers::Pool(pool) => solve_on_pool(py, &pool, |stop| {
+            reachpose::solve_batch_until(model, &problems, &options, stop)
+        })?,
+        Workers::This => py.detach(|| {
+            let mut interrupt = InterruptLook::new();
+            let mut solver = Solver::new(model);
+            let mut results = Vec::with_capacity(row_count);
+            if follow {
+                for answer in solver.follow(&problems, &options) {
+                    results.push(answer);
+                    interrupt.look()?;
                 }
-                Workers::Global => reachpose::solve_batch(model, chunk, &options),
-                Workers::This => {
-                    let mut solver = Solver::new(model);
-                    chunk.iter().map(|p| solver.solve(p, &options)).collect()
+            } else {
+                for problem in &problems {
+                    results.push(solver.solve(problem, &options));
+                    interrupt.look()?;
                 }
-            });
-            results.extend(solved);
-            py.check_signals()?;
-        }
-    }
+            }
+            Ok::<_, PyErr>(results)
+        })?,
+    };
 
     let dof_count = model.dof_count();
     let effector_count = model.effector_count();
@@ -261,24 +251,98 @@ pub fn solve_batch<'py>(
 
 /// Where a batch's rows are solved.
 enum Workers {
-    /// Rayon's global pool: every core (threads=None).
-    Global,
-    /// A pool of the size asked for.
+    /// A pool of the size asked for (threads=None: every core).
     Pool(Arc<rayon::ThreadPool>),
-    /// The calling thread alone (threads=1, or one row).
+    /// The calling thread alone (threads=1, one row, or follow=True).
     This,
 }
 
+/// How often a running batch looks at Ctrl-C.
+const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
+
+/// Looks at Ctrl-C (Python's signal handlers) from a thread that released the GIL, at
+/// most every [`INTERRUPT_LOOK`]: taking the GIL back costs little, but not every row.
+struct InterruptLook {
+    last: Instant,
+}
+
+impl InterruptLook {
+    fn new() -> InterruptLook {
+        InterruptLook {
+            last: Instant::now(),
+        }
+    }
+
+    fn look(&mut self) -> PyResult<()> {
+        if self.last.elapsed() < INTERRUPT_LOOK {
+            return Ok(());
+        }
+        self.last = Instant::now();
+        Python::attach(|py| py.check_signals())
+    }
+}
+
+/// Runs `work` on `pool` with the GIL released while this thread looks at Ctrl-C; on
+/// KeyboardInterrupt (or any exception a signal handler raises) it sets the stop flag
+/// `work` is given, waits for the rows begun to end, and raises it.
+fn solve_on_pool<T: Send>(
+    py: Python<'_>,
+    pool: &rayon::ThreadPool,
+    work: impl FnOnce(&AtomicBool) -> Option<T> + Send,
+) -> PyResult<T> {
+    let stop = AtomicBool::new(false);
+    py.detach(|| {
+        let (done, finished) = mpsc::channel();
+        pool.in_place_scope(|scope| {
+            let stop = &stop;
+            scope.spawn(move |_| {
+                let _ = done.send(work(stop));
+            });
+            loop {
+                match finished.recv_timeout(INTERRUPT_LOOK) {
+                    Ok(Some(answer)) => return Ok(answer),
+                    // Stopped only by the flag, which only this thread sets.
+                    Ok(None) | Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        return Err(PyRuntimeError::new_err("solve_batch: the workers stopped"));
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        if let Err(interrupt) = Python::attach(|py| py.check_signals()) {
+                            stop.store(true, Ordering::Relaxed);
+                            return Err(interrupt); // the scope waits for the rows begun
+                        }
+                    }
+                }
+            }
+        })
+    })
+}
+
 /// A pool of `threads` threads, kept between calls (a few sizes): building one each call
-/// took about 0.7 ms, ten times a one-row solve.
+/// took about 0.7 ms, ten times a one-row solve. The pools are of this process: a child
+/// forked after a batch has none of their threads, so it builds its own (rayon's global
+/// pool, used before for threads=None, left such a child waiting for ever).
 fn pool_of(
     threads: usize,
 ) -> std::result::Result<Arc<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
-    static POOLS: Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>> = Mutex::new(Vec::new());
+    struct Pools {
+        process: u32,
+        by_size: Vec<(usize, Arc<rayon::ThreadPool>)>,
+    }
+    static POOLS: Mutex<Pools> = Mutex::new(Pools {
+        process: 0,
+        by_size: Vec::new(),
+    });
     let mut pools = POOLS
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
-    if let Some((_, pool)) = pools.iter().find(|(size, _)| *size == threads) {
+    let process = std::process::id();
+    if pools.process != process {
+        // Forked: the parent's pools' threads are not in this process. Dropping a pool
+        // would signal them, so they are let go of untouched.
+        std::mem::forget(std::mem::take(&mut pools.by_size));
+        pools.process = process;
+    }
+    if let Some((_, pool)) = pools.by_size.iter().find(|(size, _)| *size == threads) {
         return Ok(Arc::clone(pool));
     }
     let pool = Arc::new(
@@ -286,20 +350,17 @@ fn pool_of(
             .num_threads(threads)
             .build()?,
     );
-    if pools.len() >= 4 {
-        pools.remove(0); // its threads end once no batch holds it
+    if pools.by_size.len() >= 4 {
+        pools.by_size.remove(0); // its threads end once no batch holds it
     }
-    pools.push((threads, Arc::clone(&pool)));
+    pools.by_size.push((threads, Arc::clone(&pool)));
     Ok(pool)
 }
 
-/// Rows solved per worker thread between two looks at Ctrl-C (a cold row takes 0.1-1 ms,
-/// so a chunk well under a second).
-const CHUNK_ROWS: usize = 256;
-
-/// At most one thread per row, and four per core: more would only wait (a pool of many
-/// thousands of idle threads starves the machine).
-fn useful_threads(requested: usize, rows: usize) -> usize {
+/// Threads for a batch of `rows`: `requested` (None: every core), at most one per row
+/// and four per core (more would only wait: a pool of many thousands of idle threads
+/// starves the machine).
+fn useful_threads(requested: Option<usize>, rows: usize) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    requested.min(rows.max(1)).min(4 * cores)
+    requested.unwrap_or(cores).min(rows.max(1)).min(4 * cores)
 }

@@ -82,5 +82,5 @@ pub use kinematics::{PostureError, Workspace, effector_jacobians, forward_kinema
 pub use model::{Model, ModelError, ModelFile};
 pub use solve::{
     ConstraintForm, EffectorResult, Follow, KktReport, Problem, Solution, SolveError, SolveOptions,
-    Solver, SolverKind, Status, Target, solve, solve_batch,
+    Solver, SolverKind, Status, Target, solve, solve_batch, solve_batch_until,
 };

@@ -15,6 +15,7 @@
 
 use std::borrow::Borrow;
 use std::cell::RefCell;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use nalgebra::{DMatrix, DVector, Vector3};
@@ -611,12 +612,27 @@ pub fn solve_batch(
     problems: &[Problem],
     options: &SolveOptions,
 ) -> Vec<Result<Solution, SolveError>> {
+    solve_batch_until(model, problems, options, &AtomicBool::new(false))
+        .unwrap_or_else(|| unreachable!("nothing sets the stop flag"))
+}
+
+/// As [`solve_batch`], unless `stop` is set meanwhile (by another thread: an interrupt):
+/// then the rows not yet begun are not solved, and the answer is None, once those begun
+/// have ended.
+pub fn solve_batch_until(
+    model: &Model,
+    problems: &[Problem],
+    options: &SolveOptions,
+    stop: &AtomicBool,
+) -> Option<Vec<Result<Solution, SolveError>>> {
     use rayon::prelude::*;
     problems
         .par_iter()
         .map_init(
             || Solver::new(model),
-            |solver, problem| solver.solve(problem, options),
+            |solver, problem| {
+                (!stop.load(Ordering::Relaxed)).then(|| solver.solve(problem, options))
+            },
         )
         .collect()
 }

@@ -226,7 +226,8 @@ def solve_batch(
     unit, solver, tolerance, starts: as for ``Model.solve``.
 
     Every row is checked before any is solved: a bad one raises SolveError naming it
-    ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a chunk of rows.
+    ("row 3: ..."). Ctrl-C (KeyboardInterrupt) stops the batch within a row (rows begun
+    end first).
     """
 
 _Legs: TypeAlias = Literal["standing", "seated"]
