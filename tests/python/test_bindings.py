@@ -685,6 +685,66 @@ def test_exports_release_the_gil(model: reachpose.Model, tmp_path: Path, export:
     assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s export"
 
 
+@pytest.mark.parametrize("export", ["export_gltf", "export_usd"])
+def test_exports_to_one_path_from_several_threads(model: reachpose.Model, tmp_path: Path, export: str) -> None:
+    """The temporary file beside the target was named by the process id alone: two threads
+    writing one path shared it, and each removed the other's (OSError "File exists" and
+    "No such file", and no file at all). With overwrite=True every call now writes a whole
+    file; without it, on a new path, exactly one does and the others raise FileExistsError.
+    No temporary file is left."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    suffix = ".glb" if export == "export_gltf" else ".usda"
+    write = getattr(reachpose, export)
+    postures = np.tile(model.neutral, (300, 1))
+    replaced = tmp_path / f"replaced{suffix}"
+
+    def overwrite(_: int) -> str:
+        write(model, postures, str(replaced), overwrite=True)
+        return "written"
+
+    with ThreadPoolExecutor(4) as pool:
+        assert list(pool.map(overwrite, range(12))) == ["written"] * 12
+    fresh = tmp_path / f"fresh{suffix}"
+
+    def once(_: int) -> str:
+        try:
+            write(model, postures, str(fresh))
+            return "written"
+        except FileExistsError:
+            return "exists"
+
+    with ThreadPoolExecutor(4) as pool:
+        outcomes = sorted(pool.map(once, range(8)))
+    assert outcomes == ["exists"] * 7 + ["written"], outcomes
+    assert fresh.read_bytes() == replaced.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [fresh.name, replaced.name]
+
+
+@pytest.mark.parametrize("export", ["export_gltf", "export_usd"])
+def test_an_interrupted_export_leaves_the_file_as_it_was(model: reachpose.Model, tmp_path: Path, export: str) -> None:
+    """Ctrl-C during an export of many postures was raised only once the file had been
+    written over (seconds later): it now stops the call at once and writes nothing. A
+    folder that does not exist is refused before the export is built."""
+    import signal
+
+    suffix = ".glb" if export == "export_gltf" else ".usda"
+    write = getattr(reachpose, export)
+    path = tmp_path / f"kept{suffix}"
+    path.write_bytes(b"the user's file")
+    sender = threading.Timer(0.05, lambda: signal.raise_signal(signal.SIGINT))
+    sender.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            write(model, np.tile(model.neutral, (40_000, 1)), str(path), overwrite=True)
+    finally:
+        sender.cancel()
+    assert path.read_bytes() == b"the user's file"
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+    with pytest.raises(OSError, match="folder .*missing.* does not exist"):
+        write(model, model.neutral, str(tmp_path / "missing" / f"a{suffix}"))
+
+
 # ---------------------------------------------------------------------------------------
 # Body mesh
 # ---------------------------------------------------------------------------------------

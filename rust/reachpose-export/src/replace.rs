@@ -38,25 +38,36 @@ pub fn keep_permissions(temp: &File, target: &Path) {
     }
 }
 
-/// Replaces `path` (through a link) with `bytes`, written beside it and renamed over it.
-pub fn replace_with(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+/// Writes `bytes` at `path` (through a link), replacing the file there only once they are
+/// all written: into a temporary file beside it of a name no other call shares (two
+/// threads writing one path had shared one, each removing the other's), renamed over it.
+/// Without `overwrite`, a file at `path` is refused with `AlreadyExists`, also one that
+/// appears while the bytes are written (the rename does not clobber it).
+pub fn replace_with(path: &Path, bytes: &[u8], overwrite: bool) -> std::io::Result<()> {
     use std::io::Write;
     let target = through_link(path);
-    let temp = temp_path_beside(&target).ok_or_else(|| {
+    let name = target.file_name().ok_or_else(|| {
         std::io::Error::new(std::io::ErrorKind::InvalidInput, "it does not name a file")
     })?;
-    let written = File::options()
-        .write(true)
-        .create_new(true)
-        .open(&temp)
-        .and_then(|mut file| {
-            keep_permissions(&file, &target);
-            file.write_all(bytes)?;
-            file.sync_all()
-        })
-        .and_then(|()| std::fs::rename(&temp, &target));
-    if written.is_err() {
-        let _ = std::fs::remove_file(&temp);
-    }
-    written
+    let directory = match target.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let mut prefix = std::ffi::OsString::from(".");
+    prefix.push(name);
+    prefix.push(".");
+    // Removed when dropped unless persisted: no temporary is left by a failed write.
+    let mut temp = tempfile::Builder::new()
+        .prefix(&prefix)
+        .suffix(".tmp")
+        .tempfile_in(directory)?;
+    keep_permissions(temp.as_file(), &target);
+    temp.write_all(bytes)?;
+    temp.as_file().sync_all()?;
+    let persisted = if overwrite {
+        temp.persist(&target)
+    } else {
+        temp.persist_noclobber(&target)
+    };
+    persisted.map(drop).map_err(|error| error.error)
 }

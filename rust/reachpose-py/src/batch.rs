@@ -257,8 +257,8 @@ enum Workers {
     This,
 }
 
-/// How often a running batch looks at Ctrl-C.
-const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
+/// How often a running batch or export looks at Ctrl-C.
+pub(crate) const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
 
 /// Looks at Ctrl-C (Python's signal handlers) from a thread that released the GIL, at
 /// most every [`INTERRUPT_LOOK`]: taking the GIL back costs little, but not every row.

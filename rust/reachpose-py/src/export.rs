@@ -2,12 +2,14 @@
 //! exporters (`reachpose-export`), the same files the CLI's `--gltf` / `--usd` write.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, mpsc};
 
 use pyo3::prelude::*;
 use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
+use crate::batch::INTERRUPT_LOOK;
 use crate::convert::{effector_index, float_array, mapping_items, posture_rows, units_per_metre};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
@@ -82,23 +84,48 @@ fn legs(name: &str) -> Result<BodyPosture> {
     })
 }
 
-fn write(path: &Path, bytes: &[u8], overwrite: bool) -> Result<()> {
-    let shown = path.display().to_string();
+/// Refuses a destination the write would refuse, before the export is built (which takes
+/// seconds for many postures): a folder, an existing file without `overwrite`, a folder
+/// that does not exist.
+fn check_destination(path: &Path, overwrite: bool) -> Result<()> {
+    let shown = || path.display().to_string();
     if path.is_dir() {
         // Not "exists; pass overwrite=True", which then failed as "Is a directory".
         return Err(Error::Write {
-            path: shown,
+            path: shown(),
             message: "it is a directory; give the path of a file".into(),
         });
     }
     if path.exists() && !overwrite {
-        return Err(Error::Exists(shown));
+        return Err(Error::Exists(shown()));
     }
+    let folder = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        return Err(Error::Write {
+            path: shown(),
+            message: format!("folder {} does not exist", folder.display()),
+        });
+    }
+    Ok(())
+}
+
+fn write(path: &Path, bytes: &[u8], overwrite: bool) -> Result<()> {
+    check_destination(path, overwrite)?;
     // Replaced only once complete: a failed write (a full disk) leaves the file that was
-    // there, not half of the new one.
-    reachpose_export::replace::replace_with(path, bytes).map_err(|e| Error::Write {
-        path: shown,
-        message: e.to_string(),
+    // there, not half of the new one; without overwrite, a file that appeared meanwhile
+    // is not replaced.
+    reachpose_export::replace::replace_with(path, bytes, overwrite).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists && !overwrite {
+            Error::Exists(path.display().to_string())
+        } else {
+            Error::Write {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
+        }
     })
 }
 
@@ -152,21 +179,49 @@ fn export_to(
     let per_metre = units_per_metre(arguments.unit)?;
     let postures = postures(&model.model, q)?;
     let marks = marked(&model.model, arguments.targets, postures.len(), per_metre)?;
+    let body_posture = legs(arguments.legs)?;
     let overwrite = arguments.overwrite;
-    let export = HumanExport {
-        targets: &marks,
-        body_posture: legs(arguments.legs)?,
-        provenance: provenance(&model.model, postures.len(), &marks),
-        ..HumanExport::new(&model.model, &postures)
-    };
-    // Built and written with the GIL released: thousands of postures take a second.
-    q.py().detach(|| {
-        let bytes = match format {
-            Format::Glb => reachpose_export::glb(&export),
-            Format::UsdText => reachpose_export::usd(&export).map(String::into_bytes),
+    check_destination(path, overwrite)?;
+    let provenance = provenance(&model.model, postures.len(), &marks);
+    let model = Arc::clone(&model.model);
+    // Built on a thread of its own with the GIL released (thousands of postures take
+    // seconds) while this one looks at Ctrl-C: an interrupt is raised at once and leaves
+    // the file as it was (the build, which cannot be stopped, ends unwritten).
+    let (built, bytes) = mpsc::channel();
+    std::thread::Builder::new()
+        .name("reachpose-export".into())
+        .spawn(move || {
+            let export = HumanExport {
+                targets: &marks,
+                body_posture,
+                provenance,
+                ..HumanExport::new(&model, &postures)
+            };
+            let answer = match format {
+                Format::Glb => reachpose_export::glb(&export),
+                Format::UsdText => reachpose_export::usd(&export).map(String::into_bytes),
+            };
+            let _ = built.send(answer);
+        })
+        .map_err(|error| Error::Threads(format!("cannot start the export's thread: {error}")))?;
+    let py = q.py();
+    py.detach(move || {
+        loop {
+            match bytes.recv_timeout(INTERRUPT_LOOK) {
+                Ok(answer) => {
+                    let bytes = answer.map_err(|e| input_error(e.to_string()))?;
+                    Python::attach(|py| py.check_signals())?;
+                    return write(path, &bytes, overwrite);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => Python::attach(|py| py.check_signals())?,
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    return Err(Error::Write {
+                        path: path.display().to_string(),
+                        message: "the export's thread ended without an answer".into(),
+                    });
+                }
+            }
         }
-        .map_err(|e| input_error(e.to_string()))?;
-        write(path, &bytes, overwrite)
     })
 }
 
