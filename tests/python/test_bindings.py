@@ -1155,6 +1155,27 @@ def test_a_bool_among_numbers_in_a_point_is_refused(model: reachpose.Model) -> N
         reachpose.solve_batch(model, right=[RIGHT_M, (-0.3, False, 0.35)])
 
 
+def test_an_object_array_holds_no_numpy_bool_bytes_or_masked_value(model: reachpose.Model) -> None:
+    """An object array's items were checked for Python's bool and str only: numpy's bool
+    was solved as 1 m, bytes as the number they spell, and numpy.ma.masked became NaN (in
+    solve_batch, a free hand)."""
+    for item, named in ((np.bool_(True), "bool"), (b"-0.41", "bytes"), (np.ma.masked, "masked")):
+        right = np.array([item, -0.043, 0.387], dtype=object)
+        with pytest.raises(ValueError, match=named):
+            model.solve(right=right)
+    with pytest.raises(ValueError, match="masked"):
+        reachpose.solve_batch(model, right=np.array([[np.ma.masked] * 3, list(RIGHT_M)], dtype=object))
+
+
+def test_a_scalar_option_is_no_array(model: reachpose.Model) -> None:
+    """tolerance=np.array([1e-4]) was taken (numpy warns that a later numpy refuses it); a
+    numpy scalar is a number."""
+    with pytest.raises(TypeError, match="tolerance must be a number or None, not ndarray"):
+        model.solve(right=RIGHT_M, tolerance=np.array([1e-4]))
+    assert model.solve(right=RIGHT_M, tolerance=np.float64(1e-4), starts=np.int64(2)).status == "converged"
+    assert model.solve(right=RIGHT_M, tolerance=np.array(1e-4)).status == "converged"  # 0-d
+
+
 def test_solution_targets_are_read_only(model: reachpose.Model) -> None:
     """Solution.targets' arrays were writeable, and shared by every copy of the dict."""
     sol = model.solve(right=RIGHT_M)

@@ -48,14 +48,22 @@ pub fn float_array(value: &Bound<'_, PyAny>, argument: &str) -> Result<ArrayD<f6
         "f" | "i" | "u" => {}
         "O" => {
             // Python objects: numbers are fine (Fraction, Decimal, a mix of int and float
-            // in a ragged-looking list), None, bools and strings are not.
+            // in a ragged-looking list); None, bools (numpy's too), strings, bytes and
+            // numpy's masked value (which became NaN) are not.
+            let masked = numpy.getattr("ma")?.getattr("masked")?;
             for item in plain.call_method0("ravel")?.try_iter()? {
                 let item = item?;
                 if item.is_none() {
                     return Err(refused("None where a number belongs".into()));
                 }
-                if item.is_instance_of::<pyo3::types::PyBool>()
+                if item.is(&masked) {
+                    return Err(refused(
+                        "numpy.ma.masked (a masked value: fill it, e.g. with NaN)".into(),
+                    ));
+                }
+                if is_bool(&item)?
                     || item.is_instance_of::<pyo3::types::PyString>()
+                    || item.is_instance_of::<pyo3::types::PyBytes>()
                 {
                     return Err(refused(format!("a {}", item.get_type().name()?)));
                 }
@@ -311,7 +319,10 @@ pub fn real(value: Option<&Bound<'_, PyAny>>, argument: &str) -> Result<Option<f
         ))
         .into())
     };
-    if is_bool(value)? {
+    // A bool is not 1 m of tolerance; an array of one number converts only with numpy's
+    // deprecation warning (an error in a later numpy).
+    let is_array = value.is_instance(&value.py().import("numpy")?.getattr("ndarray")?)?;
+    if is_bool(value)? || (is_array && value.getattr("ndim")?.extract::<usize>()? > 0) {
         return not_a_number();
     }
     match value.extract::<f64>() {

@@ -117,9 +117,9 @@ class Model:
         initial: _ArrayLike | None = None,
         unit: _Unit = "m",
         locked: Iterable[str | int] | None = None,
-        tolerance: float | None = None,
+        tolerance: float | np.floating[Any] | None = None,
         solver: _SolverName | None = None,
-        starts: int | None = None,
+        starts: int | np.integer[Any] | None = None,
     ) -> Solution:
         """Predicts the posture that reaches the targets.
 
@@ -202,11 +202,11 @@ def solve_batch(
     model: Model,
     right: _ArrayLike | None = None,
     left: _ArrayLike | None = None,
-    threads: int | None = None,
+    threads: int | np.integer[Any] | None = None,
     unit: _Unit = "m",
     solver: _SolverName | None = None,
-    tolerance: float | None = None,
-    starts: int | None = None,
+    tolerance: float | np.floating[Any] | None = None,
+    starts: int | np.integer[Any] | None = None,
     follow: bool = False,
     targets: Mapping[str, _ArrayLike] | None = None,
 ) -> _BatchResult:
