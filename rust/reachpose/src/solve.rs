@@ -126,7 +126,7 @@ pub struct SolveOptions {
     pub kkt_tolerance: f64,
     /// The most start postures a cold solve of the fast solver runs, keeping the lowest
     /// local optimum (default [`DEFAULT_STARTS`], at least 1). Fewer is faster and finds
-    /// a worse optimum more often (README, "The solvers"); a start that fails is still
+    /// a worse optimum more often (docs/solvers.md, "Fewer starts"); a start that fails is still
     /// followed by more until one converges. A warm start runs once; the reference
     /// solver runs once from its start.
     pub starts: usize,
