@@ -670,6 +670,19 @@ def test_solve_batch_releases_the_gil(model: reachpose.Model) -> None:
     assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s batch"
 
 
+@pytest.mark.parametrize("kinematics", ["forward", "frame_transforms"])
+def test_kinematics_of_many_postures_release_the_gil(model: reachpose.Model, kinematics: str) -> None:
+    """forward and frame_transforms of (N, n) postures held the GIL (200,000 postures: a
+    second in which no other Python thread ran)."""
+    call = getattr(model, kinematics)
+
+    def run(count: int) -> None:
+        assert len(call(np.tile(model.neutral, (count * 40, 1)))) > 0
+
+    ticks, duration = _ticks_in_the_middle(run)
+    assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s call"
+
+
 @pytest.mark.parametrize("export", ["export_gltf", "export_usd"])
 def test_exports_release_the_gil(model: reachpose.Model, tmp_path: Path, export: str) -> None:
     """A Python thread keeps running while an animation of many postures is written (the

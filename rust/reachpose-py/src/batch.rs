@@ -262,18 +262,18 @@ pub(crate) const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
 
 /// Looks at Ctrl-C (Python's signal handlers) from a thread that released the GIL, at
 /// most every [`INTERRUPT_LOOK`]: taking the GIL back costs little, but not every row.
-struct InterruptLook {
+pub(crate) struct InterruptLook {
     last: Instant,
 }
 
 impl InterruptLook {
-    fn new() -> InterruptLook {
+    pub(crate) fn new() -> InterruptLook {
         InterruptLook {
             last: Instant::now(),
         }
     }
 
-    fn look(&mut self) -> PyResult<()> {
+    pub(crate) fn look(&mut self) -> PyResult<()> {
         if self.last.elapsed() < INTERRUPT_LOOK {
             return Ok(());
         }

@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyMapping};
 use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 
+use crate::batch::InterruptLook;
 use crate::body::body_mesh_dict;
 use crate::convert::{
     checked_posture, count, effector_index, float_array, point, posture_rows, real, solve_options,
@@ -187,16 +188,23 @@ impl PyModel {
             return Ok(result);
         }
         let postures = posture_rows(&self.model, array)?;
-        let mut ws = kinematics::Workspace::new(&self.model);
-        let mut rows = vec![Array2::<f64>::zeros((postures.len(), 3)); self.model.effector_count()];
-        for (k, posture) in postures.iter().enumerate() {
-            kinematics::forward_kinematics(&self.model, &mut ws, posture);
-            for (e, row) in rows.iter_mut().enumerate() {
-                let p = ws.effector_position(e);
-                row.row_mut(k)
-                    .assign(&numpy::ndarray::arr1(&[p.x, p.y, p.z]));
+        // With the GIL released and Ctrl-C looked at: a million postures take a second.
+        let rows = py.detach(|| {
+            let mut interrupt = InterruptLook::new();
+            let mut ws = kinematics::Workspace::new(&self.model);
+            let mut rows =
+                vec![Array2::<f64>::zeros((postures.len(), 3)); self.model.effector_count()];
+            for (k, posture) in postures.iter().enumerate() {
+                kinematics::forward_kinematics(&self.model, &mut ws, posture);
+                for (e, row) in rows.iter_mut().enumerate() {
+                    let p = ws.effector_position(e);
+                    row.row_mut(k)
+                        .assign(&numpy::ndarray::arr1(&[p.x, p.y, p.z]));
+                }
+                interrupt.look()?;
             }
-        }
+            Ok::<_, PyErr>(rows)
+        })?;
         for (effector, row) in self.model.effectors().iter().zip(rows) {
             result.set_item(&effector.name, PyArray2::from_owned_array(py, row))?;
         }
@@ -215,19 +223,25 @@ impl PyModel {
         let single = array.ndim() == 1;
         let postures = posture_rows(&self.model, array)?;
         let frames = self.model.frame_count();
-        let mut ws = kinematics::Workspace::new(&self.model);
-        let mut matrices = Array4::<f64>::zeros((postures.len(), frames, 4, 4));
-        for (k, posture) in postures.iter().enumerate() {
-            kinematics::forward_kinematics(&self.model, &mut ws, posture);
-            for f in 0..frames {
-                let homogeneous = ws.frame_transforms()[f].to_homogeneous();
-                for row in 0..4 {
-                    for column in 0..4 {
-                        matrices[(k, f, row, column)] = homogeneous[(row, column)];
+        // As in forward: the GIL released, Ctrl-C looked at.
+        let matrices = py.detach(|| {
+            let mut interrupt = InterruptLook::new();
+            let mut ws = kinematics::Workspace::new(&self.model);
+            let mut matrices = Array4::<f64>::zeros((postures.len(), frames, 4, 4));
+            for (k, posture) in postures.iter().enumerate() {
+                kinematics::forward_kinematics(&self.model, &mut ws, posture);
+                for f in 0..frames {
+                    let homogeneous = ws.frame_transforms()[f].to_homogeneous();
+                    for row in 0..4 {
+                        for column in 0..4 {
+                            matrices[(k, f, row, column)] = homogeneous[(row, column)];
+                        }
                     }
                 }
+                interrupt.look()?;
             }
-        }
+            Ok::<_, PyErr>(matrices)
+        })?;
         let matrices = matrices.into_dyn();
         let matrices = if single {
             matrices.index_axis_move(numpy::ndarray::Axis(0), 0)
