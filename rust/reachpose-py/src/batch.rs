@@ -73,8 +73,8 @@ fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
 /// targets: {end-effector name: (N, 3)}, the same for any end-effector of the model (a
 ///     model without hands, or more than two effectors); at least one target array in
 ///     all, each effector once.
-/// threads: worker threads (None: every core; at most one per row and four per core
-///     are started). Each row is solved from the neutral posture, so the answers do not
+/// threads: worker threads (None: every core; at most four per core; pools are kept
+///     between calls, and one row is solved on the calling thread). Each row is solved from the neutral posture, so the answers do not
 ///     depend on the thread count.
 /// follow: solve the rows in order as the frames of one motion, each from the previous
 ///     row's answer: the postures follow one local optimum without jumping between
@@ -178,7 +178,8 @@ pub fn solve_batch<'py>(
     // threads=N: a pool of that many kept between calls, or this thread alone for one.
     let workers = match threads {
         _ if follow => Workers::This,
-        requested => match useful_threads(requested, row_count) {
+        _ if row_count <= 1 => Workers::This,
+        requested => match useful_threads(requested) {
             1 => Workers::This,
             useful => Workers::Pool(pool_of(useful).map_err(|error| {
                 Error::Threads(format!("cannot start {useful} threads: {error}"))
@@ -357,10 +358,11 @@ fn pool_of(
     Ok(pool)
 }
 
-/// Threads for a batch of `rows`: `requested` (None: every core), at most one per row
-/// and four per core (more would only wait: a pool of many thousands of idle threads
-/// starves the machine).
-fn useful_threads(requested: Option<usize>, rows: usize) -> usize {
+/// Threads for a batch: `requested` (None: every core), at most four per core (more
+/// would only wait: a pool of many thousands of idle threads starves the machine). Not
+/// fewer for fewer rows: the idle ones cost nothing, and a pool per row count was built
+/// anew (0.7 ms) by batches of varying sizes.
+fn useful_threads(requested: Option<usize>) -> usize {
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    requested.unwrap_or(cores).min(rows.max(1)).min(4 * cores)
+    requested.unwrap_or(cores).min(4 * cores)
 }

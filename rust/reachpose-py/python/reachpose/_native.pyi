@@ -216,8 +216,8 @@ def solve_batch(
         free in that row; any other non-finite value is an error.
     targets: {end-effector name: (N, 3)}, the same for any end-effector of the model;
         at least one target array in all, each end-effector once.
-    threads: worker threads (None: every core; at most one per row and four per core
-        are started). Each row is solved from neutral, so the answers do not depend on
+    threads: worker threads (None: every core; at most four per core; pools are kept
+        between calls, and one row is solved on the calling thread). Each row is solved from neutral, so the answers do not depend on
         the thread count.
     follow: solve the rows in order as the frames of one motion, each from the previous
         row's answer: the postures follow one local optimum without jumping between
