@@ -823,7 +823,13 @@ def test_a_reversed_view_is_a_point(model: reachpose.Model) -> None:
 def test_an_extension_that_names_another_format_is_refused(
     model: reachpose.Model, paper_solution: reachpose.Solution, tmp_path: Path
 ) -> None:
-    for export, name in ((reachpose.export_usd, "pose.usdc"), (reachpose.export_gltf, "pose.gltf")):
+    # A glTF named .usda was written as glTF, and USD named .glb as USD text.
+    for export, name in (
+        (reachpose.export_usd, "pose.usdc"),
+        (reachpose.export_gltf, "pose.gltf"),
+        (reachpose.export_usd, "pose.glb"),
+        (reachpose.export_gltf, "pose.usda"),
+    ):
         with pytest.raises(ValueError, match=r"name the file"):
             export(model, paper_solution.q, tmp_path / name)
         assert not (tmp_path / name).exists()

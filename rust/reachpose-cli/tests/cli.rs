@@ -917,7 +917,12 @@ fn a_model_whose_names_would_clash_in_an_export_is_bad_input() {
 
 #[test]
 fn an_export_name_of_another_format_is_bad_input() {
-    for (flag, name) in [("--usd", "pose.usdc"), ("--gltf", "pose.gltf")] {
+    for (flag, name) in [
+        ("--usd", "pose.usdc"),
+        ("--gltf", "pose.gltf"),
+        ("--usd", "pose.glb"),
+        ("--gltf", "pose.usda"),
+    ] {
         let out = TempPath::new(name);
         let message = rejected(&["solve", "--right=-0.3,0.1,0.35", flag, out.arg()]);
         assert!(

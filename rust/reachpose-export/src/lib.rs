@@ -245,8 +245,14 @@ pub fn extension_problem(path: &std::path::Path, format: Format) -> Option<Strin
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     let (misleading, wanted): (&[&str], &str) = match format {
-        Format::Glb => (&["gltf"], "binary glTF: name the file .glb"),
-        Format::UsdText => (&["usdc", "usdz"], "USD text: name the file .usda or .usd"),
+        Format::Glb => (
+            &["gltf", "usd", "usda", "usdc", "usdz"],
+            "binary glTF: name the file .glb",
+        ),
+        Format::UsdText => (
+            &["usdc", "usdz", "glb", "gltf"],
+            "USD text: name the file .usda or .usd",
+        ),
     };
     match extension {
         Some(e) if misleading.contains(&e.as_str()) => Some(format!(
