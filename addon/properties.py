@@ -73,16 +73,22 @@ def _preset_items(_self, _context):
     return _preset_items_held
 
 
+# Every setting of a rig can be changed on a library override of it (a linked asset's
+# human): without the flag Blender saves no override of it, so a reopened file had the
+# library's values back and the target pointers at the linked empties, not the override's.
+OVERRIDABLE = {'LIBRARY_OVERRIDABLE'}
+
+
 class ReachposeDof(bpy.types.PropertyGroup):
     # name (inherited): the model's dof name.
-    locked: BoolProperty(name="Locked", description="Hold this joint at its current angle while solving")
+    locked: BoolProperty(name="Locked", description="Hold this joint at its current angle while solving", override=OVERRIDABLE)
 
 
 class ReachposeRig(bpy.types.PropertyGroup):
-    is_rig: BoolProperty(name="reachpose rig", default=False)
-    model_name: StringProperty(name="Model")
-    target_right: PointerProperty(name="Right hand target", type=bpy.types.Object, poll=_is_empty)
-    target_left: PointerProperty(name="Left hand target", type=bpy.types.Object, poll=_is_empty)
+    is_rig: BoolProperty(name="reachpose rig", default=False, override=OVERRIDABLE)
+    model_name: StringProperty(name="Model", override=OVERRIDABLE)
+    target_right: PointerProperty(name="Right hand target", type=bpy.types.Object, poll=_is_empty, override=OVERRIDABLE)
+    target_left: PointerProperty(name="Left hand target", type=bpy.types.Object, poll=_is_empty, override=OVERRIDABLE)
     hands: EnumProperty(
         name="Hands",
         items=[
@@ -91,34 +97,41 @@ class ReachposeRig(bpy.types.PropertyGroup):
             ('LEFT', "Left", "Only the left hand reaches; the right is free"),
         ],
         default='BOTH',
+        override=OVERRIDABLE,
     )
     live: BoolProperty(
         name="Live",
         description="Re-solve (without keying) whenever a target empty moves",
         default=False,
         update=_live_changed,
+        override=OVERRIDABLE,
     )
     retarget_rig: PointerProperty(
         name="Pose rig",
         type=bpy.types.Object,
         poll=_is_armature,
         description="Another armature (Rigify) that solve and bake pose through the preset instead of this rig",
+        override=OVERRIDABLE,
     )
-    retarget_preset: EnumProperty(name="Preset", items=_preset_items, description="The mapping preset of the other armature")
-    dofs: CollectionProperty(type=ReachposeDof)
-    dof_index: IntProperty()
-    status: StringProperty(name="Last status", default="")
+    retarget_preset: EnumProperty(
+        name="Preset", items=_preset_items, description="The mapping preset of the other armature", override=OVERRIDABLE
+    )
+    dofs: CollectionProperty(type=ReachposeDof, override=OVERRIDABLE)
+    dof_index: IntProperty(override=OVERRIDABLE)
+    status: StringProperty(name="Last status", default="", override=OVERRIDABLE)
     miss_right: FloatProperty(
         name="Right miss",
         unit='LENGTH',
         default=0.0,
         description="Last solve: world distance in the scene from the right hand bone's tail to its target empty",
+        override=OVERRIDABLE,
     )
     miss_left: FloatProperty(
         name="Left miss",
         unit='LENGTH',
         default=0.0,
         description="Last solve: world distance in the scene from the left hand bone's tail to its target empty",
+        override=OVERRIDABLE,
     )
 
 
@@ -151,7 +164,7 @@ CLASSES = (ReachposeDof, ReachposeRig, ReachposeScene)
 def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.types.Object.reachpose = PointerProperty(type=ReachposeRig)
+    bpy.types.Object.reachpose = PointerProperty(type=ReachposeRig, override=OVERRIDABLE)
     bpy.types.Scene.reachpose = PointerProperty(type=ReachposeScene)
 
 

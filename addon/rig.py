@@ -132,6 +132,9 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     settings.model_name = model.name if filepath else model_name
     rig[MODEL_PROPERTY] = model.to_json()
     rig[Q_PROPERTY] = [float(v) for v in model.neutral]
+    # Saved by a library override of the rig too (its locked joints are held at these
+    # angles); Blender keeps an override of an ID property only if the library's is flagged.
+    rig.property_overridable_library_set(f'["{Q_PROPERTY}"]', True)
     for dof in model.dof_names:
         settings.dofs.add().name = dof
 

@@ -1181,3 +1181,82 @@ def test_a_flattened_mirrored_or_sheared_rig_is_an_error_and_a_stretched_one_is_
         session.assert_reached(rig, scale=1.3)
         """
     )
+
+
+def test_a_library_override_keeps_the_rigs_settings_when_saved_and_reopened(run_blender):
+    """The add-on's properties were not overridable: a library override of a linked human
+    saved no change to them, so the reopened file had Live, Hands and the locked joints
+    back at the library's values, the last posture too, and the target pointers at the
+    linked empties (in no scene), which solve then refused."""
+    run_blender(
+        """
+        import os
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+
+        def right_miss(rig):  # by pointer: the overrides' empties are named '...right_hand.001'
+            bpy.context.view_layer.update()
+            bone = next(b for b in rig.pose.bones if b.bone.get("reachpose_effector") == "right_hand")
+            return ((rig.matrix_world @ bone.tail) - rig.reachpose.target_right.matrix_world.translation).length
+
+        people = bpy.data.collections.new("People")
+        bpy.context.scene.collection.children.link(people)
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.add_human()
+        library = os.path.abspath("library.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=library)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with bpy.data.libraries.load(library, link=True) as (source, linked):
+            linked.collections = ["People"]
+        scene = bpy.context.scene
+        for i in range(2):  # the asset placed twice, each instance overridden
+            instance = bpy.data.objects.new(f"People.{i}", None)
+            instance.instance_type = 'COLLECTION'
+            instance.instance_collection = linked.collections[0]
+            instance.location.x = 1.5 * i
+            scene.collection.objects.link(instance)
+            for obj in scene.objects:
+                obj.select_set(False)
+            instance.select_set(True)
+            bpy.context.view_layer.objects.active = instance
+            assert bpy.ops.object.make_override_library() == {'FINISHED'}
+        first, second = (bpy.data.objects[name, None] for name in ("Human", "Human.001"))
+        settings = second.reachpose
+        settings.hands = 'RIGHT'
+        settings.dofs[0].locked = True
+        settings.live = True
+        right = settings.target_right
+        assert right.library is None and right.name in scene.objects
+        right.location.z += 0.1
+        bpy.context.view_layer.update()  # live mode solves
+        assert right_miss(second) < session.TOLERANCE
+        q = np.array(second["reachpose_q"])
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath("overridden.blend"))
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath("overridden.blend"))
+
+        scene = bpy.context.scene
+        first, second = (bpy.data.objects[name, None] for name in ("Human", "Human.001"))
+        settings = second.reachpose
+        right = settings.target_right
+        assert right.library is None and right.name in scene.objects, right
+        assert settings.target_left.library is None
+        assert (settings.live, settings.hands, settings.dofs[0].locked) == (True, 'RIGHT', True)
+        assert settings.status == "converged", settings.status
+        # Blender keeps an overridden ID property in single precision.
+        assert np.allclose(second["reachpose_q"], q, atol=1e-6)
+        other = first.reachpose
+        assert (other.live, other.hands, other.dofs[0].locked) == (False, 'BOTH', False)
+        assert other.target_right.library is None and other.target_right != right
+
+        right.location.x += 0.05  # live mode follows in the reopened file
+        bpy.context.view_layer.update()
+        assert right_miss(second) < session.TOLERANCE
+        assert settings.status == "converged", settings.status
+        assert abs(second["reachpose_q"][0] - q[0]) < 1e-6  # held where it was locked
+        assert abs(second["reachpose_q"][3] - q[3]) > 1e-3  # while the rest moved
+        bpy.context.view_layer.objects.active = second
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        session.assert_keyed_on(second, scene.frame_current)
+        """
+    )
