@@ -55,6 +55,8 @@ def _follow(scene, depsgraph) -> None:
         where = SimpleNamespace(scene=scene, view_layer=depsgraph.view_layer)
         for obj in _live_rigs(scene):
             try:
+                # As Solve and Bake refuse it: a linked rig's pose would not be saved.
+                rigmod.check_editable(obj, "rig")
                 key = _target_key(obj, where.view_layer)
                 if key is None or _last_targets.get(obj.name) == key:
                     continue

@@ -664,3 +664,45 @@ def test_a_bake_gives_back_the_users_subframe(run_blender):
         assert (scene.frame_current, scene.frame_subframe) == (17, 0.25), (scene.frame_current, scene.frame_subframe)
         """
     )
+
+
+def test_live_mode_leaves_a_linked_rig_alone_and_says_why_once(run_blender):
+    """Live mode posed a rig linked from a library, which Solve and Bake refuse (its pose
+    is not saved): on every move of its targets, and on every frame its targets' keys
+    moved them."""
+    _, output = run_blender(
+        """
+        import os
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        right = session.target(rig, "right_hand")
+        for frame, dz in ((1, 0.0), (20, 0.2)):
+            right.location.z += dz
+            right.keyframe_insert("location", frame=frame)
+        scene.frame_set(1)
+        rig.reachpose.live = True
+        library = os.path.abspath("library.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=library)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        names = ["Human", "Human.body", "Human.target.right_hand", "Human.target.left_hand"]
+        with bpy.data.libraries.load(library, link=True) as (source, linked):
+            linked.objects = names
+        scene = bpy.context.scene
+        for obj in linked.objects:
+            scene.collection.objects.link(obj)
+        rig = bpy.data.objects["Human"]
+        assert rig.library is not None and rig.reachpose.live
+        session.update()
+        pose = session.pose_snapshot(rig)
+        q, status = list(rig["reachpose_q"]), rig.reachpose.status
+        for frame in (5, 10, 15):
+            scene.frame_set(frame)
+        assert session.effector_tail_misses(rig)["right_hand"] > 0.05  # its targets moved
+        assert session.pose_snapshot(rig) == pose
+        assert list(rig["reachpose_q"]) == q
+        assert rig.reachpose.status == status, rig.reachpose.status  # the library's
+        """
+    )
+    assert output.count("reachpose live mode: 'Human': rig 'Human' is linked from library") == 1, output
