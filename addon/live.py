@@ -17,6 +17,7 @@ _last_targets: dict[str, tuple] = {}
 _printed: set[tuple[str, str]] = set()  # (rig name, error) pairs printed once
 _busy = False
 _pauses = 0  # bakes stepping the frames: each solves every frame itself
+_render_running = False  # from a render's start to its end (see _rendering)
 # (scene name, number of objects in the file, the scene's live rigs' names): the handler
 # runs on every object edit, so it walks the scene only when objects came or went (an
 # append, a delete, a load, an undo) or a rig's Live was switched.
@@ -93,7 +94,20 @@ def on_depsgraph_update(scene, depsgraph) -> None:
 
 
 def _rendering() -> bool:
-    return bpy.app.is_job_running('RENDER')
+    # Headless (bpy.ops.render.render in background) a render is no job: its handlers tell.
+    return _render_running or bpy.app.is_job_running('RENDER')
+
+
+@persistent
+def _on_render_start(*_args) -> None:
+    global _render_running
+    _render_running = True
+
+
+@persistent
+def _on_render_end(*_args) -> None:
+    global _render_running
+    _render_running = False
 
 
 @persistent
@@ -124,8 +138,9 @@ def pause(paused: bool) -> None:
 
 @persistent
 def _on_load(_dummy) -> None:
-    global _pauses
+    global _pauses, _render_running
     _pauses = 0  # a bake cut off by the load ends with it
+    _render_running = False
     forget_targets()
 
 
@@ -139,6 +154,11 @@ def _handlers():
     return (
         (app.depsgraph_update_post, on_depsgraph_update),
         (app.frame_change_post, on_frame_change),
+        # An animation's frames are set between render_pre and render_post, each frame's:
+        # the whole render is from render_init to render_complete or render_cancel.
+        (app.render_init, _on_render_start),
+        (app.render_complete, _on_render_end),
+        (app.render_cancel, _on_render_end),
         (app.load_post, _on_load),
         (app.undo_post, _on_undo),
         (app.redo_post, _on_undo),
@@ -160,9 +180,10 @@ def register() -> None:
 
 
 def unregister() -> None:
-    global _pauses
+    global _pauses, _render_running
     for handlers, fn in _handlers():
         for handler in [h for h in handlers if _same(h, fn)]:
             handlers.remove(handler)
     _pauses = 0
+    _render_running = False
     forget_targets()

@@ -706,3 +706,59 @@ def test_live_mode_leaves_a_linked_rig_alone_and_says_why_once(run_blender):
         """
     )
     assert output.count("reachpose live mode: 'Human': rig 'Human' is linked from library") == 1, output
+
+
+def test_live_mode_does_not_solve_during_a_headless_animation_render(run_blender):
+    """A render shows the rig as it is: live mode skipped the frames of a render only when
+    Blender ran it as a job, which a headless render (bpy in background) is not, so it
+    solved every frame of it."""
+    run_blender(
+        """
+        import os
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import solving
+        scene = bpy.context.scene
+        rig = session.add_human()
+        right = session.target(rig, "right_hand")
+        for frame, dz in ((1, 0.0), (3, 0.15)):
+            right.location.z += dz
+            right.keyframe_insert("location", frame=frame)
+        scene.frame_set(1)
+        rig.reachpose.live = True
+        session.update()
+        session.assert_reached(rig)
+        before = session.pose_snapshot(rig)
+
+        rendering, solved_while_rendering, rendered_poses = [False], [], []
+        real_solve = solving.solve
+        def counting_solve(*args, **kwargs):
+            if rendering[0]:
+                solved_while_rendering.append(scene.frame_current)
+            return real_solve(*args, **kwargs)
+        solving.solve = counting_solve
+        def started(*_args):
+            rendering[0] = True
+        def ended(*_args):
+            rendering[0] = False
+        def frame_rendered(*_args):
+            rendered_poses.append(session.pose_snapshot(rig))
+        bpy.app.handlers.render_init.append(started)
+        bpy.app.handlers.render_post.append(frame_rendered)
+        bpy.app.handlers.render_complete.append(ended)
+        camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+        scene.collection.objects.link(camera)
+        scene.camera = camera
+        scene.render.engine = 'BLENDER_WORKBENCH'
+        scene.render.resolution_x = scene.render.resolution_y = 16
+        scene.frame_start, scene.frame_end = 1, 3
+        scene.render.filepath = os.path.abspath("frame_")
+        bpy.ops.render.render(animation=True)
+        assert solved_while_rendering == [], solved_while_rendering
+        assert len(rendered_poses) == 3 and all(pose == before for pose in rendered_poses)
+        # Live mode follows again after the render.
+        scene.frame_set(3)
+        session.assert_reached(rig)
+        """,
+        timeout=180,
+    )
