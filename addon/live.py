@@ -45,9 +45,21 @@ def _live_rigs(scene) -> list:
     return [rig for rig in rigs if rigmod.is_rig(rig) and rig.reachpose.live]
 
 
-def _follow(scene, depsgraph) -> None:
-    """Re-solves every live rig of `scene` whose targets moved, in that scene and its
-    depsgraph's view layer (the handler's, which need not be the context's)."""
+def _pose_animated(obj) -> bool:
+    """Whether `obj`'s action (or NLA) keys its pose bones: a frame change then puts its
+    keyed pose back over the one live mode solved, while the targets may stay put."""
+    anim = obj.animation_data
+    if anim is None:
+        return False
+    if len(anim.nla_tracks):
+        return True
+    return anim.action is not None and any(f.data_path.startswith("pose.bones[") for f in rigmod.action_fcurves(anim))
+
+
+def _follow(scene, depsgraph, frame_changed: bool = False) -> None:
+    """Re-solves every live rig of `scene` whose targets moved (after a frame change, also
+    every one whose pose is animated), in that scene and its depsgraph's view layer (the
+    handler's, which need not be the context's)."""
     global _busy
     if _busy or _pauses:
         return
@@ -56,6 +68,8 @@ def _follow(scene, depsgraph) -> None:
         where = SimpleNamespace(scene=scene, view_layer=depsgraph.view_layer)
         for obj in _live_rigs(scene):
             try:
+                if frame_changed and _pose_animated(obj.reachpose.retarget_rig or obj):
+                    _last_targets.pop(obj.name, None)
                 # As Solve and Bake refuse it: a linked rig's pose would not be saved.
                 rigmod.check_editable(obj, "rig")
                 key = _target_key(obj, where.view_layer)
@@ -112,11 +126,11 @@ def _on_render_end(*_args) -> None:
 
 @persistent
 def on_frame_change(scene, depsgraph) -> None:
-    # A target moved by its animation, a driver or a constraint: a frame change sends no
-    # depsgraph update. Not in a render, which shows the rig as it is keyed. (A bake's
-    # frames: it pauses live mode.)
+    # A target moved by its animation, a driver or a constraint, or the rig's own keys
+    # posing it: a frame change sends no depsgraph update. Not in a render, which shows
+    # the rig as it is keyed. (A bake's frames: it pauses live mode.)
     if not _rendering():
-        _follow(scene, depsgraph)
+        _follow(scene, depsgraph, frame_changed=True)
 
 
 def forget_targets() -> None:

@@ -762,3 +762,33 @@ def test_live_mode_does_not_solve_during_a_headless_animation_render(run_blender
         """,
         timeout=180,
     )
+
+
+def test_live_mode_solves_again_when_a_frame_change_puts_the_rigs_keys_back(run_blender):
+    """A live rig with keys of its own: a frame change put its keyed pose back while its
+    targets stayed where they were, so live mode saw nothing to follow, and the rig stood
+    off its targets with the last solve's status and misses."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        right = session.target(rig, "right_hand")
+        right.location.z += 0.1
+        scene.frame_set(1)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}  # keyed on frame 1
+        rig.reachpose.live = True
+        right.location.z += 0.1
+        session.update()
+        session.assert_reached(rig)
+        for frame in (2, 1, 5):
+            scene.frame_set(frame)
+            session.assert_reached(rig)
+            assert rig.reachpose.status == "converged", rig.reachpose.status
+            measured = session.effector_tail_misses(rig)
+            recorded = rig["reachpose_errors"]
+            assert all(abs(recorded[e] - measured[e]) < 1e-5 for e in measured), (dict(recorded), measured)
+        assert set(session.keys(rig)["pose.bones[\\"palm.R\\"].location[0]"]) == {1.0}  # live mode keys nothing
+        """
+    )
