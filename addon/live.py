@@ -66,23 +66,38 @@ def _follow(scene, depsgraph, frame_changed: bool = False) -> None:
     _busy = True
     try:
         where = SimpleNamespace(scene=scene, view_layer=depsgraph.view_layer)
-        for obj in _live_rigs(scene):
-            try:
-                if frame_changed and _pose_animated(obj.reachpose.retarget_rig or obj):
-                    _last_targets.pop(obj.name, None)
-                # As Solve and Bake refuse it: a linked rig's pose would not be saved.
-                rigmod.check_editable(obj, "rig")
-                key = _target_key(obj, where.view_layer)
-                if key is None or _last_targets.get(obj.name) == key:
-                    continue
-                _last_targets[obj.name] = key
-                # The rig's "Pose another rig" setting, as Solve and Bake read it.
-                job = solving.prepare_retarget(where, obj)
-                solving.solve(obj, job, warm_start=True, context=where)
-            except Exception as err:  # noqa: BLE001 (a handler's exception is a traceback on every update)
-                _report(obj, err)
+        rigs = _live_rigs(scene)
+        # A rig's targets may hang from another live rig's bones (a hand-over), which its
+        # solve moves: the rigs are checked again while a pass solved any, once per rig at
+        # most (a target on its own rig's bones moves with every solve).
+        for number in range(len(rigs)):
+            solved = [_follow_rig(obj, where, frame_changed and number == 0) for obj in rigs]
+            if not any(solved):
+                break
     finally:
         _busy = False
+
+
+def _follow_rig(obj, where, frame_changed: bool) -> bool:
+    """Re-solves one live rig if its targets moved (or, after a frame change, its pose is
+    animated); whether it tried (a solve that failed may have posed it)."""
+    tried = False
+    try:
+        if frame_changed and _pose_animated(obj.reachpose.retarget_rig or obj):
+            _last_targets.pop(obj.name, None)
+        # As Solve and Bake refuse it: a linked rig's pose would not be saved.
+        rigmod.check_editable(obj, "rig")
+        key = _target_key(obj, where.view_layer)
+        if key is None or _last_targets.get(obj.name) == key:
+            return False
+        _last_targets[obj.name] = key
+        tried = True
+        # The rig's "Pose another rig" setting, as Solve and Bake read it.
+        job = solving.prepare_retarget(where, obj)
+        solving.solve(obj, job, warm_start=True, context=where)
+    except Exception as err:  # noqa: BLE001 (a handler's exception is a traceback on every update)
+        _report(obj, err)
+    return tried
 
 
 def _report(rig, err: Exception) -> None:

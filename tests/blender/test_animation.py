@@ -792,3 +792,42 @@ def test_live_mode_solves_again_when_a_frame_change_puts_the_rigs_keys_back(run_
         assert set(session.keys(rig)["pose.bones[\\"palm.R\\"].location[0]"]) == {1.0}  # live mode keys nothing
         """
     )
+
+
+def test_live_mode_follows_a_target_held_by_another_live_rig(run_blender):
+    """A hand-over: one human's target hangs from the other's hand bone. Live mode solved
+    the rigs in scene order, so the first read its target before the second was posed,
+    and nothing solved it again: it stood 7 cm off with status 'converged'."""
+    run_blender(
+        """
+        from mathutils import Vector
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        taker = session.add_human()  # first in the scene, so live mode solves it first
+        scene.cursor.location = (0.0, -0.75, 0.0)
+        giver = session.add_human()
+        giver.rotation_euler.z = 3.14159265  # facing the taker
+        session.update()
+        held = session.target(giver, "left_hand")
+        held.location = (-0.2, -0.38, taker.location.z + 0.05)
+        session.target(giver, "right_hand").location = (0.25, -0.45, taker.location.z - 0.15)
+        session.target(taker, "left_hand").location = (0.25, -0.3, taker.location.z - 0.15)
+        bpy.context.view_layer.objects.active = giver
+        assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
+        taken = session.target(taker, "right_hand")
+        taken.parent, taken.parent_type, taken.parent_bone = giver, 'BONE', "palm.L"
+        taken.matrix_parent_inverse.identity()
+        taken.location = (0.0, 0.02, 0.0)  # just past the giver's palm
+        taker.reachpose.live = giver.reachpose.live = True
+        session.update()
+        session.assert_reached(taker)
+        session.assert_reached(giver)
+        for step in (Vector((0.06, 0.0, 0.04)), Vector((-0.03, 0.05, 0.0))):
+            held.location += step
+            session.update()
+            session.assert_reached(giver)
+            session.assert_reached(taker)
+            assert taker.reachpose.status == "converged", taker.reachpose.status
+        """
+    )
