@@ -67,7 +67,7 @@ class REACHPOSE_OT_add_human(bpy.types.Operator):
             filepath = bpy.path.abspath(self.filepath)
         try:
             rig = rigmod.add_human(context, self.model, posture=self.posture, filepath=filepath)
-        except (ValueError, OSError) as err:
+        except (ValueError, OSError, rigmod.RigError) as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         self.report({'INFO'}, f"added '{rig.name}' ({rig.reachpose.model_name})")

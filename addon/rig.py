@@ -110,8 +110,10 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
         # does then, the human goes into the scene's collection.
         collection = context.scene.collection
 
-    if context.view_layer.objects.active is not None and context.view_layer.objects.active.mode != 'OBJECT':
-        bpy.ops.object.mode_set(mode='OBJECT')
+    active = context.view_layer.objects.active
+    if active is not None and active.mode != 'OBJECT':
+        with _acting_on(context, active):
+            bpy.ops.object.mode_set(mode='OBJECT')
 
     name = free_rig_name(name, [e for e in TARGET_PROPERTIES if e in model.effector_names])
     armature = bpy.data.armatures.new(name)
@@ -125,7 +127,13 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     vertices = frames.point_model_to_rig(body["positions"])
     feet = per_metre * float(vertices[:, 2].min())
     rig.location = Vector(context.scene.cursor.location) - Vector((0.0, 0.0, feet))
-    _make_bones(context, rig, model, specs)
+    try:
+        _make_bones(context, rig, model, specs)
+    except (RigError, RuntimeError) as err:  # RuntimeError: a mode switch refused
+        # No boneless armature left behind.
+        bpy.data.objects.remove(rig)
+        bpy.data.armatures.remove(armature)
+        raise RigError(f"could not make the bones of '{name}': {err}") from err
 
     settings = rig.reachpose
     settings.is_rig = True
@@ -161,6 +169,13 @@ def free_rig_name(base: str, effectors) -> str:
     return name
 
 
+def _acting_on(context, obj):
+    """A context whose active and selected object is `obj`, for mode_set: it reads the
+    context's active object, which does not follow a view layer given by temp_override
+    (another scene than the window's), and switched the window's active object instead."""
+    return context.temp_override(active_object=obj, object=obj, selected_objects=[obj], selected_editable_objects=[obj])
+
+
 def _make_bones(context, rig, model, specs) -> None:
     """The rig's bones (made in edit mode, the rig the one selected and active object),
     each tagged with its model frame and end-effector."""
@@ -169,15 +184,19 @@ def _make_bones(context, rig, model, specs) -> None:
         obj.select_set(False)
     rig.select_set(True)
     context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode='EDIT')
-    for spec in specs:
-        edit_bone = armature.edit_bones.new(spec.name)
-        edit_bone.head = spec.head
-        edit_bone.tail = spec.tail
-        edit_bone.align_roll(Vector(spec.roll_axis))
-        if spec.parent is not None:
-            edit_bone.parent = armature.edit_bones[spec.parent]
-    bpy.ops.object.mode_set(mode='OBJECT')
+    with _acting_on(context, rig):
+        bpy.ops.object.mode_set(mode='EDIT')
+        for spec in specs:
+            edit_bone = armature.edit_bones.new(spec.name)
+            edit_bone.head = spec.head
+            edit_bone.tail = spec.tail
+            edit_bone.align_roll(Vector(spec.roll_axis))
+            if spec.parent is not None:
+                edit_bone.parent = armature.edit_bones[spec.parent]
+        bpy.ops.object.mode_set(mode='OBJECT')
+    missing = [spec.name for spec in specs if spec.name not in armature.bones]
+    if missing:
+        raise RigError(f"edit mode made no bone '{missing[0]}' ({len(missing)} of {len(specs)} missing)")
 
     for spec in specs:
         bone, pose_bone = armature.bones[spec.name], rig.pose.bones[spec.name]

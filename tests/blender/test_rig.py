@@ -1260,3 +1260,48 @@ def test_a_library_override_keeps_the_rigs_settings_when_saved_and_reopened(run_
         session.assert_keyed_on(second, scene.frame_current)
         """
     )
+
+
+def test_add_human_in_a_scene_other_than_the_windows(run_blender):
+    """Add Human under a temp_override naming another scene and its view layer: mode_set
+    acted on the window's active object, not the new rig, so building the bones was a
+    KeyError traceback that left a boneless armature in the other scene."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import rig as rigmod
+        first = session.add_human()
+        first_pose = session.pose_snapshot(first)
+        other = bpy.data.scenes.new("Other")
+        layer = other.view_layers[0]
+        with bpy.context.temp_override(scene=other, view_layer=layer, collection=other.collection):
+            assert bpy.ops.reachpose.add_human(model="f05") == {'FINISHED'}
+        rig = layer.objects.active
+        assert rig.name == "Human.001" and set(other.objects) == {rig, *rig.children, rig.reachpose.target_right, rig.reachpose.target_left}
+        assert sorted(b.name for b in rig.data.bones) == sorted(s.name for s in rigmod.compiled(rig).specs)
+        assert bpy.context.view_layer.objects.active == first and first.mode == 'OBJECT'
+        assert session.pose_snapshot(first) == first_pose
+        with bpy.context.temp_override(scene=other, view_layer=layer):
+            layer.update()
+            session.place_paper_set(rig, 1)
+            layer.update()
+            assert bpy.ops.reachpose.solve() == {'FINISHED'}
+            layer.update()
+            misses = {e: (rig.matrix_world @ b.tail - session.target(rig, e).matrix_world.translation).length
+                      for b in rig.pose.bones for e in [b.bone.get("reachpose_effector")] if e}
+        assert set(misses) == {"right_hand", "left_hand"} and max(misses.values()) < session.TOLERANCE, misses
+
+        # A build whose mode switch fails is an ERROR, with nothing left behind.
+        counts = (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.meshes))
+        rigmod._acting_on = lambda context, obj: context.temp_override(active_object=None, object=None)
+        with bpy.context.temp_override(scene=other, view_layer=layer, collection=other.collection):
+            try:
+                bpy.ops.reachpose.add_human()
+            except RuntimeError as err:
+                assert "could not make the bones of 'Human.002'" in str(err), err
+            else:
+                raise AssertionError("a failed build reported success")
+        assert (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.meshes)) == counts
+        """
+    )
