@@ -19,7 +19,7 @@ def _rig_or_report(op, context, edit: bool = True):
     cannot be changed (linked from a library)."""
     rig = rigmod.active_rig(context)
     if rig is None:
-        op.report({'ERROR'}, "no active reachpose rig (select the armature made by Add Human)")
+        op.report({'ERROR'}, _no_rig_message(context.view_layer.objects.active))
         return None
     if edit:
         try:
@@ -28,6 +28,26 @@ def _rig_or_report(op, context, edit: bool = True):
             op.report({'ERROR'}, str(err))
             return None
     return rig
+
+
+def _no_rig_message(active) -> str:
+    held = rigmod.instanced_rigs(active)
+    if not held:
+        return "no active reachpose rig (select the armature made by Add Human)"
+    # An instance of a collection holding a human (a linked asset): its rig is not in the
+    # scene to be posed.
+    collection = active.instance_collection
+    names = ("rigs " if len(held) > 1 else "rig ") + ", ".join(f"'{rig.name}'" for rig in held)
+    if collection.library is not None:
+        return (
+            f"'{active.name}' is an instance of collection '{collection.name}' linked from library "
+            f"'{collection.library.filepath}', holding reachpose {names}: make a library override "
+            f"of it to pose it (Object > Library Override > Make)"
+        )
+    return (
+        f"'{active.name}' is an instance of collection '{collection.name}', holding reachpose "
+        f"{names}: select the rig itself to pose it"
+    )
 
 
 def _report_outcome(op, outcome: solving.Outcome, prefix: str = "") -> None:

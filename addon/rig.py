@@ -89,6 +89,14 @@ def active_rig(context):
     return None
 
 
+def instanced_rigs(obj) -> list:
+    """The reachpose rigs in the collection `obj` instances (an empty placing a linked
+    asset's collection), else []."""
+    if obj is None or obj.instance_type != 'COLLECTION' or obj.instance_collection is None:
+        return []
+    return [candidate for candidate in obj.instance_collection.all_objects if is_rig(candidate)]
+
+
 # --- building ---------------------------------------------------------------------------
 
 def add_human(context, model_name: str, name: str = "Human", posture: str = "standing", filepath: str | None = None):

@@ -1305,3 +1305,55 @@ def test_add_human_in_a_scene_other_than_the_windows(run_blender):
         assert (len(bpy.data.objects), len(bpy.data.armatures), len(bpy.data.meshes)) == counts
         """
     )
+
+
+def test_an_active_collection_instance_holding_a_human_names_its_rig(run_blender):
+    """A linked asset's human placed by a collection instance: with the instance active,
+    the operators said only 'no active reachpose rig'."""
+    run_blender(
+        """
+        import os
+        import session
+        bpy, addon = session.start_from_source()
+        people = bpy.data.collections.new("People")
+        bpy.context.scene.collection.children.link(people)
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.add_human()
+        library = os.path.abspath("library.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=library)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with bpy.data.libraries.load(library, link=True) as (source, linked):
+            linked.collections = ["People"]
+        scene = bpy.context.scene
+
+        def error_with(instance):
+            bpy.context.view_layer.objects.active = instance
+            try:
+                bpy.ops.reachpose.solve()
+            except RuntimeError as err:
+                return str(err)
+            raise AssertionError("solve with a collection instance active did not fail")
+
+        instance = bpy.data.objects.new("Crowd", None)
+        instance.instance_type, instance.instance_collection = 'COLLECTION', linked.collections[0]
+        scene.collection.objects.link(instance)
+        message = error_with(instance)
+        assert "'Crowd' is an instance of collection 'People' linked from library" in message, message
+        assert "library.blend" in message and "reachpose rig 'Human'" in message, message
+        assert "make a library override" in message, message
+        # A local collection's instance: its rig is in the file to be selected.
+        local = bpy.data.collections.new("Locals")
+        scene.collection.children.link(local)
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["Locals"]
+        session.add_human()
+        copy = bpy.data.objects.new("Copy", None)
+        copy.instance_type, copy.instance_collection = 'COLLECTION', local
+        scene.collection.objects.link(copy)
+        message = error_with(copy)
+        assert "'Copy' is an instance of collection 'Locals', holding reachpose rig 'Human.001': select the rig itself" in message, message
+        # Any other object: as before.
+        empty = bpy.data.objects.new("Plain", None)
+        scene.collection.objects.link(empty)
+        assert "no active reachpose rig" in error_with(empty)
+        """
+    )
