@@ -24,12 +24,14 @@ _render_running = False  # from a render's start to its end (see _rendering)
 _live_cache: tuple[str, int, list[str]] | None = None
 
 
-def _target_key(rig, view_layer) -> tuple | None:
+def _read_targets(rig, view_layer) -> tuple[tuple | None, dict | None]:
+    """(the key of the rig's targets, to compare with the last solved for; the targets,
+    for the solve), or (None, None) when they cannot be read."""
     try:
         targets = rigmod.read_targets(rig, rigmod.compiled(rig).model, view_layer)
     except solving.SOLVE_ERRORS:
-        return None
-    return tuple((name, tuple(round(float(v), 7) for v in p)) for name, p in sorted(targets.items()))
+        return None, None
+    return tuple((name, tuple(round(float(v), 7) for v in p)) for name, p in sorted(targets.items())), targets
 
 
 def _live_rigs(scene) -> list:
@@ -87,14 +89,14 @@ def _follow_rig(obj, where, frame_changed: bool) -> bool:
             _last_targets.pop(obj.name, None)
         # As Solve and Bake refuse it: a linked rig's pose would not be saved.
         rigmod.check_editable(obj, "rig")
-        key = _target_key(obj, where.view_layer)
+        key, targets = _read_targets(obj, where.view_layer)
         if key is None or _last_targets.get(obj.name) == key:
             return False
         _last_targets[obj.name] = key
         tried = True
         # The rig's "Pose another rig" setting, as Solve and Bake read it.
         job = solving.prepare_retarget(where, obj)
-        solving.solve(obj, job, warm_start=True, context=where)
+        solving.solve(obj, job, warm_start=True, context=where, targets=targets)
     except Exception as err:  # noqa: BLE001 (a handler's exception is a traceback on every update)
         _report(obj, err)
     return tried

@@ -482,12 +482,14 @@ def posed_bones(rig, specs):
     return [rig.pose.bones[s.name] for s in specs if s.frame is not None]
 
 
-def apply_pose(rig, rig_data: CompiledRig, q) -> None:
+def apply_pose(rig, rig_data: CompiledRig, q, checked: bool = False) -> None:
     """Poses the bones to posture q from the engine's frame transforms (location and
-    rotation; nothing else changes); does not key."""
+    rotation; nothing else changes); does not key. `checked`: the caller has just run
+    check_bones and check_unscaled (a solve's prepare)."""
     specs = rig_data.specs
-    check_bones(rig, specs)
-    check_unscaled(rig, specs)
+    if not checked:
+        check_bones(rig, specs)
+        check_unscaled(rig, specs)
     bones = []
     for spec in specs:
         parent = rig.data.bones[spec.name].parent

@@ -107,32 +107,37 @@ def posed_misses(rig, rig_data, solution, targets: dict, context) -> tuple[dict[
     return measured, f"'{rig.name}': {'; '.join(causes)}"
 
 
-def prepare(rig, context=None):
-    """Everything a solve needs from the scene, checked before anything changes."""
+def prepare(rig, context=None, targets: dict | None = None):
+    """Everything a solve needs from the scene, checked before anything changes.
+    `targets`: read_targets' answer for this rig and view layer just before (live mode's),
+    not read again."""
     view_layer = (context or bpy.context).view_layer
     rig_data = rigmod.compiled(rig)
     rigmod.check_bones(rig, rig_data.specs)
     rigmod.check_unscaled(rig, rig_data.specs)
     rigmod.check_evaluated(rig, "rig", view_layer=view_layer)  # its matrix_world places the model frame
     rigmod.check_placement(rig)
-    targets = rigmod.read_targets(rig, rig_data.model, view_layer)
+    if targets is None:
+        targets = rigmod.read_targets(rig, rig_data.model, view_layer)
     return rig_data, targets
 
 
-def solve_rig(rig, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
-    """Solves the rig for its target empties and poses it (no keys).
+def solve_rig(
+    rig, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None, targets: dict | None = None
+) -> Outcome:
+    """Solves the rig for its target empties and poses it (no keys). `targets`: see prepare.
 
     Raises RigError (missing empty or bone; nothing changed) or ValueError from the engine.
     """
     context = context or bpy.context
-    rig_data, targets = prepare(rig, context)
+    rig_data, targets = prepare(rig, context, targets)
     model = rig_data.model
     locked = locked_dofs(rig)
     if initial is None and (warm_start or locked):
         # Locked joints are held at their current angle, so they need the current posture.
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
-    rigmod.apply_pose(rig, rig_data, solution.q)
+    rigmod.apply_pose(rig, rig_data, solution.q, checked=True)  # prepare checked the bones
     errors, off_posture = posed_misses(rig, rig_data, solution, targets, context)
     outcome = Outcome(
         solution.status,
@@ -257,14 +262,23 @@ def _body_scale(job: RetargetJob) -> float:
 
 # --- either kind -----------------------------------------------------------------------
 
-def solve(rig, job: RetargetJob | None, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
+def solve(
+    rig,
+    job: RetargetJob | None,
+    *,
+    warm_start: bool = True,
+    initial: np.ndarray | None = None,
+    context=None,
+    targets: dict | None = None,
+) -> Outcome:
     """The solve of a solve or bake step: of the retarget job when there is one (see
     prepare_retarget), else of the rig itself. `context`: anything with the `scene` and
     `view_layer` to read, check and update (bpy.context by default; live mode's handlers
-    pass the scene they were called for)."""
+    pass the scene they were called for). `targets`: the rig's own, as prepare takes them
+    (a retarget job reads the empties itself)."""
     if job is not None:
         return solve_retarget(job, warm_start=warm_start, initial=initial, context=context)
-    return solve_rig(rig, warm_start=warm_start, initial=initial, context=context)
+    return solve_rig(rig, warm_start=warm_start, initial=initial, context=context, targets=targets)
 
 
 def keyed(rig, job: RetargetJob | None) -> tuple[object, set[str]]:
