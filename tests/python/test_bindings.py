@@ -734,6 +734,22 @@ def test_exports_to_one_path_from_several_threads(model: reachpose.Model, tmp_pa
     assert sorted(p.name for p in tmp_path.iterdir()) == [fresh.name, replaced.name]
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX file modes")
+def test_an_exported_file_has_the_mode_a_new_file_gets(model: reachpose.Model, tmp_path: Path) -> None:
+    """A new export gets 0666 less the umask, as any new file (tempfile's temporaries are
+    0600, which the rename would have left on it); a replaced one keeps its own mode."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    new = tmp_path / "new.glb"
+    reachpose.export_gltf(model, model.neutral, new)
+    assert new.stat().st_mode & 0o777 == 0o666 & ~umask
+    shared = tmp_path / "shared.usda"
+    shared.write_text("old")
+    shared.chmod(0o664)
+    reachpose.export_usd(model, model.neutral, shared, overwrite=True)
+    assert shared.stat().st_mode & 0o777 == 0o664
+
+
 @pytest.mark.parametrize("export", ["export_gltf", "export_usd"])
 def test_an_interrupted_export_leaves_the_file_as_it_was(model: reachpose.Model, tmp_path: Path, export: str) -> None:
     """Ctrl-C during an export of many postures was raised only once the file had been

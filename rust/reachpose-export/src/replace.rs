@@ -57,10 +57,16 @@ pub fn replace_with(path: &Path, bytes: &[u8], overwrite: bool) -> std::io::Resu
     prefix.push(name);
     prefix.push(".");
     // Removed when dropped unless persisted: no temporary is left by a failed write.
-    let mut temp = tempfile::Builder::new()
-        .prefix(&prefix)
-        .suffix(".tmp")
-        .tempfile_in(directory)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    #[cfg(unix)]
+    {
+        // Created as any new file is (0666 less the umask), not tempfile's private 0600,
+        // which the rename would leave on the user's file.
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut temp = builder.tempfile_in(directory)?;
     keep_permissions(temp.as_file(), &target);
     temp.write_all(bytes)?;
     temp.as_file().sync_all()?;
