@@ -863,7 +863,8 @@ fn q_lines(output: &str) -> Vec<Vec<f64>> {
 
 #[test]
 fn two_outputs_on_one_path_are_bad_input() {
-    let shared = TempPath::new("shared.glb");
+    // A name of neither format's extension (a .glb is refused for --usd by its name).
+    let shared = TempPath::new("shared.out");
     let message = rejected(&[
         "solve",
         "--right=-0.3,0.1,0.35",
