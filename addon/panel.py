@@ -34,7 +34,14 @@ class REACHPOSE_PT_posture(bpy.types.Panel):
 
         rig = rigmod.active_rig(context)
         if rig is None:
-            layout.label(text="Select a reachpose rig", icon='INFO')
+            # A collection instance holding a human (a linked asset) says what to do.
+            active = context.view_layer.objects.active
+            if rigmod.instanced_rigs(active):
+                layout.label(text=f"'{active.name}' instances a human", icon='INFO')
+                hint = "Make a library override" if active.instance_collection.library else "Select the rig itself"
+                layout.label(text=hint)
+            else:
+                layout.label(text="Select a reachpose rig", icon='INFO')
             return
         settings = rig.reachpose
         box = layout.box()

@@ -1339,6 +1339,20 @@ def test_an_active_collection_instance_holding_a_human_names_its_rig(run_blender
         scene.collection.objects.link(instance)
         message = error_with(instance)
         assert "'Crowd' is an instance of collection 'People' linked from library" in message, message
+        # The panel says so too (it said "Select a reachpose rig").
+        labels = []
+
+        class Layout:
+            def __getattr__(self, name):
+                return lambda *args, **kwargs: Layout()
+            def label(self, text="", **kwargs):
+                labels.append(text)
+
+        class Panel:
+            layout = Layout()
+
+        addon.panel.REACHPOSE_PT_posture.draw(Panel(), bpy.context)
+        assert "'Crowd' instances a human" in labels and "Make a library override" in labels, labels
         assert "library.blend" in message and "reachpose rig 'Human'" in message, message
         assert "make a library override" in message, message
         # A local collection's instance: its rig is in the file to be selected.
