@@ -17,7 +17,7 @@ _last_targets: dict[str, tuple] = {}
 _printed: set[tuple[str, str]] = set()  # (rig name, error) pairs printed once
 _busy = False
 _pauses = 0  # bakes stepping the frames: each solves every frame itself
-_render_running = False  # from a render's start to its end (see _rendering)
+_render_running = False  # while a render renders a frame (see _rendering)
 # (scene name, number of objects in the file, the scene's live rigs' names): the handler
 # runs on every object edit, so it walks the scene only when objects came or went (an
 # append, a delete, a load, an undo) or a rig's Live was switched.
@@ -185,9 +185,11 @@ def _handlers():
     return (
         (app.depsgraph_update_post, on_depsgraph_update),
         (app.frame_change_post, on_frame_change),
-        # An animation's frames are set between render_pre and render_post, each frame's:
-        # the whole render is from render_init to render_complete or render_cancel.
-        (app.render_init, _on_render_start),
+        # An animation's frames are set between render_pre and render_post, each frame's.
+        # Not from render_init to render_complete: a render that fails to start (a movie
+        # file it cannot open) sends render_init alone, and live mode stopped for good.
+        (app.render_pre, _on_render_start),
+        (app.render_post, _on_render_end),
         (app.render_complete, _on_render_end),
         (app.render_cancel, _on_render_end),
         (app.load_post, _on_load),

@@ -201,12 +201,15 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.unreached.append((frame, outcome.miss, outcome.off_target))
         self.done += 1
 
-    def _restore_frame(self, context) -> None:
-        """Every end of a bake: its keys' curves made whole (see rig.key_channels), then
-        the frame it started on."""
+    def _settle_keys(self) -> None:
+        """The curves of the frames keyed so far made whole (see rig.key_channels)."""
         keyed = bpy.data.objects.get(self.target_name or self.rig_name)
         if keyed is not None:
             rigmod.update_keyed_curves(keyed, self.keyed_paths)
+
+    def _restore_frame(self, context) -> None:
+        """Every end of a bake: its keys' curves made whole, then the frame it started on."""
+        self._settle_keys()
         frame, subframe = self.original_frame
         context.scene.frame_set(frame, subframe=subframe)
 
@@ -250,6 +253,11 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             self.report({'ERROR'}, f"frame {self.frames[self.done]}: {err}")
             self._restore_frame(context)
             return self._ended()
+        except BaseException:
+            # A bug, or KeyboardInterrupt in the bpy module: the frames keyed so far still
+            # get whole curves (and the user's frame) before it goes on up.
+            self._restore_frame(context)
+            raise
         finally:
             live.pause(False)
         return self._finish(context)
@@ -298,7 +306,10 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
 
     def cancel(self, context):
         # Blender ends a running modal operator this way (a file opened meanwhile, the
-        # window closed): its timer, progress and live mode's pause end with it.
+        # window closed): its timer, progress and live mode's pause end with it, and the
+        # curves of the frames keyed so far are made whole (a save may follow).
+        if self.timer is not None:
+            self._settle_keys()
         self._stop(context)
 
     def _stop(self, context) -> None:

@@ -45,7 +45,8 @@ def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
     """A bake inserts its keys without Blender recalculating each curve on every key (that
     made a bake's time grow with the square of its frames) and makes the curves whole at
     its end: its keys, handles and interpolation are those of the same bake keyed by
-    keyframe_insert, over a finished bake, one stopped by Esc and an earlier take."""
+    keyframe_insert, over a finished bake, one stopped by Esc, one ended by an exception or
+    by Blender (cancel), each over an earlier take."""
     run_blender(
         """
         import numpy as np
@@ -62,18 +63,39 @@ def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
                     session.target(rig, effector).keyframe_insert("location", frame=frame)
         fast_key = solving.key
 
-        def bake_both(frame_start, frame_end, steps=None):
+        real_solve = solving.solve
+
+        def failing_solve(calls):
+            def solve(*args, **kwargs):
+                calls.append(1)
+                if len(calls) > 12:
+                    raise ZeroDivisionError("a bug on the 13th frame")
+                return real_solve(*args, **kwargs)
+            return solve
+
+        def bake_both(frame_start, frame_end, steps=None, end="esc"):
             for rig, fast in zip(rigs, (True, False)):
                 solving.key = fast_key if fast else (lambda r, j, f, fast=False: fast_key(r, j, f, fast=False))
                 bpy.context.view_layer.objects.active = rig
-                if steps is None:
+                if end == "bug":
+                    solving.solve = failing_solve([])
+                    try:
+                        bpy.ops.reachpose.bake(frame_start=frame_start, frame_end=frame_end)
+                        raise AssertionError("the bake did not fail")
+                    except RuntimeError as err:
+                        assert "a bug on the 13th frame" in str(err), err
+                    solving.solve = real_solve
+                elif steps is None:
                     assert bpy.ops.reachpose.bake(frame_start=frame_start, frame_end=frame_end) == {'FINISHED'}
                 else:
                     bake, c = session.bake_stand_in(frame_start, frame_end), session.bake_context()
                     assert bake.invoke(c, None) == {'RUNNING_MODAL'}
                     for _ in range(steps):
                         assert bake.modal(c, session.event('TIMER')) == {'RUNNING_MODAL'}
-                    assert bake.modal(c, session.event('ESC')) == {'FINISHED'}
+                    if end == "esc":
+                        assert bake.modal(c, session.event('ESC')) == {'FINISHED'}
+                    else:  # Blender ends it (a file opened, the window closed)
+                        bake.cancel(c)
             solving.key = fast_key
 
         def curves(rig):
@@ -99,6 +121,10 @@ def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
         bake_both(1, 40)
         assert_same()
         bake_both(5, 30, steps=12)   # over the first take, stopped after frame 16
+        assert_same()
+        bake_both(3, 36, end="bug")  # an exception, not a solve error, on frame 15
+        assert_same()
+        bake_both(2, 38, steps=9, end="cancel")
         assert_same()
         """,
         timeout=240,
@@ -758,6 +784,18 @@ def test_live_mode_does_not_solve_during_a_headless_animation_render(run_blender
         assert len(rendered_poses) == 3 and all(pose == before for pose in rendered_poses)
         # Live mode follows again after the render.
         scene.frame_set(3)
+        session.assert_reached(rig)
+        # A render that cannot start (a movie into a folder that is a file) sends
+        # render_init alone: live mode had stopped following frames for good.
+        open("not_a_folder", "w").close()
+        scene.render.image_settings.media_type = 'VIDEO'
+        scene.render.image_settings.file_format = 'FFMPEG'
+        scene.render.filepath = os.path.abspath("not_a_folder/movie_")
+        try:
+            bpy.ops.render.render(animation=True)
+        except RuntimeError:
+            pass
+        scene.frame_set(2)
         session.assert_reached(rig)
         """,
         timeout=180,
