@@ -727,7 +727,9 @@ def apply_pose(target, preset: Preset, model, q, frame: BodyFrame | None = None)
         # bone stays Euler, and its Euler keys on other frames keep working.
         pose_bone = target.pose.bones[bone]
         rotation.set_rotation(pose_bone, pose_bone.rotation_mode, basis)
-    target[TARGET_Q_PROPERTY] = [float(v) for v in q]
+    from .rig import store_posture
+
+    store_posture(target, TARGET_Q_PROPERTY, q)
 
 
 def keyed_channels(target, preset: Preset) -> list[tuple[str, str]]:

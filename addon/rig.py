@@ -147,10 +147,7 @@ def add_human(context, model_name: str, name: str = "Human", posture: str = "sta
     settings.is_rig = True
     settings.model_name = model.name if filepath else model_name
     rig[MODEL_PROPERTY] = model.to_json()
-    rig[Q_PROPERTY] = [float(v) for v in model.neutral]
-    # Saved by a library override of the rig too (its locked joints are held at these
-    # angles); Blender keeps an override of an ID property only if the library's is flagged.
-    rig.property_overridable_library_set(f'["{Q_PROPERTY}"]', True)
+    store_posture(rig, Q_PROPERTY, model.neutral)
     for dof in model.dof_names:
         settings.dofs.add().name = dof
 
@@ -504,7 +501,17 @@ def apply_pose(rig, rig_data: CompiledRig, q, checked: bool = False) -> None:
         # In the bone's own rotation mode (quaternion as built), so an animator's choice
         # of Euler, and their Euler keys, keep working.
         rotation.set_rotation(pose_bone, pose_bone.rotation_mode, bases[spec.name])
-    rig[Q_PROPERTY] = [float(v) for v in q]
+    store_posture(rig, Q_PROPERTY, q)
+
+
+def store_posture(obj, name: str, q) -> None:
+    """Stores posture `q` in custom property `name` of `obj`, flagged so that a library
+    override of it saves its own (its locked joints are held at these angles): Blender
+    keeps an override of an ID property only if the library's is flagged. Flagged at
+    every write of local data, so a rig stored before the flag gets it at its next solve."""
+    obj[name] = [float(v) for v in q]
+    if obj.library is None and obj.override_library is None:
+        obj.property_overridable_library_set(f'["{name}"]', True)
 
 
 def effector_tails(rig, specs) -> dict[str, np.ndarray]:

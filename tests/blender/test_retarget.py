@@ -713,3 +713,52 @@ def test_a_fit_to_the_rig_a_preset_was_authored_on_keeps_its_offsets(run_blender
     )
     for name, turned in result.items():
         assert max(turned.values()) < np.radians(1e-4), (name, turned)
+
+
+def test_a_library_override_of_a_posed_rig_keeps_its_posture_when_saved_and_reopened(run_blender):
+    """The rig a human poses through a preset stores its posture (reachpose_q) unflagged
+    for overrides: a reopened override of it had the library's posture back, and its locked
+    joints were then held at the library's angles."""
+    result, _ = run_blender(
+        """
+        import os
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        people = bpy.data.collections.new("People")
+        bpy.context.scene.collection.children.link(people)
+        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        human, meta = session.add_human_and_metarig()
+        meta.name = "Meta"
+        human.reachpose.retarget_rig = meta
+        human.reachpose.retarget_preset = "rigify_metarig"
+        bpy.context.view_layer.objects.active = human
+        assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
+        in_library = list(meta["reachpose_q"])
+        library = os.path.abspath("library.blend")
+        bpy.ops.wm.save_as_mainfile(filepath=library)
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with bpy.data.libraries.load(library, link=True) as (source, linked):
+            linked.collections = ["People"]
+        instance = bpy.data.objects.new("People.0", None)
+        instance.instance_type, instance.instance_collection = 'COLLECTION', linked.collections[0]
+        bpy.context.scene.collection.objects.link(instance)
+        instance.select_set(True)
+        bpy.context.view_layer.objects.active = instance
+        assert bpy.ops.object.make_override_library() == {'FINISHED'}
+        human, meta = bpy.data.objects["Human", None], bpy.data.objects["Meta", None]
+        human.reachpose.target_right.location.z += 0.15
+        bpy.context.view_layer.update()
+        bpy.context.view_layer.objects.active = human
+        assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
+        solved = list(meta["reachpose_q"])
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath("override.blend"))
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath("override.blend"))
+        session.emit({"library": in_library, "solved": solved,
+                      "reopened": list(bpy.data.objects["Meta", None]["reachpose_q"])})
+        """,
+        timeout=240,
+    )
+    assert not np.allclose(result["solved"], result["library"], atol=1e-3), "the override's solve changed nothing"
+    # Single precision: Blender saves an override's ID property as float.
+    assert np.allclose(result["reopened"], result["solved"], atol=1e-6), result
