@@ -675,9 +675,12 @@ def test_kinematics_of_many_postures_release_the_gil(model: reachpose.Model, kin
     """forward and frame_transforms of (N, n) postures held the GIL (200,000 postures: a
     second in which no other Python thread ran)."""
     call = getattr(model, kinematics)
+    # Postures per unit of size, so that the largest call _ticks_in_the_middle may make
+    # (size 38,400) stays near 300 MB: a frame_transforms posture is 4 KB of output.
+    per_size = 10 if kinematics == "forward" else 2
 
     def run(count: int) -> None:
-        assert len(call(np.tile(model.neutral, (count * 40, 1)))) > 0
+        assert len(call(np.tile(model.neutral, (count * per_size, 1)))) > 0
 
     ticks, duration = _ticks_in_the_middle(run)
     assert ticks >= 5, f"{ticks} ticks in the middle of a {duration:.3f} s call"
@@ -759,15 +762,23 @@ def test_an_interrupted_export_leaves_the_file_as_it_was(model: reachpose.Model,
 
     suffix = ".glb" if export == "export_gltf" else ".usda"
     write = getattr(reachpose, export)
+    postures = np.tile(model.neutral, (40_000, 1))
+    started = time.perf_counter()
+    write(model, postures, str(tmp_path / f"timed{suffix}"))
+    whole_time = time.perf_counter() - started
+    (tmp_path / f"timed{suffix}").unlink()
     path = tmp_path / f"kept{suffix}"
     path.write_bytes(b"the user's file")
-    sender = threading.Timer(0.05, lambda: signal.raise_signal(signal.SIGINT))
+    # A tenth of the way in, whatever this machine's speed.
+    sender = threading.Timer(0.1 * whole_time, lambda: signal.raise_signal(signal.SIGINT))
     sender.start()
     try:
         with pytest.raises(KeyboardInterrupt):
-            write(model, np.tile(model.neutral, (40_000, 1)), str(path), overwrite=True)
+            write(model, postures, str(path), overwrite=True)
     finally:
         sender.cancel()
+    # The build goes on unwritten: wait it out (later tests time things), then look again.
+    time.sleep(whole_time)
     assert path.read_bytes() == b"the user's file"
     assert [p.name for p in tmp_path.iterdir()] == [path.name]
     with pytest.raises(OSError, match="folder .*missing.* does not exist"):
