@@ -73,7 +73,17 @@ pub fn replace_with(path: &Path, bytes: &[u8], overwrite: bool) -> std::io::Resu
     let persisted = if overwrite {
         temp.persist(&target)
     } else {
-        temp.persist_noclobber(&target)
+        match temp.persist_noclobber(&target) {
+            // A filesystem with neither a no-clobber rename nor hard links (some network
+            // mounts): a plain rename, the target still absent a moment before.
+            Err(failed)
+                if failed.error.kind() != std::io::ErrorKind::AlreadyExists
+                    && std::fs::symlink_metadata(&target).is_err() =>
+            {
+                failed.file.persist(&target)
+            }
+            other => other,
+        }
     };
     persisted.map(drop).map_err(|error| error.error)
 }
