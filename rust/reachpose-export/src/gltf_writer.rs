@@ -328,7 +328,7 @@ pub(crate) fn add_human(builder: &mut Builder, export: &HumanExport) -> AddedHum
     let markers = if export.targets.is_empty() {
         Vec::new()
     } else {
-        add_markers(builder, export, &skeleton, joints[0])
+        add_markers(builder, export, joints[0])
     };
     if export.postures.len() > 1 {
         add_animation(builder, export, &skeleton, &joints, &markers);
@@ -416,7 +416,6 @@ fn add_skinned_body(
 fn add_markers(
     builder: &mut Builder,
     export: &HumanExport,
-    skeleton: &Skeleton,
     root: json::Index<json::Node>,
 ) -> Vec<(usize, json::Index<json::Node>)> {
     let marker_material = builder.material("target", opaque(crate::MARKER_COLOR));
@@ -424,7 +423,7 @@ fn add_markers(
     let sphere_mesh = builder.mesh("target_marker", &sphere, None, marker_material);
     let mut markers = Vec::new();
     for e in export.marked_effectors() {
-        let position = export.marker_position(skeleton, 0, e);
+        let position = export.marker_positions(e)[0];
         // A scene the human is posed into may name its own target nodes so
         // (`pose-scene`'s defaults): the marker then takes another name.
         let mut name = crate::marker_name(&export.model.effectors()[e].name);
@@ -533,8 +532,7 @@ fn add_animation(
     }
     for (e, node) in markers {
         let mut translations = Vec::with_capacity(3 * count);
-        for k in 0..count {
-            let position = export.marker_position(skeleton, k, *e);
+        for position in export.marker_positions(*e) {
             translations.extend(position.map(|v| v as f32));
         }
         push_channel(

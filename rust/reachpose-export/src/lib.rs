@@ -328,19 +328,63 @@ impl HumanExport<'_> {
         self.target_of(k, e).is_some()
     }
 
-    /// Where effector `e`'s marker is in posture `k`: its target; in a posture that
+    /// Where effector `e`'s marker is in each posture: its target; in a posture that
     /// leaves that hand free (where the marker is hidden), the target of the nearest
     /// earlier posture that has one, else of the nearest later one, so that the marker
     /// does not slide between rows toward a hand no target is for; the hand itself when
-    /// no posture targets it.
-    pub(crate) fn marker_position(&self, skeleton: &Skeleton, k: usize, e: usize) -> [f64; 3] {
-        (0..=k)
-            .rev()
-            .chain(k + 1..self.targets.len())
-            .find_map(|row| self.target_of(row, e))
-            .unwrap_or_else(|| {
-                let joint = skeleton.joints.len() - self.model.effector_count() + e;
-                skeleton.world[k][joint].translation.vector.into()
+    /// no posture targets it. One pass (a search from each posture had made a long run
+    /// of free rows quadratic: 100,000 rows took 11 s).
+    pub(crate) fn marker_positions(&self, e: usize) -> Vec<[f64; 3]> {
+        let mut last = None;
+        let held: Vec<Option<[f64; 3]>> = (0..self.targets.len())
+            .map(|k| {
+                last = self.target_of(k, e).or(last);
+                last
             })
+            .collect();
+        let first = held.iter().flatten().next().copied();
+        held.into_iter()
+            .enumerate()
+            .map(|(k, target)| {
+                target.or(first).unwrap_or_else(|| {
+                    reachpose::kinematics::effector_positions(self.model, &self.postures[k])[e]
+                        .into()
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_free_rows_marker_waits_at_the_nearest_earlier_target_else_the_next() {
+        let model = Model::default_model();
+        let postures = vec![model.neutral(); 6];
+        let (a, b) = ([0.1, 0.2, 0.3], [0.4, 0.5, 0.6]);
+        let targets: Vec<MarkedTargets> = vec![
+            vec![],
+            vec![(0, a)],
+            vec![(1, b)],
+            vec![],
+            vec![(0, b)],
+            vec![],
+        ];
+        let export = HumanExport {
+            targets: &targets,
+            ..HumanExport::new(&model, &postures)
+        };
+        assert_eq!(export.marker_positions(0), vec![a, a, a, a, b, b]);
+        assert_eq!(export.marker_positions(1), vec![b; 6]);
+        // An effector no row targets: the hand itself.
+        let hand = reachpose::kinematics::effector_positions(&model, &model.neutral())[0];
+        let none: Vec<MarkedTargets> = vec![vec![(1, b)]; 6];
+        let export = HumanExport {
+            targets: &none,
+            ..HumanExport::new(&model, &postures)
+        };
+        assert_eq!(export.marker_positions(0), vec![<[f64; 3]>::from(hand); 6]);
     }
 }

@@ -28,8 +28,6 @@ pub struct Skeleton {
     pub bind: Vec<IsometryMatrix3<f64>>,
     /// Per posture, per joint: the transform relative to the parent joint.
     pub local: Vec<Vec<IsometryMatrix3<f64>>>,
-    /// Per posture, per joint: the transform in frame 0.
-    pub world: Vec<Vec<IsometryMatrix3<f64>>>,
 }
 
 impl Skeleton {
@@ -69,8 +67,9 @@ impl Skeleton {
             world
         };
         let bind = world_of(&model.neutral());
+        // Only the local transforms are kept: a posture's world ones were 6.7 KB, half of
+        // a glTF export's memory, and read by nothing.
         let mut local = Vec::with_capacity(postures.len());
-        let mut world = Vec::with_capacity(postures.len());
         for q in postures {
             let w = world_of(q);
             local.push(
@@ -83,13 +82,11 @@ impl Skeleton {
                     })
                     .collect(),
             );
-            world.push(w);
         }
         Skeleton {
             joints,
             bind,
             local,
-            world,
         }
     }
 

@@ -26,7 +26,7 @@ pub(crate) fn usda(export: &HumanExport) -> String {
     out += &skeleton_prim(&skeleton);
     out += &body_prim(export);
     for e in export.marked_effectors() {
-        out += &marker_prim(export, &skeleton, e);
+        out += &marker_prim(export, e);
     }
     out.push_str("}\n");
     out
@@ -162,10 +162,12 @@ fn body_prim(export: &HumanExport) -> String {
 
 /// The marker sphere of effector `e`, its position a time sample per posture, invisible
 /// in the postures that leave that hand free.
-fn marker_prim(export: &HumanExport, skeleton: &Skeleton, e: usize) -> String {
+fn marker_prim(export: &HumanExport, e: usize) -> String {
     let count = export.postures.len();
-    let positions: Vec<String> = (0..count)
-        .map(|k| tuple(&export.marker_position(skeleton, k, e)))
+    let positions: Vec<String> = export
+        .marker_positions(e)
+        .iter()
+        .map(|position| tuple(position))
         .collect();
     let visibility = if (0..count).all(|k| export.is_marked(k, e)) {
         String::new()
