@@ -424,6 +424,15 @@ fn a_scene_whose_nodes_are_not_a_tree_is_refused() {
         assert!(err.to_string().contains(needle), "{err}");
         assert!(err.to_string().contains("\"seat\""), "{err}");
     }
+    // A chain hanging into a cycle names a node of the cycle, not of the chain.
+    let tail_into_cycle = r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "tail"}, {"name": "loop_a", "children": [2, 0]},
+                  {"name": "loop_b", "children": [1]}]}"#;
+    let err = Scene::from_glb(&glb_of_json(tail_into_cycle)).unwrap_err();
+    assert!(
+        err.to_string().contains("\"loop_a\" is its own ancestor"),
+        "{err}"
+    );
 }
 
 /// A scene that has a node named like one of the human's (a scene posed into before,
