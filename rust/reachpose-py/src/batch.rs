@@ -9,7 +9,7 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
-use reachpose::{Model, Problem, Solver};
+use reachpose::{Model, Problem, Solution, SolveError, Solver, Status};
 
 use crate::convert::{
     count, effector_index, mapping_items, point_rows, real, solve_options, units_per_metre,
@@ -187,59 +187,49 @@ pub fn solve_batch<'py>(
         },
     };
     // The GIL released while the rows are solved (other Python threads run meanwhile),
-    // and Ctrl-C looked at every 50 ms: the batch stops within a row.
-    let results = match workers {
-        Workers::Pool(pool) => solve_on_pool(py, &pool, |stop| {
-            reachpose::solve_batch_until(model, &problems, &options, stop)
-        })?,
+    // and Ctrl-C looked at every 50 ms: the batch stops within a row. Each answer goes
+    // into the arrays returned as it comes (a chunk of rows at a time on a pool): holding
+    // every row's Solution until the end had taken 1 KB a row.
+    let mut answers = Answers::new(row_count, model.dof_count(), model.effector_count());
+    match workers {
+        Workers::Pool(pool) => {
+            for (chunk, rows) in problems.chunks(CHUNK_ROWS).enumerate() {
+                let solved = solve_on_pool(py, &pool, |stop| {
+                    reachpose::solve_batch_until(model, rows, &options, stop)
+                })?;
+                for (offset, answer) in solved.into_iter().enumerate() {
+                    answers.record(chunk * CHUNK_ROWS + offset, answer)?;
+                }
+            }
+        }
         Workers::This => py.detach(|| {
             let mut interrupt = InterruptLook::new();
             let mut solver = Solver::new(model);
-            let mut results = Vec::with_capacity(row_count);
             if follow {
-                for answer in solver.follow(&problems, &options) {
-                    results.push(answer);
+                for (row, answer) in solver.follow(&problems, &options).enumerate() {
+                    answers.record(row, answer)?;
                     interrupt.look()?;
                 }
             } else {
-                for problem in &problems {
-                    results.push(solver.solve(problem, &options));
+                for (row, problem) in problems.iter().enumerate() {
+                    answers.record(row, solver.solve(problem, &options))?;
                     interrupt.look()?;
                 }
             }
-            Ok::<_, PyErr>(results)
+            Ok::<_, Error>(())
         })?,
-    };
-
-    let dof_count = model.dof_count();
-    let effector_count = model.effector_count();
-    let mut q = Array2::<f64>::zeros((row_count, dof_count));
-    let mut errors = Array2::<f64>::from_elem((row_count, effector_count), f64::NAN);
-    let mut objective = Vec::with_capacity(row_count);
-    let mut iterations = Vec::with_capacity(row_count);
-    let mut status = Vec::with_capacity(row_count);
-    for (row, result) in results.into_iter().enumerate() {
-        // Every row was checked above, so an engine error here is unexpected: say which
-        // row it came from.
-        let solution = result.map_err(|error| {
-            Error::Python(crate::error::SolveError::new_err(format!(
-                "row {row}: {error}"
-            )))
-        })?;
-        for (column, value) in solution.q.iter().enumerate() {
-            q[(row, column)] = *value;
-        }
-        for effector in &solution.effectors {
-            errors[(row, effector.effector)] = effector.error;
-        }
-        objective.push(solution.objective);
-        iterations.push(solution.iterations as i64);
-        status.push(
-            PyString::intern(py, solution.status.as_str())
-                .into_any()
-                .unbind(),
-        );
     }
+    let Answers {
+        q,
+        errors,
+        objective,
+        iterations,
+        status,
+    } = answers;
+    let status: Vec<Py<PyAny>> = status
+        .into_iter()
+        .map(|status| PyString::intern(py, status.as_str()).into_any().unbind())
+        .collect();
 
     let output = PyDict::new(py);
     output.set_item("q", PyArray2::from_owned_array(py, q))?;
@@ -249,6 +239,56 @@ pub fn solve_batch<'py>(
     output.set_item("iterations", PyArray1::from_vec(py, iterations))?;
     Ok(output)
 }
+
+/// The arrays `solve_batch` returns, filled row by row.
+struct Answers {
+    q: Array2<f64>,
+    errors: Array2<f64>,
+    objective: Vec<f64>,
+    iterations: Vec<i64>,
+    status: Vec<Status>,
+}
+
+impl Answers {
+    fn new(rows: usize, dofs: usize, effectors: usize) -> Answers {
+        Answers {
+            q: Array2::zeros((rows, dofs)),
+            errors: Array2::from_elem((rows, effectors), f64::NAN),
+            objective: Vec::with_capacity(rows),
+            iterations: Vec::with_capacity(rows),
+            status: Vec::with_capacity(rows),
+        }
+    }
+
+    /// Row `row`'s answer (rows come in order).
+    fn record(
+        &mut self,
+        row: usize,
+        answer: std::result::Result<Solution, SolveError>,
+    ) -> Result<()> {
+        // Every row was checked before any was solved, so an engine error here is
+        // unexpected: say which row it came from.
+        let solution = answer.map_err(|error| {
+            Error::Python(crate::error::SolveError::new_err(format!(
+                "row {row}: {error}"
+            )))
+        })?;
+        for (column, value) in solution.q.iter().enumerate() {
+            self.q[(row, column)] = *value;
+        }
+        for effector in &solution.effectors {
+            self.errors[(row, effector.effector)] = effector.error;
+        }
+        self.objective.push(solution.objective);
+        self.iterations.push(solution.iterations as i64);
+        self.status.push(solution.status);
+        Ok(())
+    }
+}
+
+/// Rows given to a pool at a time: enough that its threads stay busy, few enough that
+/// their Solutions take little memory before they go into the arrays.
+const CHUNK_ROWS: usize = 4096;
 
 /// Where a batch's rows are solved.
 enum Workers {
