@@ -48,6 +48,32 @@ def add_human_and_metarig():
     return human, bpy.context.view_layer.objects.active
 
 
+def new_active_collection(name: str = "People"):
+    """A collection in the scene, made the active one: humans added go into it (a library
+    asset's collection)."""
+    import bpy
+
+    collection = bpy.data.collections.new(name)
+    bpy.context.scene.collection.children.link(collection)
+    bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children[name]
+    return collection
+
+
+def link_from_a_saved_library(collection: str = "People"):
+    """Saves the file as library.blend (in the working folder), starts an empty file and
+    links collection `collection` from the library; returns the linked collection."""
+    import os
+
+    import bpy
+
+    library = os.path.abspath("library.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=library)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with bpy.data.libraries.load(library, link=True) as (_source, linked):
+        linked.collections = [collection]
+    return linked.collections[0]
+
+
 def pose_other_rig_for_paper_set(human, other, preset_name: str, number: int) -> dict[str, float]:
     """Places `human`'s empties at paper set `number` on `other` (through its fit), solves
     through the preset, and returns each hand bone's miss (m, world)."""

@@ -725,9 +725,7 @@ def test_a_library_override_of_a_posed_rig_keeps_its_posture_when_saved_and_reop
         import numpy as np
         import session
         bpy, addon = session.start_from_source()
-        people = bpy.data.collections.new("People")
-        bpy.context.scene.collection.children.link(people)
-        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.new_active_collection("People")
         human, meta = session.add_human_and_metarig()
         meta.name = "Meta"
         human.reachpose.retarget_rig = meta
@@ -735,13 +733,9 @@ def test_a_library_override_of_a_posed_rig_keeps_its_posture_when_saved_and_reop
         bpy.context.view_layer.objects.active = human
         assert bpy.ops.reachpose.solve(key=False) == {'FINISHED'}
         in_library = list(meta["reachpose_q"])
-        library = os.path.abspath("library.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=library)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        with bpy.data.libraries.load(library, link=True) as (source, linked):
-            linked.collections = ["People"]
+        people = session.link_from_a_saved_library("People")
         instance = bpy.data.objects.new("People.0", None)
-        instance.instance_type, instance.instance_collection = 'COLLECTION', linked.collections[0]
+        instance.instance_type, instance.instance_collection = 'COLLECTION', people
         bpy.context.scene.collection.objects.link(instance)
         instance.select_set(True)
         bpy.context.view_layer.objects.active = instance

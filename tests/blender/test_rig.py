@@ -884,16 +884,9 @@ def test_a_rig_linked_from_a_library_is_refused_and_an_override_is_posed(run_ble
         import os
         import session
         bpy, addon = session.start_from_source()
-        people = bpy.data.collections.new("People")
-        bpy.context.scene.collection.children.link(people)
-        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.new_active_collection("People")
         session.add_human()
-        library = os.path.abspath("library.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=library)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        with bpy.data.libraries.load(library, link=True) as (source, linked):
-            linked.collections = ["People"]
-        collection = linked.collections[0]
+        collection = session.link_from_a_saved_library("People")
         bpy.context.scene.collection.children.link(collection)
         rig = bpy.data.objects["Human"]
         assert rig.library is not None
@@ -1200,20 +1193,14 @@ def test_a_library_override_keeps_the_rigs_settings_when_saved_and_reopened(run_
             bone = next(b for b in rig.pose.bones if b.bone.get("reachpose_effector") == "right_hand")
             return ((rig.matrix_world @ bone.tail) - rig.reachpose.target_right.matrix_world.translation).length
 
-        people = bpy.data.collections.new("People")
-        bpy.context.scene.collection.children.link(people)
-        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.new_active_collection("People")
         session.add_human()
-        library = os.path.abspath("library.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=library)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        with bpy.data.libraries.load(library, link=True) as (source, linked):
-            linked.collections = ["People"]
+        people = session.link_from_a_saved_library("People")
         scene = bpy.context.scene
         for i in range(2):  # the asset placed twice, each instance overridden
             instance = bpy.data.objects.new(f"People.{i}", None)
             instance.instance_type = 'COLLECTION'
-            instance.instance_collection = linked.collections[0]
+            instance.instance_collection = people
             instance.location.x = 1.5 * i
             scene.collection.objects.link(instance)
             for obj in scene.objects:
@@ -1315,15 +1302,9 @@ def test_an_active_collection_instance_holding_a_human_names_its_rig(run_blender
         import os
         import session
         bpy, addon = session.start_from_source()
-        people = bpy.data.collections.new("People")
-        bpy.context.scene.collection.children.link(people)
-        bpy.context.view_layer.active_layer_collection = bpy.context.view_layer.layer_collection.children["People"]
+        session.new_active_collection("People")
         session.add_human()
-        library = os.path.abspath("library.blend")
-        bpy.ops.wm.save_as_mainfile(filepath=library)
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        with bpy.data.libraries.load(library, link=True) as (source, linked):
-            linked.collections = ["People"]
+        people = session.link_from_a_saved_library("People")
         scene = bpy.context.scene
 
         def error_with(instance):
@@ -1335,7 +1316,7 @@ def test_an_active_collection_instance_holding_a_human_names_its_rig(run_blender
             raise AssertionError("solve with a collection instance active did not fail")
 
         instance = bpy.data.objects.new("Crowd", None)
-        instance.instance_type, instance.instance_collection = 'COLLECTION', linked.collections[0]
+        instance.instance_type, instance.instance_collection = 'COLLECTION', people
         scene.collection.objects.link(instance)
         message = error_with(instance)
         assert "'Crowd' is an instance of collection 'People' linked from library" in message, message
