@@ -119,10 +119,7 @@ fn resolved(path: &Path) -> Option<PathBuf> {
         return Some(existing);
     }
     let name = path.file_name()?;
-    let folder = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
+    let folder = reachpose_export::replace::folder_of(path);
     Some(folder.canonicalize().ok()?.join(name))
 }
 

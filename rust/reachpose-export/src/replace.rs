@@ -17,13 +17,18 @@ pub fn through_link(target: &Path) -> PathBuf {
     }
 }
 
+/// The folder `path` is in: its parent, or the working folder for a bare file name.
+pub fn folder_of(path: &Path) -> &Path {
+    match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    }
+}
+
 /// The temporary file beside `path` (`.<name>.<pid>.tmp`), or None when `path` names
 /// no file.
 pub fn temp_path_beside(path: &Path) -> Option<PathBuf> {
-    let directory = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
+    let directory = folder_of(path);
     let mut temp_name = std::ffi::OsString::from(".");
     temp_name.push(path.file_name()?);
     temp_name.push(format!(".{}.tmp", std::process::id()));
@@ -49,10 +54,7 @@ pub fn replace_with(path: &Path, bytes: &[u8], overwrite: bool) -> std::io::Resu
     let name = target.file_name().ok_or_else(|| {
         std::io::Error::new(std::io::ErrorKind::InvalidInput, "it does not name a file")
     })?;
-    let directory = match target.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
+    let directory = folder_of(&target);
     let mut prefix = std::ffi::OsString::from(".");
     prefix.push(name);
     prefix.push(".");

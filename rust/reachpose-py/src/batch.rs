@@ -74,8 +74,8 @@ fn row_problems(hands: &[HandTargets], row_count: usize) -> Vec<Problem> {
 ///     model without hands, or more than two effectors); at least one target array in
 ///     all, each effector once.
 /// threads: worker threads (None: every core; at most four per core; pools are kept
-///     between calls, and one row is solved on the calling thread). Each row is solved from the neutral posture, so the answers do not
-///     depend on the thread count.
+///     between calls, and one row is solved on the calling thread). Each row is solved
+///     from the neutral posture, so the answers do not depend on the thread count.
 /// follow: solve the rows in order as the frames of one motion, each from the previous
 ///     row's answer: the postures follow one local optimum without jumping between
 ///     optima, several times faster, on one thread (threads must be None or 1); each
@@ -299,7 +299,7 @@ enum Workers {
 }
 
 /// How often a running batch or export looks at Ctrl-C.
-pub(crate) const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
+const INTERRUPT_LOOK: Duration = Duration::from_millis(50);
 
 /// Looks at Ctrl-C (Python's signal handlers) from a thread that released the GIL, at
 /// most every [`INTERRUPT_LOOK`]: taking the GIL back costs little, but not every row.
@@ -323,6 +323,19 @@ impl InterruptLook {
     }
 }
 
+/// The value `receiver` gets (None if its sender is gone without one), looking at Ctrl-C
+/// every [`INTERRUPT_LOOK`] meanwhile (the GIL released by the caller): Err with the
+/// exception a signal handler raised.
+pub(crate) fn wait_looking_at_ctrl_c<T>(receiver: &mpsc::Receiver<T>) -> PyResult<Option<T>> {
+    loop {
+        match receiver.recv_timeout(INTERRUPT_LOOK) {
+            Ok(value) => return Ok(Some(value)),
+            Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(None),
+            Err(mpsc::RecvTimeoutError::Timeout) => Python::attach(|py| py.check_signals())?,
+        }
+    }
+}
+
 /// Runs `work` on `pool` with the GIL released while this thread looks at Ctrl-C; on
 /// KeyboardInterrupt (or any exception a signal handler raises) it sets the stop flag
 /// `work` is given, waits for the rows begun to end, and raises it.
@@ -339,19 +352,15 @@ fn solve_on_pool<T: Send>(
             scope.spawn(move |_| {
                 let _ = done.send(work(stop));
             });
-            loop {
-                match finished.recv_timeout(INTERRUPT_LOOK) {
-                    Ok(Some(answer)) => return Ok(answer),
-                    // Stopped only by the flag, which only this thread sets.
-                    Ok(None) | Err(mpsc::RecvTimeoutError::Disconnected) => {
-                        return Err(PyRuntimeError::new_err("solve_batch: the workers stopped"));
-                    }
-                    Err(mpsc::RecvTimeoutError::Timeout) => {
-                        if let Err(interrupt) = Python::attach(|py| py.check_signals()) {
-                            stop.store(true, Ordering::Relaxed);
-                            return Err(interrupt); // the scope waits for the rows begun
-                        }
-                    }
+            match wait_looking_at_ctrl_c(&finished) {
+                Ok(Some(Some(answer))) => Ok(answer),
+                // Stopped only by the flag, which only this thread sets.
+                Ok(Some(None) | None) => {
+                    Err(PyRuntimeError::new_err("solve_batch: the workers stopped"))
+                }
+                Err(interrupt) => {
+                    stop.store(true, Ordering::Relaxed);
+                    Err(interrupt) // the scope waits for the rows begun
                 }
             }
         })

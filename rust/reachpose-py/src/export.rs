@@ -9,7 +9,7 @@ use reachpose::Model;
 use reachpose::body::BodyPosture;
 use reachpose_export::{Format, HumanExport, MarkedTargets};
 
-use crate::batch::INTERRUPT_LOOK;
+use crate::batch::wait_looking_at_ctrl_c;
 use crate::convert::{effector_index, float_array, mapping_items, posture_rows, units_per_metre};
 use crate::error::{Error, Result, input_error};
 use crate::model::PyModel;
@@ -99,10 +99,7 @@ fn check_destination(path: &Path, overwrite: bool) -> Result<()> {
     if path.exists() && !overwrite {
         return Err(Error::Exists(shown()));
     }
-    let folder = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent,
-        _ => Path::new("."),
-    };
+    let folder = reachpose_export::replace::folder_of(path);
     if !folder.is_dir() {
         return Err(Error::Write {
             path: shown(),
@@ -187,7 +184,7 @@ fn export_to(
     // Built on a thread of its own with the GIL released (thousands of postures take
     // seconds) while this one looks at Ctrl-C: an interrupt is raised at once and leaves
     // the file as it was (the build, which cannot be stopped, ends unwritten).
-    let (built, bytes) = mpsc::channel();
+    let (built, answers) = mpsc::channel();
     std::thread::Builder::new()
         .name("reachpose-export".into())
         .spawn(move || {
@@ -205,23 +202,17 @@ fn export_to(
         })
         .map_err(|error| Error::Threads(format!("cannot start the export's thread: {error}")))?;
     let py = q.py();
-    py.detach(move || {
-        loop {
-            match bytes.recv_timeout(INTERRUPT_LOOK) {
-                Ok(answer) => {
-                    let bytes = answer.map_err(|e| input_error(e.to_string()))?;
-                    Python::attach(|py| py.check_signals())?;
-                    return write(path, &bytes, overwrite);
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => Python::attach(|py| py.check_signals())?,
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(Error::Write {
-                        path: path.display().to_string(),
-                        message: "the export's thread ended without an answer".into(),
-                    });
-                }
-            }
+    py.detach(move || match wait_looking_at_ctrl_c(&answers)? {
+        Some(answer) => {
+            let bytes = answer.map_err(|e| input_error(e.to_string()))?;
+            // An interrupt that came with the last of the build: nothing written.
+            Python::attach(|py| py.check_signals())?;
+            write(path, &bytes, overwrite)
         }
+        None => Err(Error::Write {
+            path: path.display().to_string(),
+            message: "the export's thread ended without an answer".into(),
+        }),
     })
 }
 
