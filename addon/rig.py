@@ -536,17 +536,19 @@ def constrained_bones(rig) -> list[str]:
     ]
 
 
-def _keyed_channels(rig, specs):
-    """(pose bone, property) of every channel key_pose keys: each posed bone's location
+def keyed_channels(rig, specs) -> list[tuple[str, str]]:
+    """(bone name, property) of every channel key_pose keys: each posed bone's location
     and its rotation in its rotation mode."""
+    channels = []
     for pose_bone in posed_bones(rig, specs):
-        yield pose_bone, "location"
-        yield pose_bone, rotation.data_path(pose_bone.rotation_mode)
+        channels.append((pose_bone.name, "location"))
+        channels.append((pose_bone.name, rotation.data_path(pose_bone.rotation_mode)))
+    return channels
 
 
 def keyed_paths(rig, specs) -> set[str]:
     """The F-curve data paths key_pose keys."""
-    return {rotation.bone_path(pose_bone.name, prop) for pose_bone, prop in _keyed_channels(rig, specs)}
+    return {rotation.bone_path(bone, prop) for bone, prop in keyed_channels(rig, specs)}
 
 
 def action_fcurves(anim) -> list:
@@ -561,19 +563,23 @@ def action_fcurves(anim) -> list:
     return list(channelbag.fcurves) if channelbag is not None else []
 
 
+def _curves_of(obj, paths: set[str]):
+    """The F-curves of `obj`'s action whose data path is in `paths` (none without one)."""
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return []
+    return [fcurve for fcurve in action_fcurves(anim) if fcurve.data_path in paths]
+
+
 def subframe_keys(obj, paths: set[str], first: int, last: int) -> set[int]:
     """The frames f in first+1..last with a key strictly between f - 1 and f on `obj`'s
     F-curves whose data path is in `paths`: where a bake from `first` to `last` has keys
     of an earlier take to remove (remove_keys_between), found once, not every frame."""
-    anim = obj.animation_data
-    if anim is None or anim.action is None:
-        return set()
     steps: set[int] = set()
-    for fcurve in action_fcurves(anim):
-        if fcurve.data_path in paths:
-            times = _key_times(fcurve)
-            inside = times[(times > first) & (times < last) & (times != np.floor(times))]
-            steps.update(int(t) + 1 for t in np.floor(inside))
+    for fcurve in _curves_of(obj, paths):
+        times = _key_times(fcurve)
+        inside = times[(times > first) & (times < last) & (times != np.floor(times))]
+        steps.update(int(t) + 1 for t in np.floor(inside))
     return steps
 
 
@@ -586,12 +592,7 @@ def _key_times(fcurve) -> np.ndarray:
 def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
     """Removes the keys strictly between frames `after` and `before` on `obj`'s F-curves
     whose data path is in `paths` (a bake's subframe keys between two frames it keys)."""
-    anim = obj.animation_data
-    if anim is None or anim.action is None:
-        return
-    for fcurve in action_fcurves(anim):
-        if fcurve.data_path not in paths:
-            continue
+    for fcurve in _curves_of(obj, paths):
         times = _key_times(fcurve)
         doomed = np.flatnonzero((times > after) & (times < before))
         points = fcurve.keyframe_points
@@ -632,17 +633,8 @@ def key_channels(obj, channels, frame: float, fast: bool = False) -> None:
 def update_keyed_curves(obj, paths: set[str]) -> None:
     """Sorts and recalculates the handles of `obj`'s F-curves whose data path is in
     `paths` (after key_channels(fast=True))."""
-    anim = obj.animation_data
-    if anim is None or anim.action is None:
-        return
-    for fcurve in action_fcurves(anim):
-        if fcurve.data_path in paths:
-            fcurve.update()
-
-
-def keyed_channels(rig, specs) -> list[tuple[str, str]]:
-    """(bone name, property) of every channel key_pose keys."""
-    return [(pose_bone.name, prop) for pose_bone, prop in _keyed_channels(rig, specs)]
+    for fcurve in _curves_of(obj, paths):
+        fcurve.update()
 
 
 def key_pose(rig, specs, frame: float) -> None:
