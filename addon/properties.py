@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import zlib
 
 import bpy
@@ -135,17 +136,17 @@ class ReachposeRig(bpy.types.PropertyGroup):
     )
 
 
-# Short names for the panel; a built-in model the engine adds later is offered too, its
-# model name as its description.
-_BODIES = {
-    'm50': "50th-percentile adult male",
-    'f05': "5th-percentile adult female",
-    'm95': "95th-percentile adult male",
-}
-MODEL_ITEMS = [
-    (name, name, _BODIES.get(name) or reachpose.Model.builtin(name).name)
-    for name in reachpose.Model.builtin_names()
-] + [('FILE', "From File", "A reachpose-model/1 file (Model File)")]
+def _model_tooltip(name: str) -> str:
+    """The built-in model's own description, its first sentence (the model file is the one
+    source of what each body is), else its model name."""
+    model = reachpose.Model.builtin(name)
+    description = json.loads(model.to_json()).get("description") or model.name
+    return description.split(". ")[0].rstrip(".")
+
+
+MODEL_ITEMS = [(name, name, _model_tooltip(name)) for name in reachpose.Model.builtin_names()] + [
+    ('FILE', "From File", "A reachpose-model/1 file (Model File)")
+]
 """The bodies Add Human offers: the engine's built-in models, or a model file."""
 
 
