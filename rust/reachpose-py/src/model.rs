@@ -12,8 +12,8 @@ use reachpose::{Model, ModelError, Problem, Solver, kinematics};
 use crate::batch::InterruptLook;
 use crate::body::body_mesh_dict;
 use crate::convert::{
-    checked_posture, count, effector_index, float_array, point, posture_rows, real, solve_options,
-    units_per_metre, vector, vector3_array,
+    count, effector_index, float_array, point, posture_rows, real, solve_options, units_per_metre,
+    vector,
 };
 use crate::error::{Error, Result, input_error};
 use crate::solution::PySolution;
@@ -179,14 +179,7 @@ impl PyModel {
     fn forward<'py>(&self, py: Python<'py>, q: &Bound<'py, PyAny>) -> Result<Bound<'py, PyDict>> {
         let result = PyDict::new(py);
         let array = float_array(q, "q")?;
-        if array.ndim() == 1 {
-            let q = checked_posture(&self.model, array.iter().copied().collect(), "q")?;
-            let positions = kinematics::effector_positions(&self.model, &q);
-            for (effector, position) in self.model.effectors().iter().zip(&positions) {
-                result.set_item(&effector.name, vector3_array(py, position))?;
-            }
-            return Ok(result);
-        }
+        let single = array.ndim() == 1;
         let postures = posture_rows(&self.model, array)?;
         // With the GIL released and Ctrl-C looked at: a million postures take a second.
         let rows = py.detach(|| {
@@ -206,7 +199,11 @@ impl PyModel {
             Ok::<_, PyErr>(rows)
         })?;
         for (effector, row) in self.model.effectors().iter().zip(rows) {
-            result.set_item(&effector.name, PyArray2::from_owned_array(py, row))?;
+            if single {
+                result.set_item(&effector.name, PyArray1::from_vec(py, row.row(0).to_vec()))?;
+            } else {
+                result.set_item(&effector.name, PyArray2::from_owned_array(py, row))?;
+            }
         }
         Ok(result)
     }
