@@ -3,14 +3,17 @@
 //! renamed over it at the end, so a failed run leaves neither a half-written file nor a
 //! lost previous one.
 //!
-//! Written with std rather than the `tempfile` crate: its files are created 0600, which
-//! a rename would leave on the user's output; these are created as any new file is
-//! (0666 less the umask).
+//! The temporary files are named `.<name>.<pid>.tmp` and listed, so that an interrupt
+//! can remove them ([`remove_temporaries`]); they are created as any new file is (0666
+//! less the umask), and renamed by the exporters' [`rename_into`], which does not
+//! replace a file that appeared since [`check_writable`] looked unless `--force` says so.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+
+use reachpose_export::replace::rename_into;
 
 use crate::error::{CliError, CliResult};
 
@@ -55,7 +58,11 @@ pub fn remove_temporaries() -> usize {
 /// A file being written for `target`. Dropped before [`ReplacingFile::persist`], it is
 /// removed and the target is untouched.
 pub struct ReplacingFile {
+    /// The option naming the file, for errors.
+    flag: String,
     target: PathBuf,
+    /// Whether a file at `target` is replaced (`--force`, or `--output`, which always is).
+    overwrite: bool,
     /// `None`: writing into the target itself (not a regular file: /dev/null, a FIFO).
     temp_path: Option<PathBuf>,
     writer: BufWriter<File>,
@@ -63,9 +70,10 @@ pub struct ReplacingFile {
 }
 
 impl ReplacingFile {
-    /// Opens the temporary file for `target` (`flag` names the option in errors). Bad
-    /// input if `target` is a directory or its directory cannot be written to.
-    pub fn create(flag: &str, target: &Path) -> CliResult<ReplacingFile> {
+    /// Opens the temporary file for `target` (`flag` names the option in errors), which
+    /// replaces a file at `target` only if `overwrite`. Bad input if `target` is a
+    /// directory or its directory cannot be written to.
+    pub fn create(flag: &str, target: &Path, overwrite: bool) -> CliResult<ReplacingFile> {
         let resolved = reachpose_export::replace::through_link(target);
         let target = resolved.as_path();
         let shown = target.display();
@@ -82,7 +90,9 @@ impl ReplacingFile {
                 .open(target)
                 .map_err(cannot_write)?;
             return Ok(ReplacingFile {
+                flag: flag.to_owned(),
                 target: target.to_path_buf(),
+                overwrite,
                 temp_path: None,
                 writer: BufWriter::new(file),
                 persisted: false,
@@ -97,7 +107,9 @@ impl ReplacingFile {
         reachpose_export::replace::keep_permissions(&file, target);
         register(&temp_path);
         Ok(ReplacingFile {
+            flag: flag.to_owned(),
             target: target.to_path_buf(),
+            overwrite,
             temp_path: Some(temp_path),
             writer: BufWriter::new(file),
             persisted: false,
@@ -131,17 +143,32 @@ impl ReplacingFile {
         self.persist_renaming()
     }
 
-    /// [`Self::persist`], the renaming lock held by the caller.
+    /// [`Self::persist`], the renaming lock held by the caller. A file that appeared at
+    /// the target since it was checked is bad input, as one there before is, unless the
+    /// target is to be overwritten; the temporary file is gone either way.
     fn persist_renaming(mut self) -> CliResult<()> {
         self.complete()?;
-        if let Some(temp_path) = &self.temp_path {
-            std::fs::rename(temp_path, &self.target).map_err(|e| {
-                CliError::internal(format!("cannot write {}: {e}", self.target.display()))
-            })?;
-            unregister(temp_path);
-        }
+        // The temporary file is gone after the rename, whether or not it was refused.
         self.persisted = true;
-        Ok(())
+        let Some(temp_path) = &self.temp_path else {
+            return Ok(());
+        };
+        let renamed = match tempfile::TempPath::try_from_path(temp_path) {
+            Ok(temp) => rename_into(temp, &self.target, self.overwrite),
+            Err(e) => {
+                let _ = std::fs::remove_file(temp_path);
+                Err(e)
+            }
+        };
+        unregister(temp_path);
+        let target = self.target.display();
+        renamed.map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => CliError::bad_input(format!(
+                "{}: {target} exists; add --force to replace it",
+                self.flag
+            )),
+            _ => CliError::internal(format!("cannot write {target}: {e}")),
+        })
     }
 }
 
@@ -159,15 +186,24 @@ impl Drop for ReplacingFile {
 /// comes, all renamed over their targets together at the end, so that a run failing
 /// partway (a full disk, an export that cannot be built) leaves no target replaced,
 /// rather than some files from this run beside others from the run before.
-#[derive(Default)]
 pub struct Outputs {
     files: Vec<ReplacingFile>,
+    /// Whether the files [`Outputs::add`] writes replace existing ones (`--force`).
+    force: bool,
 }
 
 impl Outputs {
+    /// No files yet; those added replace existing files only with `force`.
+    pub fn new(force: bool) -> Outputs {
+        Outputs {
+            files: Vec::new(),
+            force,
+        }
+    }
+
     /// Writes `bytes` as the whole of `path`'s temporary file.
     pub fn add(&mut self, flag: &str, path: &Path, bytes: &[u8]) -> CliResult<()> {
-        let mut file = ReplacingFile::create(flag, path)?;
+        let mut file = ReplacingFile::create(flag, path, self.force)?;
         file.write_all(bytes)?;
         self.add_file(file)
     }
@@ -179,20 +215,36 @@ impl Outputs {
         Ok(())
     }
 
-    /// Renames every file over its target, an interrupt never between two.
-    pub fn persist(self) -> CliResult<()> {
+    /// Renames every file over its target, an interrupt never between two. The files
+    /// that replace none go first: if one of them is refused (a file appeared at its
+    /// target), those placed before it are removed again, since nothing was there, and
+    /// no existing file has been replaced yet.
+    pub fn persist(mut self) -> CliResult<()> {
         let _renaming = RENAMING
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner());
-        self.files
-            .into_iter()
-            .try_for_each(ReplacingFile::persist_renaming)
+        self.files.sort_by_key(|file| file.overwrite);
+        let mut placed: Vec<PathBuf> = Vec::new();
+        for file in self.files {
+            let (target, new) = (file.target.clone(), !file.overwrite);
+            if let Err(e) = file.persist_renaming() {
+                for path in &placed {
+                    let _ = std::fs::remove_file(path);
+                }
+                return Err(e);
+            }
+            if new {
+                placed.push(target);
+            }
+        }
+        Ok(())
     }
 }
 
-/// Writes `bytes` as the whole of `path` through a [`ReplacingFile`].
-pub fn write_replacing(flag: &str, path: &Path, bytes: &[u8]) -> CliResult<()> {
-    let mut file = ReplacingFile::create(flag, path)?;
+/// Writes `bytes` as the whole of `path` through a [`ReplacingFile`], replacing a file
+/// there only if `overwrite`.
+pub fn write_replacing(flag: &str, path: &Path, bytes: &[u8], overwrite: bool) -> CliResult<()> {
+    let mut file = ReplacingFile::create(flag, path, overwrite)?;
     file.write_all(bytes)?;
     file.persist()
 }
@@ -218,7 +270,7 @@ pub fn check_writable(flag: &str, path: &Path, force: bool) -> CliResult<()> {
         return Ok(());
     }
     // Opening the temporary file tells; dropped, it is removed again.
-    ReplacingFile::create(flag, path).map(drop)
+    ReplacingFile::create(flag, path, force).map(drop)
 }
 
 /// Whether `path` names an existing file that is not a regular one (a device such as
@@ -233,4 +285,81 @@ fn temp_path_beside(flag: &str, path: &Path) -> CliResult<PathBuf> {
     reachpose_export::replace::temp_path_beside(path).ok_or_else(|| {
         CliError::bad_input(format!("{flag}: {} does not name a file", path.display()))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The names in `folder`, sorted: no temporary file may be left among them.
+    fn names_in(folder: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(folder)
+            .unwrap()
+            .map(|entry| entry.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn a_file_that_appears_after_the_check_is_not_replaced() {
+        let folder = tempfile::tempdir().unwrap();
+        let target = folder.path().join("pose.glb");
+        check_writable("--gltf", &target, false).unwrap();
+        let mut outputs = Outputs::new(false);
+        outputs.add("--gltf", &target, b"ours").unwrap();
+        // Another program writes the file while the solve runs.
+        std::fs::write(&target, b"theirs").unwrap();
+        let refused = outputs.persist().unwrap_err();
+        assert_eq!(refused.exit_code(), crate::error::BAD_INPUT);
+        assert!(
+            refused.to_string().contains("pose.glb exists; add --force"),
+            "{refused}"
+        );
+        assert_eq!(std::fs::read(&target).unwrap(), b"theirs");
+        assert_eq!(names_in(folder.path()), ["pose.glb"]);
+    }
+
+    #[test]
+    fn a_refused_file_takes_back_the_new_files_placed_before_it() {
+        let folder = tempfile::tempdir().unwrap();
+        let (glb, usda, jsonl) = (
+            folder.path().join("pose.glb"),
+            folder.path().join("pose.usda"),
+            folder.path().join("out.jsonl"),
+        );
+        std::fs::write(&jsonl, b"the last run's lines").unwrap();
+        let mut outputs = Outputs::new(false);
+        let mut lines = ReplacingFile::create("--output", &jsonl, true).unwrap();
+        lines.write_all(b"this run's lines").unwrap();
+        outputs.add_file(lines).unwrap();
+        outputs.add("--gltf", &glb, b"ours").unwrap();
+        outputs.add("--usd", &usda, b"ours").unwrap();
+        std::fs::write(&usda, b"theirs").unwrap();
+        assert!(outputs.persist().is_err());
+        // Nothing of this run is left, and nothing that was there is replaced.
+        assert_eq!(std::fs::read(&usda).unwrap(), b"theirs");
+        assert_eq!(std::fs::read(&jsonl).unwrap(), b"the last run's lines");
+        assert_eq!(names_in(folder.path()), ["out.jsonl", "pose.usda"]);
+    }
+
+    #[test]
+    fn force_replaces_a_file_that_appeared_and_output_always_does() {
+        let folder = tempfile::tempdir().unwrap();
+        let (glb, jsonl) = (
+            folder.path().join("pose.glb"),
+            folder.path().join("out.jsonl"),
+        );
+        let mut outputs = Outputs::new(true);
+        let mut lines = ReplacingFile::create("--output", &jsonl, true).unwrap();
+        lines.write_all(b"this run's lines").unwrap();
+        outputs.add_file(lines).unwrap();
+        outputs.add("--gltf", &glb, b"ours").unwrap();
+        std::fs::write(&glb, b"theirs").unwrap();
+        std::fs::write(&jsonl, b"theirs").unwrap();
+        outputs.persist().unwrap();
+        assert_eq!(std::fs::read(&glb).unwrap(), b"ours");
+        assert_eq!(std::fs::read(&jsonl).unwrap(), b"this run's lines");
+        assert_eq!(names_in(folder.path()), ["out.jsonl", "pose.glb"]);
+    }
 }

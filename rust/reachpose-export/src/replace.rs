@@ -2,6 +2,7 @@
 //! target and renamed over it, so a failed write (a full disk) leaves the file that was
 //! there, not half of the new one. The CLI streams into such a file
 //! (`output_file::ReplacingFile`); Python's exports write theirs whole ([`replace_with`]).
+//! Both rename through [`rename_into`].
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -72,20 +73,31 @@ pub fn replace_with(path: &Path, bytes: &[u8], overwrite: bool) -> std::io::Resu
     keep_permissions(temp.as_file(), &target);
     temp.write_all(bytes)?;
     temp.as_file().sync_all()?;
-    let persisted = if overwrite {
-        temp.persist(&target)
+    rename_into(temp.into_temp_path(), &target, overwrite)
+}
+
+/// Renames the temporary file `temp` to `target`. Without `overwrite`, a file at `target`
+/// is refused with `AlreadyExists`, also one that appeared since it was last looked at
+/// (the rename itself does not clobber it). On failure the temporary file is removed.
+pub fn rename_into(
+    temp: tempfile::TempPath,
+    target: &Path,
+    overwrite: bool,
+) -> std::io::Result<()> {
+    let renamed = if overwrite {
+        temp.persist(target)
     } else {
-        match temp.persist_noclobber(&target) {
+        match temp.persist_noclobber(target) {
             // A filesystem with neither a no-clobber rename nor hard links (some network
             // mounts): a plain rename, the target still absent a moment before.
             Err(failed)
                 if failed.error.kind() != std::io::ErrorKind::AlreadyExists
-                    && std::fs::symlink_metadata(&target).is_err() =>
+                    && std::fs::symlink_metadata(target).is_err() =>
             {
-                failed.file.persist(&target)
+                failed.path.persist(target)
             }
             other => other,
         }
     };
-    persisted.map(drop).map_err(|error| error.error)
+    renamed.map_err(|error| error.error)
 }

@@ -241,7 +241,7 @@ fn write_files(
     force: bool,
 ) -> CliResult<()> {
     let mut paths = output_paths(directory).into_iter();
-    let mut outputs = Outputs::default();
+    let mut outputs = Outputs::new(force);
     for experiment in experiments {
         for solution in [&experiment.dual, &experiment.single] {
             let postures = [solution.q.clone()];

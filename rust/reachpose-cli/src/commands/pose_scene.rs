@@ -60,7 +60,7 @@ pub fn run(args: &PoseSceneArgs) -> CliResult<()> {
             ..HumanExport::new(&model, &postures)
         })
         .map_err(export_failed)?;
-    write_replacing("--out", &args.out, &out)?;
+    write_replacing("--out", &args.out, &out, args.force)?;
     print_solution(&model, options.solver, &solution, args.json)
 }
 

@@ -21,7 +21,7 @@ pub fn run(args: &SolveArgs) -> CliResult<()> {
         .map_err(|e| CliError::bad_input(e.to_string()))?;
     let postures = [solution.q.clone()];
     let targets = marked_targets([&problem]);
-    let mut outputs = Outputs::default();
+    let mut outputs = Outputs::new(args.export.force);
     args.export.add_to(
         &mut outputs,
         &HumanExport {

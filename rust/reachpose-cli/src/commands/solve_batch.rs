@@ -75,7 +75,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
         }
     }
     // The JSON Lines and the exports are replaced together, once all are written.
-    let mut outputs = Outputs::default();
+    let mut outputs = Outputs::new(args.export.force);
     sink.finish(&mut outputs)?;
     if exporting {
         // One keyframe per row, row k at k/24 s.
@@ -258,7 +258,7 @@ impl Sink {
     fn open(output: Option<&Path>) -> CliResult<Sink> {
         match output {
             None => Ok(Sink::Stdout(BufWriter::new(std::io::stdout()))),
-            Some(path) => Ok(Sink::File(ReplacingFile::create("--output", path)?)),
+            Some(path) => Ok(Sink::File(ReplacingFile::create("--output", path, true)?)),
         }
     }
 
