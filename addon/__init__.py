@@ -24,11 +24,13 @@ def register() -> None:
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     live.register()
+    operators.register()
     bpy.types.VIEW3D_MT_add.append(_menu_add)
 
 
 def unregister() -> None:
     bpy.types.VIEW3D_MT_add.remove(_menu_add)
+    operators.unregister()
     live.unregister()
     for cls in reversed(_CLASSES):
         bpy.utils.unregister_class(cls)

@@ -198,7 +198,7 @@ def _handlers():
     )
 
 
-def _same(handler, fn) -> bool:
+def same_handler(handler, fn) -> bool:
     """The same handler, also as a reloaded module's copy (an add-on disabled and enabled)."""
     return getattr(handler, "__module__", None) == fn.__module__ and getattr(handler, "__qualname__", None) == fn.__qualname__
 
@@ -208,14 +208,14 @@ def register() -> None:
     # touched here (a file loaded, a rig appended, an undo, the add-on enabled after the
     # file was open). Without a live rig the handler returns after one pass over the scene.
     for handlers, fn in _handlers():
-        if not any(_same(h, fn) for h in handlers):
+        if not any(same_handler(h, fn) for h in handlers):
             handlers.append(fn)
 
 
 def unregister() -> None:
     global _pauses, _render_running
     for handlers, fn in _handlers():
-        for handler in [h for h in handlers if _same(h, fn)]:
+        for handler in [h for h in handlers if same_handler(h, fn)]:
             handlers.remove(handler)
     _pauses = 0
     _render_running = False

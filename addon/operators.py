@@ -6,6 +6,7 @@ import os
 import traceback
 
 import bpy
+from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
@@ -127,6 +128,20 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
 
 class _BakeObjectGone(Exception):
     """The rig a modal bake poses is no longer in the file (undone or deleted meanwhile)."""
+
+
+# The modal bakes under way. Their keys go in without handle updates until the bake ends
+# (rig.key_channels); a file saved meanwhile (Ctrl+S) gets the curves made whole first.
+_running_bakes: list = []
+
+
+@persistent
+def _settle_running_bakes(*_args) -> None:
+    for bake in list(_running_bakes):
+        try:
+            bake._settle_keys()
+        except ReferenceError:  # an operator Blender freed without ending it
+            _running_bakes.remove(bake)
 
 
 class REACHPOSE_OT_bake(bpy.types.Operator):
@@ -272,6 +287,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         wm.progress_begin(0, len(self.frames))
         wm.modal_handler_add(self)
         live.pause(True)
+        _running_bakes.append(self)
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
@@ -321,6 +337,8 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.timer = None
         wm.progress_end()
         live.pause(False)
+        if self in _running_bakes:
+            _running_bakes.remove(self)
         if context.area is not None:
             context.area.header_text_set(None)
 
@@ -543,3 +561,16 @@ CLASSES = (
     REACHPOSE_OT_export_gltf,
     REACHPOSE_OT_export_usd,
 )
+
+
+def register() -> None:
+    handlers = bpy.app.handlers.save_pre
+    if not any(live.same_handler(h, _settle_running_bakes) for h in handlers):
+        handlers.append(_settle_running_bakes)
+
+
+def unregister() -> None:
+    handlers = bpy.app.handlers.save_pre
+    for handler in [h for h in handlers if live.same_handler(h, _settle_running_bakes)]:
+        handlers.remove(handler)
+    _running_bakes.clear()

@@ -131,6 +131,54 @@ def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
     )
 
 
+def test_a_file_saved_during_a_modal_bake_has_whole_curves(run_blender, tmp_path):
+    """A modal bake keys without handle updates until it ends; a save meanwhile (Ctrl+S)
+    wrote the frames keyed so far with handles never computed. The saved curves are those
+    Blender makes whole, and the bake goes on to the same end."""
+    saved = tmp_path / "midway.blend"
+    run_blender(
+        f"""
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        for frame, number in ((1, 1), (20, 3)):
+            scene.frame_set(frame)
+            session.place_paper_set(rig, number)
+            for effector in ("right_hand", "left_hand"):
+                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        bake, c = session.bake_stand_in(1, 20), session.bake_context()
+        assert bake.invoke(c, None) == {{'RUNNING_MODAL'}}
+        for _ in range(8):
+            assert bake.modal(c, session.event('TIMER')) == {{'RUNNING_MODAL'}}
+        bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r}, copy=True)
+        while bake.modal(c, session.event('TIMER')) == {{'RUNNING_MODAL'}}:
+            pass
+        for frame in range(1, 21):
+            session.assert_keyed_on(rig, frame)
+
+        def handles(fc):
+            parts = []
+            for attribute in ("handle_left", "handle_right"):
+                part = np.empty(2 * len(fc.keyframe_points))
+                fc.keyframe_points.foreach_get(attribute, part)
+                parts.append(part)
+            return np.concatenate(parts)
+
+        name = rig.name
+        bpy.ops.wm.open_mainfile(filepath={str(saved)!r})
+        rig = bpy.data.objects[name]
+        fcurves = list(session.channelbag(rig).fcurves)
+        assert fcurves and all(len(fc.keyframe_points) == 8 for fc in fcurves), [len(fc.keyframe_points) for fc in fcurves]
+        for fc in fcurves:
+            as_saved = handles(fc)
+            fc.update()
+            assert np.array_equal(as_saved, handles(fc)), (fc.data_path, fc.array_index)
+        """
+    )
+
+
 def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
     # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
     # escaped the bake as a traceback and left the scene on the failing frame.
@@ -626,13 +674,15 @@ def test_live_mode_follows_targets_their_animation_moves(run_blender):
         solving.solve = real_solve
 
         live.register()  # again: nothing added
+        addon.operators.register()
         app = bpy.app.handlers
         def installed():
             return [sum(h.__name__ == fn for h in handlers) for handlers, fn in
-                    ((app.frame_change_post, "on_frame_change"), (app.depsgraph_update_post, "on_depsgraph_update"))]
-        assert installed() == [1, 1], installed()
+                    ((app.frame_change_post, "on_frame_change"), (app.depsgraph_update_post, "on_depsgraph_update"),
+                     (app.save_pre, "_settle_running_bakes"))]
+        assert installed() == [1, 1, 1], installed()
         addon.unregister()
-        assert installed() == [0, 0], installed()
+        assert installed() == [0, 0, 0], installed()
         """
     )
 
