@@ -9,7 +9,7 @@
 
 use std::ops::Range;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::{IsometryMatrix3, Point3, Vector3};
 
 use crate::kinematics;
 use crate::model::Model;
@@ -80,6 +80,11 @@ const REFERENCE_STATURE: f64 = 1.756;
 const TRUNK_FRACTION: f64 = 0.29;
 /// Segments shorter than this are joints with no length of their own (DH artefacts).
 const MIN_SEGMENT: f64 = 1e-3;
+/// The lowest top of a trunk above frame 0 (m): below it the model has none.
+const MIN_TRUNK: f64 = 0.1;
+/// How far beyond the trunk's top an effector must lie for its branch to be a limb, as a
+/// fraction of the trunk's length (an arm is 1.5 of it, a fingertip beyond a palm 0.06).
+const LIMB_FRACTION: f64 = 0.25;
 const TRUNK_RADIUS: f64 = 0.11;
 const AROUND: usize = 12;
 const CAP_RINGS: usize = 4;
@@ -209,56 +214,66 @@ fn is_ancestor_or_self(model: &Model, frame: usize, of: usize) -> bool {
     false
 }
 
-/// The top of the trunk (the frame the neck and head follow): where the effectors'
-/// chains part into limbs, the deepest frame every effector depends on. Limbs: at least
-/// two of its branches hold an effector and, below it, a joint that straightens that
-/// effector's chain (an elbow; or, in a model with none, a DOF at all). When they do not
-/// part so (one hand; a palm and a fingertip; fingertips under one palm) the trunk ends
-/// at the deepest frame above where the frame tree branches (where the other arm hangs,
-/// effector or not); a serial chain has no trunk. (Every frame of one hand's chain had
-/// been "shared by every effector", and the head sat on the palm.)
-fn trunk_top(model: &Model) -> Option<usize> {
-    let effector_frames: Vec<usize> = model.effectors().iter().map(|e| e.frame).collect();
-    let common = (0..model.frame_count()).rev().find(|&f| {
-        effector_frames
+/// The top of the trunk (the frame the neck and head follow), from the frames' origins
+/// at neutral (`rest`): where the effectors' chains part into limbs, the deepest frame
+/// every effector depends on. Limbs: at least two of its branches hold an effector that
+/// lies beyond it by `LIMB_FRACTION` of the trunk's length or more (two arms, an arm and a
+/// head; not fingertips under a palm). When they do not part so (one hand; a palm and a
+/// fingertip) the trunk ends at the deepest frame above where the frame tree branches
+/// (where the other arm hangs, effector or not), and in a serial chain at its highest
+/// frame (the top of a spine an arm hangs from). A trunk whose top is less than
+/// `MIN_TRUNK` above frame 0 is none (a serial arm). (Every frame of one hand's chain had
+/// been "shared by every effector", and the head sat on the palm; and limbs had been told
+/// by their elbows, which a wrist resting bent hid.)
+fn trunk_top(model: &Model, rest: &[IsometryMatrix3<f64>]) -> Option<usize> {
+    let frames = model.frames();
+    let origin = |f: usize| rest[f].translation.vector;
+    // Path length from frame 0 through each frame's joint to its origin, at neutral.
+    let mut reach = vec![0.0; frames.len()];
+    for (f, frame) in frames.iter().enumerate() {
+        let (before, start) = match frame.parent {
+            Some(p) => (reach[p], origin(p)),
+            None => (0.0, Vector3::zeros()),
+        };
+        let joint = match frame.parent {
+            Some(p) => (rest[p] * frame.fixed).translation.vector,
+            None => frame.fixed.translation.vector,
+        };
+        reach[f] = before + (joint - start).norm() + (origin(f) - joint).norm();
+    }
+    let effector_reach = |e: &crate::model::Effector| reach[e.frame] + e.point.norm();
+    let common = (0..frames.len()).rev().find(|&f| {
+        model
+            .effectors()
             .iter()
-            .all(|&e| is_ancestor_or_self(model, f, e))
+            .all(|e| is_ancestor_or_self(model, f, e.frame))
     })?;
-    let has_elbows = (0..model.dof_count()).any(|i| model.straightening_limit(i).is_some());
-    let children: Vec<usize> = (0..model.frame_count())
-        .filter(|&c| model.frames()[c].parent == Some(common))
-        .collect();
-    // A branch is a limb if an effector in it has a limb joint in the branch too.
-    let limbs = children
+    let limbs = frames
         .iter()
-        .filter(|&&child| {
+        .enumerate()
+        .filter(|(_, c)| c.parent == Some(common))
+        .filter(|&(child, _)| {
             model.effectors().iter().any(|e| {
                 is_ancestor_or_self(model, child, e.frame)
-                    && e.chain.iter().any(|&d| {
-                        (!has_elbows || model.straightening_limit(d).is_some())
-                            && is_ancestor_or_self(model, child, model.dofs()[d].frame)
-                    })
+                    && effector_reach(e) - reach[common] >= LIMB_FRACTION * reach[common]
             })
         })
         .count();
-    if limbs >= 2 {
-        return Some(common);
-    }
-    let branches = |f: usize| {
-        model
-            .frames()
+    let branches = |f: usize| frames.iter().filter(|c| c.parent == Some(f)).count();
+    let ancestors = std::iter::successors(frames[common].parent, |&c| frames[c].parent);
+    let top = if limbs >= 2 {
+        common
+    } else if let Some(branching) = ancestors.clone().find(|&c| branches(c) >= 2) {
+        branching
+    } else {
+        // Root first; the shallowest of the highest, as a joint's frames share a point.
+        let chain: Vec<usize> = ancestors.collect::<Vec<_>>().into_iter().rev().collect();
+        let highest = chain.iter().map(|&f| origin(f).y).fold(f64::MIN, f64::max);
+        *chain
             .iter()
-            .filter(|c| c.parent == Some(f))
-            .count()
+            .find(|&&f| origin(f).y >= highest - MIN_SEGMENT)?
     };
-    let mut cursor = model.frames()[common].parent;
-    while let Some(c) = cursor {
-        if branches(c) >= 2 {
-            return Some(c);
-        }
-        cursor = model.frames()[c].parent;
-    }
-    None
+    (origin(top).y >= MIN_TRUNK).then_some(top)
 }
 
 /// The body mesh of `model` in the neutral posture, legs in `posture`.
@@ -268,9 +283,9 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
         Some(f) => rest[f].translation.vector,
         None => Vector3::zeros(),
     };
-    let trunk_top = trunk_top(model);
-    let trunk_height = trunk_top.map(|f| origin(Some(f)).y).unwrap_or(0.0);
-    let stature = (trunk_height / TRUNK_FRACTION).clamp(1.2, 2.2);
+    let trunk_top = trunk_top(model, &rest);
+    // A body without a trunk (a serial arm) stands on the reference body's legs.
+    let stature = trunk_top.map_or(REFERENCE_STATURE, |f| origin(Some(f)).y / TRUNK_FRACTION);
     let scale = stature / REFERENCE_STATURE;
     let is_trunk = |frame: Option<usize>| match (frame, trunk_top) {
         (None, _) => true,

@@ -217,3 +217,118 @@ fn the_head_sits_on_the_trunk_whatever_the_effectors() {
         "end_effectors": [{"name": "hand", "frame": "forearm", "point": [0, 0, 0]}]}"#;
     assert_eq!(head_frame(&Model::from_json(arm).unwrap()), None);
 }
+
+/// The parts of `mesh` by name, each its vertices' positions.
+fn parts_by_name(mesh: &reachpose::body::BodyMesh) -> HashMap<String, Vec<[f64; 3]>> {
+    mesh.parts
+        .iter()
+        .map(|p| {
+            let range = p.vertices.start as usize..p.vertices.end as usize;
+            (p.name.clone(), mesh.positions[range].to_vec())
+        })
+        .collect()
+}
+
+/// Whether part `name` belongs to m50's left arm (its legs are unposed parts: `left_thigh`, ...).
+fn of_the_left_arm(name: &str) -> bool {
+    name.starts_with("left_") && !["left_thigh", "left_shank", "left_foot"].contains(&name)
+}
+
+fn lowest_and_highest(mesh: &reachpose::body::BodyMesh) -> (f64, f64) {
+    let heights = mesh.positions.iter().map(|p| p[1]);
+    (
+        heights.clone().fold(f64::INFINITY, f64::min),
+        heights.fold(f64::NEG_INFINITY, f64::max),
+    )
+}
+
+/// The paper's single-arm body, m50 without its left arm, is a serial chain: it had no
+/// trunk (no branching frame), so no head and a spine of limb-thin capsules, and legs for
+/// a 1.2 m person (found by an outside review). It is m50's body less the left arm.
+#[test]
+fn a_one_armed_body_has_the_trunk_head_and_legs_of_the_two_armed_one() {
+    let m50 = Model::default_model();
+    let mut file = m50.to_file();
+    let kept: Vec<usize> = (0..file.dofs.len())
+        .filter(|&i| !file.dofs[i].name.starts_with("left_"))
+        .collect();
+    file.frames.retain(|f| !f.name.starts_with("left_"));
+    for frame in &mut file.frames {
+        frame.dof = frame
+            .dof
+            .map(|d| kept.iter().position(|&k| k == d).unwrap());
+    }
+    file.dofs.retain(|d| !d.name.starts_with("left_"));
+    file.end_effectors.retain(|e| e.name == "right_hand");
+    let one_armed = Model::compile(&file).unwrap();
+    assert_eq!(one_armed.dof_count(), 21);
+    let one = parts_by_name(&body_mesh(&one_armed, BodyPosture::Standing));
+    let two = parts_by_name(&body_mesh(&m50, BodyPosture::Standing));
+    let expected: Vec<&String> = two.keys().filter(|n| !of_the_left_arm(n)).collect();
+    assert_eq!(one.len(), expected.len(), "{:?}", one.keys());
+    for name in expected {
+        assert_eq!(one.get(name), Some(&two[name]), "{name}");
+    }
+}
+
+/// Limbs were told by their elbows, found from the hand's line at neutral: a wrist resting
+/// bent by 1 rad hid its elbow, and the body lost its head and its trunk's girth and stood
+/// 32 cm shorter (found by an outside review). Only that arm's parts change now.
+#[test]
+fn a_wrist_resting_bent_changes_only_its_arm() {
+    let m50 = Model::default_model();
+    let mut file = m50.to_file();
+    let wrist = file
+        .dofs
+        .iter_mut()
+        .find(|d| d.name == "left_wrist_flexion")
+        .unwrap();
+    wrist.neutral = wrist.upper;
+    assert!(wrist.neutral > 1.0);
+    let bent = parts_by_name(&body_mesh(
+        &Model::compile(&file).unwrap(),
+        BodyPosture::Standing,
+    ));
+    let straight = parts_by_name(&body_mesh(&m50, BodyPosture::Standing));
+    assert_eq!(bent.len(), straight.len());
+    for (name, positions) in &straight {
+        if !of_the_left_arm(name) {
+            assert_eq!(bent.get(name), Some(positions), "{name}");
+        }
+    }
+}
+
+/// The stature had been clamped to 1.2-2.2 m, so a 1 m child stood on an adult's legs,
+/// its hands at its hips (found by an outside review). Scaled, the body scales with it.
+#[test]
+fn a_body_scaled_to_a_child_or_a_giant_is_scaled_whole() {
+    let m50 = Model::default_model();
+    let (low, high) = lowest_and_highest(&body_mesh(&m50, BodyPosture::Standing));
+    for stature in [1.0, 2.6] {
+        let k = stature / 1.756;
+        let mut file = m50.to_file();
+        for frame in &mut file.frames {
+            frame.d *= k;
+            frame.a *= k;
+            if let Some(fixed) = &mut frame.fixed {
+                for row in fixed.iter_mut().take(3) {
+                    row[3] *= k;
+                }
+            }
+        }
+        for effector in &mut file.end_effectors {
+            effector.point = effector.point.map(|v| v * k);
+        }
+        let scaled = body_mesh(&Model::compile(&file).unwrap(), BodyPosture::Standing);
+        let (scaled_low, scaled_high) = lowest_and_highest(&scaled);
+        // The legs and the head are proportions of stature (the limbs' girth is not).
+        assert!(
+            (scaled_low - k * low).abs() < 1e-9,
+            "{stature}: {scaled_low}"
+        );
+        assert!(
+            (scaled_high - k * high).abs() < 1e-9,
+            "{stature}: {scaled_high}"
+        );
+    }
+}
