@@ -21,7 +21,7 @@ use reachpose::body::{BodyMesh, BodyPosture, capsule_mesh};
 use thiserror::Error;
 
 pub use scene::Scene;
-pub use skeleton::{Joint, ROOT_JOINT, Skeleton};
+pub use skeleton::ROOT_JOINT;
 
 /// Postures per second of exported animations: glTF keyframe times and USD time codes.
 pub const FPS: f32 = 24.0;
@@ -45,6 +45,22 @@ pub enum ExportError {
     NonFinite { index: usize, dof: String },
     #[error("{targets} target rows for {postures} postures")]
     TargetRows { targets: usize, postures: usize },
+    #[error(
+        "posture {index}: a target is marked for effector {effector}; the model has {count} effectors"
+    )]
+    UnknownEffector {
+        index: usize,
+        effector: usize,
+        count: usize,
+    },
+    #[error("posture {index}: the target of {effector:?} is {point:?}, not a point within 1e6 m")]
+    BadTarget {
+        index: usize,
+        effector: String,
+        point: [f64; 3],
+    },
+    #[error("the placement of frame 0 is no rigid transform of finite numbers within 1e6 m")]
+    BadPlacement,
     #[error("the scene is not a readable glTF binary: {0}")]
     Scene(String),
     #[error("the scene has no node named {0:?}")]
@@ -102,6 +118,23 @@ pub fn unit_quaternion(xyzw: [f64; 4]) -> Option<UnitQuaternion<f64>> {
     }
     let [x, y, z, w] = scaled.map(|v| v / norm);
     Some(UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z)))
+}
+
+/// The largest coordinate an export takes (m): the solver's bound on targets.
+const MAX_COORDINATE: f64 = reachpose::solve::MAX_TARGET_COORDINATE;
+
+/// Whether `placement` is finite, within `MAX_COORDINATE` and rigid (its rotation part
+/// orthonormal to 1e-6: nalgebra lets a caller build an IsometryMatrix3 of any matrix).
+fn is_placement(placement: &IsometryMatrix3<f64>) -> bool {
+    let rotation = placement.rotation.matrix();
+    placement
+        .translation
+        .vector
+        .iter()
+        .all(|v| v.abs() <= MAX_COORDINATE)
+        && rotation.iter().all(|v| v.is_finite())
+        && (rotation.transpose() * rotation - nalgebra::Matrix3::identity()).amax() < 1e-6
+        && rotation.determinant() > 0.0
 }
 
 /// The targets marked in one posture: (effector index, target in frame 0) pairs.
@@ -167,7 +200,37 @@ impl<'a> HumanExport<'a> {
                 postures: self.postures.len(),
             });
         }
+        self.check_targets()?;
+        if !is_placement(&self.placement) {
+            return Err(ExportError::BadPlacement);
+        }
         self.check_names()
+    }
+
+    /// Every marked target is of an effector of the model, at a finite point within the
+    /// solver's own bound (a glTF's single-precision positions turn 1e300 into infinity,
+    /// which JSON writes as null).
+    fn check_targets(&self) -> Result<(), ExportError> {
+        let effectors = self.model.effectors();
+        for (index, row) in self.targets.iter().enumerate() {
+            for &(effector, point) in row {
+                let Some(marked) = effectors.get(effector) else {
+                    return Err(ExportError::UnknownEffector {
+                        index,
+                        effector,
+                        count: effectors.len(),
+                    });
+                };
+                if !point.iter().all(|v| v.abs() <= MAX_COORDINATE) {
+                    return Err(ExportError::BadTarget {
+                        index,
+                        effector: marked.name.clone(),
+                        point,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     fn check_names(&self) -> Result<(), ExportError> {

@@ -238,6 +238,70 @@ fn bad_exports_are_errors() {
     assert!(glb(&HumanExport::new(&model, &[])).is_err());
 }
 
+/// Markers of an effector the model has not, or at no finite point, and a placement that
+/// is not rigid or not finite, are errors naming them. The first panicked indexing the
+/// effectors (glb, usd and with_human alike); the others wrote null coordinates into the
+/// glTF (which its schema refuses) and NaN into the USD (found by an outside review).
+#[test]
+fn bad_markers_and_placements_are_errors() {
+    let model = Model::default_model();
+    let postures = vec![model.neutral()];
+    let (scene_postures, scene_targets) = paper_postures(&model);
+    let scene = glb(&HumanExport {
+        targets: &scene_targets,
+        ..HumanExport::new(&model, &scene_postures)
+    })
+    .unwrap();
+    let mut rotated = IsometryMatrix3::identity();
+    rotated.rotation =
+        nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::identity() * 2.0);
+    let far = reachpose::solve::MAX_TARGET_COORDINATE * 2.0;
+    let cases: Vec<(Vec<MarkedTargets>, IsometryMatrix3<f64>, &str)> = vec![
+        (
+            vec![vec![(7, [0.0; 3])]],
+            IsometryMatrix3::identity(),
+            "effector 7",
+        ),
+        (
+            vec![vec![(0, [f64::NAN, 0.0, 0.0])]],
+            IsometryMatrix3::identity(),
+            "\"right_hand\"",
+        ),
+        (
+            vec![vec![(1, [0.0, far, 0.0])]],
+            IsometryMatrix3::identity(),
+            "\"left_hand\"",
+        ),
+        (
+            Vec::new(),
+            Translation3::new(f64::NAN, 0.0, 0.0).into(),
+            "placement",
+        ),
+        (
+            Vec::new(),
+            Translation3::new(0.0, far, 0.0).into(),
+            "placement",
+        ),
+        (Vec::new(), rotated, "placement"),
+    ];
+    for (targets, placement, named) in cases {
+        let export = HumanExport {
+            targets: &targets,
+            placement,
+            ..HumanExport::new(&model, &postures)
+        };
+        let scene = Scene::from_glb(&scene).unwrap();
+        for outcome in [
+            glb(&export).map(drop),
+            usd(&export).map(drop),
+            scene.with_human(&export).map(drop),
+        ] {
+            let err = outcome.unwrap_err().to_string();
+            assert!(err.contains(named), "{named}: {err}");
+        }
+    }
+}
+
 #[test]
 fn a_human_posed_into_a_scene_keeps_everything_in_it() {
     // A scene of our own: a posed human file stands in for a cabin, and a human of
