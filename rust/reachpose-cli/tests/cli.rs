@@ -1202,7 +1202,7 @@ fn cabin_parts() -> (Value, Vec<u8>) {
 /// A .glb file of `json` and, if given, a BIN chunk of `bin`.
 fn glb_file(tag: &str, json: &Value, bin: Option<&[u8]>) -> TempPath {
     let mut text = json.to_string().into_bytes();
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let mut glb = b"glTF".to_vec();

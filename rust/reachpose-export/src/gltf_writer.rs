@@ -51,7 +51,7 @@ impl Builder {
     /// Pads the binary chunk to a multiple of 4 bytes, as views of f32 and u32 data and
     /// the GLB chunk itself must be aligned.
     fn align_bin(&mut self) {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
     }

@@ -446,7 +446,7 @@ fn every_node_name_is_the_exports_own() {
 /// A .glb of `json` alone (no binary chunk).
 fn glb_of_json(json: &str) -> Vec<u8> {
     let mut chunk = json.as_bytes().to_vec();
-    while chunk.len() % 4 != 0 {
+    while !chunk.len().is_multiple_of(4) {
         chunk.push(b' ');
     }
     let mut out = Vec::new();

@@ -1039,7 +1039,11 @@ impl<'a> Evaluator<'a> {
     /// side 0: (x_c - t_c) - delta <= 0; side 1: -(x_c - t_c) - delta <= 0. Centimetres.
     fn component(&mut self, j: usize, delta: f64, z: &[f64], grad: Option<&mut [f64]>) -> f64 {
         self.update(z);
-        let (target, axis, sign) = (j / 6, (j / 2) % 3, if j % 2 == 0 { 1.0 } else { -1.0 });
+        let (target, axis, sign) = (
+            j / 6,
+            (j / 2) % 3,
+            if j.is_multiple_of(2) { 1.0 } else { -1.0 },
+        );
         let value = sign * self.miss(target)[axis] - delta;
         if let Some(g) = grad {
             let jac = self.ws.jacobian(self.targets[target].effector);
