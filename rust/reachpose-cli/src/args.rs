@@ -345,16 +345,8 @@ pub fn parse_named_target(text: &str) -> Result<NamedTarget, String> {
 
 fn parse_tolerance(text: &str) -> Result<f64, String> {
     let value = parse_finite(text.trim())?;
-    if value <= 0.0 {
-        Err(format!("must be a positive number of metres (got {value})"))
-    } else if value < reachpose::solve::MIN_TOLERANCE {
-        Err(format!(
-            "{value:e} m is finer than double precision resolves at body scale (at least {:e} m)",
-            reachpose::solve::MIN_TOLERANCE
-        ))
-    } else {
-        Ok(value)
-    }
+    reachpose::solve::check_tolerance(value).map_err(|e| e.to_string())?;
+    Ok(value)
 }
 
 #[cfg(test)]

@@ -1107,6 +1107,23 @@ fn a_tolerance_below_double_precision_is_bad_input() {
     assert!(message.contains("--tolerance"), "{message}");
     let fine = solve_json(&["--right=-0.3,0.1,0.35", "--tolerance", "1e-12"]);
     assert_eq!(fine["status"], "converged");
+    // Nor one wider than any reach: from about 1e154 m its square overflowed, and the
+    // reference solver spent its whole budget (found by an outside review).
+    for wide in ["1e160", "2e6"] {
+        let message = rejected(&["solve", "--right=-0.3,0.1,0.35", "--tolerance", wide]);
+        assert!(
+            message.contains("--tolerance") && message.contains("wider than any reach"),
+            "{message}"
+        );
+    }
+    let widest = solve_json(&[
+        "--right=-0.3,0.1,0.35",
+        "--tolerance",
+        "1e6",
+        "--solver",
+        "reference",
+    ]);
+    assert_eq!(widest["status"], "converged");
 }
 
 /// `pose-scene` and `paper` take the solver options `solve` takes (`--tolerance` and

@@ -33,6 +33,11 @@ pub const DEFAULT_TOLERANCE: f64 = 1e-5;
 /// be met and were answered `unreachable`.
 pub const MIN_TOLERANCE: f64 = 1e-12;
 
+/// The coarsest reach tolerance a solve accepts (metres), the bound on target coordinates:
+/// a ball wider than any reach. Above about 1e154 m its square overflowed, and the reference
+/// solver spent its whole budget.
+pub const MAX_TOLERANCE: f64 = MAX_TARGET_COORDINATE;
+
 /// Default of [`SolveOptions::starts`]: the fast solver's 4 designed start postures and
 /// 4 of its 6 spread ones; 10 runs them all. (docs/solvers.md, "Fewer starts": since the first run
 /// approaches as the reference does, 8 starts agree with the reference at least as
@@ -287,6 +292,9 @@ pub enum SolveError {
          {MIN_TOLERANCE:e} m)"
     )]
     ToleranceTooFine(f64),
+    /// `SolveOptions::tolerance` is above [`MAX_TOLERANCE`].
+    #[error("tolerance {0:e} m is wider than any reach (at most {MAX_TOLERANCE:e} m)")]
+    ToleranceTooCoarse(f64),
     /// `SolveOptions::starts` is 0.
     #[error("starts must be at least 1 (got 0)")]
     NoStarts,
@@ -844,16 +852,11 @@ impl<'m> Solver<'m> {
 }
 
 impl SolveOptions {
-    /// The options' part of [`check_problem`]: a tolerance that is positive, finite and
-    /// at least [`MIN_TOLERANCE`], `starts` and `max_evaluations` at least 1, a positive
-    /// `kkt_tolerance` (for a caller that checks them once, before any problem).
+    /// The options' part of [`check_problem`]: a tolerance that [`check_tolerance`]
+    /// accepts, `starts` and `max_evaluations` at least 1, a positive `kkt_tolerance` (for
+    /// a caller that checks them once, before any problem).
     pub fn check(&self) -> Result<(), SolveError> {
-        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
-            return Err(SolveError::BadTolerance(self.tolerance));
-        }
-        if self.tolerance < MIN_TOLERANCE {
-            return Err(SolveError::ToleranceTooFine(self.tolerance));
-        }
+        check_tolerance(self.tolerance)?;
         if self.starts == 0 {
             return Err(SolveError::NoStarts);
         }
@@ -867,6 +870,20 @@ impl SolveOptions {
     }
 }
 
+/// Whether `tolerance` is a reach tolerance a solve accepts: positive and finite, from
+/// [`MIN_TOLERANCE`] to [`MAX_TOLERANCE`] metres.
+pub fn check_tolerance(tolerance: f64) -> Result<(), SolveError> {
+    if !(tolerance.is_finite() && tolerance > 0.0) {
+        Err(SolveError::BadTolerance(tolerance))
+    } else if tolerance < MIN_TOLERANCE {
+        Err(SolveError::ToleranceTooFine(tolerance))
+    } else if tolerance > MAX_TOLERANCE {
+        Err(SolveError::ToleranceTooCoarse(tolerance))
+    } else {
+        Ok(())
+    }
+}
+
 /// The largest target coordinate (m) a solve accepts: far beyond any reach, and small
 /// enough that squared distances cannot overflow (a target at 1e300 m made every miss
 /// infinite, and the answer and its reported error meaningless).
@@ -875,7 +892,7 @@ pub const MAX_TARGET_COORDINATE: f64 = 1e6;
 /// The checks a solve makes of its input before solving, on their own: a caller with many
 /// problems (a batch) can refuse bad input before it solves or writes any answer.
 ///
-/// The options: a tolerance that is positive, finite and at least [`MIN_TOLERANCE`];
+/// The options: a tolerance from [`MIN_TOLERANCE`] to [`MAX_TOLERANCE`];
 /// `starts` and `max_evaluations` at least 1; a positive `kkt_tolerance`. The problem:
 /// effector indices in range, one target per effector, finite coordinates within
 /// [`MAX_TARGET_COORDINATE`], a start posture of finite values, one per DOF, locked
