@@ -102,7 +102,11 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
     bl_label = "Solve"
     bl_options = {'REGISTER', 'UNDO'}
 
-    warm_start: BoolProperty(name="Warm start", default=True, description="Start from the last posture")
+    warm_start: BoolProperty(
+        name="Warm start",
+        default=True,
+        description="Start from the last posture (a target moved more than 5 cm is also solved from neutral, and the better posture kept)",
+    )
     key: BoolProperty(name="Key", default=True, description="Key the posed bones on the current frame")
     target_rig: StringProperty(name="Pose rig", description="Pose this armature through the preset instead of the rig (default: the rig's setting)")
     preset: StringProperty(name="Preset", description="Retarget preset name (default: the rig's setting)")
@@ -114,7 +118,7 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         context.view_layer.update()  # targets moved by script need their world matrices
         try:
             job = solving.prepare_retarget(context, rig, self.target_rig, self.preset)
-            outcome = solving.solve(rig, job, warm_start=self.warm_start, context=context)
+            outcome = solving.solve(rig, job, warm_start=self.warm_start, context=context, reconsider=True)
         except solving.SOLVE_ERRORS as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

@@ -122,10 +122,43 @@ def prepare(rig, context=None, targets: dict | None = None):
     return rig_data, targets
 
 
+FAR_MOVE = 0.05
+"""How far (metres, in the model) a target may lie from where the last posture holds its
+hand for a solve asked to `reconsider` to keep a warm start's answer alone: beyond it the
+targets are also solved from neutral, and the better answer kept. A warm start follows the
+local optimum it starts in; from paper set 2's posture, set 3's warm answer raised the right
+elbow at twice the objective of the cold one."""
+
+
+def _reconsidered(model, targets: dict, initial, locked, solution):
+    """`solution`, or the cold solve's answer when a target moved beyond FAR_MOVE from the
+    warm start `initial` and that answer is better: converged where `solution` is not, or
+    converged lower. Locked joints need the warm start (they are held at its angles)."""
+    if initial is None or locked:
+        return solution
+    held = model.forward(initial)
+    if max(float(np.linalg.norm(np.asarray(t) - held[e])) for e, t in targets.items()) <= FAR_MOVE:
+        return solution
+    cold = model.solve(targets=targets)
+    if cold.status != "converged":
+        return solution
+    if solution.status != "converged" or cold.objective < solution.objective:
+        return cold
+    return solution
+
+
 def solve_rig(
-    rig, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None, targets: dict | None = None
+    rig,
+    *,
+    warm_start: bool = True,
+    initial: np.ndarray | None = None,
+    context=None,
+    targets: dict | None = None,
+    reconsider: bool = False,
 ) -> Outcome:
     """Solves the rig for its target empties and poses it (no keys). `targets`: see prepare.
+    `reconsider`: after a warm start from the stored posture, see _reconsidered (a Solve
+    click; not a bake's or live mode's frames, which follow their optimum).
 
     Raises RigError (missing empty or bone; nothing changed) or ValueError from the engine.
     """
@@ -137,6 +170,8 @@ def solve_rig(
         # Locked joints are held at their current angle, so they need the current posture.
         initial = rigmod.stored_q(rig, model)
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
+    if reconsider:
+        solution = _reconsidered(model, targets, initial, locked, solution)
     rigmod.apply_pose(rig, rig_data, solution.q, checked=True)  # prepare checked the bones
     errors, off_posture = posed_misses(rig, rig_data, solution, targets, context)
     outcome = Outcome(
@@ -209,8 +244,16 @@ def prepare_retarget(context, rig, target_name: str | None = None, preset_name: 
     return RetargetJob(rig, target, preset, model)
 
 
-def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.ndarray | None = None, context=None) -> Outcome:
-    """Solves the fitted model for the rig's empties (in the target's frame), poses the target."""
+def solve_retarget(
+    job: RetargetJob,
+    *,
+    warm_start: bool = True,
+    initial: np.ndarray | None = None,
+    context=None,
+    reconsider: bool = False,
+) -> Outcome:
+    """Solves the fitted model for the rig's empties (in the target's frame), poses the
+    target. `reconsider`: as solve_rig's."""
     context = context or bpy.context
     model = job.model
     targets, empties = {}, {}
@@ -222,6 +265,8 @@ def solve_retarget(job: RetargetJob, *, warm_start: bool = True, initial: np.nda
         stored = np.asarray(job.target.get(retarget.TARGET_Q_PROPERTY, []), dtype=np.float64)
         initial = stored if stored.shape == (model.dof_count,) else None
     solution = model.solve(targets=targets, initial=initial, locked=locked or None)
+    if reconsider:
+        solution = _reconsidered(model, targets, initial, locked, solution)
     retarget.apply_pose(job.target, job.preset, model, solution.q)
     # The misses are the posed rig's own: its hand bones' tails to the empties, in the scene
     # (the fitted model's answer is exact only where the rig's bones do what the preset maps).
@@ -270,15 +315,16 @@ def solve(
     initial: np.ndarray | None = None,
     context=None,
     targets: dict | None = None,
+    reconsider: bool = False,
 ) -> Outcome:
     """The solve of a solve or bake step: of the retarget job when there is one (see
     prepare_retarget), else of the rig itself. `context`: anything with the `scene` and
     `view_layer` to read, check and update (bpy.context by default; live mode's handlers
     pass the scene they were called for). `targets`: the rig's own, as prepare takes them
-    (a retarget job reads the empties itself)."""
+    (a retarget job reads the empties itself). `reconsider`: see solve_rig."""
     if job is not None:
-        return solve_retarget(job, warm_start=warm_start, initial=initial, context=context)
-    return solve_rig(rig, warm_start=warm_start, initial=initial, context=context, targets=targets)
+        return solve_retarget(job, warm_start=warm_start, initial=initial, context=context, reconsider=reconsider)
+    return solve_rig(rig, warm_start=warm_start, initial=initial, context=context, targets=targets, reconsider=reconsider)
 
 
 def keyed(rig, job: RetargetJob | None) -> tuple[object, set[str]]:

@@ -200,6 +200,55 @@ def test_paper_sets_are_reached_and_keyed(run_blender, model):
     )
 
 
+def test_solve_after_a_far_move_keeps_the_better_of_warm_and_cold(run_blender):
+    """A warm start follows the local optimum it starts in: Solve on paper set 3 right after
+    set 2 raised the right elbow at twice the objective of the cold answer (found by an
+    outside review of renders). A target moved beyond 5 cm is also solved cold, and the
+    better answer kept; a small move stays warm, and locked joints keep the warm start."""
+    run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        rig = session.add_human()
+        model = session.model_of(rig)
+        session.place_paper_set(rig, 2)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        q2 = np.array(rig["reachpose_q"])
+        session.place_paper_set(rig, 3)
+        session.update()
+        targets = addon.rig.read_targets(rig, model)
+        warm, cold = model.solve(targets=targets, initial=q2), model.solve(targets=targets)
+        assert warm.objective > 1.5 * cold.objective, (warm.objective, cold.objective)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        assert np.abs(np.array(rig["reachpose_q"]) - cold.q).max() < 1e-9
+        session.assert_reached(rig)
+
+        # A 1 cm move: the warm answer, whatever the cold one.
+        q3 = np.array(rig["reachpose_q"])
+        session.target(rig, "right_hand").location.x += 0.01
+        session.update()
+        targets = addon.rig.read_targets(rig, model)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        near = model.solve(targets=targets, initial=q3)
+        assert np.abs(np.array(rig["reachpose_q"]) - near.q).max() < 1e-9
+
+        # Locked joints are held at the warm start's angles: no cold solve.
+        assert bpy.ops.reachpose.solve(warm_start=False) == {'FINISHED'}
+        session.place_paper_set(rig, 2)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        q2 = np.array(rig["reachpose_q"])
+        rig.reachpose.dofs[0].locked = True
+        session.place_paper_set(rig, 3)
+        session.update()
+        targets = addon.rig.read_targets(rig, model)
+        assert bpy.ops.reachpose.solve() == {'FINISHED'}
+        locked = model.solve(targets=targets, initial=q2, locked=[0])
+        assert np.abs(np.array(rig["reachpose_q"]) - locked.q).max() < 1e-9
+        """
+    )
+
+
 @pytest.mark.parametrize("set_number", [1, 2, 3])
 def test_moved_rotated_scaled_rig_and_parented_empty(run_blender, set_number):
     run_blender(
