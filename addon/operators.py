@@ -6,6 +6,7 @@ import os
 import traceback
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
@@ -130,6 +131,13 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
         return {'FINISHED'}
 
 
+POSTURE_JUMP = 0.5
+"""The largest turn of a joint (radians) between two baked frames that a bake does not
+report: each frame starts from the last, so the posture follows one local optimum, until
+that optimum ends (a fold: a target's path over the head and behind the shoulder turned the
+shoulder by 1.46 rad in one frame, at 60 frames as at 1,200)."""
+
+
 class _BakeObjectGone(Exception):
     """The rig a modal bake poses is no longer in the file (undone or deleted meanwhile)."""
 
@@ -184,6 +192,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.rig_name = rig.name
         self.target_name = job.target.name if job is not None else None
         self.retarget = (job.preset, job.model) if job is not None else None
+        self.dof_names = list((job.model if job is not None else rigmod.compiled(rig).model).dof_names)
         keyed_object, self.keyed_paths = solving.keyed(rig, job)
         self.subframe_steps = rigmod.subframe_keys(keyed_object, self.keyed_paths, self.frame_start, self.frame_end)
         self.original_frame = (scene.frame_current, scene.frame_subframe)
@@ -191,6 +200,7 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         self.done = 0
         self.q = None
         self.unreached: list[tuple[int, float]] = []
+        self.jumps: list[tuple[int, float, int]] = []  # (frame, turn, DOF index)
         return True
 
     def _look_up(self):
@@ -215,6 +225,11 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
             # before would pull the motion between its frames.
             rigmod.remove_keys_between(job.target if job else rig, self.keyed_paths, frame - 1, frame)
         solving.key(rig, job, frame, fast=True)
+        if self.q is not None:
+            turns = np.abs(outcome.q - self.q)
+            dof = int(turns.argmax())
+            if turns[dof] > POSTURE_JUMP:
+                self.jumps.append((frame, float(turns[dof]), dof))
         self.q = outcome.q
         if not outcome.reached:
             self.unreached.append((frame, outcome.miss, outcome.off_target))
@@ -245,6 +260,14 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
         if cancelled:
             self.report({'WARNING'}, f"bake cancelled after {self.done} of {len(self.frames)} frames; {summary}")
             return self._ended()
+        warnings = []
+        if self.jumps:
+            frame, turn, dof = max(self.jumps, key=lambda jump: jump[1])
+            frames = ", ".join(str(f) for f, _turn, _dof in self.jumps[:5]) + (", ..." if len(self.jumps) > 5 else "")
+            warnings.append(
+                f"the posture jumps on frames {frames} (by up to {turn:.2f} rad, {self.dof_names[dof]} on "
+                f"frame {frame}): the local optimum the frames followed ends there"
+            )
         if self.unreached:
             worst = max(miss for _f, miss, _off in self.unreached)
             # A converged frame whose posed rig missed (a constraint, a retargeted rig's
@@ -255,7 +278,9 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
                 kinds.append(f"{len(self.unreached) - posed_off} frames out of reach, closest postures keyed")
             if posed_off:
                 kinds.append(f"{posed_off} frames whose posed hands are not where the solve put them")
-            self.report({'WARNING'}, f"{summary}; {'; '.join(kinds)} (worst miss {1000 * worst:.1f} mm)")
+            warnings.append(f"{'; '.join(kinds)} (worst miss {1000 * worst:.1f} mm)")
+        if warnings:
+            self.report({'WARNING'}, "; ".join([summary, *warnings]))
         else:
             self.report({'INFO'}, summary)
         return {'FINISHED'}

@@ -179,6 +179,37 @@ def test_a_file_saved_during_a_modal_bake_has_whole_curves(run_blender, tmp_path
     )
 
 
+def test_a_bake_reports_where_the_posture_jumps(run_blender):
+    """Each baked frame starts from the last, so the posture follows one local optimum until
+    that optimum ends: a right target on an arc from in front over the head to behind the
+    shoulder turned the shoulder by 1.46 rad from frame 42 to 43, with no word (found by an
+    outside review of renders). The bake says on which frames, and by how much; a smooth
+    bake says nothing of jumps."""
+    _, output = run_blender(
+        """
+        import math
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        right, left = session.target(rig, "right_hand"), session.target(rig, "left_hand")
+        for frame in range(1, 61):
+            a = math.radians(-30 + 200 * (frame - 1) / 59)
+            right.location = session.model_to_world(rig, np.array([-0.25, 0.5 + 0.6 * math.sin(a), 0.6 * math.cos(a)]))
+            left.location = session.model_to_world(rig, np.array([0.391, -0.044, 0.401]))
+            for empty in (right, left):
+                empty.keyframe_insert("location", frame=frame)
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=60) == {'FINISHED'}
+        print("SMOOTH:")
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=40) == {'FINISHED'}
+        """
+    )
+    jumped, smooth = output.split("SMOOTH:")
+    assert "the posture jumps on frames 43 (by up to 1.46 rad, right_shoulder_flexion on frame 43)" in jumped, jumped[-2000:]
+    assert "baked frames 1..40" in smooth and "jumps" not in smooth, smooth[-2000:]
+
+
 def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
     # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
     # escaped the bake as a traceback and left the scene on the failing frame.
