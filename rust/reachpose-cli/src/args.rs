@@ -177,12 +177,14 @@ pub struct PoseSceneArgs {
     /// Frame 0's placement instead of a seat node: X,Y,Z[,QX,QY,QZ,QW] in the scene.
     #[arg(long, value_name = "X,Y,Z[,QX,QY,QZ,QW]", allow_hyphen_values = true, value_parser = parse_placement)]
     pub seat_transform: Option<[f64; 7]>,
-    /// The node the right hand reaches for ("" leaves the right hand free).
-    #[arg(long, value_name = "NODE", default_value = "target_right_hand")]
-    pub right: String,
-    /// The node the left hand reaches for ("" leaves the left hand free).
-    #[arg(long, value_name = "NODE", default_value = "target_left_hand")]
-    pub left: String,
+    /// The node the right hand reaches for ("" leaves the right hand free) [default:
+    /// target_right_hand, if the model has a right_hand]
+    #[arg(long, value_name = "NODE")]
+    pub right: Option<String>,
+    /// The node the left hand reaches for ("" leaves the left hand free) [default:
+    /// target_left_hand, if the model has a left_hand]
+    #[arg(long, value_name = "NODE")]
+    pub left: Option<String>,
     /// Print the solution as reachpose-solution/1 JSON.
     #[arg(long)]
     pub json: bool,

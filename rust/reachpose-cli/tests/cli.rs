@@ -773,6 +773,44 @@ fn pose_scene_names_a_missing_node() {
     assert!(out.path().exists());
 }
 
+/// A model with one hand is posed by pose-scene's defaults: the other hand's default node
+/// was looked up for a hand the model has not, and the run refused (found by an outside
+/// review with the paper's single-arm body). Named explicitly, it is still refused.
+#[test]
+fn pose_scene_defaults_pose_a_one_handed_model() {
+    let cabin = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/vehicle_interior/cabin.glb"
+    );
+    let mut file: Value = serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    file["end_effectors"]
+        .as_array_mut()
+        .unwrap()
+        .retain(|e| e["name"] == "right_hand");
+    let model = TempPath::with_contents("right-hand-only.json", &file.to_string());
+    let out = TempPath::new("posed-one-hand.glb");
+    let args = [
+        "pose-scene",
+        "--scene",
+        cabin,
+        "--out",
+        out.arg(),
+        "--model",
+        model.arg(),
+        "--json",
+    ];
+    let solution: Value = serde_json::from_str(&answered(&args)).unwrap();
+    let effectors: Vec<&String> = solution["effectors"].as_object().unwrap().keys().collect();
+    assert_eq!(effectors, ["right_hand"]);
+    assert_eq!(solution["status"], "converged");
+    let explicit = [&args[..7], &["--left", "target_left_hand", "--force"]].concat();
+    let message = rejected(&explicit);
+    assert!(
+        message.contains("--left") && message.contains("left_hand"),
+        "{message}"
+    );
+}
+
 #[test]
 fn batch_follow_solves_each_row_from_the_answer_before() {
     // The right hand moving 1 cm a row from the paper's set 1, the left one still.

@@ -87,23 +87,33 @@ fn hand_targets(
     args: &PoseSceneArgs,
     seat: &IsometryMatrix3<f64>,
 ) -> CliResult<Problem> {
-    if args.right.is_empty() && args.left.is_empty() {
+    // A hand not named takes its default node, if the model has that hand: a one-armed
+    // model was refused for the other arm's default.
+    let node_of = |given: &Option<String>, effector: &str| match given {
+        Some(node) => Some(node.clone()),
+        None => model
+            .effector_index(effector)
+            .map(|_| format!("target_{effector}")),
+    };
+    let hands = [
+        ("right_hand", node_of(&args.right, "right_hand"), "--right"),
+        ("left_hand", node_of(&args.left, "left_hand"), "--left"),
+    ];
+    let wanted = |node: &Option<String>| node.as_deref().is_some_and(|n| !n.is_empty());
+    if !hands.iter().any(|(_, node, _)| wanted(node)) {
         return Err(CliError::bad_input(
-            "--right and --left are both empty: at least one hand needs a target node",
+            "--right and --left are both empty (or the model has neither hand): at least one hand needs a target node",
         ));
     }
     let to_frame0 = seat.inverse();
     let mut problem = Problem::new();
-    for (effector, node, flag) in [
-        ("right_hand", &args.right, "--right"),
-        ("left_hand", &args.left, "--left"),
-    ] {
-        if node.is_empty() {
+    for (effector, node, flag) in hands {
+        let Some(node) = node.filter(|n| !n.is_empty()) else {
             continue; // this hand is free
-        }
+        };
         let index = effector_index(model, effector, flag)?;
         let world = scene
-            .node_world_position(node)
+            .node_world_position(&node)
             .map_err(scene_error(&args.scene))?;
         let target = to_frame0 * Point3::from(world);
         problem = problem.with_target(index, target.coords.into());
