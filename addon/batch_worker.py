@@ -32,11 +32,14 @@ SPHERE_COLOURS = {
 SKIN = (0.82, 0.62, 0.5, 1.0)
 
 # Default cameras in the human's model frame (x left, y up, z forward; metres from frame 0).
-# Seated: scenes/vehicle_interior/render.py's "side" view (from the passenger seat, a
-# little ahead) taken relative to the cabin's seat node. Standing: a three-quarter view
-# from the front right that holds the whole figure and raised hands.
+# Seated: from above the passenger side and ahead of the driver, just below a car's roof,
+# looking down across the wheel: both hands stay in sight at the wheel, the gear lever, the
+# centre stack and the door handle (from the passenger seat at shoulder height, as
+# scenes/vehicle_interior/render.py's "side" view, the centre stack hid the hand tuning
+# the radio and the torso the hand at the door). Standing: a three-quarter view from the
+# front right that holds the whole figure and raised hands.
 CAMERAS = {
-    "seated": {"eye": (-1.35, 0.68, 0.85), "look": (0.0, 0.25, 0.22), "lens": 24.0},
+    "seated": {"eye": (-0.75, 0.85, 0.45), "look": (0.05, 0.3, 0.25), "lens": 18.0},
     "standing": {"eye": (-2.0, 0.25, 2.0), "look": (-0.05, -0.12, 0.15), "lens": 35.0},
 }
 

@@ -20,8 +20,17 @@ use reachpose::body::{BodyMesh, capsule_mesh};
 use crate::ExportError;
 use crate::gltf_writer::{Builder, asset};
 
-/// Seat H-point in the cabin (the hip joint centre of a seated driver).
-pub const H_POINT: [f64; 3] = [0.0, 0.30, 0.0];
+/// Seat H-point in the cabin (the hip joint centre of a seated driver), 0.28 m above the
+/// floor (a sedan's H30): the seated m50's heels 1 cm above the floor and the m95's 1 cm
+/// into it, for a seat that does not move (at 0.30 m the m50's stood 3 cm above it).
+pub const H_POINT: [f64; 3] = [0.0, 0.28, 0.0];
+/// The cushion's top below the H-point: where the seated m50's thighs and pelvis end below
+/// the hip (their capsules, 0.075 m), so that they rest on it, not 5.5 cm into it.
+const CUSHION_TOP_BELOW_H_POINT: f64 = 0.075;
+/// The backrest's face behind the H-point: where the trunk's back is (its capsules, 0.11 m
+/// about the spine). Upright, as the body's trunk is in its neutral posture: reclined by 8
+/// degrees, it stood 3 to 11 cm behind the driver's back.
+const BACKREST_BEHIND_H_POINT: f64 = 0.11;
 /// Lumbosacral joint above the H-point: 0.04 of the 1.756 m stature of m50.
 pub const LUMBOSACRAL_ABOVE_H_POINT: f64 = 0.0702;
 const WHEEL_CENTRE: [f64; 3] = [0.0, 0.74, 0.46];
@@ -122,20 +131,20 @@ pub fn cabin_glb() -> Result<Vec<u8>, ExportError> {
         roof_lining,
         false,
     );
+    let cushion_top = hy - CUSHION_TOP_BELOW_H_POINT;
     part(
         &mut b,
         "seat_cushion",
-        cuboid([hx, hy - 0.08, hz + 0.12], [0.50, 0.12, 0.52]),
+        cuboid([hx, cushion_top - 0.06, hz + 0.12], [0.50, 0.12, 0.52]),
         seat_fabric,
         false,
     );
     part(
         &mut b,
         "seat_back",
-        rotated(
-            cuboid([hx, hy + 0.33, hz - 0.19], [0.50, 0.66, 0.10]),
-            [hx, hy, hz - 0.19],
-            -8.0,
+        cuboid(
+            [hx, cushion_top + 0.33, hz - BACKREST_BEHIND_H_POINT - 0.05],
+            [0.50, 0.66, 0.10],
         ),
         seat_fabric,
         false,
@@ -315,19 +324,6 @@ fn cuboid(centre: [f64; 3], size: [f64; 3]) -> BodyMesh {
             mesh.triangles.push([first, first + 1, first + 2]);
             mesh.triangles.push([first, first + 2, first + 3]);
         }
-    }
-    mesh
-}
-
-/// `mesh` rotated by `degrees` about the x axis through `pivot`.
-fn rotated(mut mesh: BodyMesh, pivot: [f64; 3], degrees: f64) -> BodyMesh {
-    let r = Rotation3::from_axis_angle(&Vector3::x_axis(), degrees.to_radians());
-    let p = Vector3::from(pivot);
-    for position in &mut mesh.positions {
-        *position = (p + r * (Vector3::from(*position) - p)).into();
-    }
-    for normal in &mut mesh.normals {
-        *normal = (r * Vector3::from(*normal)).into();
     }
     mesh
 }

@@ -369,6 +369,84 @@ fn the_shipped_cabin_is_the_generators_output() {
     }
 }
 
+/// The seated m50 at the shipped cabin's seat rests on it: thighs and pelvis on the
+/// cushion and back against the backrest within 5 mm, heels 1 cm above the floor (the
+/// seat does not move, and the m95's heels are 1 cm into it; tests/exports holds every
+/// body's). The driver had sunk 5.5 cm into the cushion, its heels 3 cm above the floor
+/// and its back 3 to 11 cm off a reclined backrest (found by an outside review of renders).
+#[test]
+fn the_seated_driver_rests_on_the_cabins_seat_and_floor() {
+    let shipped = include_bytes!("../../../scenes/vehicle_interior/cabin.glb");
+    let gltf = gltf::Gltf::from_slice(shipped).unwrap();
+    let (document, blob) = (&gltf.document, gltf.blob.as_deref().unwrap());
+    let positions_of = |name: &str| -> Vec<[f32; 3]> {
+        let node = document.nodes().find(|n| n.name() == Some(name)).unwrap();
+        let matrix = node.transform().matrix();
+        assert_eq!(local(&node), Matrix4::identity(), "{name}: {matrix:?}");
+        node.mesh()
+            .unwrap()
+            .primitives()
+            .flat_map(|p| {
+                p.reader(|_| Some(blob))
+                    .read_positions()
+                    .unwrap()
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let extreme = |points: &[[f32; 3]], axis: usize, highest: bool| {
+        let values = points.iter().map(|p| f64::from(p[axis]));
+        if highest {
+            values.fold(f64::MIN, f64::max)
+        } else {
+            values.fold(f64::MAX, f64::min)
+        }
+    };
+    let floor_top = extreme(&positions_of("floor"), 1, true);
+    let cushion_top = extreme(&positions_of("seat_cushion"), 1, true);
+    let backrest_front = extreme(&positions_of("seat_back"), 2, true);
+
+    let model = Model::default_model();
+    let seat = Scene::from_glb(shipped)
+        .unwrap()
+        .node_world("seat")
+        .unwrap();
+    let body = reachpose::body::body_mesh(&model, BodyPosture::Seated);
+    let placed = |part: &reachpose::body::BodyPart| -> Vec<Vector3<f64>> {
+        body.positions[part.vertices.start as usize..part.vertices.end as usize]
+            .iter()
+            .map(|p| seat * Vector3::from(*p) + seat.translation.vector)
+            .collect()
+    };
+    let lowest = |names: &[&str]| {
+        body.parts
+            .iter()
+            .filter(|p| names.iter().any(|n| p.name.ends_with(n)))
+            .flat_map(&placed)
+            .map(|v| v.y)
+            .fold(f64::MAX, f64::min)
+    };
+    let rearmost = body
+        .parts
+        .iter()
+        .filter(|p| p.name.starts_with("spine_"))
+        .flat_map(placed)
+        .map(|v| v.z)
+        .fold(f64::MAX, f64::min);
+    let heels = lowest(&["_shank", "_foot"]) - floor_top;
+    let seated_on = lowest(&["pelvis", "_thigh"]) - cushion_top;
+    let back = rearmost - backrest_front;
+    assert!(
+        (0.005..0.015).contains(&heels),
+        "heels {heels} m above the floor"
+    );
+    assert!(
+        seated_on.abs() < 0.005,
+        "pelvis and thighs {seated_on} m above the cushion"
+    );
+    assert!(back.abs() < 0.005, "back {back} m in front of the backrest");
+}
+
 #[test]
 fn every_node_name_is_the_exports_own() {
     // Posed into the cabin, which names its target nodes as the exporter names its

@@ -21,9 +21,9 @@ pub enum BodyPosture {
     #[default]
     Standing,
     /// A driver's: thighs forward, shanks forward and down, feet on pedals; the heels
-    /// 0.15 of stature below the hips (0.27 m for m50), so that the feet rest on a car's floor with the
-    /// H-point (the hip) about 0.3 m above it (a chair's seat is higher: there they
-    /// reach forward above the floor).
+    /// 0.15 of stature below the hips (0.27 m for m50), so that the feet rest on a car's
+    /// floor with the H-point (the hip) that far above it, a sedan's (the shipped cabin's;
+    /// a chair's seat is higher: there they reach forward above the floor).
     Seated,
 }
 
