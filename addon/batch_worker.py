@@ -535,8 +535,23 @@ class Session:
                 raise TaskError(f"reachpose.export_{kind}: {str(err).strip()}") from err
             os.replace(tmp_file, out / f"{stem}{suffix}")
             record["files"][kind] = f"{stem}{suffix}"
+            _move_textures(tmp, out)
         if self.config["gltf"] or self.config["usd"]:
             record["export_time_s"] = time.perf_counter() - start
+
+
+def _move_textures(tmp: Path, out: Path) -> None:
+    """The textures an export wrote beside its file (Blender's USD exporter writes the
+    world's dome light as ``textures/color_<rgb>.exr``) moved beside the renamed file: the
+    .usdc referred to a texture left in the temporary folder. One folder for every task's
+    files: the same scene writes the same textures under the same names."""
+    written = tmp / "textures"
+    if not written.is_dir():
+        return
+    kept = out / "textures"
+    kept.mkdir(exist_ok=True)
+    for texture in written.iterdir():
+        os.replace(texture, kept / texture.name)
 
 
 def _where(err: Exception) -> str:

@@ -186,6 +186,20 @@ def test_paper_sets_exports_read_back(paper_run):
     assert gltf.skins and gltf.animations
     stage = Usd.Stage.Open(str(out / "paper_set_1.usdc"))
     assert any(prim.IsA(UsdSkel.Skeleton) for prim in stage.Traverse())
+    # USD's own validators find nothing: the world's dome-light texture the exporter writes
+    # beside the file had stayed in the batch's temporary folder, unresolvable.
+    from pxr import UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    assert not errors, [(e.GetName(), e.GetMessage()) for e in errors]
+    textures = [
+        a.Get().resolvedPath
+        for prim in stage.Traverse()
+        for a in prim.GetAttributes()
+        if a.GetTypeName() == "asset" and a.Get() is not None
+    ]
+    assert textures and all(os.path.isfile(t) for t in textures), textures
 
 
 def test_paper_sets_q_is_the_engines_own_solve(paper_run):
