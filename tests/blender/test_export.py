@@ -140,11 +140,14 @@ def test_gltf_keeps_skin_animation_and_the_neutral_bind_pose(run_blender, out_di
 
 def test_usd_keeps_skel_animation_and_the_neutral_bind_pose(run_blender, out_dir):
     pytest.importorskip("pxr")
-    from pxr import Usd, UsdGeom, UsdSkel
+    from pxr import Usd, UsdGeom, UsdSkel, UsdValidation
 
     path = out_dir / "human.usda"
     result, _ = run_blender(SCENE.format(frame=KEYED_FRAME, op="export_usd", path=str(path)))
     stage = Usd.Stage.Open(str(path))
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    assert not errors, [(e.GetName(), e.GetMessage()) for e in errors]
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
     skeletons = [p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton)]
     assert len(skeletons) == 1

@@ -18,7 +18,7 @@ import numpy as np
 import pygltflib
 import pytest
 import reachpose
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import Usd, UsdGeom, UsdSkel, UsdValidation
 
 ROOT = Path(__file__).resolve().parents[2]
 # Where cargo put the release binary (CARGO_TARGET_DIR, as cargo reads it, else target/).
@@ -193,8 +193,12 @@ def paper_solutions() -> dict[str, dict]:
 def test_usd_joints_equal_fk_at_every_time_sample(single, batch, paper, out):
     files = [(out / "single.usda", [single]), (out / "batch.usda", batch)]
     files += [(paper / f"{stem}.usda", [row]) for stem, row in paper_solutions().items()]
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     for path, rows in files:
         stage = Usd.Stage.Open(str(path))
+        # USD's own validators (UsdSkel bindings, stage metadata, composition, ...).
+        errors = UsdValidation.ValidationContext(validators).Validate(stage)
+        assert not errors, (path, [(e.GetName(), e.GetMessage()) for e in errors])
         assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
         assert UsdGeom.GetStageUpAxis(stage) == "Y"
         assert stage.GetTimeCodesPerSecond() == 24.0
