@@ -459,6 +459,20 @@ fn unused_node_name(root: &json::Root, name: &str) -> String {
         .expect("some suffix is free")
 }
 
+/// Posture k's key time: the largest single-precision value not after k/24 s, so that a
+/// reader sampling at k/24 s in double precision is on or past the key. Rounded to the
+/// nearest, a third of the keys lay just after their time (2/24 s was stored as
+/// 0.083333336), and three.js, sampling at 2/24, showed row 1's marker (a STEP channel).
+pub(crate) fn key_time(k: usize) -> f32 {
+    let exact = k as f64 / f64::from(FPS);
+    let stored = exact as f32;
+    if f64::from(stored) > exact {
+        stored.next_down()
+    } else {
+        stored
+    }
+}
+
 fn add_animation(
     builder: &mut Builder,
     export: &HumanExport,
@@ -467,7 +481,7 @@ fn add_animation(
     markers: &[(usize, json::Index<json::Node>)],
 ) {
     let count = export.postures.len();
-    let times: Vec<f32> = (0..count).map(|k| k as f32 / FPS).collect();
+    let times: Vec<f32> = (0..count).map(key_time).collect();
     let input = builder.floats(&times, 1, None, true);
     let mut channels = Vec::new();
     let mut samplers = Vec::new();

@@ -152,7 +152,10 @@ fn several_postures_become_an_animation_at_24_per_second() {
     for channel in animation.channels() {
         let reader = channel.reader(|_| Some(blob));
         let times: Vec<f32> = reader.read_inputs().unwrap().collect();
-        assert_eq!(times, vec![0.0, 1.0 / 24.0, 2.0 / 24.0]);
+        assert_eq!(times.len(), 3);
+        for (k, &t) in times.iter().enumerate() {
+            assert!(k as f64 / 24.0 - f64::from(t) < 1e-8, "key {k} at {t}");
+        }
         let entry = keyed.entry(channel.target().node().index()).or_default();
         match reader.read_outputs().unwrap() {
             gltf::animation::util::ReadOutputs::Translations(t) => entry.0 = t.collect(),
@@ -225,6 +228,56 @@ fn any_model_exports_and_seated_legs_change_the_mesh() {
     assert!(names.contains(&"r_fingertip_end"));
     let text = usd(&HumanExport::new(&model, &postures)).unwrap();
     assert!(text.contains("r_fingertip_end"));
+}
+
+/// Every key lies on or before its row's time k/24 s, by less than a single-precision
+/// step (the largest such value): a reader sampling at k/24 in double precision is on the key, not before it (a
+/// third of the keys, rounded to the nearest, lay just after, and a STEP channel's reader
+/// got the row before: a marker of the wrong visibility, found by an outside review).
+#[test]
+fn key_times_are_on_or_before_their_rows_time() {
+    let model = Model::default_model();
+    let postures = vec![model.neutral(); 1000];
+    let targets: Vec<MarkedTargets> = (0..1000)
+        .map(|k| {
+            if k % 2 == 0 {
+                vec![(0, [-0.3, 0.1, 0.35])]
+            } else {
+                Vec::new()
+            }
+        })
+        .collect();
+    let bytes = glb(&HumanExport {
+        targets: &targets,
+        ..HumanExport::new(&model, &postures)
+    })
+    .unwrap();
+    let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = gltf.blob.as_deref().unwrap();
+    let animation = gltf.document.animations().next().unwrap();
+    let mut step_channels = 0;
+    for channel in animation.channels() {
+        let times: Vec<f32> = channel
+            .reader(|_| Some(blob))
+            .read_inputs()
+            .unwrap()
+            .collect();
+        assert_eq!(times.len(), 1000);
+        for (k, &t) in times.iter().enumerate() {
+            // The largest single-precision time not after k/24.
+            let exact = k as f64 / 24.0;
+            assert!(
+                f64::from(t) <= exact && f64::from(t.next_up()) > exact,
+                "key {k} at {t}"
+            );
+        }
+        step_channels +=
+            usize::from(channel.sampler().interpolation() == gltf::animation::Interpolation::Step);
+    }
+    assert!(
+        step_channels > 0,
+        "the markers' visibility is a STEP channel"
+    );
 }
 
 #[test]
