@@ -246,8 +246,21 @@ pub(crate) fn end_joint_name(effector: &str) -> String {
 pub(crate) fn marker_name(effector: &str) -> String {
     format!("target_{effector}")
 }
+/// `<model name>_body`, the name made an identifier as the joints' are: a model's name is
+/// free text, and three.js rewrites node names with spaces, dots, slashes or brackets, so
+/// that a lookup by the file's name failed.
 pub(crate) fn body_node_name(model: &Model) -> String {
-    format!("{}_body", model.name())
+    let name: String = model
+        .name()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    let lead = if name.starts_with(|c: char| c.is_ascii_digit()) {
+        "_"
+    } else {
+        ""
+    };
+    format!("{lead}{name}_body")
 }
 
 /// Whether `model` can be exported: consumers find the joints and end points by name

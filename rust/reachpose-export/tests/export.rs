@@ -280,6 +280,31 @@ fn key_times_are_on_or_before_their_rows_time() {
     );
 }
 
+/// The body node's name is an identifier whatever the model's name (free text): three.js
+/// rewrote `weird "model" / v2.0 [x]_body` and found no node of the file's name (found by
+/// an outside review).
+#[test]
+fn the_body_nodes_name_is_an_identifier() {
+    let mut file: serde_json::Value =
+        serde_json::from_str(&Model::default_model().to_json()).unwrap();
+    for (name, body) in [
+        (
+            "weird \"model\" / v2.0 [x]",
+            "weird__model____v2_0__x__body",
+        ),
+        ("3 dummies", "_3_dummies_body"),
+        ("santos30_m50", "santos30_m50_body"),
+    ] {
+        file["name"] = name.into();
+        let model = Model::from_json(&file.to_string()).unwrap();
+        let postures = vec![model.neutral()];
+        let bytes = glb(&HumanExport::new(&model, &postures)).unwrap();
+        let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
+        let names: Vec<&str> = gltf.document.nodes().filter_map(|n| n.name()).collect();
+        assert!(names.contains(&body), "{name}: {names:?}");
+    }
+}
+
 #[test]
 fn bad_exports_are_errors() {
     let model = Model::default_model();
