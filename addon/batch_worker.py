@@ -517,10 +517,24 @@ class Session:
     def _export(self, stem: str, record: dict) -> None:
         """The asked-for exports, with the add-on's own operators, each written under a
         temporary name and renamed."""
-        bpy = self.bpy
-        view_layer = bpy.context.view_layer
         out, tmp = Path(self.config["out"]), Path(self.config["tmp"])
         start = time.perf_counter()
+        # One posture, keyed on the current frame: the scene's range (1..250 by default)
+        # made each .usdc a clip of that many frames of the same pose.
+        scene = self.scene
+        scene_range = (scene.frame_start, scene.frame_end)
+        scene.frame_start = scene.frame_end = scene.frame_current
+        try:
+            self._export_files(stem, record, out, tmp)
+        finally:
+            scene.frame_start, scene.frame_end = scene_range
+        if self.config["gltf"] or self.config["usd"]:
+            record["export_time_s"] = time.perf_counter() - start
+
+    def _export_files(self, stem: str, record: dict, out: Path, tmp: Path) -> None:
+        """Each asked-for file exported into `tmp` and renamed into `out`."""
+        bpy = self.bpy
+        view_layer = bpy.context.view_layer
         for kind, op, suffix in (
             ("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
             ("usd", bpy.ops.reachpose.export_usd, ".usdc"),
@@ -536,8 +550,6 @@ class Session:
             os.replace(tmp_file, out / f"{stem}{suffix}")
             record["files"][kind] = f"{stem}{suffix}"
             _move_textures(tmp, out)
-        if self.config["gltf"] or self.config["usd"]:
-            record["export_time_s"] = time.perf_counter() - start
 
 
 def _move_textures(tmp: Path, out: Path) -> None:

@@ -200,6 +200,8 @@ def test_paper_sets_exports_read_back(paper_run):
         if a.GetTypeName() == "asset" and a.Get() is not None
     ]
     assert textures and all(os.path.isfile(t) for t in textures), textures
+    # One posture: no clip of the scene's 250 frames of the same pose.
+    assert stage.GetStartTimeCode() == stage.GetEndTimeCode(), (stage.GetStartTimeCode(), stage.GetEndTimeCode())
 
 
 def test_paper_sets_q_is_the_engines_own_solve(paper_run):
