@@ -1291,7 +1291,9 @@ impl<'e> Phases<'e> {
             return self.outcome(Status::NotConverged, closest, Some(message));
         }
         // Among postures missing by no more than that, the least displacement.
-        let slack = 1e-7 + 1e-6 * least;
+        // Relative to a miss of at most 1 m: 1e-6 of a miss of 1e6 m let the displacement
+        // pull the hands a metre back, to neutral.
+        let slack = 1e-7 + 1e-6 * least.min(1.0);
         let (best, _) = self.minimize_displacement_within_miss(&closest, least + slack);
         let q = if self.total_miss(&best) <= least + 2.0 * slack {
             best
@@ -1463,9 +1465,19 @@ impl<'e> Phases<'e> {
     }
 
     fn minimize_miss(&self, start: &[f64]) -> (Vec<f64>, String) {
-        let objective = |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
-            ev.borrow_mut().total_miss_squared(z, g)
-        };
+        // A miss of metres is divided by itself (in m): with squared misses of 1e8 cm^2
+        // and more, SLSQP's first quasi-Newton steps were far too long, and a target 100 m
+        // away was answered 0.22 m short of the closest posture. Below 1 m, as it was.
+        let scale = 1.0 / self.total_miss(start).max(1.0);
+        let objective =
+            move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
+                let mut g = g;
+                let value = ev.borrow_mut().total_miss_squared(z, g.as_deref_mut());
+                if let Some(g) = g {
+                    g.iter_mut().for_each(|x| *x *= scale);
+                }
+                value * scale
+            };
         self.slsqp(&objective, &[], start)
     }
 

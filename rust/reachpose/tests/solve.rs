@@ -435,6 +435,46 @@ fn unreachable_targets_give_the_closest_posture() {
     assert!(left.error < 1e-4, "left misses by {}", left.error);
 }
 
+/// Targets far beyond reach, as far as a solve accepts: the reference's closest posture
+/// comes as close as the fast solver's (within 1 mm; it had been 0.22 m short at 100 m,
+/// its squared misses of 1e8 cm^2 throwing SLSQP's first steps far off), and a miss of
+/// 1e6 m no longer lets the displacement pull the hands back to neutral (its slack had
+/// been 1e-6 of the miss: a metre). Found by an outside review.
+#[test]
+fn far_targets_give_the_closest_posture_too() {
+    let model = Model::default_model();
+    let (r, l) = hands(&model);
+    let fast_options = SolveOptions {
+        solver: SolverKind::Fast,
+        ..options()
+    };
+    let right = |d: f64| Problem::new().with_target(r, [d, 0.0, 0.0]);
+    let apart = Problem::new()
+        .with_target(r, [-1e6, 0.0, 0.0])
+        .with_target(l, [1e6, 0.0, 0.0]);
+    for (what, problem) in [
+        ("100 m", right(100.0)),
+        ("500 m", right(500.0)),
+        ("1e6 m", right(1e6)),
+        ("both 1e6 m apart", apart),
+    ] {
+        let reference = solve(&model, &problem, &options()).unwrap();
+        let fast = solve(&model, &problem, &fast_options).unwrap();
+        assert_eq!(reference.status, Status::Unreachable, "{what}");
+        // The sum of the misses (far off, the sum of their squares falls with it).
+        let total = |s: &reachpose::Solution| s.effectors.iter().map(|e| e.error).sum::<f64>();
+        let (a, b) = (total(&reference), total(&fast));
+        assert!(a <= b + 1e-3, "{what}: {a} against {b}");
+        // Each hand at least 0.7 m along toward its target (neutral's right hand is 0.18
+        // m to the right of frame 0: its miss of a target 1e6 m to the left was 1e6 + 0.18).
+        let target_distance = problem.targets[0].position.norm();
+        assert!(
+            reference.effectors[0].error < target_distance - 0.7,
+            "{what}"
+        );
+    }
+}
+
 #[test]
 fn warm_starts_converge_to_the_same_posture() {
     let model = Model::default_model();
