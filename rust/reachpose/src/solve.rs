@@ -194,6 +194,7 @@ impl Problem {
         }
     }
     /// Adds a target for end-effector `effector` (an index into `Model::effectors`).
+    #[must_use = "with_target returns the problem with the target; the original is moved"]
     pub fn with_target(mut self, effector: usize, position: [f64; 3]) -> Problem {
         self.targets.push(Target {
             effector,
@@ -206,12 +207,14 @@ impl Problem {
     /// frame of a motion (see also [`Solver::follow`]). A start whose free DOFs are all
     /// at neutral is the cold start itself: the fast solver then tries its several
     /// starts, as without one.
+    #[must_use = "with_initial returns the problem with the start; the original is moved"]
     pub fn with_initial(mut self, q: Vec<f64>) -> Problem {
         self.initial = Some(q);
         self
     }
     /// Holds the DOFs with these indices at their starting value (the initial posture's,
     /// or neutral). Replaces any DOFs locked before; an index may repeat.
+    #[must_use = "with_locked returns the problem with the locks; the original is moved"]
     pub fn with_locked(mut self, dofs: Vec<usize>) -> Problem {
         self.locked = dofs;
         self
@@ -615,6 +618,7 @@ pub fn solve(
 /// start or neutral, so an answer depends on its problem only), in parallel on rayon's
 /// current thread pool (run it inside `ThreadPool::install` to choose the threads), each
 /// worker with a [`Solver`] of its own; the answers in input order.
+#[must_use = "the answers, and any problem's error, are in the returned rows"]
 pub fn solve_batch(
     model: &Model,
     problems: &[Problem],
@@ -627,6 +631,7 @@ pub fn solve_batch(
 /// As [`solve_batch`], unless `stop` is set meanwhile (by another thread: an interrupt):
 /// then the rows not yet begun are not solved, and the answer is None, once those begun
 /// have ended.
+#[must_use = "the answers, and any problem's error, are in the returned rows"]
 pub fn solve_batch_until(
     model: &Model,
     problems: &[Problem],
@@ -654,6 +659,7 @@ pub struct Solver<'m> {
 
 /// The answers of [`Solver::follow`], one per frame, in order.
 #[derive(Debug)]
+#[must_use = "iterators are lazy: nothing is solved until the answers are taken"]
 pub struct Follow<'a, 'm, I> {
     solver: &'a mut Solver<'m>,
     frames: I,
