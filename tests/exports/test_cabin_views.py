@@ -33,8 +33,15 @@ from mathutils import Vector
 import render
 
 result = {{}}
-for view in render.VIEWS:
-    camera = render.setup({scene!r}, 640, 480, view)
+# render.py's views, and any others given as (eye, look, lens) in the cabin's coordinates.
+views = {{name: (*view, None) for name, view in render.VIEWS.items()}} | {extra_views!r}
+for view, (eye, look, lens) in views.items():
+    camera = render.setup({scene!r}, 640, 480, "side")
+    eye, look = render.gltf_to_blender(eye), render.gltf_to_blender(look)
+    camera.location = eye
+    camera.rotation_euler = (look - eye).to_track_quat("-Z", "Y").to_euler()
+    if lens is not None:
+        camera.data.lens = lens
     scene = bpy.context.scene
     bpy.context.view_layer.update()
     depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -74,9 +81,10 @@ def _posed(tmp: Path, name: str, right: str, left: str) -> Path:
     return out
 
 
-def _probe(tmp: Path, scene: Path) -> dict:
+def _probe(tmp: Path, scene: Path, extra_views: dict | None = None) -> dict:
     script = tmp / "probe.py"
-    script.write_text(textwrap.dedent(PROBE.format(render_dir=str(RENDER_DIR), scene=str(scene))))
+    probe = PROBE.format(render_dir=str(RENDER_DIR), scene=str(scene), extra_views=extra_views or {})
+    script.write_text(textwrap.dedent(probe))
     user, temp = tmp / "blender_user", tmp / "temp"
     user.mkdir(exist_ok=True)
     temp.mkdir(exist_ok=True)
@@ -113,3 +121,40 @@ def test_cabin_views_show_the_head_and_the_hands(tmp_path, task, right, left, fr
     for view, names in (("front", front), ("side", side)):
         for name in names:
             assert _visible(seen[view][name]), (view, name, seen[view][name])
+
+
+def _batch_view() -> tuple:
+    """The batch renderer's default seated camera (addon/batch_worker.py, in the human's
+    model frame) at the cabin's seat node, in the cabin's coordinates: frame 0 sits at the
+    node, unrotated, so the model frame's axes are the cabin's."""
+    import pygltflib  # noqa: PLC0415
+
+    sys.path.insert(0, str(ROOT / "addon"))
+    try:
+        import batch_worker  # noqa: PLC0415
+    finally:
+        sys.path.remove(str(ROOT / "addon"))
+    gltf = pygltflib.GLTF2().load(str(CABIN))
+    seat = next(n for n in gltf.nodes if n.name == "seat")
+    assert seat.rotation in (None, [0.0, 0.0, 0.0, 1.0])
+    view = batch_worker.CAMERAS["seated"]
+    place = lambda p: tuple(float(a + b) for a, b in zip(seat.translation, p))  # noqa: E731
+    return place(view["eye"]), place(view["look"]), view["lens"]
+
+
+with open(RENDER_DIR / "tasks.csv", newline="") as _tasks:
+    import csv  # noqa: E402
+
+    TASKS = [tuple(row.values()) for row in csv.DictReader(_tasks)]
+
+
+@pytest.mark.parametrize("task,right,left", TASKS)
+def test_the_batchs_seated_camera_shows_the_head_and_every_reaching_hand(tmp_path, task, right, left):
+    """The batch's default seated camera sees the head and each hand that reaches, in every
+    task the cabin ships: from the passenger seat at shoulder height, the centre stack hid
+    the hand tuning the radio and the torso the hand at the door (found by an outside review
+    of the contact sheet)."""
+    seen = _probe(tmp_path, _posed(tmp_path, task, right, left), {"batch": _batch_view()})["batch"]
+    wanted = ["head"] + [f"{hand}_hand_end" for hand, node in (("right", right), ("left", left)) if node]
+    for name in wanted:
+        assert _visible(seen[name]), (name, seen[name])
