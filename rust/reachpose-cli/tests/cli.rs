@@ -809,6 +809,15 @@ fn pose_scene_defaults_pose_a_one_handed_model() {
         message.contains("--left") && message.contains("left_hand"),
         "{message}"
     );
+    // No hand to pose: both left free, or a model with neither hand (its only effector
+    // renamed) and no node named.
+    let both_free = [&args[..7], &["--right", "", "--left", "", "--force"]].concat();
+    let message = rejected(&both_free);
+    assert!(message.contains("--right and --left"), "{message}");
+    file["end_effectors"][0]["name"] = "tool".into();
+    let handless = TempPath::with_contents("tool-only.json", &file.to_string());
+    let message = rejected(&[&args[..6], &[handless.arg(), "--force"]].concat());
+    assert!(message.contains("neither hand"), "{message}");
 }
 
 #[test]

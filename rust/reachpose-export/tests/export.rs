@@ -330,9 +330,18 @@ fn bad_markers_and_placements_are_errors() {
         ..HumanExport::new(&model, &scene_postures)
     })
     .unwrap();
-    let mut rotated = IsometryMatrix3::identity();
-    rotated.rotation =
-        nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::identity() * 2.0);
+    // Not rotations: scaled by 2, mirrored, and a turn scaled by 1.001.
+    let placed_by = |matrix: nalgebra::Matrix3<f64>| {
+        let mut placement = IsometryMatrix3::identity();
+        placement.rotation = nalgebra::Rotation3::from_matrix_unchecked(matrix);
+        placement
+    };
+    let turn = *nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.1).matrix();
+    let not_rigid = [
+        nalgebra::Matrix3::identity() * 2.0,
+        nalgebra::Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0)),
+        turn * 1.001,
+    ];
     let far = reachpose::solve::MAX_TARGET_COORDINATE * 2.0;
     let cases: Vec<(Vec<MarkedTargets>, IsometryMatrix3<f64>, &str)> = vec![
         (
@@ -360,8 +369,12 @@ fn bad_markers_and_placements_are_errors() {
             Translation3::new(0.0, far, 0.0).into(),
             "placement",
         ),
-        (Vec::new(), rotated, "placement"),
     ];
+    let cases = cases.into_iter().chain(
+        not_rigid
+            .into_iter()
+            .map(|m| (Vec::new(), placed_by(m), "placement")),
+    );
     for (targets, placement, named) in cases {
         let export = HumanExport {
             targets: &targets,
@@ -454,7 +467,8 @@ fn the_shipped_cabin_is_the_generators_output() {
 /// and its back 3 to 11 cm off a reclined backrest (found by an outside review of renders).
 #[test]
 fn the_seated_driver_rests_on_the_cabins_seat_and_floor() {
-    let shipped = include_bytes!("../../../scenes/vehicle_interior/cabin.glb");
+    // The generator's own (the shipped file is checked equal to it).
+    let shipped = &reachpose_export::cabin::cabin_glb().unwrap()[..];
     let gltf = gltf::Gltf::from_slice(shipped).unwrap();
     let (document, blob) = (&gltf.document, gltf.blob.as_deref().unwrap());
     let positions_of = |name: &str| -> Vec<[f32; 3]> {

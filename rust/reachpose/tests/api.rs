@@ -120,6 +120,7 @@ fn a_model_is_shared_across_threads_with_a_solver_each() {
     assert_eq!(statuses, [Status::Converged, Status::Converged]);
 }
 
+/// A tolerance over 1e6 m is refused too (its square overflowed from about 1e154 m).
 /// `max_evaluations: 0` meant no limit at all to SLSQP (the reference answered
 /// `converged` after thousands of evaluations) and no evaluation to the fast solver (it
 /// answered `not_converged`); a KKT tolerance that is NaN, zero or negative can never be
@@ -157,6 +158,21 @@ fn options_no_solve_can_meet_are_errors_naming_the_field() {
                     ..base.clone()
                 },
                 "kkt_tolerance",
+            ),
+            // Wider than any reach: from about 1e154 m its square overflowed.
+            (
+                SolveOptions {
+                    tolerance: 1e160,
+                    ..base.clone()
+                },
+                "tolerance",
+            ),
+            (
+                SolveOptions {
+                    tolerance: 2e6,
+                    ..base.clone()
+                },
+                "tolerance",
             ),
         ];
         for (options, field) in cases {

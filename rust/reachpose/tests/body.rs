@@ -207,6 +207,17 @@ fn the_head_sits_on_the_trunk_whatever_the_effectors() {
         Some(both.as_str()),
         "fingertips"
     );
+    // Limbs are told by their reach beyond the branch relative to the trunk's, not in
+    // metres: the same on a body four times as large (fingertips 0.32 m beyond the palm)
+    // and on one of 0.4 m.
+    for k in [4.0, 0.4 / 1.756] {
+        let scaled_body = Model::compile(&scaled(&file, k)).unwrap();
+        assert_eq!(
+            head_frame(&scaled_body).as_deref(),
+            Some(both.as_str()),
+            "fingertips on a body scaled by {k}"
+        );
+    }
     let arm = r#"{"format": "reachpose-model/1", "name": "arm",
         "dofs": [
           {"name": "shoulder", "lower": -3, "upper": 3, "neutral": 0, "weight_neg": 1, "weight_pos": 1},
@@ -306,20 +317,8 @@ fn a_body_scaled_to_a_child_or_a_giant_is_scaled_whole() {
     let (low, high) = lowest_and_highest(&body_mesh(&m50, BodyPosture::Standing));
     for stature in [1.0, 2.6] {
         let k = stature / 1.756;
-        let mut file = m50.to_file();
-        for frame in &mut file.frames {
-            frame.d *= k;
-            frame.a *= k;
-            if let Some(fixed) = &mut frame.fixed {
-                for row in fixed.iter_mut().take(3) {
-                    row[3] *= k;
-                }
-            }
-        }
-        for effector in &mut file.end_effectors {
-            effector.point = effector.point.map(|v| v * k);
-        }
-        let scaled = body_mesh(&Model::compile(&file).unwrap(), BodyPosture::Standing);
+        let model = Model::compile(&scaled(&m50.to_file(), k)).unwrap();
+        let scaled = body_mesh(&model, BodyPosture::Standing);
         let (scaled_low, scaled_high) = lowest_and_highest(&scaled);
         // The legs and the head are proportions of stature (the limbs' girth is not).
         assert!(
@@ -331,4 +330,22 @@ fn a_body_scaled_to_a_child_or_a_giant_is_scaled_whole() {
             "{stature}: {scaled_high}"
         );
     }
+}
+
+/// `file` with every length multiplied by `k`.
+fn scaled(file: &reachpose::model::ModelFile, k: f64) -> reachpose::model::ModelFile {
+    let mut file = file.clone();
+    for frame in &mut file.frames {
+        frame.d *= k;
+        frame.a *= k;
+        if let Some(fixed) = &mut frame.fixed {
+            for row in fixed.iter_mut().take(3) {
+                row[3] *= k;
+            }
+        }
+    }
+    for effector in &mut file.end_effectors {
+        effector.point = effector.point.map(|v| v * k);
+    }
+    file
 }
