@@ -155,6 +155,7 @@ def test_a_file_saved_during_a_modal_bake_has_whole_curves(run_blender, tmp_path
         bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r}, copy=True)
         while bake.modal(c, session.event('TIMER')) == {{'RUNNING_MODAL'}}:
             pass
+        assert addon.operators._running_bakes == []  # an ended bake is not settled again
         for frame in range(1, 21):
             session.assert_keyed_on(rig, frame)
 

@@ -105,6 +105,47 @@ session.emit(result)
 """
 
 
+def test_solve_after_a_far_move_of_another_rig_keeps_the_better_of_warm_and_cold(run_blender):
+    """Solve through a preset reconsiders a far move as on the human's own rig: the rig
+    posed keeps the cold answer when the warm start from its last posture ends higher (a
+    pair of targets where it does, found among reachable ones of a fixed seed)."""
+    run_blender(
+        """
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon import retarget
+        human, target = session.add_human_and_metarig()
+        bpy.context.view_layer.objects.active = human
+        assert bpy.ops.reachpose.fit_to_rig(rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+        preset = retarget.load_preset("rigify_metarig")
+        fitted = retarget.fitted_model(target, preset, session.model_of(human))
+        rng, limits = np.random.default_rng(5), fitted.dof_limits
+        for _ in range(200):
+            first, second = (fitted.forward(rng.uniform(limits[:, 0], limits[:, 1])) for _ in range(2))
+            warm = fitted.solve(targets=second, initial=fitted.solve(targets=first).q)
+            cold = fitted.solve(targets=second)
+            if warm.status == cold.status == "converged" and warm.objective > 1.2 * cold.objective:
+                break
+        else:
+            raise AssertionError("no pair of targets where the warm start ends higher")
+
+        def solve_for(targets):
+            for effector in ("right_hand", "left_hand"):
+                session.target(human, effector).location = retarget.target_model_to_world(target, preset, targets[effector])
+            session.update()
+            assert bpy.ops.reachpose.solve(target_rig=target.name, preset="rigify_metarig") == {'FINISHED'}
+            return np.array(target[retarget.TARGET_Q_PROPERTY])
+
+        stored = solve_for(first)  # from neutral: the cold answer
+        assert fitted.solve(targets=second, initial=stored).objective > 1.2 * cold.objective
+        # The empties hold the targets in single precision: the cold answer to 1e-6 rad.
+        assert np.abs(solve_for(second) - cold.q).max() < 1e-6
+        """,
+        timeout=240,
+    )
+
+
 def test_a_preset_bone_the_rig_lacks_is_an_error_naming_it(run_blender):
     result, _ = run_blender(MISSING_BONE_SESSION, timeout=240)
     for call in ("fit", "solve"):

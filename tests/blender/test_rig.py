@@ -249,6 +249,45 @@ def test_solve_after_a_far_move_keeps_the_better_of_warm_and_cold(run_blender):
     )
 
 
+def test_a_far_moves_cold_answer_is_kept_only_when_better(run_blender):
+    """_reconsidered's choices, on a stand-in model: the cold answer replaces the warm one
+    only after a far move, without locked joints, when it converged, and lower (or the
+    warm one did not converge)."""
+    run_blender(
+        """
+        import types
+        import numpy as np
+        import session
+        bpy, addon = session.start_from_source()
+        from addon.solving import _reconsidered
+
+        class Model:
+            def __init__(self, cold):
+                self.cold = cold
+            def forward(self, q):
+                return {"right_hand": np.zeros(3)}
+            def solve(self, targets):
+                return self.cold
+
+        def answer(status, objective):
+            return types.SimpleNamespace(status=status, objective=objective)
+
+        far, near, q = {"right_hand": (0.06, 0.0, 0.0)}, {"right_hand": (0.04, 0.0, 0.0)}, np.zeros(30)
+        warm = answer("converged", 2.0)
+        lower = answer("converged", 1.0)
+        assert _reconsidered(Model(lower), far, q, [], warm) is lower
+        assert _reconsidered(Model(answer("converged", 3.0)), far, q, [], warm) is warm
+        assert _reconsidered(Model(answer("not_converged", 0.5)), far, q, [], warm) is warm
+        assert _reconsidered(Model(lower), near, q, [], warm) is warm
+        assert _reconsidered(Model(lower), far, q, [3], warm) is warm
+        assert _reconsidered(Model(lower), far, None, [], warm) is warm
+        unfinished = answer("not_converged", 0.5)
+        higher = answer("converged", 9.0)
+        assert _reconsidered(Model(higher), far, q, [], unfinished) is higher
+        """
+    )
+
+
 @pytest.mark.parametrize("set_number", [1, 2, 3])
 def test_moved_rotated_scaled_rig_and_parented_empty(run_blender, set_number):
     run_blender(
