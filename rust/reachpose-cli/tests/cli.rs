@@ -820,6 +820,55 @@ fn pose_scene_defaults_pose_a_one_handed_model() {
     assert!(message.contains("neither hand"), "{message}");
 }
 
+/// An --out that appears while pose-scene runs is not replaced without --force, and is
+/// with it: the scene comes through a FIFO, so the run has passed its check of --out (done
+/// before the scene is read) when the file is made. The race had been open: the rename
+/// replaced it (the unit tests in output_file.rs hold the renaming itself).
+#[cfg(unix)]
+#[test]
+fn pose_scene_does_not_replace_an_out_that_appears_while_it_runs() {
+    use std::io::Write;
+    let cabin = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/vehicle_interior/cabin.glb"
+    ))
+    .unwrap();
+    for force in [false, true] {
+        let fifo = TempPath::new("scene.fifo");
+        let made = Command::new("mkfifo").arg(fifo.arg()).status().unwrap();
+        assert!(made.success());
+        let out = TempPath::new("appearing.glb");
+        let mut args = vec!["pose-scene", "--scene", fifo.arg(), "--out", out.arg()];
+        if force {
+            args.push("--force");
+        }
+        let child = Command::new(env!("CARGO_BIN_EXE_reachpose"))
+            .args(&args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Opening the FIFO waits for the run to open it, after its check of --out.
+        let mut writer = std::fs::OpenOptions::new()
+            .write(true)
+            .open(fifo.path())
+            .unwrap();
+        std::fs::write(out.path(), b"theirs").unwrap();
+        writer.write_all(&cabin).unwrap();
+        drop(writer);
+        let output = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        if force {
+            assert_eq!(output.status.code(), Some(0), "{stderr}");
+            assert!(std::fs::read(out.path()).unwrap().starts_with(b"glTF"));
+        } else {
+            assert_eq!(output.status.code(), Some(2), "{stderr}");
+            assert!(stderr.contains("exists; add --force"), "{stderr}");
+            assert_eq!(std::fs::read(out.path()).unwrap(), b"theirs");
+        }
+    }
+}
+
 #[test]
 fn batch_follow_solves_each_row_from_the_answer_before() {
     // The right hand moving 1 cm a row from the paper's set 1, the left one still.
