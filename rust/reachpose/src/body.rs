@@ -324,7 +324,7 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
         }
     }
     // Hands: a short capsule past each end-effector frame, along its last segment (the
-    // fingers beyond the palm centre).
+    // fingers beyond the palm centre), and a thumb.
     for effector in model.effectors() {
         let f = effector.frame;
         if model.frames().iter().any(|other| other.parent == Some(f)) {
@@ -333,9 +333,20 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
         let end = origin(Some(f));
         let direction = end - origin(model.frames()[f].parent);
         if direction.norm() > MIN_SEGMENT {
-            let tip = end + direction.normalize() * 0.06 * scale;
+            let along = direction.normalize();
+            let tip = end + along * 0.06 * scale;
             let name = format!("{}_fingers", effector.name);
             mesh.add_capsule(name, Some(f), end, tip, 0.025 * scale.sqrt());
+            // A thumb, on the side that faces forward in the neutral posture (standing,
+            // arms at the sides, thumbs forward), so that the hand's turn shows: the
+            // fingers alone look the same from every side.
+            let forward = Vector3::z() - along * along.z;
+            if forward.norm() > 0.5 {
+                let base = end - along * 0.015 * scale;
+                let thumb_tip = base + forward.normalize() * 0.04 * scale + along * 0.02 * scale;
+                let name = format!("{}_thumb", effector.name);
+                mesh.add_capsule(name, Some(f), base, thumb_tip, 0.014 * scale.sqrt());
+            }
         }
     }
     // Neck and head follow the top of the trunk; they have no joints of their own.

@@ -164,7 +164,7 @@ fn the_head_sits_on_the_trunk_whatever_the_effectors() {
             "{keep} only"
         );
         // And every part is as on the two-handed body (the arm a limb, not trunk-thick;
-        // the stature from the trunk's height), less the free hand's fingers.
+        // the stature from the trunk's height), less the free hand's fingers and thumb.
         let one = body_mesh(&one_hand, BodyPosture::Standing);
         let two = body_mesh(&m50, BodyPosture::Standing);
         for part in &one.parts {
@@ -174,7 +174,8 @@ fn the_head_sits_on_the_trunk_whatever_the_effectors() {
             };
             assert_eq!(range(part, &one), range(same, &two), "{}", part.name);
         }
-        assert_eq!(one.parts.len() + 1, two.parts.len());
+        // The free hand has neither fingers nor thumb.
+        assert_eq!(one.parts.len() + 2, two.parts.len());
     }
     // Two fingertips on fixed frames under the right palm, no left hand: the effectors
     // part at the palm, but not into limbs (found reviewing the change: the head was on
@@ -348,4 +349,56 @@ fn scaled(file: &reachpose::model::ModelFile, k: f64) -> reachpose::model::Model
         effector.point = effector.point.map(|v| v * k);
     }
     file
+}
+
+/// Each hand has a thumb on its forward side at neutral (standing, arms at the sides,
+/// thumbs forward), skinned to the palm's frame, so that the forearm's turn shows: the
+/// fingers alone looked the same from every side (found by an outside review of renders).
+/// Turned, it turns with the hand.
+#[test]
+fn each_hand_has_a_thumb_forward_at_neutral_that_turns_with_the_hand() {
+    let model = Model::default_model();
+    let mesh = body_mesh(&model, BodyPosture::Standing);
+    for effector in model.effectors() {
+        let thumb = mesh
+            .parts
+            .iter()
+            .find(|p| p.name == format!("{}_thumb", effector.name))
+            .unwrap();
+        assert_eq!(thumb.frame, Some(effector.frame));
+        let fingers = mesh
+            .parts
+            .iter()
+            .find(|p| p.name == format!("{}_fingers", effector.name))
+            .unwrap();
+        let centre = |part: &reachpose::body::BodyPart, positions: &[[f64; 3]]| {
+            let range = part.vertices.start as usize..part.vertices.end as usize;
+            let n = range.len() as f64;
+            positions[range]
+                .iter()
+                .fold(nalgebra::Vector3::zeros(), |s, p| {
+                    s + nalgebra::Vector3::from(*p)
+                })
+                / n
+        };
+        let ahead = centre(thumb, &mesh.positions) - centre(fingers, &mesh.positions);
+        assert!(ahead.z > 0.02, "{}: {ahead:?}", effector.name);
+        // Pronated by the forearm's DOF, the thumb swings about the forearm.
+        let forearm = model
+            .dofs()
+            .iter()
+            .position(|d| {
+                d.name
+                    == format!(
+                        "{}_forearm_pronation",
+                        &effector.name[..effector.name.len() - 5]
+                    )
+            })
+            .unwrap();
+        let mut q = model.neutral();
+        q[forearm] = model.dofs()[forearm].upper;
+        let posed = mesh.posed_positions(&model, &q);
+        let turned = centre(thumb, &posed) - centre(fingers, &posed);
+        assert!(turned.z < ahead.z - 0.01, "{}: {turned:?}", effector.name);
+    }
 }
