@@ -891,6 +891,10 @@ pub fn check_tolerance(tolerance: f64) -> Result<(), SolveError> {
     }
 }
 
+/// The reference solver's least miss (m) beyond which its least-miss phase is scaled by
+/// the miss (see `minimize_miss`); nearer misses are solved as they always were.
+const FAR_MISS: f64 = 10.0;
+
 /// The largest target coordinate (m) a solve accepts: far beyond any reach, and small
 /// enough that squared distances cannot overflow (a target at 1e300 m made every miss
 /// infinite, and the answer and its reported error meaningless).
@@ -1297,9 +1301,9 @@ impl<'e> Phases<'e> {
             return self.outcome(Status::NotConverged, closest, Some(message));
         }
         // Among postures missing by no more than that, the least displacement.
-        // Relative to a miss of at most 1 m: 1e-6 of a miss of 1e6 m let the displacement
-        // pull the hands a metre back, to neutral.
-        let slack = 1e-7 + 1e-6 * least.min(1.0);
+        // Relative to a miss of at most FAR_MISS: 1e-6 of a miss of 1e6 m let the
+        // displacement pull the hands a metre back, to neutral.
+        let slack = 1e-7 + 1e-6 * least.min(FAR_MISS);
         let (best, _) = self.minimize_displacement_within_miss(&closest, least + slack);
         let q = if self.total_miss(&best) <= least + 2.0 * slack {
             best
@@ -1471,10 +1475,17 @@ impl<'e> Phases<'e> {
     }
 
     fn minimize_miss(&self, start: &[f64]) -> (Vec<f64>, String) {
-        // A miss of metres is divided by itself (in m): with squared misses of 1e8 cm^2
-        // and more, SLSQP's first quasi-Newton steps were far too long, and a target 100 m
-        // away was answered 0.22 m short of the closest posture. Below 1 m, as it was.
-        let scale = 1.0 / self.total_miss(start).max(1.0);
+        // From a start that misses by more than FAR_MISS, the objective is divided by that
+        // miss (in m) for the whole run: with squared misses of 1e8 cm^2 and more, SLSQP's
+        // first quasi-Newton steps were far too long, and a target 100 m away was answered
+        // 0.22 m short of the closest posture. From nearer starts, as it was (dividing
+        // there too changed which of the equally close postures the run ended at).
+        let start_miss = self.total_miss(start);
+        let scale = if start_miss > FAR_MISS {
+            1.0 / start_miss
+        } else {
+            1.0
+        };
         let objective =
             move |z: &[f64], g: Option<&mut [f64]>, ev: &mut &RefCell<Evaluator<'e>>| {
                 let mut g = g;
