@@ -80,8 +80,10 @@ const REFERENCE_STATURE: f64 = 1.756;
 const TRUNK_FRACTION: f64 = 0.29;
 /// Segments shorter than this are joints with no length of their own (DH artefacts).
 const MIN_SEGMENT: f64 = 1e-3;
-/// The lowest top of a trunk above frame 0 (m): below it the model has none.
-const MIN_TRUNK: f64 = 0.1;
+/// How much of its length a trunk rises from frame 0 to its top, at least: less, and the
+/// model has none (a serial arm reaching sideways). Relative, so that a body of any size
+/// has its trunk (an absolute 0.1 m took the head off a body of 0.33 m).
+const TRUNK_RISE: f64 = 0.5;
 /// How far beyond the trunk's top an effector must lie for its branch to be a limb, as a
 /// fraction of the trunk's length (an arm is 1.5 of it, a fingertip beyond a palm 0.06).
 const LIMB_FRACTION: f64 = 0.25;
@@ -215,16 +217,21 @@ fn is_ancestor_or_self(model: &Model, frame: usize, of: usize) -> bool {
 }
 
 /// The top of the trunk (the frame the neck and head follow), from the frames' origins
-/// at neutral (`rest`): where the effectors' chains part into limbs, the deepest frame
-/// every effector depends on. Limbs: at least two of its branches hold an effector that
-/// lies beyond it by `LIMB_FRACTION` of the trunk's length or more (two arms, an arm and a
-/// head; not fingertips under a palm). When they do not part so (one hand; a palm and a
-/// fingertip) the trunk ends at the deepest frame above where the frame tree branches
-/// (where the other arm hangs, effector or not), and in a serial chain at its highest
-/// frame (the top of a spine an arm hangs from). A trunk whose top is less than
-/// `MIN_TRUNK` above frame 0 is none (a serial arm). (Every frame of one hand's chain had
-/// been "shared by every effector", and the head sat on the palm; and limbs had been told
-/// by their elbows, which a wrist resting bent hid.)
+/// at neutral (`rest`), "reach" being a path's length through the frames:
+/// - where the effectors' chains part into limbs: the deepest frame every effector depends
+///   on, if at least two of its branches hold an effector that lies beyond it by
+///   `LIMB_FRACTION` of the trunk's reach or more (two arms, an arm and a head; not
+///   fingertips under a palm);
+/// - else (one hand; a palm and a fingertip) the deepest frame above it where the frame
+///   tree branches (where the other arm hangs, effector or not);
+/// - else, in a serial chain, its highest frame among those that leave at least as long an
+///   arm as the trunk below them (the top of the spine an arm hangs from; not the arm
+///   itself, raised at neutral).
+///
+/// A top that rises less than `TRUNK_RISE` of its reach above frame 0 is none (a serial
+/// arm). Every frame of one hand's chain had been "shared by every effector", and the
+/// head sat on the palm; and limbs had been told by their elbows, which a wrist resting
+/// bent hid.
 fn trunk_top(model: &Model, rest: &[IsometryMatrix3<f64>]) -> Option<usize> {
     let frames = model.frames();
     let origin = |f: usize| rest[f].translation.vector;
@@ -268,12 +275,17 @@ fn trunk_top(model: &Model, rest: &[IsometryMatrix3<f64>]) -> Option<usize> {
     } else {
         // Root first; the shallowest of the highest, as a joint's frames share a point.
         let chain: Vec<usize> = ancestors.collect::<Vec<_>>().into_iter().rev().collect();
-        let highest = chain.iter().map(|&f| origin(f).y).fold(f64::MIN, f64::max);
-        *chain
+        let trunks: Vec<usize> = chain
+            .into_iter()
+            .filter(|&f| reach[common] - reach[f] >= reach[f])
+            .collect();
+        let highest = trunks.iter().map(|&f| origin(f).y).fold(f64::MIN, f64::max);
+        *trunks
             .iter()
             .find(|&&f| origin(f).y >= highest - MIN_SEGMENT)?
     };
-    (origin(top).y >= MIN_TRUNK).then_some(top)
+    let rise = origin(top).y;
+    (rise > MIN_SEGMENT && rise >= TRUNK_RISE * reach[top]).then_some(top)
 }
 
 /// The body mesh of `model` in the neutral posture, legs in `posture`.

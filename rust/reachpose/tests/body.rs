@@ -281,6 +281,34 @@ fn a_one_armed_body_has_the_trunk_head_and_legs_of_the_two_armed_one() {
     for name in expected {
         assert_eq!(one.get(name), Some(&two[name]), "{name}");
     }
+    // With the arm raised overhead at neutral, the arm is still no trunk: the highest frame
+    // had been its forearm, and the figure a trunk-thick arm 3.4 m tall (found by a
+    // review of the change). The trunk, head and legs stay those of the arm hanging.
+    for (dof, raised) in [
+        ("right_shoulder_flexion", 3.05),
+        ("right_shoulder_abduction", 2.97),
+    ] {
+        let mut raised_file = file.clone();
+        raised_file
+            .dofs
+            .iter_mut()
+            .find(|d| d.name == dof)
+            .unwrap()
+            .neutral = raised;
+        let raised_arm = parts_by_name(&body_mesh(
+            &Model::compile(&raised_file).unwrap(),
+            BodyPosture::Standing,
+        ));
+        for (name, positions) in &one {
+            if !name.starts_with("right_")
+                || name.ends_with("_thigh")
+                || name.ends_with("_shank")
+                || name.ends_with("_foot")
+            {
+                assert_eq!(raised_arm.get(name), Some(positions), "{dof}: {name}");
+            }
+        }
+    }
 }
 
 /// Limbs were told by their elbows, found from the hand's line at neutral: a wrist resting
@@ -316,7 +344,8 @@ fn a_wrist_resting_bent_changes_only_its_arm() {
 fn a_body_scaled_to_a_child_or_a_giant_is_scaled_whole() {
     let m50 = Model::default_model();
     let (low, high) = lowest_and_highest(&body_mesh(&m50, BodyPosture::Standing));
-    for stature in [1.0, 2.6] {
+    // (An absolute lowest trunk of 0.1 m had taken the head off a body of 0.33 m.)
+    for stature in [0.33, 1.0, 2.6] {
         let k = stature / 1.756;
         let model = Model::compile(&scaled(&m50.to_file(), k)).unwrap();
         let scaled = body_mesh(&model, BodyPosture::Standing);
