@@ -532,9 +532,13 @@ class Session:
             record["export_time_s"] = time.perf_counter() - start
 
     def _export_files(self, stem: str, record: dict, out: Path, tmp: Path) -> None:
-        """Each asked-for file exported into `tmp` and renamed into `out`."""
+        """Each asked-for file exported into a folder of this worker's own under `tmp`
+        and renamed into `out`: the USD exporter writes textures beside its file under
+        fixed names, which two workers sharing one folder would both move."""
         bpy = self.bpy
         view_layer = bpy.context.view_layer
+        work = tmp / f"export.{os.getpid()}"
+        work.mkdir(parents=True, exist_ok=True)
         for kind, op, suffix in (
             ("gltf", bpy.ops.reachpose.export_gltf, ".glb"),
             ("usd", bpy.ops.reachpose.export_usd, ".usdc"),
@@ -542,14 +546,14 @@ class Session:
             if not self.config[kind]:
                 continue
             view_layer.objects.active = self.rig
-            tmp_file = tmp / f"{stem}.{os.getpid()}{suffix}"
+            tmp_file = work / f"{stem}{suffix}"
             try:
                 op(filepath=str(tmp_file))
             except RuntimeError as err:
                 raise TaskError(f"reachpose.export_{kind}: {str(err).strip()}") from err
             os.replace(tmp_file, out / f"{stem}{suffix}")
             record["files"][kind] = f"{stem}{suffix}"
-            _move_textures(tmp, out)
+            _move_textures(work, out)
 
 
 def _move_textures(tmp: Path, out: Path) -> None:
