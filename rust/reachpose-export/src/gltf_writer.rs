@@ -388,7 +388,7 @@ fn add_skinned_body(
         extras: None,
         inverse_bind_matrices: Some(ibm),
         joints: joints.to_vec(),
-        name: Some(format!("{}_skin", model.name())),
+        name: Some(format!("{}_skin", crate::model_identifier(model))),
         skeleton: Some(joints[0]),
     });
 

@@ -246,10 +246,10 @@ pub(crate) fn end_joint_name(effector: &str) -> String {
 pub(crate) fn marker_name(effector: &str) -> String {
     format!("target_{effector}")
 }
-/// `<model name>_body`, the name made an identifier as the joints' are: a model's name is
-/// free text, and three.js rewrites node names with spaces, dots, slashes or brackets, so
-/// that a lookup by the file's name failed.
-pub(crate) fn body_node_name(model: &Model) -> String {
+/// The model's name made an identifier, as the joints' names are: a model's name is free
+/// text, and three.js rewrites node names with spaces, dots, slashes or brackets, so that a
+/// lookup by the file's name failed. Names the body node and the skin.
+pub(crate) fn model_identifier(model: &Model) -> String {
     let name: String = model
         .name()
         .chars()
@@ -260,7 +260,11 @@ pub(crate) fn body_node_name(model: &Model) -> String {
     } else {
         ""
     };
-    format!("{lead}{name}_body")
+    format!("{lead}{name}")
+}
+/// `<model identifier>_body` (a free name in its place when a frame has it).
+pub(crate) fn body_node_name(model: &Model) -> String {
+    format!("{}_body", model_identifier(model))
 }
 
 /// Whether `model` can be exported: consumers find the joints and end points by name

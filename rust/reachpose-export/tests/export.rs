@@ -302,6 +302,8 @@ fn the_body_nodes_name_is_an_identifier() {
         let gltf = gltf::Gltf::from_slice(&bytes).unwrap();
         let names: Vec<&str> = gltf.document.nodes().filter_map(|n| n.name()).collect();
         assert!(names.contains(&body), "{name}: {names:?}");
+        let skin = gltf.document.skins().next().unwrap();
+        assert_eq!(skin.name(), Some(body.replace("_body", "_skin").as_str()));
     }
 }
 
