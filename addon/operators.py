@@ -106,7 +106,7 @@ class REACHPOSE_OT_solve(bpy.types.Operator):
     warm_start: BoolProperty(
         name="Warm start",
         default=True,
-        description="Start from the last posture (a target moved more than 5 cm is also solved from neutral, and the better posture kept)",
+        description="Start from the last posture (a target more than 5 cm from where it holds the hand is also solved from neutral, and the better answer kept; not with locked joints)",
     )
     key: BoolProperty(name="Key", default=True, description="Key the posed bones on the current frame")
     target_rig: StringProperty(name="Pose rig", description="Pose this armature through the preset instead of the rig (default: the rig's setting)")

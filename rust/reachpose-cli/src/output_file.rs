@@ -216,9 +216,10 @@ impl Outputs {
     }
 
     /// Renames every file over its target, an interrupt never between two. The files
-    /// that replace none go first: if one of them is refused (a file appeared at its
-    /// target), those placed before it are removed again, since nothing was there, and
-    /// no existing file has been replaced yet.
+    /// that may replace none (no `--force`) go first: if one of them is refused (a file
+    /// appeared at its target), those placed before it are removed again, since nothing
+    /// was there, and none of the files that replace (`--output`, `--force`) has been
+    /// renamed yet, so no existing file is lost.
     pub fn persist(mut self) -> CliResult<()> {
         let _renaming = RENAMING
             .lock()
@@ -226,14 +227,14 @@ impl Outputs {
         self.files.sort_by_key(|file| file.overwrite);
         let mut placed: Vec<PathBuf> = Vec::new();
         for file in self.files {
-            let (target, new) = (file.target.clone(), !file.overwrite);
+            let (target, no_clobber) = (file.target.clone(), !file.overwrite);
             if let Err(e) = file.persist_renaming() {
                 for path in &placed {
                     let _ = std::fs::remove_file(path);
                 }
                 return Err(e);
             }
-            if new {
+            if no_clobber {
                 placed.push(target);
             }
         }

@@ -738,9 +738,10 @@ impl<'m> Solver<'m> {
     /// Solves `frames` in order as the frames of one motion, lazily: each frame after the
     /// first starts from the previous frame's answer (a warm start), so the postures
     /// follow one local optimum continuously, until it ends (a fold, where the posture
-    /// jumps to another however finely the path is sampled). Solved cold, neighbouring frames may each
-    /// find a different local optimum and the pose jumps between them (docs/solvers.md,
-    /// "Following a path"); warm solves are also several times cheaper. The first frame
+    /// jumps to another however finely the path is sampled). Solved cold, neighbouring
+    /// frames may each find a different local optimum and the pose jumps between them
+    /// (docs/solvers.md, "Following a path"); warm solves are also several times
+    /// cheaper. The first frame
     /// starts as it says (neutral unless it has an `initial`); the later frames' own
     /// `initial` is replaced by the previous answer. A frame that is bad input yields its
     /// error, and the next starts from the last answer before it.

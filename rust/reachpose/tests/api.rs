@@ -120,11 +120,11 @@ fn a_model_is_shared_across_threads_with_a_solver_each() {
     assert_eq!(statuses, [Status::Converged, Status::Converged]);
 }
 
-/// A tolerance over 1e6 m is refused too (its square overflowed from about 1e154 m).
 /// `max_evaluations: 0` meant no limit at all to SLSQP (the reference answered
 /// `converged` after thousands of evaluations) and no evaluation to the fast solver (it
 /// answered `not_converged`); a KKT tolerance that is NaN, zero or negative can never be
-/// met, and every reachable target was answered `not_converged`. All are bad input.
+/// met, and every reachable target was answered `not_converged`. A tolerance over 1e6 m
+/// overflowed its square from about 1e154 m. All are bad input.
 #[test]
 fn options_no_solve_can_meet_are_errors_naming_the_field() {
     let model = Model::default_model();
