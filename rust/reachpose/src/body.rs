@@ -204,6 +204,24 @@ pub fn capsule_mesh(a: [f64; 3], b: [f64; 3], radius: f64) -> BodyMesh {
     mesh
 }
 
+/// Frame `f`'s two segments at neutral (`rest`): from its parent's origin (frame 0's for a
+/// root frame) to its joint, rigid with the parent, and from the joint to its own origin.
+fn segment_points(
+    model: &Model,
+    rest: &[IsometryMatrix3<f64>],
+    f: usize,
+) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    let frame = &model.frames()[f];
+    let (start, joint) = match frame.parent {
+        Some(p) => (
+            rest[p].translation.vector,
+            (rest[p] * frame.fixed).translation.vector,
+        ),
+        None => (Vector3::zeros(), frame.fixed.translation.vector),
+    };
+    (start, joint, rest[f].translation.vector)
+}
+
 /// Whether `frame` is `of` or one of its ancestors.
 fn is_ancestor_or_self(model: &Model, frame: usize, of: usize) -> bool {
     let mut cursor = Some(of);
@@ -238,15 +256,9 @@ fn trunk_top(model: &Model, rest: &[IsometryMatrix3<f64>]) -> Option<usize> {
     // Path length from frame 0 through each frame's joint to its origin, at neutral.
     let mut reach = vec![0.0; frames.len()];
     for (f, frame) in frames.iter().enumerate() {
-        let (before, start) = match frame.parent {
-            Some(p) => (reach[p], origin(p)),
-            None => (0.0, Vector3::zeros()),
-        };
-        let joint = match frame.parent {
-            Some(p) => (rest[p] * frame.fixed).translation.vector,
-            None => frame.fixed.translation.vector,
-        };
-        reach[f] = before + (joint - start).norm() + (origin(f) - joint).norm();
+        let (start, joint, end) = segment_points(model, rest, f);
+        let before = frame.parent.map_or(0.0, |p| reach[p]);
+        reach[f] = before + (joint - start).norm() + (end - joint).norm();
     }
     let effector_reach = |e: &crate::model::Effector| reach[e.frame] + e.point.norm();
     let common = (0..frames.len()).rev().find(|&f| {
@@ -308,12 +320,7 @@ pub fn body_mesh(model: &Model, posture: BodyPosture) -> BodyMesh {
 
     let mut mesh = BodyMesh::default();
     for (i, frame) in model.frames().iter().enumerate() {
-        let start = origin(frame.parent);
-        let joint = match frame.parent {
-            Some(p) => (rest[p] * frame.fixed).translation.vector,
-            None => frame.fixed.translation.vector,
-        };
-        let end = origin(Some(i));
+        let (start, joint, end) = segment_points(model, &rest, i);
         // Parent origin to this frame's joint: rigid with the parent (a fixed offset).
         if (joint - start).norm() > MIN_SEGMENT {
             let radius = if is_trunk(frame.parent) {
