@@ -117,6 +117,18 @@ def place_paper_set(rig, number: int) -> None:
         target(rig, effector).location = model_to_world(rig, np.array(p_cm) / 100.0)
 
 
+def key_paper_sets(rig, sets: dict[int, int]) -> None:
+    """Keys the target empties' locations at paper set `sets[frame]` on each frame: an
+    animation of the targets to bake or follow."""
+    import bpy
+
+    for frame, number in sets.items():
+        bpy.context.scene.frame_set(frame)
+        place_paper_set(rig, number)
+        for effector in ("right_hand", "left_hand"):
+            target(rig, effector).keyframe_insert("location", frame=frame)
+
+
 def update() -> None:
     import bpy
 

@@ -17,11 +17,7 @@ def test_bake_keys_every_frame_follows_the_targets_and_leaves_other_keys(run_ble
             assert bpy.ops.reachpose.solve() == {'FINISHED'}
         outside = {path: {f: v for f, v in k.items() if f in (0.0, 30.0)} for path, k in session.keys(rig).items()}
         # Targets animated over 10 frames: set 1 at frame 1 to set 3 at frame 10.
-        for frame, number in ((1, 1), (10, 3)):
-            scene.frame_set(frame)
-            session.place_paper_set(rig, number)
-            for effector in ("right_hand", "left_hand"):
-                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        session.key_paper_sets(rig, {1: 1, 10: 3})
         scene.frame_set(17)
         assert bpy.ops.reachpose.bake(frame_start=1, frame_end=10) == {'FINISHED'}
         assert scene.frame_current == 17  # the user's frame is restored
@@ -56,11 +52,7 @@ def test_a_bakes_curves_are_those_keyframe_insert_makes(run_blender):
         scene = bpy.context.scene
         rigs = [session.add_human(), session.add_human()]
         for rig in rigs:
-            for frame, number in ((1, 1), (40, 3)):
-                scene.frame_set(frame)
-                session.place_paper_set(rig, number)
-                for effector in ("right_hand", "left_hand"):
-                    session.target(rig, effector).keyframe_insert("location", frame=frame)
+            session.key_paper_sets(rig, {1: 1, 40: 3})
         fast_key = solving.key
 
         real_solve = solving.solve
@@ -143,11 +135,7 @@ def test_a_file_saved_during_a_modal_bake_has_whole_curves(run_blender, tmp_path
         bpy, addon = session.start_from_source()
         scene = bpy.context.scene
         rig = session.add_human()
-        for frame, number in ((1, 1), (20, 3)):
-            scene.frame_set(frame)
-            session.place_paper_set(rig, number)
-            for effector in ("right_hand", "left_hand"):
-                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        session.key_paper_sets(rig, {{1: 1, 20: 3}})
         bake, c = session.bake_stand_in(1, 20), session.bake_context()
         assert bake.invoke(c, None) == {{'RUNNING_MODAL'}}
         for _ in range(8):
@@ -678,11 +666,7 @@ def test_live_mode_follows_targets_their_animation_moves(run_blender):
         from addon import live, solving
         scene = bpy.context.scene
         rig = session.add_human()
-        for frame, number in ((1, 1), (10, 3)):
-            scene.frame_set(frame)
-            session.place_paper_set(rig, number)
-            for effector in ("right_hand", "left_hand"):
-                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        session.key_paper_sets(rig, {1: 1, 10: 3})
         scene.frame_set(1)
         rig.reachpose.live = True
         session.update()

@@ -14,11 +14,7 @@ def test_bake_warm_starts_each_frame_from_the_one_before(run_blender):
         scene = bpy.context.scene
         rig = session.add_human()
         model = session.model_of(rig)
-        for frame, number in ((1, 1), (6, 3)):
-            scene.frame_set(frame)
-            session.place_paper_set(rig, number)
-            for effector in ("right_hand", "left_hand"):
-                session.target(rig, effector).keyframe_insert("location", frame=frame)
+        session.key_paper_sets(rig, {1: 1, 6: 3})
         qs, targets = {}, {}
         real = addon.solving.solve_rig
         def recording(rig_, **kwargs):
