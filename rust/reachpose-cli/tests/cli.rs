@@ -869,6 +869,37 @@ fn pose_scene_does_not_replace_an_out_that_appears_while_it_runs() {
     }
 }
 
+/// `--follow` says where the posture jumps, as the Blender bake does: the rows follow one
+/// local optimum until it ends, and a right target on an arc over the head to behind the
+/// shoulder turns the shoulder by 1.46 rad between two of 60 rows. One line on stderr
+/// before the summary, which stays the last.
+#[test]
+fn batch_follow_reports_where_the_posture_jumps() {
+    let mut csv = String::from("rx,ry,rz,lx,ly,lz\n");
+    for k in 0..60 {
+        let a = (-30.0 + 200.0 * f64::from(k) / 59.0_f64).to_radians();
+        let (y, z) = (0.5 + 0.6 * a.sin(), 0.6 * a.cos());
+        csv += &format!("-0.25,{y},{z},0.391,-0.044,0.401\n");
+    }
+    let input = TempPath::with_contents("arc.csv", &csv);
+    let run = reachpose(&["solve-batch", "--input", input.arg(), "--follow"]);
+    assert_eq!(run.status.code(), Some(0), "{}", stderr(&run));
+    let err = stderr(&run);
+    let lines: Vec<&str> = err.lines().collect();
+    assert!(
+        lines[lines.len() - 1].starts_with("summary: count=60 "),
+        "{err}"
+    );
+    // Row 43 of the arc is line 44 of the file (after the header).
+    let warning = lines[lines.len() - 2];
+    assert!(
+        warning.starts_with("warning: --follow: the posture jumps")
+            && warning.contains("on 1 row, first on line 44")
+            && warning.contains("1.46 rad (right_shoulder_flexion on line 44)"),
+        "{err}"
+    );
+}
+
 #[test]
 fn batch_follow_solves_each_row_from_the_answer_before() {
     // The right hand moving 1 cm a row from the paper's set 1, the left one still.
@@ -890,6 +921,7 @@ fn batch_follow_solves_each_row_from_the_answer_before() {
     let lines = json_lines(&stdout(&run));
     assert_eq!(lines.len(), rows.len());
     assert_eq!(summary_fields(&stderr(&run))[1].1, rows.len().to_string());
+    assert!(!stderr(&run).contains("jumps"), "{}", stderr(&run));
 
     // The engine's Solver::follow on the same rows, in process.
     let model = Model::default_model();

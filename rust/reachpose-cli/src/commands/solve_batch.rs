@@ -51,6 +51,7 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
     let pool = worker_pool(args, rows.len())?;
     let mut sink = Sink::open(args.output.as_deref())?;
     let mut stats = Stats::default();
+    let mut jumps = Jumps::default();
     let mut exported: Vec<Solution> = Vec::new();
     let mut path_solver = Solver::new(&model);
     let mut path = path_solver.follow(&problems, &options);
@@ -67,6 +68,9 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
             let solution = solution
                 .map_err(|e| CliError::bad_input(format!("{input} line {}: {e}", row.line)))?;
             stats.record(&solution);
+            if args.follow {
+                jumps.see(row.line, &solution.q);
+            }
             let line = SolutionDocument::new(&model, options.solver, &solution).to_line()?;
             sink.write_line(&line)?;
             if exporting {
@@ -92,8 +96,66 @@ pub fn run(args: &SolveBatchArgs) -> CliResult<()> {
         )?;
     }
     outputs.persist()?;
+    if let Some(warning) = jumps.warning(&model) {
+        crate::error::report(&warning);
+    }
     crate::error::report(&stats.summary());
     Ok(())
+}
+
+/// A joint's largest turn (radians) between two rows of `--follow` that goes unreported,
+/// as in the Blender bake: each row starts from the last, so the postures follow one local
+/// optimum until it ends (a fold), and there the posture jumps however fine the rows.
+const POSTURE_JUMP: f64 = 0.5;
+
+/// The rows of `--follow` where some joint turned more than `POSTURE_JUMP` from the row
+/// before.
+#[derive(Default)]
+struct Jumps {
+    last: Option<Vec<f64>>,
+    /// CSV lines of the rows that jumped.
+    lines: Vec<usize>,
+    /// The largest turn: (radians, DOF, CSV line).
+    largest: Option<(f64, usize, usize)>,
+}
+
+impl Jumps {
+    fn see(&mut self, line: usize, q: &[f64]) {
+        if let Some(last) = &self.last {
+            let (dof, turn) = last
+                .iter()
+                .zip(q)
+                .map(|(a, b)| (a - b).abs())
+                .enumerate()
+                .fold(
+                    (0, 0.0),
+                    |best, (i, t)| if t > best.1 { (i, t) } else { best },
+                );
+            if turn > POSTURE_JUMP {
+                self.lines.push(line);
+                if self.largest.is_none_or(|(t, _, _)| turn > t) {
+                    self.largest = Some((turn, dof, line));
+                }
+            }
+        }
+        self.last = Some(q.to_vec());
+    }
+
+    /// The line for stderr before the summary, if any row jumped.
+    fn warning(&self, model: &Model) -> Option<String> {
+        let (turn, dof, line) = self.largest?;
+        let rows = match self.lines.len() {
+            1 => "1 row".to_string(),
+            n => format!("{n} rows"),
+        };
+        Some(format!(
+            "warning: --follow: the posture jumps (a joint turns over {POSTURE_JUMP} rad) on \
+             {rows}, first on line {}; by up to {turn:.2} rad ({} on line {line}): the local \
+             optimum the rows followed ends there",
+            self.lines[0],
+            model.dofs()[dof].name
+        ))
+    }
 }
 
 /// The rows of the `--input` file, validated, in metres.
