@@ -572,12 +572,12 @@ def _curves_of(obj, paths: set[str]):
 
 
 def subframe_keys(obj, paths: set[str], first: int, last: int) -> set[int]:
-    """The frames f in first+1..last with a key strictly between f - 1 and f on `obj`'s
-    F-curves whose data path is in `paths`: where a bake from `first` to `last` has keys
-    of an earlier take to remove (remove_keys_between), found once, not every frame."""
+    """The scene frames f in first+1..last with a key strictly between f - 1 and f on
+    `obj`'s F-curves whose data path is in `paths`: where a bake from `first` to `last` has
+    keys of an earlier take to remove (remove_keys_between), found once, not every frame."""
     steps: set[int] = set()
     for fcurve in _curves_of(obj, paths):
-        times = _key_times(fcurve)
+        times = _scene_times(obj, _key_times(fcurve))
         inside = times[(times > first) & (times < last) & (times != np.floor(times))]
         steps.update(int(t) + 1 for t in np.floor(inside))
     return steps
@@ -589,11 +589,23 @@ def _key_times(fcurve) -> np.ndarray:
     return co[0::2]
 
 
+def _scene_times(obj, action_times: np.ndarray) -> np.ndarray:
+    """`obj`'s action times as scene frames: the same but in the NLA's tweak mode, where
+    the action plays through its strip (offset, scaled, repeated), as keyframe_insert maps
+    them. Compared as scene frames, a strip at 11 had its keys outside the bake removed and
+    those inside kept."""
+    anim = obj.animation_data
+    if anim is None or not getattr(anim, "use_tweak_mode", False):
+        return action_times
+    return np.array([anim.nla_tweak_strip_time_to_scene(float(t)) for t in action_times])
+
+
 def remove_keys_between(obj, paths: set[str], after: float, before: float) -> None:
-    """Removes the keys strictly between frames `after` and `before` on `obj`'s F-curves
-    whose data path is in `paths` (a bake's subframe keys between two frames it keys)."""
+    """Removes the keys strictly between scene frames `after` and `before` on `obj`'s
+    F-curves whose data path is in `paths` (a bake's subframe keys between two frames it
+    keys)."""
     for fcurve in _curves_of(obj, paths):
-        times = _key_times(fcurve)
+        times = _scene_times(obj, _key_times(fcurve))
         doomed = np.flatnonzero((times > after) & (times < before))
         points = fcurve.keyframe_points
         # By index, last first: a removal shifts the keys after it, so a key object taken
@@ -610,12 +622,22 @@ def key_channels(obj, channels, frame: float, fast: bool = False) -> None:
     fast (a bake): into the F-curves the channels already have, without Blender
     recalculating a curve's handles on every key, as keyframe_insert does (a bake of N
     frames took time in N^2: 62 ms a frame after 1,400 frames); `update_keyed_curves`
-    recalculates each once at the end. A channel with no F-curve yet, or an action in the
-    NLA's tweak mode (whose frames keyframe_insert maps to the strip's), goes through
-    keyframe_insert."""
+    recalculates each once at the end. A channel with no F-curve yet goes through
+    keyframe_insert, and so does every channel of an action that does not simply replace
+    what lies under it: in the NLA's tweak mode (keyframe_insert maps the frames to the
+    strip's), or blended (Combine, Add, ...) or at an influence below 1, where
+    keyframe_insert keys the value that makes the blend come out at the pose (the posed
+    values keyed as they were missed the targets by up to 1.2 m)."""
     anim = obj.animation_data
     curves = {}
-    if fast and anim is not None and anim.action is not None and not anim.use_tweak_mode:
+    plain = (
+        anim is not None
+        and anim.action is not None
+        and not anim.use_tweak_mode
+        and anim.action_blend_type == 'REPLACE'
+        and anim.action_influence == 1.0
+    )
+    if fast and plain:
         curves = {(fcurve.data_path, fcurve.array_index): fcurve for fcurve in action_fcurves(anim)}
     for bone, prop in channels:
         pose_bone = obj.pose.bones[bone]

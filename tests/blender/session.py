@@ -161,6 +161,15 @@ def assert_limits_held(rig) -> None:
     assert np.all(q >= limits[:, 0] - 1e-9) and np.all(q <= limits[:, 1] + 1e-9), q
 
 
+def channelbag_of(obj, action):
+    """`action`'s channel bag for `obj`'s slot in it (its first slot by default)."""
+    from bpy_extras import anim_utils
+
+    anim = obj.animation_data
+    slot = anim.action_slot if anim.action == action and anim.action_slot else action.slots[0]
+    return anim_utils.action_get_channelbag_for_slot(action, slot)
+
+
 def channelbag(rig):
     from bpy_extras import anim_utils
 

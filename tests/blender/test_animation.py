@@ -199,6 +199,76 @@ def test_a_bake_reports_where_the_posture_jumps(run_blender):
     assert "baked frames 1..40" in smooth and "jumps" not in smooth, smooth[-2000:]
 
 
+def test_a_bake_into_an_action_blended_over_the_nla_reaches_the_targets(run_blender):
+    """A bake's fast keys stored the posed values as they are; an active action blended
+    over an NLA take (Combine, or Replace at influence 0.5) needs the values that make the
+    blend come out at the pose, which keyframe_insert keys: frames after the first missed
+    the targets by 0.2 to 1.2 m (found by an outside audit of animation data)."""
+    run_blender(
+        """
+        import bpy
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.key_paper_sets(rig, {1: 1, 20: 3})
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+        anim = rig.animation_data
+        take = anim.action
+        anim.nla_tracks.new().strips.new("take", 1, take)
+        anim.action = None
+        for blend, influence in (('COMBINE', 1.0), ('REPLACE', 0.5)):
+            anim.action = bpy.data.actions.new(f"layer_{blend}")
+            anim.action_blend_type, anim.action_influence = blend, influence
+            session.key_paper_sets(rig, {1: 2, 20: 1})
+            assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+            for frame in (1, 10, 20):
+                scene.frame_set(frame)
+                misses = session.effector_tail_misses(rig)
+                # Combine blends quaternions: within 0.2 mm, not the solve's 0.01 mm.
+                assert max(misses.values()) < 2e-4, (blend, influence, frame, misses)
+            anim.action = None
+        """
+    )
+
+
+def test_a_bake_in_nla_tweak_mode_keeps_the_keys_outside_its_range(run_blender):
+    """In the NLA's tweak mode the action plays through its strip: with the strip at scene
+    frame 11, an earlier take's subframe keys were told apart in action time against scene
+    frames, so the one outside the bake was removed and the one inside kept (found by an
+    outside audit of animation data)."""
+    run_blender(
+        """
+        import bpy
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.key_paper_sets(rig, {1: 1, 20: 3})
+        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+        anim = rig.animation_data
+        take = anim.action
+        track = anim.nla_tracks.new()
+        strip = track.strips.new("take", 1, take)
+        anim.action = None
+        strip.frame_start_ui = 11  # action frames 1..20 play at scene frames 11..30
+        fcurve = next(f for f in session.channelbag_of(rig, take).fcurves
+                      if f.data_path.endswith('rotation_quaternion') and f.array_index == 0)
+        fcurve.keyframe_points.insert(15.5, 0.5)  # scene 25.5: outside the bake below
+        fcurve.keyframe_points.insert(4.5, 0.5)   # scene 14.5: inside it
+        fcurve.update()
+        track.select = strip.select = True
+        anim.use_tweak_mode = True
+        for effector in ("right_hand", "left_hand"):
+            session.target(rig, effector).animation_data.action = None
+        session.place_paper_set(rig, 2)
+        assert bpy.ops.reachpose.bake(frame_start=11, frame_end=20) == {'FINISHED'}
+        times = [k.co[0] for k in fcurve.keyframe_points]
+        assert 15.5 in times and 4.5 not in times, times
+        """
+    )
+
+
 def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
     # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
     # escaped the bake as a traceback and left the scene on the failing frame.
