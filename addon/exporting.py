@@ -4,6 +4,8 @@ posture) as the bind pose."""
 
 from __future__ import annotations
 
+import math
+
 import bpy
 
 from . import rig as rigmod
@@ -165,9 +167,39 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
         )
 
 
+class _FrameRange:
+    """The scene's frame range widened to hold `frames` (first, last) while exporting, then
+    restored: the USD exporter writes the scene's range only, and a bake outside it was
+    exported with no time samples."""
+
+    def __init__(self, scene, frames) -> None:
+        self.scene, self.frames = scene, frames
+
+    def __enter__(self):
+        scene = self.scene
+        self.saved = (scene.frame_start, scene.frame_end)
+        if self.frames is not None:
+            first, last = self.frames
+            scene.frame_start = min(scene.frame_start, first)
+            scene.frame_end = max(scene.frame_end, last)
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.scene.frame_start, self.scene.frame_end = self.saved
+
+
+def keyed_range(rig):
+    """The frames (first, last) of the rig's active action's keys, or None without one."""
+    anim = rig.animation_data
+    if anim is None or anim.action is None:
+        return None
+    first, last = anim.action.frame_range
+    return math.floor(first), math.ceil(last)
+
+
 def export_usd(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
     check_bones(rig)
-    with _Selection(context, _objects_to_export(rig)):
+    with _Selection(context, _objects_to_export(rig)), _FrameRange(context.scene, keyed_range(rig)):
         return bpy.ops.wm.usd_export(
             filepath=filepath,
             selected_objects_only=not whole_scene,

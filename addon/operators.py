@@ -484,6 +484,12 @@ def _exporter_reason(err: RuntimeError) -> str:
     return lines[-1] if lines else "no reason given"
 
 
+def _nla_strips(obj) -> int:
+    """How many NLA strips `obj` has."""
+    anim = obj.animation_data
+    return sum(len(track.strips) for track in anim.nla_tracks) if anim is not None else 0
+
+
 class _ExportBase(ExportHelper):
     """What the glTF and USD export operators share; a subclass sets `extensions` and
     `export(context, rig, filepath, whole_scene)`. ExportHelper gives `filepath` and the
@@ -538,6 +544,12 @@ class _ExportBase(ExportHelper):
                 {'WARNING'},
                 f"exported {filepath}; '{left_out[0].name}', which the rig hangs from, cannot be "
                 f"selected in this view layer, so the file has the rig without its motion",
+            )
+        elif exporting.keyed_range(rig) is None and _nla_strips(rig):
+            self.report(
+                {'WARNING'},
+                f"exported {filepath} with '{rig.name}' in its current posture: its animation "
+                f"is in NLA strips, which the export does not carry (make the take the active action)",
             )
         else:
             self.report({'INFO'}, f"exported {filepath}")

@@ -471,3 +471,40 @@ def test_a_rig_on_a_moving_parent_moves_in_the_gltf(run_blender, tmp_path):
         positions = _world_positions(gltf, blob, int(frame) / result["fps"])  # frame f at f / fps
         worst = max(np.linalg.norm(positions[n] - blender_to_gltf(bones[n])) for n in joints)
         assert worst < 1e-3, (frame, worst)
+
+
+def test_usd_carries_a_bake_outside_the_scene_range_and_nla_only_takes_warn(run_blender, tmp_path):
+    """The USD exporter writes the scene's frame range only: a bake of frames 50..60 with
+    the scene at 1..40 was exported with no time samples, and said "exported". The range is
+    widened to the rig's keys for the export (and put back). A rig whose take is only in an
+    NLA strip exports its current posture: that is now a WARNING, not a silent one-frame
+    file (both found by an outside audit of animation data)."""
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdSkel
+
+    usd, nla = tmp_path / "range.usdc", tmp_path / "nla_only.glb"
+    _, output = run_blender(
+        f"""
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        scene.frame_start, scene.frame_end = 1, 40
+        session.key_paper_sets(rig, {{50: 1, 60: 3}})
+        assert bpy.ops.reachpose.bake(frame_start=50, frame_end=60) == {{'FINISHED'}}
+        bpy.context.view_layer.objects.active = rig
+        assert bpy.ops.reachpose.export_usd(filepath={str(usd)!r}) == {{'FINISHED'}}
+        assert (scene.frame_start, scene.frame_end) == (1, 40)
+        anim = rig.animation_data
+        anim.nla_tracks.new().strips.new("take", 50, anim.action)
+        anim.action = None
+        print("NLA ONLY:")
+        assert bpy.ops.reachpose.export_gltf(filepath={str(nla)!r}) == {{'FINISHED'}}
+        """
+    )
+    stage = Usd.Stage.Open(str(usd))
+    animation = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    samples = animation.GetRotationsAttr().GetTimeSamples()
+    assert samples[0] <= 50 and samples[-1] >= 60, samples
+    nla_only = output.split("NLA ONLY:")[1]
+    assert "Warning" in nla_only and "NLA strips" in nla_only, nla_only[-2000:]
