@@ -170,10 +170,13 @@ class REACHPOSE_OT_bake(bpy.types.Operator):
 
     def _begin(self, context) -> bool:
         scene = context.scene
+        # The range the timeline plays: the preview range when it is on, as Blender's own
+        # Bake Action takes it.
+        preview = scene.use_preview_range
         if not self.properties.is_property_set("frame_start"):
-            self.frame_start = scene.frame_start
+            self.frame_start = scene.frame_preview_start if preview else scene.frame_start
         if not self.properties.is_property_set("frame_end"):
-            self.frame_end = scene.frame_end
+            self.frame_end = scene.frame_preview_end if preview else scene.frame_end
         if self.frame_end < self.frame_start:
             self.report({'ERROR'}, f"bake range {self.frame_start}..{self.frame_end} is empty")
             return False

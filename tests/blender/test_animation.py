@@ -269,6 +269,30 @@ def test_a_bake_in_nla_tweak_mode_keeps_the_keys_outside_its_range(run_blender):
     )
 
 
+def test_a_bake_with_no_range_given_takes_the_preview_range_when_it_is_on(run_blender):
+    """Bake Reach's default range is the one the timeline plays: the preview range when it
+    is on (as Blender's Bake Action), else the scene's (found by an outside audit)."""
+    run_blender(
+        """
+        import session
+        bpy, addon = session.start_from_source()
+        scene = bpy.context.scene
+        rig = session.add_human()
+        session.key_paper_sets(rig, {1: 1, 10: 3})
+        scene.frame_start, scene.frame_end = 1, 10
+        scene.use_preview_range = True
+        scene.frame_preview_start, scene.frame_preview_end = 3, 6
+        assert bpy.ops.reachpose.bake() == {'FINISHED'}
+        keyed = sorted({f for k in session.keys(rig).values() for f in k})
+        assert keyed == [3.0, 4.0, 5.0, 6.0], keyed
+        scene.use_preview_range = False
+        assert bpy.ops.reachpose.bake() == {'FINISHED'}
+        keyed = sorted({f for k in session.keys(rig).values() for f in k})
+        assert keyed == [float(f) for f in range(1, 11)], keyed
+        """
+    )
+
+
 def test_a_retarget_error_mid_bake_is_an_error_naming_the_frame(run_blender):
     # A preset bone deleted while a bake runs makes the retarget raise RetargetError: it
     # escaped the bake as a traceback and left the scene on the failing frame.
