@@ -519,24 +519,10 @@ class Session:
         temporary name and renamed."""
         out, tmp = Path(self.config["out"]), Path(self.config["tmp"])
         start = time.perf_counter()
-        # One posture, keyed on the current frame: the scene's range (1..250 by default)
-        # made each .usdc a clip of that many frames of the same pose.
-        scene = self.scene
-        scene_range = (scene.frame_start, scene.frame_end)
-        scene.frame_start = scene.frame_end = scene.frame_current
-        try:
-            self._export_files(stem, record, out, tmp)
-        finally:
-            scene.frame_start, scene.frame_end = scene_range
-        if self.config["gltf"] or self.config["usd"]:
-            record["export_time_s"] = time.perf_counter() - start
-
-    def _export_files(self, stem: str, record: dict, out: Path, tmp: Path) -> None:
-        """Each asked-for file exported into a folder of this worker's own under `tmp`
-        and renamed into `out`: the USD exporter writes textures beside its file under
-        fixed names, which two workers sharing one folder would both move."""
         bpy = self.bpy
         view_layer = bpy.context.view_layer
+        # A folder of this worker's own: the USD exporter writes textures beside its file
+        # under fixed names, which two workers sharing one folder would both move.
         work = tmp / f"export.{os.getpid()}"
         work.mkdir(parents=True, exist_ok=True)
         for kind, op, suffix in (
@@ -554,6 +540,8 @@ class Session:
             os.replace(tmp_file, out / f"{stem}{suffix}")
             record["files"][kind] = f"{stem}{suffix}"
             _move_textures(work, out)
+        if self.config["gltf"] or self.config["usd"]:
+            record["export_time_s"] = time.perf_counter() - start
 
 
 def _move_textures(tmp: Path, out: Path) -> None:

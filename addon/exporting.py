@@ -168,9 +168,9 @@ def export_gltf(context, rig, filepath: str, whole_scene: bool = False) -> set[s
 
 
 class _FrameRange:
-    """The scene's frame range widened to hold `frames` (first, last) while exporting, then
-    restored: the USD exporter writes the scene's range only, and a bake outside it was
-    exported with no time samples."""
+    """The scene's frame range set to `frames` (first, last) while exporting, then
+    restored (None: left as it is). The USD exporter writes the scene's range only: a bake
+    outside it had no time samples, and one posture was a clip of 250 frames."""
 
     def __init__(self, scene, frames) -> None:
         self.scene, self.frames = scene, frames
@@ -179,9 +179,7 @@ class _FrameRange:
         scene = self.scene
         self.saved = (scene.frame_start, scene.frame_end)
         if self.frames is not None:
-            first, last = self.frames
-            scene.frame_start = min(scene.frame_start, first)
-            scene.frame_end = max(scene.frame_end, last)
+            scene.frame_start, scene.frame_end = self.frames
         return self
 
     def __exit__(self, *_exc) -> None:
@@ -197,9 +195,19 @@ def keyed_range(rig):
     return math.floor(first), math.ceil(last)
 
 
+def _usd_range(scene, rig, whole_scene: bool):
+    """The frames a USD export writes: the rig's keys, as glTF takes the rig's action (with
+    Whole Scene, the scene's range widened to hold them, for the other objects' motion)."""
+    keyed = keyed_range(rig)
+    if keyed is None or not whole_scene:
+        return keyed
+    return min(scene.frame_start, keyed[0]), max(scene.frame_end, keyed[1])
+
+
 def export_usd(context, rig, filepath: str, whole_scene: bool = False) -> set[str]:
     check_bones(rig)
-    with _Selection(context, _objects_to_export(rig)), _FrameRange(context.scene, keyed_range(rig)):
+    frames = _usd_range(context.scene, rig, whole_scene)
+    with _Selection(context, _objects_to_export(rig)), _FrameRange(context.scene, frames):
         return bpy.ops.wm.usd_export(
             filepath=filepath,
             selected_objects_only=not whole_scene,

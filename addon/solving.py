@@ -147,6 +147,13 @@ def _reconsidered(model, targets: dict, initial, locked, solution):
     return solution
 
 
+def _solve_model(model, targets: dict, initial, locked, reconsider: bool):
+    """The engine's answer for `targets` from `initial` with `locked` held, reconsidered
+    after a far move if asked (see _reconsidered)."""
+    solution = model.solve(targets=targets, initial=initial, locked=locked or None)
+    return _reconsidered(model, targets, initial, locked, solution) if reconsider else solution
+
+
 def solve_rig(
     rig,
     *,
@@ -169,9 +176,7 @@ def solve_rig(
     if initial is None and (warm_start or locked):
         # Locked joints are held at their current angle, so they need the current posture.
         initial = rigmod.stored_q(rig, model)
-    solution = model.solve(targets=targets, initial=initial, locked=locked or None)
-    if reconsider:
-        solution = _reconsidered(model, targets, initial, locked, solution)
+    solution = _solve_model(model, targets, initial, locked, reconsider)
     rigmod.apply_pose(rig, rig_data, solution.q, checked=True)  # prepare checked the bones
     errors, off_posture = posed_misses(rig, rig_data, solution, targets, context)
     outcome = Outcome(
@@ -264,9 +269,7 @@ def solve_retarget(
     if initial is None and (warm_start or locked):
         stored = np.asarray(job.target.get(retarget.TARGET_Q_PROPERTY, []), dtype=np.float64)
         initial = stored if stored.shape == (model.dof_count,) else None
-    solution = model.solve(targets=targets, initial=initial, locked=locked or None)
-    if reconsider:
-        solution = _reconsidered(model, targets, initial, locked, solution)
+    solution = _solve_model(model, targets, initial, locked, reconsider)
     retarget.apply_pose(job.target, job.preset, model, solution.q)
     # The misses are the posed rig's own: its hand bones' tails to the empties, in the scene
     # (the fitted model's answer is exact only where the rig's bones do what the preset maps).

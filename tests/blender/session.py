@@ -161,6 +161,22 @@ def assert_limits_held(rig) -> None:
     assert np.all(q >= limits[:, 0] - 1e-9) and np.all(q <= limits[:, 1] + 1e-9), q
 
 
+def baked_take_in_the_nla(rig):
+    """Bakes frames 1..20 (paper set 1 to set 3) and pushes that take down into an NLA
+    strip at frame 1, leaving no active action. Returns (take, track, strip)."""
+    import bpy
+
+    key_paper_sets(rig, {1: 1, 20: 3})
+    bpy.context.view_layer.objects.active = rig
+    assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+    anim = rig.animation_data
+    take = anim.action
+    track = anim.nla_tracks.new()
+    strip = track.strips.new("take", 1, take)
+    anim.action = None
+    return take, track, strip
+
+
 def channelbag_of(obj, action):
     """`action`'s channel bag for `obj`'s slot in it (its first slot by default)."""
     from bpy_extras import anim_utils

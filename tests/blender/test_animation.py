@@ -211,12 +211,8 @@ def test_a_bake_into_an_action_blended_over_the_nla_reaches_the_targets(run_blen
         bpy, addon = session.start_from_source()
         scene = bpy.context.scene
         rig = session.add_human()
-        session.key_paper_sets(rig, {1: 1, 20: 3})
-        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+        session.baked_take_in_the_nla(rig)
         anim = rig.animation_data
-        take = anim.action
-        anim.nla_tracks.new().strips.new("take", 1, take)
-        anim.action = None
         for blend, influence in (('COMBINE', 1.0), ('REPLACE', 0.5)):
             anim.action = bpy.data.actions.new(f"layer_{blend}")
             anim.action_blend_type, anim.action_influence = blend, influence
@@ -244,13 +240,8 @@ def test_a_bake_in_nla_tweak_mode_keeps_the_keys_outside_its_range(run_blender):
         bpy, addon = session.start_from_source()
         scene = bpy.context.scene
         rig = session.add_human()
-        session.key_paper_sets(rig, {1: 1, 20: 3})
-        assert bpy.ops.reachpose.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+        take, track, strip = session.baked_take_in_the_nla(rig)
         anim = rig.animation_data
-        take = anim.action
-        track = anim.nla_tracks.new()
-        strip = track.strips.new("take", 1, take)
-        anim.action = None
         strip.frame_start_ui = 11  # action frames 1..20 play at scene frames 11..30
         fcurve = next(f for f in session.channelbag_of(rig, take).fcurves
                       if f.data_path.endswith('rotation_quaternion') and f.array_index == 0)
